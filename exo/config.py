@@ -1,0 +1,361 @@
+"""Configuration: schema (with units), loading, dotted overrides, validation, hashing.
+
+The pipeline is deliberately split in steps (STYLE.md):
+
+1. :func:`read_yaml` reads a file with ``yaml.safe_load``;
+2. :func:`apply_overrides` applies ``--set a.b.c=value`` overrides (values parsed as YAML);
+3. :func:`validate` checks the tree against :class:`ExoConfig` (unknown keys rejected,
+   every problem reported as one line naming its dotted path), and
+4. :func:`check_consistency` checks relations between fields in one place.
+
+:func:`load_config` runs all four.  Every number of SPEC.md lives in ``configs/paper.yaml``;
+the defaults below are only what a field means when a file leaves it out.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from exo.errors import ConfigError
+
+PosFloat = Annotated[float, Field(gt=0)]
+NonNegFloat = Annotated[float, Field(ge=0)]
+Vec3 = tuple[float, float, float]
+PosVec3 = tuple[PosFloat, PosFloat, PosFloat]
+NonNegVec3 = tuple[NonNegFloat, NonNegFloat, NonNegFloat]
+Range = tuple[float, float]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+
+
+class Body(_Strict):
+    """A human body."""
+
+    mass: Annotated[float, Field(gt=20, le=250)] = 75.0
+    """Total body mass, kg."""
+    height: Annotated[float, Field(gt=1.0, le=2.5)] = 1.75
+    """Standing height, m."""
+
+
+class Brain(_Strict):
+    """The human's feedback-linearising 'brain' (SPEC §4)."""
+
+    kp: PosVec3 = (400.0, 400.0, 400.0)
+    """Position gains of the error dynamics ë + Kd ė + Kp e = 0, 1/s²."""
+    kd: PosVec3 = (40.0, 40.0, 40.0)
+    """Velocity gains, 1/s."""
+
+
+class Human(_Strict):
+    brain: Brain = Brain()
+
+
+class Robot(_Strict):
+    """Exoskeleton links as slender rods (SPEC §3)."""
+
+    masses: PosVec3 = (2.5, 3.5, 5.0)
+    """Link masses shank, thigh, upper body, kg."""
+    com_fraction: tuple[
+        Annotated[float, Field(gt=0, lt=1)],
+        Annotated[float, Field(gt=0, lt=1)],
+        Annotated[float, Field(gt=0, lt=1)],
+    ] = (0.5, 0.5, 0.5)
+    """COM position from the lower joint, fraction of the link length."""
+    lengths: PosVec3 | None = None
+    """Link lengths, m; null aligns them with the human's links."""
+
+
+class Straps(_Strict):
+    """Human–robot straps as joint-space spring–dampers (SPEC §4)."""
+
+    stiffness: PosVec3 = (300.0, 300.0, 300.0)
+    """K_s per joint, N·m/rad."""
+    damping: NonNegVec3 = (100.0, 100.0, 100.0)
+    """B_s per joint, N·m·s/rad."""
+    lever_arm: PosVec3 = (0.4, 0.4, 0.4)
+    """Torque arm r per joint converting torque to strap force F = T / r, m."""
+
+
+class Nmpc(_Strict):
+    """The NMPC expert (SPEC §5)."""
+
+    prediction_horizon: Annotated[int, Field(ge=1, le=50)] = 3
+    """P, control steps."""
+    control_horizon: Annotated[int, Field(ge=1, le=50)] = 3
+    """M ≤ P, control steps; inputs after move M are held."""
+    r1_diag: tuple[NonNegFloat, NonNegFloat, NonNegFloat, NonNegFloat, NonNegFloat, NonNegFloat] = (
+        1.0, 1.0, 1.0, 0.05, 0.05, 0.05,
+    )
+    """diag of one block of R1 = I_P ⊗ diag(r1_diag) on (θ, θ̇) errors."""
+    r2: NonNegFloat = 1e-5
+    """R2 = r2 · I on Δu, 1/(N·m)²."""
+    du_max: PosFloat = 5.0
+    """Bound on |Δu| per step and joint, N·m."""
+    c1: NonNegVec3 = (0.05, 0.05, 0.1)
+    """C1 diagonal of Eq. 8, rad/N."""
+    c2: NonNegVec3 = (0.01, 0.01, 0.03)
+    """C2 diagonal of Eq. 9, rad/(s·N)."""
+    cost_scale: PosFloat = 1e5
+    """Factor on the whole cost (optimum unchanged; keeps solver tolerances meaningful)."""
+    max_iter: Annotated[int, Field(ge=1, le=200)] = 20
+    """SQP iteration cap; reaching it is flagged per solve."""
+    tol: PosFloat = 1e-10
+    """SQP stops when the step's largest |Δu| change is below this, N·m."""
+    solver: Literal["auto", "compiled", "interpreted"] = "auto"
+    """'compiled': generated C (needs a C compiler); 'interpreted': CasADi + SciPy;
+    'auto': compiled when a compiler is found, else interpreted with a warning."""
+
+
+class Hybrid(_Strict):
+    """Hybrid NMPC-DNN-PI (Eq. 10)."""
+
+    kp: NonNegFloat = 0.2
+    """K_P on F_int − F_intd, N·m/N."""
+    ki: NonNegFloat = 0.13
+    """K_I on the running sum of F_int − F_intd over control steps, N·m/N."""
+    anti_windup: bool = False
+    """Clamp the integral sum (off reproduces Eq. 10 exactly)."""
+    integral_limit: PosFloat | None = None
+    """|K_I Σ| bound per joint when anti_windup is on, N·m."""
+    output_limit: PosFloat | None = None
+    """|T_R| saturation per joint, N·m; null for none."""
+
+
+class DisturbanceTerm(_Strict):
+    amplitude: float
+    """N·m."""
+    frequency: NonNegFloat
+    """Angular frequency ω, rad/s."""
+    phase: float = 0.0
+    """rad."""
+
+
+class Disturbance(_Strict):
+    """d(t) = Σ a sin(ω t + φ) on every robot joint (SPEC §6)."""
+
+    terms: Annotated[list[DisturbanceTerm], Field(max_length=4)] = [
+        DisturbanceTerm(amplitude=5.0, frequency=1.0, phase=0.0),
+        DisturbanceTerm(amplitude=0.2, frequency=1000.0, phase=1.5707963267948966),
+    ]
+
+
+class Simulation(_Strict):
+    """Closed-loop simulation (SPEC §6)."""
+
+    control_step: Annotated[float, Field(gt=0, le=0.05)] = 0.002
+    """Zero-order-hold control step, s."""
+    substeps: Annotated[int, Field(ge=1, le=64)] = 4
+    """RK4 plant substeps per call of the compiled plant step."""
+    max_substep: Annotated[float, Field(gt=0, le=0.01)] = 0.0005
+    """Longest RK4 substep, s: a control step longer than substeps × max_substep is
+    split into several plant calls (the stiff strap damping on light robot links needs
+    substeps this short; 2 ms control steps keep exactly ``substeps`` substeps)."""
+    joint_lower_deg: Vec3 = (20.0, -10.0, -175.0)
+    """Joint limits (θ1, θ2, θ3) below which a run counts as diverged, degrees."""
+    joint_upper_deg: Vec3 = (120.0, 160.0, 30.0)
+    """Joint limits above which a run counts as diverged, degrees."""
+
+
+class Trajectories(_Strict):
+    """The synthetic squat family (SPEC §7); angles in degrees, times as cycle fractions."""
+
+    seed: int = 2025
+    n_train: Annotated[int, Field(ge=1)] = 25
+    n_eval: Annotated[int, Field(ge=1)] = 5
+    knee_flexion_deg: Range = (60.0, 125.0)
+    """Peak knee flexion θ2."""
+    ankle_knee_ratio: Range = (0.25, 0.45)
+    """Peak ankle dorsiflexion (90° − θ1) over peak knee flexion."""
+    com_offset: Range = (0.0, 0.03)
+    """Whole-body COM ahead of the ankle at the bottom, fraction of height."""
+    descent_fraction: Range = (0.35, 0.5)
+    """Share of the moving part of the cycle spent going down."""
+    hold_fraction: Range = (0.0, 0.15)
+    """Pause at the bottom, fraction of the cycle."""
+    stand_fraction: Annotated[float, Field(ge=0, lt=0.5)] = 0.1
+    """Pause standing at the start of each cycle, fraction of the cycle."""
+    foot_support: Range = (-0.03, 0.10)
+    """Heel and toe positions relative to the ankle, fraction of height; the COM stays between."""
+
+
+class Case(_Strict):
+    """One closed-loop case (``exo simulate``)."""
+
+    body: Body = Body(mass=75.0, height=1.70)
+    cycle_time: Annotated[float, Field(gt=0.2, le=20)] = 3.0
+    """Squat cycle time, s."""
+    n_cycles: Annotated[int, Field(ge=1, le=100)] = 1
+    trajectory: Annotated[int, Field(ge=0)] = 0
+    """Trajectory id: 0..n_train−1 are training ones, n_train.. held out."""
+    disturbance: bool = False
+    controller: Literal["nmpc", "none"] = "nmpc"
+
+
+class Dataset(_Strict):
+    """The training-data grid (SPEC §7)."""
+
+    bodies: Annotated[list[Body], Field(min_length=1)] = [Body()]
+    cycle_times: Annotated[list[PosFloat], Field(min_length=1)] = [3.0]
+    control_steps: Annotated[list[PosFloat], Field(min_length=1)] = [0.002]
+    cycles_per_run: Annotated[int, Field(ge=1)] = 1
+    disturbance: bool = False
+
+
+class Dnn(_Strict):
+    """The NMPC-imitating network (Section 3.3)."""
+
+    hidden: Annotated[list[Annotated[int, Field(ge=1)]], Field(min_length=1)] = [50, 50, 50]
+    activation: Literal["tanh"] = "tanh"
+    epochs: Annotated[int, Field(ge=1)] = 275
+    seed: int = 0
+
+
+class Evaluation(_Strict):
+    """The unseen case of Section 4 (SPEC §8)."""
+
+    body: Body = Body(mass=80.0, height=1.90)
+    cycle_time: PosFloat = 1.75
+    trajectory: Annotated[int, Field(ge=0)] = 25
+    control_step: PosFloat = 0.002
+    disturbance: bool = True
+
+
+class ExoConfig(_Strict):
+    """The whole configuration."""
+
+    name: str = "unnamed"
+    human: Human = Human()
+    robot: Robot = Robot()
+    straps: Straps = Straps()
+    nmpc: Nmpc = Nmpc()
+    hybrid: Hybrid = Hybrid()
+    disturbance: Disturbance = Disturbance()
+    simulation: Simulation = Simulation()
+    trajectories: Trajectories = Trajectories()
+    simulate: Case = Case()
+    dataset: Dataset = Dataset()
+    dnn: Dnn = Dnn()
+    evaluation: Evaluation = Evaluation()
+
+
+# ---------------------------------------------------------------------------------------
+
+
+def read_yaml(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError([f"{path}: config file not found"])
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        line = getattr(getattr(exc, "problem_mark", None), "line", None)
+        where = f" (line {line + 1})" if line is not None else ""
+        raise ConfigError([f"{path}: not valid YAML{where}"]) from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError([f"{path}: top level must be a mapping of sections"])
+    return data
+
+
+def apply_overrides(tree: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    """Return a copy of ``tree`` with ``a.b.c=value`` overrides applied (value as YAML)."""
+    tree = json.loads(json.dumps(tree))
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError([f"--set {item!r}: expected KEY=VALUE, e.g. nmpc.du_max=4"])
+        key, raw = item.split("=", 1)
+        parts = key.strip().split(".")
+        if not all(parts):
+            raise ConfigError([f"--set {item!r}: empty part in key {key!r}"])
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError:
+            raise ConfigError([f"--set {key}: value {raw!r} is not valid YAML"]) from None
+        node = tree
+        for part in parts[:-1]:
+            nxt = node.get(part)
+            if nxt is None:
+                nxt = node[part] = {}
+            if not isinstance(nxt, dict):
+                raise ConfigError([f"--set {key}: {part!r} is a value, not a section"])
+            node = nxt
+        node[parts[-1]] = value
+    return tree
+
+
+def _format_error(err: dict[str, Any]) -> str:
+    loc = ".".join(str(p) for p in err["loc"] if not str(p).startswith("function-"))
+    msg = err["msg"]
+    if err["type"] == "extra_forbidden":
+        msg = "unknown key"
+    elif err["type"] == "missing":
+        msg = "required"
+    inp = err.get("input")
+    shown = "" if err["type"] in ("extra_forbidden", "missing") or isinstance(inp, dict) else f" (got {inp!r})"
+    return f"{loc or '<root>'}: {msg}{shown}"
+
+
+def validate(tree: dict[str, Any]) -> ExoConfig:
+    try:
+        return ExoConfig.model_validate(tree)
+    except ValidationError as exc:
+        raise ConfigError([_format_error(e) for e in exc.errors()]) from None
+
+
+def check_consistency(cfg: ExoConfig) -> None:
+    """Relations between fields, all in one place."""
+    problems = []
+    if cfg.nmpc.control_horizon > cfg.nmpc.prediction_horizon:
+        problems.append(
+            "nmpc.control_horizon: must be ≤ nmpc.prediction_horizon "
+            f"({cfg.nmpc.control_horizon} > {cfg.nmpc.prediction_horizon})"
+        )
+    for name in ("knee_flexion_deg", "ankle_knee_ratio", "com_offset", "descent_fraction",
+                 "hold_fraction", "foot_support"):
+        lo, hi = getattr(cfg.trajectories, name)
+        if lo > hi:
+            problems.append(f"trajectories.{name}: lower bound {lo} above upper bound {hi}")
+    lo, hi = cfg.trajectories.knee_flexion_deg
+    if lo < 0 or hi > 150:
+        problems.append(f"trajectories.knee_flexion_deg: must lie within [0, 150] (got {lo}, {hi})")
+    n_traj = cfg.trajectories.n_train + cfg.trajectories.n_eval
+    for section in ("simulate", "evaluation"):
+        tid = getattr(cfg, section).trajectory
+        if tid >= n_traj:
+            problems.append(f"{section}.trajectory: id {tid} out of range 0..{n_traj - 1}")
+    for a, b, j in zip(cfg.simulation.joint_lower_deg, cfg.simulation.joint_upper_deg, range(3)):
+        if a >= b:
+            problems.append(f"simulation.joint_lower_deg: joint {j + 1} lower limit {a} ≥ upper {b}")
+    hy = cfg.hybrid
+    if hy.anti_windup and hy.integral_limit is None:
+        problems.append("hybrid.integral_limit: required when hybrid.anti_windup is true")
+    if problems:
+        raise ConfigError(problems)
+
+
+def load_config(path: str | Path, overrides: list[str] | None = None) -> ExoConfig:
+    """Read, override, validate and cross-check a config file."""
+    tree = apply_overrides(read_yaml(path), overrides or [])
+    cfg = validate(tree)
+    check_consistency(cfg)
+    return cfg
+
+
+def resolved_dict(cfg: ExoConfig) -> dict[str, Any]:
+    """Plain JSON-able dict of every value (defaults included)."""
+    return cfg.model_dump(mode="json")
+
+
+def content_hash(obj: Any, length: int = 16) -> str:
+    """SHA-256 of sorted-key JSON, truncated; the key of every cached artifact."""
+    blob = json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str).encode()
+    return hashlib.sha256(blob).hexdigest()[:length]

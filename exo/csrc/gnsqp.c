@@ -1,0 +1,222 @@
+/*
+ * Gauss-Newton SQP for the exo NMPC (box constraints on the input moves).
+ *
+ *   min_z  || r(z) ||^2     s.t.  -du_max <= z_i <= du_max
+ *
+ * r(z) and its Jacobian J come from the CasADi-generated function nmpc_rj (one call per
+ * iterate).  Each iteration solves the Gauss-Newton QP
+ *
+ *   min_p  1/2 p' H p + g' p,   H = J'J,  g = J'r,   lb - z <= p <= ub - z
+ *
+ * with a primal active-set method (exact for a convex box QP, finite), then takes an
+ * Armijo step on the true cost.  A fixed point (p = 0) satisfies the KKT conditions of the
+ * original problem, since g is its exact gradient.  The desired state y_d (Eqs. 8-9) is
+ * computed by the generated function nmpc_target.
+ *
+ * Buffers (doubles), laid out by exo/nmpc.py:
+ *   stat = [h, pr(12), w(6), r2s, c1(3), c2(3), lever(3), du_max, tol, max_iter]
+ *   step = [x0(6), uprev(3), tint(3), tintd(3)]
+ *   z    = NZ input moves: in the warm start, out the solution
+ *   out  = [u0(3), iterations, cost, status]
+ * Steps smaller than LS_FREE_STEP are taken whole: there the cost's rounding error
+ * (~1e-16 ||r||^2) exceeds the decrease a step can make, so the Gauss-Newton step, built
+ * from the exact gradient J'r, is the more accurate guide.
+ * Not thread-safe (static work arrays): one solver per process.
+ */
+#include <math.h>
+#include <string.h>
+#include "exo_dims.h"
+#include "exo_generated.h"
+
+#define NZ EXO_NZ
+#define NR EXO_NR
+#define QP_MAX_ITER (4 * NZ + 20)
+#define LS_FREE_STEP 1e-6 /* N·m: steps below this skip the line search */
+
+enum { ST_SOLVED = 0, ST_MAX_ITER = 1, ST_QP_FAILED = 2, ST_NONFINITE = 3, ST_LINESEARCH = 4 };
+
+static casadi_int iw_rj[EXO_RJ_SZ_IW + 1], iw_tg[EXO_TG_SZ_IW + 1];
+static casadi_real w_rj[EXO_RJ_SZ_W + 1], w_tg[EXO_TG_SZ_W + 1];
+static double R[NR], J[NR * NZ], Rn[NR], Jn[NR * NZ];
+static double H[NZ * NZ], G[NZ], P[NZ], ZN[NZ], YD[6];
+
+static int eval_rj(const double *z, const double *stat, const double *step, double *r,
+                   double *jac) {
+    const double *arg[EXO_RJ_SZ_ARG + 1];
+    double *res[EXO_RJ_SZ_RES + 1];
+    arg[0] = z; arg[1] = step; arg[2] = step + 6; arg[3] = step + 9; arg[4] = YD;
+    arg[5] = stat; arg[6] = stat + 1; arg[7] = stat + 13; arg[8] = stat + 19;
+    res[0] = r; res[1] = jac;
+    return nmpc_rj(arg, res, iw_rj, w_rj, 0);
+}
+
+static double sumsq(const double *v, int n) {
+    double s = 0.0;
+    for (int i = 0; i < n; ++i) s += v[i] * v[i];
+    return s;
+}
+
+/* Cholesky solve of A x = b on the index set idx (A column-major n x n). */
+static int chol_solve_sub(const double *A, int n, const int *idx, int m, const double *b,
+                          double *x) {
+    double L[NZ * NZ];
+    for (int j = 0; j < m; ++j) {
+        for (int i = j; i < m; ++i) {
+            double s = A[idx[i] + n * idx[j]];
+            for (int k = 0; k < j; ++k) s -= L[i + m * k] * L[j + m * k];
+            if (i == j) {
+                if (!(s > 0.0)) return -1;
+                L[j + m * j] = sqrt(s);
+            } else {
+                L[i + m * j] = s / L[j + m * j];
+            }
+        }
+    }
+    double y[NZ];
+    for (int i = 0; i < m; ++i) {
+        double s = b[i];
+        for (int k = 0; k < i; ++k) s -= L[i + m * k] * y[k];
+        y[i] = s / L[i + m * i];
+    }
+    for (int i = m - 1; i >= 0; --i) {
+        double s = y[i];
+        for (int k = i + 1; k < m; ++k) s -= L[k + m * i] * x[k];
+        x[i] = s / L[i + m * i];
+    }
+    return 0;
+}
+
+/* Primal active-set method for min 1/2 p'Hp + g'p, lb <= p <= ub, starting at p = 0
+ * (feasible since lb <= 0 <= ub).  state[i]: 0 free, -1 at lb, +1 at ub. */
+static int box_qp(const double *Hm, const double *g, const double *lb, const double *ub,
+                  double *p) {
+    int state[NZ], idx[NZ], m;
+    double rhs[NZ], sol[NZ], cand[NZ];
+    const double eps = 1e-14;
+    for (int i = 0; i < NZ; ++i) { p[i] = 0.0; state[i] = 0; }
+    for (int it = 0; it < QP_MAX_ITER; ++it) {
+        m = 0;
+        for (int i = 0; i < NZ; ++i) if (state[i] == 0) idx[m++] = i;
+        for (int a = 0; a < m; ++a) {
+            int i = idx[a];
+            double s = -g[i];
+            for (int j = 0; j < NZ; ++j) if (state[j] != 0) s -= Hm[i + NZ * j] * p[j];
+            rhs[a] = s;
+        }
+        if (m > 0 && chol_solve_sub(Hm, NZ, idx, m, rhs, sol) != 0) return -1;
+        for (int i = 0; i < NZ; ++i) cand[i] = p[i];
+        for (int a = 0; a < m; ++a) cand[idx[a]] = sol[a];
+        /* largest feasible step toward cand */
+        double alpha = 1.0;
+        int block = -1, side = 0;
+        for (int a = 0; a < m; ++a) {
+            int i = idx[a];
+            double d = cand[i] - p[i];
+            if (d > eps && p[i] + d > ub[i]) {
+                double t = (ub[i] - p[i]) / d;
+                if (t < alpha) { alpha = t; block = i; side = 1; }
+            } else if (d < -eps && p[i] + d < lb[i]) {
+                double t = (lb[i] - p[i]) / d;
+                if (t < alpha) { alpha = t; block = i; side = -1; }
+            }
+        }
+        for (int a = 0; a < m; ++a) { int i = idx[a]; p[i] += alpha * (cand[i] - p[i]); }
+        if (block >= 0) {
+            state[block] = side;
+            p[block] = side > 0 ? ub[block] : lb[block];
+            continue;
+        }
+        /* at the subspace minimiser: check the bound multipliers */
+        int worst = -1;
+        double worst_val = -1e-12;
+        for (int i = 0; i < NZ; ++i) {
+            if (state[i] == 0) continue;
+            double gi = g[i];
+            for (int j = 0; j < NZ; ++j) gi += Hm[i + NZ * j] * p[j];
+            double lam = state[i] < 0 ? gi : -gi; /* >= 0 at optimum */
+            if (lam < worst_val) { worst_val = lam; worst = i; }
+        }
+        if (worst < 0) return it + 1;
+        state[worst] = 0;
+    }
+    return -2;
+}
+
+int exo_nmpc_solve(const double *stat, const double *step, double *z, double *out) {
+    const double du_max = stat[29], tol = stat[30];
+    const int max_iter = (int)stat[31];
+    int status = ST_MAX_ITER, iters = 0;
+    {
+        const double *arg[EXO_TG_SZ_ARG + 1];
+        double *res[EXO_TG_SZ_RES + 1];
+        arg[0] = step; arg[1] = step + 9; arg[2] = step + 12;
+        arg[3] = stat + 20; arg[4] = stat + 23; arg[5] = stat + 26;
+        res[0] = YD;
+        nmpc_target(arg, res, iw_tg, w_tg, 0);
+    }
+    for (int i = 0; i < NZ; ++i) {
+        if (z[i] > du_max) z[i] = du_max;
+        if (z[i] < -du_max) z[i] = -du_max;
+    }
+    eval_rj(z, stat, step, R, J);
+    double cost = sumsq(R, NR);
+    double lb[NZ], ub[NZ];
+    while (iters < max_iter) {
+        if (!isfinite(cost)) { status = ST_NONFINITE; break; }
+        ++iters;
+        for (int i = 0; i < NZ; ++i) {
+            double gi = 0.0;
+            for (int k = 0; k < NR; ++k) gi += J[k + NR * i] * R[k];
+            G[i] = gi;
+            for (int j = 0; j <= i; ++j) {
+                double hij = 0.0;
+                for (int k = 0; k < NR; ++k) hij += J[k + NR * i] * J[k + NR * j];
+                H[i + NZ * j] = hij;
+                H[j + NZ * i] = hij;
+            }
+            lb[i] = -du_max - z[i];
+            ub[i] = du_max - z[i];
+        }
+        if (box_qp(H, G, lb, ub, P) < 0) { status = ST_QP_FAILED; break; }
+        double pmax = 0.0, slope = 0.0;
+        for (int i = 0; i < NZ; ++i) {
+            if (fabs(P[i]) > pmax) pmax = fabs(P[i]);
+            slope += G[i] * P[i];
+        }
+        if (pmax < tol) {
+            for (int i = 0; i < NZ; ++i) z[i] += P[i];
+            status = ST_SOLVED;
+            break;
+        }
+        double alpha = 1.0, cost_new = 0.0;
+        int accepted = 0;
+        /* Near the solution the cost cannot resolve the step (its change is below the
+         * rounding of ||r||^2), so a line search would stall on noise: take full steps. */
+        int full = pmax < LS_FREE_STEP;
+        for (int ls = 0; ls < 30; ++ls) {
+            for (int i = 0; i < NZ; ++i) ZN[i] = z[i] + alpha * P[i];
+            eval_rj(ZN, stat, step, Rn, Jn);
+            cost_new = sumsq(Rn, NR);
+            /* Armijo on ||r||^2, whose directional derivative is 2 g'p */
+            if (isfinite(cost_new) && (full || cost_new <= cost + 2e-4 * alpha * slope)) {
+                accepted = 1;
+                break;
+            }
+            alpha *= 0.5;
+        }
+        if (!accepted) {
+            /* no decrease left at machine precision: the iterate is optimal to rounding */
+            status = (pmax < 1e3 * tol) ? ST_SOLVED : ST_LINESEARCH;
+            break;
+        }
+        memcpy(z, ZN, sizeof ZN);
+        memcpy(R, Rn, sizeof R);
+        memcpy(J, Jn, sizeof J);
+        cost = cost_new;
+    }
+    for (int j = 0; j < 3; ++j) out[j] = step[6 + j] + z[j];
+    out[3] = iters;
+    out[4] = cost;
+    out[5] = status;
+    return status;
+}

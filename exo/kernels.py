@@ -1,0 +1,197 @@
+"""Compiled (or interpreted) evaluation of the loop's CasADi functions.
+
+:func:`load_kernels` returns a :class:`Kernels` bundle whose functions all share one
+calling convention: fill ``fn.inputs[i][:]``, call ``fn()``, read ``fn.outputs[j]``.  The
+buffers are allocated once, so the hot loop makes one foreign call per function and no
+allocation.
+
+Compiled mode generates C for every function with CasADi's ``CodeGenerator``, adds the
+hand-written Gauss–Newton SQP driver (``csrc/gnsqp.c``) and builds one shared library.
+The library is cached under ``<artifacts>/kernels/<hash>/`` where the hash covers the
+generated source, the driver, the compiler command and CasADi's version, so it is built
+once per structure (substeps, horizons), never per body or per process.  The build
+writes into a temporary folder that is renamed into place, so a crash leaves no half
+library that looks finished.  Without a C compiler, interpreted mode calls the same
+CasADi functions directly (about 20–30 µs per call) after a warning.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import warnings
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from exo.dynamics import build_human_step, build_observe, build_plant_step
+from exo.errors import ExoError
+from exo.nmpc_problem import build_nmpc_residual, build_nmpc_target
+
+CSRC = Path(__file__).parent / "csrc"
+CFLAGS = ["-O2", "-fPIC", "-shared", "-std=c99"]
+
+
+def artifacts_root() -> Path:
+    """Root of all artifacts: ``$EXO_ARTIFACTS`` or ``./artifacts``."""
+    return Path(os.environ.get("EXO_ARTIFACTS", "artifacts"))
+
+
+def find_compiler() -> str | None:
+    cc = os.environ.get("CC") or "cc"
+    return shutil.which(cc) or shutil.which("gcc")
+
+
+class CompilerMissing(ExoError):
+    pass
+
+
+class _Call:
+    """Buffers and one call of a function (compiled or interpreted)."""
+
+    def __init__(self, fn: ca.Function):
+        self.name = fn.name()
+        self.inputs = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
+        self.outputs = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+        self.input_names = fn.name_in()
+        self.output_names = fn.name_out()
+
+
+class InterpretedCall(_Call):
+    def __init__(self, fn: ca.Function):
+        super().__init__(fn)
+        self._fn = fn
+
+    def __call__(self) -> None:
+        res = self._fn.call(self.inputs)
+        for buf, val in zip(self.outputs, res):
+            buf[:] = val.nonzeros()
+
+
+class CompiledCall(_Call):
+    def __init__(self, fn: ca.Function, lib: ctypes.CDLL):
+        super().__init__(fn)
+        work = getattr(lib, f"{self.name}_work")
+        sz = [ctypes.c_longlong() for _ in range(4)]
+        work.argtypes = [ctypes.POINTER(ctypes.c_longlong)] * 4
+        work(*(ctypes.byref(s) for s in sz))
+        n_arg, n_res, n_iw, n_w = (max(int(s.value), 1) for s in sz)
+        self._iw = np.zeros(n_iw, dtype=np.int64)
+        self._w = np.zeros(n_w)
+        args = [b.ctypes.data for b in self.inputs] + [None] * (n_arg - len(self.inputs))
+        ress = [b.ctypes.data for b in self.outputs] + [None] * (n_res - len(self.outputs))
+        self._arg = (ctypes.c_void_p * n_arg)(*args)
+        self._res = (ctypes.c_void_p * n_res)(*ress)
+        f = getattr(lib, self.name)
+        f.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
+                      ctypes.c_int]
+        f.restype = ctypes.c_int
+        self._f = f
+        self._iw_p = self._iw.ctypes.data
+        self._w_p = self._w.ctypes.data
+
+    def __call__(self) -> None:
+        self._f(self._arg, self._res, self._iw_p, self._w_p, 0)
+
+
+@dataclass
+class Kernels:
+    """The loop's functions, all with the same call convention (see the module doc)."""
+
+    mode: str  # "compiled" or "interpreted"
+    substeps: int
+    prediction_horizon: int
+    control_horizon: int
+    plant_step: _Call
+    human_step: _Call
+    observe: _Call
+    nmpc_rj: _Call
+    nmpc_target: _Call
+    lib: ctypes.CDLL | None = None
+    library_path: Path | None = None
+
+
+def _functions(substeps: int, P: int, M: int) -> list[ca.Function]:
+    return [build_plant_step(substeps), build_human_step(substeps), build_observe(),
+            build_nmpc_residual(P, M), build_nmpc_target()]
+
+
+def _generate(funcs: list[ca.Function], P: int, M: int, folder: Path) -> None:
+    cg = ca.CodeGenerator("exo_generated.c", {"with_header": True})
+    for f in funcs:
+        cg.add(f)
+    cg.generate(str(folder) + os.sep)
+    rj, tg = funcs[3], funcs[4]
+    dims = [f"#define EXO_NZ {3 * M}", f"#define EXO_NR {6 * P + 3 * M}"]
+    for tag, f in (("RJ", rj), ("TG", tg)):
+        sz_arg, sz_res, sz_iw, sz_w = f.sz_arg(), f.sz_res(), f.sz_iw(), f.sz_w()
+        dims += [f"#define EXO_{tag}_SZ_ARG {sz_arg}", f"#define EXO_{tag}_SZ_RES {sz_res}",
+                 f"#define EXO_{tag}_SZ_IW {sz_iw}", f"#define EXO_{tag}_SZ_W {sz_w}"]
+    (folder / "exo_dims.h").write_text("\n".join(dims) + "\n")
+    shutil.copy(CSRC / "gnsqp.c", folder / "gnsqp.c")
+
+
+def _source_hash(folder: Path, cc: str) -> str:
+    h = hashlib.sha256()
+    for name in ("exo_generated.c", "exo_generated.h", "exo_dims.h", "gnsqp.c"):
+        h.update((folder / name).read_bytes())
+    h.update(" ".join([cc, *CFLAGS, ca.__version__]).encode())
+    return h.hexdigest()[:16]
+
+
+def build_library(substeps: int, P: int, M: int, root: Path | None = None) -> Path:
+    """Generate, compile and cache the shared library; return its path."""
+    cc = find_compiler()
+    if cc is None:
+        raise CompilerMissing("no C compiler found (set CC or install gcc)")
+    root = ((root or artifacts_root()) / "kernels").resolve()
+    root.mkdir(parents=True, exist_ok=True)
+    funcs = _functions(substeps, P, M)
+    with tempfile.TemporaryDirectory(dir=root, prefix=".build-") as tmp:
+        tmpdir = Path(tmp)
+        _generate(funcs, P, M, tmpdir)
+        key = _source_hash(tmpdir, cc)
+        final = root / key
+        lib = final / "libexo.so"
+        if lib.is_file():
+            return lib
+        cmd = [cc, *CFLAGS, "-o", str(tmpdir / "libexo.so"), "exo_generated.c", "gnsqp.c", "-lm"]
+        proc = subprocess.run(cmd, cwd=tmpdir, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise ExoError(f"compiling the NMPC kernels failed: {proc.stderr.strip()[:500]}")
+        staged = root / f".staged-{key}-{os.getpid()}"
+        shutil.copytree(tmpdir, staged)
+        try:
+            os.rename(staged, final)
+        except OSError:  # another process finished first: theirs is identical
+            shutil.rmtree(staged, ignore_errors=True)
+        return lib
+
+
+@lru_cache(maxsize=8)
+def load_kernels(substeps: int, P: int, M: int, mode: str = "auto") -> Kernels:
+    """The loop's functions for this structure; ``mode`` is ``auto|compiled|interpreted``."""
+    funcs = _functions(substeps, P, M)
+    lib = path = None
+    if mode in ("auto", "compiled"):
+        try:
+            path = build_library(substeps, P, M)
+            lib = ctypes.CDLL(str(path.resolve()))
+        except CompilerMissing:
+            if mode == "compiled":
+                raise
+            warnings.warn("exo: no C compiler found; the NMPC runs interpreted "
+                          "(about 50x slower). Install gcc for the compiled solver.",
+                          RuntimeWarning, stacklevel=2)
+    if lib is None:
+        calls = [InterpretedCall(f) for f in funcs]
+        return Kernels("interpreted", substeps, P, M, *calls)
+    calls = [CompiledCall(f, lib) for f in funcs]
+    return Kernels("compiled", substeps, P, M, *calls, lib=lib, library_path=path)

@@ -1,0 +1,223 @@
+"""Planar three-link chain (shank, thigh, upper body) for the human and the robot.
+
+Conventions (SPEC §1): sagittal plane, x forward, y up, the ankle at the origin.
+``θ1`` is the shank angle from the horizontal, ``θ2`` the knee angle relative to the
+shank and ``θ3`` the hip angle relative to the thigh, so the absolute link angles are
+
+.. math:: φ_1 = θ_1,\\quad φ_2 = θ_1 + θ_2,\\quad φ_3 = θ_1 + θ_2 + θ_3 .
+
+Link ``i`` has mass ``m_i``, length ``L_i``, centre of mass ``Lc_i`` from its lower joint
+and moment of inertia ``I_i`` about its centre of mass.  The equations of motion
+
+.. math:: M(θ)\\ddot θ + C(θ, \\dot θ)\\dot θ + G(θ) = τ
+
+follow from the Lagrangian: ``M = Σ m_i J_viᵀ J_vi + I_i J_ωiᵀ J_ωi``, ``C`` from the
+Christoffel symbols of ``M`` (so ``Ṁ − 2C`` is skew-symmetric) and ``G = ∂V/∂θ`` with
+``V = Σ m_i g y_ci``.
+
+A chain's parameters travel as one vector ``p = (m, L, Lc, I)`` of 12 numbers, so one set
+of CasADi functions serves the human and the robot alike (and compiled code does not
+depend on a body).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+N_JOINTS = 3
+N_PARAMS = 12
+GRAVITY = 9.81
+
+# Winter (2009), Table 4.1: segment mass / total mass, length / height, COM from the
+# lower (proximal-in-our-chain) joint / length, radius of gyration about the COM / length.
+# Shank and thigh masses are doubled: both legs are lumped into one sagittal chain.
+WINTER_MASS = (2 * 0.0465, 2 * 0.100, 0.678)
+WINTER_LENGTH = (0.246, 0.245, 0.288)
+WINTER_COM = (1 - 0.433, 1 - 0.433, 0.626)
+WINTER_GYRATION = (0.302, 0.323, 0.496)
+
+
+@dataclass(frozen=True)
+class ChainParams:
+    """Inertial parameters of a three-link chain (SI units)."""
+
+    mass: tuple[float, float, float]
+    length: tuple[float, float, float]
+    com: tuple[float, float, float]
+    inertia: tuple[float, float, float]
+
+    def vector(self) -> np.ndarray:
+        """The 12-vector ``(m, L, Lc, I)`` the CasADi functions take."""
+        return np.array([*self.mass, *self.length, *self.com, *self.inertia], dtype=float)
+
+
+def winter_human(mass: float, height: float) -> ChainParams:
+    """Human segment parameters from total mass (kg) and height (m), Winter Table 4.1."""
+    m = tuple(f * mass for f in WINTER_MASS)
+    L = tuple(f * height for f in WINTER_LENGTH)
+    Lc = tuple(f * li for f, li in zip(WINTER_COM, L))
+    Icom = tuple(mi * (k * li) ** 2 for mi, k, li in zip(m, WINTER_GYRATION, L))
+    return ChainParams(m, L, Lc, Icom)  # type: ignore[arg-type]
+
+
+def slender_robot(
+    masses: tuple[float, float, float],
+    lengths: tuple[float, float, float],
+    com_fraction: tuple[float, float, float],
+) -> ChainParams:
+    """Robot links as slender rods: inertia ``m L² / 12`` about the COM."""
+    Lc = tuple(f * li for f, li in zip(com_fraction, lengths))
+    Icom = tuple(mi * li**2 / 12.0 for mi, li in zip(masses, lengths))
+    return ChainParams(tuple(masses), tuple(lengths), Lc, Icom)  # type: ignore[arg-type]
+
+
+def _split(p):
+    return p[0:3], p[3:6], p[6:9], p[9:12]
+
+
+def com_positions(q, p):
+    """COM positions ``(x_i, y_i)`` of the three links, SX or numpy."""
+    lib = ca if isinstance(q, (ca.SX, ca.MX)) else np
+    m, L, Lc, _ = _split(p)
+    phi = [q[0], q[0] + q[1], q[0] + q[1] + q[2]]
+    xs, ys = [], []
+    bx, by = 0, 0
+    for i in range(3):
+        xs.append(bx + Lc[i] * lib.cos(phi[i]))
+        ys.append(by + Lc[i] * lib.sin(phi[i]))
+        bx = bx + L[i] * lib.cos(phi[i])
+        by = by + L[i] * lib.sin(phi[i])
+    return xs, ys
+
+
+def potential_energy(q, p):
+    """``V = Σ m_i g y_ci`` (SPEC §1)."""
+    m = p[0:3]
+    _, ys = com_positions(q, p)
+    return sum(m[i] * GRAVITY * ys[i] for i in range(3))
+
+
+@dataclass(frozen=True)
+class ChainFunctions:
+    """CasADi functions of one chain, all taking the parameter vector ``p`` last.
+
+    ``M(q, p)``, ``C(q, qd, p)``, ``G(q, p)``, ``forward(q, qd, tau, p) -> qdd`` and
+    ``energy(q, qd, p) -> (T, V)``.
+    """
+
+    M: ca.Function
+    C: ca.Function
+    G: ca.Function
+    forward: ca.Function
+    energy: ca.Function
+
+
+def chain_expressions(q: ca.SX, qd: ca.SX, p: ca.SX):
+    """Symbolic ``M, C, G`` of the chain (see the module docstring)."""
+    m, _, _, Icom = _split(p)
+    xs, ys = com_positions(q, p)
+    M = ca.SX.zeros(3, 3)
+    for i in range(3):
+        pos = ca.vertcat(xs[i], ys[i])
+        Jv = ca.jacobian(pos, q)
+        Jw = ca.DM([[1 if j <= i else 0 for j in range(3)]])
+        M += m[i] * (Jv.T @ Jv) + Icom[i] * (Jw.T @ Jw)
+    M = ca.simplify(M)
+    # Christoffel symbols of the first kind: C_kj = Σ_i ½ (∂M_kj/∂q_i + ∂M_ki/∂q_j − ∂M_ij/∂q_k) q̇_i
+    dM = [ca.jacobian(M[:, j], q) for j in range(3)]  # dM[j][k, i] = ∂M_kj/∂q_i
+    C = ca.SX.zeros(3, 3)
+    for k in range(3):
+        for j in range(3):
+            C[k, j] = sum(
+                0.5 * (dM[j][k, i] + dM[i][k, j] - dM[j][i, k]) * qd[i] for i in range(3)
+            )
+    G = ca.gradient(potential_energy(q, p), q)
+    return M, C, G
+
+
+def solve3(A, b):
+    """``A⁻¹ b`` for a symbolic 3×3 ``A`` by Cramer's rule (far fewer operations than a
+    generic symbolic factorisation; ``A = M`` is symmetric positive definite here)."""
+    c00 = A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]
+    c01 = A[1, 2] * A[2, 0] - A[1, 0] * A[2, 2]
+    c02 = A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]
+    c10 = A[0, 2] * A[2, 1] - A[0, 1] * A[2, 2]
+    c11 = A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]
+    c12 = A[0, 1] * A[2, 0] - A[0, 0] * A[2, 1]
+    c20 = A[0, 1] * A[1, 2] - A[0, 2] * A[1, 1]
+    c21 = A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]
+    c22 = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+    det = A[0, 0] * c00 + A[0, 1] * c01 + A[0, 2] * c02
+    return ca.vertcat(c00 * b[0] + c10 * b[1] + c20 * b[2],
+                      c01 * b[0] + c11 * b[1] + c21 * b[2],
+                      c02 * b[0] + c12 * b[1] + c22 * b[2]) / det
+
+
+@lru_cache(maxsize=None)
+def chain_functions() -> ChainFunctions:
+    """Build (once per process) the chain's CasADi functions."""
+    q, qd, tau = ca.SX.sym("q", 3), ca.SX.sym("qd", 3), ca.SX.sym("tau", 3)
+    p = ca.SX.sym("p", N_PARAMS)
+    M, C, G = chain_expressions(q, qd, p)
+    # Coriolis vector C q̇ = Ṁ q̇ − ½ ∂(q̇ᵀ M q̇)/∂q: the same value as the Christoffel
+    # matrix times q̇ (tests check it), in far fewer operations.
+    coriolis = ca.jacobian(M @ qd, q) @ qd - 0.5 * ca.gradient(qd.T @ M @ qd, q)
+    qdd = ca.cse(solve3(M, tau - coriolis - G))
+    kinetic = 0.5 * qd.T @ M @ qd
+    return ChainFunctions(
+        M=ca.Function("M", [q, p], [M]),
+        C=ca.Function("C", [q, qd, p], [C]),
+        G=ca.Function("G", [q, p], [G]),
+        forward=ca.Function("forward", [q, qd, tau, p], [qdd]),
+        energy=ca.Function("energy", [q, qd, p], [kinetic, potential_energy(q, p)]),
+    )
+
+
+class Chain:
+    """A chain bound to numeric parameters, for numeric evaluation (tests, plots).
+
+    Parameters
+    ----------
+    params
+        The chain's inertial parameters.
+    """
+
+    def __init__(self, params: ChainParams):
+        self.params = params
+        self.p = params.vector()
+        self._f = chain_functions()
+
+    def M(self, q) -> np.ndarray:
+        return np.array(self._f.M(q, self.p))
+
+    def C(self, q, qd) -> np.ndarray:
+        return np.array(self._f.C(q, qd, self.p))
+
+    def G(self, q) -> np.ndarray:
+        return np.array(self._f.G(q, self.p)).ravel()
+
+    def forward(self, q, qd, tau) -> np.ndarray:
+        return np.array(self._f.forward(q, qd, tau, self.p)).ravel()
+
+    def energy(self, q, qd) -> float:
+        T, V = self._f.energy(q, qd, self.p)
+        return float(T) + float(V)
+
+    def com_x(self, q) -> float:
+        """Whole-body COM's horizontal position over the ankle (m)."""
+        xs, _ = com_positions(np.asarray(q, float), self.p)
+        return float(np.dot(self.p[0:3], xs) / self.p[0:3].sum())
+
+
+def build_human(params: ChainParams) -> Chain:
+    """The human chain (Winter parameters, SPEC §2)."""
+    return Chain(params)
+
+
+def build_robot(params: ChainParams) -> Chain:
+    """The exoskeleton chain (SPEC §3)."""
+    return Chain(params)

@@ -1,0 +1,210 @@
+"""Solvers of :class:`~exo.nmpc_problem.NmpcProblem`, each returning a :class:`SolveResult`.
+
+* :class:`GaussNewtonSolver` — Gauss–Newton SQP with box-constrained QPs.  Compiled, it
+  runs entirely in generated C (``csrc/gnsqp.c``) behind one ctypes call per control step;
+  interpreted, the same iteration runs in Python on the CasADi function with SciPy's
+  bounded least squares (``lsq_linear``, BVLS) as QP solver.
+* :class:`IpoptSolver` — the same problem through CasADi's IPOPT, the reference that the
+  tests and the benchmark compare against.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+from scipy.optimize import lsq_linear
+
+from exo.kernels import Kernels, load_kernels
+from exo.nmpc_problem import NmpcProblem, _syms, residual_expr
+
+SOLVED, MAX_ITER, QP_FAILED, NONFINITE, LINESEARCH = range(5)
+LS_FREE_STEP = 1e-6  # N·m, as in csrc/gnsqp.c
+STATUS_NAMES = ("solved", "max_iter", "qp_failed", "nonfinite", "linesearch_failed")
+
+
+@dataclass
+class SolveResult:
+    """Outcome of one NMPC solve: the first input ``u`` (= T_R(k)), N·m, and diagnostics."""
+
+    u: np.ndarray
+    status: int
+    iterations: int
+    solve_time: float  # s, wall time of the solve call
+    cost: float
+    z: np.ndarray = field(repr=False)
+
+    @property
+    def success(self) -> bool:
+        return self.status == SOLVED
+
+    @property
+    def status_name(self) -> str:
+        return STATUS_NAMES[self.status] if 0 <= self.status < len(STATUS_NAMES) else "unknown"
+
+
+class GaussNewtonSolver:
+    """Gauss–Newton SQP, compiled when the kernels are compiled.
+
+    Parameters
+    ----------
+    problem
+        The NMPC problem.
+    kernels
+        The loop's functions (:func:`exo.kernels.load_kernels`); built for this problem's
+        horizons when omitted.
+    """
+
+    def __init__(self, problem: NmpcProblem, kernels: Kernels | None = None, mode: str = "auto"):
+        P, M = problem.prediction_horizon, problem.control_horizon
+        self.kernels = kernels or load_kernels(4, P, M, mode)
+        if (self.kernels.prediction_horizon, self.kernels.control_horizon) != (P, M):
+            raise ValueError("kernels were built for other horizons")
+        self.problem = problem
+        self.compiled = self.kernels.mode == "compiled"
+        w, r2s = problem.sqrt_weights()
+        pr = problem.robot.vector()
+        self._stat = np.concatenate([[problem.control_step], pr, w, [r2s], problem.c1,
+                                     problem.c2, problem.lever_arm,
+                                     [problem.du_max, problem.tol, problem.max_iter]])
+        self._step = np.zeros(15)
+        self._z = np.zeros(problem.n_z)
+        self._out = np.zeros(6)
+        if self.compiled:
+            fn = self.kernels.lib.exo_nmpc_solve
+            fn.argtypes = [ctypes.c_void_p] * 4
+            fn.restype = ctypes.c_int
+            self._fn = fn
+            self._ptrs = tuple(a.ctypes.data for a in (self._stat, self._step, self._z, self._out))
+        else:
+            self._rj = self.kernels.nmpc_rj
+            self._tg = self.kernels.nmpc_target
+            rj = self._rj.inputs
+            rj[5][:] = problem.control_step
+            rj[6][:] = pr
+            rj[7][:] = w
+            rj[8][:] = r2s
+
+    def reset(self) -> None:
+        self._z[:] = 0.0
+
+    def solve(self, x0, uprev, tint, tintd) -> SolveResult:
+        """Solve at robot state ``x0 = (θ_R, θ̇_R)`` with previous input ``uprev`` and the
+        measured ``T_int`` and desired ``T_intd``; warm-started from the last solution."""
+        step = self._step
+        step[0:6] = x0
+        step[6:9] = uprev
+        step[9:12] = tint
+        step[12:15] = tintd
+        z = self._z
+        z[:-3] = z[3:].copy()  # shift the last solution one step
+        z[-3:] = 0.0
+        t0 = time.perf_counter()
+        if self.compiled:
+            self._fn(*self._ptrs)
+        else:
+            self._solve_python()
+        dt = time.perf_counter() - t0
+        out = self._out
+        return SolveResult(u=out[0:3].copy(), status=int(out[5]), iterations=int(out[3]),
+                           solve_time=dt, cost=float(out[4]), z=z.copy())
+
+    # -- interpreted path: the same iteration as csrc/gnsqp.c ---------------------------
+    def _eval(self, z):
+        self._rj.inputs[0][:] = z
+        self._rj()
+        r = self._rj.outputs[0].copy()
+        J = self._rj.outputs[1].reshape(-1, z.size, order="F").copy()
+        return r, J
+
+    def _solve_python(self) -> None:
+        p, step, z = self.problem, self._step, self._z
+        tg = self._tg
+        tg.inputs[0][:] = step[0:6]
+        tg.inputs[1][:] = step[9:12]
+        tg.inputs[2][:] = step[12:15]
+        tg.inputs[3][:], tg.inputs[4][:], tg.inputs[5][:] = p.c1, p.c2, p.lever_arm
+        tg()
+        rj = self._rj.inputs
+        rj[1][:], rj[2][:], rj[3][:], rj[4][:] = step[0:6], step[6:9], step[9:12], tg.outputs[0]
+        np.clip(z, -p.du_max, p.du_max, out=z)
+        r, J = self._eval(z)
+        cost = float(r @ r)
+        status, iters = MAX_ITER, 0
+        while iters < p.max_iter:
+            if not np.isfinite(cost):
+                status = NONFINITE
+                break
+            iters += 1
+            sol = lsq_linear(J, -r, bounds=(-p.du_max - z, p.du_max - z), method="bvls",
+                             tol=1e-14, lsmr_tol=None)
+            if not np.all(np.isfinite(sol.x)):
+                status = QP_FAILED
+                break
+            step_dir = np.clip(sol.x, -p.du_max - z, p.du_max - z)
+            pmax = float(np.max(np.abs(step_dir)))
+            if pmax < p.tol:
+                z += step_dir
+                status = SOLVED
+                break
+            slope = float((J.T @ r) @ step_dir)
+            alpha, accepted = 1.0, False
+            full = pmax < LS_FREE_STEP  # below the cost's rounding: see csrc/gnsqp.c
+            for _ in range(30):
+                zn = z + alpha * step_dir
+                rn, Jn = self._eval(zn)
+                cn = float(rn @ rn)
+                if np.isfinite(cn) and (full or cn <= cost + 2e-4 * alpha * slope):
+                    accepted = True
+                    break
+                alpha *= 0.5
+            if not accepted:
+                status = SOLVED if pmax < 1e3 * p.tol else LINESEARCH
+                break
+            z[:] = zn
+            r, J, cost = rn, Jn, cn
+        self._out[0:3] = step[6:9] + z[0:3]
+        self._out[3], self._out[4], self._out[5] = iters, cost, status
+
+
+class IpoptSolver:
+    """The same problem by IPOPT (exact Hessian), the independent reference.
+
+    ``tol`` is IPOPT's own (scaled) tolerance; the default is tight enough that the first
+    move agrees with the Gauss–Newton solution to well under 1e-6 N·m.
+    """
+
+    def __init__(self, problem: NmpcProblem, tol: float = 1e-12):
+        self.problem = problem
+        P, M = problem.prediction_horizon, problem.control_horizon
+        z, x0, uprev, tint, yd, h, pr, w, r2s = _syms(M)
+        r = residual_expr(z, x0, uprev, tint, yd, h, pr, w, r2s, M=M, P=P)
+        par = ca.vertcat(x0, uprev, tint, yd)
+        wv, r2v = problem.sqrt_weights()
+        r = ca.substitute(r, ca.vertcat(h, pr, w, r2s),
+                          ca.vertcat(problem.control_step, problem.robot.vector(), wv, r2v))
+        nlp = {"x": z, "p": par, "f": ca.sumsqr(r)}
+        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": tol,
+                "ipopt.sb": "yes", "ipopt.mu_strategy": "adaptive"}
+        self._solver = ca.nlpsol("nmpc_ipopt", "ipopt", nlp, opts)
+        self._lb = -problem.du_max * np.ones(problem.n_z)
+        self._ub = problem.du_max * np.ones(problem.n_z)
+
+    def reset(self) -> None:
+        pass
+
+    def solve(self, x0, uprev, tint, tintd) -> SolveResult:
+        p = self.problem
+        yd = p.target(np.asarray(x0)[0:3], np.asarray(x0)[3:6], tint, tintd)
+        par = np.concatenate([x0, uprev, tint, yd])
+        t0 = time.perf_counter()
+        sol = self._solver(x0=np.zeros(p.n_z), p=par, lbx=self._lb, ubx=self._ub)
+        dt = time.perf_counter() - t0
+        stats = self._solver.stats()
+        z = np.array(sol["x"]).ravel()
+        return SolveResult(u=np.asarray(uprev) + z[0:3], status=SOLVED if stats["success"] else MAX_ITER,
+                           iterations=int(stats.get("iter_count", -1)), solve_time=dt,
+                           cost=float(sol["f"]), z=z)

@@ -1,0 +1,130 @@
+"""The NMPC problem (SPEC §5), apart from any solver.
+
+Decision variables are the input moves ``z = (Δu_0, …, Δu_{M−1})`` (3 each), so the
+rate bound ``|Δu| ≤ du_max`` is a box and the first move is taken against the previously
+applied ``T_R``.  Inputs ``u_j = u_prev + Σ_{i≤j} Δu_i`` for ``j < M`` and ``u_j = u_{M−1}``
+after.  The robot (Eq. 1 with ``d = 0``, ``T_int`` held at its measured value) is
+predicted by RK4 at the control step ``h``, and Eq. 2 is written as a least-squares cost
+
+.. math:: J = s\\,\\Big[\\sum_{j=1}^{P} (y_d − y_j)ᵀ W (y_d − y_j) + r_2 \\sum_j Δu_jᵀ Δu_j\\Big]
+          = \\lVert r(z) \\rVert^2,
+
+with ``W = diag(r1_diag)``, ``y_j = (θ_R, θ̇_R)(k + j | k)`` and ``s`` the cost scale.
+The target ``y_d = (θ_R + C1 ΔF, θ̇_R + C2 ΔF)`` with ``ΔF = (T_int − T_intd) / r``
+(Eqs. 8–9) is the same at every step of the horizon.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from exo.config import ExoConfig
+from exo.model import ChainParams, chain_functions
+
+
+@dataclass(frozen=True)
+class NmpcProblem:
+    """Everything that defines one NMPC problem, with no solver attached."""
+
+    robot: ChainParams
+    control_step: float
+    prediction_horizon: int = 3
+    control_horizon: int = 3
+    r1_diag: tuple[float, ...] = (1.0, 1.0, 1.0, 0.05, 0.05, 0.05)
+    r2: float = 1e-5
+    du_max: float = 5.0
+    c1: tuple[float, float, float] = (0.05, 0.05, 0.1)
+    c2: tuple[float, float, float] = (0.01, 0.01, 0.03)
+    lever_arm: tuple[float, float, float] = (0.2, 0.2, 0.2)
+    cost_scale: float = 1e5
+    tol: float = 1e-10
+    max_iter: int = 20
+
+    @classmethod
+    def from_config(cls, cfg: ExoConfig, robot: ChainParams, control_step: float) -> NmpcProblem:
+        n = cfg.nmpc
+        return cls(robot=robot, control_step=control_step,
+                   prediction_horizon=n.prediction_horizon, control_horizon=n.control_horizon,
+                   r1_diag=tuple(n.r1_diag), r2=n.r2, du_max=n.du_max, c1=tuple(n.c1),
+                   c2=tuple(n.c2), lever_arm=tuple(cfg.straps.lever_arm),
+                   cost_scale=n.cost_scale, tol=n.tol, max_iter=n.max_iter)
+
+    @property
+    def n_z(self) -> int:
+        return 3 * self.control_horizon
+
+    def sqrt_weights(self) -> tuple[np.ndarray, float]:
+        """``(√(s·r1_diag), √(s·r2))``: the residual's row scalings."""
+        return (np.sqrt(self.cost_scale * np.asarray(self.r1_diag)),
+                float(np.sqrt(self.cost_scale * self.r2)))
+
+    def target(self, theta, dtheta, tint, tintd) -> np.ndarray:
+        """``y_d`` of Eqs. 8–9 (numpy; the compiled path evaluates the same expression)."""
+        dF = (np.asarray(tint) - np.asarray(tintd)) / np.asarray(self.lever_arm)
+        return np.concatenate([theta + np.asarray(self.c1) * dF, dtheta + np.asarray(self.c2) * dF])
+
+
+def _inputs(z, uprev, M: int, P: int):
+    us, u = [], uprev
+    for j in range(P):
+        if j < M:
+            u = u + z[3 * j:3 * j + 3]
+        us.append(u)
+    return us
+
+
+def predict_expr(z, x0, uprev, tint, h, pr, M: int, P: int):
+    """Predicted robot states ``x(k+1..k+P)`` (6 each) under the moves ``z``."""
+    fwd = chain_functions().forward
+
+    def f(x, u):
+        return ca.vertcat(x[3:6], fwd(x[0:3], x[3:6], u + tint, pr))
+
+    xs, x = [], x0
+    for u in _inputs(z, uprev, M, P):
+        k1 = f(x, u)
+        k2 = f(x + h / 2 * k1, u)
+        k3 = f(x + h / 2 * k2, u)
+        k4 = f(x + h * k3, u)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        xs.append(x)
+    return xs
+
+
+def residual_expr(z, x0, uprev, tint, yd, h, pr, w, r2s, M: int, P: int):
+    xs = predict_expr(z, x0, uprev, tint, h, pr, M, P)
+    rows = [w * (yd - x) for x in xs]
+    return ca.vertcat(*rows, r2s * z)
+
+
+def _syms(M: int):
+    z = ca.SX.sym("z", 3 * M)
+    x0, uprev, tint, yd = (ca.SX.sym(n, k) for n, k in
+                           (("x0", 6), ("uprev", 3), ("tint", 3), ("yd", 6)))
+    h, pr, w, r2s = ca.SX.sym("h"), ca.SX.sym("pr", 12), ca.SX.sym("w", 6), ca.SX.sym("r2s")
+    return z, x0, uprev, tint, yd, h, pr, w, r2s
+
+
+@lru_cache(maxsize=None)
+def build_nmpc_residual(P: int, M: int) -> ca.Function:
+    """``nmpc_rj(z, x0, uprev, tint, yd, h, pr, w, r2s) -> (r, ∂r/∂z)`` (dense)."""
+    args = _syms(M)
+    r = residual_expr(*args, M=M, P=P)
+    J = ca.densify(ca.jacobian(r, args[0]))
+    return ca.Function("nmpc_rj", list(args), ca.cse([r, J]),
+                       ["z", "x0", "uprev", "tint", "yd", "h", "pr", "w", "r2s"], ["r", "J"])
+
+
+@lru_cache(maxsize=None)
+def build_nmpc_target() -> ca.Function:
+    """``nmpc_target(x0, tint, tintd, c1, c2, lever) -> y_d`` (Eqs. 8–9)."""
+    x0, tint, tintd = ca.SX.sym("x0", 6), ca.SX.sym("tint", 3), ca.SX.sym("tintd", 3)
+    c1, c2, lever = ca.SX.sym("c1", 3), ca.SX.sym("c2", 3), ca.SX.sym("lever", 3)
+    dF = (tint - tintd) / lever
+    yd = ca.vertcat(x0[0:3] + c1 * dF, x0[3:6] + c2 * dF)
+    return ca.Function("nmpc_target", [x0, tint, tintd, c1, c2, lever], [yd],
+                       ["x0", "tint", "tintd", "c1", "c2", "lever"], ["yd"])

@@ -1,0 +1,293 @@
+"""Closed-loop simulation of human + exoskeleton + straps (SPEC §4, §6).
+
+A controller is anything with ``reset(case)`` and ``step(obs) -> T_R`` (N·m, 3); it may
+expose ``last_solve`` (a :class:`~exo.nmpc.SolveResult`) for solver diagnostics.  The
+plant advances one control step per call of the compiled ``plant_step`` (RK4 substeps,
+zero-order hold on ``T_R``); the human's brain runs at every substep.
+
+A run records, per control step ``k`` at ``t_k = k h``: the state at ``t_k``, the
+interaction torques measured there, the torque ``T_R(k)`` the controller applied over
+``[t_k, t_k + h)``, the human torque and the disturbance at ``t_k``, and the solver's
+status, iterations and time.  A run stops early, marked diverged with its reason, when a
+state turns non-finite or leaves the joint limits.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from exo.config import ExoConfig
+from exo.dynamics import N_DIST
+from exo.kernels import Kernels, load_kernels
+from exo.model import ChainParams, slender_robot, winter_human
+from exo.nmpc import GaussNewtonSolver, SolveResult
+from exo.nmpc_problem import NmpcProblem
+from exo.trajectories import SquatTrajectory, reference
+
+JOINTS = ("ankle", "knee", "hip")
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What a controller sees at ``t``: the robot's state and the interaction torques."""
+
+    t: float
+    theta: np.ndarray
+    dtheta: np.ndarray
+    tint: np.ndarray
+    tintd: np.ndarray
+    fint: np.ndarray
+    fintd: np.ndarray
+    tr_prev: np.ndarray
+
+
+class Controller(Protocol):
+    name: str
+
+    def reset(self, case: SimCase) -> None: ...
+
+    def step(self, obs: Observation) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class SimCase:
+    """One closed-loop case, fully resolved to numbers."""
+
+    human: ChainParams
+    robot: ChainParams
+    trajectory: SquatTrajectory
+    duration: float
+    control_step: float
+    substeps: int  # per plant call
+    plant_calls: int  # plant calls per control step
+    strap: np.ndarray  # (K_s, B_s), 6
+    lever_arm: np.ndarray  # 3
+    brain: np.ndarray  # (K_p, K_d), 6
+    dist: np.ndarray  # N_DIST × (a, ω, φ)
+    lower: np.ndarray  # joint limits, rad
+    upper: np.ndarray
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.duration / self.control_step))
+
+
+def plant_calls(cfg: ExoConfig, control_step: float) -> int:
+    """Plant calls per control step so that no substep exceeds ``max_substep``."""
+    sim = cfg.simulation
+    return max(1, int(np.ceil(control_step / (sim.substeps * sim.max_substep) - 1e-9)))
+
+
+def make_case(cfg: ExoConfig, *, mass: float, height: float, cycle_time: float,
+              trajectory: int, control_step: float | None = None, disturbance: bool = False,
+              n_cycles: int = 1) -> SimCase:
+    """Resolve a case from the config and the case's own parameters."""
+    human = winter_human(mass, height)
+    lengths = cfg.robot.lengths or human.length
+    robot = slender_robot(tuple(cfg.robot.masses), tuple(lengths), tuple(cfg.robot.com_fraction))
+    dist = np.zeros(3 * N_DIST)
+    if disturbance:
+        for i, term in enumerate(cfg.disturbance.terms):
+            dist[3 * i:3 * i + 3] = (term.amplitude, term.frequency, term.phase)
+    s = cfg.straps
+    return SimCase(
+        human=human, robot=robot,
+        trajectory=reference(cfg.trajectories, trajectory, cycle_time),
+        duration=n_cycles * cycle_time,
+        control_step=control_step or cfg.simulation.control_step,
+        substeps=cfg.simulation.substeps,
+        plant_calls=plant_calls(cfg, control_step or cfg.simulation.control_step),
+        strap=np.array([*s.stiffness, *s.damping], float),
+        lever_arm=np.array(s.lever_arm, float),
+        brain=np.array([*cfg.human.brain.kp, *cfg.human.brain.kd], float),
+        dist=dist,
+        lower=np.radians(cfg.simulation.joint_lower_deg),
+        upper=np.radians(cfg.simulation.joint_upper_deg),
+    )
+
+
+@dataclass
+class RunResult:
+    """Time series of one run (arrays over control steps) and its outcome."""
+
+    series: dict[str, np.ndarray]
+    outcome: str = "ok"  # "ok" or "diverged"
+    reason: str = ""
+    wall_time: float = 0.0
+    controller: str = "none"
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def n_steps(self) -> int:
+        return len(self.series["t"])
+
+
+def _reference_table(case: SimCase) -> np.ndarray:
+    """``(θ_ref, θ̇_ref, θ̈_ref)`` at every substep start, shape (N, calls, 9 · substeps)."""
+    n, nc, ns, h = case.n_steps, case.plant_calls, case.substeps, case.control_step
+    t = (np.arange(n * nc * ns) * (h / (nc * ns)))
+    th, thd, thdd = case.trajectory.evaluate(t)
+    return np.concatenate([th, thd, thdd], axis=1).reshape(n, nc, 9 * ns)
+
+
+def _divergence(theta: np.ndarray, case: SimCase, who: str, t: float) -> str:
+    if not np.all(np.isfinite(theta)):
+        return f"{who} state not finite at t={t:.3f} s"
+    for j in range(3):
+        if theta[j] < case.lower[j] or theta[j] > case.upper[j]:
+            return (f"{who} {JOINTS[j]} angle {np.degrees(theta[j]):.1f}° outside "
+                    f"[{np.degrees(case.lower[j]):.0f}°, {np.degrees(case.upper[j]):.0f}°] "
+                    f"at t={t:.3f} s")
+    return ""
+
+
+def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | None = None
+             ) -> RunResult:
+    """Run one case; ``controller=None`` simulates the human alone (no robot, no straps)."""
+    kernels = kernels or load_kernels(case.substeps, 3, 3)
+    if kernels.substeps != case.substeps:
+        raise ValueError("kernels were built for another number of substeps")
+    if controller is None:
+        return _simulate_human_alone(case, kernels)
+    n, h = case.n_steps, case.control_step
+    ref = _reference_table(case)
+    rec = {k: np.full((n, 3), np.nan) for k in
+           ("theta_h", "dtheta_h", "theta_r", "dtheta_r", "T_int", "T_intd", "F_int",
+            "F_intd", "T_R", "T_H", "d", "theta_ref")}
+    t_arr = np.arange(n) * h
+    status = np.full(n, -1, np.int8)
+    iters = np.zeros(n, np.int16)
+    solve_time = np.full(n, np.nan)
+    step_time = np.full(n, np.nan)
+
+    ps = kernels.plant_step
+    inp, out = ps.inputs, ps.outputs
+    inp[0][:] = ref[0, 0, 0:6]  # human starts on its reference
+    inp[1][:] = inp[0]  # robot aligned with the human
+    inp[2][:] = 0.0
+    nc = case.plant_calls
+    dt_call = h / nc
+    inp[4][:] = dt_call
+    inp[7][:], inp[8][:] = case.human.vector(), case.robot.vector()
+    inp[9][:], inp[10][:], inp[11][:] = case.strap, case.brain, case.dist
+    ob = kernels.observe
+    ob.inputs[0][:], ob.inputs[1][:] = inp[0], inp[1]
+    ob.inputs[2][:], ob.inputs[3][:] = case.human.vector(), case.strap
+    ob()
+    tint, tintd = ob.outputs[0].copy(), ob.outputs[1].copy()
+    tr_prev = np.zeros(3)
+    lever = case.lever_arm
+    controller.reset(case)
+    outcome, reason = "ok", ""
+    wall0 = time.perf_counter()
+    k = 0
+    for k in range(n):
+        t = t_arr[k]
+        xh, xr = inp[0], inp[1]
+        reason = _divergence(xh[0:3], case, "human", t) or _divergence(xr[0:3], case, "robot", t)
+        if reason:
+            outcome = "diverged"
+            break
+        obs = Observation(t, xr[0:3].copy(), xr[3:6].copy(), tint, tintd, tint / lever,
+                          tintd / lever, tr_prev)
+        c0 = time.perf_counter()
+        u = controller.step(obs)
+        step_time[k] = time.perf_counter() - c0
+        sol: SolveResult | None = getattr(controller, "last_solve", None)
+        if sol is not None:
+            status[k], iters[k], solve_time[k] = sol.status, sol.iterations, sol.solve_time
+        r = rec
+        r["theta_h"][k], r["dtheta_h"][k] = xh[0:3], xh[3:6]
+        r["theta_r"][k], r["dtheta_r"][k] = xr[0:3], xr[3:6]
+        r["T_int"][k], r["T_intd"][k] = tint, tintd
+        r["F_int"][k], r["F_intd"][k] = obs.fint, obs.fintd
+        r["T_R"][k] = u
+        r["theta_ref"][k] = ref[k, 0, 0:3]
+        inp[6][:] = u
+        for c in range(nc):
+            inp[3][:] = t + c * dt_call
+            inp[5][:] = ref[k, c]
+            ps()
+            if c == 0:
+                r["T_H"][k], r["d"][k] = out[3], out[4]
+            inp[0][:], inp[1][:], inp[2][:] = out[0], out[1], out[2]
+        tint, tintd = out[5].copy(), out[6].copy()
+        tr_prev = np.array(u, float)
+    else:
+        k = n
+    wall = time.perf_counter() - wall0
+    series = {key: val[:k] for key, val in rec.items()}
+    series.update(t=t_arr[:k], solver_status=status[:k], solver_iterations=iters[:k],
+                  solver_time=solve_time[:k], step_time=step_time[:k])
+    return RunResult(series, outcome, reason, wall, getattr(controller, "name", "custom"))
+
+
+def _simulate_human_alone(case: SimCase, kernels: Kernels) -> RunResult:
+    n, h = case.n_steps, case.control_step
+    ref = _reference_table(case)
+    hs = kernels.human_step
+    inp, out = hs.inputs, hs.outputs
+    inp[0][:] = ref[0, 0, 0:6]
+    nc = case.plant_calls
+    inp[2][:] = h / nc
+    inp[4][:], inp[5][:] = case.human.vector(), case.brain
+    th = np.full((n, 3), np.nan)
+    dth = np.full((n, 3), np.nan)
+    T_H = np.full((n, 3), np.nan)
+    t_arr = np.arange(n) * h
+    wall0 = time.perf_counter()
+    outcome, reason, k = "ok", "", n
+    for k in range(n):
+        reason = _divergence(inp[0][0:3], case, "human", t_arr[k])
+        if reason:
+            outcome = "diverged"
+            break
+        th[k], dth[k] = inp[0][0:3], inp[0][3:6]
+        for c in range(nc):
+            inp[1][:] = t_arr[k] + c * h / nc
+            inp[3][:] = ref[k, c]
+            hs()
+            if c == 0:
+                T_H[k] = out[1]
+            inp[0][:] = out[0]
+    else:
+        k = n
+    series = {"t": t_arr[:k], "theta_h": th[:k], "dtheta_h": dth[:k], "T_H": T_H[:k],
+              "theta_ref": ref[:k, 0, 0:3]}
+    return RunResult(series, outcome, reason, time.perf_counter() - wall0, "none")
+
+
+class NmpcController:
+    """The NMPC expert behind the controller interface."""
+
+    name = "nmpc"
+
+    def __init__(self, cfg: ExoConfig, kernels: Kernels | None = None):
+        self.cfg = cfg
+        n = cfg.nmpc
+        self.kernels = kernels or load_kernels(cfg.simulation.substeps, n.prediction_horizon,
+                                               n.control_horizon, n.solver)
+        self.solver: GaussNewtonSolver | None = None
+        self.last_solve: SolveResult | None = None
+        self._x = np.zeros(6)
+
+    def reset(self, case: SimCase) -> None:
+        problem = NmpcProblem.from_config(self.cfg, case.robot, case.control_step)
+        if self.solver is None or self.solver.problem != problem:
+            self.solver = GaussNewtonSolver(problem, self.kernels)
+        self.solver.reset()
+        self.last_solve = None
+
+    def step(self, obs: Observation) -> np.ndarray:
+        x = self._x
+        x[0:3], x[3:6] = obs.theta, obs.dtheta
+        self.last_solve = self.solver.solve(x, obs.tr_prev, obs.tint, obs.tintd)
+        return self.last_solve.u
+
+
+def rms(x: np.ndarray, axis: int = 0) -> np.ndarray:
+    return np.sqrt(np.mean(np.square(x), axis=axis))

@@ -1,0 +1,188 @@
+"""A seeded family of physically plausible squat reference trajectories (SPEC §7).
+
+The paper took 25 trajectories from InfiniteForm (still images, not available here), so we
+synthesise them.  A squat is a path in joint space parametrised by a phase ``s ∈ [0, 1]``
+(0 standing, 1 at the bottom):
+
+* knee flexion ``θ2 = s · K`` with peak ``K`` in ``knee_flexion_deg``;
+* ankle dorsiflexion ``90° − θ1 = s · a K`` with ``a`` in ``ankle_knee_ratio``;
+* the hip angle ``θ3`` chosen in closed form so that the whole-body COM lies ``s · c · H``
+  ahead of the ankle (``c`` in ``com_offset``), i.e. over the foot all the way down.
+
+Because Winter's segment masses scale with body mass and lengths with height, the COM
+condition in units of ``H`` does not depend on the body: one trajectory fits every body.
+
+In time, each cycle of length ``T`` stands still for ``stand_fraction · T``, descends,
+holds at the bottom for ``hold · T`` and rises again; each move follows the quintic
+``10x³ − 15x⁴ + 6x⁵`` so angles, velocities and accelerations are continuous, and velocity
+and acceleration vanish at each turn.  Derivatives are exact (CasADi differentiates the
+path ``θ(s)``), so the human 'brain' gets consistent ``θ̈_ref``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from exo.config import Trajectories
+from exo.model import WINTER_COM, WINTER_LENGTH, WINTER_MASS
+
+_MAX_DRAWS = 10_000
+
+
+@dataclass(frozen=True)
+class SquatShape:
+    """The parameters of one squat (angles in degrees, times as fractions of a cycle)."""
+
+    knee_flexion_deg: float
+    ankle_knee_ratio: float
+    com_offset: float
+    descent_fraction: float
+    hold_fraction: float
+    stand_fraction: float
+
+    def as_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
+@lru_cache(maxsize=None)
+def _path_function() -> ca.Function:
+    """``(s, knee_rad, ratio, com_offset) -> (θ, dθ/ds, d²θ/ds², arccos argument)``."""
+    s, knee, ratio, c = (ca.SX.sym(n) for n in ("s", "knee", "ratio", "c"))
+    m = WINTER_MASS
+    L = WINTER_LENGTH
+    Lc = tuple(f * li for f, li in zip(WINTER_COM, L))
+    th2 = s * knee
+    th1 = np.pi / 2 - s * ratio * knee
+    phi1, phi2 = th1, th1 + th2
+    # Σ m_i x_i = (Σ m) x_c, solved for cos φ3 (unit body: M = 1 kg, H = 1 m).
+    rhs = (sum(m) * s * c - m[0] * Lc[0] * ca.cos(phi1)
+           - m[1] * (L[0] * ca.cos(phi1) + Lc[1] * ca.cos(phi2))
+           - m[2] * (L[0] * ca.cos(phi1) + L[1] * ca.cos(phi2)))
+    arg = rhs / (m[2] * Lc[2])
+    phi3 = ca.acos(arg)
+    th = ca.vertcat(th1, th2, phi3 - phi2)
+    d1 = ca.jacobian(th, s)
+    d2 = ca.jacobian(d1, s)
+    return ca.Function("squat_path", [s, knee, ratio, c], [th, d1, d2, arg])
+
+
+def _quintic(x: np.ndarray):
+    """Smoothstep 10x³ − 15x⁴ + 6x⁵ and its first two derivatives in x."""
+    return (x**3 * (10 - 15 * x + 6 * x**2),
+            30 * x**2 * (1 - x) ** 2,
+            60 * x * (1 - x) * (1 - 2 * x))
+
+
+class SquatTrajectory:
+    """One squat reference, repeated every ``cycle_time`` seconds.
+
+    Parameters
+    ----------
+    shape
+        The squat's parameters.
+    cycle_time
+        Duration of one full squat cycle (stand, down, hold, up), s.
+    """
+
+    def __init__(self, shape: SquatShape, cycle_time: float):
+        self.shape = shape
+        self.cycle_time = float(cycle_time)
+        f = _path_function()
+        self._path = f
+
+    def phase(self, t: np.ndarray):
+        """Phase ``s(t)`` and its time derivatives ``ṡ, s̈``."""
+        sh, T = self.shape, self.cycle_time
+        tau = np.mod(np.asarray(t, float), T) / T
+        move = 1.0 - sh.stand_fraction - sh.hold_fraction
+        t_down = sh.descent_fraction * move
+        t_up = move - t_down
+        a = sh.stand_fraction
+        b = a + t_down
+        c = b + sh.hold_fraction
+        s = np.zeros_like(tau)
+        sd = np.zeros_like(tau)
+        sdd = np.zeros_like(tau)
+        down = (tau >= a) & (tau < b)
+        x = (tau[down] - a) / t_down
+        p, dp, ddp = _quintic(x)
+        s[down], sd[down], sdd[down] = p, dp / (t_down * T), ddp / (t_down * T) ** 2
+        hold = (tau >= b) & (tau < c)
+        s[hold] = 1.0
+        up = tau >= c
+        x = (tau[up] - c) / t_up
+        p, dp, ddp = _quintic(x)
+        s[up], sd[up], sdd[up] = 1 - p, -dp / (t_up * T), -ddp / (t_up * T) ** 2
+        return s, sd, sdd
+
+    def joint_path(self, s: np.ndarray):
+        """Angles along the path and their derivatives in ``s``, each (N, 3), plus the
+        arccos argument of the hip solution (plausible only well inside (−1, 1))."""
+        sh = self.shape
+        s = np.atleast_1d(np.asarray(s, float))
+        fm = self._path.map(s.size)
+        th, d1, d2, arg = fm(s[None, :], np.radians(sh.knee_flexion_deg),
+                             sh.ankle_knee_ratio, sh.com_offset)
+        return np.array(th).T, np.array(d1).T, np.array(d2).T, np.array(arg).ravel()
+
+    def evaluate(self, t: np.ndarray):
+        """Reference ``θ, θ̇, θ̈`` at times ``t``, each of shape (N, 3), radians."""
+        s, sd, sdd = self.phase(t)
+        th, d1, d2, _ = self.joint_path(s)
+        return th, d1 * sd[:, None], d2 * (sd**2)[:, None] + d1 * sdd[:, None]
+
+
+def _draw_shape(rng: np.random.Generator, cfg: Trajectories) -> SquatShape:
+    def u(r):
+        return float(rng.uniform(r[0], r[1]))
+
+    return SquatShape(
+        knee_flexion_deg=u(cfg.knee_flexion_deg),
+        ankle_knee_ratio=u(cfg.ankle_knee_ratio),
+        com_offset=u(cfg.com_offset),
+        descent_fraction=u(cfg.descent_fraction),
+        hold_fraction=u(cfg.hold_fraction),
+        stand_fraction=cfg.stand_fraction,
+    )
+
+
+def is_plausible(shape: SquatShape, cfg: Trajectories, n: int = 101) -> bool:
+    """COM over the foot (by construction) with a real hip solution and a hip angle
+    that a person can take (between −160° and 10°) along the whole path."""
+    traj = SquatTrajectory(shape, 1.0)
+    th, _, _, arg = traj.joint_path(np.linspace(0, 1, n))
+    heel, toe = cfg.foot_support
+    inside = heel <= 0.0 and shape.com_offset <= toe
+    return bool(inside and np.all(np.abs(arg) < 0.95)
+                and np.all(np.degrees(th[:, 2]) > -160) and np.all(np.degrees(th[:, 2]) < 10))
+
+
+@lru_cache(maxsize=32)
+def _family(cfg: Trajectories) -> tuple[SquatShape, ...]:
+    rng = np.random.default_rng(cfg.seed)
+    shapes: list[SquatShape] = []
+    total = cfg.n_train + cfg.n_eval
+    for _ in range(_MAX_DRAWS):
+        shape = _draw_shape(rng, cfg)
+        if is_plausible(shape, cfg):
+            shapes.append(shape)
+            if len(shapes) == total:
+                return tuple(shapes)
+    raise ValueError(f"trajectories: only {len(shapes)} of {total} plausible squats in "
+                     f"{_MAX_DRAWS} draws; widen the ranges")
+
+
+def squat_family(cfg: Trajectories) -> list[SquatShape]:
+    """All shapes: ids ``0..n_train−1`` for training, then ``n_eval`` held-out ones."""
+    return list(_family(cfg))
+
+
+def reference(cfg: Trajectories, trajectory_id: int, cycle_time: float) -> SquatTrajectory:
+    shapes = squat_family(cfg)
+    if not 0 <= trajectory_id < len(shapes):
+        raise ValueError(f"trajectory id {trajectory_id} out of range 0..{len(shapes) - 1}")
+    return SquatTrajectory(shapes[trajectory_id], cycle_time)
