@@ -14,7 +14,7 @@ robot:                      # SPEC §3: slender rods, joints aligned with the hu
   lengths: null             # null = the human's link lengths
 
 straps:                     # SPEC §4; see README "Strap model" for the choice
-  stiffness: [300.0, 300.0, 300.0]  # N·m/rad    (1.9 kN/m cuff at 0.4 m: K = k r²)
+  stiffness: [1000.0, 1000.0, 1000.0]  # N·m/rad  (6.25 kN/m cuff at 0.4 m: K = k r²)
   damping: [100.0, 100.0, 100.0]    # N·m·s/rad  (625 N·s/m cuff at 0.4 m: B = c r²)
   lever_arm: [0.4, 0.4, 0.4]        # m, F = T / r
 
@@ -47,8 +47,8 @@ simulation:
   control_step: 0.002       # s
   substeps: 4
   max_substep: 0.0005       # s; 4 ms and 8 ms steps take 2 and 4 plant calls
-  joint_lower_deg: [20.0, -10.0, -175.0]
-  joint_upper_deg: [120.0, 160.0, 30.0]
+  joint_lower_deg: [10.0, -30.0, -180.0]
+  joint_upper_deg: [130.0, 165.0, 45.0]
 
 trajectories:               # SPEC §7
   seed: 2025

@@ -33,7 +33,7 @@ Range = tuple[float, float]
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+    model_config = ConfigDict(extra="forbid", frozen=True)
 
 
 class Body(_Strict):
@@ -76,7 +76,7 @@ class Robot(_Strict):
 class Straps(_Strict):
     """Human–robot straps as joint-space spring–dampers (SPEC §4)."""
 
-    stiffness: PosVec3 = (300.0, 300.0, 300.0)
+    stiffness: PosVec3 = (1000.0, 1000.0, 1000.0)
     """K_s per joint, N·m/rad."""
     damping: NonNegVec3 = (100.0, 100.0, 100.0)
     """B_s per joint, N·m·s/rad."""
@@ -158,9 +158,9 @@ class Simulation(_Strict):
     """Longest RK4 substep, s: a control step longer than substeps × max_substep is
     split into several plant calls (the stiff strap damping on light robot links needs
     substeps this short; 2 ms control steps keep exactly ``substeps`` substeps)."""
-    joint_lower_deg: Vec3 = (20.0, -10.0, -175.0)
+    joint_lower_deg: Vec3 = (10.0, -30.0, -180.0)
     """Joint limits (θ1, θ2, θ3) below which a run counts as diverged, degrees."""
-    joint_upper_deg: Vec3 = (120.0, 160.0, 30.0)
+    joint_upper_deg: Vec3 = (130.0, 165.0, 45.0)
     """Joint limits above which a run counts as diverged, degrees."""
 
 
@@ -300,7 +300,8 @@ def _format_error(err: dict[str, Any]) -> str:
     elif err["type"] == "missing":
         msg = "required"
     inp = err.get("input")
-    shown = "" if err["type"] in ("extra_forbidden", "missing") or isinstance(inp, dict) else f" (got {inp!r})"
+    quiet = err["type"] in ("extra_forbidden", "missing") or isinstance(inp, dict)
+    shown = "" if quiet else f" (got {inp!r})"
     return f"{loc or '<root>'}: {msg}{shown}"
 
 
@@ -332,7 +333,8 @@ def check_consistency(cfg: ExoConfig) -> None:
         tid = getattr(cfg, section).trajectory
         if tid >= n_traj:
             problems.append(f"{section}.trajectory: id {tid} out of range 0..{n_traj - 1}")
-    for a, b, j in zip(cfg.simulation.joint_lower_deg, cfg.simulation.joint_upper_deg, range(3)):
+    sim = cfg.simulation
+    for j, (a, b) in enumerate(zip(sim.joint_lower_deg, sim.joint_upper_deg, strict=True)):
         if a >= b:
             problems.append(f"simulation.joint_lower_deg: joint {j + 1} lower limit {a} ≥ upper {b}")
     hy = cfg.hybrid

@@ -20,7 +20,7 @@ Inputs shared by several functions:
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import casadi as ca
 
@@ -75,7 +75,7 @@ def _rk4(f, x, dt):
     return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
-@lru_cache(maxsize=None)
+@cache
 def build_plant_step(substeps: int) -> ca.Function:
     """One control step of the coupled plant, RK4 with ``substeps`` substeps, ZOH on ``T_R``.
 
@@ -123,7 +123,7 @@ def build_plant_step(substeps: int) -> ca.Function:
     )
 
 
-@lru_cache(maxsize=None)
+@cache
 def build_human_step(substeps: int) -> ca.Function:
     """The human alone (no robot, no straps): ``human_step(xh, t0, h, ref, ph, brain)`` →
     ``(xh⁺, T_H)`` with the same brain and integration as :func:`build_plant_step`."""
@@ -142,7 +142,7 @@ def build_human_step(substeps: int) -> ca.Function:
                        ["xh", "t0", "h", "ref", "ph", "brain"], ["xh_next", "T_H"])
 
 
-@lru_cache(maxsize=None)
+@cache
 def build_observe() -> ca.Function:
     """``observe(xh, xr, ph, strap) -> (T_int, T_intd)`` at one state."""
     xh, xr, ph, strap = _sym("xh", 6), _sym("xr", 6), _sym("ph", 12), _sym("strap", 6)

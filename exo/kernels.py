@@ -71,7 +71,7 @@ class InterpretedCall(_Call):
 
     def __call__(self) -> None:
         res = self._fn.call(self.inputs)
-        for buf, val in zip(self.outputs, res):
+        for buf, val in zip(self.outputs, res, strict=True):
             buf[:] = val.nonzeros()
 
 

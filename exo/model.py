@@ -23,7 +23,7 @@ depend on a body).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import casadi as ca
 import numpy as np
@@ -59,8 +59,8 @@ def winter_human(mass: float, height: float) -> ChainParams:
     """Human segment parameters from total mass (kg) and height (m), Winter Table 4.1."""
     m = tuple(f * mass for f in WINTER_MASS)
     L = tuple(f * height for f in WINTER_LENGTH)
-    Lc = tuple(f * li for f, li in zip(WINTER_COM, L))
-    Icom = tuple(mi * (k * li) ** 2 for mi, k, li in zip(m, WINTER_GYRATION, L))
+    Lc = tuple(f * li for f, li in zip(WINTER_COM, L, strict=True))
+    Icom = tuple(mi * (k * li) ** 2 for mi, k, li in zip(m, WINTER_GYRATION, L, strict=True))
     return ChainParams(m, L, Lc, Icom)  # type: ignore[arg-type]
 
 
@@ -70,8 +70,8 @@ def slender_robot(
     com_fraction: tuple[float, float, float],
 ) -> ChainParams:
     """Robot links as slender rods: inertia ``m L² / 12`` about the COM."""
-    Lc = tuple(f * li for f, li in zip(com_fraction, lengths))
-    Icom = tuple(mi * li**2 / 12.0 for mi, li in zip(masses, lengths))
+    Lc = tuple(f * li for f, li in zip(com_fraction, lengths, strict=True))
+    Icom = tuple(mi * li**2 / 12.0 for mi, li in zip(masses, lengths, strict=True))
     return ChainParams(tuple(masses), tuple(lengths), Lc, Icom)  # type: ignore[arg-type]
 
 
@@ -82,7 +82,7 @@ def _split(p):
 def com_positions(q, p):
     """COM positions ``(x_i, y_i)`` of the three links, SX or numpy."""
     lib = ca if isinstance(q, (ca.SX, ca.MX)) else np
-    m, L, Lc, _ = _split(p)
+    _m, L, Lc, _ = _split(p)
     phi = [q[0], q[0] + q[1], q[0] + q[1] + q[2]]
     xs, ys = [], []
     bx, by = 0, 0
@@ -157,7 +157,7 @@ def solve3(A, b):
                       c02 * b[0] + c12 * b[1] + c22 * b[2]) / det
 
 
-@lru_cache(maxsize=None)
+@cache
 def chain_functions() -> ChainFunctions:
     """Build (once per process) the chain's CasADi functions."""
     q, qd, tau = ca.SX.sym("q", 3), ca.SX.sym("qd", 3), ca.SX.sym("tau", 3)

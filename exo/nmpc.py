@@ -23,6 +23,7 @@ from exo.nmpc_problem import NmpcProblem, _syms, residual_expr
 
 SOLVED, MAX_ITER, QP_FAILED, NONFINITE, LINESEARCH = range(5)
 LS_FREE_STEP = 1e-6  # N·m, as in csrc/gnsqp.c
+LS_FREE_DECREASE = 1e-11
 STATUS_NAMES = ("solved", "max_iter", "qp_failed", "nonfinite", "linesearch_failed")
 
 
@@ -152,7 +153,8 @@ class GaussNewtonSolver:
                 break
             slope = float((J.T @ r) @ step_dir)
             alpha, accepted = 1.0, False
-            full = pmax < LS_FREE_STEP  # below the cost's rounding: see csrc/gnsqp.c
+            # below the cost's rounding: see csrc/gnsqp.c
+            full = pmax < LS_FREE_STEP or -slope <= LS_FREE_DECREASE * cost
             for _ in range(30):
                 zn = z + alpha * step_dir
                 rn, Jn = self._eval(zn)

@@ -17,7 +17,7 @@ The target ``y_d = (θ_R + C1 ΔF, θ̇_R + C2 ΔF)`` with ``ΔF = (T_int − T_
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import casadi as ca
 import numpy as np
@@ -109,7 +109,7 @@ def _syms(M: int):
     return z, x0, uprev, tint, yd, h, pr, w, r2s
 
 
-@lru_cache(maxsize=None)
+@cache
 def build_nmpc_residual(P: int, M: int) -> ca.Function:
     """``nmpc_rj(z, x0, uprev, tint, yd, h, pr, w, r2s) -> (r, ∂r/∂z)`` (dense)."""
     args = _syms(M)
@@ -119,7 +119,7 @@ def build_nmpc_residual(P: int, M: int) -> ca.Function:
                        ["z", "x0", "uprev", "tint", "yd", "h", "pr", "w", "r2s"], ["r", "J"])
 
 
-@lru_cache(maxsize=None)
+@cache
 def build_nmpc_target() -> ca.Function:
     """``nmpc_target(x0, tint, tintd, c1, c2, lever) -> y_d`` (Eqs. 8–9)."""
     x0, tint, tintd = ca.SX.sym("x0", 6), ca.SX.sym("tint", 3), ca.SX.sym("tintd", 3)

@@ -73,7 +73,7 @@ class SimCase:
 
     @property
     def n_steps(self) -> int:
-        return int(round(self.duration / self.control_step))
+        return round(self.duration / self.control_step)
 
 
 def plant_calls(cfg: ExoConfig, control_step: float) -> int:

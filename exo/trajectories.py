@@ -22,7 +22,7 @@ path ``θ(s)``), so the human 'brain' gets consistent ``θ̈_ref``.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from functools import lru_cache
+from functools import cache, lru_cache
 
 import casadi as ca
 import numpy as np
@@ -48,13 +48,13 @@ class SquatShape:
         return asdict(self)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _path_function() -> ca.Function:
     """``(s, knee_rad, ratio, com_offset) -> (θ, dθ/ds, d²θ/ds², arccos argument)``."""
     s, knee, ratio, c = (ca.SX.sym(n) for n in ("s", "knee", "ratio", "c"))
     m = WINTER_MASS
     L = WINTER_LENGTH
-    Lc = tuple(f * li for f, li in zip(WINTER_COM, L))
+    Lc = tuple(f * li for f, li in zip(WINTER_COM, L, strict=True))
     th2 = s * knee
     th1 = np.pi / 2 - s * ratio * knee
     phi1, phi2 = th1, th1 + th2

@@ -18,7 +18,8 @@
  *   step = [x0(6), uprev(3), tint(3), tintd(3)]
  *   z    = NZ input moves: in the warm start, out the solution
  *   out  = [u0(3), iterations, cost, status]
- * Steps smaller than LS_FREE_STEP are taken whole: there the cost's rounding error
+ * Steps smaller than LS_FREE_STEP, or predicting a relative decrease below
+ * LS_FREE_DECREASE, are taken whole: there the cost's rounding error
  * (~1e-16 ||r||^2) exceeds the decrease a step can make, so the Gauss-Newton step, built
  * from the exact gradient J'r, is the more accurate guide.
  * Not thread-safe (static work arrays): one solver per process.
@@ -32,6 +33,7 @@
 #define NR EXO_NR
 #define QP_MAX_ITER (4 * NZ + 20)
 #define LS_FREE_STEP 1e-6 /* N·m: steps below this skip the line search */
+#define LS_FREE_DECREASE 1e-11 /* so do steps whose predicted decrease is this small */
 
 enum { ST_SOLVED = 0, ST_MAX_ITER = 1, ST_QP_FAILED = 2, ST_NONFINITE = 3, ST_LINESEARCH = 4 };
 
@@ -192,7 +194,7 @@ int exo_nmpc_solve(const double *stat, const double *step, double *z, double *ou
         int accepted = 0;
         /* Near the solution the cost cannot resolve the step (its change is below the
          * rounding of ||r||^2), so a line search would stall on noise: take full steps. */
-        int full = pmax < LS_FREE_STEP;
+        int full = pmax < LS_FREE_STEP || -slope <= LS_FREE_DECREASE * cost;
         for (int ls = 0; ls < 30; ++ls) {
             for (int i = 0; i < NZ; ++i) ZN[i] = z[i] + alpha * P[i];
             eval_rj(ZN, stat, step, Rn, Jn);

@@ -1,0 +1,95 @@
+# A shrunken variant of paper.yaml for tests and `make smoke`: same model and controller,
+# a small data grid and short runs.
+# The paper's experiment (Aliyari & Vossoughi, arXiv 2510.00188) with the defaults of
+# ../shared/SPEC.md for what the paper leaves out.  Units: SI, angles in degrees where the
+# key says _deg.  Every field is documented in exo/config.py.
+name: smoke
+
+human:
+  brain:                    # feedback-linearising "brain" (SPEC §4): ë + Kd ė + Kp e = 0
+    kp: [400.0, 400.0, 400.0]   # 1/s²  (20 rad/s, critically damped with kd)
+    kd: [40.0, 40.0, 40.0]      # 1/s
+
+robot:                      # SPEC §3: slender rods, joints aligned with the human's
+  masses: [2.5, 3.5, 5.0]   # kg
+  com_fraction: [0.5, 0.5, 0.5]
+  lengths: null             # null = the human's link lengths
+
+straps:                     # SPEC §4; see README "Strap model" for the choice
+  stiffness: [1000.0, 1000.0, 1000.0]  # N·m/rad  (6.25 kN/m cuff at 0.4 m: K = k r²)
+  damping: [100.0, 100.0, 100.0]    # N·m·s/rad  (625 N·s/m cuff at 0.4 m: B = c r²)
+  lever_arm: [0.4, 0.4, 0.4]        # m, F = T / r
+
+nmpc:                       # SPEC §5, Eqs. 2–3, 8–9
+  prediction_horizon: 3
+  control_horizon: 3
+  r1_diag: [1.0, 1.0, 1.0, 0.05, 0.05, 0.05]
+  r2: 1.0e-5
+  du_max: 5.0               # N·m per step
+  c1: [0.05, 0.05, 0.1]
+  c2: [0.01, 0.01, 0.03]
+  cost_scale: 1.0e5
+  max_iter: 20
+  tol: 1.0e-10              # N·m
+  solver: auto
+
+hybrid:                     # Eq. 10
+  kp: 0.2
+  ki: 0.13
+  anti_windup: false
+  integral_limit: null
+  output_limit: null
+
+disturbance:                # d(t) = 5 sin t + 0.2 sin(1000 t + π/2), N·m on every robot joint
+  terms:
+    - {amplitude: 5.0, frequency: 1.0, phase: 0.0}
+    - {amplitude: 0.2, frequency: 1000.0, phase: 1.5707963267948966}
+
+simulation:
+  control_step: 0.002       # s
+  substeps: 4
+  max_substep: 0.0005       # s; 4 ms and 8 ms steps take 2 and 4 plant calls
+  joint_lower_deg: [10.0, -30.0, -180.0]
+  joint_upper_deg: [130.0, 165.0, 45.0]
+
+trajectories:               # SPEC §7
+  seed: 2025
+  n_train: 3
+  n_eval: 1
+  knee_flexion_deg: [60.0, 125.0]
+  ankle_knee_ratio: [0.25, 0.45]
+  com_offset: [0.0, 0.03]
+  descent_fraction: [0.35, 0.5]
+  hold_fraction: [0.0, 0.15]
+  stand_fraction: 0.1
+  foot_support: [-0.03, 0.10]
+
+simulate:                   # `exo simulate` default case: a training condition
+  body: {mass: 75.0, height: 1.70}
+  cycle_time: 1.5
+  n_cycles: 1
+  trajectory: 0
+  disturbance: false
+  controller: nmpc
+
+dataset:                    # SPEC §7, Table 1
+  bodies:
+    - {mass: 60.0, height: 1.65}
+    - {mass: 90.0, height: 1.75}
+  cycle_times: [1.5]
+  control_steps: [0.002, 0.008]
+  cycles_per_run: 1
+  disturbance: false
+
+dnn:                        # Section 3.3
+  hidden: [50, 50, 50]
+  activation: tanh
+  epochs: 20
+  seed: 0
+
+evaluation:                 # Section 4, SPEC §8
+  body: {mass: 80.0, height: 1.90}
+  cycle_time: 1.75
+  trajectory: 3
+  control_step: 0.002
+  disturbance: true

@@ -1,0 +1,52 @@
+"""Artifact folders: content-addressed, written atomically.
+
+Every stage writes into ``<artifacts>/<stage>/<hash>/``.  A folder is first filled under a
+temporary name beside it and then renamed into place, so an interrupted stage never
+leaves a folder that looks finished, and an existing good folder is replaced only once
+the new one is complete.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from exo.errors import ExoError
+from exo.kernels import artifacts_root
+
+
+def stage_dir(stage: str, key: str, root: Path | None = None) -> Path:
+    return (root or artifacts_root()) / stage / key
+
+
+def ensure_writable(folder: Path) -> None:
+    """Fail early, in one line, when ``folder`` (or the nearest existing parent) is not
+    writable."""
+    probe = folder
+    while not probe.exists():
+        probe = probe.parent
+    if not os.access(probe, os.W_OK):
+        raise ExoError(f"{probe}: no write permission for the output folder")
+
+
+@contextmanager
+def atomic_dir(final: Path) -> Iterator[Path]:
+    """Yield a temporary folder that becomes ``final`` when the block succeeds."""
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=final.parent, prefix=f".{final.name}.tmp-"))
+    try:
+        yield tmp
+        if final.exists():
+            old = final.with_name(f".{final.name}.old-{os.getpid()}")
+            os.rename(final, old)
+            os.rename(tmp, final)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.rename(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise

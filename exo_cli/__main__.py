@@ -1,0 +1,3 @@
+from exo_cli.cli import app
+
+app()

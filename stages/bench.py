@@ -1,0 +1,69 @@
+"""``exo bench``: speed figures measured in one run (compare them as ratios).
+
+NMPC: the compiled Gauss–Newton SQP's time per control step over a closed-loop run of the
+config's ``simulate`` case (at least ``min_steps`` steps), then IPOPT on the same problem
+at a sample of the states that run visited, with the largest first-move difference.
+"""
+
+from __future__ import annotations
+
+import platform
+
+import numpy as np
+
+from exo.config import ExoConfig
+from exo.kernels import load_kernels
+from exo.nmpc import IpoptSolver
+from exo.nmpc_problem import NmpcProblem
+from exo.simulator import NmpcController, make_case, simulate
+
+
+def cpu_model() -> str:
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def nmpc_bench(cfg: ExoConfig, min_steps: int = 1000, ipopt_samples: int = 200) -> dict:
+    c = cfg.simulate
+    n = cfg.nmpc
+    kernels = load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon,
+                           n.solver)
+    cycles = max(c.n_cycles, int(np.ceil(min_steps * cfg.simulation.control_step / c.cycle_time)))
+    case = make_case(cfg, mass=c.body.mass, height=c.body.height, cycle_time=c.cycle_time,
+                     trajectory=c.trajectory, disturbance=c.disturbance, n_cycles=cycles)
+    ctl = NmpcController(cfg, kernels)
+    run = simulate(case, ctl, kernels)
+    s = run.series
+    gn_t = s["solver_time"]
+    step_t = s["step_time"]
+    ip = IpoptSolver(NmpcProblem.from_config(cfg, case.robot, case.control_step))
+    idx = np.linspace(1, run.n_steps - 1, min(ipopt_samples, run.n_steps - 1)).astype(int)
+    ip_t, diff = [], []
+    for k in idx:
+        x0 = np.concatenate([s["theta_r"][k], s["dtheta_r"][k]])
+        res = ip.solve(x0, s["T_R"][k - 1], s["T_int"][k], s["T_intd"][k])
+        ip_t.append(res.solve_time)
+        diff.append(np.max(np.abs(res.u - s["T_R"][k])))
+    ip_t = np.asarray(ip_t)
+    return {
+        "cpu": cpu_model(),
+        "kernels": kernels.mode,
+        "steps": run.n_steps,
+        "outcome": run.outcome,
+        "gn_median_us": float(np.median(gn_t) * 1e6),
+        "gn_p95_us": float(np.percentile(gn_t, 95) * 1e6),
+        "controller_step_median_us": float(np.median(step_t) * 1e6),
+        "gn_iterations_mean": float(np.mean(s["solver_iterations"])),
+        "gn_failures": int(np.sum(s["solver_status"] != 0)),
+        "ipopt_samples": len(idx),
+        "ipopt_median_us": float(np.median(ip_t) * 1e6),
+        "ipopt_p95_us": float(np.percentile(ip_t, 95) * 1e6),
+        "speedup_median": float(np.median(ip_t) / np.median(gn_t)),
+        "max_first_move_diff_Nm": float(np.max(diff)),
+        "loop_step_median_us": float(run.wall_time / run.n_steps * 1e6),
+    }

@@ -1,0 +1,115 @@
+"""``exo simulate``: one closed-loop case to an HDF5 file, a figure and a summary.
+
+Layout under ``<artifacts>/simulate/<hash>/`` (``hash`` covers the resolved config and the
+package version)::
+
+    run.h5        /robot/<series>   closed loop, one row per control step (see below)
+                  /alone/<series>   the human alone on the same reference
+                  attrs: config (JSON), outcome, reason, controller, kernels
+    figure.png    T_int vs T_intd per joint, joint angles, human torque with/without robot
+    summary.json  the numbers printed by the CLI
+
+Series (arrays of shape (N,) or (N, 3), SI units, joints ankle/knee/hip): ``t``,
+``theta_h``, ``dtheta_h``, ``theta_r``, ``dtheta_r``, ``theta_ref``, ``T_int``, ``T_intd``,
+``F_int``, ``F_intd``, ``T_R``, ``T_H``, ``d``, ``solver_status``, ``solver_iterations``,
+``solver_time``, ``step_time``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from exo import __version__
+from exo.artifacts import atomic_dir, stage_dir
+from exo.config import ExoConfig, content_hash, resolved_dict
+from exo.h5io import write_run
+from exo.kernels import load_kernels
+from exo.simulator import JOINTS, NmpcController, RunResult, make_case, rms, simulate
+
+
+def summarize(run: RunResult, alone: RunResult) -> dict:
+    """Per-joint RMS figures and solver statistics of one run."""
+    s = run.series
+    out: dict = {"controller": run.controller, "outcome": run.outcome, "reason": run.reason,
+                 "steps": run.n_steps, "wall_time_s": run.wall_time, "joints": list(JOINTS)}
+    out["human_rms_torque_alone"] = rms(alone.series["T_H"][: run.n_steps]).tolist()
+    if run.controller == "none":
+        return out
+    err = s["T_int"] - s["T_intd"]
+    out["rms_tracking_error"] = rms(err).tolist()
+    out["rms_T_intd"] = rms(s["T_intd"]).tolist()
+    out["human_rms_torque"] = rms(s["T_H"]).tolist()
+    out["human_torque_reduction"] = (
+        1 - np.asarray(out["human_rms_torque"]) / np.asarray(out["human_rms_torque_alone"])
+    ).tolist()
+    st = s["solver_time"][np.isfinite(s["solver_time"])]
+    if st.size:
+        out["solve_time_median_us"] = float(np.median(st) * 1e6)
+        out["solve_time_p95_us"] = float(np.percentile(st, 95) * 1e6)
+        out["solver_failures"] = int(np.sum(s["solver_status"] != 0))
+        out["solver_iterations_mean"] = float(np.mean(s["solver_iterations"]))
+    return out
+
+
+def plot_run(run: RunResult, alone: RunResult, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    s, a = run.series, alone.series
+    rows = 3 if run.controller != "none" else 2
+    fig, ax = plt.subplots(rows, 3, figsize=(13, 3.2 * rows), sharex=True, squeeze=False)
+    for j, name in enumerate(JOINTS):
+        r = 0
+        if run.controller != "none":
+            ax[r, j].plot(s["t"], s["T_intd"][:, j], "k--", lw=1.2, label="$T_{int,d}$")
+            ax[r, j].plot(s["t"], s["T_int"][:, j], lw=1, label="$T_{int}$")
+            ax[r, j].set_title(f"{name}: interaction torque")
+            ax[r, j].set_ylabel("N·m")
+            r += 1
+        ax[r, j].plot(a["t"], np.degrees(a["theta_ref"][:, j]), "k--", lw=1, label="reference")
+        ax[r, j].plot(s["t"], np.degrees(s["theta_h"][:, j]), lw=1, label="human")
+        if "theta_r" in s:
+            ax[r, j].plot(s["t"], np.degrees(s["theta_r"][:, j]), lw=1, label="robot")
+        ax[r, j].set_title(f"{name}: joint angle")
+        ax[r, j].set_ylabel("deg")
+        r += 1
+        ax[r, j].plot(a["t"], a["T_H"][:, j], lw=1, label="human alone")
+        if run.controller != "none":
+            ax[r, j].plot(s["t"], s["T_H"][:, j], lw=1, label="with robot")
+        ax[r, j].set_title(f"{name}: human joint torque")
+        ax[r, j].set_ylabel("N·m")
+        ax[r, j].set_xlabel("t (s)")
+    for row in ax:
+        row[0].legend(fontsize=8, loc="best")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def run(cfg: ExoConfig, root: Path | None = None, force: bool = False) -> Path:
+    """Simulate ``cfg.simulate``; return the artifact folder (reused when it exists)."""
+    c = cfg.simulate
+    key = content_hash({"config": resolved_dict(cfg), "version": __version__})
+    folder = stage_dir("simulate", key, root)
+    if (folder / "summary.json").is_file() and not force:
+        return folder
+    n = cfg.nmpc
+    case = make_case(cfg, mass=c.body.mass, height=c.body.height, cycle_time=c.cycle_time,
+                     trajectory=c.trajectory, disturbance=c.disturbance, n_cycles=c.n_cycles)
+    kernels = load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon,
+                           n.solver)
+    alone = simulate(case, None, kernels)
+    robot = alone if c.controller == "none" else simulate(case, NmpcController(cfg, kernels), kernels)
+    summary = summarize(robot, alone)
+    summary["kernels"] = kernels.mode
+    with atomic_dir(folder) as tmp:
+        attrs = {"config": json.dumps(resolved_dict(cfg)), "kernels": kernels.mode}
+        write_run(tmp / "run.h5", {"robot": robot, "alone": alone}, attrs)
+        plot_run(robot, alone, tmp / "figure.png")
+        (tmp / "summary.json").write_text(json.dumps(summary, indent=2))
+    return folder

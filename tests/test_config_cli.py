@@ -1,0 +1,86 @@
+"""Config validation and the CLI as a user meets them (through a real subprocess)."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import pytest
+
+from exo.config import load_config
+from exo.errors import ConfigError
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def exo(*args, env=None):
+    return subprocess.run([sys.executable, "-m", "exo_cli", *args], cwd=REPO,
+                          capture_output=True, text=True, env={**os.environ, **(env or {})})
+
+
+def test_paper_config_holds_the_spec_numbers(paper_cfg):
+    c = paper_cfg
+    assert (c.nmpc.prediction_horizon, c.nmpc.control_horizon, c.nmpc.du_max) == (3, 3, 5.0)
+    assert c.nmpc.r1_diag == (1, 1, 1, 0.05, 0.05, 0.05) and c.nmpc.r2 == 1e-5
+    assert c.nmpc.c1 == (0.05, 0.05, 0.1) and c.nmpc.c2 == (0.01, 0.01, 0.03)
+    assert (c.hybrid.kp, c.hybrid.ki) == (0.2, 0.13)
+    assert len(c.dataset.bodies) == 9 and c.dataset.cycle_times == [1.5, 2, 2.5, 3, 4, 5]
+    assert (c.evaluation.body.mass, c.evaluation.body.height, c.evaluation.cycle_time) == (80, 1.9, 1.75)
+    assert c.simulation.control_step == 0.002 and c.robot.masses == (2.5, 3.5, 5.0)
+    assert c.dnn.hidden == [50, 50, 50] and c.dnn.epochs == 275
+
+
+def test_every_config_file_validates():
+    for path in (REPO / "configs").glob("*.yaml"):
+        load_config(path)
+
+
+def test_overrides_and_errors_name_the_dotted_field():
+    cfg = load_config(REPO / "configs/paper.yaml", ["nmpc.du_max=4", "straps.damping=[1,2,3]"])
+    assert cfg.nmpc.du_max == 4 and cfg.straps.damping == (1, 2, 3)
+    with pytest.raises(ConfigError) as e:
+        load_config(REPO / "configs/paper.yaml",
+                    ["nmpc.horizon=5", "simulate.body.mass=-3", "nmpc.control_horizon=4"])
+    lines = e.value.lines()
+    assert any(line.startswith("nmpc.horizon: unknown key") for line in lines)
+    assert any(line.startswith("simulate.body.mass:") for line in lines)
+    with pytest.raises(ConfigError, match="control_horizon"):
+        load_config(REPO / "configs/paper.yaml", ["nmpc.control_horizon=4"])
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["simulate", "--set", "nmpc.bogus=1"], "nmpc.bogus: unknown key"),
+    (["simulate", "--mass", "-70"], "simulate.body.mass"),
+    (["simulate", "--config", "configs/missing.yaml"], "configs/missing.yaml: config file not found"),
+])
+def test_bad_input_gives_one_line_and_no_traceback(args, needle):
+    p = exo(*args)
+    assert p.returncode == 2
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and needle in lines[0], p.stderr
+    assert "Traceback" not in p.stderr + p.stdout
+
+
+def test_simulate_end_to_end_through_the_cli(tmp_path):
+    """Smoke config through the real CLI: HDF5 series, figure and summary; the second
+    call reuses the artifact."""
+    env = {"EXO_ARTIFACTS": str(tmp_path)}
+    # share the compiled kernels with the rest of the suite (a 30 s build otherwise)
+    (tmp_path / "kernels").symlink_to(Path(os.environ["EXO_ARTIFACTS"]).resolve() / "kernels")
+    p = exo("simulate", "--config", "configs/smoke.yaml", "--cycle-time", "1.0", env=env)
+    assert p.returncode == 0, p.stderr
+    folder = next((tmp_path / "simulate").iterdir())
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["outcome"] == "ok" and summary["solver_failures"] == 0
+    assert (folder / "figure.png").stat().st_size > 10_000
+    with h5py.File(folder / "run.h5") as f:
+        assert f["robot/T_int"].shape == (500, 3) and f["alone/T_H"].shape == (500, 3)
+        assert json.loads(f.attrs["config"])["simulate"]["cycle_time"] == 1.0
+    mtime = (folder / "summary.json").stat().st_mtime
+    assert exo("simulate", "--config", "configs/smoke.yaml", "--cycle-time", "1.0", env=env).returncode == 0
+    assert (folder / "summary.json").stat().st_mtime == mtime
+    p = exo("simulate", "--config", "configs/smoke.yaml", "--controller", "none",
+            "--cycle-time", "1.0", env=env)
+    assert p.returncode == 0 and "none" in p.stdout

@@ -1,0 +1,54 @@
+"""The synthetic squat family (SPEC §7)."""
+
+import numpy as np
+
+from exo.config import Trajectories
+from exo.model import Chain, winter_human
+from exo.trajectories import reference, squat_family
+
+
+def test_family_is_seeded_and_sized():
+    cfg = Trajectories()
+    a, b = squat_family(cfg), squat_family(Trajectories(seed=cfg.seed))
+    assert len(a) == cfg.n_train + cfg.n_eval == 30
+    assert a == b
+    assert squat_family(Trajectories(seed=cfg.seed + 1)) != a
+    knees = [s.knee_flexion_deg for s in a]
+    assert min(knees) >= 60 and max(knees) <= 125
+
+
+def test_com_over_the_foot_for_every_body():
+    """COM from an independent numpy forward kinematics (Chain.com_x) for three bodies;
+    it must lie within the foot support along the whole cycle."""
+    cfg = Trajectories()
+    heel, toe = cfg.foot_support
+    for tid in range(cfg.n_train + cfg.n_eval):
+        th, _, _ = reference(cfg, tid, 2.0).evaluate(np.linspace(0, 2.0, 81))
+        for mass, height in ((60, 1.55), (80, 1.9), (90, 1.8)):
+            chain = Chain(winter_human(mass, height))
+            x = np.array([chain.com_x(q) for q in th]) / height
+            assert np.all(x >= heel - 1e-9) and np.all(x <= toe + 1e-9), tid
+
+
+def test_derivatives_match_finite_differences_and_time_scaling():
+    """θ̇, θ̈ exact (CasADi) vs central differences on a 0.1 ms grid: O(δ²)·|θ⁗| ≈ 1e-5."""
+    cfg = Trajectories()
+    r = reference(cfg, 4, 2.0)
+    t = np.linspace(0.05, 1.95, 2001)
+    d = 1e-4
+    th_p, thd_p, _ = r.evaluate(t + d)
+    th_m, thd_m, _ = r.evaluate(t - d)
+    _, thd, thdd = r.evaluate(t)
+    np.testing.assert_allclose((th_p - th_m) / (2 * d), thd, atol=1e-4)
+    np.testing.assert_allclose((thd_p - thd_m) / (2 * d), thdd, atol=1e-2)
+    # the same path at half the cycle time: same angles at scaled times, 2× velocity
+    r2 = reference(cfg, 4, 1.0)
+    th2, thd2, thdd2 = r2.evaluate(t / 2)
+    th1, thd1, thdd1 = r.evaluate(t)
+    np.testing.assert_allclose(th2, th1, atol=1e-12)
+    np.testing.assert_allclose(thd2, 2 * thd1, atol=1e-9)
+    np.testing.assert_allclose(thdd2, 4 * thdd1, atol=1e-7)
+    # starts and ends standing, at rest
+    th0, thd0, _ = r.evaluate(np.array([0.0, 2.0]))
+    np.testing.assert_allclose(th0, np.radians([[90, 0, 0]] * 2), atol=1e-12)
+    np.testing.assert_allclose(thd0, 0, atol=1e-12)
