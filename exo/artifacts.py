@@ -24,13 +24,15 @@ def stage_dir(stage: str, key: str, root: Path | None = None) -> Path:
 
 
 def ensure_writable(folder: Path) -> None:
-    """Fail early, in one line, when ``folder`` (or the nearest existing parent) is not
-    writable."""
-    probe = folder
-    while not probe.exists():
-        probe = probe.parent
-    if not os.access(probe, os.W_OK):
-        raise ExoError(f"{probe}: no write permission for the output folder")
+    """Fail early, in one line, when ``folder`` cannot be created or written (a real probe
+    file, since permission bits say nothing to root)."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".probe-"):
+            pass
+    except OSError as exc:
+        raise ExoError(f"{folder}: cannot write the output folder "
+                       f"({exc.strerror or type(exc).__name__})") from None
 
 
 @contextmanager

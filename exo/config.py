@@ -202,11 +202,22 @@ class Case(_Strict):
 class Dataset(_Strict):
     """The training-data grid (SPEC §7)."""
 
-    bodies: Annotated[list[Body], Field(min_length=1)] = [Body()]
-    cycle_times: Annotated[list[PosFloat], Field(min_length=1)] = [3.0]
-    control_steps: Annotated[list[PosFloat], Field(min_length=1)] = [0.002]
+    trajectories: list[Annotated[int, Field(ge=0)]] | None = None
+    """Trajectory ids to roll out; null = every training trajectory (0..n_train−1)."""
+    bodies: list[Body] = [Body()]
+    cycle_times: list[PosFloat] = [3.0]
+    """Squat cycle times, s."""
+    control_steps: list[Annotated[float, Field(gt=0, le=0.05)]] = [0.002]
+    """Control steps, s (the paper: several, larger ones giving larger tracking errors)."""
     cycles_per_run: Annotated[int, Field(ge=1)] = 1
+    """Squat cycles in one rollout."""
     disturbance: bool = False
+    """Apply the config's disturbance during data generation."""
+    seed: int = 0
+    """Base of the per-run seeds (run seed = seed + run id)."""
+    initial_offset_deg: NonNegFloat = 0.0
+    """Robot joints start offset from the human's by U(−a, a) degrees drawn from the run's
+    seed (0: aligned, the rollouts are then fully deterministic)."""
 
 
 class Dnn(_Strict):
@@ -337,6 +348,11 @@ def check_consistency(cfg: ExoConfig) -> None:
     for j, (a, b) in enumerate(zip(sim.joint_lower_deg, sim.joint_upper_deg, strict=True)):
         if a >= b:
             problems.append(f"simulation.joint_lower_deg: joint {j + 1} lower limit {a} ≥ upper {b}")
+    ds = cfg.dataset
+    for tid in ds.trajectories or []:
+        if tid >= cfg.trajectories.n_train:
+            problems.append(f"dataset.trajectories: id {tid} is not a training trajectory "
+                            f"(0..{cfg.trajectories.n_train - 1})")
     hy = cfg.hybrid
     if hy.anti_windup and hy.integral_limit is None:
         problems.append("hybrid.integral_limit: required when hybrid.anti_windup is true")

@@ -70,6 +70,7 @@ class SimCase:
     dist: np.ndarray  # N_DIST × (a, ω, φ)
     lower: np.ndarray  # joint limits, rad
     upper: np.ndarray
+    robot_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))  # rad at t = 0
 
     @property
     def n_steps(self) -> int:
@@ -167,7 +168,8 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
     ps = kernels.plant_step
     inp, out = ps.inputs, ps.outputs
     inp[0][:] = ref[0, 0, 0:6]  # human starts on its reference
-    inp[1][:] = inp[0]  # robot aligned with the human
+    inp[1][:] = inp[0]  # robot aligned with the human, up to the case's initial offset
+    inp[1][0:3] += case.robot_offset
     inp[2][:] = 0.0
     nc = case.plant_calls
     dt_call = h / nc

@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import json
 import sys
+import time
 from pathlib import Path
 from typing import Annotated
 
@@ -141,6 +142,85 @@ def bench(
                   f"{r['loop_step_median_us']:.1f} µs/step")
     if json_out:
         json_out.write_text(json.dumps(r, indent=2))
+
+
+@app.command("gen-data")
+@user_errors
+def gen_data(
+    config: ConfigOpt = Path("configs/paper.yaml"),
+    workers: Annotated[int | None, typer.Option(help="Worker processes (default: one per core).")] = None,
+    executor: Annotated[str, typer.Option(help="local | dask.")] = "local",
+    scheduler: Annotated[str | None, typer.Option(
+        help="Dask scheduler address, e.g. tcp://host:8786 (default: a local cluster).")] = None,
+    force: Annotated[bool, typer.Option(help="Rebuild even if cached.")] = False,
+    set_: SetOpt = None,
+) -> None:
+    """Generate the NMPC closed-loop dataset (plan, parallel rollouts, resumable)."""
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                               TimeElapsedColumn, TimeRemainingColumn)
+
+    from stages import gen_data as stage
+
+    if executor not in ("local", "dask"):
+        raise ExoError(f"--executor: must be local or dask (got {executor!r})")
+    if scheduler and executor != "dask":
+        raise ExoError("--scheduler: only meaningful with --executor dask")
+    cfg = _load(config, list(set_ or []))
+    specs = stage.plan(cfg)
+    stage.check_plan(specs)
+    _print_plan(specs)
+    bar = Progress(TextColumn("[bold]rollouts"), BarColumn(), MofNCompleteColumn(),
+                   TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TextColumn("ETA"),
+                   TimeRemainingColumn(), console=console)
+    state: dict = {}
+
+    def on_start(all_specs, done):
+        state.update(t0=time.perf_counter(), done0=done, samples0=None)
+        state["task"] = bar.add_task("gen", total=len(all_specs), completed=done, rate="")
+        if done:
+            console.print(f"resuming: {done} of {len(all_specs)} rollouts already done")
+
+    def progress(done, total, samples):
+        if state["samples0"] is None:
+            state["samples0"] = samples - 1
+        dt = time.perf_counter() - state["t0"]
+        rate = (samples - state["samples0"]) / dt if dt > 0 else 0.0
+        bar.update(state["task"], completed=done, rate=f"{rate:,.0f} samples/s")
+
+    with bar:
+        folder, m = stage.run(cfg, workers=workers, executor=executor, scheduler=scheduler,
+                              force=force, progress=progress, on_start=on_start)
+    if m.get("cached"):
+        console.print(f"cached: {folder} (same resolved config; --force rebuilds)")
+    t = Table(title="gen-data summary")
+    t.add_column("")
+    t.add_column("", justify="right")
+    rate = m.get("samples_per_s")
+    for k, v in (("samples", f"{m['samples']:,}"), ("runs", f"{m['runs']:,}"),
+                 ("solver failures (samples)", f"{m['solver_failures']:,}"),
+                 ("diverged runs", str(m["diverged_runs"])),
+                 ("wall time", f"{m['wall_time_s']:.1f} s"),
+                 ("throughput", f"{rate:,.0f} samples/s" if rate else "-"),
+                 ("content hash", m["content_hash"])):
+        t.add_row(k, v)
+    console.print(t)
+    for run_id, reason in m.get("diverged", [])[:10]:
+        console.print(f"  run {run_id} diverged: {reason}")
+    console.print(f"artifacts: {folder}")
+
+
+def _print_plan(specs) -> None:
+    t = Table(title=f"plan: {len(specs):,} rollouts, {sum(s.n_samples for s in specs):,} samples")
+    for col in ("run", "trajectory", "body", "cycle s", "step ms", "seed", "samples"):
+        t.add_column(col, justify="right")
+    shown = specs if len(specs) <= 12 else [*specs[:6], None, *specs[-5:]]
+    for s in shown:
+        if s is None:
+            t.add_row("…", "", "", "", "", "", "")
+            continue
+        t.add_row(str(s.run_id), str(s.trajectory), f"{s.mass:g} kg / {s.height:g} m",
+                  f"{s.cycle_time:g}", f"{s.control_step * 1e3:g}", str(s.seed), f"{s.n_samples:,}")
+    console.print(t)
 
 
 def main() -> None:  # pragma: no cover

@@ -1,0 +1,395 @@
+"""``exo gen-data``: the NMPC closed-loop dataset (SPEC §7), planned, parallel, resumable.
+
+The plan is the grid ``dataset.trajectories × bodies × cycle_times × control_steps`` in
+that nesting order; run ``i`` has seed ``dataset.seed + i``.  Rollouts fan out to worker
+processes (``local``: multiprocessing, one per core by default; ``dask``: a Dask
+distributed cluster), each of which builds the compiled NMPC once and keeps it.  Only the
+main process writes files.
+
+Layout::
+
+    <artifacts>/gen-data/<key>/            finished artifact (renamed into place whole)
+        dataset.h5
+        manifest.json                       resolved config, code version, plan hash,
+                                            counts, content hash, wall time
+    <artifacts>/gen-data/<key>.partial/     work in progress (kept on interrupt)
+        runs/<run_id>.npz                   one finished rollout each, written atomically
+
+``dataset.h5`` (chunked, gzip, plain h5py)::
+
+    /samples/theta_r, dtheta_r, T_int, T_intd   (N, 3) float32  network inputs
+    /samples/T_R                                (N, 3) float32  NMPC output (the target)
+    /samples/T_R_prev                           (N, 3) float32  previously applied T_R
+    /samples/t, control_step                    (N,)   float32  s
+    /samples/run_id                             (N,)   int32
+    /samples/solver_status                      (N,)   int8     0 solved, 1 iteration cap,
+                                                                2 QP fail, 3 non-finite,
+                                                                4 line search
+    /samples/solver_iterations                  (N,)   int16
+    /samples/solver_time                        (N,)   float32  s (wall time; not hashed)
+    /runs/<column>                              one row per run: run_id, trajectory, mass,
+                                                height, cycle_time, control_step, seed,
+                                                start, n_samples, solver_failures,
+                                                outcome ("ok"/"diverged"), reason
+    attrs: config (JSON), plan_hash, content_hash, version
+
+The content hash covers every dataset except ``solver_time`` (wall-clock timing differs
+between runs of the same plan), so an interrupted-and-resumed run, an uninterrupted one and
+a Dask one hash the same.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import os
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from exo import __version__
+from exo.artifacts import atomic_dir, ensure_writable, stage_dir
+from exo.config import ExoConfig, content_hash, resolved_dict, validate
+from exo.errors import ExoError
+
+SAMPLE_FIELDS = {
+    "theta_r": ("theta_r", np.float32), "dtheta_r": ("dtheta_r", np.float32),
+    "T_int": ("T_int", np.float32), "T_intd": ("T_intd", np.float32),
+    "T_R": ("T_R", np.float32),
+}
+UNHASHED = {"solver_time"}
+CHUNK_ROWS = 1 << 16
+DATA_SECTIONS = ("human", "robot", "straps", "nmpc", "disturbance", "simulation",
+                 "trajectories", "dataset")
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One planned rollout."""
+
+    run_id: int
+    trajectory: int
+    mass: float
+    height: float
+    cycle_time: float
+    control_step: float
+    seed: int
+    n_samples: int
+
+
+def data_key(cfg: ExoConfig) -> str:
+    """Artifact key: the config sections the data depends on, plus the code version."""
+    d = resolved_dict(cfg)
+    return content_hash({"config": {k: d[k] for k in DATA_SECTIONS}, "version": __version__})
+
+
+def plan(cfg: ExoConfig) -> list[RunSpec]:
+    ds = cfg.dataset
+    tids = ds.trajectories if ds.trajectories is not None else range(cfg.trajectories.n_train)
+    specs = []
+    grid = itertools.product(tids, ds.bodies, ds.cycle_times, ds.control_steps)
+    for i, (tid, body, tc, h) in enumerate(grid):
+        n = int(round(ds.cycles_per_run * tc / h))
+        specs.append(RunSpec(i, int(tid), body.mass, body.height, float(tc), float(h),
+                             ds.seed + i, n))
+    return specs
+
+
+def check_plan(specs: list[RunSpec]) -> None:
+    if not specs:
+        raise ExoError("dataset: the plan has zero runs (dataset.trajectories, bodies, "
+                       "cycle_times and control_steps must all be non-empty)")
+
+
+def plan_hash(specs: list[RunSpec]) -> str:
+    return content_hash([asdict(s) for s in specs])
+
+
+# -- the worker side --------------------------------------------------------------------
+
+_WORKER: dict = {}
+
+
+def _worker_controller(cfg_json: str):
+    """Config and NMPC controller of this process, built once per config."""
+    if _WORKER.get("key") != cfg_json:
+        from exo.simulator import NmpcController
+
+        cfg = validate(json.loads(cfg_json))
+        _WORKER.update(key=cfg_json, cfg=cfg, ctl=NmpcController(cfg))
+    return _WORKER["cfg"], _WORKER["ctl"]
+
+
+def init_worker(cfg_json: str) -> None:
+    """Pool initializer: build (or load) the compiled solver before the first task."""
+    _worker_controller(cfg_json)
+
+
+def rollout(spec: RunSpec, cfg_json: str) -> dict:
+    """Run one planned rollout and return its samples and outcome (no files written)."""
+    from exo.simulator import make_case, simulate
+
+    cfg, ctl = _worker_controller(cfg_json)
+    case = make_case(cfg, mass=spec.mass, height=spec.height, cycle_time=spec.cycle_time,
+                     trajectory=spec.trajectory, control_step=spec.control_step,
+                     disturbance=cfg.dataset.disturbance, n_cycles=cfg.dataset.cycles_per_run)
+    a = cfg.dataset.initial_offset_deg
+    if a > 0:
+        offset = np.random.default_rng(spec.seed).uniform(-a, a, 3)
+        case = case.__class__(**{**case.__dict__, "robot_offset": np.radians(offset)})
+    run = simulate(case, ctl, ctl.kernels)
+    s = run.series
+    n = run.n_steps
+    T_R = s["T_R"]
+    T_R_prev = np.vstack([np.zeros((1, 3)), T_R[:-1]]) if n else np.zeros((0, 3))
+    out = {key: s[src].astype(dt) for key, (src, dt) in SAMPLE_FIELDS.items()}
+    out.update(
+        T_R_prev=T_R_prev.astype(np.float32),
+        t=s["t"].astype(np.float32),
+        control_step=np.full(n, spec.control_step, np.float32),
+        run_id=np.full(n, spec.run_id, np.int32),
+        solver_status=s["solver_status"].astype(np.int8),
+        solver_iterations=s["solver_iterations"].astype(np.int16),
+        solver_time=s["solver_time"].astype(np.float32),
+    )
+    out["_outcome"] = np.array(run.outcome)
+    out["_reason"] = np.array(run.reason)
+    return out
+
+
+# -- executors --------------------------------------------------------------------------
+
+
+def _local_results(todo: list[RunSpec], cfg_json: str, workers: int) -> Iterator[tuple[RunSpec, dict]]:
+    if workers <= 1:
+        init_worker(cfg_json)
+        for spec in todo:
+            yield spec, rollout(spec, cfg_json)
+        return
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork" if hasattr(os, "fork") else "spawn")
+    with ctx.Pool(workers, initializer=init_worker, initargs=(cfg_json,)) as pool:
+        try:
+            it = pool.imap_unordered(_rollout_star, [(s, cfg_json) for s in todo], chunksize=1)
+            for spec, res in it:
+                yield spec, res
+        except BaseException:
+            pool.terminate()
+            raise
+
+
+def _rollout_star(args):
+    spec, cfg_json = args
+    return spec, rollout(spec, cfg_json)
+
+
+def connect_dask(scheduler: str | None, workers: int):
+    """A Dask client: the given scheduler, or a local cluster of ``workers`` processes."""
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        raise ExoError("--executor dask needs dask.distributed: pip install 'exo[cluster]'") from None
+    if scheduler:
+        try:
+            return Client(scheduler, timeout="5s"), None
+        except (OSError, TimeoutError) as exc:
+            raise ExoError(f"--scheduler {scheduler}: cannot reach the Dask scheduler "
+                           f"({type(exc).__name__})") from None
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                           dashboard_address=None)
+    return Client(cluster), cluster
+
+
+def _dask_results(todo, cfg_json, client) -> Iterator[tuple[RunSpec, dict]]:
+    from dask.distributed import as_completed
+
+    futures = client.map(rollout, todo, cfg_json=cfg_json, pure=False)
+    by_key = {f.key: spec for f, spec in zip(futures, todo, strict=True)}
+    try:
+        for fut in as_completed(futures):
+            yield by_key[fut.key], fut.result()
+    except BaseException:
+        client.cancel(futures)
+        raise
+
+
+# -- the main process -------------------------------------------------------------------
+
+
+def _shard_path(work: Path, run_id: int) -> Path:
+    return work / "runs" / f"{run_id:06d}.npz"
+
+
+def _save_shard(work: Path, run_id: int, data: dict) -> None:
+    final = _shard_path(work, run_id)
+    tmp = final.with_name(final.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        np.savez(fh, **data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, final)
+
+
+def _load_shard(work: Path, run_id: int) -> dict | None:
+    path = _shard_path(work, run_id)
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path) as z:
+            return {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError):
+        path.unlink(missing_ok=True)  # a damaged shard is simply recomputed
+        return None
+
+
+def dataset_content_hash(path: Path) -> str:
+    """SHA-256 over every dataset but the timing ones, in sorted order."""
+    h = hashlib.sha256()
+    with h5py.File(path, "r") as f:
+        for group in ("samples", "runs"):
+            for name in sorted(f[group]):
+                if name in UNHASHED:
+                    continue
+                arr = f[group][name][()]
+                h.update(f"{group}/{name}:{arr.dtype.str}:{arr.shape}".encode())
+                h.update(np.ascontiguousarray(arr).tobytes())
+    return h.hexdigest()[:16]
+
+
+def _write_dataset(path: Path, specs: list[RunSpec], shards: dict[int, dict], cfg: ExoConfig,
+                   p_hash: str) -> dict:
+    fields = [*SAMPLE_FIELDS, "T_R_prev", "t", "control_step", "run_id", "solver_status",
+              "solver_iterations", "solver_time"]
+    total = sum(len(shards[s.run_id]["t"]) for s in specs)
+    runs: dict[str, list] = {k: [] for k in ("run_id", "trajectory", "mass", "height",
+                                             "cycle_time", "control_step", "seed", "start",
+                                             "n_samples", "solver_failures", "outcome", "reason")}
+    with h5py.File(path, "w") as f:
+        g = f.create_group("samples")
+        for name in fields:
+            first = shards[specs[0].run_id][name]
+            shape = (total, *first.shape[1:])
+            g.create_dataset(name, shape=shape, dtype=first.dtype,
+                             chunks=(min(CHUNK_ROWS, max(total, 1)), *first.shape[1:]),
+                             compression="gzip", compression_opts=1, shuffle=True)
+        start = 0
+        for s in specs:
+            d = shards[s.run_id]
+            n = len(d["t"])
+            for name in fields:
+                g[name][start:start + n] = d[name]
+            for k, v in (("run_id", s.run_id), ("trajectory", s.trajectory), ("mass", s.mass),
+                         ("height", s.height), ("cycle_time", s.cycle_time),
+                         ("control_step", s.control_step), ("seed", s.seed), ("start", start),
+                         ("n_samples", n),
+                         ("solver_failures", int(np.sum(d["solver_status"] != 0))),
+                         ("outcome", str(d["_outcome"])), ("reason", str(d["_reason"]))):
+                runs[k].append(v)
+            start += n
+        r = f.create_group("runs")
+        for k, v in runs.items():
+            data = np.array(v, dtype=h5py.string_dtype()) if k in ("outcome", "reason") else np.array(v)
+            r.create_dataset(k, data=data)
+        f.attrs["config"] = json.dumps(resolved_dict(cfg))
+        f.attrs["plan_hash"] = p_hash
+        f.attrs["version"] = __version__
+    diverged = [(s.run_id, runs["reason"][i]) for i, s in enumerate(specs)
+                if runs["outcome"][i] != "ok"]
+    return {"samples": total, "runs": len(specs),
+            "solver_failures": int(np.sum(runs["solver_failures"])),
+            "diverged_runs": len(diverged), "diverged": diverged[:50]}
+
+
+ProgressFn = Callable[[int, int, int], None]  # (runs done, runs total, samples done)
+
+
+def run(cfg: ExoConfig, *, workers: int | None = None, executor: str = "local",
+        scheduler: str | None = None, force: bool = False, root: Path | None = None,
+        progress: ProgressFn | None = None, on_start: Callable[[list[RunSpec], int], None] | None = None,
+        ) -> tuple[Path, dict]:
+    """Generate (or reuse) the dataset; return its folder and manifest.
+
+    Raises :class:`ExoError` before any work for a zero-run plan, an unwritable output
+    folder or an unreachable scheduler.
+    """
+    specs = plan(cfg)
+    check_plan(specs)
+    key = data_key(cfg)
+    final = stage_dir("gen-data", key, root)
+    manifest_path = final / "manifest.json"
+    if manifest_path.is_file() and not force:
+        manifest = json.loads(manifest_path.read_text())
+        manifest["cached"] = True
+        return final, manifest
+    ensure_writable(final.parent)
+    work = final.with_name(final.name + ".partial")
+    if force and work.exists():
+        import shutil
+
+        shutil.rmtree(work)
+    (work / "runs").mkdir(parents=True, exist_ok=True)
+    workers = workers or os.cpu_count() or 1
+    if workers < 1:
+        raise ExoError(f"--workers: must be at least 1 (got {workers})")
+    cfg_json = json.dumps(resolved_dict(cfg))
+    p_hash = plan_hash(specs)
+    (work / "plan.json").write_text(json.dumps({"plan_hash": p_hash, "runs": len(specs)}))
+
+    client = cluster = None
+    if executor == "dask":
+        client, cluster = connect_dask(scheduler, workers)
+    elif executor != "local":
+        raise ExoError(f"--executor: must be local or dask (got {executor!r})")
+
+    shards: dict[int, dict] = {}
+    todo = []
+    for s in specs:
+        d = _load_shard(work, s.run_id)
+        if d is None:
+            todo.append(s)
+        else:
+            shards[s.run_id] = d
+    if on_start:
+        on_start(specs, len(shards))
+    t0 = time.perf_counter()
+    done_samples = resumed_samples = sum(len(d["t"]) for d in shards.values())
+    try:
+        results: Iterable[tuple[RunSpec, dict]]
+        if client is not None:
+            results = _dask_results(todo, cfg_json, client)
+        else:
+            results = _local_results(todo, cfg_json, min(workers, max(len(todo), 1)))
+        for spec, data in results:
+            _save_shard(work, spec.run_id, data)
+            shards[spec.run_id] = data
+            done_samples += len(data["t"])
+            if progress:
+                progress(len(shards), len(specs), done_samples)
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    gen_wall = time.perf_counter() - t0
+    with atomic_dir(final) as tmp:
+        counts = _write_dataset(tmp / "dataset.h5", specs, shards, cfg, p_hash)
+        manifest = {
+            "stage": "gen-data", "key": key, "version": __version__, "plan_hash": p_hash,
+            "content_hash": dataset_content_hash(tmp / "dataset.h5"),
+            "executor": executor, "workers": workers, "resumed_runs": len(specs) - len(todo),
+            "wall_time_s": time.perf_counter() - t0, "generation_wall_time_s": gen_wall,
+            "samples_per_s": ((done_samples - resumed_samples) / gen_wall) if todo else None,
+            **counts, "config": resolved_dict(cfg),
+        }
+        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))
+    import shutil
+
+    shutil.rmtree(work, ignore_errors=True)
+    manifest["cached"] = False
+    return final, manifest
