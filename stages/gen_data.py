@@ -248,61 +248,68 @@ def _load_shard(work: Path, run_id: int) -> dict | None:
         return None
 
 
+def _hash_groups(groups: dict[str, dict[str, np.ndarray]]) -> str:
+    h = hashlib.sha256()
+    for group in ("samples", "runs"):
+        for name in sorted(groups[group]):
+            if name in UNHASHED:
+                continue
+            arr = np.asarray(groups[group][name])
+            if arr.dtype.kind in "OUS":
+                arr = np.array([str(x.decode() if isinstance(x, bytes) else x) for x in arr])
+                blob = "\x00".join(arr.tolist()).encode()
+                h.update(f"{group}/{name}:str:{arr.shape}".encode() + blob)
+                continue
+            h.update(f"{group}/{name}:{arr.dtype.str}:{arr.shape}".encode())
+            h.update(np.ascontiguousarray(arr).tobytes())
+    return h.hexdigest()[:16]
+
+
 def dataset_content_hash(path: Path) -> str:
     """SHA-256 over every dataset but the timing ones, in sorted order."""
-    h = hashlib.sha256()
     with h5py.File(path, "r") as f:
-        for group in ("samples", "runs"):
-            for name in sorted(f[group]):
-                if name in UNHASHED:
-                    continue
-                arr = f[group][name][()]
-                h.update(f"{group}/{name}:{arr.dtype.str}:{arr.shape}".encode())
-                h.update(np.ascontiguousarray(arr).tobytes())
-    return h.hexdigest()[:16]
+        return _hash_groups({g: {k: v[()] for k, v in f[g].items()} for g in ("samples", "runs")})
 
 
 def _write_dataset(path: Path, specs: list[RunSpec], shards: dict[int, dict], cfg: ExoConfig,
                    p_hash: str) -> dict:
     fields = [*SAMPLE_FIELDS, "T_R_prev", "t", "control_step", "run_id", "solver_status",
               "solver_iterations", "solver_time"]
-    total = sum(len(shards[s.run_id]["t"]) for s in specs)
-    runs: dict[str, list] = {k: [] for k in ("run_id", "trajectory", "mass", "height",
-                                             "cycle_time", "control_step", "seed", "start",
-                                             "n_samples", "solver_failures", "outcome", "reason")}
+    ordered = [shards[s.run_id] for s in specs]
+    samples = {name: np.concatenate([d[name] for d in ordered]) for name in fields}
+    n = np.array([len(d["t"]) for d in ordered], np.int64)
+    runs = {
+        "run_id": np.array([s.run_id for s in specs], np.int32),
+        "trajectory": np.array([s.trajectory for s in specs], np.int32),
+        "mass": np.array([s.mass for s in specs]),
+        "height": np.array([s.height for s in specs]),
+        "cycle_time": np.array([s.cycle_time for s in specs]),
+        "control_step": np.array([s.control_step for s in specs]),
+        "seed": np.array([s.seed for s in specs], np.int64),
+        "start": np.concatenate([[0], np.cumsum(n)[:-1]]).astype(np.int64),
+        "n_samples": n,
+        "solver_failures": np.array([int(np.sum(d["solver_status"] != 0)) for d in ordered]),
+        "outcome": np.array([str(d["_outcome"]) for d in ordered], dtype=object),
+        "reason": np.array([str(d["_reason"]) for d in ordered], dtype=object),
+    }
+    c_hash = _hash_groups({"samples": samples, "runs": runs})
+    total = int(n.sum())
     with h5py.File(path, "w") as f:
         g = f.create_group("samples")
-        for name in fields:
-            first = shards[specs[0].run_id][name]
-            shape = (total, *first.shape[1:])
-            g.create_dataset(name, shape=shape, dtype=first.dtype,
-                             chunks=(min(CHUNK_ROWS, max(total, 1)), *first.shape[1:]),
+        for name, arr in samples.items():
+            g.create_dataset(name, data=arr, chunks=(min(CHUNK_ROWS, max(total, 1)), *arr.shape[1:]),
                              compression="gzip", compression_opts=1, shuffle=True)
-        start = 0
-        for s in specs:
-            d = shards[s.run_id]
-            n = len(d["t"])
-            for name in fields:
-                g[name][start:start + n] = d[name]
-            for k, v in (("run_id", s.run_id), ("trajectory", s.trajectory), ("mass", s.mass),
-                         ("height", s.height), ("cycle_time", s.cycle_time),
-                         ("control_step", s.control_step), ("seed", s.seed), ("start", start),
-                         ("n_samples", n),
-                         ("solver_failures", int(np.sum(d["solver_status"] != 0))),
-                         ("outcome", str(d["_outcome"])), ("reason", str(d["_reason"]))):
-                runs[k].append(v)
-            start += n
         r = f.create_group("runs")
         for k, v in runs.items():
-            data = np.array(v, dtype=h5py.string_dtype()) if k in ("outcome", "reason") else np.array(v)
-            r.create_dataset(k, data=data)
+            r.create_dataset(k, data=v.astype(h5py.string_dtype()) if v.dtype == object else v)
         f.attrs["config"] = json.dumps(resolved_dict(cfg))
         f.attrs["plan_hash"] = p_hash
+        f.attrs["content_hash"] = c_hash
         f.attrs["version"] = __version__
-    diverged = [(s.run_id, runs["reason"][i]) for i, s in enumerate(specs)
+    diverged = [(int(s.run_id), str(runs["reason"][i])) for i, s in enumerate(specs)
                 if runs["outcome"][i] != "ok"]
-    return {"samples": total, "runs": len(specs),
-            "solver_failures": int(np.sum(runs["solver_failures"])),
+    return {"samples": total, "runs": len(specs), "content_hash": c_hash,
+            "solver_failures": int(runs["solver_failures"].sum()),
             "diverged_runs": len(diverged), "diverged": diverged[:50]}
 
 
@@ -381,7 +388,6 @@ def run(cfg: ExoConfig, *, workers: int | None = None, executor: str = "local",
         counts = _write_dataset(tmp / "dataset.h5", specs, shards, cfg, p_hash)
         manifest = {
             "stage": "gen-data", "key": key, "version": __version__, "plan_hash": p_hash,
-            "content_hash": dataset_content_hash(tmp / "dataset.h5"),
             "executor": executor, "workers": workers, "resumed_runs": len(specs) - len(todo),
             "wall_time_s": time.perf_counter() - t0, "generation_wall_time_s": gen_wall,
             "samples_per_s": ((done_samples - resumed_samples) / gen_wall) if todo else None,
