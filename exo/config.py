@@ -221,12 +221,42 @@ class Dataset(_Strict):
 
 
 class Dnn(_Strict):
-    """The NMPC-imitating network (Section 3.3)."""
+    """The NMPC-imitating network and its training (Section 3.3)."""
 
-    hidden: Annotated[list[Annotated[int, Field(ge=1)]], Field(min_length=1)] = [50, 50, 50]
+    hidden: Annotated[list[Annotated[int, Field(ge=1, le=4096)]], Field(min_length=1)] = [50, 50, 50]
+    """Hidden layer widths."""
     activation: Literal["tanh"] = "tanh"
+    """tanh = the paper's bipolar sigmoid 2/(1+e^(−x)) − 1 = tanh(x/2), up to weight scale."""
+    inputs: Literal["paper", "paper+prev"] = "paper"
+    """'paper': θ_R, θ̇_R, T_int, T_intd (12); 'paper+prev' adds the previous T_R (15)."""
+    optimizer: Literal["rprop", "adam"] = "rprop"
+    """'rprop': full-batch Resilient Backpropagation (the paper); 'adam': mini-batch."""
     epochs: Annotated[int, Field(ge=1)] = 275
     seed: int = 0
+    """Seeds the weight initialisation and the validation split."""
+    rprop_lr: PosFloat = 0.01
+    """Rprop initial step size."""
+    rprop_etas: tuple[PosFloat, PosFloat] = (0.5, 1.2)
+    """Rprop step decrease and increase factors (η−, η+)."""
+    rprop_step_sizes: tuple[PosFloat, PosFloat] = (1e-6, 1.0)
+    """Rprop minimum and maximum step size."""
+    adam_lr: PosFloat = 1e-3
+    batch_size: Annotated[int, Field(ge=1)] = 4096
+    """Adam mini-batch size."""
+    val_fraction: Annotated[float, Field(ge=0, lt=1)] = 0.1
+    """Share of the (non-held-out) runs kept for validation, whole runs only."""
+    val_bodies: list[Body] = []
+    """Bodies whose every run goes to validation (held-out bodies)."""
+    checkpoint_every: Annotated[int, Field(ge=1)] = 25
+    """Epochs between resumable checkpoints."""
+    chunk_rows: Annotated[int, Field(ge=1024)] = 262144
+    """Rows per forward/backward chunk of a full-batch epoch (bounds memory)."""
+    threads: Annotated[int, Field(ge=1)] | None = None
+    """Torch CPU threads; null = every core."""
+    exclude_diverged: bool = True
+    """Leave out samples of diverged runs (the explicit filter of the data stage)."""
+    exclude_failed_solves: bool = True
+    """Leave out samples whose NMPC solve did not succeed."""
 
 
 class Evaluation(_Strict):

@@ -123,56 +123,66 @@ def _functions(substeps: int, P: int, M: int) -> list[ca.Function]:
             build_nmpc_residual(P, M), build_nmpc_target()]
 
 
-def _generate(funcs: list[ca.Function], P: int, M: int, folder: Path) -> None:
-    cg = ca.CodeGenerator("exo_generated.c", {"with_header": True})
-    for f in funcs:
-        cg.add(f)
-    cg.generate(str(folder) + os.sep)
+def _nmpc_dims(funcs: list[ca.Function], P: int, M: int) -> str:
     rj, tg = funcs[3], funcs[4]
     dims = [f"#define EXO_NZ {3 * M}", f"#define EXO_NR {6 * P + 3 * M}"]
     for tag, f in (("RJ", rj), ("TG", tg)):
-        sz_arg, sz_res, sz_iw, sz_w = f.sz_arg(), f.sz_res(), f.sz_iw(), f.sz_w()
-        dims += [f"#define EXO_{tag}_SZ_ARG {sz_arg}", f"#define EXO_{tag}_SZ_RES {sz_res}",
-                 f"#define EXO_{tag}_SZ_IW {sz_iw}", f"#define EXO_{tag}_SZ_W {sz_w}"]
-    (folder / "exo_dims.h").write_text("\n".join(dims) + "\n")
-    shutil.copy(CSRC / "gnsqp.c", folder / "gnsqp.c")
+        dims += [f"#define EXO_{tag}_SZ_ARG {f.sz_arg()}", f"#define EXO_{tag}_SZ_RES {f.sz_res()}",
+                 f"#define EXO_{tag}_SZ_IW {f.sz_iw()}", f"#define EXO_{tag}_SZ_W {f.sz_w()}"]
+    return "\n".join(dims) + "\n"
 
 
-def _source_hash(folder: Path, cc: str) -> str:
-    h = hashlib.sha256()
-    for name in ("exo_generated.c", "exo_generated.h", "exo_dims.h", "gnsqp.c"):
-        h.update((folder / name).read_bytes())
-    h.update(" ".join([cc, *CFLAGS, ca.__version__]).encode())
-    return h.hexdigest()[:16]
+def compile_functions(funcs: list[ca.Function], subdir: str, extra_sources: tuple[Path, ...] = (),
+                      dims: str = "", root: Path | None = None) -> Path:
+    """Generate C for ``funcs`` (plus hand-written ``extra_sources``), compile one shared
+    library and cache it under ``<root>/<subdir>/<hash>/libexo.so``; return its path.
 
-
-def build_library(substeps: int, P: int, M: int, root: Path | None = None) -> Path:
-    """Generate, compile and cache the shared library; return its path."""
+    The hash covers the generated source, the extra sources, the compiler command and
+    CasADi's version.
+    """
     cc = find_compiler()
     if cc is None:
         raise CompilerMissing("no C compiler found (set CC or install gcc)")
-    root = ((root or artifacts_root()) / "kernels").resolve()
-    root.mkdir(parents=True, exist_ok=True)
-    funcs = _functions(substeps, P, M)
-    with tempfile.TemporaryDirectory(dir=root, prefix=".build-") as tmp:
+    base = ((root or artifacts_root()) / subdir).resolve()
+    base.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=base, prefix=".build-") as tmp:
         tmpdir = Path(tmp)
-        _generate(funcs, P, M, tmpdir)
-        key = _source_hash(tmpdir, cc)
-        final = root / key
+        cg = ca.CodeGenerator("exo_generated.c", {"with_header": True})
+        for f in funcs:
+            cg.add(f)
+        cg.generate(str(tmpdir) + os.sep)
+        (tmpdir / "exo_dims.h").write_text(dims)
+        names = ["exo_generated.c", "exo_generated.h", "exo_dims.h"]
+        for src in extra_sources:
+            shutil.copy(src, tmpdir / src.name)
+            names.append(src.name)
+        h = hashlib.sha256()
+        for name in names:
+            h.update((tmpdir / name).read_bytes())
+        h.update(" ".join([cc, *CFLAGS, ca.__version__]).encode())
+        key = h.hexdigest()[:16]
+        final = base / key
         lib = final / "libexo.so"
         if lib.is_file():
             return lib
-        cmd = [cc, *CFLAGS, "-o", str(tmpdir / "libexo.so"), "exo_generated.c", "gnsqp.c", "-lm"]
+        c_files = [n for n in names if n.endswith(".c")]
+        cmd = [cc, *CFLAGS, "-o", str(tmpdir / "libexo.so"), *c_files, "-lm"]
         proc = subprocess.run(cmd, cwd=tmpdir, capture_output=True, text=True)
         if proc.returncode != 0:
-            raise ExoError(f"compiling the NMPC kernels failed: {proc.stderr.strip()[:500]}")
-        staged = root / f".staged-{key}-{os.getpid()}"
+            raise ExoError(f"compiling {subdir} failed: {proc.stderr.strip()[:500]}")
+        staged = base / f".staged-{key}-{os.getpid()}"
         shutil.copytree(tmpdir, staged)
         try:
             os.rename(staged, final)
         except OSError:  # another process finished first: theirs is identical
             shutil.rmtree(staged, ignore_errors=True)
         return lib
+
+
+def build_library(substeps: int, P: int, M: int, root: Path | None = None) -> Path:
+    """Generate, compile and cache the loop's shared library; return its path."""
+    funcs = _functions(substeps, P, M)
+    return compile_functions(funcs, "kernels", (CSRC / "gnsqp.c",), _nmpc_dims(funcs, P, M), root)
 
 
 @lru_cache(maxsize=8)

@@ -119,14 +119,29 @@ def bench(
     steps: Annotated[int, typer.Option(help="Minimum closed-loop steps.")] = 1000,
     ipopt_samples: Annotated[int, typer.Option(help="States re-solved by IPOPT.")] = 200,
     json_out: Annotated[Path | None, typer.Option("--json", help="Also write figures here.")] = None,
+    only: Annotated[str | None, typer.Option(help="nmpc | gen-data (default: all).")] = None,
     set_: SetOpt = None,
 ) -> None:
-    """Print speed figures (NMPC µs per step beside IPOPT on the same problem)."""
+    """Print speed figures: NMPC µs per step beside IPOPT, gen-data samples/s."""
     cfg = _load(config, list(set_ or []))
-    from stages.bench import nmpc_bench
+    from stages.bench import gen_data_bench, nmpc_bench
 
-    with console.status("benchmarking the NMPC..."):
-        r = nmpc_bench(cfg, steps, ipopt_samples)
+    figures: dict = {}
+    if only in (None, "nmpc"):
+        with console.status("benchmarking the NMPC..."):
+            figures["nmpc"] = nmpc_bench(cfg, steps, ipopt_samples)
+        _print_nmpc_bench(figures["nmpc"])
+    if only in (None, "gen-data"):
+        with console.status("benchmarking gen-data on a fixed slice..."):
+            g = figures["gen_data"] = gen_data_bench(cfg)
+        console.print(f"gen-data: {g['samples']:,} samples in {g['runs']} rollouts, "
+                      f"{g['workers']} workers: {g['samples_per_s']:,.0f} samples/s "
+                      f"({g['generation_s']:.1f} s rollouts, {g['total_s']:.1f} s with writing)")
+    if json_out:
+        json_out.write_text(json.dumps(figures, indent=2))
+
+
+def _print_nmpc_bench(r: dict) -> None:
     t = Table(title=f"NMPC per control step — {r['cpu']}")
     for col in ("solver", "median µs", "p95 µs", "samples"):
         t.add_column(col, justify="right")
@@ -140,8 +155,6 @@ def bench(
                   f"{r['gn_iterations_mean']:.2f}, failures {r['gn_failures']};  controller step "
                   f"median {r['controller_step_median_us']:.1f} µs;  whole loop "
                   f"{r['loop_step_median_us']:.1f} µs/step")
-    if json_out:
-        json_out.write_text(json.dumps(r, indent=2))
 
 
 @app.command("gen-data")
@@ -156,8 +169,14 @@ def gen_data(
     set_: SetOpt = None,
 ) -> None:
     """Generate the NMPC closed-loop dataset (plan, parallel rollouts, resumable)."""
-    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                               TimeElapsedColumn, TimeRemainingColumn)
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     from stages import gen_data as stage
 
@@ -187,9 +206,14 @@ def gen_data(
         rate = (samples - state["samples0"]) / dt if dt > 0 else 0.0
         bar.update(state["task"], completed=done, rate=f"{rate:,.0f} samples/s")
 
-    with bar:
-        folder, m = stage.run(cfg, workers=workers, executor=executor, scheduler=scheduler,
-                              force=force, progress=progress, on_start=on_start)
+    try:
+        with bar:
+            folder, m = stage.run(cfg, workers=workers, executor=executor, scheduler=scheduler,
+                                  force=force, progress=progress, on_start=on_start)
+    except KeyboardInterrupt:
+        err_console.print("[yellow]interrupted:[/yellow] finished rollouts are kept; run the "
+                          "same command again to resume")
+        raise typer.Exit(130) from None
     if m.get("cached"):
         console.print(f"cached: {folder} (same resolved config; --force rebuilds)")
     t = Table(title="gen-data summary")
@@ -206,6 +230,54 @@ def gen_data(
     console.print(t)
     for run_id, reason in m.get("diverged", [])[:10]:
         console.print(f"  run {run_id} diverged: {reason}")
+    console.print(f"artifacts: {folder}")
+
+
+@app.command()
+@user_errors
+def train(
+    config: ConfigOpt = Path("configs/paper.yaml"),
+    dataset: Annotated[Path | None, typer.Option(
+        help="dataset.h5 (default: the gen-data artifact of this config).")] = None,
+    device: Annotated[str, typer.Option(help="cpu | cuda | auto.")] = "cpu",
+    force: Annotated[bool, typer.Option(help="Retrain even if cached.")] = False,
+    set_: SetOpt = None,
+) -> None:
+    """Train the NMPC-imitating network (Rprop full-batch by default, as the paper)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from stages import gen_data
+    from stages import train as stage
+
+    cfg = _load(config, list(set_ or []))
+    if dataset is None:
+        from exo.artifacts import stage_dir
+
+        dataset = stage_dir("gen-data", gen_data.data_key(cfg)) / "dataset.h5"
+    stage.resolve_device(device)
+    bar = Progress(TextColumn("[bold]epoch"), BarColumn(), MofNCompleteColumn(),
+                   TextColumn("{task.fields[info]}"), TextColumn("ETA"), TimeRemainingColumn(),
+                   console=console)
+    task = bar.add_task("train", total=cfg.dnn.epochs, info="loading data…")
+
+    def progress(epoch, total, tr, va, dt):
+        bar.update(task, completed=epoch,
+                   info=f"train {tr:.4f} %  val {va:.4f} %  {dt:.1f} s/epoch")
+
+    try:
+        with bar:
+            folder, m = stage.run(cfg, dataset=dataset, device=device, force=force,
+                                  progress=progress)
+    except KeyboardInterrupt:
+        err_console.print("[yellow]interrupted:[/yellow] the last checkpoint is kept; run the "
+                          "same command again to resume")
+        raise typer.Exit(130) from None
+    if m.get("cached"):
+        console.print(f"cached: {folder} (same config and dataset; --force retrains)")
+    console.print(f"train MSE {m['final_train_mse_pct']:.4f} %, validation MSE "
+                  f"{m['final_val_mse_pct']:.4f} % (outputs scaled to [-1, 1]; paper: 0.070 %)"
+                  f" — {m['train_samples']:,} / {m['val_samples']:,} samples, "
+                  f"{m['epochs']} epochs, {m['train_wall_s']:.0f} s")
     console.print(f"artifacts: {folder}")
 
 

@@ -67,3 +67,31 @@ def nmpc_bench(cfg: ExoConfig, min_steps: int = 1000, ipopt_samples: int = 200) 
         "max_first_move_diff_Nm": float(np.max(diff)),
         "loop_step_median_us": float(run.wall_time / run.n_steps * 1e6),
     }
+
+
+GEN_SLICE = ["dataset.trajectories=[0, 1]", "dataset.cycle_times=[1.5, 3.0]"]
+
+
+def gen_data_bench(cfg: ExoConfig, workers: int | None = None) -> dict:
+    """gen-data throughput on a fixed slice of the grid (trajectories 0–1, every body,
+    1.5 s and 3 s cycles, every control step), all cores, in a throw-away artifacts root
+    that shares the compiled kernels."""
+    import json
+    import os
+    import tempfile
+    from pathlib import Path
+
+    from exo.config import apply_overrides, validate
+    from exo.kernels import artifacts_root
+    from stages import gen_data
+
+    sliced = validate(apply_overrides(json.loads(json.dumps(cfg.model_dump(mode="json"))), GEN_SLICE))
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        kernels = artifacts_root().resolve() / "kernels"
+        if kernels.is_dir():
+            (root / "kernels").symlink_to(kernels)
+        _, m = gen_data.run(sliced, workers=workers or os.cpu_count(), root=root, force=True)
+    return {"slice": GEN_SLICE, "runs": m["runs"], "samples": m["samples"],
+            "workers": m["workers"], "generation_s": m["generation_wall_time_s"],
+            "samples_per_s": m["samples_per_s"], "total_s": m["wall_time_s"]}

@@ -44,6 +44,7 @@ import hashlib
 import itertools
 import json
 import os
+import shutil
 import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass
@@ -94,7 +95,7 @@ def plan(cfg: ExoConfig) -> list[RunSpec]:
     specs = []
     grid = itertools.product(tids, ds.bodies, ds.cycle_times, ds.control_steps)
     for i, (tid, body, tc, h) in enumerate(grid):
-        n = int(round(ds.cycles_per_run * tc / h))
+        n = round(ds.cycles_per_run * tc / h)
         specs.append(RunSpec(i, int(tid), body.mass, body.height, float(tc), float(h),
                              ds.seed + i, n))
     return specs
@@ -334,25 +335,23 @@ def run(cfg: ExoConfig, *, workers: int | None = None, executor: str = "local",
         manifest = json.loads(manifest_path.read_text())
         manifest["cached"] = True
         return final, manifest
-    ensure_writable(final.parent)
-    work = final.with_name(final.name + ".partial")
-    if force and work.exists():
-        import shutil
-
-        shutil.rmtree(work)
-    (work / "runs").mkdir(parents=True, exist_ok=True)
     workers = workers or os.cpu_count() or 1
     if workers < 1:
         raise ExoError(f"--workers: must be at least 1 (got {workers})")
-    cfg_json = json.dumps(resolved_dict(cfg))
-    p_hash = plan_hash(specs)
-    (work / "plan.json").write_text(json.dumps({"plan_hash": p_hash, "runs": len(specs)}))
-
+    if executor not in ("local", "dask"):
+        raise ExoError(f"--executor: must be local or dask (got {executor!r})")
+    ensure_writable(final.parent)
+    # every check that can fail comes before anything on disk is touched
     client = cluster = None
     if executor == "dask":
         client, cluster = connect_dask(scheduler, workers)
-    elif executor != "local":
-        raise ExoError(f"--executor: must be local or dask (got {executor!r})")
+    work = final.with_name(final.name + ".partial")
+    if force and work.exists():
+        shutil.rmtree(work)
+    (work / "runs").mkdir(parents=True, exist_ok=True)
+    cfg_json = json.dumps(resolved_dict(cfg))
+    p_hash = plan_hash(specs)
+    (work / "plan.json").write_text(json.dumps({"plan_hash": p_hash, "runs": len(specs)}))
 
     shards: dict[int, dict] = {}
     todo = []
@@ -394,8 +393,6 @@ def run(cfg: ExoConfig, *, workers: int | None = None, executor: str = "local",
             **counts, "config": resolved_dict(cfg),
         }
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))
-    import shutil
-
     shutil.rmtree(work, ignore_errors=True)
     manifest["cached"] = False
     return final, manifest

@@ -1,0 +1,268 @@
+"""``exo train``: fit the network to the NMPC's outputs (Section 3.3).
+
+Layout under ``<artifacts>/train/<key>/`` (``key`` covers the ``dnn`` config, the dataset's
+content hash and the package version)::
+
+    model.pt        state_dict (tensors only: torch.load(..., weights_only=True))
+    model.json      architecture, input/output names, scalers, dataset hash, training config
+    history.json    per epoch: train and validation MSE (%), epoch seconds
+    manifest.json   summary: final MSEs, sizes, wall time
+while training, ``<key>.partial/checkpoint.pt`` (model, optimiser, history, epoch) is
+written every ``dnn.checkpoint_every`` epochs, and an interrupted run resumes from it.
+
+**MSE in %** is ``100 · mean((ŷ_s − y_s)²)`` over samples and the three outputs, with
+outputs scaled to [−1, 1] by the training split's min/max (so 0.070 % is an RMS error of
+2.6 % of the half-range).  Validation takes whole runs: every run of ``dnn.val_bodies``
+and a seeded ``val_fraction`` of the others.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from exo import __version__
+from exo.artifacts import atomic_dir, ensure_writable, stage_dir
+from exo.config import ExoConfig, content_hash
+from exo.errors import ExoError
+from exo.network import INPUT_SETS, OUTPUT_FIELDS, Scaler, build_mlp, column_names, save_model
+
+
+def resolve_device(device: str) -> str:
+    import torch
+
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ExoError("--device cuda: CUDA is not available on this machine (torch "
+                       f"{torch.__version__}); use --device cpu or auto")
+    if device not in ("cpu", "cuda"):
+        raise ExoError(f"--device: must be cpu, cuda or auto (got {device!r})")
+    return device
+
+
+def _dataset_hash(path: Path) -> str:
+    with h5py.File(path, "r") as f:
+        if "content_hash" not in f.attrs:
+            raise ExoError(f"{path}: no content_hash attribute (not a gen-data dataset)")
+        return str(f.attrs["content_hash"])
+
+
+def check_dataset(path: Path, fields: tuple[str, ...]) -> None:
+    """One-line errors for a missing file, a non-HDF5 file or a missing field."""
+    if not path.is_file():
+        raise ExoError(f"{path}: dataset not found (run `exo gen-data` first or pass --dataset)")
+    try:
+        f = h5py.File(path, "r")
+    except OSError:
+        raise ExoError(f"{path}: not an HDF5 file") from None
+    with f:
+        for name in (*fields, *OUTPUT_FIELDS, "run_id", "solver_status"):
+            if f"samples/{name}" not in f:
+                raise ExoError(f"{path}: dataset has no field samples/{name}")
+        for name in ("run_id", "outcome", "mass", "height"):
+            if f"runs/{name}" not in f:
+                raise ExoError(f"{path}: dataset has no field runs/{name}")
+
+
+def load_arrays(path: Path, cfg: ExoConfig):
+    """``(X, Y, run_id)`` float32 / int32 after the explicit filters, read once into
+    preallocated arrays (no intermediate copies of the columns)."""
+    d = cfg.dnn
+    fields = INPUT_SETS[d.inputs]
+    with h5py.File(path, "r") as f:
+        s = f["samples"]
+        n = s["run_id"].shape[0]
+        keep = np.ones(n, bool)
+        run_id = s["run_id"][()]
+        if d.exclude_failed_solves:
+            keep &= s["solver_status"][()] == 0
+        if d.exclude_diverged:
+            outcome = f["runs/outcome"].asstr()[()]
+            bad = f["runs/run_id"][()][outcome != "ok"]
+            keep &= ~np.isin(run_id, bad)
+        runs = {k: f["runs"][k][()] for k in ("run_id", "mass", "height")}
+        X = np.empty((n, 3 * len(fields)), np.float32)
+        for i, name in enumerate(fields):
+            s[name].read_direct(X, np.s_[:, :], np.s_[:, 3 * i:3 * i + 3])
+        Y = np.empty((n, 3), np.float32)
+        s["T_R"].read_direct(Y)
+    if not keep.all():
+        X, Y, run_id = X[keep], Y[keep], run_id[keep]
+    return X, Y, run_id, runs
+
+
+def split_runs(run_id: np.ndarray, runs: dict, cfg: ExoConfig) -> np.ndarray:
+    """Boolean mask of validation samples: whole runs only."""
+    d = cfg.dnn
+    held = np.zeros(len(runs["run_id"]), bool)
+    for b in d.val_bodies:
+        held |= np.isclose(runs["mass"], b.mass) & np.isclose(runs["height"], b.height)
+    others = runs["run_id"][~held]
+    rng = np.random.default_rng(d.seed)
+    n_val = int(round(d.val_fraction * len(others)))
+    val_runs = np.concatenate([runs["run_id"][held], rng.permutation(others)[:n_val]])
+    return np.isin(run_id, val_runs)
+
+
+def train_key(cfg: ExoConfig, dataset_hash: str) -> str:
+    dnn = cfg.dnn.model_dump(mode="json")
+    dnn.pop("threads", None)
+    dnn.pop("chunk_rows", None)
+    dnn.pop("checkpoint_every", None)
+    return content_hash({"dnn": dnn, "dataset": dataset_hash, "version": __version__})
+
+
+def _mse_full(model, X, Y, chunk: int, backward: bool) -> float:
+    """Mean squared error over all rows (chunked); accumulates gradients if asked."""
+    import torch
+
+    n = X.shape[0]
+    total = 0.0
+    for i in range(0, n, chunk):
+        xb, yb = X[i:i + chunk], Y[i:i + chunk]
+        if backward:
+            loss = torch.sum((model(xb) - yb) ** 2) / (n * Y.shape[1])
+            loss.backward()
+            total += float(loss)
+        else:
+            with torch.no_grad():
+                total += float(torch.sum((model(xb) - yb) ** 2)) / (n * Y.shape[1])
+    return total
+
+
+ProgressFn = Callable[[int, int, float, float, float], None]  # epoch, total, train, val, s
+
+
+def run(cfg: ExoConfig, *, dataset: Path, device: str = "cpu", force: bool = False,
+        root: Path | None = None, progress: ProgressFn | None = None,
+        stop_after: int | None = None) -> tuple[Path, dict]:
+    """Train (or reuse) the network on ``dataset``; return the model folder and manifest.
+
+    ``stop_after`` ends the run after that many epochs as if interrupted (tests).
+    """
+    import torch
+
+    d = cfg.dnn
+    fields = INPUT_SETS[d.inputs]
+    check_dataset(dataset, fields)
+    dev = resolve_device(device)
+    ds_hash = _dataset_hash(dataset)
+    key = train_key(cfg, ds_hash)
+    final = stage_dir("train", key, root)
+    if (final / "manifest.json").is_file() and not force:
+        m = json.loads((final / "manifest.json").read_text())
+        m["cached"] = True
+        return final, m
+    ensure_writable(final.parent)
+    work = final.with_name(final.name + ".partial")
+    if force and work.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(d.threads or os.cpu_count() or 1)
+
+    t_load = time.perf_counter()
+    X, Y, run_id, runs = load_arrays(dataset, cfg)
+    val = split_runs(run_id, runs, cfg)
+    Xtr, Ytr = X[~val], Y[~val]
+    Xva, Yva = X[val], Y[val]
+    del X, Y
+    if len(Xtr) == 0:
+        raise ExoError(f"{dataset}: no training samples left after the split and filters")
+    sx, sy = Scaler.fit(Xtr), Scaler.fit(Ytr)
+    for arr, sc in ((Xtr, sx), (Xva, sx), (Ytr, sy), (Yva, sy)):
+        arr *= sc.a.astype(np.float32)
+        arr += sc.b.astype(np.float32)
+    t_load = time.perf_counter() - t_load
+
+    torch.manual_seed(d.seed)
+    model = build_mlp(Xtr.shape[1], list(d.hidden), 3).to(dev)
+    if d.optimizer == "rprop":
+        opt = torch.optim.Rprop(model.parameters(), lr=d.rprop_lr, etas=tuple(d.rprop_etas),
+                                step_sizes=tuple(d.rprop_step_sizes))
+    else:
+        opt = torch.optim.Adam(model.parameters(), lr=d.adam_lr)
+    history: list[dict] = []
+    start = 0
+    ckpt = work / "checkpoint.pt"
+    if ckpt.is_file():
+        state = torch.load(ckpt, map_location=dev, weights_only=True)
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        history = json.loads(state["history"])
+        start = int(state["epoch"])
+        torch.set_rng_state(state["rng"])
+    tX, tY = torch.from_numpy(Xtr).to(dev), torch.from_numpy(Ytr).to(dev)
+    vX, vY = torch.from_numpy(Xva).to(dev), torch.from_numpy(Yva).to(dev)
+    g = torch.Generator().manual_seed(d.seed)
+    wall0 = time.perf_counter()
+    for epoch in range(start, d.epochs):
+        if stop_after is not None and epoch >= start + stop_after:
+            raise KeyboardInterrupt
+        t0 = time.perf_counter()
+        model.train()
+        if d.optimizer == "rprop":
+            opt.zero_grad()
+            train_mse = _mse_full(model, tX, tY, d.chunk_rows, backward=True)
+            opt.step()
+        else:
+            g.manual_seed(d.seed + epoch)
+            perm = torch.randperm(len(tX), generator=g)
+            acc = 0.0
+            for i in range(0, len(tX), d.batch_size):
+                idx = perm[i:i + d.batch_size].to(dev)
+                opt.zero_grad()
+                loss = torch.mean((model(tX[idx]) - tY[idx]) ** 2)
+                loss.backward()
+                opt.step()
+                acc += float(loss) * len(idx)
+            train_mse = acc / len(tX)
+        model.eval()
+        val_mse = _mse_full(model, vX, vY, d.chunk_rows, backward=False) if len(vX) else float("nan")
+        dt = time.perf_counter() - t0
+        history.append({"epoch": epoch + 1, "train_mse_pct": 100 * train_mse,
+                        "val_mse_pct": 100 * val_mse, "seconds": dt})
+        if progress:
+            progress(epoch + 1, d.epochs, 100 * train_mse, 100 * val_mse, dt)
+        if (epoch + 1) % d.checkpoint_every == 0 or epoch + 1 == d.epochs:
+            tmp = ckpt.with_name("checkpoint.pt.tmp")
+            torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(),
+                        "history": json.dumps(history), "epoch": epoch + 1,
+                        "rng": torch.get_rng_state()}, tmp)
+            os.replace(tmp, ckpt)
+    # Rprop reports the loss before its step: evaluate the final weights once more
+    final_train = _mse_full(model, tX, tY, d.chunk_rows, backward=False)
+    final_val = _mse_full(model, vX, vY, d.chunk_rows, backward=False) if len(vX) else float("nan")
+    meta = {
+        "format": "exo-mlp-1", "hidden": list(d.hidden), "activation": d.activation,
+        "input_set": d.inputs, "inputs": column_names(fields),
+        "outputs": column_names(OUTPUT_FIELDS),
+        "input_scaler": sx.to_json(), "output_scaler": sy.to_json(),
+        "dataset": str(dataset), "dataset_hash": ds_hash, "training": d.model_dump(mode="json"),
+        "mse_definition": "100 * mean((y_hat - y)^2) on outputs scaled to [-1, 1]",
+    }
+    epoch_s = [h["seconds"] for h in history[start:]]
+    manifest = {
+        "stage": "train", "key": key, "version": __version__, "device": dev,
+        "dataset_hash": ds_hash, "train_samples": len(Xtr), "val_samples": len(Xva),
+        "epochs": d.epochs, "final_train_mse_pct": 100 * final_train,
+        "final_val_mse_pct": 100 * final_val, "load_seconds": t_load,
+        "epoch_seconds_median": float(np.median(epoch_s)) if epoch_s else None,
+        "epoch_seconds_per_million": (float(np.median(epoch_s)) / (len(Xtr) / 1e6)) if epoch_s else None,
+        "train_wall_s": time.perf_counter() - wall0, "resumed_from_epoch": start,
+        "threads": torch.get_num_threads(),
+    }
+    with atomic_dir(final) as tmp:
+        save_model(tmp, model.cpu(), meta)
+        (tmp / "history.json").write_text(json.dumps(history, indent=1))
+        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))
+    shutil.rmtree(work, ignore_errors=True)
+    manifest["cached"] = False
+    return final, manifest
