@@ -131,7 +131,7 @@ def _mse_full(model, X, Y, chunk: int, backward: bool) -> float:
         if backward:
             loss = torch.sum((model(xb) - yb) ** 2) / (n * Y.shape[1])
             loss.backward()
-            total += float(loss)
+            total += loss.detach().item()
         else:
             with torch.no_grad():
                 total += float(torch.sum((model(xb) - yb) ** 2)) / (n * Y.shape[1])
@@ -222,7 +222,7 @@ def run(cfg: ExoConfig, *, dataset: Path, device: str = "cpu", force: bool = Fal
                 loss = torch.mean((model(tX[idx]) - tY[idx]) ** 2)
                 loss.backward()
                 opt.step()
-                acc += float(loss) * len(idx)
+                acc += loss.detach().item() * len(idx)
             train_mse = acc / len(tX)
         model.eval()
         val_mse = _mse_full(model, vX, vY, d.chunk_rows, backward=False) if len(vX) else float("nan")

@@ -1,0 +1,148 @@
+"""`exo train`: learning, saving/reloading, the fast inference paths, resume, bad input."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from exo.config import load_config
+from exo.errors import ExoError
+from exo.network import NumpyPolicy, compiled_policy, load_model
+from stages import gen_data, train
+
+REPO = Path(__file__).resolve().parents[1]
+SMOKE = REPO / "configs" / "smoke.yaml"
+
+
+@pytest.fixture
+def root(tmp_path):
+    (tmp_path / "kernels").symlink_to(Path(os.environ["EXO_ARTIFACTS"]).resolve() / "kernels")
+    return tmp_path
+
+
+def synthetic_dataset(path: Path, n_runs: int = 8, n: int = 2500, seed: int = 0) -> None:
+    """A dataset in gen-data's layout whose target is a known smooth function of the
+    inputs (not the NMPC): T_R = (sin θ1 + T_int1/40, θ̇2 θ2, tanh(T_intd3/30)) · 50."""
+    rng = np.random.default_rng(seed)
+    cfg = load_config(SMOKE)
+    specs, shards = [], {}
+    for r in range(n_runs):
+        specs.append(gen_data.RunSpec(r, 0, 60.0 + 10 * (r % 2), 1.7, 1.5, 0.002, r, n))
+        th = rng.uniform([0.8, 0, -2], [1.6, 2, 0], (n, 3)).astype(np.float32)
+        dth = rng.uniform(-2, 2, (n, 3)).astype(np.float32)
+        ti, tid = (rng.uniform(-60, 60, (n, 3)).astype(np.float32) for _ in range(2))
+        y = 50 * np.stack([np.sin(th[:, 0]) + ti[:, 0] / 40, dth[:, 1] * th[:, 1],
+                           np.tanh(tid[:, 2] / 30)], axis=1).astype(np.float32)
+        shards[r] = {"theta_r": th, "dtheta_r": dth, "T_int": ti, "T_intd": tid, "T_R": y,
+                     "T_R_prev": np.zeros_like(y), "t": np.arange(n, dtype=np.float32),
+                     "control_step": np.full(n, 0.002, np.float32),
+                     "run_id": np.full(n, r, np.int32), "solver_status": np.zeros(n, np.int8),
+                     "solver_iterations": np.ones(n, np.int16),
+                     "solver_time": np.zeros(n, np.float32),
+                     "_outcome": np.array("ok"), "_reason": np.array("")}
+    gen_data._write_dataset(path, specs, shards, cfg, "synthetic")
+
+
+def test_learns_a_known_smooth_function(root, tmp_path):
+    """Rprop, full batch, 3×50 tanh: a smooth 12→3 map is learned to a small error
+    (measured ≈ 0.05 %; an untrained net sits near 30 %)."""
+    ds = tmp_path / "synthetic.h5"
+    synthetic_dataset(ds)
+    cfg = load_config(SMOKE, ["dnn.epochs=250", "dnn.val_fraction=0.25"])
+    folder, m = train.run(cfg, dataset=ds, root=root)
+    hist = json.loads((folder / "history.json").read_text())
+    assert hist[0]["train_mse_pct"] > 10
+    assert m["final_train_mse_pct"] < 0.3 and m["final_val_mse_pct"] < 0.5, m
+    assert m["val_samples"] == 2 * 2500  # whole runs only
+
+
+def test_smoke_pipeline_through_the_cli_and_reload(root):
+    env = {**os.environ, "EXO_ARTIFACTS": str(root)}
+
+    def exo(*args):
+        return subprocess.run([sys.executable, "-m", "exo_cli", *args], cwd=REPO, env=env,
+                              capture_output=True, text=True)
+
+    assert exo("gen-data", "--config", str(SMOKE), "--workers", "2").returncode == 0
+    p = exo("train", "--config", str(SMOKE))
+    assert p.returncode == 0, p.stderr
+    folder = next(f for f in (root / "train").iterdir() if not f.name.startswith("."))
+    hist = json.loads((folder / "history.json").read_text())
+    assert len(hist) == 20 and hist[-1]["train_mse_pct"] < 0.5 * hist[0]["train_mse_pct"]
+    assert np.isfinite(hist[-1]["val_mse_pct"])
+    meta = json.loads((folder / "model.json").read_text())
+    assert meta["inputs"][0] == "theta_r[ankle]" and len(meta["inputs"]) == 12
+
+    model, meta = load_model(folder)  # weights_only=True inside
+    x = torch.randn(64, 12) * 0.5
+    state = torch.load(folder / "model.pt", weights_only=True)
+    fresh = train.build_mlp(12, [50, 50, 50], 3)
+    fresh.load_state_dict(state)
+    torch.testing.assert_close(model(x), fresh(x), rtol=0, atol=0)
+
+    # raw-input policies against torch on scaled data: fold the scalers by hand here
+    sx, sy = (np.asarray(meta[k]["lo"]) for k in ("input_scaler", "output_scaler"))
+    hx, hy = (np.asarray(meta[k]["hi"]) for k in ("input_scaler", "output_scaler"))
+    with h5py.File(next((root / "gen-data").glob("*/dataset.h5"))) as f:
+        raw = np.concatenate([f["samples"][k][:200] for k in ("theta_r", "dtheta_r", "T_int", "T_intd")], axis=1)
+    xs = torch.from_numpy((2 * (raw - sx) / (hx - sx) - 1).astype(np.float32))
+    with torch.no_grad():
+        ref = (model(xs).numpy().astype(np.float64) + 1) / 2 * (hy - sy) + sy
+    pol = NumpyPolicy(state, meta)
+    # float32 torch vs float64 numpy: ~1e-6 relative on the hidden units, × output range
+    tol = 1e-4 * np.max(hy - sy)
+    np.testing.assert_allclose(pol(raw), ref, atol=tol)
+    fast = compiled_policy(pol)
+    for i in range(0, 200, 37):
+        fast.inputs[0][:] = raw[i]
+        fast()
+        np.testing.assert_allclose(fast.outputs[0], pol(raw[i]), atol=1e-9)
+        np.testing.assert_allclose(fast.outputs[0], ref[i], atol=tol)
+
+
+def test_resume_after_interruption_gives_the_same_history(root, tmp_path_factory, tmp_path):
+    ds = tmp_path / "synthetic.h5"
+    synthetic_dataset(ds, n_runs=4, n=1000)
+    cfg = load_config(SMOKE, ["dnn.epochs=12", "dnn.checkpoint_every=5", "dnn.threads=1"])
+    with pytest.raises(KeyboardInterrupt):
+        train.run(cfg, dataset=ds, root=root, stop_after=7)
+    folder, resumed = train.run(cfg, dataset=ds, root=root)
+    assert resumed["resumed_from_epoch"] == 5
+    other = tmp_path_factory.mktemp("straight")
+    folder2, straight = train.run(cfg, dataset=ds, root=other)
+    h1 = [(h["train_mse_pct"], h["val_mse_pct"]) for h in json.loads((folder / "history.json").read_text())]
+    h2 = [(h["train_mse_pct"], h["val_mse_pct"]) for h in json.loads((folder2 / "history.json").read_text())]
+    assert h1 == h2 and len(h1) == 12
+
+
+def test_bad_input_one_clear_line(root, tmp_path):
+    cfg = load_config(SMOKE)
+    ds = tmp_path / "missing_field.h5"
+    synthetic_dataset(ds, n_runs=2, n=100)
+    with h5py.File(ds, "a") as f:
+        del f["samples/T_intd"]
+    with pytest.raises(ExoError, match=r"missing_field.h5: dataset has no field samples/T_intd"):
+        train.run(cfg, dataset=ds, root=root)
+    with pytest.raises(ExoError, match="dataset not found"):
+        train.run(cfg, dataset=tmp_path / "nope.h5", root=root)
+    # a checkpoint whose weights do not fit the architecture in model.json
+    bad = tmp_path / "model"
+    bad.mkdir()
+    torch.save(train.build_mlp(12, [20, 20], 3).state_dict(), bad / "model.pt")
+    (bad / "model.json").write_text(json.dumps({"inputs": ["x"] * 12, "outputs": ["y"] * 3,
+                                                "hidden": [50, 50, 50]}))
+    with pytest.raises(ExoError, match="do not match the architecture"):
+        load_model(bad)
+    if not torch.cuda.is_available():
+        p = subprocess.run([sys.executable, "-m", "exo_cli", "train", "--config", str(SMOKE),
+                            "--device", "cuda"], cwd=REPO, capture_output=True, text=True,
+                           env={**os.environ, "EXO_ARTIFACTS": str(root)})
+        assert p.returncode == 2
+        lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+        assert len(lines) == 1 and "CUDA is not available" in lines[0], p.stderr
