@@ -83,9 +83,23 @@ dataset:                    # SPEC §7, Table 1
 
 dnn:                        # Section 3.3
   hidden: [50, 50, 50]
-  activation: tanh
+  activation: tanh          # = the paper's bipolar sigmoid up to weight scale
+  inputs: paper             # θ_R, θ̇_R, T_int, T_intd; paper+prev adds the previous T_R
+  optimizer: rprop          # full batch, as the paper; adam: mini-batch
   epochs: 20
   seed: 0
+  rprop_lr: 0.01
+  rprop_etas: [0.5, 1.2]
+  rprop_step_sizes: [1.0e-6, 1.0]
+  adam_lr: 0.001
+  batch_size: 4096
+  val_fraction: 0.1         # of the remaining runs, whole runs only
+  val_bodies: []   # every run of these bodies is held out
+  checkpoint_every: 25
+  chunk_rows: 16384
+  threads: null             # every core
+  exclude_diverged: true
+  exclude_failed_solves: true
 
 evaluation:                 # Section 4, SPEC §8
   body: {mass: 80.0, height: 1.90}
