@@ -5,7 +5,7 @@ PY      = $(VENV)/bin/python
 EXO     = $(VENV)/bin/exo
 STAMP   = $(VENV)/.installed
 
-.PHONY: setup test reproduce smoke bench lint clean
+.PHONY: setup test reproduce smoke pipeline bench lint clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -23,11 +23,18 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check exo exo_cli stages tests
 
+# the whole pipeline; every stage reuses its cached artifact when the config is unchanged
 reproduce: $(STAMP)
-	$(EXO) simulate --config configs/paper.yaml
+	$(MAKE) --no-print-directory pipeline CONFIG=configs/paper.yaml
 
 smoke: $(STAMP)
-	$(EXO) simulate --config configs/smoke.yaml
+	$(MAKE) --no-print-directory pipeline CONFIG=configs/smoke.yaml
+
+pipeline:
+	$(EXO) gen-data --config $(CONFIG)
+	$(EXO) train --config $(CONFIG)
+	$(EXO) evaluate --config $(CONFIG)
+	$(EXO) report --config $(CONFIG)
 
 bench: $(STAMP)
 	$(EXO) bench --config configs/paper.yaml

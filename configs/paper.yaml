@@ -106,9 +106,18 @@ dnn:                        # Section 3.3
   exclude_diverged: true
   exclude_failed_solves: true
 
-evaluation:                 # Section 4, SPEC §8
+evaluation:                 # Section 4, SPEC §8: conditions the network never saw
   body: {mass: 80.0, height: 1.90}
   cycle_time: 1.75
-  trajectory: 25
+  n_cycles: 2
+  trajectory: 25             # held out (ids ≥ trajectories.n_train)
   control_step: 0.002
   disturbance: true
+  sweep:                    # robustness around the unseen case (every combination)
+    bodies:
+      - {mass: 80.0, height: 1.90}
+      - {mass: 55.0, height: 1.50}
+      - {mass: 100.0, height: 1.85}
+    cycle_times: [1.25, 1.75, 6.0]
+    disturbance_scales: [1.0, 3.0]
+    controllers: [nmpc-dnn, hybrid]

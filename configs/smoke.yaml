@@ -101,9 +101,16 @@ dnn:                        # Section 3.3
   exclude_diverged: true
   exclude_failed_solves: true
 
-evaluation:                 # Section 4, SPEC §8
+evaluation:                 # Section 4, SPEC §8: conditions the network never saw
   body: {mass: 80.0, height: 1.90}
   cycle_time: 1.75
-  trajectory: 3
+  n_cycles: 1
+  trajectory: 3             # held out (ids ≥ trajectories.n_train)
   control_step: 0.002
   disturbance: true
+  sweep:
+    bodies:
+      - {mass: 55.0, height: 1.50}
+    cycle_times: [1.25]
+    disturbance_scales: [1.0, 3.0]
+    controllers: [nmpc-dnn, hybrid]

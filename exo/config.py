@@ -260,14 +260,29 @@ class Dnn(_Strict):
     """Leave out samples whose NMPC solve did not succeed."""
 
 
+class Sweep(_Strict):
+    """Robustness sweep around the unseen case: every combination is simulated."""
+
+    bodies: list[Body] = [Body(mass=80.0, height=1.90), Body(mass=55.0, height=1.50)]
+    cycle_times: list[PosFloat] = [1.75, 1.25]
+    """Squat cycle times, s."""
+    disturbance_scales: list[NonNegFloat] = [1.0, 2.0]
+    """Factors on the disturbance amplitudes."""
+    controllers: list[Literal["nmpc", "nmpc-dnn", "hybrid"]] = ["nmpc-dnn", "hybrid"]
+
+
 class Evaluation(_Strict):
-    """The unseen case of Section 4 (SPEC §8)."""
+    """The unseen case of Section 4 (SPEC §8) and the robustness sweep."""
 
     body: Body = Body(mass=80.0, height=1.90)
     cycle_time: PosFloat = 1.75
+    """Squat cycle time, s."""
+    n_cycles: Annotated[int, Field(ge=1, le=50)] = 2
     trajectory: Annotated[int, Field(ge=0)] = 25
-    control_step: PosFloat = 0.002
+    """A held-out trajectory id (≥ trajectories.n_train)."""
+    control_step: Annotated[float, Field(gt=0, le=0.05)] = 0.002
     disturbance: bool = True
+    sweep: Sweep = Sweep()
 
 
 class ExoConfig(_Strict):
@@ -379,6 +394,9 @@ def check_consistency(cfg: ExoConfig) -> None:
     for j, (a, b) in enumerate(zip(sim.joint_lower_deg, sim.joint_upper_deg, strict=True)):
         if a >= b:
             problems.append(f"simulation.joint_lower_deg: joint {j + 1} lower limit {a} ≥ upper {b}")
+    if cfg.evaluation.trajectory < cfg.trajectories.n_train:
+        problems.append(f"evaluation.trajectory: id {cfg.evaluation.trajectory} is a training "
+                        f"trajectory; use one of {cfg.trajectories.n_train}..{n_traj - 1}")
     ds = cfg.dataset
     for tid in ds.trajectories or []:
         if tid >= cfg.trajectories.n_train:

@@ -28,12 +28,13 @@ from exo.network import NumpyPolicy, policy_expression, policy_function
 
 
 def hybrid_function(policy: NumpyPolicy) -> ca.Function:
-    """``hybrid(x, e, s, gains) -> (T_R, O, s⁺)``, ``gains = (K_P, K_I, I_lim, U_lim)``
-    (limits may be ``inf``), ``s`` the running sum of ``e`` before this step."""
+    """``hybrid(x, s, par) -> (T_R, O, P, I, s⁺)`` with ``par = (K_P, K_I, I_lim, U_lim,
+    r₁, r₂, r₃)`` (limits may be ``inf``), ``s`` the running sum of ``e`` before this
+    step and ``e = (T_int − T_intd) / r`` taken from the network inputs ``x``."""
     n_in = policy.layers[0][0].shape[1]
-    x, e, s = ca.SX.sym("x", n_in), ca.SX.sym("e", 3), ca.SX.sym("s", 3)
-    gains = ca.SX.sym("gains", 4)
-    kp, ki, ilim, ulim = gains[0], gains[1], gains[2], gains[3]
+    x, s, par = ca.SX.sym("x", n_in), ca.SX.sym("s", 3), ca.SX.sym("par", 7)
+    kp, ki, ilim, ulim = par[0], par[1], par[2], par[3]
+    e = (x[6:9] - x[9:12]) / par[4:7]
     O = policy_expression(policy.layers, x)
     s_try = s + e
     unsat = O + kp * e + ki * s_try
@@ -43,9 +44,10 @@ def hybrid_function(policy: NumpyPolicy) -> ca.Function:
     # clamp |K_I s| ≤ I_lim (ki = 0: nothing to clamp)
     bound = ca.if_else(ki > 0, ilim / ca.fmax(ki, 1e-300), ca.inf)
     s_new = ca.fmin(ca.fmax(s_new, -bound), bound)
-    T = ca.fmin(ca.fmax(O + kp * e + ki * s_new, -ulim), ulim)
-    return ca.Function("exo_hybrid", [x, e, s, gains], [T, O, s_new],
-                       ["x", "e", "s", "gains"], ["T_R", "O", "s_next"])
+    P, I = kp * e, ki * s_new
+    T = ca.fmin(ca.fmax(O + P + I, -ulim), ulim)
+    return ca.Function("exo_hybrid", [x, s, par], [T, O, P, I, s_new],
+                       ["x", "s", "par"], ["T_R", "O", "P", "I", "s_next"])
 
 
 def _make_call(fn: ca.Function, compiled: bool):
@@ -88,6 +90,7 @@ class DnnController(_LearnedController):
         return self.call.outputs[0].copy()
 
 
+
 class HybridController(_LearnedController):
     """Hybrid NMPC-DNN-PI (Eq. 10); ``last_parts`` holds ``(O, K_P e, K_I Σe)`` of the
     last step (the split of Fig. 6).  The running sum lives in the call's buffers."""
@@ -95,27 +98,24 @@ class HybridController(_LearnedController):
     name = "hybrid"
 
     def __init__(self, policy: NumpyPolicy, input_set: str, gains: Hybrid,
-                 compiled: bool = True):
+                 lever_arm: tuple[float, float, float], compiled: bool = True):
         super().__init__(hybrid_function(policy), input_set, compiled)
-        self.kp, self.ki = gains.kp, gains.ki
         ilim = gains.integral_limit if gains.anti_windup else np.inf
         ulim = gains.output_limit if gains.output_limit is not None else np.inf
-        self.call.inputs[3][:] = (self.kp, self.ki, ilim, ulim)
-        self.last_parts = (np.zeros(3), np.zeros(3), np.zeros(3))
+        self.call.inputs[2][:] = (gains.kp, gains.ki, ilim, ulim, *lever_arm)
+        out = self.call.outputs
+        self.last_parts = (out[1], out[2], out[3])  # views, valid until the next step
 
     def reset(self, case) -> None:
-        self.call.inputs[2][:] = 0.0
+        self.call.inputs[1][:] = 0.0
 
     @property
     def integral_sum(self) -> np.ndarray:
-        return self.call.inputs[2].copy()
+        return self.call.inputs[1].copy()
 
     def step(self, obs) -> np.ndarray:
         c = self.call
-        e = obs.fint - obs.fintd
         self._fill(obs)
-        c.inputs[1][:] = e
         c()
-        c.inputs[2][:] = c.outputs[2]
-        self.last_parts = (c.outputs[1].copy(), self.kp * e, self.ki * c.outputs[2])
+        c.inputs[1][:] = c.outputs[4]
         return c.outputs[0].copy()

@@ -85,7 +85,7 @@ def plant_calls(cfg: ExoConfig, control_step: float) -> int:
 
 def make_case(cfg: ExoConfig, *, mass: float, height: float, cycle_time: float,
               trajectory: int, control_step: float | None = None, disturbance: bool = False,
-              n_cycles: int = 1) -> SimCase:
+              n_cycles: int = 1, disturbance_scale: float = 1.0) -> SimCase:
     """Resolve a case from the config and the case's own parameters."""
     human = winter_human(mass, height)
     lengths = cfg.robot.lengths or human.length
@@ -93,7 +93,8 @@ def make_case(cfg: ExoConfig, *, mass: float, height: float, cycle_time: float,
     dist = np.zeros(3 * N_DIST)
     if disturbance:
         for i, term in enumerate(cfg.disturbance.terms):
-            dist[3 * i:3 * i + 3] = (term.amplitude, term.frequency, term.phase)
+            dist[3 * i:3 * i + 3] = (disturbance_scale * term.amplitude, term.frequency,
+                                     term.phase)
     s = cfg.straps
     return SimCase(
         human=human, robot=robot,
@@ -184,6 +185,10 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
     tr_prev = np.zeros(3)
     lever = case.lever_arm
     controller.reset(case)
+    has_parts = hasattr(controller, "last_parts")
+    if has_parts:  # a hybrid controller's split of T_R (DNN, P and I parts)
+        for key in ("O", "P", "I"):
+            rec[key] = np.full((n, 3), np.nan)
     outcome, reason = "ok", ""
     wall0 = time.perf_counter()
     k = 0
@@ -202,6 +207,8 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
         sol: SolveResult | None = getattr(controller, "last_solve", None)
         if sol is not None:
             status[k], iters[k], solve_time[k] = sol.status, sol.iterations, sol.solve_time
+        if has_parts:
+            rec["O"][k], rec["P"][k], rec["I"][k] = controller.last_parts
         r = rec
         r["theta_h"][k], r["dtheta_h"][k] = xh[0:3], xh[3:6]
         r["theta_r"][k], r["dtheta_r"][k] = xr[0:3], xr[3:6]

@@ -281,6 +281,77 @@ def train(
     console.print(f"artifacts: {folder}")
 
 
+@app.command()
+@user_errors
+def evaluate(
+    config: ConfigOpt = Path("configs/paper.yaml"),
+    model: Annotated[Path | None, typer.Option(
+        help="Model folder from `exo train` (default: this config's).")] = None,
+    force: Annotated[bool, typer.Option(help="Re-run even if cached.")] = False,
+    set_: SetOpt = None,
+) -> None:
+    """Run the unseen case for every controller, plus the robustness sweep."""
+    from stages import evaluate as stage
+    from stages.locate import model_folder
+
+    cfg = _load(config, list(set_ or []))
+    model = model or model_folder(cfg, config_path=str(config))
+    stage.load_policy(model, cfg)  # input set and architecture checked before any work
+    with console.status("evaluating...") as st:
+        folder, m = stage.run(cfg, model=model, force=force,
+                              progress=lambda msg: st.update(f"evaluating {msg}"))
+    if m.get("cached"):
+        console.print(f"cached: {folder}")
+    t = Table(title="unseen case: " + ", ".join(f"{k}={v}" for k, v in m["case"].items()))
+    for col in ("controller", "outcome", "RMS(T_int−T_intd) a/k/h N·m", "human torque −% a/k/h",
+                "step µs median"):
+        t.add_column(col, justify="right")
+    for name, c in m["controllers"].items():
+        if name == "none":
+            continue
+        t.add_row(name, c["outcome"], " / ".join(f"{x:.2f}" for x in c.get("rms_tracking_error", [])),
+                  " / ".join(f"{x:.1f}" for x in c.get("human_torque_reduction_pct", [])),
+                  f"{c.get('step_time_median_us', float('nan')):.2f}")
+    console.print(t)
+    if "compute_reduction_pct" in m:
+        console.print(f"compute: hybrid {m['compute_ratio']:.0f}× faster than NMPC per step "
+                      f"({m['compute_reduction_pct']:.2f} % less) on {m['cpu']}")
+    console.print(f"artifacts: {folder}")
+
+
+@app.command()
+@user_errors
+def report(
+    config: ConfigOpt = Path("configs/paper.yaml"),
+    model: Annotated[Path | None, typer.Option(help="Model folder (default: this config's).")] = None,
+    force: Annotated[bool, typer.Option(help="Rewrite even if cached.")] = False,
+    set_: SetOpt = None,
+) -> None:
+    """Write report.md/.html and the paper's figures from the artifacts (no simulation)."""
+    from stages import report as stage
+    from stages.locate import evaluate_folder, model_folder, require
+
+    cfg = _load(config, list(set_ or []))
+    model = model or model_folder(cfg, config_path=str(config))
+    require(Path(model) / "history.json", f"exo train --config {config}")
+    ev = evaluate_folder(cfg, Path(model), config_path=str(config))
+    folder, _ = stage.run(train_folder=Path(model), evaluate_folder=ev, force=force)
+    table = json.loads((folder / "table.json").read_text())
+    t = Table(title="paper vs this run")
+    for col in table["head"]:
+        t.add_column(col, justify="right")
+    for row in table["rows"]:
+        t.add_row(*row)
+    console.print(t)
+    g = Table(title="goals")
+    for col in ("goal", "measured", "met"):
+        g.add_column(col)
+    for goal, measured, ok in table["goals"]:
+        g.add_row(goal, measured, "[green]yes[/green]" if ok else "[red]NO[/red]")
+    console.print(g)
+    console.print(f"report: {folder / 'report.md'} (and report.html)")
+
+
 def _print_plan(specs) -> None:
     t = Table(title=f"plan: {len(specs):,} rollouts, {sum(s.n_samples for s in specs):,} samples")
     for col in ("run", "trajectory", "body", "cycle s", "step ms", "seed", "samples"):

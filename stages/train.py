@@ -107,7 +107,7 @@ def split_runs(run_id: np.ndarray, runs: dict, cfg: ExoConfig) -> np.ndarray:
         held |= np.isclose(runs["mass"], b.mass) & np.isclose(runs["height"], b.height)
     others = runs["run_id"][~held]
     rng = np.random.default_rng(d.seed)
-    n_val = int(round(d.val_fraction * len(others)))
+    n_val = round(d.val_fraction * len(others))
     val_runs = np.concatenate([runs["run_id"][held], rng.permutation(others)[:n_val]])
     return np.isin(run_id, val_runs)
 

@@ -90,7 +90,8 @@ def test_smoke_pipeline_through_the_cli_and_reload(root):
     sx, sy = (np.asarray(meta[k]["lo"]) for k in ("input_scaler", "output_scaler"))
     hx, hy = (np.asarray(meta[k]["hi"]) for k in ("input_scaler", "output_scaler"))
     with h5py.File(next((root / "gen-data").glob("*/dataset.h5"))) as f:
-        raw = np.concatenate([f["samples"][k][:200] for k in ("theta_r", "dtheta_r", "T_int", "T_intd")], axis=1)
+        cols = ("theta_r", "dtheta_r", "T_int", "T_intd")
+        raw = np.concatenate([f["samples"][k][:200] for k in cols], axis=1)
     xs = torch.from_numpy((2 * (raw - sx) / (hx - sx) - 1).astype(np.float32))
     with torch.no_grad():
         ref = (model(xs).numpy().astype(np.float64) + 1) / 2 * (hy - sy) + sy
@@ -115,7 +116,7 @@ def test_resume_after_interruption_gives_the_same_history(root, tmp_path_factory
     folder, resumed = train.run(cfg, dataset=ds, root=root)
     assert resumed["resumed_from_epoch"] == 5
     other = tmp_path_factory.mktemp("straight")
-    folder2, straight = train.run(cfg, dataset=ds, root=other)
+    folder2, _straight = train.run(cfg, dataset=ds, root=other)
     h1 = [(h["train_mse_pct"], h["val_mse_pct"]) for h in json.loads((folder / "history.json").read_text())]
     h2 = [(h["train_mse_pct"], h["val_mse_pct"]) for h in json.loads((folder2 / "history.json").read_text())]
     assert h1 == h2 and len(h1) == 12

@@ -1,0 +1,44 @@
+"""Where a config's upstream artifacts live, with one-line errors when one is missing.
+
+Stages talk only through files; each finds its inputs from the resolved config alone:
+``gen-data/<data_key>/dataset.h5`` → its content hash → ``train/<train_key>/`` →
+``evaluate/<eval_key>/``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from exo.artifacts import stage_dir
+from exo.config import ExoConfig
+from exo.errors import ExoError
+
+
+def dataset_path(cfg: ExoConfig, root: Path | None = None) -> Path:
+    from stages.gen_data import data_key
+
+    return stage_dir("gen-data", data_key(cfg), root) / "dataset.h5"
+
+
+def require(path: Path, command: str) -> Path:
+    if not path.exists():
+        raise ExoError(f"missing artifact {path}: run `{command}` first")
+    return path
+
+
+def model_folder(cfg: ExoConfig, root: Path | None = None, config_path: str = "CONFIG") -> Path:
+    from stages.train import _dataset_hash, train_key
+
+    ds = require(dataset_path(cfg, root), f"exo gen-data --config {config_path}")
+    folder = stage_dir("train", train_key(cfg, _dataset_hash(ds)), root)
+    require(folder / "manifest.json", f"exo train --config {config_path}")
+    return folder
+
+
+def evaluate_folder(cfg: ExoConfig, model: Path, root: Path | None = None,
+                    config_path: str = "CONFIG") -> Path:
+    from stages.evaluate import evaluate_key
+
+    folder = stage_dir("evaluate", evaluate_key(cfg, model), root)
+    require(folder / "metrics.json", f"exo evaluate --config {config_path}")
+    return folder

@@ -1,0 +1,313 @@
+"""``exo report``: the paper's figures and numbers, recomputed from artifacts only.
+
+Reads ``train/<key>/history.json`` and ``evaluate/<key>/{results.h5, metrics.json}``
+(never simulates) and writes ``<artifacts>/report/<key>/``::
+
+    report.md, report.html    the table "paper vs this run", the goals, the sweep
+    fig4_training_mse.png     train / validation MSE per epoch
+    fig5_tracking.png         T_int vs T_intd per joint: hybrid, NMPC-DNN, NMPC
+    fig6_hybrid_split.png     hybrid T_R and its DNN and PI parts
+    fig7_robot_states.png     robot angles and velocities under the hybrid
+    fig8_human_torque.png     human joint torque with the hybrid robot and alone
+    sweep_heatmap.png         relative tracking error over the robustness sweep
+"""
+
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from exo import __version__
+from exo.artifacts import atomic_dir, stage_dir
+from exo.config import content_hash
+from exo.simulator import JOINTS
+
+PAPER = {"train_mse_pct": 0.070, "reduction_pct": (30.9, 41.8, 29.7), "nmpc_ms": 60.0,
+         "hybrid_ms": 0.04, "compute_reduction_pct": 99.93}
+LABELS = {"nmpc": "NMPC", "nmpc-dnn": "NMPC-DNN", "hybrid": "Hybrid NMPC-DNN-PI", "none": "human alone"}
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _read(results: Path, group: str) -> dict[str, np.ndarray]:
+    with h5py.File(results, "r") as f:
+        return {k: v[()] for k, v in f[group].items() if isinstance(v, h5py.Dataset)}
+
+
+def fig_training(history: list[dict], path: Path) -> None:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    ep = [h["epoch"] for h in history]
+    ax.semilogy(ep, [h["train_mse_pct"] for h in history], label="train")
+    ax.semilogy(ep, [h["val_mse_pct"] for h in history], label="validation (held-out runs)")
+    ax.axhline(PAPER["train_mse_pct"], color="k", ls="--", lw=1, label="paper: 0.070 %")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("MSE (%) on outputs scaled to [−1, 1]")
+    ax.set_title("Fig. 4 — training MSE per epoch")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def fig_tracking(runs: dict[str, dict], path: Path) -> None:
+    plt = _plt()
+    fig, ax = plt.subplots(1, 3, figsize=(15, 4))
+    for j, name in enumerate(JOINTS):
+        ref = runs["hybrid"]
+        ax[j].plot(ref["t"], ref["T_intd"][:, j], "k--", lw=1.4, label="desired $T_{int,d}$ (hybrid)")
+        for key, style in (("hybrid", "-"), ("nmpc-dnn", "-"), ("nmpc", ":")):
+            if key in runs:
+                r = runs[key]
+                ax[j].plot(r["t"], r["T_int"][:, j], style, lw=1, label=LABELS[key])
+        ax[j].set_title(f"Fig. 5 — {name}: interaction torque")
+        ax[j].set_xlabel("t (s)")
+        ax[j].set_ylabel("N·m")
+    ax[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def fig_split(r: dict, path: Path) -> None:
+    plt = _plt()
+    fig, ax = plt.subplots(1, 3, figsize=(15, 4))
+    for j, name in enumerate(JOINTS):
+        ax[j].plot(r["t"], r["T_R"][:, j], lw=1.4, label="total $T_R$")
+        ax[j].plot(r["t"], r["O"][:, j], lw=1, label="DNN part O")
+        ax[j].plot(r["t"], r["P"][:, j] + r["I"][:, j], lw=1, label="PI part")
+        ax[j].set_title(f"Fig. 6 — {name}: hybrid torque")
+        ax[j].set_xlabel("t (s)")
+        ax[j].set_ylabel("N·m")
+    ax[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def fig_states(r: dict, path: Path) -> None:
+    plt = _plt()
+    fig, ax = plt.subplots(1, 2, figsize=(12, 4))
+    for j, name in enumerate(JOINTS):
+        ax[0].plot(r["t"], np.degrees(r["theta_r"][:, j]), label=name)
+        ax[1].plot(r["t"], np.degrees(r["dtheta_r"][:, j]), label=name)
+    ax[0].set_title("Fig. 7 — robot joint angles (hybrid)")
+    ax[0].set_ylabel("deg")
+    ax[1].set_title("robot joint velocities (hybrid)")
+    ax[1].set_ylabel("deg/s")
+    for a in ax:
+        a.set_xlabel("t (s)")
+        a.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def fig_human(r: dict, alone: dict, red: list[float], path: Path) -> None:
+    plt = _plt()
+    fig, ax = plt.subplots(1, 3, figsize=(15, 4))
+    for j, name in enumerate(JOINTS):
+        ax[j].plot(alone["t"], alone["T_H"][:, j], lw=1.2, label="without robot")
+        ax[j].plot(r["t"], r["T_H"][:, j], lw=1.2, label="with robot (hybrid)")
+        ax[j].set_title(f"Fig. 8 — {name}: human torque (RMS −{red[j]:.1f} %)")
+        ax[j].set_xlabel("t (s)")
+        ax[j].set_ylabel("N·m")
+    ax[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _sweep_table(rows: list[dict]):
+    cases = sorted({(r["mass"], r["height"], r["cycle_time"]) for r in rows})
+    cols = sorted({(r["controller"], r["disturbance_scale"]) for r in rows})
+    grid = np.full((len(cases), len(cols)), np.nan)
+    for r in rows:
+        i = cases.index((r["mass"], r["height"], r["cycle_time"]))
+        k = cols.index((r["controller"], r["disturbance_scale"]))
+        if r["outcome"] == "ok" and "relative_tracking_error" in r:
+            grid[i, k] = 100 * float(np.mean(r["relative_tracking_error"]))
+    return cases, cols, grid
+
+
+def fig_sweep(rows: list[dict], path: Path) -> None:
+    plt = _plt()
+    cases, cols, grid = _sweep_table(rows)
+    fig, ax = plt.subplots(figsize=(1.6 * len(cols) + 3, 0.5 * len(cases) + 2))
+    im = ax.imshow(np.log10(np.maximum(grid, 1e-3)), cmap="viridis_r", aspect="auto")
+    for i in range(len(cases)):
+        for k in range(len(cols)):
+            txt = "div." if np.isnan(grid[i, k]) else f"{grid[i, k]:.1f}"
+            ax.text(k, i, txt, ha="center", va="center", color="w", fontsize=8)
+    ax.set_xticks(range(len(cols)), [f"{LABELS[c]}\nd×{s:g}" for c, s in cols], fontsize=8)
+    ax.set_yticks(range(len(cases)), [f"{m:g} kg/{h:g} m, {t:g} s" for m, h, t in cases], fontsize=8)
+    ax.set_title("robustness sweep: mean RMS(T_int − T_intd) / RMS(T_intd), %")
+    fig.colorbar(im, ax=ax, label="log10 %")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _triple(m: dict, key: str, scale: float, fmt: str) -> str:
+    """'a / k / h' of a per-joint metric; '—' for a diverged run, whose numbers only
+    measure the blow-up."""
+    if m.get("outcome") != "ok" or key not in m:
+        return "—"
+    return " / ".join(format(scale * x, fmt) for x in m[key])
+
+
+def goals(metrics: dict, train_manifest: dict) -> list[tuple[str, str, bool]]:
+    """The issue's goals, each as (goal, measured, met)."""
+    c = metrics["controllers"]
+    out = []
+    mse = train_manifest["final_train_mse_pct"]
+    val = train_manifest["final_val_mse_pct"]
+    out.append(("train MSE ≤ 0.070 %", f"{mse:.4f} % (validation {val:.4f} %)",
+                mse <= 0.070))
+    h, d, n = c["hybrid"], c["nmpc-dnn"], c["nmpc"]
+    if all("rms_tracking_error" in x for x in (h, d, n)):
+        ratio = np.asarray(h["rms_tracking_error"]) / np.asarray(d["rms_tracking_error"])
+        out.append(("hybrid RMS tracking error ≤ 0.3 × NMPC-DNN's, every joint",
+                    " / ".join(f"{x:.3f}" for x in ratio), bool(np.all(ratio <= 0.3))))
+        vs = np.asarray(h["rms_tracking_error"]) / np.asarray(n["rms_tracking_error"])
+        out.append(("hybrid RMS tracking error no worse than NMPC's, every joint",
+                    "hybrid/NMPC " + " / ".join(f"{x:.2f}" for x in vs), bool(np.all(vs <= 1.0))))
+    if "human_torque_reduction_pct" in h:
+        red = np.asarray(h["human_torque_reduction_pct"])
+        out.append(("human RMS torque reduction ≥ paper's (30.9 / 41.8 / 29.7 %)",
+                    " / ".join(f"{x:.1f}" for x in red), bool(np.all(red >= PAPER["reduction_pct"]))))
+    if "step_time_median_us" in h:
+        out.append(("hybrid controller step ≤ 5 µs median", f"{h['step_time_median_us']:.2f} µs",
+                    h["step_time_median_us"] <= 5.0))
+    return out
+
+
+def _render(blocks: list[tuple], title: str) -> tuple[str, str]:
+    md, ht = [f"# {title}", ""], [f"<html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+                                  "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}"
+                                  "td,th{border:1px solid #ccc;padding:4px 8px}"
+                                  "table{border-collapse:collapse}"
+                                  "</style></head><body>", f"<h1>{html.escape(title)}</h1>"]
+    for kind, *rest in blocks:
+        if kind == "h2":
+            md += [f"## {rest[0]}", ""]
+            ht.append(f"<h2>{html.escape(rest[0])}</h2>")
+        elif kind == "p":
+            md += [rest[0], ""]
+            ht.append(f"<p>{html.escape(rest[0])}</p>")
+        elif kind == "table":
+            head, rows = rest
+            md.append("| " + " | ".join(head) + " |")
+            md.append("|" + "---|" * len(head))
+            md += ["| " + " | ".join(r) + " |" for r in rows]
+            md.append("")
+            ht.append("<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in head) + "</tr>")
+            ht += ["<tr>" + "".join(f"<td>{html.escape(x)}</td>" for x in r) + "</tr>" for r in rows]
+            ht.append("</table>")
+        elif kind == "img":
+            md += [f"![{rest[1]}]({rest[0]})", ""]
+            ht.append(f"<p><img src='{rest[0]}' alt='{html.escape(rest[1])}' style='max-width:100%'></p>")
+    ht.append("</body></html>")
+    return "\n".join(md), "\n".join(ht)
+
+
+def paper_table(metrics: dict, train_manifest: dict) -> tuple[list[str], list[list[str]]]:
+    c = metrics["controllers"]
+    h, n = c["hybrid"], c["nmpc"]
+    red = h.get("human_torque_reduction_pct", [float("nan")] * 3)
+    rows = [
+        ["training MSE (%)", "0.070", f"{train_manifest['final_train_mse_pct']:.4f} "
+                                       f"(val {train_manifest['final_val_mse_pct']:.4f})"],
+        ["RMS human torque reduction ankle / knee / hip (%)", "30.9 / 41.8 / 29.7",
+         " / ".join(f"{x:.1f}" for x in red)],
+        ["NMPC per control step (ms)", "60", f"{n.get('step_time_median_us', float('nan')) / 1e3:.4f}"],
+        ["hybrid per control step (ms)", "0.04", f"{h.get('step_time_median_us', float('nan')) / 1e3:.4f}"],
+        ["compute reduction hybrid vs NMPC (%)", "99.93",
+         f"{metrics.get('compute_reduction_pct', float('nan')):.2f}"],
+    ]
+    return ["quantity", "paper", "this run"], rows
+
+
+def run(*, train_folder: Path, evaluate_folder: Path, root: Path | None = None,
+        force: bool = False) -> tuple[Path, dict]:
+    history = json.loads((train_folder / "history.json").read_text())
+    tman = json.loads((train_folder / "manifest.json").read_text())
+    metrics = json.loads((evaluate_folder / "metrics.json").read_text())
+    results = evaluate_folder / "results.h5"
+    key = content_hash({"train": tman["key"], "evaluate": metrics["key"], "version": __version__})
+    final = stage_dir("report", key, root)
+    if (final / "report.md").is_file() and not force:
+        return final, {"cached": True, "key": key}
+    runs = {k: _read(results, f"unseen/{k}") for k in ("nmpc", "nmpc-dnn", "hybrid", "none")}
+    hy = metrics["controllers"]["hybrid"]
+    with atomic_dir(final) as tmp:
+        fig_training(history, tmp / "fig4_training_mse.png")
+        fig_tracking(runs, tmp / "fig5_tracking.png")
+        fig_split(runs["hybrid"], tmp / "fig6_hybrid_split.png")
+        fig_states(runs["hybrid"], tmp / "fig7_robot_states.png")
+        fig_human(runs["hybrid"], runs["none"], hy.get("human_torque_reduction_pct", [np.nan] * 3),
+                  tmp / "fig8_human_torque.png")
+        if metrics["sweep"]:
+            fig_sweep(metrics["sweep"], tmp / "sweep_heatmap.png")
+        case = metrics["case"]
+        head, rows = paper_table(metrics, tman)
+        blocks: list[tuple] = [
+            ("p", f"Unseen case: {case['mass']:g} kg / {case['height']:g} m, squat cycle "
+                  f"{case['cycle_time']:g} s × {case['n_cycles']}, held-out trajectory "
+                  f"{case['trajectory']}, control step {case['control_step'] * 1e3:g} ms, "
+                  f"disturbance {'on' if case['disturbance'] else 'off'}. Timings on "
+                  f"{metrics['cpu']} ({metrics['kernels']} kernels), measured in one run."),
+            ("h2", "Paper vs this run"), ("table", head, rows),
+            ("h2", "Goals"),
+            ("table", ["goal", "measured", "met"],
+             [[g, m, "yes" if ok else "NO"] for g, m, ok in goals(metrics, tman)]),
+            ("h2", "Per controller (unseen case)"),
+        ]
+        crow = []
+        for name in ("nmpc", "nmpc-dnn", "hybrid"):
+            m = metrics["controllers"][name]
+            crow.append([LABELS[name], m["outcome"] if m["outcome"] == "ok" else f"diverged: {m['reason']}",
+                         _triple(m, "rms_tracking_error", 1, ".2f"),
+                         _triple(m, "human_torque_reduction_pct", 1, ".1f"),
+                         f"{m.get('step_time_median_us', float('nan')):.2f}",
+                         f"{m.get('step_time_p95_us', float('nan')):.2f}"])
+        blocks.append(("table", ["controller", "outcome", "RMS(T_int−T_intd) N·m a/k/h",
+                                 "human torque reduction % a/k/h", "step µs median", "step µs p95"], crow))
+        if "rms_dnn_part" in hy:
+            blocks.append(("p", "Hybrid torque split, RMS N·m (ankle / knee / hip): DNN "
+                           + " / ".join(f"{x:.1f}" for x in hy["rms_dnn_part"]) + "; P "
+                           + " / ".join(f"{x:.2f}" for x in hy["rms_p_part"]) + "; I "
+                           + " / ".join(f"{x:.2f}" for x in hy["rms_i_part"]) + "."))
+        for fig, alt in (("fig4_training_mse.png", "training MSE"), ("fig5_tracking.png", "tracking"),
+                         ("fig6_hybrid_split.png", "hybrid split"), ("fig7_robot_states.png", "robot states"),
+                         ("fig8_human_torque.png", "human torque")):
+            blocks.append(("img", fig, alt))
+        if metrics["sweep"]:
+            blocks.append(("h2", "Robustness sweep"))
+            srows = [[f"{r['mass']:g} kg / {r['height']:g} m", f"{r['cycle_time']:g}",
+                      f"{r['disturbance_scale']:g}", LABELS[r["controller"]],
+                      r["outcome"] if r["outcome"] == "ok" else f"diverged: {r['reason']}",
+                      _triple(r, "relative_tracking_error", 100, ".1f"),
+                      _triple(r, "human_torque_reduction_pct", 1, ".1f")]
+                     for r in metrics["sweep"]]
+            blocks.append(("table", ["body", "cycle s", "disturbance ×", "controller", "outcome",
+                                     "RMS error / RMS T_intd % a/k/h", "human torque reduction % a/k/h"],
+                           srows))
+            blocks.append(("img", "sweep_heatmap.png", "sweep heat map"))
+        md, ht = _render(blocks, "exo report — Hybrid NMPC-DNN-PI, paper vs this run")
+        (tmp / "report.md").write_text(md)
+        (tmp / "report.html").write_text(ht)
+        (tmp / "table.json").write_text(json.dumps({"head": head, "rows": rows,
+                                                    "goals": goals(metrics, tman)}, indent=2))
+    return final, {"cached": False, "key": key}
