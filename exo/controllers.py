@@ -29,17 +29,18 @@ from exo.network import NumpyPolicy, policy_expression, policy_function
 
 def hybrid_function(policy: NumpyPolicy) -> ca.Function:
     """``hybrid(x, s, par) -> (T_R, O, P, I, s⁺)`` with ``par = (K_P, K_I, I_lim, U_lim,
-    r₁, r₂, r₃)`` (limits may be ``inf``), ``s`` the running sum of ``e`` before this
-    step and ``e = (T_int − T_intd) / r`` taken from the network inputs ``x``."""
+    anti_windup, r₁, r₂, r₃)`` (limits may be ``inf``; anti_windup 0 or 1), ``s`` the
+    running sum of ``e`` before this step and ``e = (T_int − T_intd) / r`` taken from the
+    network inputs ``x``."""
     n_in = policy.layers[0][0].shape[1]
-    x, s, par = ca.SX.sym("x", n_in), ca.SX.sym("s", 3), ca.SX.sym("par", 7)
-    kp, ki, ilim, ulim = par[0], par[1], par[2], par[3]
-    e = (x[6:9] - x[9:12]) / par[4:7]
+    x, s, par = ca.SX.sym("x", n_in), ca.SX.sym("s", 3), ca.SX.sym("par", 8)
+    kp, ki, ilim, ulim, aw = par[0], par[1], par[2], par[3], par[4]
+    e = (x[6:9] - x[9:12]) / par[5:8]
     O = policy_expression(policy.layers, x)
     s_try = s + e
     unsat = O + kp * e + ki * s_try
     # conditional integration: hold the sum when the output saturates and e pushes further
-    pushing = ca.logic_and(ca.fabs(unsat) > ulim, e * unsat > 0)
+    pushing = ca.logic_and(aw > 0, ca.logic_and(ca.fabs(unsat) > ulim, e * unsat > 0))
     s_new = ca.if_else(pushing, s, s_try)
     # clamp |K_I s| ≤ I_lim (ki = 0: nothing to clamp)
     bound = ca.if_else(ki > 0, ilim / ca.fmax(ki, 1e-300), ca.inf)
@@ -102,7 +103,8 @@ class HybridController(_LearnedController):
         super().__init__(hybrid_function(policy), input_set, compiled)
         ilim = gains.integral_limit if gains.anti_windup else np.inf
         ulim = gains.output_limit if gains.output_limit is not None else np.inf
-        self.call.inputs[2][:] = (gains.kp, gains.ki, ilim, ulim, *lever_arm)
+        self.call.inputs[2][:] = (gains.kp, gains.ki, ilim, ulim, float(gains.anti_windup),
+                                  *lever_arm)
         out = self.call.outputs
         self.last_parts = (out[1], out[2], out[3])  # views, valid until the next step
 
