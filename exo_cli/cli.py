@@ -119,12 +119,12 @@ def bench(
     steps: Annotated[int, typer.Option(help="Minimum closed-loop steps.")] = 1000,
     ipopt_samples: Annotated[int, typer.Option(help="States re-solved by IPOPT.")] = 200,
     json_out: Annotated[Path | None, typer.Option("--json", help="Also write figures here.")] = None,
-    only: Annotated[str | None, typer.Option(help="nmpc | gen-data (default: all).")] = None,
+    only: Annotated[str | None, typer.Option(help="nmpc | gen-data | train (default: all).")] = None,
     set_: SetOpt = None,
 ) -> None:
     """Print speed figures: NMPC µs per step beside IPOPT, gen-data samples/s."""
     cfg = _load(config, list(set_ or []))
-    from stages.bench import gen_data_bench, nmpc_bench
+    from stages.bench import gen_data_bench, nmpc_bench, train_bench
 
     figures: dict = {}
     if only in (None, "nmpc"):
@@ -137,6 +137,14 @@ def bench(
         console.print(f"gen-data: {g['samples']:,} samples in {g['runs']} rollouts, "
                       f"{g['workers']} workers: {g['samples_per_s']:,.0f} samples/s "
                       f"({g['generation_s']:.1f} s rollouts, {g['total_s']:.1f} s with writing)")
+    if only in (None, "train"):
+        with console.status("benchmarking training epochs and inference..."):
+            t = figures["train"] = train_bench(cfg)
+        console.print(f"train: {t['epoch_s_per_million']:.2f} s per full-batch epoch per million "
+                      f"samples ({t['threads']} threads, {t['chunk_rows']}-row chunks)")
+        console.print(f"inference, one sample: torch eager {t['torch_eager_us']:.1f} µs, numpy "
+                      f"{t['numpy_us']:.1f} µs, generated C {t['compiled_c_us']:.2f} µs; whole "
+                      f"hybrid controller step {t['hybrid_step_us']:.2f} µs")
     if json_out:
         json_out.write_text(json.dumps(figures, indent=2))
 

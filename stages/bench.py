@@ -95,3 +95,66 @@ def gen_data_bench(cfg: ExoConfig, workers: int | None = None) -> dict:
     return {"slice": GEN_SLICE, "runs": m["runs"], "samples": m["samples"],
             "workers": m["workers"], "generation_s": m["generation_wall_time_s"],
             "samples_per_s": m["samples_per_s"], "total_s": m["wall_time_s"]}
+
+
+def train_bench(cfg: ExoConfig, rows: int = 1_000_000, epochs: int = 3, calls: int = 20000) -> dict:
+    """Full-batch epoch seconds per million samples (random data, the config's network and
+    chunking, all threads) and single-sample inference µs: torch eager, numpy, generated C,
+    and the whole hybrid controller step."""
+    import os
+    import time
+
+    import torch
+
+    from exo.config import Hybrid
+    from exo.controllers import HybridController
+    from exo.network import INPUT_SETS, NumpyPolicy, build_mlp, compiled_policy
+    from exo.simulator import Observation
+    from stages.train import _mse_full
+
+    d = cfg.dnn
+    n_in = 3 * len(INPUT_SETS[d.inputs])
+    torch.set_num_threads(d.threads or os.cpu_count() or 1)
+    torch.manual_seed(0)
+    X, Y = torch.rand(rows, n_in) * 2 - 1, torch.rand(rows, 3) * 2 - 1
+    model = build_mlp(n_in, list(d.hidden), 3)
+    times = []
+    for _ in range(epochs):
+        t0 = time.perf_counter()
+        model.zero_grad()
+        _mse_full(model, X, Y, d.chunk_rows, backward=True)
+        times.append(time.perf_counter() - t0)
+    epoch_per_m = float(np.median(times)) / (rows / 1e6)
+
+    state = {k: v.numpy() for k, v in model.state_dict().items()}
+    ones = {"lo": [-1.0] * n_in, "hi": [1.0] * n_in}
+    meta = {"input_scaler": ones, "output_scaler": {"lo": [-1.0] * 3, "hi": [1.0] * 3}}
+    pol = NumpyPolicy(state, meta)
+    fast = compiled_policy(pol)
+    x = np.random.default_rng(0).uniform(-1, 1, n_in)
+    xt = torch.from_numpy(x.astype(np.float32))[None, :]
+
+    def per_call(fn) -> float:
+        for _ in range(200):
+            fn()
+        ts = np.empty(calls)
+        for i in range(calls):
+            t0 = time.perf_counter()
+            fn()
+            ts[i] = time.perf_counter() - t0
+        return float(np.median(ts) * 1e6)
+
+    def c_call():
+        fast.inputs[0][:] = x
+        fast()
+
+    with torch.no_grad():
+        torch_us = per_call(lambda: model(xt))
+    hyb = HybridController(pol, d.inputs, Hybrid(), tuple(cfg.straps.lever_arm))
+    hyb.reset(None)
+    obs = Observation(0.0, x[0:3], x[3:6], x[6:9] * 50, x[9:12] * 50, x[6:9] * 125, x[9:12] * 125,
+                      np.zeros(3))
+    return {"rows": rows, "epoch_s_per_million": epoch_per_m, "threads": torch.get_num_threads(),
+            "chunk_rows": d.chunk_rows, "torch_eager_us": torch_us,
+            "numpy_us": per_call(lambda: pol(x)), "compiled_c_us": per_call(c_call),
+            "hybrid_step_us": per_call(lambda: hyb.step(obs))}
