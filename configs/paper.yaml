@@ -14,9 +14,9 @@ robot:                      # SPEC §3: slender rods, joints aligned with the hu
   lengths: null             # null = the human's link lengths
 
 straps:                     # SPEC §4; see README "Strap model" for the choice
-  stiffness: [1000.0, 1000.0, 1000.0]  # N·m/rad  (6.25 kN/m cuff at 0.4 m: K = k r²)
-  damping: [100.0, 100.0, 100.0]    # N·m·s/rad  (625 N·s/m cuff at 0.4 m: B = c r²)
-  lever_arm: [0.4, 0.4, 0.4]        # m, F = T / r
+  stiffness: [1000.0, 1000.0, 1000.0]  # N·m/rad     (4.0 / 6.25 / 6.25 kN/m cuffs: K = k r²)
+  damping: [145.0, 100.0, 100.0]      # N·m·s/rad   (580 / 625 / 625 N·s/m: B = c r²)
+  lever_arm: [0.5, 0.4, 0.4]          # m, F = T / r (effective torque arm)
 
 nmpc:                       # SPEC §5, Eqs. 2–3, 8–9
   prediction_horizon: 3

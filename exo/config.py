@@ -78,9 +78,9 @@ class Straps(_Strict):
 
     stiffness: PosVec3 = (1000.0, 1000.0, 1000.0)
     """K_s per joint, N·m/rad."""
-    damping: NonNegVec3 = (100.0, 100.0, 100.0)
+    damping: NonNegVec3 = (145.0, 100.0, 100.0)
     """B_s per joint, N·m·s/rad."""
-    lever_arm: PosVec3 = (0.4, 0.4, 0.4)
+    lever_arm: PosVec3 = (0.5, 0.4, 0.4)
     """Torque arm r per joint converting torque to strap force F = T / r, m."""
 
 

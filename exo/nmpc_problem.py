@@ -28,21 +28,22 @@ from exo.model import ChainParams, chain_functions
 
 @dataclass(frozen=True)
 class NmpcProblem:
-    """Everything that defines one NMPC problem, with no solver attached."""
+    """Everything that defines one NMPC problem, with no solver attached (the numbers come
+    from the config: :meth:`from_config`)."""
 
     robot: ChainParams
     control_step: float
-    prediction_horizon: int = 3
-    control_horizon: int = 3
-    r1_diag: tuple[float, ...] = (1.0, 1.0, 1.0, 0.05, 0.05, 0.05)
-    r2: float = 1e-5
-    du_max: float = 5.0
-    c1: tuple[float, float, float] = (0.05, 0.05, 0.1)
-    c2: tuple[float, float, float] = (0.01, 0.01, 0.03)
-    lever_arm: tuple[float, float, float] = (0.2, 0.2, 0.2)
-    cost_scale: float = 1e5
-    tol: float = 1e-10
-    max_iter: int = 20
+    prediction_horizon: int
+    control_horizon: int
+    r1_diag: tuple[float, ...]
+    r2: float
+    du_max: float
+    c1: tuple[float, float, float]
+    c2: tuple[float, float, float]
+    lever_arm: tuple[float, float, float]
+    cost_scale: float
+    tol: float
+    max_iter: int
 
     @classmethod
     def from_config(cls, cfg: ExoConfig, robot: ChainParams, control_step: float) -> NmpcProblem:

@@ -150,7 +150,8 @@ def _divergence(theta: np.ndarray, case: SimCase, who: str, t: float) -> str:
 def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | None = None
              ) -> RunResult:
     """Run one case; ``controller=None`` simulates the human alone (no robot, no straps)."""
-    kernels = kernels or load_kernels(case.substeps, 3, 3)
+    # the plant does not depend on the NMPC's horizons: any bundle with these substeps will do
+    kernels = kernels or getattr(controller, "kernels", None) or load_kernels(case.substeps, 3, 3)
     if kernels.substeps != case.substeps:
         raise ValueError("kernels were built for another number of substeps")
     if controller is None:

@@ -93,7 +93,7 @@ def _print_summary(s: dict) -> None:
     t.add_column("joint")
     cols = [("rms_tracking_error", "RMS(T_int−T_intd) N·m"), ("rms_T_intd", "RMS T_intd N·m"),
             ("human_rms_torque", "human RMS N·m"), ("human_rms_torque_alone", "alone RMS N·m"),
-            ("human_torque_reduction", "reduction %")]
+            ("human_torque_reduction_pct", "reduction %")]
     cols = [c for c in cols if c[0] in s]
     for _, title in cols:
         t.add_column(title, justify="right")
@@ -101,7 +101,7 @@ def _print_summary(s: dict) -> None:
         row = []
         for key, _ in cols:
             v = s[key][j]
-            row.append(_fmt(100 * v, 1) if key == "human_torque_reduction" else _fmt(v))
+            row.append(_fmt(v, 1) if key == "human_torque_reduction_pct" else _fmt(v))
         t.add_row(name, *row)
     console.print(t)
     if s.get("reason"):

@@ -23,7 +23,6 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from exo import __version__
@@ -33,8 +32,9 @@ from exo.controllers import DnnController, HybridController
 from exo.errors import ExoError
 from exo.h5io import write_run
 from exo.kernels import load_kernels
+from exo.metrics import run_metrics
 from exo.network import NumpyPolicy, read_meta
-from exo.simulator import JOINTS, NmpcController, RunResult, make_case, rms, simulate
+from exo.simulator import JOINTS, NmpcController, make_case, simulate
 from stages.bench import cpu_model
 
 EVAL_SECTIONS = ("human", "robot", "straps", "nmpc", "hybrid", "disturbance", "simulation",
@@ -67,33 +67,6 @@ def load_policy(model: Path, cfg: ExoConfig) -> tuple[NumpyPolicy, dict]:
 
     load_model(model)  # checks the architecture against model.json
     return NumpyPolicy({k: v.numpy() for k, v in state.items()}, meta), meta
-
-
-def run_metrics(run: RunResult, alone: RunResult) -> dict:
-    s = run.series
-    n = run.n_steps
-    out: dict = {"outcome": run.outcome, "reason": run.reason, "steps": n}
-    if n == 0:
-        return out
-    base = rms(alone.series["T_H"][:n])
-    out["human_rms_torque_alone"] = base.tolist()
-    if run.controller == "none":
-        out["human_rms_torque"] = base.tolist()
-        return out
-    out["rms_tracking_error"] = rms(s["T_int"] - s["T_intd"]).tolist()
-    out["rms_T_intd"] = rms(s["T_intd"]).tolist()
-    out["relative_tracking_error"] = (rms(s["T_int"] - s["T_intd"]) / rms(s["T_intd"])).tolist()
-    out["human_rms_torque"] = rms(s["T_H"]).tolist()
-    out["human_torque_reduction_pct"] = (100 * (1 - rms(s["T_H"]) / base)).tolist()
-    st = s["step_time"]
-    out["step_time_median_us"] = float(np.median(st) * 1e6)
-    out["step_time_p95_us"] = float(np.percentile(st, 95) * 1e6)
-    if "O" in s:
-        for key, name in (("O", "rms_dnn_part"), ("P", "rms_p_part"), ("I", "rms_i_part")):
-            out[name] = rms(s[key]).tolist()
-    if run.controller == "nmpc":
-        out["solver_failures"] = int(np.sum(s["solver_status"] != 0))
-    return out
 
 
 def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None = None,

@@ -27,31 +27,15 @@ from exo.artifacts import atomic_dir, stage_dir
 from exo.config import ExoConfig, content_hash, resolved_dict
 from exo.h5io import write_run
 from exo.kernels import load_kernels
-from exo.simulator import JOINTS, NmpcController, RunResult, make_case, rms, simulate
+from exo.metrics import run_metrics
+from exo.simulator import JOINTS, NmpcController, RunResult, make_case, simulate
+
+SUMMARY_FORMAT = 2  # bump when summary.json's fields change
 
 
 def summarize(run: RunResult, alone: RunResult) -> dict:
-    """Per-joint RMS figures and solver statistics of one run."""
-    s = run.series
-    out: dict = {"controller": run.controller, "outcome": run.outcome, "reason": run.reason,
-                 "steps": run.n_steps, "wall_time_s": run.wall_time, "joints": list(JOINTS)}
-    out["human_rms_torque_alone"] = rms(alone.series["T_H"][: run.n_steps]).tolist()
-    if run.controller == "none":
-        return out
-    err = s["T_int"] - s["T_intd"]
-    out["rms_tracking_error"] = rms(err).tolist()
-    out["rms_T_intd"] = rms(s["T_intd"]).tolist()
-    out["human_rms_torque"] = rms(s["T_H"]).tolist()
-    out["human_torque_reduction"] = (
-        1 - np.asarray(out["human_rms_torque"]) / np.asarray(out["human_rms_torque_alone"])
-    ).tolist()
-    st = s["solver_time"][np.isfinite(s["solver_time"])]
-    if st.size:
-        out["solve_time_median_us"] = float(np.median(st) * 1e6)
-        out["solve_time_p95_us"] = float(np.percentile(st, 95) * 1e6)
-        out["solver_failures"] = int(np.sum(s["solver_status"] != 0))
-        out["solver_iterations_mean"] = float(np.mean(s["solver_iterations"]))
-    return out
+    """The run's figures of merit (:func:`exo.metrics.run_metrics`) and the joint names."""
+    return {**run_metrics(run, alone), "joints": list(JOINTS)}
 
 
 def plot_run(run: RunResult, alone: RunResult, path: Path) -> None:
@@ -94,7 +78,8 @@ def plot_run(run: RunResult, alone: RunResult, path: Path) -> None:
 def run(cfg: ExoConfig, root: Path | None = None, force: bool = False) -> Path:
     """Simulate ``cfg.simulate``; return the artifact folder (reused when it exists)."""
     c = cfg.simulate
-    key = content_hash({"config": resolved_dict(cfg), "version": __version__})
+    key = content_hash({"config": resolved_dict(cfg), "version": __version__,
+                        "format": SUMMARY_FORMAT})
     folder = stage_dir("simulate", key, root)
     if (folder / "summary.json").is_file() and not force:
         return folder

@@ -60,7 +60,7 @@ def test_compiled_and_interpreted_agree(problem, kernels):
 def test_rate_bound_holds_in_closed_loop_including_active_steps(paper_cfg, kernels):
     """|T_R(k) − T_R(k−1)| ≤ du_max on every step (the solver clips iterates to the box,
     so only rounding, 1e-9 N·m, is allowed), in a fast squat where the bound is active."""
-    case = make_case(paper_cfg, mass=60, height=1.55, cycle_time=1.5, trajectory=1)
+    case = make_case(paper_cfg, mass=60, height=1.55, cycle_time=1.5, trajectory=4)
     run = simulate(case, NmpcController(paper_cfg, kernels), kernels)
     assert run.outcome == "ok"
     T_R = np.vstack([np.zeros(3), run.series["T_R"]])
