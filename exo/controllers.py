@@ -10,21 +10,20 @@
   to the sum while the output is saturated in the direction the error pushes, and output
   saturation ``|T_R| ≤ output_limit``.
 
-Both evaluate the network (scalers folded in) and, for the hybrid, the PI law as one CasADi
-function: generated C behind one ctypes call per step, or interpreted CasADi without a
-compiler (``compiled=False``).
+Both run the network (scalers folded in) and, for the hybrid, the PI law in hand-written C
+(``csrc/policy.c``) behind one ctypes call per step.  Without a compiler, or with
+``compiled=False``, the same laws run as interpreted CasADi functions
+(:func:`hybrid_function`), which the tests also use as the reference of the C code.
 """
 
 from __future__ import annotations
-
-import ctypes
 
 import casadi as ca
 import numpy as np
 
 from exo.config import Hybrid
-from exo.kernels import CompiledCall, InterpretedCall, compile_functions, find_compiler
-from exo.network import NumpyPolicy, policy_expression, policy_function
+from exo.kernels import InterpretedCall, find_compiler
+from exo.network import CPolicy, NumpyPolicy, policy_expression, policy_function
 
 
 def hybrid_function(policy: NumpyPolicy) -> ca.Function:
@@ -51,26 +50,21 @@ def hybrid_function(policy: NumpyPolicy) -> ca.Function:
                        ["x", "s", "par"], ["T_R", "O", "P", "I", "s_next"])
 
 
-def _make_call(fn: ca.Function, compiled: bool):
-    """Generated C when asked for and a compiler exists; else CasADi, interpreted."""
-    if compiled and find_compiler() is not None:
-        return CompiledCall(fn, ctypes.CDLL(str(compile_functions([fn], "policies"))))
-    return InterpretedCall(fn)
-
-
 class _LearnedController:
-    def __init__(self, fn: ca.Function, input_set: str, compiled: bool):
-        self.with_prev = input_set == "paper+prev"
-        self.call = _make_call(fn, compiled)
-        self.compiled = isinstance(self.call, CompiledCall)
+    """Shared input handling: ``x = (θ_R, θ̇_R, T_int, T_intd[, T_R_prev])``."""
 
-    def _fill(self, obs) -> None:
-        x = self.call.inputs[0]
+    def __init__(self, policy: NumpyPolicy, input_set: str, compiled: bool):
+        self.with_prev = input_set == "paper+prev"
+        self.compiled = compiled and find_compiler() is not None
+        self.cpolicy = CPolicy(policy) if self.compiled else None
+
+    @staticmethod
+    def _fill(x: np.ndarray, obs, with_prev: bool) -> None:
         x[0:3] = obs.theta
         x[3:6] = obs.dtheta
         x[6:9] = obs.tint
         x[9:12] = obs.tintd
-        if self.with_prev:
+        if with_prev:
             x[12:15] = obs.tr_prev
 
 
@@ -80,44 +74,61 @@ class DnnController(_LearnedController):
     name = "nmpc-dnn"
 
     def __init__(self, policy: NumpyPolicy, input_set: str, compiled: bool = True):
-        super().__init__(policy_function(policy), input_set, compiled)
+        super().__init__(policy, input_set, compiled)
+        if self.cpolicy is not None:
+            self._run, self._x, self._y = self.cpolicy, self.cpolicy.x, self.cpolicy.y
+        else:
+            call = InterpretedCall(policy_function(policy))
+            self._run, self._x, self._y = call, call.inputs[0], call.outputs[0]
 
     def reset(self, case) -> None:
         pass
 
     def step(self, obs) -> np.ndarray:
-        self._fill(obs)
-        self.call()
-        return self.call.outputs[0].copy()
-
+        self._fill(self._x, obs, self.with_prev)
+        self._run()
+        return self._y.copy()
 
 
 class HybridController(_LearnedController):
     """Hybrid NMPC-DNN-PI (Eq. 10); ``last_parts`` holds ``(O, K_P e, K_I Σe)`` of the
-    last step (the split of Fig. 6).  The running sum lives in the call's buffers."""
+    last step (views, valid until the next step): the split of Fig. 6."""
 
     name = "hybrid"
 
     def __init__(self, policy: NumpyPolicy, input_set: str, gains: Hybrid,
                  lever_arm: tuple[float, float, float], compiled: bool = True):
-        super().__init__(hybrid_function(policy), input_set, compiled)
+        super().__init__(policy, input_set, compiled)
         ilim = gains.integral_limit if gains.anti_windup else np.inf
         ulim = gains.output_limit if gains.output_limit is not None else np.inf
-        self.call.inputs[2][:] = (gains.kp, gains.ki, ilim, ulim, float(gains.anti_windup),
-                                  *lever_arm)
-        out = self.call.outputs
-        self.last_parts = (out[1], out[2], out[3])  # views, valid until the next step
+        self.par = np.array([gains.kp, gains.ki, ilim, ulim, float(gains.anti_windup), *lever_arm])
+        self.sum = np.zeros(3)
+        self.out = np.zeros(12)  # T_R, O, P, I
+        self.last_parts = (self.out[3:6], self.out[6:9], self.out[9:12])
+        if self.cpolicy is not None:
+            self._x = self.cpolicy.x
+            self._ptrs = (self.par.ctypes.data, self.sum.ctypes.data, self.out.ctypes.data)
+        else:
+            self._call = InterpretedCall(hybrid_function(policy))
+            self._x = self._call.inputs[0]
+            self._call.inputs[2][:] = self.par
 
     def reset(self, case) -> None:
-        self.call.inputs[1][:] = 0.0
+        self.sum[:] = 0.0
 
     @property
     def integral_sum(self) -> np.ndarray:
-        return self.call.inputs[1].copy()
+        return self.sum.copy()
 
     def step(self, obs) -> np.ndarray:
-        c = self.call
-        self._fill(obs)
-        c()
-        c.inputs[1][:] = c.outputs[4]
-        return c.outputs[0].copy()
+        self._fill(self._x, obs, self.with_prev)
+        if self.cpolicy is not None:
+            self.cpolicy.hybrid_step(*self._ptrs)
+        else:
+            c = self._call
+            c.inputs[1][:] = self.sum
+            c()
+            for i in range(4):
+                self.out[3 * i:3 * i + 3] = c.outputs[i]
+            self.sum[:] = c.outputs[4]
+        return self.out[0:3].copy()

@@ -134,8 +134,9 @@ def _nmpc_dims(funcs: list[ca.Function], P: int, M: int) -> str:
 
 def compile_functions(funcs: list[ca.Function], subdir: str, extra_sources: tuple[Path, ...] = (),
                       dims: str = "", root: Path | None = None) -> Path:
-    """Generate C for ``funcs`` (plus hand-written ``extra_sources``), compile one shared
-    library and cache it under ``<root>/<subdir>/<hash>/libexo.so``; return its path.
+    """Generate C for ``funcs`` (none: hand-written sources only) plus ``extra_sources``,
+    compile one shared library and cache it under ``<root>/<subdir>/<hash>/libexo.so``;
+    return its path.
 
     The hash covers the generated source, the extra sources, the compiler command and
     CasADi's version.
@@ -147,12 +148,14 @@ def compile_functions(funcs: list[ca.Function], subdir: str, extra_sources: tupl
     base.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=base, prefix=".build-") as tmp:
         tmpdir = Path(tmp)
-        cg = ca.CodeGenerator("exo_generated.c", {"with_header": True})
-        for f in funcs:
-            cg.add(f)
-        cg.generate(str(tmpdir) + os.sep)
-        (tmpdir / "exo_dims.h").write_text(dims)
-        names = ["exo_generated.c", "exo_generated.h", "exo_dims.h"]
+        names = []
+        if funcs:
+            cg = ca.CodeGenerator("exo_generated.c", {"with_header": True})
+            for f in funcs:
+                cg.add(f)
+            cg.generate(str(tmpdir) + os.sep)
+            (tmpdir / "exo_dims.h").write_text(dims)
+            names = ["exo_generated.c", "exo_generated.h", "exo_dims.h"]
         for src in extra_sources:
             shutil.copy(src, tmpdir / src.name)
             names.append(src.name)

@@ -166,13 +166,43 @@ def policy_function(policy: NumpyPolicy):
     return ca.Function("exo_policy", [x], [policy_expression(policy.layers, x)], ["x"], ["T_R"])
 
 
-def compiled_policy(policy: NumpyPolicy):
-    """The policy as generated C behind one ctypes call (cached by the source's hash);
-    returns a call object: fill ``.inputs[0]``, call, read ``.outputs[0]``."""
-    import ctypes
+class CPolicy:
+    """The folded network in hand-written C (``csrc/policy.c``), weights in arrays.
 
-    from exo.kernels import CompiledCall, compile_functions
+    ``x`` and ``y`` are the input and output buffers: fill ``x``, call, read ``y``.
+    ``hybrid_step(par, s, out)`` runs Eq. 10 on the same network (see policy.c)."""
 
-    fn = policy_function(policy)
-    lib = ctypes.CDLL(str(compile_functions([fn], "policies")))
-    return CompiledCall(fn, lib)
+    def __init__(self, policy: NumpyPolicy):
+        import ctypes
+
+        from exo.kernels import CSRC, compile_functions
+
+        lib = ctypes.CDLL(str(compile_functions([], "policies", (CSRC / "policy.c",))))
+        self.sizes = np.array([policy.layers[0][0].shape[1]] + [W.shape[0] for W, _ in policy.layers],
+                              np.int32)
+        self.params = np.concatenate([np.concatenate([W.T.ravel(order="C"), b])
+                                      for W, b in policy.layers])
+        self.work = np.zeros(2 * int(self.sizes.max()))
+        self.x = np.zeros(int(self.sizes[0]))
+        self.y = np.zeros(int(self.sizes[-1]))
+        self.n_layers = len(policy.layers)
+        vp = ctypes.c_void_p
+        self._eval = lib.exo_mlp_eval
+        self._eval.argtypes = [vp, ctypes.c_int, vp, vp, vp, vp]
+        self._hyb = lib.exo_hybrid_step
+        self._hyb.argtypes = [vp, ctypes.c_int, vp, vp, vp, vp, vp, vp]
+        self._p = (self.sizes.ctypes.data, self.params.ctypes.data, self.x.ctypes.data,
+                   self.y.ctypes.data, self.work.ctypes.data)
+
+    def __call__(self) -> None:
+        sz, pr, x, y, w = self._p
+        self._eval(sz, self.n_layers, pr, x, y, w)
+
+    def hybrid_step(self, par_ptr: int, s_ptr: int, out_ptr: int) -> None:
+        sz, pr, x, _, w = self._p
+        self._hyb(sz, self.n_layers, pr, x, par_ptr, s_ptr, out_ptr, w)
+
+
+def compiled_policy(policy: NumpyPolicy) -> CPolicy:
+    """The policy in C (a fraction of a µs of arithmetic per sample, see ``exo bench``)."""
+    return CPolicy(policy)

@@ -145,7 +145,7 @@ def train_bench(cfg: ExoConfig, rows: int = 1_000_000, epochs: int = 3, calls: i
         return float(np.median(ts) * 1e6)
 
     def c_call():
-        fast.inputs[0][:] = x
+        fast.x[:] = x
         fast()
 
     with torch.no_grad():

@@ -101,10 +101,10 @@ def test_smoke_pipeline_through_the_cli_and_reload(root):
     np.testing.assert_allclose(pol(raw), ref, atol=tol)
     fast = compiled_policy(pol)
     for i in range(0, 200, 37):
-        fast.inputs[0][:] = raw[i]
+        fast.x[:] = raw[i]
         fast()
-        np.testing.assert_allclose(fast.outputs[0], pol(raw[i]), atol=1e-9)
-        np.testing.assert_allclose(fast.outputs[0], ref[i], atol=tol)
+        np.testing.assert_allclose(fast.y, pol(raw[i]), atol=1e-9)
+        np.testing.assert_allclose(fast.y, ref[i], atol=tol)
 
 
 def test_resume_after_interruption_gives_the_same_history(root, tmp_path_factory, tmp_path):

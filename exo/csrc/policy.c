@@ -1,0 +1,82 @@
+/*
+ * The learned controllers in plain C: a dense tanh MLP and the Hybrid NMPC-DNN-PI step.
+ *
+ * sizes[0..n_layers] are the widths (input, hidden..., output); params holds, layer after
+ * layer, W transposed (in x out, row-major: each input's column of W contiguous) then b.  Hidden layers use tanh, the last is linear.
+ * Input/output scalers are folded into the first and last layers by the caller.
+ * work needs 2 * max(sizes) doubles.  Weights stay in arrays and the loops vectorise, so
+ * one sample costs well under a microsecond (generated straight-line code with every
+ * weight as a literal was several times slower).
+ */
+#include <math.h>
+
+/* tanh from exp: cheaper than libm's tanh; saturates exactly beyond |x| = 20, where
+ * tanh(x) = ±1 in double precision.  Absolute error ~1e-16. */
+static inline double fast_tanh(double x) {
+    if (x > 20.0) return 1.0;
+    if (x < -20.0) return -1.0;
+    double e = exp(2.0 * x);
+    return (e - 1.0) / (e + 1.0);
+}
+
+int exo_mlp_eval(const int *sizes, int n_layers, const double *params, const double *x,
+                 double *y, double *work) {
+    int widest = 0;
+    for (int l = 0; l <= n_layers; ++l) if (sizes[l] > widest) widest = sizes[l];
+    const double *in = x;
+    double *bufs[2] = {work, work + widest};
+    const double *p = params;
+    for (int l = 0; l < n_layers; ++l) {
+        int n_in = sizes[l], n_out = sizes[l + 1];
+        double *out = (l == n_layers - 1) ? y : bufs[l & 1];
+        const double *Wt = p, *b = p + n_in * n_out;
+        for (int i = 0; i < n_out; ++i) out[i] = b[i];
+        /* column by column (W stored transposed): independent sums, so the loop over i
+         * vectorises without reassociating any sum */
+        for (int j = 0; j < n_in; ++j) {
+            const double xj = in[j];
+            const double *col = Wt + j * n_out;
+            for (int i = 0; i < n_out; ++i) out[i] += col[i] * xj;
+        }
+        if (l < n_layers - 1)
+            for (int i = 0; i < n_out; ++i) out[i] = fast_tanh(out[i]);
+        p = b + n_out;
+        in = out;
+    }
+    return 0;
+}
+
+/*
+ * One step of Eq. 10: T = O + K_P e + K_I s,  s <- s + e,  e = (T_int - T_intd) / r,
+ * with T_int, T_intd at x[6..8], x[9..11].
+ * par = (K_P, K_I, I_lim, U_lim, anti_windup, r1, r2, r3); limits may be INFINITY.
+ * With anti_windup, s holds while the output saturates in the direction e pushes, and
+ * |K_I s| <= I_lim.  s is updated in place; out = (T(3), O(3), P(3), I(3)).
+ */
+int exo_hybrid_step(const int *sizes, int n_layers, const double *params, const double *x,
+                    const double *par, double *s, double *out, double *work) {
+    double O[3];
+    exo_mlp_eval(sizes, n_layers, params, x, O, work);
+    const double kp = par[0], ki = par[1], ilim = par[2], ulim = par[3];
+    const int aw = par[4] > 0.0;
+    for (int j = 0; j < 3; ++j) {
+        double e = (x[6 + j] - x[9 + j]) / par[5 + j];
+        double s_try = s[j] + e;
+        double unsat = O[j] + kp * e + ki * s_try;
+        double s_new = (aw && fabs(unsat) > ulim && e * unsat > 0.0) ? s[j] : s_try;
+        if (ki > 0.0) {
+            double bound = ilim / ki;
+            if (s_new > bound) s_new = bound;
+            if (s_new < -bound) s_new = -bound;
+        }
+        s[j] = s_new;
+        double T = O[j] + kp * e + ki * s_new;
+        if (T > ulim) T = ulim;
+        if (T < -ulim) T = -ulim;
+        out[j] = T;
+        out[3 + j] = O[j];
+        out[6 + j] = kp * e;
+        out[9 + j] = ki * s_new;
+    }
+    return 0;
+}
