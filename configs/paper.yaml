@@ -113,6 +113,7 @@ evaluation:                 # Section 4, SPEC §8: conditions the network never 
   trajectory: 25             # held out (ids ≥ trajectories.n_train)
   control_step: 0.002
   disturbance: true
+  ipopt_samples: 100        # NMPC states re-solved by IPOPT (the paper's kind of NLP solver)
   sweep:                    # robustness around the unseen case (every combination)
     bodies:
       - {mass: 80.0, height: 1.90}

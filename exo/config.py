@@ -282,6 +282,8 @@ class Evaluation(_Strict):
     """A held-out trajectory id (≥ trajectories.n_train)."""
     control_step: Annotated[float, Field(gt=0, le=0.05)] = 0.002
     disturbance: bool = True
+    ipopt_samples: Annotated[int, Field(ge=0)] = 100
+    """States of the NMPC run re-solved by IPOPT for the paper-comparable NMPC timing."""
     sweep: Sweep = Sweep()
 
 

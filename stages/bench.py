@@ -28,6 +28,21 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+def ipopt_replay(cfg: ExoConfig, case, series: dict, samples: int) -> tuple[np.ndarray, np.ndarray]:
+    """Re-solve the NMPC problem with IPOPT at ``samples`` states an NMPC run visited:
+    solve times (s) and the largest first-move difference to the run's T_R (N·m)."""
+    ip = IpoptSolver(NmpcProblem.from_config(cfg, case.robot, case.control_step))
+    n = len(series["t"])
+    idx = np.linspace(1, n - 1, min(samples, n - 1)).astype(int)
+    times, diff = [], []
+    for k in idx:
+        x0 = np.concatenate([series["theta_r"][k], series["dtheta_r"][k]])
+        res = ip.solve(x0, series["T_R"][k - 1], series["T_int"][k], series["T_intd"][k])
+        times.append(res.solve_time)
+        diff.append(np.max(np.abs(res.u - series["T_R"][k])))
+    return np.asarray(times), np.asarray(diff)
+
+
 def nmpc_bench(cfg: ExoConfig, min_steps: int = 1000, ipopt_samples: int = 200) -> dict:
     c = cfg.simulate
     n = cfg.nmpc
@@ -41,15 +56,7 @@ def nmpc_bench(cfg: ExoConfig, min_steps: int = 1000, ipopt_samples: int = 200) 
     s = run.series
     gn_t = s["solver_time"]
     step_t = s["step_time"]
-    ip = IpoptSolver(NmpcProblem.from_config(cfg, case.robot, case.control_step))
-    idx = np.linspace(1, run.n_steps - 1, min(ipopt_samples, run.n_steps - 1)).astype(int)
-    ip_t, diff = [], []
-    for k in idx:
-        x0 = np.concatenate([s["theta_r"][k], s["dtheta_r"][k]])
-        res = ip.solve(x0, s["T_R"][k - 1], s["T_int"][k], s["T_intd"][k])
-        ip_t.append(res.solve_time)
-        diff.append(np.max(np.abs(res.u - s["T_R"][k])))
-    ip_t = np.asarray(ip_t)
+    ip_t, diff = ipopt_replay(cfg, case, s, ipopt_samples)
     return {
         "cpu": cpu_model(),
         "kernels": kernels.mode,
@@ -60,7 +67,7 @@ def nmpc_bench(cfg: ExoConfig, min_steps: int = 1000, ipopt_samples: int = 200) 
         "controller_step_median_us": float(np.median(step_t) * 1e6),
         "gn_iterations_mean": float(np.mean(s["solver_iterations"])),
         "gn_failures": int(np.sum(s["solver_status"] != 0)),
-        "ipopt_samples": len(idx),
+        "ipopt_samples": len(ip_t),
         "ipopt_median_us": float(np.median(ip_t) * 1e6),
         "ipopt_p95_us": float(np.percentile(ip_t, 95) * 1e6),
         "speedup_median": float(np.median(ip_t) / np.median(gn_t)),

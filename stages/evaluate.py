@@ -23,6 +23,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from exo import __version__
@@ -35,7 +36,7 @@ from exo.kernels import load_kernels
 from exo.metrics import run_metrics
 from exo.network import NumpyPolicy, read_meta
 from exo.simulator import JOINTS, NmpcController, make_case, simulate
-from stages.bench import cpu_model
+from stages.bench import cpu_model, ipopt_replay
 
 EVAL_SECTIONS = ("human", "robot", "straps", "nmpc", "hybrid", "disturbance", "simulation",
                  "trajectories", "evaluation")
@@ -118,6 +119,17 @@ def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None =
     if "step_time_median_us" in c["nmpc"] and "step_time_median_us" in c["hybrid"]:
         metrics["compute_ratio"] = c["nmpc"]["step_time_median_us"] / c["hybrid"]["step_time_median_us"]
         metrics["compute_reduction_pct"] = 100 * (1 - 1 / metrics["compute_ratio"])
+        if ev.ipopt_samples and unseen["nmpc"].n_steps > 1:
+            case = make_case(cfg, mass=ev.body.mass, height=ev.body.height,
+                             cycle_time=ev.cycle_time, trajectory=ev.trajectory,
+                             control_step=ev.control_step)
+            times, diff = ipopt_replay(cfg, case, unseen["nmpc"].series, ev.ipopt_samples)
+            ip = float(np.median(times) * 1e6)
+            metrics["nmpc_ipopt"] = {"samples": len(times), "step_time_median_us": ip,
+                                     "step_time_p95_us": float(np.percentile(times, 95) * 1e6),
+                                     "max_first_move_diff_Nm": float(np.max(diff))}
+            metrics["compute_reduction_vs_ipopt_pct"] = 100 * (
+                1 - c["hybrid"]["step_time_median_us"] / ip)
     sweep_rows, sweep_runs = [], []
     sw = ev.sweep
     for body in sw.bodies:

@@ -236,6 +236,12 @@ def paper_table(metrics: dict, train_manifest: dict) -> tuple[list[str], list[li
         ["compute reduction hybrid vs NMPC (%)", "99.93",
          f"{metrics.get('compute_reduction_pct', float('nan')):.2f}"],
     ]
+    if "nmpc_ipopt" in metrics:
+        ip = metrics["nmpc_ipopt"]
+        rows.insert(3, ["NMPC per control step, IPOPT on the same problem (ms)", "60 (SNOPT)",
+                        f"{ip['step_time_median_us'] / 1e3:.3f}"])
+        rows.append(["compute reduction hybrid vs IPOPT-NMPC (%)", "99.93",
+                     f"{metrics['compute_reduction_vs_ipopt_pct']:.3f}"])
     return ["quantity", "paper", "this run"], rows
 
 
