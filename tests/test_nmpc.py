@@ -68,3 +68,17 @@ def test_rate_bound_holds_in_closed_loop_including_active_steps(paper_cfg, kerne
     assert du.max() <= paper_cfg.nmpc.du_max + 1e-9
     assert np.sum(du > paper_cfg.nmpc.du_max - 1e-6) > 10
     assert np.all(run.series["solver_status"] == 0)
+
+
+def test_without_a_compiler_the_solver_runs_interpreted_with_a_warning(monkeypatch, problem):
+    import exo.kernels as kernels_mod
+
+    monkeypatch.setattr(kernels_mod, "find_compiler", lambda: None)
+    with pytest.warns(RuntimeWarning, match="no C compiler"):
+        k = kernels_mod.load_kernels.__wrapped__(4, 3, 3, "auto")
+    assert k.mode == "interpreted"
+    with pytest.raises(kernels_mod.CompilerMissing):
+        kernels_mod.load_kernels.__wrapped__(4, 3, 3, "compiled")
+    res = GaussNewtonSolver(problem, k).solve(np.r_[np.radians([80, 40, -50]), 0, 0, 0],
+                                              np.zeros(3), np.full(3, 10.0), np.full(3, 12.0))
+    assert res.success
