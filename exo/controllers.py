@@ -121,7 +121,13 @@ class HybridController(_LearnedController):
         return self.sum.copy()
 
     def step(self, obs) -> np.ndarray:
-        self._fill(self._x, obs, self.with_prev)
+        x = self._x
+        x[0:3] = obs.theta
+        x[3:6] = obs.dtheta
+        x[6:9] = obs.tint
+        x[9:12] = obs.tintd
+        if self.with_prev:
+            x[12:15] = obs.tr_prev
         if self.cpolicy is not None:
             self.cpolicy.hybrid_step(*self._ptrs)
         else:

@@ -180,7 +180,7 @@ class CPolicy:
         lib = ctypes.CDLL(str(compile_functions([], "policies", (CSRC / "policy.c",))))
         self.sizes = np.array([policy.layers[0][0].shape[1]] + [W.shape[0] for W, _ in policy.layers],
                               np.int32)
-        self.params = np.concatenate([np.concatenate([W.T.ravel(order="C"), b])
+        self.params = np.concatenate([np.concatenate([W.ravel(order="C"), b])
                                       for W, b in policy.layers])
         self.work = np.zeros(2 * int(self.sizes.max()))
         self.x = np.zeros(int(self.sizes[0]))

@@ -2,22 +2,13 @@
  * The learned controllers in plain C: a dense tanh MLP and the Hybrid NMPC-DNN-PI step.
  *
  * sizes[0..n_layers] are the widths (input, hidden..., output); params holds, layer after
- * layer, W transposed (in x out, row-major: each input's column of W contiguous) then b.  Hidden layers use tanh, the last is linear.
+ * layer, W (row-major, out x in) then b.  Hidden layers use tanh, the last is linear.
  * Input/output scalers are folded into the first and last layers by the caller.
- * work needs 2 * max(sizes) doubles.  Weights stay in arrays and the loops vectorise, so
- * one sample costs well under a microsecond (generated straight-line code with every
- * weight as a literal was several times slower).
+ * work needs 2 * max(sizes) doubles.  Weights stay in arrays (generated straight-line
+ * code with every weight as a literal was slower); measured here, 12-50-50-50-3 takes
+ * about 3 µs, two thirds of it in the 150 exp calls.
  */
 #include <math.h>
-
-/* tanh from exp: cheaper than libm's tanh; saturates exactly beyond |x| = 20, where
- * tanh(x) = ±1 in double precision.  Absolute error ~1e-16. */
-static inline double fast_tanh(double x) {
-    if (x > 20.0) return 1.0;
-    if (x < -20.0) return -1.0;
-    double e = exp(2.0 * x);
-    return (e - 1.0) / (e + 1.0);
-}
 
 int exo_mlp_eval(const int *sizes, int n_layers, const double *params, const double *x,
                  double *y, double *work) {
@@ -29,17 +20,29 @@ int exo_mlp_eval(const int *sizes, int n_layers, const double *params, const dou
     for (int l = 0; l < n_layers; ++l) {
         int n_in = sizes[l], n_out = sizes[l + 1];
         double *out = (l == n_layers - 1) ? y : bufs[l & 1];
-        const double *Wt = p, *b = p + n_in * n_out;
-        for (int i = 0; i < n_out; ++i) out[i] = b[i];
-        /* column by column (W stored transposed): independent sums, so the loop over i
-         * vectorises without reassociating any sum */
-        for (int j = 0; j < n_in; ++j) {
-            const double xj = in[j];
-            const double *col = Wt + j * n_out;
-            for (int i = 0; i < n_out; ++i) out[i] += col[i] * xj;
+        const double *W = p, *b = p + n_in * n_out;
+        for (int i = 0; i < n_out; ++i) {
+            /* four partial sums: breaks the add-latency chain of one long dot product */
+            const double *row = W + i * n_in;
+            double a0 = 0.0, a1 = 0.0, a2 = 0.0, a3 = 0.0;
+            int j = 0;
+            for (; j + 4 <= n_in; j += 4) {
+                a0 += row[j] * in[j];
+                a1 += row[j + 1] * in[j + 1];
+                a2 += row[j + 2] * in[j + 2];
+                a3 += row[j + 3] * in[j + 3];
+            }
+            for (; j < n_in; ++j) a0 += row[j] * in[j];
+            out[i] = b[i] + ((a0 + a1) + (a2 + a3));
         }
-        if (l < n_layers - 1)
-            for (int i = 0; i < n_out; ++i) out[i] = fast_tanh(out[i]);
+        if (l < n_layers - 1) {
+            /* tanh(v) = (e^2v − 1) / (e^2v + 1), cheaper than libm's tanh; |v| ≤ 20 loses
+             * nothing since tanh(20) = 1 in double precision */
+            for (int i = 0; i < n_out; ++i) {
+                double e = exp(2.0 * fmin(fmax(out[i], -20.0), 20.0));
+                out[i] = (e - 1.0) / (e + 1.0);
+            }
+        }
         p = b + n_out;
         in = out;
     }
