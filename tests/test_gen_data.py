@@ -109,10 +109,10 @@ def test_cached_second_call_and_changed_config(root):
     cfg = load_config(SMOKE)
     folder, _first = gen_data.run(cfg, workers=2, root=root)
     mtime = (folder / "dataset.h5").stat().st_mtime_ns
-    t0 = time.perf_counter()
     folder2, second = gen_data.run(cfg, workers=2, root=root)
-    assert time.perf_counter() - t0 < 1.0
+    # returned from the manifest: nothing rewritten, no shard folder created
     assert second["cached"] and folder2 == folder
+    assert not folder.with_name(folder.name + ".partial").exists()
     assert (folder / "dataset.h5").stat().st_mtime_ns == mtime
     changed = load_config(SMOKE, ["nmpc.du_max=4.5"])
     assert gen_data.data_key(changed) != gen_data.data_key(cfg)
