@@ -51,22 +51,15 @@ def hybrid_function(policy: NumpyPolicy) -> ca.Function:
 
 
 class _LearnedController:
-    """Shared input handling: ``x = (θ_R, θ̇_R, T_int, T_intd[, T_R_prev])``."""
+    """Shared input handling: ``x = (θ_R, θ̇_R, T_int, T_intd[, T_R_prev])``, the first
+    12 or 15 entries of :attr:`Observation.vector`."""
 
     def __init__(self, policy: NumpyPolicy, input_set: str, compiled: bool):
         self.with_prev = input_set == "paper+prev"
         self.compiled = compiled and find_compiler() is not None
         self.cpolicy = CPolicy(policy) if self.compiled else None
 
-    @staticmethod
-    def _fill(x: np.ndarray, obs, with_prev: bool) -> None:
-        x[0:3] = obs.theta
-        x[3:6] = obs.dtheta
-        x[6:9] = obs.tint
-        x[9:12] = obs.tintd
-        if with_prev:
-            x[12:15] = obs.tr_prev
-
+        self.n_in = 15 if self.with_prev else 12
 
 class DnnController(_LearnedController):
     """NMPC-DNN: the network's output applied as is."""
@@ -85,7 +78,7 @@ class DnnController(_LearnedController):
         pass
 
     def step(self, obs) -> np.ndarray:
-        self._fill(self._x, obs, self.with_prev)
+        self._x[:] = obs.vector[: self.n_in]
         self._run()
         return self._y.copy()
 
@@ -121,13 +114,7 @@ class HybridController(_LearnedController):
         return self.sum.copy()
 
     def step(self, obs) -> np.ndarray:
-        x = self._x
-        x[0:3] = obs.theta
-        x[3:6] = obs.dtheta
-        x[6:9] = obs.tint
-        x[9:12] = obs.tintd
-        if self.with_prev:
-            x[12:15] = obs.tr_prev
+        self._x[:] = obs.vector[: self.n_in]
         if self.cpolicy is not None:
             self.cpolicy.hybrid_step(*self._ptrs)
         else:

@@ -33,16 +33,43 @@ JOINTS = ("ankle", "knee", "hip")
 
 @dataclass(frozen=True)
 class Observation:
-    """What a controller sees at ``t``: the robot's state and the interaction torques."""
+    """What a controller sees at ``t``: the robot's state and the interaction torques.
+
+    ``vector`` packs ``(θ_R, θ̇_R, T_int, T_intd, T_R_prev)`` (15 values, the networks'
+    inputs in order) in one contiguous array, as a sensor layer would hand it over; the
+    named fields are views into it.  Build one with :meth:`make`.
+    """
 
     t: float
-    theta: np.ndarray
-    dtheta: np.ndarray
-    tint: np.ndarray
-    tintd: np.ndarray
+    vector: np.ndarray
     fint: np.ndarray
     fintd: np.ndarray
-    tr_prev: np.ndarray
+
+    @classmethod
+    def make(cls, t, theta, dtheta, tint, tintd, tr_prev, lever_arm) -> Observation:
+        vec = np.concatenate((theta, dtheta, tint, tintd, tr_prev)).astype(float, copy=False)
+        lever = np.asarray(lever_arm, float)
+        return cls(float(t), vec, vec[6:9] / lever, vec[9:12] / lever)
+
+    @property
+    def theta(self) -> np.ndarray:
+        return self.vector[0:3]
+
+    @property
+    def dtheta(self) -> np.ndarray:
+        return self.vector[3:6]
+
+    @property
+    def tint(self) -> np.ndarray:
+        return self.vector[6:9]
+
+    @property
+    def tintd(self) -> np.ndarray:
+        return self.vector[9:12]
+
+    @property
+    def tr_prev(self) -> np.ndarray:
+        return self.vector[12:15]
 
 
 class Controller(Protocol):
@@ -200,8 +227,8 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
         if reason:
             outcome = "diverged"
             break
-        obs = Observation(t, xr[0:3].copy(), xr[3:6].copy(), tint, tintd, tint / lever,
-                          tintd / lever, tr_prev)
+        vec = np.concatenate((xr, tint, tintd, tr_prev))
+        obs = Observation(t, vec, vec[6:9] / lever, vec[9:12] / lever)
         c0 = time.perf_counter()
         u = controller.step(obs)
         step_time[k] = time.perf_counter() - c0
@@ -283,7 +310,6 @@ class NmpcController:
                                                n.control_horizon, n.solver)
         self.solver: GaussNewtonSolver | None = None
         self.last_solve: SolveResult | None = None
-        self._x = np.zeros(6)
 
     def reset(self, case: SimCase) -> None:
         problem = NmpcProblem.from_config(self.cfg, case.robot, case.control_step)
@@ -293,9 +319,7 @@ class NmpcController:
         self.last_solve = None
 
     def step(self, obs: Observation) -> np.ndarray:
-        x = self._x
-        x[0:3], x[3:6] = obs.theta, obs.dtheta
-        self.last_solve = self.solver.solve(x, obs.tr_prev, obs.tint, obs.tintd)
+        self.last_solve = self.solver.solve(obs.vector[0:6], obs.tr_prev, obs.tint, obs.tintd)
         return self.last_solve.u
 
 

@@ -159,8 +159,8 @@ def train_bench(cfg: ExoConfig, rows: int = 1_000_000, epochs: int = 3, calls: i
         torch_us = per_call(lambda: model(xt))
     hyb = HybridController(pol, d.inputs, Hybrid(), tuple(cfg.straps.lever_arm))
     hyb.reset(None)
-    obs = Observation(0.0, x[0:3], x[3:6], x[6:9] * 50, x[9:12] * 50, x[6:9] * 125, x[9:12] * 125,
-                      np.zeros(3))
+    obs = Observation.make(0.0, x[0:3], x[3:6], x[6:9] * 50, x[9:12] * 50, np.zeros(3),
+                           cfg.straps.lever_arm)
     return {"rows": rows, "epoch_s_per_million": epoch_per_m, "threads": torch.get_num_threads(),
             "chunk_rows": d.chunk_rows, "torch_eager_us": torch_us,
             "numpy_us": per_call(lambda: pol(x)), "compiled_c_us": per_call(c_call),

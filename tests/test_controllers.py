@@ -28,8 +28,8 @@ def _observations(n, seed=2):
     rng = np.random.default_rng(seed)
     for _ in range(n):
         tint, tintd = rng.normal(0, 40, 3), rng.normal(0, 40, 3)
-        yield Observation(0.0, rng.normal(1, 0.5, 3), rng.normal(0, 1, 3), tint, tintd,
-                          tint / LEVER, tintd / LEVER, rng.normal(0, 50, 3))
+        yield Observation.make(0.0, rng.normal(1, 0.5, 3), rng.normal(0, 1, 3), tint, tintd,
+                               rng.normal(0, 50, 3), LEVER)
 
 
 def test_c_policy_matches_numpy(policy):

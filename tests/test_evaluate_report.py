@@ -116,10 +116,8 @@ def test_anti_windup_bounds_the_integral_under_saturation(pipeline):
     cfg = load_config(SMOKE)
     policy, meta = load_policy(pipeline["model"], cfg)
     lever = cfg.straps.lever_arm
-    obs = Observation(0.0, np.radians([70, 60, -80]), np.zeros(3), np.array([30.0, 80, -60]),
-                      np.array([0.0, 60, -90]), None, None, np.zeros(3))
-    obs = Observation(**{**obs.__dict__, "fint": obs.tint / np.array(lever),
-                         "fintd": obs.tintd / np.array(lever)})
+    obs = Observation.make(0.0, np.radians([70, 60, -80]), np.zeros(3), np.array([30.0, 80, -60]),
+                           np.array([0.0, 60, -90]), np.zeros(3), lever)
     e = obs.fint - obs.fintd
     free = HybridController(policy, meta["input_set"], Hybrid(output_limit=20.0), lever)
     aw = HybridController(policy, meta["input_set"],
