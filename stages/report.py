@@ -61,39 +61,39 @@ def fig_training(history: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def fig_tracking(runs: dict[str, dict], path: Path) -> None:
+def _per_joint(path: Path, title, draw) -> None:
+    """One panel per joint: ``draw(ax, j)`` plots, ``title(j, name)`` names the panel."""
     plt = _plt()
     fig, ax = plt.subplots(1, 3, figsize=(15, 4))
     for j, name in enumerate(JOINTS):
-        ref = runs["hybrid"]
-        ax[j].plot(ref["t"], ref["T_intd"][:, j], "k--", lw=1.4, label="desired $T_{int,d}$ (hybrid)")
-        for key, style in (("hybrid", "-"), ("nmpc-dnn", "-"), ("nmpc", ":")):
-            if key in runs:
-                r = runs[key]
-                ax[j].plot(r["t"], r["T_int"][:, j], style, lw=1, label=LABELS[key])
-        ax[j].set_title(f"Fig. 5 — {name}: interaction torque")
+        draw(ax[j], j)
+        ax[j].set_title(title(j, name))
         ax[j].set_xlabel("t (s)")
         ax[j].set_ylabel("N·m")
     ax[0].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+def fig_tracking(runs: dict[str, dict], path: Path) -> None:
+    def draw(ax, j):
+        ref = runs["hybrid"]
+        ax.plot(ref["t"], ref["T_intd"][:, j], "k--", lw=1.4, label="desired $T_{int,d}$ (hybrid)")
+        for key, style in (("hybrid", "-"), ("nmpc-dnn", "-"), ("nmpc", ":")):
+            if key in runs:
+                ax.plot(runs[key]["t"], runs[key]["T_int"][:, j], style, lw=1, label=LABELS[key])
+
+    _per_joint(path, lambda j, name: f"Fig. 5 — {name}: interaction torque", draw)
 
 
 def fig_split(r: dict, path: Path) -> None:
-    plt = _plt()
-    fig, ax = plt.subplots(1, 3, figsize=(15, 4))
-    for j, name in enumerate(JOINTS):
-        ax[j].plot(r["t"], r["T_R"][:, j], lw=1.4, label="total $T_R$")
-        ax[j].plot(r["t"], r["O"][:, j], lw=1, label="DNN part O")
-        ax[j].plot(r["t"], r["P"][:, j] + r["I"][:, j], lw=1, label="PI part")
-        ax[j].set_title(f"Fig. 6 — {name}: hybrid torque")
-        ax[j].set_xlabel("t (s)")
-        ax[j].set_ylabel("N·m")
-    ax[0].legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    def draw(ax, j):
+        ax.plot(r["t"], r["T_R"][:, j], lw=1.4, label="total $T_R$")
+        ax.plot(r["t"], r["O"][:, j], lw=1, label="DNN part O")
+        ax.plot(r["t"], r["P"][:, j] + r["I"][:, j], lw=1, label="PI part")
+
+    _per_joint(path, lambda j, name: f"Fig. 6 — {name}: hybrid torque", draw)
 
 
 def fig_states(r: dict, path: Path) -> None:
@@ -115,18 +115,11 @@ def fig_states(r: dict, path: Path) -> None:
 
 
 def fig_human(r: dict, alone: dict, red: list[float], path: Path) -> None:
-    plt = _plt()
-    fig, ax = plt.subplots(1, 3, figsize=(15, 4))
-    for j, name in enumerate(JOINTS):
-        ax[j].plot(alone["t"], alone["T_H"][:, j], lw=1.2, label="without robot")
-        ax[j].plot(r["t"], r["T_H"][:, j], lw=1.2, label="with robot (hybrid)")
-        ax[j].set_title(f"Fig. 8 — {name}: human torque (RMS −{red[j]:.1f} %)")
-        ax[j].set_xlabel("t (s)")
-        ax[j].set_ylabel("N·m")
-    ax[0].legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    def draw(ax, j):
+        ax.plot(alone["t"], alone["T_H"][:, j], lw=1.2, label="without robot")
+        ax.plot(r["t"], r["T_H"][:, j], lw=1.2, label="with robot (hybrid)")
+
+    _per_joint(path, lambda j, name: f"Fig. 8 — {name}: human torque (RMS −{red[j]:.1f} %)", draw)
 
 
 def _sweep_table(rows: list[dict]):
