@@ -211,13 +211,3 @@ class Chain:
         """Whole-body COM's horizontal position over the ankle (m)."""
         xs, _ = com_positions(np.asarray(q, float), self.p)
         return float(np.dot(self.p[0:3], xs) / self.p[0:3].sum())
-
-
-def build_human(params: ChainParams) -> Chain:
-    """The human chain (Winter parameters, SPEC §2)."""
-    return Chain(params)
-
-
-def build_robot(params: ChainParams) -> Chain:
-    """The exoskeleton chain (SPEC §3)."""
-    return Chain(params)

@@ -254,14 +254,11 @@ def train(
     """Train the NMPC-imitating network (Rprop full-batch by default, as the paper)."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from stages import gen_data
     from stages import train as stage
+    from stages.locate import dataset_path
 
     cfg = _load(config, list(set_ or []))
-    if dataset is None:
-        from exo.artifacts import stage_dir
-
-        dataset = stage_dir("gen-data", gen_data.data_key(cfg)) / "dataset.h5"
+    dataset = dataset or dataset_path(cfg)
     stage.resolve_device(device)
     bar = Progress(TextColumn("[bold]epoch"), BarColumn(), MofNCompleteColumn(),
                    TextColumn("{task.fields[info]}"), TextColumn("ETA"), TimeRemainingColumn(),

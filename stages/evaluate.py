@@ -24,7 +24,6 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from exo import __version__
 from exo.artifacts import atomic_dir, ensure_writable, stage_dir
@@ -34,7 +33,7 @@ from exo.errors import ExoError
 from exo.h5io import write_run
 from exo.kernels import load_kernels
 from exo.metrics import run_metrics
-from exo.network import NumpyPolicy, read_meta
+from exo.network import NumpyPolicy, load_model, read_meta
 from exo.simulator import JOINTS, NmpcController, make_case, simulate
 from stages.bench import cpu_model, ipopt_replay
 
@@ -61,13 +60,8 @@ def load_policy(model: Path, cfg: ExoConfig) -> tuple[NumpyPolicy, dict]:
     if meta.get("input_set") != cfg.dnn.inputs:
         raise ExoError(f"{model}: model was trained on input set {meta.get('input_set')!r} but "
                        f"dnn.inputs is {cfg.dnn.inputs!r}; retrain or --set dnn.inputs=...")
-    if not (model / "model.pt").is_file():
-        raise ExoError(f"{model / 'model.pt'}: file not found")
-    state = torch.load(model / "model.pt", map_location="cpu", weights_only=True)
-    from exo.network import load_model
-
-    load_model(model)  # checks the architecture against model.json
-    return NumpyPolicy({k: v.numpy() for k, v in state.items()}, meta), meta
+    net, _ = load_model(model)  # loads the weights once and checks them against model.json
+    return NumpyPolicy({k: v.detach().numpy() for k, v in net.state_dict().items()}, meta), meta
 
 
 def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None = None,

@@ -18,12 +18,12 @@ import html
 import json
 from pathlib import Path
 
-import h5py
 import numpy as np
 
 from exo import __version__
 from exo.artifacts import atomic_dir, stage_dir
 from exo.config import content_hash
+from exo.h5io import read_group
 from exo.simulator import JOINTS
 
 PAPER = {"train_mse_pct": 0.070, "reduction_pct": (30.9, 41.8, 29.7), "nmpc_ms": 60.0,
@@ -38,11 +38,6 @@ def _plt():
     import matplotlib.pyplot as plt
 
     return plt
-
-
-def _read(results: Path, group: str) -> dict[str, np.ndarray]:
-    with h5py.File(results, "r") as f:
-        return {k: v[()] for k, v in f[group].items() if isinstance(v, h5py.Dataset)}
 
 
 def fig_training(history: list[dict], path: Path) -> None:
@@ -248,7 +243,7 @@ def run(*, train_folder: Path, evaluate_folder: Path, root: Path | None = None,
     final = stage_dir("report", key, root)
     if (final / "report.md").is_file() and not force:
         return final, {"cached": True, "key": key}
-    runs = {k: _read(results, f"unseen/{k}") for k in ("nmpc", "nmpc-dnn", "hybrid", "none")}
+    runs = {k: read_group(results, f"unseen/{k}") for k in ("nmpc", "nmpc-dnn", "hybrid", "none")}
     hy = metrics["controllers"]["hybrid"]
     with atomic_dir(final) as tmp:
         fig_training(history, tmp / "fig4_training_mse.png")
