@@ -9,6 +9,7 @@ human:
   brain:                    # feedback-linearising "brain" (SPEC §4): ë + Kd ė + Kp e = 0
     kp: [400.0, 400.0, 400.0]   # 1/s²  (20 rad/s, critically damped with kd)
     kd: [40.0, 40.0, 40.0]      # 1/s
+  sensing_delay: 0.002      # s, lag of the felt T_int the brain compensates (SPEC §4)
 
 robot:                      # SPEC §3: slender rods, joints aligned with the human's
   masses: [2.5, 3.5, 5.0]   # kg
@@ -17,7 +18,7 @@ robot:                      # SPEC §3: slender rods, joints aligned with the hu
 
 straps:                     # SPEC §4; see README "Strap model" for the choice
   stiffness: [1000.0, 1000.0, 1000.0]  # N·m/rad     (4.0 / 6.25 / 6.25 kN/m cuffs: K = k r²)
-  damping: [145.0, 100.0, 100.0]      # N·m·s/rad   (580 / 625 / 625 N·s/m: B = c r²)
+  damping: [200.0, 100.0, 100.0]      # N·m·s/rad   (800 / 625 / 625 N·s/m: B = c r²)
   lever_arm: [0.5, 0.4, 0.4]          # m, F = T / r (effective torque arm)
 
 nmpc:                       # SPEC §5, Eqs. 2–3, 8–9
@@ -48,7 +49,8 @@ disturbance:                # d(t) = 5 sin t + 0.2 sin(1000 t + π/2), N·m on e
 simulation:
   control_step: 0.002       # s
   substeps: 4
-  max_substep: 0.0005       # s; 4 ms and 8 ms steps take 2 and 4 plant calls
+  max_substep: 0.0005       # s, at most (resolves the 1000 rad/s disturbance term)
+  stability_margin: 0.5     # substep ≤ this × the plant's largest stable RK4 step, per case
   joint_lower_deg: [10.0, -30.0, -180.0]
   joint_upper_deg: [130.0, 165.0, 45.0]
 

@@ -56,6 +56,10 @@ class Brain(_Strict):
 
 class Human(_Strict):
     brain: Brain = Brain()
+    sensing_delay: Annotated[float, Field(gt=0, le=0.2)] = 0.002
+    """Time constant τ_s of the human's sensing of the interaction torque, s: the brain
+    compensates T̂_int with dT̂/dt = (T_int − T̂) / τ_s (a first-order lag, so the plant
+    stays an ODE and does not change when the integration step does)."""
 
 
 class Robot(_Strict):
@@ -78,7 +82,7 @@ class Straps(_Strict):
 
     stiffness: PosVec3 = (1000.0, 1000.0, 1000.0)
     """K_s per joint, N·m/rad."""
-    damping: NonNegVec3 = (145.0, 100.0, 100.0)
+    damping: NonNegVec3 = (200.0, 100.0, 100.0)
     """B_s per joint, N·m·s/rad."""
     lever_arm: PosVec3 = (0.5, 0.4, 0.4)
     """Torque arm r per joint converting torque to strap force F = T / r, m."""
@@ -153,11 +157,14 @@ class Simulation(_Strict):
     control_step: Annotated[float, Field(gt=0, le=0.05)] = 0.002
     """Zero-order-hold control step, s."""
     substeps: Annotated[int, Field(ge=1, le=64)] = 4
-    """RK4 plant substeps per call of the compiled plant step."""
+    """RK4 plant substeps per call of the compiled plant step (a structure number)."""
     max_substep: Annotated[float, Field(gt=0, le=0.01)] = 0.0005
-    """Longest RK4 substep, s: a control step longer than substeps × max_substep is
-    split into several plant calls (the stiff strap damping on light robot links needs
-    substeps this short; 2 ms control steps keep exactly ``substeps`` substeps)."""
+    """Longest RK4 substep, s, whatever the body (resolves the disturbance's 1000 rad/s
+    term: ω Δt ≤ 0.5)."""
+    stability_margin: Annotated[float, Field(gt=0, le=1)] = 0.5
+    """Per case the substep is at most this fraction of the largest stable RK4 step of
+    the plant's fastest mode (exo.stability); a control step takes as many plant calls
+    as that needs."""
     joint_lower_deg: Vec3 = (10.0, -30.0, -180.0)
     """Joint limits (θ1, θ2, θ3) below which a run counts as diverged, degrees."""
     joint_upper_deg: Vec3 = (130.0, 165.0, 45.0)

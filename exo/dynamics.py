@@ -67,79 +67,122 @@ def _forward(x, tau, p):
     return ca.vertcat(x[3:6], chain_functions().forward(x[0:3], x[3:6], tau, p))
 
 
-def _rk4(f, x, dt):
-    k1 = f(x, 0.0)
-    k2 = f(x + dt / 2 * k1, dt / 2)
-    k3 = f(x + dt / 2 * k2, dt / 2)
-    k4 = f(x + dt * k3, dt)
+def coupled_rhs_expr(x, t, u, ref, ph, pr, strap, brain, tau_s, dist):
+    """Right-hand side of the coupled plant, an ODE in ``x = (x_h, x_R, T̂_int)`` (15).
+
+    Human: ``M_h θ̈_h + C_h θ̇_h + G_h = T_H − T_int`` with the brain's ``T_H`` from the
+    reference at ``t``; robot: ``M_R θ̈_R + C_R θ̇_R + G_R = u + T_int − d(t)``; the felt
+    torque ``T̂_int`` follows ``T_int`` through the human's sensing lag,
+    ``dT̂/dt = (T_int − T̂) / τ_s`` (a first-order model of the sensing delay ``τ_s``, in
+    seconds, so the model is an ODE that does not change with the integrator's step).
+    """
+    xh, xr, felt = x[0:6], x[6:12], x[12:15]
+    tint = interaction_torque(xh, xr, strap)
+    T_H = brain_torque(xh, ref, felt, ph, brain)
+    d = disturbance_expr(t, dist)
+    return ca.vertcat(_forward(xh, T_H - tint, ph), _forward(xr, u + tint - d, pr),
+                      (tint - felt) / tau_s)
+
+
+@cache
+def build_coupled_rhs() -> ca.Function:
+    """``rhs(x, t, u, ref, ph, pr, strap, brain, tau_s, dist) -> ẋ`` with ``ref`` the
+    reference ``(θ, θ̇, θ̈)`` at ``t`` (9); see :func:`coupled_rhs_expr`."""
+    x, t, u, ref = _sym("x", N_STATE), _sym("t", 1), _sym("u", 3), _sym("ref", 9)
+    ph, pr = _sym("ph", 12), _sym("pr", 12)
+    strap, brain, tau_s = _sym("strap", 6), _sym("brain", 6), _sym("tau_s", 1)
+    dist = _sym("dist", N_DIST_PARAMS)
+    args = [x, t, u, ref, ph, pr, strap, brain, tau_s, dist]
+    return ca.Function("coupled_rhs", args,
+                       [coupled_rhs_expr(*args)], list(RHS_INPUTS), ["xdot"])
+
+
+RHS_INPUTS = ("x", "t", "u", "ref", "ph", "pr", "strap", "brain", "tau_s", "dist")
+N_STATE = 15
+
+
+def ref_points(substeps: int) -> int:
+    """Reference samples one plant call needs: every RK4 stage time, i.e. the start, the
+    midpoint and the end of every substep (``2 · substeps + 1``)."""
+    return 2 * substeps + 1
+
+
+def _rk4_stages(f, x, t, dt, r0, rm, r1):
+    """One classical RK4 step of ``ẋ = f(x, t, ref)`` with the reference at the stage
+    times ``t``, ``t + dt/2`` and ``t + dt``."""
+    k1 = f(x, t, r0)
+    k2 = f(x + dt / 2 * k1, t + dt / 2, rm)
+    k3 = f(x + dt / 2 * k2, t + dt / 2, rm)
+    k4 = f(x + dt * k3, t + dt, r1)
     return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+PLANT_INPUTS = ("xh", "xr", "tfelt", "t0", "h", "ref", "u", "ph", "pr", "strap", "brain",
+                "tau_s", "dist")
+PLANT_OUTPUTS = ("xh_next", "xr_next", "tfelt_next", "T_H", "d", "T_int", "T_intd")
 
 
 @cache
 def build_plant_step(substeps: int) -> ca.Function:
-    """One control step of the coupled plant, RK4 with ``substeps`` substeps, ZOH on ``T_R``.
+    """One plant call: ``substeps`` classical RK4 steps of the coupled ODE, ZOH on ``u``.
 
-    ``plant_step(xh, xr, tfelt, t0, h, ref, u, ph, pr, strap, brain, dist)`` →
-    ``(xh⁺, xr⁺, tfelt⁺, T_H, d, T_int⁺, T_intd⁺)`` where ``ref`` holds
-    ``(θ_ref, θ̇_ref, θ̈_ref)`` at the start of every substep (9 × substeps), ``T_H`` and
-    ``d`` are the human torque and the disturbance at ``t0``, and ``T_int⁺, T_intd⁺`` are
-    the interaction torques at the end of the step (the next observation).  The human's
-    torque is recomputed at every substep from the interaction torque it felt one substep
-    earlier (``tfelt``).
+    ``plant_step(xh, xr, tfelt, t0, h, ref, u, ph, pr, strap, brain, tau_s, dist)`` →
+    ``(xh⁺, xr⁺, tfelt⁺, T_H, d, T_int⁺, T_intd⁺)`` over ``[t0, t0 + h]``, where ``ref``
+    holds ``(θ_ref, θ̇_ref, θ̈_ref)`` at the ``2 · substeps + 1`` stage times
+    ``t0 + j h / (2 substeps)``, ``tfelt`` is the felt interaction torque ``T̂_int`` (a
+    state of the ODE, :func:`coupled_rhs_expr`), ``T_H`` and ``d`` are the human torque and
+    the disturbance at ``t0`` and ``T_int⁺, T_intd⁺`` the interaction torques at the end
+    (the next observation).  How many calls a control step takes is chosen per case from
+    the plant's fastest mode (:mod:`exo.stability`), so the step never depends on a body.
     """
     xh, xr, tfelt = _sym("xh", 6), _sym("xr", 6), _sym("tfelt", 3)
     t0, h = _sym("t0", 1), _sym("h", 1)
-    ref = _sym("ref", 9 * substeps)
+    ref = _sym("ref", 9 * ref_points(substeps))
     u = _sym("u", 3)
     ph, pr = _sym("ph", 12), _sym("pr", 12)
-    strap, brain, dist = _sym("strap", 6), _sym("brain", 6), _sym("dist", N_DIST_PARAMS)
+    strap, brain, tau_s = _sym("strap", 6), _sym("brain", 6), _sym("tau_s", 1)
+    dist = _sym("dist", N_DIST_PARAMS)
     dt = h / substeps
-    x = ca.vertcat(xh, xr)
-    felt = tfelt
-    th_first = None
+
+    def f(xx, tt, rr):
+        return coupled_rhs_expr(xx, tt, u, rr, ph, pr, strap, brain, tau_s, dist)
+
+    x = ca.vertcat(xh, xr, tfelt)
     for i in range(substeps):
-        ts = t0 + i * dt
-        T_H = brain_torque(x[0:6], ref[9 * i:9 * i + 9], felt, ph, brain)
-        if th_first is None:
-            th_first = T_H
-        felt = interaction_torque(x[0:6], x[6:12], strap)
-
-        def f(xx, tau_off, T_H=T_H, ts=ts):
-            tint = interaction_torque(xx[0:6], xx[6:12], strap)
-            d = disturbance_expr(ts + tau_off, dist)
-            return ca.vertcat(_forward(xx[0:6], T_H - tint, ph),
-                              _forward(xx[6:12], u + tint - d, pr))
-
-        x = _rk4(f, x, dt)
-    xh1, xr1 = x[0:6], x[6:12]
-    outs = ca.cse([xh1, xr1, felt, th_first, disturbance_expr(t0, dist) * ca.DM.ones(3),
+        r0, rm, r1 = (ref[9 * j:9 * j + 9] for j in (2 * i, 2 * i + 1, 2 * i + 2))
+        x = _rk4_stages(f, x, t0 + i * dt, dt, r0, rm, r1)
+    xh1, xr1, felt1 = x[0:6], x[6:12], x[12:15]
+    T_H0 = brain_torque(xh, ref[0:9], tfelt, ph, brain)
+    outs = ca.cse([xh1, xr1, felt1, T_H0, disturbance_expr(t0, dist) * ca.DM.ones(3),
                    interaction_torque(xh1, xr1, strap), desired_interaction_torque(xr1[0:3], ph)])
-    return ca.Function(
-        "plant_step",
-        [xh, xr, tfelt, t0, h, ref, u, ph, pr, strap, brain, dist],
-        outs,
-        ["xh", "xr", "tfelt", "t0", "h", "ref", "u", "ph", "pr", "strap", "brain", "dist"],
-        ["xh_next", "xr_next", "tfelt_next", "T_H", "d", "T_int", "T_intd"],
-    )
+    return ca.Function("plant_step", [xh, xr, tfelt, t0, h, ref, u, ph, pr, strap, brain,
+                                      tau_s, dist], outs, list(PLANT_INPUTS), list(PLANT_OUTPUTS))
+
+
+HUMAN_INPUTS = ("xh", "t0", "h", "ref", "ph", "brain")
+HUMAN_OUTPUTS = ("xh_next", "T_H")
 
 
 @cache
 def build_human_step(substeps: int) -> ca.Function:
     """The human alone (no robot, no straps): ``human_step(xh, t0, h, ref, ph, brain)`` →
-    ``(xh⁺, T_H)`` with the same brain and integration as :func:`build_plant_step`."""
+    ``(xh⁺, T_H)`` with the same brain, reference layout and RK4 as
+    :func:`build_plant_step`."""
     xh, t0, h = _sym("xh", 6), _sym("t0", 1), _sym("h", 1)
-    ref, ph, brain = _sym("ref", 9 * substeps), _sym("ph", 12), _sym("brain", 6)
+    ref, ph, brain = _sym("ref", 9 * ref_points(substeps)), _sym("ph", 12), _sym("brain", 6)
     dt = h / substeps
-    x = xh
-    th_first = None
     zero = ca.DM.zeros(3)
+
+    def f(xx, _t, rr):
+        return _forward(xx, brain_torque(xx, rr, zero, ph, brain), ph)
+
+    x = xh
     for i in range(substeps):
-        T_H = brain_torque(x, ref[9 * i:9 * i + 9], zero, ph, brain)
-        if th_first is None:
-            th_first = T_H
-        x = _rk4(lambda xx, _o, T_H=T_H: _forward(xx, T_H, ph), x, dt)
-    return ca.Function("human_step", [xh, t0, h, ref, ph, brain], ca.cse([x, th_first]),
-                       ["xh", "t0", "h", "ref", "ph", "brain"], ["xh_next", "T_H"])
+        r0, rm, r1 = (ref[9 * j:9 * j + 9] for j in (2 * i, 2 * i + 1, 2 * i + 2))
+        x = _rk4_stages(f, x, t0 + i * dt, dt, r0, rm, r1)
+    T_H0 = brain_torque(xh, ref[0:9], zero, ph, brain)
+    return ca.Function("human_step", [xh, t0, h, ref, ph, brain], ca.cse([x, T_H0]),
+                       list(HUMAN_INPUTS), list(HUMAN_OUTPUTS))
 
 
 @cache
@@ -147,4 +190,5 @@ def build_observe() -> ca.Function:
     """``observe(xh, xr, ph, strap) -> (T_int, T_intd)`` at one state."""
     xh, xr, ph, strap = _sym("xh", 6), _sym("xr", 6), _sym("ph", 12), _sym("strap", 6)
     return ca.Function("observe", [xh, xr, ph, strap],
-                       [interaction_torque(xh, xr, strap), desired_interaction_torque(xr[0:3], ph)])
+                       [interaction_torque(xh, xr, strap), desired_interaction_torque(xr[0:3], ph)],
+                       ["xh", "xr", "ph", "strap"], ["T_int", "T_intd"])

@@ -60,8 +60,10 @@ class _Call:
         self.name = fn.name()
         self.inputs = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
         self.outputs = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
-        self.input_names = fn.name_in()
-        self.output_names = fn.name_out()
+        self.arg = dict(zip(fn.name_in(), self.inputs, strict=True))
+        """Input buffers by name (views of ``inputs``)."""
+        self.res = dict(zip(fn.name_out(), self.outputs, strict=True))
+        """Output buffers by name (views of ``outputs``)."""
 
 
 class InterpretedCall(_Call):

@@ -21,11 +21,12 @@ from typing import Protocol
 import numpy as np
 
 from exo.config import ExoConfig
-from exo.dynamics import N_DIST
+from exo.dynamics import N_DIST, ref_points
 from exo.kernels import Kernels, load_kernels
 from exo.model import ChainParams, slender_robot, winter_human
 from exo.nmpc import GaussNewtonSolver, SolveResult
 from exo.nmpc_problem import NmpcProblem
+from exo.stability import PlantModes, integration_substep, plant_calls_for, plant_modes
 from exo.trajectories import SquatTrajectory, reference
 
 JOINTS = ("ankle", "knee", "hip")
@@ -89,31 +90,47 @@ class SimCase:
     trajectory: SquatTrajectory
     duration: float
     control_step: float
-    substeps: int  # per plant call
-    plant_calls: int  # plant calls per control step
+    substeps: int  # RK4 substeps per plant call (compiled structure)
+    plant_calls: int  # plant calls per control step (from the plant's fastest mode)
     strap: np.ndarray  # (K_s, B_s), 6
     lever_arm: np.ndarray  # 3
     brain: np.ndarray  # (K_p, K_d), 6
+    sensing_delay: float  # τ_s of the human's felt interaction torque, s
     dist: np.ndarray  # N_DIST × (a, ω, φ)
     lower: np.ndarray  # joint limits, rad
     upper: np.ndarray
     robot_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))  # rad at t = 0
+    fastest_mode: float = float("nan")  # max |λ| of the linearised plant, 1/s
 
     @property
     def n_steps(self) -> int:
         return round(self.duration / self.control_step)
 
+    @property
+    def substep(self) -> float:
+        """The RK4 substep, s."""
+        return self.control_step / (self.plant_calls * self.substeps)
 
-def plant_calls(cfg: ExoConfig, control_step: float) -> int:
-    """Plant calls per control step so that no substep exceeds ``max_substep``."""
-    sim = cfg.simulation
-    return max(1, int(np.ceil(control_step / (sim.substeps * sim.max_substep) - 1e-9)))
+
+def case_plant_modes(cfg: ExoConfig, human: ChainParams, robot: ChainParams,
+                     trajectory: SquatTrajectory) -> PlantModes:
+    """The plant's modes at standing and at the squat's deepest posture."""
+    s = cfg.straps
+    th, _, _, _ = trajectory.joint_path(np.array([0.0, 0.5, 1.0]))
+    return plant_modes(human.vector(), robot.vector(), np.array([*s.stiffness, *s.damping]),
+                       np.array([*cfg.human.brain.kp, *cfg.human.brain.kd]),
+                       cfg.human.sensing_delay, th)
 
 
 def make_case(cfg: ExoConfig, *, mass: float, height: float, cycle_time: float,
               trajectory: int, control_step: float | None = None, disturbance: bool = False,
               n_cycles: int = 1, disturbance_scale: float = 1.0) -> SimCase:
-    """Resolve a case from the config and the case's own parameters."""
+    """Resolve a case from the config and the case's own parameters.
+
+    The integration step comes from the plant itself: ``simulation.stability_margin``
+    times the largest stable RK4 step of its fastest mode, at most
+    ``simulation.max_substep`` (:mod:`exo.stability`).
+    """
     human = winter_human(mass, height)
     lengths = cfg.robot.lengths or human.length
     robot = slender_robot(tuple(cfg.robot.masses), tuple(lengths), tuple(cfg.robot.com_fraction))
@@ -122,20 +139,26 @@ def make_case(cfg: ExoConfig, *, mass: float, height: float, cycle_time: float,
         for i, term in enumerate(cfg.disturbance.terms):
             dist[3 * i:3 * i + 3] = (disturbance_scale * term.amplitude, term.frequency,
                                      term.phase)
-    s = cfg.straps
+    s, sim = cfg.straps, cfg.simulation
+    h = control_step or sim.control_step
+    ref = reference(cfg.trajectories, trajectory, cycle_time)
+    modes = case_plant_modes(cfg, human, robot, ref)
+    substep = integration_substep(modes, sim.stability_margin, sim.max_substep)
     return SimCase(
         human=human, robot=robot,
-        trajectory=reference(cfg.trajectories, trajectory, cycle_time),
+        trajectory=ref,
         duration=n_cycles * cycle_time,
-        control_step=control_step or cfg.simulation.control_step,
-        substeps=cfg.simulation.substeps,
-        plant_calls=plant_calls(cfg, control_step or cfg.simulation.control_step),
+        control_step=h,
+        substeps=sim.substeps,
+        plant_calls=plant_calls_for(h, sim.substeps, substep),
         strap=np.array([*s.stiffness, *s.damping], float),
         lever_arm=np.array(s.lever_arm, float),
         brain=np.array([*cfg.human.brain.kp, *cfg.human.brain.kd], float),
+        sensing_delay=cfg.human.sensing_delay,
         dist=dist,
-        lower=np.radians(cfg.simulation.joint_lower_deg),
-        upper=np.radians(cfg.simulation.joint_upper_deg),
+        lower=np.radians(sim.joint_lower_deg),
+        upper=np.radians(sim.joint_upper_deg),
+        fastest_mode=modes.fastest,
     )
 
 
@@ -156,11 +179,15 @@ class RunResult:
 
 
 def _reference_table(case: SimCase) -> np.ndarray:
-    """``(θ_ref, θ̇_ref, θ̈_ref)`` at every substep start, shape (N, calls, 9 · substeps)."""
-    n, nc, ns, h = case.n_steps, case.plant_calls, case.substeps, case.control_step
-    t = (np.arange(n * nc * ns) * (h / (nc * ns)))
+    """``(θ_ref, θ̇_ref, θ̈_ref)`` at every RK4 stage time of every plant call, shape
+    (N, calls, 9 · (2 · substeps + 1)): the start, midpoint and end of each substep."""
+    n, nc, ns = case.n_steps, case.plant_calls, case.substeps
+    npts = ref_points(ns)
+    call = case.control_step / nc
+    starts = np.arange(n * nc) * call
+    t = (starts[:, None] + np.arange(npts)[None, :] * (case.substep / 2)).ravel()
     th, thd, thdd = case.trajectory.evaluate(t)
-    return np.concatenate([th, thd, thdd], axis=1).reshape(n, nc, 9 * ns)
+    return np.concatenate([th, thd, thdd], axis=1).reshape(n, nc, 9 * npts)
 
 
 def _divergence(theta: np.ndarray, case: SimCase, who: str, t: float) -> str:
@@ -195,21 +222,25 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
     step_time = np.full(n, np.nan)
 
     ps = kernels.plant_step
-    inp, out = ps.inputs, ps.outputs
-    inp[0][:] = ref[0, 0, 0:6]  # human starts on its reference
-    inp[1][:] = inp[0]  # robot aligned with the human, up to the case's initial offset
-    inp[1][0:3] += case.robot_offset
-    inp[2][:] = 0.0
+    a, res = ps.arg, ps.res
+    xh, xr, felt = a["xh"], a["xr"], a["tfelt"]
+    a_t0, a_ref, a_u = a["t0"], a["ref"], a["u"]
+    xh_next, xr_next, felt_next = res["xh_next"], res["xr_next"], res["tfelt_next"]
+    xh[:] = ref[0, 0, 0:6]  # human starts on its reference
+    xr[:] = xh  # robot aligned with the human, up to the case's initial offset
+    xr[0:3] += case.robot_offset
     nc = case.plant_calls
     dt_call = h / nc
-    inp[4][:] = dt_call
-    inp[7][:], inp[8][:] = case.human.vector(), case.robot.vector()
-    inp[9][:], inp[10][:], inp[11][:] = case.strap, case.brain, case.dist
+    a["h"][:] = dt_call
+    a["ph"][:], a["pr"][:] = case.human.vector(), case.robot.vector()
+    a["strap"][:], a["brain"][:], a["dist"][:] = case.strap, case.brain, case.dist
+    a["tau_s"][:] = case.sensing_delay
     ob = kernels.observe
-    ob.inputs[0][:], ob.inputs[1][:] = inp[0], inp[1]
-    ob.inputs[2][:], ob.inputs[3][:] = case.human.vector(), case.strap
+    ob.arg["xh"][:], ob.arg["xr"][:] = xh, xr
+    ob.arg["ph"][:], ob.arg["strap"][:] = case.human.vector(), case.strap
     ob()
-    tint, tintd = ob.outputs[0].copy(), ob.outputs[1].copy()
+    tint, tintd = ob.res["T_int"].copy(), ob.res["T_intd"].copy()
+    felt[:] = tint  # the human has felt the straps' initial torque for long
     tr_prev = np.zeros(3)
     lever = case.lever_arm
     controller.reset(case)
@@ -222,7 +253,6 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
     k = 0
     for k in range(n):
         t = t_arr[k]
-        xh, xr = inp[0], inp[1]
         reason = _divergence(xh[0:3], case, "human", t) or _divergence(xr[0:3], case, "robot", t)
         if reason:
             outcome = "diverged"
@@ -244,15 +274,15 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
         r["F_int"][k], r["F_intd"][k] = obs.fint, obs.fintd
         r["T_R"][k] = u
         r["theta_ref"][k] = ref[k, 0, 0:3]
-        inp[6][:] = u
+        a_u[:] = u
         for c in range(nc):
-            inp[3][:] = t + c * dt_call
-            inp[5][:] = ref[k, c]
+            a_t0[:] = t + c * dt_call
+            a_ref[:] = ref[k, c]
             ps()
             if c == 0:
-                r["T_H"][k], r["d"][k] = out[3], out[4]
-            inp[0][:], inp[1][:], inp[2][:] = out[0], out[1], out[2]
-        tint, tintd = out[5].copy(), out[6].copy()
+                r["T_H"][k], r["d"][k] = res["T_H"], res["d"]
+            xh[:], xr[:], felt[:] = xh_next, xr_next, felt_next
+        tint, tintd = res["T_int"].copy(), res["T_intd"].copy()
         tr_prev = np.array(u, float)
     else:
         k = n
@@ -267,11 +297,12 @@ def _simulate_human_alone(case: SimCase, kernels: Kernels) -> RunResult:
     n, h = case.n_steps, case.control_step
     ref = _reference_table(case)
     hs = kernels.human_step
-    inp, out = hs.inputs, hs.outputs
-    inp[0][:] = ref[0, 0, 0:6]
+    a, res = hs.arg, hs.res
+    xh, a_t0, a_ref = a["xh"], a["t0"], a["ref"]
+    xh[:] = ref[0, 0, 0:6]
     nc = case.plant_calls
-    inp[2][:] = h / nc
-    inp[4][:], inp[5][:] = case.human.vector(), case.brain
+    a["h"][:] = h / nc
+    a["ph"][:], a["brain"][:] = case.human.vector(), case.brain
     th = np.full((n, 3), np.nan)
     dth = np.full((n, 3), np.nan)
     T_H = np.full((n, 3), np.nan)
@@ -279,18 +310,18 @@ def _simulate_human_alone(case: SimCase, kernels: Kernels) -> RunResult:
     wall0 = time.perf_counter()
     outcome, reason, k = "ok", "", n
     for k in range(n):
-        reason = _divergence(inp[0][0:3], case, "human", t_arr[k])
+        reason = _divergence(xh[0:3], case, "human", t_arr[k])
         if reason:
             outcome = "diverged"
             break
-        th[k], dth[k] = inp[0][0:3], inp[0][3:6]
+        th[k], dth[k] = xh[0:3], xh[3:6]
         for c in range(nc):
-            inp[1][:] = t_arr[k] + c * h / nc
-            inp[3][:] = ref[k, c]
+            a_t0[:] = t_arr[k] + c * h / nc
+            a_ref[:] = ref[k, c]
             hs()
             if c == 0:
-                T_H[k] = out[1]
-            inp[0][:] = out[0]
+                T_H[k] = res["T_H"]
+            xh[:] = res["xh_next"]
     else:
         k = n
     series = {"t": t_arr[:k], "theta_h": th[:k], "dtheta_h": dth[:k], "T_H": T_H[:k],

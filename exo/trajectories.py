@@ -135,6 +135,32 @@ class SquatTrajectory:
         th, d1, d2, _ = self.joint_path(s)
         return th, d1 * sd[:, None], d2 * (sd**2)[:, None] + d1 * sdd[:, None]
 
+    def symbolic(self, t: ca.SX) -> ca.SX:
+        """``(θ, θ̇, θ̈)`` (9) as a CasADi expression of ``t``: the same reference as
+        :meth:`evaluate`, for a variable-step integrator that samples it where it likes."""
+        sh, T = self.shape, self.cycle_time
+        tau = ca.fmod(t, T) / T
+        move = 1.0 - sh.stand_fraction - sh.hold_fraction
+        t_down = sh.descent_fraction * move
+        t_up = move - t_down
+        a = sh.stand_fraction
+        b = a + t_down
+        c = b + sh.hold_fraction
+        xd = (tau - a) / t_down
+        xu = (tau - c) / t_up
+        pd, dpd, ddpd = _quintic(xd)
+        pu, dpu, ddpu = _quintic(xu)
+        down = ca.logic_and(tau >= a, tau < b)
+        hold = ca.logic_and(tau >= b, tau < c)
+        up = tau >= c
+        s = ca.if_else(down, pd, ca.if_else(hold, 1.0, ca.if_else(up, 1 - pu, 0.0)))
+        sd = ca.if_else(down, dpd / (t_down * T), ca.if_else(up, -dpu / (t_up * T), 0.0))
+        sdd = ca.if_else(down, ddpd / (t_down * T) ** 2,
+                         ca.if_else(up, -ddpu / (t_up * T) ** 2, 0.0))
+        th, d1, d2, _ = self._path(s, np.radians(sh.knee_flexion_deg), sh.ankle_knee_ratio,
+                                   sh.com_offset)
+        return ca.vertcat(th, d1 * sd, d2 * sd**2 + d1 * sdd)
+
 
 def _draw_shape(rng: np.random.Generator, cfg: Trajectories) -> SquatShape:
     def u(r):
