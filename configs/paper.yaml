@@ -116,11 +116,18 @@ evaluation:                 # Section 4, SPEC §8: conditions the network never 
   control_step: 0.002
   disturbance: true
   ipopt_samples: 100        # NMPC states re-solved by IPOPT (the paper's kind of NLP solver)
-  sweep:                    # robustness around the unseen case (every combination)
-    bodies:
-      - {mass: 80.0, height: 1.90}
-      - {mass: 55.0, height: 1.50}
-      - {mass: 100.0, height: 1.85}
-    cycle_times: [1.25, 1.75, 6.0]
-    disturbance_scales: [1.0, 3.0]
-    controllers: [nmpc-dnn, hybrid]
+  population:               # SPEC §9: every adult a user may fit the exoskeleton to
+    heights: [1.45, 1.56, 1.67, 1.78, 1.89, 2.00]   # m
+    bmi: [18.0, 23.7, 29.3, 35.0]                   # kg/m², mass = BMI · height²
+    cycle_times: [1.25, 1.75, 3.0, 6.0]             # s, map 1 (at base_disturbance_scale)
+    disturbance_scales: [0.0, 1.0, 2.0, 3.0]        # map 2 (at base_cycle_time)
+    base_cycle_time: 1.75
+    base_disturbance_scale: 1.0
+    trajectories: null                              # every held-out trajectory
+    n_cycles: 1
+    control_step: 0.002
+    controllers: [nmpc, nmpc+pi, pi, nmpc-dnn, hybrid]
+    error_bounds: [0.2, 0.1, 0.1]                   # × RMS T_intd, ankle / knee / hip
+
+checks:                     # pre-run checks: they warn, they do not stop a run
+  max_loop_growth_rate: 2.0 # 1/s; NMPC loop linearised at standing (exo.stability)

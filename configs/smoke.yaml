@@ -111,9 +111,18 @@ evaluation:                 # Section 4, SPEC §8: conditions the network never 
   control_step: 0.002
   disturbance: true
   ipopt_samples: 100        # NMPC states re-solved by IPOPT (the paper's kind of NLP solver)
-  sweep:
-    bodies:
-      - {mass: 55.0, height: 1.50}
+  population:               # the population's corners only, short squats
+    heights: [1.45, 2.00]
+    bmi: [18.0, 35.0]
     cycle_times: [1.25]
-    disturbance_scales: [1.0, 3.0]
-    controllers: [nmpc-dnn, hybrid]
+    disturbance_scales: [3.0]
+    base_cycle_time: 1.25
+    base_disturbance_scale: 1.0
+    trajectories: null
+    n_cycles: 1
+    control_step: 0.002
+    controllers: [nmpc, nmpc+pi, pi, nmpc-dnn, hybrid]
+    error_bounds: [0.2, 0.1, 0.1]
+
+checks:                     # pre-run checks: they warn, they do not stop a run
+  max_loop_growth_rate: 2.0 # 1/s; NMPC loop linearised at standing (exo.stability)

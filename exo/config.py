@@ -267,19 +267,41 @@ class Dnn(_Strict):
     """Leave out samples whose NMPC solve did not succeed."""
 
 
-class Sweep(_Strict):
-    """Robustness sweep around the unseen case: every combination is simulated."""
+ControllerName = Literal["nmpc", "nmpc+pi", "pi", "nmpc-dnn", "hybrid"]
 
-    bodies: list[Body] = [Body(mass=80.0, height=1.90), Body(mass=55.0, height=1.50)]
-    cycle_times: list[PosFloat] = [1.75, 1.25]
-    """Squat cycle times, s."""
-    disturbance_scales: list[NonNegFloat] = [1.0, 2.0]
-    """Factors on the disturbance amplitudes."""
-    controllers: list[Literal["nmpc", "nmpc-dnn", "hybrid"]] = ["nmpc-dnn", "hybrid"]
+
+class Population(_Strict):
+    """The population robustness evaluation (SPEC §9): bodies height × BMI (mass = BMI·h²),
+    each under every cycle time (at ``base_disturbance_scale``) and every disturbance scale
+    (at ``base_cycle_time``), on every held-out trajectory, for every controller."""
+
+    heights: Annotated[list[Annotated[float, Field(gt=1.0, le=2.5)]], Field(min_length=1)] = [
+        1.45, 1.56, 1.67, 1.78, 1.89, 2.00]
+    """Body heights, m."""
+    bmi: Annotated[list[Annotated[float, Field(gt=10, le=60)]], Field(min_length=1)] = [
+        18.0, 23.7, 29.3, 35.0]
+    """Body mass indices, kg/m²."""
+    cycle_times: list[Annotated[float, Field(gt=0.2, le=20)]] = [1.25, 1.75, 3.0, 6.0]
+    """Squat cycle times of the bodies × cycle-time map, s."""
+    disturbance_scales: list[NonNegFloat] = [0.0, 1.0, 2.0, 3.0]
+    """Factors on the disturbance amplitudes of the bodies × disturbance map."""
+    base_cycle_time: Annotated[float, Field(gt=0.2, le=20)] = 1.75
+    """Cycle time of the bodies × disturbance map, s."""
+    base_disturbance_scale: NonNegFloat = 1.0
+    """Disturbance scale of the bodies × cycle-time map."""
+    trajectories: list[Annotated[int, Field(ge=0)]] | None = None
+    """Trajectory ids; null = every held-out one (n_train..n_train+n_eval−1)."""
+    n_cycles: Annotated[int, Field(ge=1, le=20)] = 1
+    control_step: Annotated[float, Field(gt=0, le=0.05)] = 0.002
+    """Control step, s."""
+    controllers: list[ControllerName] = ["nmpc", "nmpc+pi", "pi", "nmpc-dnn", "hybrid"]
+    error_bounds: tuple[PosFloat, PosFloat, PosFloat] = (0.2, 0.1, 0.1)
+    """A run is within bounds when RMS(T_int − T_intd) ≤ this × RMS(T_intd), per joint
+    (ankle, knee, hip; SPEC §9)."""
 
 
 class Evaluation(_Strict):
-    """The unseen case of Section 4 (SPEC §8) and the robustness sweep."""
+    """The unseen case of Section 4 (SPEC §8) and the population evaluation (SPEC §9)."""
 
     body: Body = Body(mass=80.0, height=1.90)
     cycle_time: PosFloat = 1.75
@@ -291,7 +313,15 @@ class Evaluation(_Strict):
     disturbance: bool = True
     ipopt_samples: Annotated[int, Field(ge=0)] = 100
     """States of the NMPC run re-solved by IPOPT for the paper-comparable NMPC timing."""
-    sweep: Sweep = Sweep()
+    population: Population = Population()
+
+
+class Checks(_Strict):
+    """Checks made before a stage runs (they warn, they do not stop the run)."""
+
+    max_loop_growth_rate: NonNegFloat = 2.0
+    """Warn when the NMPC closed loop linearised at standing has a mode growing faster
+    than this, 1/s (2: e-fold in 0.5 s, visible within one squat), exo.stability."""
 
 
 class ExoConfig(_Strict):
@@ -310,6 +340,7 @@ class ExoConfig(_Strict):
     dataset: Dataset = Dataset()
     dnn: Dnn = Dnn()
     evaluation: Evaluation = Evaluation()
+    checks: Checks = Checks()
 
 
 # ---------------------------------------------------------------------------------------
@@ -411,6 +442,11 @@ def check_consistency(cfg: ExoConfig) -> None:
         if tid >= cfg.trajectories.n_train:
             problems.append(f"dataset.trajectories: id {tid} is not a training trajectory "
                             f"(0..{cfg.trajectories.n_train - 1})")
+    pop = cfg.evaluation.population
+    for tid in pop.trajectories or []:
+        if not cfg.trajectories.n_train <= tid < n_traj:
+            problems.append(f"evaluation.population.trajectories: id {tid} is not a held-out "
+                            f"trajectory ({cfg.trajectories.n_train}..{n_traj - 1})")
     hy = cfg.hybrid
     if hy.anti_windup and hy.integral_limit is None:
         problems.append("hybrid.integral_limit: required when hybrid.anti_windup is true")

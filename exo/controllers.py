@@ -1,6 +1,7 @@
 """The learned controllers behind the simulator's controller interface.
 
 * :class:`DnnController` — NMPC-DNN: the network alone, ``T_R(k) = O(k)``.
+* :class:`PiOnBase` — the baselines NMPC + PI and PI alone (the same law as the hybrid's).
 * :class:`HybridController` — Hybrid NMPC-DNN-PI (Eq. 10)::
 
       T_R(k) = O(k) + K_P e(k) + K_I Σ_{i=1..k} e(i),   e = F_int − F_intd  (N)
@@ -25,17 +26,14 @@ from exo.config import Hybrid
 from exo.kernels import InterpretedCall, find_compiler
 from exo.network import CPolicy, NumpyPolicy, policy_expression, policy_function
 
+PI_PAR = ("kp", "ki", "integral_limit", "output_limit", "anti_windup", "r1", "r2", "r3")
+"""Layout of the PI law's parameter vector ``par`` (limits may be ``inf``)."""
 
-def hybrid_function(policy: NumpyPolicy) -> ca.Function:
-    """``hybrid(x, s, par) -> (T_R, O, P, I, s⁺)`` with ``par = (K_P, K_I, I_lim, U_lim,
-    anti_windup, r₁, r₂, r₃)`` (limits may be ``inf``; anti_windup 0 or 1), ``s`` the
-    running sum of ``e`` before this step and ``e = (T_int − T_intd) / r`` taken from the
-    network inputs ``x``."""
-    n_in = policy.layers[0][0].shape[1]
-    x, s, par = ca.SX.sym("x", n_in), ca.SX.sym("s", 3), ca.SX.sym("par", 8)
+
+def pi_law(O, e, s, par):
+    """Eq. 10's PI on top of a base torque ``O``: ``T = O + K_P e + K_I Σe`` with the
+    optional anti-windup and saturation (module doc); returns ``(T, P, I, s⁺)``."""
     kp, ki, ilim, ulim, aw = par[0], par[1], par[2], par[3], par[4]
-    e = (x[6:9] - x[9:12]) / par[5:8]
-    O = policy_expression(policy.layers, x)
     s_try = s + e
     unsat = O + kp * e + ki * s_try
     # conditional integration: hold the sum when the output saturates and e pushes further
@@ -46,8 +44,76 @@ def hybrid_function(policy: NumpyPolicy) -> ca.Function:
     s_new = ca.fmin(ca.fmax(s_new, -bound), bound)
     P, I = kp * e, ki * s_new
     T = ca.fmin(ca.fmax(O + P + I, -ulim), ulim)
+    return T, P, I, s_new
+
+
+def hybrid_function(policy: NumpyPolicy) -> ca.Function:
+    """``hybrid(x, s, par) -> (T_R, O, P, I, s⁺)`` with ``par`` laid out as :data:`PI_PAR`
+    (anti_windup 0 or 1), ``s`` the running sum of ``e`` before this step and
+    ``e = (T_int − T_intd) / r`` taken from the network inputs ``x``."""
+    n_in = policy.layers[0][0].shape[1]
+    x, s, par = ca.SX.sym("x", n_in), ca.SX.sym("s", 3), ca.SX.sym("par", len(PI_PAR))
+    e = (x[6:9] - x[9:12]) / par[5:8]
+    O = policy_expression(policy.layers, x)
+    T, P, I, s_new = pi_law(O, e, s, par)
     return ca.Function("exo_hybrid", [x, s, par], [T, O, P, I, s_new],
                        ["x", "s", "par"], ["T_R", "O", "P", "I", "s_next"])
+
+
+def pi_function() -> ca.Function:
+    """``pi(O, tint, tintd, s, par) -> (T_R, P, I, s⁺)``: the same law on any base torque
+    ``O`` (the NMPC's for NMPC + PI, zero for PI alone)."""
+    O, tint, tintd = ca.SX.sym("O", 3), ca.SX.sym("tint", 3), ca.SX.sym("tintd", 3)
+    s, par = ca.SX.sym("s", 3), ca.SX.sym("par", len(PI_PAR))
+    T, P, I, s_new = pi_law(O, (tint - tintd) / par[5:8], s, par)
+    return ca.Function("exo_pi", [O, tint, tintd, s, par], [T, P, I, s_new],
+                       ["O", "tint", "tintd", "s", "par"], ["T_R", "P", "I", "s_next"])
+
+
+def pi_parameters(gains: Hybrid, lever_arm) -> np.ndarray:
+    """``par`` of :data:`PI_PAR` from the config's ``hybrid`` section."""
+    ilim = gains.integral_limit if gains.anti_windup else np.inf
+    ulim = gains.output_limit if gains.output_limit is not None else np.inf
+    return np.array([gains.kp, gains.ki, ilim, ulim, float(gains.anti_windup), *lever_arm])
+
+
+class PiOnBase:
+    """Eq. 10's PI added to a base controller's output (``base=None``: PI alone, T_R =
+    K_P e + K_I Σe).  With NMPC as the base this is the NMPC + PI baseline: the same PI as
+    the hybrid, on the expert instead of its imitation.  The base sees its *own* previous
+    output as the previously applied torque, so that its move bound and cost are those of
+    the expert alone; with zero gains the output is the base's, bit for bit.
+    ``last_parts = (O, P, I)`` as for the hybrid."""
+
+    def __init__(self, base, gains: Hybrid, lever_arm, name: str | None = None):
+        self.base = base
+        self.name = name or (f"{base.name}+pi" if base is not None else "pi")
+        self.kernels = getattr(base, "kernels", None)
+        self._call = InterpretedCall(pi_function())
+        self._call.arg["par"][:] = pi_parameters(gains, lever_arm)
+        self._O = np.zeros(3)
+        self.last_parts = (np.zeros(3), np.zeros(3), np.zeros(3))
+        self.last_solve = None
+
+    def reset(self, case) -> None:
+        self._call.arg["s"][:] = 0.0
+        self._O[:] = 0.0
+        if self.base is not None:
+            self.base.reset(case)
+        self.last_solve = None
+
+    def step(self, obs) -> np.ndarray:
+        if self.base is not None:
+            own = type(obs)(obs.t, obs.vector.copy(), obs.fint, obs.fintd)
+            own.vector[12:15] = self._O  # the base's own previous output
+            self._O[:] = self.base.step(own)
+            self.last_solve = getattr(self.base, "last_solve", None)
+        c = self._call
+        c.arg["O"][:], c.arg["tint"][:], c.arg["tintd"][:] = self._O, obs.tint, obs.tintd
+        c()
+        c.arg["s"][:] = c.res["s_next"]
+        self.last_parts = (self._O.copy(), c.res["P"].copy(), c.res["I"].copy())
+        return c.res["T_R"].copy()
 
 
 class _LearnedController:
@@ -92,9 +158,7 @@ class HybridController(_LearnedController):
     def __init__(self, policy: NumpyPolicy, input_set: str, gains: Hybrid,
                  lever_arm: tuple[float, float, float], compiled: bool = True):
         super().__init__(policy, input_set, compiled)
-        ilim = gains.integral_limit if gains.anti_windup else np.inf
-        ulim = gains.output_limit if gains.output_limit is not None else np.inf
-        self.par = np.array([gains.kp, gains.ki, ilim, ulim, float(gains.anti_windup), *lever_arm])
+        self.par = pi_parameters(gains, lever_arm)
         self.sum = np.zeros(3)
         self.out = np.zeros(12)  # T_R, O, P, I
         self.last_parts = (self.out[3:6], self.out[6:9], self.out[9:12])
@@ -125,3 +189,29 @@ class HybridController(_LearnedController):
                 self.out[3 * i:3 * i + 3] = c.outputs[i]
             self.sum[:] = c.outputs[4]
         return self.out[0:3].copy()
+
+
+CONTROLLERS = ("nmpc", "nmpc+pi", "pi", "nmpc-dnn", "hybrid")
+"""Every controller ``exo evaluate`` can run, by name (the human alone is ``none``)."""
+LEARNED = ("nmpc-dnn", "hybrid")
+
+
+def make_controller(name: str, cfg, kernels, policy: NumpyPolicy | None = None,
+                    input_set: str | None = None):
+    """A fresh controller by name; the learned ones need ``policy`` and its ``input_set``."""
+    from exo.simulator import NmpcController
+
+    lever = tuple(cfg.straps.lever_arm)
+    if name == "nmpc":
+        return NmpcController(cfg, kernels)
+    if name == "nmpc+pi":
+        return PiOnBase(NmpcController(cfg, kernels), cfg.hybrid, lever)
+    if name == "pi":
+        return PiOnBase(None, cfg.hybrid, lever)
+    if name in LEARNED and policy is None:
+        raise ValueError(f"controller {name!r} needs a trained policy")
+    if name == "nmpc-dnn":
+        return DnnController(policy, input_set)
+    if name == "hybrid":
+        return HybridController(policy, input_set, cfg.hybrid, lever)
+    raise ValueError(f"unknown controller {name!r}; one of {', '.join(CONTROLLERS)}")

@@ -95,3 +95,117 @@ def integration_substep(modes: PlantModes, margin: float, max_substep: float) ->
 def plant_calls_for(control_step: float, substeps: int, substep: float) -> int:
     """Plant calls per control step so that none of its ``substeps`` exceeds ``substep``."""
     return max(1, int(np.ceil(control_step / (substeps * substep) - 1e-9)))
+
+
+@dataclass(frozen=True)
+class LoopCheck:
+    """The NMPC closed loop linearised at the standing posture (one control step)."""
+
+    spectral_radius: float  # of the discrete closed-loop map; ≥ 1: unstable
+    dominant: complex  # its eigenvalue of largest modulus
+    control_step: float
+
+    @property
+    def stable(self) -> bool:
+        return self.spectral_radius < 1.0
+
+    @property
+    def growth_rate(self) -> float:
+        """``ln ρ / h``: how fast the dominant mode grows (> 0) or decays (< 0), 1/s."""
+        return float(np.log(max(self.spectral_radius, 1e-300))) / self.control_step
+
+    @property
+    def time_constant(self) -> float:
+        """How long the slowest mode takes to decay by e, s (inf when unstable)."""
+        if self.spectral_radius >= 1.0:
+            return float("inf")
+        return -self.control_step / float(np.log(self.spectral_radius))
+
+    @property
+    def frequency_hz(self) -> float:
+        """Oscillation frequency of the dominant mode, Hz."""
+        return abs(float(np.angle(self.dominant))) / (2 * np.pi * self.control_step)
+
+
+def closed_loop_check(case, controller, kernels, eps: float = 1e-6) -> LoopCheck:
+    """Linearise the closed loop ``z_{k+1} = Φ(z_k)`` at rest in the case's starting
+    posture by central finite differences and return its spectral radius.
+
+    ``z = (x_h, x_R, T̂_int, T_R(k−1))`` (18 numbers): the plant's state and the
+    controller's memory of the last applied torque (the NMPC's move bound and cost are
+    relative to it).  ``Φ`` observes the state, calls the controller once and integrates
+    the plant (no disturbance, the reference standing still) over one control step with
+    the case's own substeps.  At rest upright every gravity torque vanishes, so ``z = 0``
+    offsets is an equilibrium; ``ρ(∂Φ/∂z) ≥ 1`` means the loop cannot hold it, and a
+    ``ρ`` close to 1 with a fast oscillation means it will ring under any excitation.
+    The controller must be memoryless apart from ``T_R(k−1)`` (the NMPC); it is reset
+    first.
+    """
+    from exo.simulator import Observation
+
+    th0, _, _ = case.trajectory.evaluate(np.array([0.0]))
+    q0 = th0[0]
+    ps, ob = kernels.plant_step, kernels.observe
+    a, res = ps.arg, ps.res
+    nc = case.plant_calls
+    a["h"][:] = case.control_step / nc
+    a["ph"][:], a["pr"][:] = case.human.vector(), case.robot.vector()
+    a["strap"][:], a["brain"][:] = case.strap, case.brain
+    a["tau_s"][:], a["dist"][:] = case.sensing_delay, 0.0
+    a["ref"][:] = np.tile(np.concatenate([q0, np.zeros(6)]), len(a["ref"]) // 9)
+    a["t0"][:] = 0.0
+    ob.arg["ph"][:], ob.arg["strap"][:] = case.human.vector(), case.strap
+    z0 = np.zeros(18)
+    z0[0:3] = z0[6:9] = q0
+    controller.reset(case)
+
+    def phi(z: np.ndarray) -> np.ndarray:
+        ob.arg["xh"][:], ob.arg["xr"][:] = z[0:6], z[6:12]
+        ob()
+        obs = Observation.make(0.0, z[6:9], z[9:12], ob.res["T_int"], ob.res["T_intd"],
+                               z[15:18], case.lever_arm)
+        u = np.array(controller.step(obs), float)
+        a["xh"][:], a["xr"][:], a["tfelt"][:] = z[0:6], z[6:12], z[12:15]
+        a["u"][:] = u
+        for _ in range(nc):
+            ps()
+            a["xh"][:], a["xr"][:], a["tfelt"][:] = res["xh_next"], res["xr_next"], res["tfelt_next"]
+        return np.concatenate([a["xh"], a["xr"], a["tfelt"], u])
+
+    J = np.zeros((18, 18))
+    for i in range(18):
+        step = eps * (100.0 if i >= 12 else 1.0)  # torques (N·m) on a coarser scale
+        dz = np.zeros(18)
+        dz[i] = step
+        J[:, i] = (phi(z0 + dz) - phi(z0 - dz)) / (2 * step)
+    ev = np.linalg.eigvals(J)
+    k = int(np.argmax(np.abs(ev)))
+    controller.reset(case)
+    return LoopCheck(float(np.abs(ev[k])), complex(ev[k]), case.control_step)
+
+
+def loop_warnings(cfg, conditions, kernels=None) -> list[str]:
+    """Pre-run check of the NMPC loop for every ``(mass, height, control_step)`` in
+    ``conditions``: one line per condition whose linearised loop at standing grows faster
+    than ``checks.max_loop_growth_rate`` (at most five lines, then a count).  The check does
+    not depend on the trajectory or the cycle time (every squat starts standing)."""
+    from exo.simulator import NmpcController, make_case
+
+    ctl = NmpcController(cfg, kernels)
+    limit = cfg.checks.max_loop_growth_rate
+    flagged = []
+    for mass, height, h in sorted(set(conditions)):
+        case = make_case(cfg, mass=mass, height=height, cycle_time=1.0, trajectory=0,
+                         control_step=h)
+        chk = closed_loop_check(case, ctl, ctl.kernels)
+        if chk.growth_rate > limit:
+            flagged.append((chk.growth_rate, mass, height, h, chk))
+    lines = []
+    for rate, mass, height, h, chk in sorted(flagged, reverse=True)[:5]:
+        lines.append(f"NMPC loop at {mass:g} kg / {height:g} m, {h * 1e3:g} ms step is unstable "
+                     f"when linearised at standing: a {chk.frequency_hz:.1f} Hz mode grows "
+                     f"e-fold every {1 / rate:.2g} s (ρ = {chk.spectral_radius:.4f}); expect "
+                     f"ringing limited by nmpc.du_max, large tracking errors or divergence")
+    if len(flagged) > 5:
+        lines.append(f"... and {len(flagged) - 5} more of {len(set(conditions))} conditions")
+    return lines

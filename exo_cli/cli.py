@@ -81,6 +81,7 @@ def simulate(
     cfg = _load(config, overrides)
     from stages import simulate as stage
 
+    _warn(stage.preflight(cfg))
     with console.status("simulating (first use compiles the NMPC kernels, ~1 min)..."):
         folder = stage.run(cfg, force=force)
     summary = json.loads((folder / "summary.json").read_text())
@@ -202,6 +203,7 @@ def gen_data(
     state: dict = {}
 
     def on_start(all_specs, done):
+        _warn(stage.preflight(cfg, all_specs))  # after every input check, before any rollout
         state.update(t0=time.perf_counter(), done0=done, samples0=None)
         state["task"] = bar.add_task("gen", total=len(all_specs), completed=done, rate="")
         if done:
@@ -292,19 +294,48 @@ def evaluate(
     config: ConfigOpt = Path("configs/paper.yaml"),
     model: Annotated[Path | None, typer.Option(
         help="Model folder from `exo train` (default: this config's).")] = None,
+    workers: Annotated[int | None, typer.Option(help="Worker processes (default: one per core).")] = None,
     force: Annotated[bool, typer.Option(help="Re-run even if cached.")] = False,
     set_: SetOpt = None,
 ) -> None:
-    """Run the unseen case for every controller, plus the robustness sweep."""
+    """Run the unseen case for every controller, then the population (SPEC §9)."""
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
     from stages import evaluate as stage
     from stages.locate import model_folder
 
     cfg = _load(config, list(set_ or []))
+    if workers is not None and workers < 1:
+        raise ExoError(f"--workers: must be at least 1 (got {workers})")
     model = model or model_folder(cfg, config_path=str(config))
     stage.load_policy(model, cfg)  # input set and architecture checked before any work
-    with console.status("evaluating...") as st:
-        folder, m = stage.run(cfg, model=model, force=force,
-                              progress=lambda msg: st.update(f"evaluating {msg}"))
+    _warn(stage.preflight(cfg))
+    bar = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                   TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=console)
+    state: dict = {}
+
+    def on_population(done, total):
+        if "task" not in state:
+            state["task"] = bar.add_task("population", total=total, completed=done)
+            if done:
+                console.print(f"resuming: {done} of {total} population tasks already done")
+        bar.update(state["task"], completed=done)
+
+    try:
+        with bar:
+            folder, m = stage.run(cfg, model=model, force=force, workers=workers,
+                                  progress=lambda msg: None, on_population=on_population)
+    except KeyboardInterrupt:
+        err_console.print("[yellow]interrupted:[/yellow] finished population tasks are kept; "
+                          "run the same command again to resume")
+        raise typer.Exit(130) from None
     if m.get("cached"):
         console.print(f"cached: {folder}")
     t = Table(title="unseen case: " + ", ".join(f"{k}={v}" for k, v in m["case"].items()))
@@ -321,7 +352,28 @@ def evaluate(
     if "compute_reduction_pct" in m:
         console.print(f"compute: hybrid {m['compute_ratio']:.0f}× faster than NMPC per step "
                       f"({m['compute_reduction_pct']:.2f} % less) on {m['cpu']}")
+    _print_envelope(m["population"])
     console.print(f"artifacts: {folder}")
+
+
+def _print_envelope(pop: dict) -> None:
+    b = pop["error_bounds"]
+    t = Table(title=f"population: {len(pop['cells'])} cells, {pop['tasks']} tasks; bounds "
+                    f"{b[0]:.0%} / {b[1]:.0%} / {b[2]:.0%} of RMS T_intd (a/k/h)")
+    for col in ("controller", "stable cells", "within bounds", "diverged runs",
+                "median worst error % a/k/h (stable cells)"):
+        t.add_column(col, justify="right")
+    for name, e in pop["envelope"].items():
+        med = e["median_worst_relative_error"]
+        t.add_row(name, f"{e['stable_cells']}/{e['cells']}", f"{e['within_bounds_cells']}/{e['cells']}",
+                  f"{e['diverged_runs']}/{e['runs']}",
+                  " / ".join(f"{100 * x:.1f}" for x in med) if med else "—")
+    console.print(t)
+
+
+def _warn(lines: list[str]) -> None:
+    for line in lines:
+        err_console.print(f"[yellow]warning:[/yellow] {line}", highlight=False, soft_wrap=True)
 
 
 @app.command()

@@ -40,6 +40,7 @@ a Dask one hash the same.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import itertools
 import json
@@ -57,6 +58,7 @@ from exo import __version__
 from exo.artifacts import atomic_dir, ensure_writable, stage_dir
 from exo.config import ExoConfig, content_hash, resolved_dict, validate
 from exo.errors import ExoError
+from exo.parallel import imap_tasks
 
 SAMPLE_FIELDS = {
     "theta_r": ("theta_r", np.float32), "dtheta_r": ("dtheta_r", np.float32),
@@ -105,6 +107,13 @@ def check_plan(specs: list[RunSpec]) -> None:
     if not specs:
         raise ExoError("dataset: the plan has zero runs (dataset.trajectories, bodies, "
                        "cycle_times and control_steps must all be non-empty)")
+
+
+def preflight(cfg: ExoConfig, specs: list[RunSpec]) -> list[str]:
+    """Warnings of the pre-run NMPC loop check for every body and control step planned."""
+    from exo.stability import loop_warnings
+
+    return loop_warnings(cfg, [(s.mass, s.height, s.control_step) for s in specs])
 
 
 def plan_hash(specs: list[RunSpec]) -> str:
@@ -167,27 +176,8 @@ def rollout(spec: RunSpec, cfg_json: str) -> dict:
 
 
 def _local_results(todo: list[RunSpec], cfg_json: str, workers: int) -> Iterator[tuple[RunSpec, dict]]:
-    if workers <= 1:
-        init_worker(cfg_json)
-        for spec in todo:
-            yield spec, rollout(spec, cfg_json)
-        return
-    import multiprocessing as mp
-
-    ctx = mp.get_context("fork" if hasattr(os, "fork") else "spawn")
-    with ctx.Pool(workers, initializer=init_worker, initargs=(cfg_json,)) as pool:
-        try:
-            it = pool.imap_unordered(_rollout_star, [(s, cfg_json) for s in todo], chunksize=1)
-            for spec, res in it:
-                yield spec, res
-        except BaseException:
-            pool.terminate()
-            raise
-
-
-def _rollout_star(args):
-    spec, cfg_json = args
-    return spec, rollout(spec, cfg_json)
+    yield from imap_tasks(functools.partial(rollout, cfg_json=cfg_json), todo, workers,
+                          init_worker, (cfg_json,))
 
 
 def connect_dask(scheduler: str | None, workers: int):

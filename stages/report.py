@@ -3,13 +3,15 @@
 Reads ``train/<key>/history.json`` and ``evaluate/<key>/{results.h5, metrics.json}``
 (never simulates) and writes ``<artifacts>/report/<key>/``::
 
-    report.md, report.html    the table "paper vs this run", the goals, the sweep
+    report.md, report.html    the table "paper vs this run", the goals, the population
+                              envelope and its diverged runs by name
     fig4_training_mse.png     train / validation MSE per epoch
     fig5_tracking.png         T_int vs T_intd per joint: hybrid, NMPC-DNN, NMPC
     fig6_hybrid_split.png     hybrid T_R and its DNN and PI parts
     fig7_robot_states.png     robot angles and velocities under the hybrid
     fig8_human_torque.png     human joint torque with the hybrid robot and alone
-    sweep_heatmap.png         relative tracking error over the robustness sweep
+    population_cycle_time.png  robustness map per controller, bodies × cycle time
+    population_disturbance.png robustness map per controller, bodies × disturbance scale
 """
 
 from __future__ import annotations
@@ -28,7 +30,8 @@ from exo.simulator import JOINTS
 
 PAPER = {"train_mse_pct": 0.070, "reduction_pct": (30.9, 41.8, 29.7), "nmpc_ms": 60.0,
          "hybrid_ms": 0.04, "compute_reduction_pct": 99.93}
-LABELS = {"nmpc": "NMPC", "nmpc-dnn": "NMPC-DNN", "hybrid": "Hybrid NMPC-DNN-PI", "none": "human alone"}
+LABELS = {"nmpc": "NMPC", "nmpc+pi": "NMPC + PI", "pi": "PI alone", "nmpc-dnn": "NMPC-DNN",
+          "hybrid": "Hybrid NMPC-DNN-PI", "none": "human alone"}
 
 
 def _plt():
@@ -117,34 +120,79 @@ def fig_human(r: dict, alone: dict, red: list[float], path: Path) -> None:
     _per_joint(path, lambda j, name: f"Fig. 8 — {name}: human torque (RMS −{red[j]:.1f} %)", draw)
 
 
-def _sweep_table(rows: list[dict]):
-    cases = sorted({(r["mass"], r["height"], r["cycle_time"]) for r in rows})
-    cols = sorted({(r["controller"], r["disturbance_scale"]) for r in rows})
-    grid = np.full((len(cases), len(cols)), np.nan)
-    for r in rows:
-        i = cases.index((r["mass"], r["height"], r["cycle_time"]))
-        k = cols.index((r["controller"], r["disturbance_scale"]))
-        if r["outcome"] == "ok" and "relative_tracking_error" in r:
-            grid[i, k] = 100 * float(np.mean(r["relative_tracking_error"]))
-    return cases, cols, grid
+def _map_grid(pop: dict, name: str, which: str):
+    """Bodies (rows) × condition (columns) of one map for one controller: the worst joint's
+    error as a multiple of its bound (NaN where a run diverged) and the diverged mask."""
+    cells = [c for c in pop["cells"] if which in c["maps"]]
+    key = "cycle_time" if which == "cycle" else "disturbance_scale"
+    bodies = sorted({(c["height"], c["bmi"]) for c in cells})
+    conds = sorted({c[key] for c in cells})
+    grid = np.full((len(bodies), len(conds)), np.nan)
+    diverged = np.zeros_like(grid, dtype=bool)
+    bounds = np.asarray(pop["error_bounds"])
+    for c in cells:
+        i, k = bodies.index((c["height"], c["bmi"])), conds.index(c[key])
+        m = c["controllers"][name]
+        if m["diverged"]:
+            diverged[i, k] = True
+        elif m["worst_relative_error"] is not None:
+            grid[i, k] = float(np.max(np.asarray(m["worst_relative_error"]) / bounds))
+    return bodies, conds, grid, diverged
 
 
-def fig_sweep(rows: list[dict], path: Path) -> None:
+def fig_population(pop: dict, which: str, path: Path) -> None:
+    """One robustness map per controller; colour: the worst joint's RMS(T_int − T_intd) /
+    RMS(T_intd) over the cell's trajectories, as a multiple of that joint's bound."""
+    from matplotlib.colors import LogNorm
+
     plt = _plt()
-    cases, cols, grid = _sweep_table(rows)
-    fig, ax = plt.subplots(figsize=(1.6 * len(cols) + 3, 0.5 * len(cases) + 2))
-    im = ax.imshow(np.log10(np.maximum(grid, 1e-3)), cmap="viridis_r", aspect="auto")
-    for i in range(len(cases)):
-        for k in range(len(cols)):
-            txt = "div." if np.isnan(grid[i, k]) else f"{grid[i, k]:.1f}"
-            ax.text(k, i, txt, ha="center", va="center", color="w", fontsize=8)
-    ax.set_xticks(range(len(cols)), [f"{LABELS[c]}\nd×{s:g}" for c, s in cols], fontsize=8)
-    ax.set_yticks(range(len(cases)), [f"{m:g} kg/{h:g} m, {t:g} s" for m, h, t in cases], fontsize=8)
-    ax.set_title("robustness sweep: mean RMS(T_int − T_intd) / RMS(T_intd), %")
-    fig.colorbar(im, ax=ax, label="log10 %")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    names = pop["controllers"]
+    first = _map_grid(pop, names[0], which)
+    bodies, conds = first[0], first[1]
+    fig, axes = plt.subplots(1, len(names), figsize=(2.2 * len(names) + 2.5, 0.32 * len(bodies) + 2.2),
+                             sharey=True, squeeze=False)
+    norm = LogNorm(vmin=0.1, vmax=10)
+    im = None
+    for ax, name in zip(axes[0], names, strict=True):
+        _, _, grid, div = _map_grid(pop, name, which)
+        im = ax.imshow(np.clip(grid, 0.1, 10), cmap="RdYlGn_r", norm=norm, aspect="auto")
+        for i in range(len(bodies)):
+            for k in range(len(conds)):
+                if div[i, k]:
+                    ax.add_patch(plt.Rectangle((k - 0.5, i - 0.5), 1, 1, color="k"))
+                    ax.text(k, i, "diverged", ha="center", va="center", color="w", fontsize=6)
+                elif np.isfinite(grid[i, k]):
+                    ax.text(k, i, f"{grid[i, k]:.2g}", ha="center", va="center", fontsize=6)
+        ax.set_xticks(range(len(conds)), [f"{c:g}" for c in conds], fontsize=7)
+        ax.set_xlabel("cycle time (s)" if which == "cycle" else "disturbance scale")
+        ax.set_title(LABELS[name], fontsize=9)
+    axes[0][0].set_yticks(range(len(bodies)),
+                          [f"{h:.2f} m, BMI {b:g} ({b * h * h:.0f} kg)" for h, b in bodies],
+                          fontsize=7)
+    fig.colorbar(im, ax=axes[0].tolist(), label="worst-joint error / its bound (≤ 1: within)")
+    fig.suptitle("Robustness map — bodies × " + ("cycle time" if which == "cycle" else
+                                                "disturbance scale"), fontsize=10)
+    fig.savefig(path, dpi=150, bbox_inches="tight")
     plt.close(fig)
+
+
+def envelope_rows(pop: dict) -> list[list[str]]:
+    rows = []
+    for name, e in pop["envelope"].items():
+        med, mx = e["median_worst_relative_error"], e["max_worst_relative_error"]
+        rows.append([LABELS[name], f"{e['stable_cells']}/{e['cells']} "
+                                   f"({100 * e['stable_cells'] / e['cells']:.0f} %)",
+                     f"{e['within_bounds_cells']}/{e['cells']} "
+                     f"({100 * e['within_bounds_cells'] / e['cells']:.0f} %)",
+                     f"{e['diverged_runs']}/{e['runs']}",
+                     " / ".join(f"{100 * x:.1f}" for x in med) if med else "—",
+                     " / ".join(f"{100 * x:.1f}" for x in mx) if mx else "—"])
+    return rows
+
+
+ENVELOPE_HEAD = ["controller", "stable cells", "cells within bounds", "diverged runs",
+                 "median over stable cells of the worst error % a/k/h",
+                 "max over stable cells % a/k/h"]
 
 
 def _triple(m: dict, key: str, scale: float, fmt: str) -> str:
@@ -175,6 +223,14 @@ def goals(metrics: dict, train_manifest: dict) -> list[tuple[str, str, bool]]:
         red = np.asarray(h["human_torque_reduction_pct"])
         out.append(("human RMS torque reduction ≥ paper's (30.9 / 41.8 / 29.7 %)",
                     " / ".join(f"{x:.1f}" for x in red), bool(np.all(red >= PAPER["reduction_pct"]))))
+    env = metrics.get("population", {}).get("envelope", {})
+    if "nmpc" in env:
+        e = env["nmpc"]
+        out.append(("NMPC (the expert) stable on every population cell",
+                    f"{e['stable_cells']}/{e['cells']}", e["stable_cells"] == e["cells"]))
+        out.append(("NMPC within the error bounds on every population cell",
+                    f"{e['within_bounds_cells']}/{e['cells']}",
+                    e["within_bounds_cells"] == e["cells"]))
     if "step_time_median_us" in h:
         out.append(("hybrid controller step ≤ 5 µs median", f"{h['step_time_median_us']:.2f} µs",
                     h["step_time_median_us"] <= 5.0))
@@ -252,8 +308,9 @@ def run(*, train_folder: Path, evaluate_folder: Path, root: Path | None = None,
         fig_states(runs["hybrid"], tmp / "fig7_robot_states.png")
         fig_human(runs["hybrid"], runs["none"], hy.get("human_torque_reduction_pct", [np.nan] * 3),
                   tmp / "fig8_human_torque.png")
-        if metrics["sweep"]:
-            fig_sweep(metrics["sweep"], tmp / "sweep_heatmap.png")
+        pop = metrics["population"]
+        fig_population(pop, "cycle", tmp / "population_cycle_time.png")
+        fig_population(pop, "disturbance", tmp / "population_disturbance.png")
         case = metrics["case"]
         head, rows = paper_table(metrics, tman)
         blocks: list[tuple] = [
@@ -269,7 +326,7 @@ def run(*, train_folder: Path, evaluate_folder: Path, root: Path | None = None,
             ("h2", "Per controller (unseen case)"),
         ]
         crow = []
-        for name in ("nmpc", "nmpc-dnn", "hybrid"):
+        for name in [k for k in LABELS if k in metrics["controllers"] and k != "none"]:
             m = metrics["controllers"][name]
             crow.append([LABELS[name], m["outcome"] if m["outcome"] == "ok" else f"diverged: {m['reason']}",
                          _triple(m, "rms_tracking_error", 1, ".2f"),
@@ -287,18 +344,25 @@ def run(*, train_folder: Path, evaluate_folder: Path, root: Path | None = None,
                          ("fig6_hybrid_split.png", "hybrid split"), ("fig7_robot_states.png", "robot states"),
                          ("fig8_human_torque.png", "human torque")):
             blocks.append(("img", fig, alt))
-        if metrics["sweep"]:
-            blocks.append(("h2", "Robustness sweep"))
-            srows = [[f"{r['mass']:g} kg / {r['height']:g} m", f"{r['cycle_time']:g}",
-                      f"{r['disturbance_scale']:g}", LABELS[r["controller"]],
-                      r["outcome"] if r["outcome"] == "ok" else f"diverged: {r['reason']}",
-                      _triple(r, "relative_tracking_error", 100, ".1f"),
-                      _triple(r, "human_torque_reduction_pct", 1, ".1f")]
-                     for r in metrics["sweep"]]
-            blocks.append(("table", ["body", "cycle s", "disturbance ×", "controller", "outcome",
-                                     "RMS error / RMS T_intd % a/k/h", "human torque reduction % a/k/h"],
-                           srows))
-            blocks.append(("img", "sweep_heatmap.png", "sweep heat map"))
+        b = pop["error_bounds"]
+        blocks.append(("h2", "Population (SPEC §9)"))
+        blocks.append(("p", f"{len(pop['cells'])} cells (bodies × cycle time, bodies × "
+                            f"disturbance scale), {pop['tasks']} runs per controller over the "
+                            f"held-out trajectories. A cell is stable when none of its runs "
+                            f"diverged, and within bounds when every run's RMS(T_int − T_intd) "
+                            f"is at most {b[0]:.0%} / {b[1]:.0%} / {b[2]:.0%} of RMS(T_intd) at "
+                            f"ankle / knee / hip. Error figures stand on the stable cells only; "
+                            f"diverged runs are counted, never averaged."))
+        blocks.append(("table", ENVELOPE_HEAD, envelope_rows(pop)))
+        blocks.append(("img", "population_cycle_time.png", "robustness map, bodies × cycle time"))
+        blocks.append(("img", "population_disturbance.png", "robustness map, bodies × disturbance"))
+        div = [[f"{c['height']:.2f} m / BMI {c['bmi']:g}", f"{c['cycle_time']:g}",
+                f"{c['disturbance_scale']:g}", LABELS[name], "; ".join(m["diverged_runs"])]
+               for c in pop["cells"] for name, m in c["controllers"].items() if m["diverged"]]
+        if div:
+            blocks.append(("h2", "Diverged runs"))
+            blocks.append(("table", ["body", "cycle s", "disturbance ×", "controller", "runs"],
+                           div))
         md, ht = _render(blocks, "exo report — Hybrid NMPC-DNN-PI, paper vs this run")
         (tmp / "report.md").write_text(md)
         (tmp / "report.html").write_text(ht)

@@ -75,6 +75,16 @@ def plot_run(run: RunResult, alone: RunResult, path: Path) -> None:
     plt.close(fig)
 
 
+def preflight(cfg: ExoConfig) -> list[str]:
+    """Warnings of the pre-run NMPC loop check for this case (none for the human alone)."""
+    from exo.stability import loop_warnings
+
+    c = cfg.simulate
+    if c.controller == "none":
+        return []
+    return loop_warnings(cfg, [(c.body.mass, c.body.height, cfg.simulation.control_step)])
+
+
 def run(cfg: ExoConfig, root: Path | None = None, force: bool = False) -> Path:
     """Simulate ``cfg.simulate``; return the artifact folder (reused when it exists)."""
     c = cfg.simulate

@@ -18,7 +18,8 @@ from stages.evaluate import load_policy
 REPO = Path(__file__).resolve().parents[1]
 SMOKE = REPO / "configs" / "smoke.yaml"
 FIGURES = ("fig4_training_mse.png", "fig5_tracking.png", "fig6_hybrid_split.png",
-           "fig7_robot_states.png", "fig8_human_torque.png", "sweep_heatmap.png")
+           "fig7_robot_states.png", "fig8_human_torque.png", "population_cycle_time.png",
+           "population_disturbance.png")
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +47,8 @@ def test_every_figure_and_metric_exists(pipeline):
     assert "Paper vs this run" in md and "30.9 / 41.8 / 29.7" in md
     assert (rep / "report.html").read_text().startswith("<html>")
     m = json.loads((pipeline["evaluate"] / "metrics.json").read_text())
-    for key in ("cpu", "case", "controllers", "sweep", "compute_ratio", "compute_reduction_pct"):
+    for key in ("cpu", "case", "controllers", "population", "compute_ratio",
+                "compute_reduction_pct"):
         assert key in m, key
     for name in ("nmpc", "nmpc-dnn", "hybrid"):
         c = m["controllers"][name]
@@ -55,7 +57,11 @@ def test_every_figure_and_metric_exists(pipeline):
             assert len(np.atleast_1d(c[key])) in (1, 3), (name, key)
     for key in ("rms_dnn_part", "rms_p_part", "rms_i_part"):
         assert len(m["controllers"]["hybrid"][key]) == 3
-    assert len(m["sweep"]) == 4  # 1 body × 1 cycle time × 2 scales × 2 controllers
+    pop = m["population"]
+    # 2 heights × 2 BMI × (1 cycle time + 1 disturbance scale), 1 held-out trajectory each
+    assert len(pop["cells"]) == 8 and pop["tasks"] == 8
+    assert set(pop["envelope"]) == {"nmpc", "nmpc+pi", "pi", "nmpc-dnn", "hybrid"}
+    assert "Population (SPEC §9)" in (rep / "report.md").read_text()
     assert "paper vs this run" in pipeline["out"]["report"]
 
 

@@ -1,0 +1,218 @@
+"""The population robustness evaluation (SPEC §9), run by ``exo evaluate``.
+
+Plan: every body of ``evaluation.population`` (heights × BMI, mass = BMI · h²) in two
+maps, bodies × cycle time (at ``base_disturbance_scale``) and bodies × disturbance scale
+(at ``base_cycle_time``); the cell both maps share is run once.  Every cell is run on
+every held-out trajectory (a *task*), and every task runs the human alone and every
+controller of ``population.controllers`` on the same case.  Tasks fan out over worker
+processes (:func:`exo.parallel.imap_tasks`); each finished task is saved as one JSON file
+under the stage's ``.partial`` folder, so Ctrl-C keeps it and the same command resumes.
+
+A run is *diverged* when the simulator stopped it (a state left the joint limits or turned
+non-finite); its numbers only measure the blow-up, so they never enter an aggregate: every
+aggregate says on how many runs and cells it stands, and the diverged ones are listed by
+name.  A cell is *stable* for a controller when none of its runs diverged, and *within
+bounds* when, besides, every run's RMS(T_int − T_intd) / RMS(T_intd) is within
+``error_bounds`` at every joint.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from exo.config import ExoConfig, validate
+from exo.parallel import imap_tasks
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One body under one condition."""
+
+    cell: int
+    height: float
+    bmi: float
+    mass: float
+    cycle_time: float
+    disturbance_scale: float
+    maps: tuple[str, ...]  # "cycle", "disturbance" or both
+
+
+@dataclass(frozen=True)
+class Task:
+    """One cell on one trajectory."""
+
+    task: int
+    cell: int
+    trajectory: int
+    mass: float
+    height: float
+    cycle_time: float
+    disturbance_scale: float
+
+
+def plan(cfg: ExoConfig) -> tuple[list[Cell], list[Task]]:
+    pop = cfg.evaluation.population
+    tr = cfg.trajectories
+    tids = pop.trajectories if pop.trajectories is not None else list(
+        range(tr.n_train, tr.n_train + tr.n_eval))
+    conditions: dict[tuple[float, float], list[str]] = {}
+    for tc in pop.cycle_times:
+        conditions.setdefault((float(tc), float(pop.base_disturbance_scale)), []).append("cycle")
+    for ds in pop.disturbance_scales:
+        conditions.setdefault((float(pop.base_cycle_time), float(ds)), []).append("disturbance")
+    cells, tasks = [], []
+    for h in pop.heights:
+        for b in pop.bmi:
+            for (tc, ds), maps in conditions.items():
+                c = Cell(len(cells), float(h), float(b), round(b * h * h, 3), tc, ds, tuple(maps))
+                cells.append(c)
+                for tid in tids:
+                    tasks.append(Task(len(tasks), c.cell, int(tid), c.mass, c.height, tc, ds))
+    return cells, tasks
+
+
+# -- the worker side --------------------------------------------------------------------
+
+_WORKER: dict = {}
+
+
+def init_worker(cfg_json: str, policy, input_set: str) -> None:
+    """Build the kernels and every controller once per worker process."""
+    from exo.controllers import make_controller
+    from exo.kernels import load_kernels
+
+    cfg = validate(json.loads(cfg_json))
+    n = cfg.nmpc
+    kernels = load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon,
+                           n.solver)
+    ctls = {name: make_controller(name, cfg, kernels, policy, input_set)
+            for name in cfg.evaluation.population.controllers}
+    _WORKER.update(cfg=cfg, kernels=kernels, controllers=ctls)
+
+
+def compact_metrics(run, alone) -> dict:
+    """What the population keeps of a run: outcome, relative and absolute RMS tracking
+    error and the human torque reduction per joint (null where diverged)."""
+    from exo.metrics import run_metrics
+
+    m = run_metrics(run, alone)
+    keep = ("outcome", "reason", "steps", "relative_tracking_error", "rms_tracking_error",
+            "human_torque_reduction_pct")
+    out = {k: m[k] for k in keep if k in m}
+    if run.outcome != "ok":
+        for k in ("relative_tracking_error", "rms_tracking_error", "human_torque_reduction_pct"):
+            out[k] = None
+    return out
+
+
+def run_task(task: Task) -> dict:
+    from exo.simulator import make_case, simulate
+
+    cfg, kernels = _WORKER["cfg"], _WORKER["kernels"]
+    pop = cfg.evaluation.population
+    case = make_case(cfg, mass=task.mass, height=task.height, cycle_time=task.cycle_time,
+                     trajectory=task.trajectory, control_step=pop.control_step,
+                     disturbance=task.disturbance_scale > 0, n_cycles=pop.n_cycles,
+                     disturbance_scale=task.disturbance_scale)
+    alone = simulate(case, None, kernels)
+    out = {"task": task.task, "plant_calls": case.plant_calls, "controllers": {}}
+    for name, ctl in _WORKER["controllers"].items():
+        out["controllers"][name] = compact_metrics(simulate(case, ctl, kernels), alone)
+    return out
+
+
+# -- the main process -------------------------------------------------------------------
+
+
+def _shard(work: Path, task: int) -> Path:
+    return work / "population" / f"{task:05d}.json"
+
+
+def _load(work: Path, task: int) -> dict | None:
+    path = _shard(work, task)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError):
+        path.unlink(missing_ok=True)  # a damaged shard is simply recomputed
+        return None
+
+
+def _save(work: Path, task: int, data: dict) -> None:
+    final = _shard(work, task)
+    tmp = final.with_name(final.name + ".tmp")
+    tmp.write_text(json.dumps(data))
+    os.replace(tmp, final)
+
+
+def run(cfg: ExoConfig, policy, input_set: str, work: Path, workers: int,
+        progress: Callable[[int, int], None] | None = None) -> dict:
+    """Run (or resume) every task; return the population section of ``metrics.json``."""
+    cells, tasks = plan(cfg)
+    (work / "population").mkdir(parents=True, exist_ok=True)
+    done = {t.task: d for t in tasks if (d := _load(work, t.task)) is not None}
+    todo = [t for t in tasks if t.task not in done]
+    if progress:
+        progress(len(done), len(tasks))
+    cfg_json = json.dumps(cfg.model_dump(mode="json"))
+    for task, data in imap_tasks(run_task, todo, workers, init_worker,
+                                 (cfg_json, policy, input_set)):
+        _save(work, task.task, data)
+        done[task.task] = data
+        if progress:
+            progress(len(done), len(tasks))
+    runs = [{**asdict(t), **done[t.task]} for t in tasks]
+    return summarize(cfg, cells, runs)
+
+
+def summarize(cfg: ExoConfig, cells: list[Cell], runs: list[dict]) -> dict:
+    """Per cell and controller: stable, within bounds, worst and mean relative error per
+    joint over the stable runs, the diverged runs by name; per controller the envelope."""
+    pop = cfg.evaluation.population
+    bounds = np.asarray(pop.error_bounds)
+    by_cell: dict[int, list[dict]] = {}
+    for r in runs:
+        by_cell.setdefault(r["cell"], []).append(r)
+    out_cells = []
+    for c in cells:
+        rs = by_cell.get(c.cell, [])
+        per = {}
+        for name in pop.controllers:
+            ms = [(r["trajectory"], r["controllers"][name]) for r in rs]
+            ok = [m for _, m in ms if m["outcome"] == "ok"]
+            div = [f"trajectory {tid}: {m['reason']}" for tid, m in ms if m["outcome"] != "ok"]
+            rel = np.array([m["relative_tracking_error"] for m in ok]) if ok else None
+            worst = rel.max(axis=0).tolist() if rel is not None else None
+            per[name] = {
+                "runs": len(ms), "diverged": len(div), "diverged_runs": div,
+                "stable": not div and bool(ms),
+                "within_bounds": bool(not div and ms and np.all(np.asarray(worst) <= bounds)),
+                "worst_relative_error": worst,
+                "mean_relative_error": rel.mean(axis=0).tolist() if rel is not None else None,
+                "mean_human_torque_reduction_pct": (
+                    np.mean([m["human_torque_reduction_pct"] for m in ok], axis=0).tolist()
+                    if ok else None),
+            }
+        out_cells.append({**asdict(c), "controllers": per})
+    envelope = {}
+    for name in pop.controllers:
+        cs = [c["controllers"][name] for c in out_cells]
+        stable = [c for c in cs if c["stable"]]
+        worst = np.array([c["worst_relative_error"] for c in stable]) if stable else None
+        envelope[name] = {
+            "cells": len(cs), "stable_cells": len(stable),
+            "within_bounds_cells": sum(c["within_bounds"] for c in cs),
+            "runs": sum(c["runs"] for c in cs), "diverged_runs": sum(c["diverged"] for c in cs),
+            "median_worst_relative_error": (np.median(worst, axis=0).tolist()
+                                            if worst is not None else None),
+            "max_worst_relative_error": worst.max(axis=0).tolist() if worst is not None else None,
+        }
+    return {"cells": out_cells, "envelope": envelope, "error_bounds": bounds.tolist(),
+            "controllers": list(pop.controllers), "tasks": len(runs)}

@@ -1,0 +1,141 @@
+"""The population evaluation: baselines, the plan, the aggregates and the pre-run check."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from exo.config import Hybrid, load_config
+from exo.controllers import PiOnBase
+from exo.simulator import NmpcController, make_case, rms, simulate
+from exo.stability import loop_warnings
+from stages import population
+from stages.report import _map_grid, envelope_rows, fig_population
+
+REPO = Path(__file__).resolve().parents[1]
+SMOKE = REPO / "configs" / "smoke.yaml"
+CORNERS = [(1.45, 18.0), (1.45, 35.0), (2.00, 18.0), (2.00, 35.0)]
+
+
+@pytest.fixture(scope="module")
+def short_case(smoke_cfg):
+    return make_case(smoke_cfg, mass=80, height=1.9, cycle_time=1.0, trajectory=3,
+                     disturbance=True)
+
+
+def test_nmpc_plus_pi_with_zero_gains_is_nmpc_exactly(smoke_cfg, kernels, short_case):
+    nmpc = simulate(short_case, NmpcController(smoke_cfg, kernels), kernels)
+    both = simulate(short_case, PiOnBase(NmpcController(smoke_cfg, kernels),
+                                         Hybrid(kp=0.0, ki=0.0), smoke_cfg.straps.lever_arm),
+                    kernels)
+    np.testing.assert_array_equal(nmpc.series["T_R"], both.series["T_R"])
+    np.testing.assert_array_equal(both.series["O"], both.series["T_R"])
+    assert np.all(both.series["P"] == 0) and np.all(both.series["I"] == 0)
+
+
+def test_pi_alone_with_zero_gains_applies_nothing(smoke_cfg, kernels, short_case):
+    run = simulate(short_case, PiOnBase(None, Hybrid(kp=0.0, ki=0.0),
+                                        smoke_cfg.straps.lever_arm), kernels)
+    assert run.outcome == "ok" and np.all(run.series["T_R"] == 0.0)
+
+
+def test_pi_law_matches_eq_10_by_hand(smoke_cfg, kernels, short_case):
+    """T_R(k) = O(k) + K_P e(k) + K_I Σ_{i≤k} e(i), e = F_int − F_intd, recomputed from
+    the recorded forces with a plain cumulative sum."""
+    run = simulate(short_case, PiOnBase(NmpcController(smoke_cfg, kernels), smoke_cfg.hybrid,
+                                        smoke_cfg.straps.lever_arm), kernels)
+    s = run.series
+    e = s["F_int"] - s["F_intd"]
+    expect = s["O"] + 0.2 * e + 0.13 * np.cumsum(e, axis=0)
+    np.testing.assert_allclose(s["T_R"], expect, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("height,bmi", CORNERS)
+def test_nmpc_holds_at_the_population_corners(smoke_cfg, kernels, height, bmi):
+    """The expert at the lightest, heaviest, shortest and tallest bodies of the grid, with
+    the disturbance: stable, and RMS(T_int − T_intd) within 20 / 10 / 10 % of RMS(T_intd)
+    (SPEC §9).  Measured 11–17 / 3–6 / 1–7 %."""
+    case = make_case(smoke_cfg, mass=bmi * height**2, height=height, cycle_time=1.25,
+                     trajectory=3, disturbance=True)
+    run = simulate(case, NmpcController(smoke_cfg, kernels), kernels)
+    assert run.outcome == "ok", run.reason
+    s = run.series
+    rel = rms(s["T_int"] - s["T_intd"]) / rms(s["T_intd"])
+    assert np.all(rel <= [0.2, 0.1, 0.1]), rel
+
+
+def test_loop_check_warns_on_weak_straps_and_not_on_defaults(paper_cfg):
+    """Strap damping 50 N·m·s/rad makes the NMPC loop ring and grow at 4 Hz (the run's
+    ankle error is 2.6 × RMS T_intd); the paper's unseen case and training bodies at
+    2 ms are quiet."""
+    assert loop_warnings(paper_cfg, [(80, 1.9, 0.002), (75, 1.7, 0.002), (60, 1.55, 0.002)]) == []
+    weak = load_config(REPO / "configs" / "paper.yaml", ["straps.damping=[50,50,50]"])
+    lines = loop_warnings(weak, [(75, 1.7, 0.002)])
+    assert len(lines) == 1 and "75 kg / 1.7 m" in lines[0] and "unstable" in lines[0]
+
+
+def test_simulate_cli_warns_before_running(tmp_path):
+    env = {**os.environ, "EXO_ARTIFACTS": str(tmp_path)}
+    (tmp_path / "kernels").symlink_to(Path(os.environ["EXO_ARTIFACTS"]).resolve() / "kernels")
+    p = subprocess.run([sys.executable, "-m", "exo_cli", "simulate", "--config", str(SMOKE),
+                        "--cycle-time", "0.5", "--set", "straps.damping=[50,50,50]"],
+                       cwd=REPO, env=env, capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert "warning:" in p.stderr and "unstable" in p.stderr
+    p = subprocess.run([sys.executable, "-m", "exo_cli", "simulate", "--config", str(SMOKE),
+                        "--cycle-time", "0.5"], cwd=REPO, env=env, capture_output=True, text=True)
+    assert p.returncode == 0 and "warning:" not in p.stderr, p.stderr
+
+
+def test_plan_covers_both_maps_once(smoke_cfg):
+    cells, tasks = population.plan(smoke_cfg)
+    # smoke: base cycle 1.25 s is also the cycle map's only time, so (1.25 s, d×1) and
+    # (1.25 s, d×3) per body
+    assert len(cells) == 8 and len(tasks) == 8
+    assert {(c.cycle_time, c.disturbance_scale) for c in cells} == {(1.25, 1.0), (1.25, 3.0)}
+    assert all(abs(c.mass - c.bmi * c.height**2) < 1e-3 for c in cells)
+
+
+def _fake_runs(cells, diverge_cell: int):
+    runs = []
+    for c in cells:
+        ctl = {}
+        for name in ("nmpc", "hybrid"):
+            if name == "hybrid" and c.cell == diverge_cell:
+                ctl[name] = {"outcome": "diverged", "reason": "robot knee angle 170° at t=0.1 s",
+                             "relative_tracking_error": None}
+            else:
+                ctl[name] = {"outcome": "ok", "reason": "",
+                             "relative_tracking_error": [0.05, 0.02, 0.01 * (1 + c.cell)],
+                             "human_torque_reduction_pct": [10.0, 20.0, 30.0]}
+        runs.append({"cell": c.cell, "trajectory": 3, "controllers": ctl})
+    return runs
+
+
+def test_a_diverged_run_is_named_counted_and_never_averaged(smoke_cfg, tmp_path):
+    cfg = load_config(SMOKE, ["evaluation.population.controllers=[nmpc,hybrid]"])
+    cells, _ = population.plan(cfg)
+    pop = population.summarize(cfg, cells, _fake_runs(cells, diverge_cell=2))
+    bad = pop["cells"][2]["controllers"]["hybrid"]
+    assert not bad["stable"] and not bad["within_bounds"] and bad["diverged"] == 1
+    assert "knee angle 170°" in bad["diverged_runs"][0] and bad["worst_relative_error"] is None
+    env = pop["envelope"]["hybrid"]
+    assert env["stable_cells"] == 7 and env["diverged_runs"] == 1
+    # the headline max over stable cells leaves the diverged cell 2 out: cell 7 has the
+    # largest hip error of the others (0.08), cell 2 would have had 0.03
+    assert env["max_worst_relative_error"][2] == pytest.approx(0.08)
+    assert pop["envelope"]["nmpc"]["stable_cells"] == 8
+    # the report marks it: the envelope table counts it, the map draws it as diverged
+    rows = envelope_rows(pop)
+    assert rows[1][1].startswith("7/8") and rows[1][3] == "1/8"
+    _, _, grid, diverged = _map_grid(pop, "hybrid", "cycle")
+    assert diverged.sum() == 1 and np.isnan(grid[diverged]).all()
+    fig_population(pop, "cycle", tmp_path / "map.png")
+    assert (tmp_path / "map.png").stat().st_size > 5000
+    json.dumps(pop)  # metrics.json-ready
