@@ -50,8 +50,9 @@ def test_rk4_plant_matches_cvodes_over_a_squat(smoke_cfg, kernels, height, bmi):
     Why this bound: 1e-4 rad (0.006°) is invisible in any figure (the robot lags the human
     by 3–14° in these runs) and is the issue's target; RK4's global error at the chosen
     substeps (≤ 0.25 ms) measures 1e-8 rad here, and CVODES at 1e-11 is below that, so the
-    bound has four orders of headroom and still catches an unstable or wrong step.  The old fixed 0.5 ms substep with a one-substep delayed
-    felt torque diverges outright at the short corners."""
+    bound has four orders of headroom and still catches an unstable or wrong step.  The
+    old fixed 0.5 ms substep with a one-substep delayed felt torque diverges outright at
+    the short corners."""
     case = make_case(smoke_cfg, mass=bmi * height**2, height=height, cycle_time=1.25,
                      trajectory=3, disturbance=True)
     run = simulate(case, NmpcController(smoke_cfg, kernels), kernels)
