@@ -24,16 +24,16 @@ import numpy as np
 
 from exo.config import Hybrid
 from exo.kernels import InterpretedCall, find_compiler
+from exo.layout import HYBRID_OUT, OBS, PI_PAR
 from exo.network import CPolicy, NumpyPolicy, policy_expression, policy_function
-
-PI_PAR = ("kp", "ki", "integral_limit", "output_limit", "anti_windup", "r1", "r2", "r3")
-"""Layout of the PI law's parameter vector ``par`` (limits may be ``inf``)."""
 
 
 def pi_law(O, e, s, par):
     """Eq. 10's PI on top of a base torque ``O``: ``T = O + K_P e + K_I Σe`` with the
     optional anti-windup and saturation (module doc); returns ``(T, P, I, s⁺)``."""
-    kp, ki, ilim, ulim, aw = par[0], par[1], par[2], par[3], par[4]
+    kp, ki = par[PI_PAR.offset("kp")], par[PI_PAR.offset("ki")]
+    ilim, ulim = par[PI_PAR.offset("integral_limit")], par[PI_PAR.offset("output_limit")]
+    aw = par[PI_PAR.offset("anti_windup")]
     s_try = s + e
     unsat = O + kp * e + ki * s_try
     # conditional integration: hold the sum when the output saturates and e pushes further
@@ -52,8 +52,8 @@ def hybrid_function(policy: NumpyPolicy) -> ca.Function:
     (anti_windup 0 or 1), ``s`` the running sum of ``e`` before this step and
     ``e = (T_int − T_intd) / r`` taken from the network inputs ``x``."""
     n_in = policy.layers[0][0].shape[1]
-    x, s, par = ca.SX.sym("x", n_in), ca.SX.sym("s", 3), ca.SX.sym("par", len(PI_PAR))
-    e = (x[6:9] - x[9:12]) / par[5:8]
+    x, s, par = ca.SX.sym("x", n_in), ca.SX.sym("s", 3), ca.SX.sym("par", PI_PAR.total)
+    e = (OBS.view(x, "tint") - OBS.view(x, "tintd")) / PI_PAR.view(par, "lever")
     O = policy_expression(policy.layers, x)
     T, P, I, s_new = pi_law(O, e, s, par)
     return ca.Function("exo_hybrid", [x, s, par], [T, O, P, I, s_new],
@@ -64,17 +64,21 @@ def pi_function() -> ca.Function:
     """``pi(O, tint, tintd, s, par) -> (T_R, P, I, s⁺)``: the same law on any base torque
     ``O`` (the NMPC's for NMPC + PI, zero for PI alone)."""
     O, tint, tintd = ca.SX.sym("O", 3), ca.SX.sym("tint", 3), ca.SX.sym("tintd", 3)
-    s, par = ca.SX.sym("s", 3), ca.SX.sym("par", len(PI_PAR))
-    T, P, I, s_new = pi_law(O, (tint - tintd) / par[5:8], s, par)
+    s, par = ca.SX.sym("s", 3), ca.SX.sym("par", PI_PAR.total)
+    T, P, I, s_new = pi_law(O, (tint - tintd) / PI_PAR.view(par, "lever"), s, par)
     return ca.Function("exo_pi", [O, tint, tintd, s, par], [T, P, I, s_new],
                        ["O", "tint", "tintd", "s", "par"], ["T_R", "P", "I", "s_next"])
 
 
 def pi_parameters(gains: Hybrid, lever_arm) -> np.ndarray:
     """``par`` of :data:`PI_PAR` from the config's ``hybrid`` section."""
-    ilim = gains.integral_limit if gains.anti_windup else np.inf
-    ulim = gains.output_limit if gains.output_limit is not None else np.inf
-    return np.array([gains.kp, gains.ki, ilim, ulim, float(gains.anti_windup), *lever_arm])
+    par = PI_PAR.zeros()
+    v = PI_PAR.views(par)
+    v["kp"][:], v["ki"][:] = gains.kp, gains.ki
+    v["integral_limit"][:] = gains.integral_limit if gains.anti_windup else np.inf
+    v["output_limit"][:] = gains.output_limit if gains.output_limit is not None else np.inf
+    v["anti_windup"][:], v["lever"][:] = float(gains.anti_windup), lever_arm
+    return par
 
 
 class PiOnBase:
@@ -105,7 +109,7 @@ class PiOnBase:
     def step(self, obs) -> np.ndarray:
         if self.base is not None:
             own = type(obs)(obs.t, obs.vector.copy(), obs.fint, obs.fintd)
-            own.vector[12:15] = self._O  # the base's own previous output
+            OBS.view(own.vector, "tr_prev")[:] = self._O  # the base's own previous output
             self._O[:] = self.base.step(own)
             self.last_solve = getattr(self.base, "last_solve", None)
         c = self._call
@@ -160,15 +164,17 @@ class HybridController(_LearnedController):
         super().__init__(policy, input_set, compiled)
         self.par = pi_parameters(gains, lever_arm)
         self.sum = np.zeros(3)
-        self.out = np.zeros(12)  # T_R, O, P, I
-        self.last_parts = (self.out[3:6], self.out[6:9], self.out[9:12])
+        self.out = HYBRID_OUT.zeros()
+        parts = HYBRID_OUT.views(self.out)
+        self._T = parts["T_R"]
+        self.last_parts = (parts["O"], parts["P"], parts["I"])
         if self.cpolicy is not None:
             self._x = self.cpolicy.x
             self._ptrs = (self.par.ctypes.data, self.sum.ctypes.data, self.out.ctypes.data)
         else:
             self._call = InterpretedCall(hybrid_function(policy))
             self._x = self._call.inputs[0]
-            self._call.inputs[2][:] = self.par
+            self._call.arg["par"][:] = self.par
 
     def reset(self, case) -> None:
         self.sum[:] = 0.0
@@ -183,12 +189,12 @@ class HybridController(_LearnedController):
             self.cpolicy.hybrid_step(*self._ptrs)
         else:
             c = self._call
-            c.inputs[1][:] = self.sum
+            c.arg["s"][:] = self.sum
             c()
-            for i in range(4):
-                self.out[3 * i:3 * i + 3] = c.outputs[i]
-            self.sum[:] = c.outputs[4]
-        return self.out[0:3].copy()
+            for name in ("T_R", "O", "P", "I"):
+                HYBRID_OUT.view(self.out, name)[:] = c.res[name]
+            self.sum[:] = c.res["s_next"]
+        return self._T.copy()
 
 
 CONTROLLERS = ("nmpc", "nmpc+pi", "pi", "nmpc-dnn", "hybrid")

@@ -33,6 +33,7 @@ import numpy as np
 
 from exo.dynamics import build_human_step, build_observe, build_plant_step
 from exo.errors import ExoError
+from exo.layout import LINE_SEARCH, NMPC_OUT, NMPC_STAT, NMPC_STEP, c_header
 from exo.nmpc_problem import build_nmpc_residual, build_nmpc_target
 
 CSRC = Path(__file__).parent / "csrc"
@@ -131,7 +132,7 @@ def _nmpc_dims(funcs: list[ca.Function], P: int, M: int) -> str:
     for tag, f in (("RJ", rj), ("TG", tg)):
         dims += [f"#define EXO_{tag}_SZ_ARG {f.sz_arg()}", f"#define EXO_{tag}_SZ_RES {f.sz_res()}",
                  f"#define EXO_{tag}_SZ_IW {f.sz_iw()}", f"#define EXO_{tag}_SZ_W {f.sz_w()}"]
-    return "\n".join(dims) + "\n"
+    return "\n".join(dims) + "\n" + c_header(NMPC_STAT, NMPC_STEP, NMPC_OUT, constants=LINE_SEARCH)
 
 
 def compile_functions(funcs: list[ca.Function], subdir: str, extra_sources: tuple[Path, ...] = (),
@@ -156,8 +157,10 @@ def compile_functions(funcs: list[ca.Function], subdir: str, extra_sources: tupl
             for f in funcs:
                 cg.add(f)
             cg.generate(str(tmpdir) + os.sep)
+            names = ["exo_generated.c", "exo_generated.h"]
+        if dims:
             (tmpdir / "exo_dims.h").write_text(dims)
-            names = ["exo_generated.c", "exo_generated.h", "exo_dims.h"]
+            names.append("exo_dims.h")
         for src in extra_sources:
             shutil.copy(src, tmpdir / src.name)
             names.append(src.name)

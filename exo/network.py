@@ -176,8 +176,10 @@ class CPolicy:
         import ctypes
 
         from exo.kernels import CSRC, compile_functions
+        from exo.layout import HYBRID_OUT, OBS, PI_PAR, c_header
 
-        lib = ctypes.CDLL(str(compile_functions([], "policies", (CSRC / "policy.c",))))
+        lib = ctypes.CDLL(str(compile_functions([], "policies", (CSRC / "policy.c",),
+                                                c_header(OBS, PI_PAR, HYBRID_OUT))))
         self.sizes = np.array([policy.layers[0][0].shape[1]] + [W.shape[0] for W, _ in policy.layers],
                               np.int32)
         self.params = np.concatenate([np.concatenate([W.ravel(order="C"), b])

@@ -19,11 +19,11 @@ import numpy as np
 from scipy.optimize import lsq_linear
 
 from exo.kernels import Kernels, load_kernels
+from exo.layout import LINE_SEARCH, NMPC_OUT, NMPC_STAT, NMPC_STEP
 from exo.nmpc_problem import NmpcProblem, _syms, residual_expr
 
 SOLVED, MAX_ITER, QP_FAILED, NONFINITE, LINESEARCH = range(5)
-LS_FREE_STEP = 1e-6  # N·m, as in csrc/gnsqp.c
-LS_FREE_DECREASE = 1e-11
+LS = LINE_SEARCH  # the same constants as csrc/gnsqp.c (exo/layout.py)
 STATUS_NAMES = ("solved", "max_iter", "qp_failed", "nonfinite", "linesearch_failed")
 
 
@@ -68,12 +68,17 @@ class GaussNewtonSolver:
         self.compiled = self.kernels.mode == "compiled"
         w, r2s = problem.sqrt_weights()
         pr = problem.robot.vector()
-        self._stat = np.concatenate([[problem.control_step], pr, w, [r2s], problem.c1,
-                                     problem.c2, problem.lever_arm,
-                                     [problem.du_max, problem.tol, problem.max_iter]])
-        self._step = np.zeros(15)
+        self._stat = NMPC_STAT.zeros()
+        st = NMPC_STAT.views(self._stat)
+        st["h"][:], st["pr"][:], st["w"][:], st["r2s"][:] = problem.control_step, pr, w, r2s
+        st["c1"][:], st["c2"][:], st["lever"][:] = problem.c1, problem.c2, problem.lever_arm
+        st["du_max"][:], st["tol"][:], st["max_iter"][:] = (problem.du_max, problem.tol,
+                                                            problem.max_iter)
+        self._step = NMPC_STEP.zeros()
+        self._in = NMPC_STEP.views(self._step)
         self._z = np.zeros(problem.n_z)
-        self._out = np.zeros(6)
+        self._out = NMPC_OUT.zeros()
+        self._res = NMPC_OUT.views(self._out)
         if self.compiled:
             fn = self.kernels.lib.exo_nmpc_solve
             fn.argtypes = [ctypes.c_void_p] * 4
@@ -83,11 +88,8 @@ class GaussNewtonSolver:
         else:
             self._rj = self.kernels.nmpc_rj
             self._tg = self.kernels.nmpc_target
-            rj = self._rj.inputs
-            rj[5][:] = problem.control_step
-            rj[6][:] = pr
-            rj[7][:] = w
-            rj[8][:] = r2s
+            rj = self._rj.arg
+            rj["h"][:], rj["pr"][:], rj["w"][:], rj["r2s"][:] = problem.control_step, pr, w, r2s
 
     def reset(self) -> None:
         self._z[:] = 0.0
@@ -95,11 +97,8 @@ class GaussNewtonSolver:
     def solve(self, x0, uprev, tint, tintd) -> SolveResult:
         """Solve at robot state ``x0 = (θ_R, θ̇_R)`` with previous input ``uprev`` and the
         measured ``T_int`` and desired ``T_intd``; warm-started from the last solution."""
-        step = self._step
-        step[0:6] = x0
-        step[6:9] = uprev
-        step[9:12] = tint
-        step[12:15] = tintd
+        s = self._in
+        s["x0"][:], s["uprev"][:], s["tint"][:], s["tintd"][:] = x0, uprev, tint, tintd
         z = self._z
         z[:-3] = z[3:].copy()  # shift the last solution one step
         z[-3:] = 0.0
@@ -109,28 +108,28 @@ class GaussNewtonSolver:
         else:
             self._solve_python()
         dt = time.perf_counter() - t0
-        out = self._out
-        return SolveResult(u=out[0:3].copy(), status=int(out[5]), iterations=int(out[3]),
-                           solve_time=dt, cost=float(out[4]), z=z.copy())
+        res = self._res
+        return SolveResult(u=res["u0"].copy(), status=int(res["status"][0]),
+                           iterations=int(res["iterations"][0]), solve_time=dt,
+                           cost=float(res["cost"][0]), z=z.copy())
 
     # -- interpreted path: the same iteration as csrc/gnsqp.c ---------------------------
     def _eval(self, z):
-        self._rj.inputs[0][:] = z
+        self._rj.arg["z"][:] = z
         self._rj()
-        r = self._rj.outputs[0].copy()
-        J = self._rj.outputs[1].reshape(-1, z.size, order="F").copy()
+        r = self._rj.res["r"].copy()
+        J = self._rj.res["J"].reshape(-1, z.size, order="F").copy()
         return r, J
 
     def _solve_python(self) -> None:
-        p, step, z = self.problem, self._step, self._z
-        tg = self._tg
-        tg.inputs[0][:] = step[0:6]
-        tg.inputs[1][:] = step[9:12]
-        tg.inputs[2][:] = step[12:15]
-        tg.inputs[3][:], tg.inputs[4][:], tg.inputs[5][:] = p.c1, p.c2, p.lever_arm
-        tg()
-        rj = self._rj.inputs
-        rj[1][:], rj[2][:], rj[3][:], rj[4][:] = step[0:6], step[6:9], step[9:12], tg.outputs[0]
+        p, s, z = self.problem, self._in, self._z
+        tg = self._tg.arg
+        tg["x0"][:], tg["tint"][:], tg["tintd"][:] = s["x0"], s["tint"], s["tintd"]
+        tg["c1"][:], tg["c2"][:], tg["lever"][:] = p.c1, p.c2, p.lever_arm
+        self._tg()
+        rj = self._rj.arg
+        rj["x0"][:], rj["uprev"][:], rj["tint"][:] = s["x0"], s["uprev"], s["tint"]
+        rj["yd"][:] = self._tg.res["yd"]
         np.clip(z, -p.du_max, p.du_max, out=z)
         r, J = self._eval(z)
         cost = float(r @ r)
@@ -154,22 +153,23 @@ class GaussNewtonSolver:
             slope = float((J.T @ r) @ step_dir)
             alpha, accepted = 1.0, False
             # below the cost's rounding: see csrc/gnsqp.c
-            full = pmax < LS_FREE_STEP or -slope <= LS_FREE_DECREASE * cost
-            for _ in range(30):
+            full = pmax < LS["LS_FREE_STEP"] or -slope <= LS["LS_FREE_DECREASE"] * cost
+            for _ in range(LS["LS_MAX_HALVINGS"]):
                 zn = z + alpha * step_dir
                 rn, Jn = self._eval(zn)
                 cn = float(rn @ rn)
-                if np.isfinite(cn) and (full or cn <= cost + 2e-4 * alpha * slope):
+                if np.isfinite(cn) and (full or cn <= cost + LS["LS_ARMIJO"] * alpha * slope):
                     accepted = True
                     break
                 alpha *= 0.5
             if not accepted:
-                status = SOLVED if pmax < 1e3 * p.tol else LINESEARCH
+                status = SOLVED if pmax < LS["LS_STALL_FACTOR"] * p.tol else LINESEARCH
                 break
             z[:] = zn
             r, J, cost = rn, Jn, cn
-        self._out[0:3] = step[6:9] + z[0:3]
-        self._out[3], self._out[4], self._out[5] = iters, cost, status
+        out = self._res
+        out["u0"][:] = s["uprev"] + z[0:3]
+        out["iterations"][:], out["cost"][:], out["status"][:] = iters, cost, status
 
 
 class IpoptSolver:

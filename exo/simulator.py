@@ -23,6 +23,7 @@ import numpy as np
 from exo.config import ExoConfig
 from exo.dynamics import N_DIST, ref_points
 from exo.kernels import Kernels, load_kernels
+from exo.layout import OBS
 from exo.model import ChainParams, slender_robot, winter_human
 from exo.nmpc import GaussNewtonSolver, SolveResult
 from exo.nmpc_problem import NmpcProblem
@@ -54,23 +55,23 @@ class Observation:
 
     @property
     def theta(self) -> np.ndarray:
-        return self.vector[0:3]
+        return OBS.view(self.vector, "theta")
 
     @property
     def dtheta(self) -> np.ndarray:
-        return self.vector[3:6]
+        return OBS.view(self.vector, "dtheta")
 
     @property
     def tint(self) -> np.ndarray:
-        return self.vector[6:9]
+        return OBS.view(self.vector, "tint")
 
     @property
     def tintd(self) -> np.ndarray:
-        return self.vector[9:12]
+        return OBS.view(self.vector, "tintd")
 
     @property
     def tr_prev(self) -> np.ndarray:
-        return self.vector[12:15]
+        return OBS.view(self.vector, "tr_prev")
 
 
 class Controller(Protocol):

@@ -13,11 +13,13 @@
  * original problem, since g is its exact gradient.  The desired state y_d (Eqs. 8-9) is
  * computed by the generated function nmpc_target.
  *
- * Buffers (doubles), laid out by exo/nmpc.py:
- *   stat = [h, pr(12), w(6), r2s, c1(3), c2(3), lever(3), du_max, tol, max_iter]
- *   step = [x0(6), uprev(3), tint(3), tintd(3)]
+ * Buffers (doubles), laid out by the tables of exo/layout.py, whose offsets reach this
+ * file as EXO_STAT_*, EXO_STEP_*, EXO_OUT_* in the generated exo_dims.h:
+ *   stat = the problem's constants (h, pr, w, r2s, c1, c2, lever, du_max, tol, max_iter)
+ *   step = what changes every control step (x0, uprev, tint, tintd)
  *   z    = NZ input moves: in the warm start, out the solution
- *   out  = [u0(3), iterations, cost, status]
+ *   out  = the result (u0, iterations, cost, status)
+ * The line-search constants LS_* come from the same header.
  * Steps smaller than LS_FREE_STEP, or predicting a relative decrease below
  * LS_FREE_DECREASE, are taken whole: there the cost's rounding error
  * (~1e-16 ||r||^2) exceeds the decrease a step can make, so the Gauss-Newton step, built
@@ -32,8 +34,6 @@
 #define NZ EXO_NZ
 #define NR EXO_NR
 #define QP_MAX_ITER (4 * NZ + 20)
-#define LS_FREE_STEP 1e-6 /* N·m: steps below this skip the line search */
-#define LS_FREE_DECREASE 1e-11 /* so do steps whose predicted decrease is this small */
 
 enum { ST_SOLVED = 0, ST_MAX_ITER = 1, ST_QP_FAILED = 2, ST_NONFINITE = 3, ST_LINESEARCH = 4 };
 
@@ -46,8 +46,10 @@ static int eval_rj(const double *z, const double *stat, const double *step, doub
                    double *jac) {
     const double *arg[EXO_RJ_SZ_ARG + 1];
     double *res[EXO_RJ_SZ_RES + 1];
-    arg[0] = z; arg[1] = step; arg[2] = step + 6; arg[3] = step + 9; arg[4] = YD;
-    arg[5] = stat; arg[6] = stat + 1; arg[7] = stat + 13; arg[8] = stat + 19;
+    arg[0] = z; arg[1] = step + EXO_STEP_X0; arg[2] = step + EXO_STEP_UPREV;
+    arg[3] = step + EXO_STEP_TINT; arg[4] = YD;
+    arg[5] = stat + EXO_STAT_H; arg[6] = stat + EXO_STAT_PR; arg[7] = stat + EXO_STAT_W;
+    arg[8] = stat + EXO_STAT_R2S;
     res[0] = r; res[1] = jac;
     return nmpc_rj(arg, res, iw_rj, w_rj, 0);
 }
@@ -145,14 +147,15 @@ static int box_qp(const double *Hm, const double *g, const double *lb, const dou
 }
 
 int exo_nmpc_solve(const double *stat, const double *step, double *z, double *out) {
-    const double du_max = stat[29], tol = stat[30];
-    const int max_iter = (int)stat[31];
+    const double du_max = stat[EXO_STAT_DU_MAX], tol = stat[EXO_STAT_TOL];
+    const int max_iter = (int)stat[EXO_STAT_MAX_ITER];
     int status = ST_MAX_ITER, iters = 0;
     {
         const double *arg[EXO_TG_SZ_ARG + 1];
         double *res[EXO_TG_SZ_RES + 1];
-        arg[0] = step; arg[1] = step + 9; arg[2] = step + 12;
-        arg[3] = stat + 20; arg[4] = stat + 23; arg[5] = stat + 26;
+        arg[0] = step + EXO_STEP_X0; arg[1] = step + EXO_STEP_TINT;
+        arg[2] = step + EXO_STEP_TINTD;
+        arg[3] = stat + EXO_STAT_C1; arg[4] = stat + EXO_STAT_C2; arg[5] = stat + EXO_STAT_LEVER;
         res[0] = YD;
         nmpc_target(arg, res, iw_tg, w_tg, 0);
     }
@@ -195,12 +198,12 @@ int exo_nmpc_solve(const double *stat, const double *step, double *z, double *ou
         /* Near the solution the cost cannot resolve the step (its change is below the
          * rounding of ||r||^2), so a line search would stall on noise: take full steps. */
         int full = pmax < LS_FREE_STEP || -slope <= LS_FREE_DECREASE * cost;
-        for (int ls = 0; ls < 30; ++ls) {
+        for (int ls = 0; ls < LS_MAX_HALVINGS; ++ls) {
             for (int i = 0; i < NZ; ++i) ZN[i] = z[i] + alpha * P[i];
             eval_rj(ZN, stat, step, Rn, Jn);
             cost_new = sumsq(Rn, NR);
             /* Armijo on ||r||^2, whose directional derivative is 2 g'p */
-            if (isfinite(cost_new) && (full || cost_new <= cost + 2e-4 * alpha * slope)) {
+            if (isfinite(cost_new) && (full || cost_new <= cost + LS_ARMIJO * alpha * slope)) {
                 accepted = 1;
                 break;
             }
@@ -208,7 +211,7 @@ int exo_nmpc_solve(const double *stat, const double *step, double *z, double *ou
         }
         if (!accepted) {
             /* no decrease left at machine precision: the iterate is optimal to rounding */
-            status = (pmax < 1e3 * tol) ? ST_SOLVED : ST_LINESEARCH;
+            status = (pmax < LS_STALL_FACTOR * tol) ? ST_SOLVED : ST_LINESEARCH;
             break;
         }
         memcpy(z, ZN, sizeof ZN);
@@ -216,9 +219,9 @@ int exo_nmpc_solve(const double *stat, const double *step, double *z, double *ou
         memcpy(J, Jn, sizeof J);
         cost = cost_new;
     }
-    for (int j = 0; j < 3; ++j) out[j] = step[6 + j] + z[j];
-    out[3] = iters;
-    out[4] = cost;
-    out[5] = status;
+    for (int j = 0; j < 3; ++j) out[EXO_OUT_U0 + j] = step[EXO_STEP_UPREV + j] + z[j];
+    out[EXO_OUT_ITERATIONS] = iters;
+    out[EXO_OUT_COST] = cost;
+    out[EXO_OUT_STATUS] = status;
     return status;
 }

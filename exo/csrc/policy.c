@@ -9,6 +9,7 @@
  * about 3 µs, two thirds of it in the 150 exp calls.
  */
 #include <math.h>
+#include "exo_dims.h" /* EXO_OBS_*, EXO_PAR_*, EXO_HYB_*: offsets from exo/layout.py */
 
 int exo_mlp_eval(const int *sizes, int n_layers, const double *params, const double *x,
                  double *y, double *work) {
@@ -51,19 +52,20 @@ int exo_mlp_eval(const int *sizes, int n_layers, const double *params, const dou
 
 /*
  * One step of Eq. 10: T = O + K_P e + K_I s,  s <- s + e,  e = (T_int - T_intd) / r,
- * with T_int, T_intd at x[6..8], x[9..11].
- * par = (K_P, K_I, I_lim, U_lim, anti_windup, r1, r2, r3); limits may be INFINITY.
- * With anti_windup, s holds while the output saturates in the direction e pushes, and
- * |K_I s| <= I_lim.  s is updated in place; out = (T(3), O(3), P(3), I(3)).
+ * with T_int, T_intd where the observation layout puts them (EXO_OBS_TINT, _TINTD).
+ * par = (K_P, K_I, I_lim, U_lim, anti_windup, r1, r2, r3) as EXO_PAR_*; limits may be
+ * INFINITY.  With anti_windup, s holds while the output saturates in the direction e
+ * pushes, and |K_I s| <= I_lim.  s is updated in place; out = (T, O, P, I) as EXO_HYB_*.
  */
 int exo_hybrid_step(const int *sizes, int n_layers, const double *params, const double *x,
                     const double *par, double *s, double *out, double *work) {
     double O[3];
     exo_mlp_eval(sizes, n_layers, params, x, O, work);
-    const double kp = par[0], ki = par[1], ilim = par[2], ulim = par[3];
-    const int aw = par[4] > 0.0;
+    const double kp = par[EXO_PAR_KP], ki = par[EXO_PAR_KI];
+    const double ilim = par[EXO_PAR_INTEGRAL_LIMIT], ulim = par[EXO_PAR_OUTPUT_LIMIT];
+    const int aw = par[EXO_PAR_ANTI_WINDUP] > 0.0;
     for (int j = 0; j < 3; ++j) {
-        double e = (x[6 + j] - x[9 + j]) / par[5 + j];
+        double e = (x[EXO_OBS_TINT + j] - x[EXO_OBS_TINTD + j]) / par[EXO_PAR_LEVER + j];
         double s_try = s[j] + e;
         double unsat = O[j] + kp * e + ki * s_try;
         double s_new = (aw && fabs(unsat) > ulim && e * unsat > 0.0) ? s[j] : s_try;
@@ -76,10 +78,10 @@ int exo_hybrid_step(const int *sizes, int n_layers, const double *params, const 
         double T = O[j] + kp * e + ki * s_new;
         if (T > ulim) T = ulim;
         if (T < -ulim) T = -ulim;
-        out[j] = T;
-        out[3 + j] = O[j];
-        out[6 + j] = kp * e;
-        out[9 + j] = ki * s_new;
+        out[EXO_HYB_T_R + j] = T;
+        out[EXO_HYB_O + j] = O[j];
+        out[EXO_HYB_P + j] = kp * e;
+        out[EXO_HYB_I + j] = ki * s_new;
     }
     return 0;
 }
