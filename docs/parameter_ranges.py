@@ -15,7 +15,9 @@ from __future__ import annotations
 import numpy as np
 
 from exo.config import load_config
-from exo.simulator import NmpcController, make_case, rms, simulate
+from exo.controllers import NmpcController
+from exo.metrics import rms
+from exo.simulator import make_case, simulate
 from exo.stability import closed_loop_check
 
 BODIES = [(1.45, 18.0), (1.78, 23.7), (2.00, 35.0)]

@@ -16,7 +16,11 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from exo.errors import ExoError
-from exo.kernels import artifacts_root
+
+
+def artifacts_root() -> Path:
+    """Root of all artifacts: ``$EXO_ARTIFACTS`` or ``./artifacts``."""
+    return Path(os.environ.get("EXO_ARTIFACTS", "artifacts"))
 
 
 def stage_dir(stage: str, key: str, root: Path | None = None) -> Path:

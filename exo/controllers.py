@@ -1,5 +1,6 @@
-"""The learned controllers behind the simulator's controller interface.
+"""Every controller behind the simulator's controller interface (:class:`exo.simulator.Controller`).
 
+* :class:`NmpcController` — the NMPC expert.
 * :class:`DnnController` — NMPC-DNN: the network alone, ``T_R(k) = O(k)``.
 * :class:`PiOnBase` — the baselines NMPC + PI and PI alone (the same law as the hybrid's).
 * :class:`HybridController` — Hybrid NMPC-DNN-PI (Eq. 10)::
@@ -22,10 +23,12 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from exo.config import Hybrid
-from exo.kernels import InterpretedCall, find_compiler
+from exo.config import ExoConfig, Hybrid
+from exo.kernels import InterpretedCall, Kernels, find_compiler, load_kernels
 from exo.layout import HYBRID_OUT, OBS, PI_PAR
-from exo.network import CPolicy, NumpyPolicy, policy_expression, policy_function
+from exo.nmpc import GaussNewtonSolver, SolveResult
+from exo.nmpc_problem import NmpcProblem
+from exo.policy import CPolicy, NumpyPolicy, policy_expression, policy_function
 
 
 def pi_law(O, e, s, par):
@@ -79,6 +82,31 @@ def pi_parameters(gains: Hybrid, lever_arm) -> np.ndarray:
     v["output_limit"][:] = gains.output_limit if gains.output_limit is not None else np.inf
     v["anti_windup"][:], v["lever"][:] = float(gains.anti_windup), lever_arm
     return par
+
+
+class NmpcController:
+    """The NMPC expert behind the controller interface."""
+
+    name = "nmpc"
+
+    def __init__(self, cfg: ExoConfig, kernels: Kernels | None = None):
+        self.cfg = cfg
+        n = cfg.nmpc
+        self.kernels = kernels or load_kernels(cfg.simulation.substeps, n.prediction_horizon,
+                                               n.control_horizon, n.solver)
+        self.solver: GaussNewtonSolver | None = None
+        self.last_solve: SolveResult | None = None
+
+    def reset(self, case) -> None:
+        problem = NmpcProblem.from_config(self.cfg, case.robot, case.control_step)
+        if self.solver is None or self.solver.problem != problem:
+            self.solver = GaussNewtonSolver(problem, self.kernels)
+        self.solver.reset()
+        self.last_solve = None
+
+    def step(self, obs) -> np.ndarray:
+        self.last_solve = self.solver.solve(obs.vector[0:6], obs.tr_prev, obs.tint, obs.tintd)
+        return self.last_solve.u
 
 
 class PiOnBase:
@@ -205,8 +233,6 @@ LEARNED = ("nmpc-dnn", "hybrid")
 def make_controller(name: str, cfg, kernels, policy: NumpyPolicy | None = None,
                     input_set: str | None = None):
     """A fresh controller by name; the learned ones need ``policy`` and its ``input_set``."""
-    from exo.simulator import NmpcController
-
     lever = tuple(cfg.straps.lever_arm)
     if name == "nmpc":
         return NmpcController(cfg, kernels)

@@ -31,6 +31,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from exo.artifacts import artifacts_root
 from exo.dynamics import build_human_step, build_observe, build_plant_step
 from exo.errors import ExoError
 from exo.layout import LINE_SEARCH, NMPC_OUT, NMPC_STAT, NMPC_STEP, c_header
@@ -38,11 +39,6 @@ from exo.nmpc_problem import build_nmpc_residual, build_nmpc_target
 
 CSRC = Path(__file__).parent / "csrc"
 CFLAGS = ["-O2", "-fPIC", "-shared", "-std=c99"]
-
-
-def artifacts_root() -> Path:
-    """Root of all artifacts: ``$EXO_ARTIFACTS`` or ``./artifacts``."""
-    return Path(os.environ.get("EXO_ARTIFACTS", "artifacts"))
 
 
 def find_compiler() -> str | None:

@@ -4,7 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from exo.simulator import RunResult, rms
+from exo.simulator import RunResult
+
+
+def rms(x: np.ndarray, axis: int = 0) -> np.ndarray:
+    """Root mean square along ``axis``."""
+    return np.sqrt(np.mean(np.square(x), axis=axis))
 
 
 def run_metrics(run: RunResult, alone: RunResult) -> dict:

@@ -28,7 +28,9 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
-N_JOINTS = 3
+JOINTS = ("ankle", "knee", "hip")
+"""Joint names, in the order of every per-joint array."""
+N_JOINTS = len(JOINTS)
 N_PARAMS = 12
 GRAVITY = 9.81
 

@@ -23,17 +23,17 @@ from pathlib import Path
 import numpy as np
 
 from exo.errors import ExoError
+from exo.model import JOINTS
 
 INPUT_SETS: dict[str, tuple[str, ...]] = {
     "paper": ("theta_r", "dtheta_r", "T_int", "T_intd"),
     "paper+prev": ("theta_r", "dtheta_r", "T_int", "T_intd", "T_R_prev"),
 }
 OUTPUT_FIELDS = ("T_R",)
-JOINT_SUFFIX = ("ankle", "knee", "hip")
 
 
 def column_names(fields: tuple[str, ...]) -> list[str]:
-    return [f"{f}[{j}]" for f in fields for j in JOINT_SUFFIX]
+    return [f"{f}[{j}]" for f in fields for j in JOINTS]
 
 
 @dataclass(frozen=True)
@@ -116,95 +116,3 @@ def load_model(folder: Path):
                        ) from None
     model.eval()
     return model, meta
-
-
-def weights_from_state(state: dict) -> list[tuple[np.ndarray, np.ndarray]]:
-    """``[(W, b), …]`` in layer order from a Sequential's state_dict."""
-    idx = sorted({int(k.split(".")[0]) for k in state})
-    return [(np.asarray(state[f"{i}.weight"], np.float64), np.asarray(state[f"{i}.bias"], np.float64))
-            for i in idx]
-
-
-class NumpyPolicy:
-    """Raw inputs → raw ``T_R`` in numpy float64, scalers folded into the first and last
-    layers (``W₁ diag(a_x)``, ``(W_L h + b_L − b_y) / a_y``)."""
-
-    def __init__(self, state: dict, meta: dict):
-        layers = weights_from_state(state)
-        sx, sy = Scaler.from_json(meta["input_scaler"]), Scaler.from_json(meta["output_scaler"])
-        W0, b0 = layers[0]
-        layers[0] = (W0 * sx.a[None, :], b0 + W0 @ sx.b)
-        WL, bL = layers[-1]
-        layers[-1] = (WL / sy.a[:, None], (bL - sy.b) / sy.a)
-        self.layers = layers
-
-    def __call__(self, x: np.ndarray) -> np.ndarray:
-        h = np.asarray(x, np.float64)
-        for W, b in self.layers[:-1]:
-            h = np.tanh(W @ h + b) if h.ndim == 1 else np.tanh(h @ W.T + b)
-        W, b = self.layers[-1]
-        return W @ h + b if h.ndim == 1 else h @ W.T + b
-
-
-def policy_expression(layers, x):
-    """The folded network as a CasADi expression of ``x`` (SX)."""
-    import casadi as ca
-
-    h = x
-    for W, b in layers[:-1]:
-        h = ca.tanh(ca.mtimes(ca.DM(W), h) + ca.DM(b))
-    W, b = layers[-1]
-    return ca.mtimes(ca.DM(W), h) + ca.DM(b)
-
-
-def policy_function(policy: NumpyPolicy):
-    """``policy(x) -> T_R`` as a CasADi Function with the folded weights as constants."""
-    import casadi as ca
-
-    n_in = policy.layers[0][0].shape[1]
-    x = ca.SX.sym("x", n_in)
-    return ca.Function("exo_policy", [x], [policy_expression(policy.layers, x)], ["x"], ["T_R"])
-
-
-class CPolicy:
-    """The folded network in hand-written C (``csrc/policy.c``), weights in arrays.
-
-    ``x`` and ``y`` are the input and output buffers: fill ``x``, call, read ``y``.
-    ``hybrid_step(par, s, out)`` runs Eq. 10 on the same network (see policy.c)."""
-
-    def __init__(self, policy: NumpyPolicy):
-        import ctypes
-
-        from exo.kernels import CSRC, compile_functions
-        from exo.layout import HYBRID_OUT, OBS, PI_PAR, c_header
-
-        lib = ctypes.CDLL(str(compile_functions([], "policies", (CSRC / "policy.c",),
-                                                c_header(OBS, PI_PAR, HYBRID_OUT))))
-        self.sizes = np.array([policy.layers[0][0].shape[1]] + [W.shape[0] for W, _ in policy.layers],
-                              np.int32)
-        self.params = np.concatenate([np.concatenate([W.ravel(order="C"), b])
-                                      for W, b in policy.layers])
-        self.work = np.zeros(2 * int(self.sizes.max()))
-        self.x = np.zeros(int(self.sizes[0]))
-        self.y = np.zeros(int(self.sizes[-1]))
-        self.n_layers = len(policy.layers)
-        vp = ctypes.c_void_p
-        self._eval = lib.exo_mlp_eval
-        self._eval.argtypes = [vp, ctypes.c_int, vp, vp, vp, vp]
-        self._hyb = lib.exo_hybrid_step
-        self._hyb.argtypes = [vp, ctypes.c_int, vp, vp, vp, vp, vp, vp]
-        self._p = (self.sizes.ctypes.data, self.params.ctypes.data, self.x.ctypes.data,
-                   self.y.ctypes.data, self.work.ctypes.data)
-
-    def __call__(self) -> None:
-        sz, pr, x, y, w = self._p
-        self._eval(sz, self.n_layers, pr, x, y, w)
-
-    def hybrid_step(self, par_ptr: int, s_ptr: int, out_ptr: int) -> None:
-        sz, pr, x, _, w = self._p
-        self._hyb(sz, self.n_layers, pr, x, par_ptr, s_ptr, out_ptr, w)
-
-
-def compiled_policy(policy: NumpyPolicy) -> CPolicy:
-    """The policy in C (a fraction of a µs of arithmetic per sample, see ``exo bench``)."""
-    return CPolicy(policy)

@@ -210,3 +210,18 @@ class IpoptSolver:
         return SolveResult(u=np.asarray(uprev) + z[0:3], status=SOLVED if stats["success"] else MAX_ITER,
                            iterations=int(stats.get("iter_count", -1)), solve_time=dt,
                            cost=float(sol["f"]), z=z)
+
+
+def ipopt_replay(cfg, case, series: dict, samples: int) -> tuple[np.ndarray, np.ndarray]:
+    """Re-solve the NMPC problem with IPOPT at ``samples`` states an NMPC run visited:
+    solve times (s) and the largest first-move difference to the run's T_R (N·m)."""
+    ip = IpoptSolver(NmpcProblem.from_config(cfg, case.robot, case.control_step))
+    n = len(series["t"])
+    idx = np.linspace(1, n - 1, min(samples, n - 1)).astype(int)
+    times, diff = [], []
+    for k in idx:
+        x0 = np.concatenate([series["theta_r"][k], series["dtheta_r"][k]])
+        res = ip.solve(x0, series["T_R"][k - 1], series["T_int"][k], series["T_intd"][k])
+        times.append(res.solve_time)
+        diff.append(np.max(np.abs(res.u - series["T_R"][k])))
+    return np.asarray(times), np.asarray(diff)

@@ -24,13 +24,10 @@ from exo.config import ExoConfig
 from exo.dynamics import N_DIST, ref_points
 from exo.kernels import Kernels, load_kernels
 from exo.layout import OBS
-from exo.model import ChainParams, slender_robot, winter_human
-from exo.nmpc import GaussNewtonSolver, SolveResult
-from exo.nmpc_problem import NmpcProblem
+from exo.model import JOINTS, ChainParams, slender_robot, winter_human
+from exo.nmpc import SolveResult
 from exo.stability import PlantModes, integration_substep, plant_calls_for, plant_modes
 from exo.trajectories import SquatTrajectory, reference
-
-JOINTS = ("ankle", "knee", "hip")
 
 
 @dataclass(frozen=True)
@@ -328,32 +325,3 @@ def _simulate_human_alone(case: SimCase, kernels: Kernels) -> RunResult:
     series = {"t": t_arr[:k], "theta_h": th[:k], "dtheta_h": dth[:k], "T_H": T_H[:k],
               "theta_ref": ref[:k, 0, 0:3]}
     return RunResult(series, outcome, reason, time.perf_counter() - wall0, "none")
-
-
-class NmpcController:
-    """The NMPC expert behind the controller interface."""
-
-    name = "nmpc"
-
-    def __init__(self, cfg: ExoConfig, kernels: Kernels | None = None):
-        self.cfg = cfg
-        n = cfg.nmpc
-        self.kernels = kernels or load_kernels(cfg.simulation.substeps, n.prediction_horizon,
-                                               n.control_horizon, n.solver)
-        self.solver: GaussNewtonSolver | None = None
-        self.last_solve: SolveResult | None = None
-
-    def reset(self, case: SimCase) -> None:
-        problem = NmpcProblem.from_config(self.cfg, case.robot, case.control_step)
-        if self.solver is None or self.solver.problem != problem:
-            self.solver = GaussNewtonSolver(problem, self.kernels)
-        self.solver.reset()
-        self.last_solve = None
-
-    def step(self, obs: Observation) -> np.ndarray:
-        self.last_solve = self.solver.solve(obs.vector[0:6], obs.tr_prev, obs.tint, obs.tintd)
-        return self.last_solve.u
-
-
-def rms(x: np.ndarray, axis: int = 0) -> np.ndarray:
-    return np.sqrt(np.mean(np.square(x), axis=axis))

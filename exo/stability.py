@@ -189,7 +189,8 @@ def loop_warnings(cfg, conditions, kernels=None) -> list[str]:
     ``conditions``: one line per condition whose linearised loop at standing grows faster
     than ``checks.max_loop_growth_rate`` (at most five lines, then a count).  The check does
     not depend on the trajectory or the cycle time (every squat starts standing)."""
-    from exo.simulator import NmpcController, make_case
+    from exo.controllers import NmpcController
+    from exo.simulator import make_case
 
     ctl = NmpcController(cfg, kernels)
     limit = cfg.checks.max_loop_growth_rate

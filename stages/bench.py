@@ -7,40 +7,14 @@ at a sample of the states that run visited, with the largest first-move differen
 
 from __future__ import annotations
 
-import platform
-
 import numpy as np
 
 from exo.config import ExoConfig
+from exo.controllers import NmpcController
 from exo.kernels import load_kernels
-from exo.nmpc import IpoptSolver
-from exo.nmpc_problem import NmpcProblem
-from exo.simulator import NmpcController, make_case, simulate
-
-
-def cpu_model() -> str:
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
-def ipopt_replay(cfg: ExoConfig, case, series: dict, samples: int) -> tuple[np.ndarray, np.ndarray]:
-    """Re-solve the NMPC problem with IPOPT at ``samples`` states an NMPC run visited:
-    solve times (s) and the largest first-move difference to the run's T_R (N·m)."""
-    ip = IpoptSolver(NmpcProblem.from_config(cfg, case.robot, case.control_step))
-    n = len(series["t"])
-    idx = np.linspace(1, n - 1, min(samples, n - 1)).astype(int)
-    times, diff = [], []
-    for k in idx:
-        x0 = np.concatenate([series["theta_r"][k], series["dtheta_r"][k]])
-        res = ip.solve(x0, series["T_R"][k - 1], series["T_int"][k], series["T_intd"][k])
-        times.append(res.solve_time)
-        diff.append(np.max(np.abs(res.u - series["T_R"][k])))
-    return np.asarray(times), np.asarray(diff)
+from exo.machine import cpu_model
+from exo.nmpc import ipopt_replay
+from exo.simulator import make_case, simulate
 
 
 def nmpc_bench(cfg: ExoConfig, min_steps: int = 1000, ipopt_samples: int = 200) -> dict:
@@ -88,8 +62,8 @@ def gen_data_bench(cfg: ExoConfig, workers: int | None = None) -> dict:
     import tempfile
     from pathlib import Path
 
+    from exo.artifacts import artifacts_root
     from exo.config import apply_overrides, validate
-    from exo.kernels import artifacts_root
     from stages import gen_data
 
     sliced = validate(apply_overrides(json.loads(json.dumps(cfg.model_dump(mode="json"))), GEN_SLICE))
@@ -115,7 +89,8 @@ def train_bench(cfg: ExoConfig, rows: int = 1_000_000, epochs: int = 3, calls: i
 
     from exo.config import Hybrid
     from exo.controllers import HybridController
-    from exo.network import INPUT_SETS, NumpyPolicy, build_mlp, compiled_policy
+    from exo.network import INPUT_SETS, build_mlp
+    from exo.policy import CPolicy, NumpyPolicy
     from exo.simulator import Observation
     from stages.train import _mse_full
 
@@ -137,7 +112,7 @@ def train_bench(cfg: ExoConfig, rows: int = 1_000_000, epochs: int = 3, calls: i
     ones = {"lo": [-1.0] * n_in, "hi": [1.0] * n_in}
     meta = {"input_scaler": ones, "output_scaler": {"lo": [-1.0] * 3, "hi": [1.0] * 3}}
     pol = NumpyPolicy(state, meta)
-    fast = compiled_policy(pol)
+    fast = CPolicy(pol)
     x = np.random.default_rng(0).uniform(-1, 1, n_in)
     xt = torch.from_numpy(x.astype(np.float32))[None, :]
 

@@ -35,11 +35,14 @@ from exo.controllers import CONTROLLERS, make_controller
 from exo.errors import ExoError
 from exo.h5io import write_run
 from exo.kernels import load_kernels
+from exo.machine import cpu_model
 from exo.metrics import run_metrics
-from exo.network import NumpyPolicy, load_model, read_meta
-from exo.simulator import JOINTS, make_case, simulate
+from exo.model import JOINTS
+from exo.network import load_model, read_meta
+from exo.nmpc import ipopt_replay
+from exo.policy import NumpyPolicy
+from exo.simulator import make_case, simulate
 from stages import population
-from stages.bench import cpu_model, ipopt_replay
 
 EVAL_SECTIONS = ("human", "robot", "straps", "nmpc", "hybrid", "disturbance", "simulation",
                  "trajectories", "evaluation")

@@ -128,7 +128,7 @@ _WORKER: dict = {}
 def _worker_controller(cfg_json: str):
     """Config and NMPC controller of this process, built once per config."""
     if _WORKER.get("key") != cfg_json:
-        from exo.simulator import NmpcController
+        from exo.controllers import NmpcController
 
         cfg = validate(json.loads(cfg_json))
         _WORKER.update(key=cfg_json, cfg=cfg, ctl=NmpcController(cfg))

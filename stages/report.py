@@ -26,7 +26,7 @@ from exo import __version__
 from exo.artifacts import atomic_dir, stage_dir
 from exo.config import content_hash
 from exo.h5io import read_group
-from exo.simulator import JOINTS
+from exo.model import JOINTS
 
 PAPER = {"train_mse_pct": 0.070, "reduction_pct": (30.9, 41.8, 29.7), "nmpc_ms": 60.0,
          "hybrid_ms": 0.04, "compute_reduction_pct": 99.93}

@@ -25,10 +25,12 @@ import numpy as np
 from exo import __version__
 from exo.artifacts import atomic_dir, stage_dir
 from exo.config import ExoConfig, content_hash, resolved_dict
+from exo.controllers import NmpcController
 from exo.h5io import write_run
 from exo.kernels import load_kernels
 from exo.metrics import run_metrics
-from exo.simulator import JOINTS, NmpcController, RunResult, make_case, simulate
+from exo.model import JOINTS
+from exo.simulator import RunResult, make_case, simulate
 
 SUMMARY_FORMAT = 2  # bump when summary.json's fields change
 

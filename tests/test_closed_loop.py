@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 
-from exo.simulator import NmpcController, make_case, rms, simulate
+from exo.controllers import NmpcController
+from exo.metrics import rms
+from exo.simulator import make_case, simulate
 
 
 @pytest.fixture(scope="module")

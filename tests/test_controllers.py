@@ -6,7 +6,8 @@ import torch
 
 from exo.config import Hybrid
 from exo.controllers import DnnController, HybridController
-from exo.network import CPolicy, NumpyPolicy, build_mlp
+from exo.network import build_mlp
+from exo.policy import CPolicy, NumpyPolicy
 from exo.simulator import Observation
 
 LEVER = (0.5, 0.4, 0.4)

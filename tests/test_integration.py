@@ -13,8 +13,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from exo.controllers import NmpcController
 from exo.dynamics import build_coupled_rhs
-from exo.simulator import NmpcController, make_case, simulate
+from exo.simulator import make_case, simulate
 from exo.stability import rk4_amplification, rk4_stable_step
 
 # height (m), BMI: the corners and the centre of the population (SPEC §9)

@@ -3,11 +3,12 @@
 import numpy as np
 import pytest
 
+from exo.controllers import NmpcController
 from exo.kernels import load_kernels
 from exo.model import slender_robot, winter_human
 from exo.nmpc import GaussNewtonSolver, IpoptSolver
 from exo.nmpc_problem import NmpcProblem
-from exo.simulator import NmpcController, make_case, simulate
+from exo.simulator import make_case, simulate
 
 
 @pytest.fixture(scope="module")

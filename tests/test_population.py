@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from exo.config import Hybrid, load_config
-from exo.controllers import PiOnBase
-from exo.simulator import NmpcController, make_case, rms, simulate
+from exo.controllers import NmpcController, PiOnBase
+from exo.metrics import rms
+from exo.simulator import make_case, simulate
 from exo.stability import loop_warnings
 from stages import population
 from stages.report import _map_grid, envelope_rows, fig_population

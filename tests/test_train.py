@@ -13,7 +13,8 @@ import torch
 
 from exo.config import load_config
 from exo.errors import ExoError
-from exo.network import NumpyPolicy, compiled_policy, load_model
+from exo.network import load_model
+from exo.policy import CPolicy, NumpyPolicy
 from stages import gen_data, train
 
 REPO = Path(__file__).resolve().parents[1]
@@ -99,7 +100,7 @@ def test_smoke_pipeline_through_the_cli_and_reload(root):
     # float32 torch vs float64 numpy: ~1e-6 relative on the hidden units, × output range
     tol = 1e-4 * np.max(hy - sy)
     np.testing.assert_allclose(pol(raw), ref, atol=tol)
-    fast = compiled_policy(pol)
+    fast = CPolicy(pol)
     for i in range(0, 200, 37):
         fast.x[:] = raw[i]
         fast()
