@@ -20,7 +20,7 @@ from scipy.optimize import lsq_linear
 
 from exo.kernels import Kernels, load_kernels
 from exo.layout import LINE_SEARCH, NMPC_OUT, NMPC_STAT, NMPC_STEP
-from exo.nmpc_problem import NmpcProblem, _syms, residual_expr
+from exo.nmpc_problem import NmpcProblem, nmpc_syms, residual_expr
 
 SOLVED, MAX_ITER, QP_FAILED, NONFINITE, LINESEARCH = range(5)
 LS = LINE_SEARCH  # the same constants as csrc/gnsqp.c (exo/layout.py)
@@ -182,7 +182,7 @@ class IpoptSolver:
     def __init__(self, problem: NmpcProblem, tol: float = 1e-12):
         self.problem = problem
         P, M = problem.prediction_horizon, problem.control_horizon
-        z, x0, uprev, tint, yd, h, pr, w, r2s = _syms(M)
+        z, x0, uprev, tint, yd, h, pr, w, r2s = nmpc_syms(M)
         r = residual_expr(z, x0, uprev, tint, yd, h, pr, w, r2s, M=M, P=P)
         par = ca.vertcat(x0, uprev, tint, yd)
         wv, r2v = problem.sqrt_weights()

@@ -102,7 +102,7 @@ def residual_expr(z, x0, uprev, tint, yd, h, pr, w, r2s, M: int, P: int):
     return ca.vertcat(*rows, r2s * z)
 
 
-def _syms(M: int):
+def nmpc_syms(M: int):
     z = ca.SX.sym("z", 3 * M)
     x0, uprev, tint, yd = (ca.SX.sym(n, k) for n, k in
                            (("x0", 6), ("uprev", 3), ("tint", 3), ("yd", 6)))
@@ -113,7 +113,7 @@ def _syms(M: int):
 @cache
 def build_nmpc_residual(P: int, M: int) -> ca.Function:
     """``nmpc_rj(z, x0, uprev, tint, yd, h, pr, w, r2s) -> (r, ∂r/∂z)`` (dense)."""
-    args = _syms(M)
+    args = nmpc_syms(M)
     r = residual_expr(*args, M=M, P=P)
     J = ca.densify(ca.jacobian(r, args[0]))
     return ca.Function("nmpc_rj", list(args), ca.cse([r, J]),

@@ -83,7 +83,7 @@ def simulate(
 
     _warn(stage.preflight(cfg))
     with console.status("simulating (first use compiles the NMPC kernels, ~1 min)..."):
-        folder = stage.run(cfg, force=force)
+        folder, _ = stage.run(cfg, force=force)
     summary = json.loads((folder / "summary.json").read_text())
     _print_summary(summary)
     console.print(f"artifacts: {folder}")
@@ -330,14 +330,15 @@ def evaluate(
 
     try:
         with bar:
-            folder, m = stage.run(cfg, model=model, force=force, workers=workers,
-                                  progress=lambda msg: None, on_population=on_population)
+            folder, manifest = stage.run(cfg, model=model, force=force, workers=workers,
+                                         progress=lambda msg: None, on_population=on_population)
     except KeyboardInterrupt:
         err_console.print("[yellow]interrupted:[/yellow] finished population tasks are kept; "
                           "run the same command again to resume")
         raise typer.Exit(130) from None
-    if m.get("cached"):
+    if manifest.get("cached"):
         console.print(f"cached: {folder}")
+    m = stage.read_metrics(folder)
     t = Table(title="unseen case: " + ", ".join(f"{k}={v}" for k, v in m["case"].items()))
     for col in ("controller", "outcome", "RMS(T_int−T_intd) a/k/h N·m", "human torque −% a/k/h",
                 "step µs median"):

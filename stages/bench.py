@@ -92,7 +92,7 @@ def train_bench(cfg: ExoConfig, rows: int = 1_000_000, epochs: int = 3, calls: i
     from exo.network import INPUT_SETS, build_mlp
     from exo.policy import CPolicy, NumpyPolicy
     from exo.simulator import Observation
-    from stages.train import _mse_full
+    from stages.train import mse_full
 
     d = cfg.dnn
     n_in = 3 * len(INPUT_SETS[d.inputs])
@@ -104,7 +104,7 @@ def train_bench(cfg: ExoConfig, rows: int = 1_000_000, epochs: int = 3, calls: i
     for _ in range(epochs):
         t0 = time.perf_counter()
         model.zero_grad()
-        _mse_full(model, X, Y, d.chunk_rows, backward=True)
+        mse_full(model, X, Y, d.chunk_rows, backward=True)
         times.append(time.perf_counter() - t0)
     epoch_per_m = float(np.median(times)) / (rows / 1e6)
 

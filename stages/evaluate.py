@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from exo import __version__
-from exo.artifacts import atomic_dir, ensure_writable, stage_dir
+from exo.artifacts import cached_manifest, ensure_writable, publish, stage_dir
 from exo.config import ExoConfig, content_hash, resolved_dict
 from exo.controllers import CONTROLLERS, make_controller
 from exo.errors import ExoError
@@ -122,15 +122,14 @@ def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None =
         workers: int | None = None, progress: Callable[[str], None] | None = None,
         on_population: Callable[[int, int], None] | None = None) -> tuple[Path, dict]:
     """Evaluate the controllers on the unseen case and the population; return the artifact
-    folder and the metrics.  An interrupted population resumes from its saved tasks."""
+    folder and its manifest (the figures are in ``metrics.json``, :func:`read_metrics`).
+    An interrupted population resumes from its saved tasks."""
     model = Path(model)
     policy, meta = load_policy(model, cfg)
     key = evaluate_key(cfg, model)
     final = stage_dir("evaluate", key, root)
-    if (final / "metrics.json").is_file() and not force:
-        m = json.loads((final / "metrics.json").read_text())
-        m["cached"] = True
-        return final, m
+    if not force and (cached := cached_manifest(final)) is not None:
+        return final, cached
     workers = workers or os.cpu_count() or 1
     if workers < 1:
         raise ExoError(f"--workers: must be at least 1 (got {workers})")
@@ -142,6 +141,7 @@ def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None =
     unseen = _unseen_case(cfg, policy, meta["input_set"], kernels, progress)
     metrics: dict = {
         "stage": "evaluate", "key": key, "version": __version__, "cpu": cpu_model(),
+        "config_name": cfg.name,
         "kernels": kernels.mode, "model": str(model), "model_hash": model_hash(model),
         "joints": list(JOINTS),
         "case": {"mass": ev.body.mass, "height": ev.body.height, "cycle_time": ev.cycle_time,
@@ -155,10 +155,21 @@ def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None =
     metrics["population"] = population.run(cfg, policy, meta["input_set"], work, workers,
                                            on_population)
     metrics["wall_time_s"] = time.perf_counter() - t0
-    with atomic_dir(final) as tmp:
+
+    def build(tmp: Path) -> dict:
         attrs = {"config": json.dumps(resolved_dict(cfg)), "model": str(model)}
         write_run(tmp / "results.h5", {f"unseen/{k}": v for k, v in unseen.items()}, attrs)
         (tmp / "metrics.json").write_text(json.dumps(metrics, indent=2))
+        return {"model": str(model), "wall_time_s": metrics["wall_time_s"],
+                "population_tasks": metrics["population"]["tasks"]}
+
+    d = resolved_dict(cfg)
+    manifest = publish(final, "evaluate", key, build, upstream={"model": model_hash(model)},
+                       config={k: d[k] for k in EVAL_SECTIONS})
     shutil.rmtree(work, ignore_errors=True)
-    metrics["cached"] = False
-    return final, metrics
+    return final, manifest
+
+
+def read_metrics(folder: Path) -> dict:
+    """``metrics.json`` of an evaluate artifact."""
+    return json.loads((Path(folder) / "metrics.json").read_text())

@@ -55,7 +55,7 @@ import h5py
 import numpy as np
 
 from exo import __version__
-from exo.artifacts import atomic_dir, ensure_writable, stage_dir
+from exo.artifacts import cached_manifest, ensure_writable, publish, stage_dir
 from exo.config import ExoConfig, content_hash, resolved_dict, validate
 from exo.errors import ExoError
 from exo.parallel import imap_tasks
@@ -262,7 +262,7 @@ def dataset_content_hash(path: Path) -> str:
         return _hash_groups({g: {k: v[()] for k, v in f[g].items()} for g in ("samples", "runs")})
 
 
-def _write_dataset(path: Path, specs: list[RunSpec], shards: dict[int, dict], cfg: ExoConfig,
+def write_dataset(path: Path, specs: list[RunSpec], shards: dict[int, dict], cfg: ExoConfig,
                    p_hash: str) -> dict:
     fields = [*SAMPLE_FIELDS, "T_R_prev", "t", "control_step", "run_id", "solver_status",
               "solver_iterations", "solver_time"]
@@ -320,11 +320,8 @@ def run(cfg: ExoConfig, *, workers: int | None = None, executor: str = "local",
     check_plan(specs)
     key = data_key(cfg)
     final = stage_dir("gen-data", key, root)
-    manifest_path = final / "manifest.json"
-    if manifest_path.is_file() and not force:
-        manifest = json.loads(manifest_path.read_text())
-        manifest["cached"] = True
-        return final, manifest
+    if not force and (cached := cached_manifest(final)) is not None:
+        return final, cached
     workers = workers or os.cpu_count() or 1
     if workers < 1:
         raise ExoError(f"--workers: must be at least 1 (got {workers})")
@@ -335,9 +332,9 @@ def run(cfg: ExoConfig, *, workers: int | None = None, executor: str = "local",
     client = cluster = None
     if executor == "dask":
         client, cluster = connect_dask(scheduler, workers)
+    # Finished rollouts of this very key are valid whatever the flags: --force recomputes
+    # the published dataset, it does not throw away work a Ctrl-C left behind.
     work = final.with_name(final.name + ".partial")
-    if force and work.exists():
-        shutil.rmtree(work)
     (work / "runs").mkdir(parents=True, exist_ok=True)
     cfg_json = json.dumps(resolved_dict(cfg))
     p_hash = plan_hash(specs)
@@ -373,16 +370,15 @@ def run(cfg: ExoConfig, *, workers: int | None = None, executor: str = "local",
         if cluster is not None:
             cluster.close()
     gen_wall = time.perf_counter() - t0
-    with atomic_dir(final) as tmp:
-        counts = _write_dataset(tmp / "dataset.h5", specs, shards, cfg, p_hash)
-        manifest = {
-            "stage": "gen-data", "key": key, "version": __version__, "plan_hash": p_hash,
-            "executor": executor, "workers": workers, "resumed_runs": len(specs) - len(todo),
-            "wall_time_s": time.perf_counter() - t0, "generation_wall_time_s": gen_wall,
-            "samples_per_s": ((done_samples - resumed_samples) / gen_wall) if todo else None,
-            **counts, "config": resolved_dict(cfg),
-        }
-        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))
+
+    def build(tmp: Path) -> dict:
+        counts = write_dataset(tmp / "dataset.h5", specs, shards, cfg, p_hash)
+        return {"plan_hash": p_hash, "executor": executor, "workers": workers,
+                "resumed_runs": len(specs) - len(todo),
+                "wall_time_s": time.perf_counter() - t0, "generation_wall_time_s": gen_wall,
+                "samples_per_s": ((done_samples - resumed_samples) / gen_wall) if todo else None,
+                **counts}
+
+    manifest = publish(final, "gen-data", key, build, config=resolved_dict(cfg))
     shutil.rmtree(work, ignore_errors=True)
-    manifest["cached"] = False
     return final, manifest

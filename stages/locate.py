@@ -27,10 +27,10 @@ def require(path: Path, command: str) -> Path:
 
 
 def model_folder(cfg: ExoConfig, root: Path | None = None, config_path: str = "CONFIG") -> Path:
-    from stages.train import _dataset_hash, train_key
+    from stages.train import dataset_hash, train_key
 
     ds = require(dataset_path(cfg, root), f"exo gen-data --config {config_path}")
-    folder = stage_dir("train", train_key(cfg, _dataset_hash(ds)), root)
+    folder = stage_dir("train", train_key(cfg, dataset_hash(ds)), root)
     require(folder / "manifest.json", f"exo train --config {config_path}")
     return folder
 

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from exo import __version__
-from exo.artifacts import atomic_dir, stage_dir
+from exo.artifacts import cached_manifest, publish, stage_dir
 from exo.config import content_hash
 from exo.h5io import read_group
 from exo.model import JOINTS
@@ -297,11 +297,12 @@ def run(*, train_folder: Path, evaluate_folder: Path, root: Path | None = None,
     results = evaluate_folder / "results.h5"
     key = content_hash({"train": tman["key"], "evaluate": metrics["key"], "version": __version__})
     final = stage_dir("report", key, root)
-    if (final / "report.md").is_file() and not force:
-        return final, {"cached": True, "key": key}
+    if not force and (cached := cached_manifest(final)) is not None:
+        return final, cached
     runs = {k: read_group(results, f"unseen/{k}") for k in ("nmpc", "nmpc-dnn", "hybrid", "none")}
     hy = metrics["controllers"]["hybrid"]
-    with atomic_dir(final) as tmp:
+
+    def build(tmp: Path) -> dict:
         fig_training(history, tmp / "fig4_training_mse.png")
         fig_tracking(runs, tmp / "fig5_tracking.png")
         fig_split(runs["hybrid"], tmp / "fig6_hybrid_split.png")
@@ -319,6 +320,9 @@ def run(*, train_folder: Path, evaluate_folder: Path, root: Path | None = None,
                   f"{case['trajectory']}, control step {case['control_step'] * 1e3:g} ms, "
                   f"disturbance {'on' if case['disturbance'] else 'off'}. Timings on "
                   f"{metrics['cpu']} ({metrics['kernels']} kernels), measured in one run."),
+            ("p", f"Made by exo {__version__} from the artifacts train/{tman['key']} (dataset "
+                  f"{tman.get('dataset_hash')}) and evaluate/{metrics['key']} (model "
+                  f"{metrics.get('model_hash')}); config: {metrics.get('config_name', '?')}."),
             ("h2", "Paper vs this run"), ("table", head, rows),
             ("h2", "Goals"),
             ("table", ["goal", "measured", "met"],
@@ -368,4 +372,10 @@ def run(*, train_folder: Path, evaluate_folder: Path, root: Path | None = None,
         (tmp / "report.html").write_text(ht)
         (tmp / "table.json").write_text(json.dumps({"head": head, "rows": rows,
                                                     "goals": goals(metrics, tman)}, indent=2))
-    return final, {"cached": False, "key": key}
+        return {"report": "report.md"}
+
+    manifest = publish(final, "report", key, build,
+                       upstream={"train": tman["key"], "evaluate": metrics["key"],
+                                 "dataset": tman.get("dataset_hash"),
+                                 "model": metrics.get("model_hash")})
+    return final, manifest

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from exo import __version__
-from exo.artifacts import atomic_dir, stage_dir
+from exo.artifacts import cached_manifest, ensure_writable, publish, stage_dir
 from exo.config import ExoConfig, content_hash, resolved_dict
 from exo.controllers import NmpcController
 from exo.h5io import write_run
@@ -87,14 +87,16 @@ def preflight(cfg: ExoConfig) -> list[str]:
     return loop_warnings(cfg, [(c.body.mass, c.body.height, cfg.simulation.control_step)])
 
 
-def run(cfg: ExoConfig, root: Path | None = None, force: bool = False) -> Path:
-    """Simulate ``cfg.simulate``; return the artifact folder (reused when it exists)."""
+def run(cfg: ExoConfig, root: Path | None = None, force: bool = False) -> tuple[Path, dict]:
+    """Simulate ``cfg.simulate``; return the artifact folder and its manifest (reused when
+    it exists); the figures of merit are in ``summary.json``."""
     c = cfg.simulate
     key = content_hash({"config": resolved_dict(cfg), "version": __version__,
                         "format": SUMMARY_FORMAT})
     folder = stage_dir("simulate", key, root)
-    if (folder / "summary.json").is_file() and not force:
-        return folder
+    if not force and (cached := cached_manifest(folder)) is not None:
+        return folder, cached
+    ensure_writable(folder.parent)
     n = cfg.nmpc
     case = make_case(cfg, mass=c.body.mass, height=c.body.height, cycle_time=c.cycle_time,
                      trajectory=c.trajectory, disturbance=c.disturbance, n_cycles=c.n_cycles)
@@ -104,9 +106,13 @@ def run(cfg: ExoConfig, root: Path | None = None, force: bool = False) -> Path:
     robot = alone if c.controller == "none" else simulate(case, NmpcController(cfg, kernels), kernels)
     summary = summarize(robot, alone)
     summary["kernels"] = kernels.mode
-    with atomic_dir(folder) as tmp:
+
+    def build(tmp: Path) -> dict:
         attrs = {"config": json.dumps(resolved_dict(cfg)), "kernels": kernels.mode}
         write_run(tmp / "run.h5", {"robot": robot, "alone": alone}, attrs)
         plot_run(robot, alone, tmp / "figure.png")
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2))
-    return folder
+        return {"outcome": robot.outcome, "plant_calls": case.plant_calls,
+                "substep_s": case.substep}
+
+    return folder, publish(folder, "simulate", key, build, config=resolved_dict(cfg))

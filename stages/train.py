@@ -29,7 +29,7 @@ import h5py
 import numpy as np
 
 from exo import __version__
-from exo.artifacts import atomic_dir, ensure_writable, stage_dir
+from exo.artifacts import cached_manifest, ensure_writable, publish, stage_dir
 from exo.config import ExoConfig, content_hash
 from exo.errors import ExoError
 from exo.network import INPUT_SETS, OUTPUT_FIELDS, Scaler, build_mlp, column_names, save_model
@@ -48,7 +48,7 @@ def resolve_device(device: str) -> str:
     return device
 
 
-def _dataset_hash(path: Path) -> str:
+def dataset_hash(path: Path) -> str:
     with h5py.File(path, "r") as f:
         if "content_hash" not in f.attrs:
             raise ExoError(f"{path}: no content_hash attribute (not a gen-data dataset)")
@@ -120,7 +120,7 @@ def train_key(cfg: ExoConfig, dataset_hash: str) -> str:
     return content_hash({"dnn": dnn, "dataset": dataset_hash, "version": __version__})
 
 
-def _mse_full(model, X, Y, chunk: int, backward: bool) -> float:
+def mse_full(model, X, Y, chunk: int, backward: bool) -> float:
     """Mean squared error over all rows (chunked); accumulates gradients if asked."""
     import torch
 
@@ -141,6 +141,79 @@ def _mse_full(model, X, Y, chunk: int, backward: bool) -> float:
 ProgressFn = Callable[[int, int, float, float, float], None]  # epoch, total, train, val, s
 
 
+def _prepare(dataset: Path, cfg: ExoConfig):
+    """Training and validation arrays, scaled to [−1, 1] by the training split's min/max."""
+    X, Y, run_id, runs = load_arrays(dataset, cfg)
+    val = split_runs(run_id, runs, cfg)
+    Xtr, Ytr = X[~val], Y[~val]
+    Xva, Yva = X[val], Y[val]
+    del X, Y
+    if len(Xtr) == 0:
+        raise ExoError(f"{dataset}: no training samples left after the split and filters")
+    sx, sy = Scaler.fit(Xtr), Scaler.fit(Ytr)
+    for arr, sc in ((Xtr, sx), (Xva, sx), (Ytr, sy), (Yva, sy)):
+        arr *= sc.a.astype(np.float32)
+        arr += sc.b.astype(np.float32)
+    return Xtr, Ytr, Xva, Yva, sx, sy
+
+
+def _optimizer(model, d):
+    import torch
+
+    if d.optimizer == "rprop":
+        return torch.optim.Rprop(model.parameters(), lr=d.rprop_lr, etas=tuple(d.rprop_etas),
+                                 step_sizes=tuple(d.rprop_step_sizes))
+    return torch.optim.Adam(model.parameters(), lr=d.adam_lr)
+
+
+def save_checkpoint(path: Path, model, opt, history: list[dict], epoch: int) -> None:
+    """``<work>/checkpoint.pt``: weights, optimizer state, history, epoch and RNG state,
+    written to a temporary name and renamed (a crash never leaves half a checkpoint)."""
+    import torch
+
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(),
+                "history": json.dumps(history), "epoch": epoch,
+                "rng": torch.get_rng_state()}, tmp)
+    os.replace(tmp, path)
+
+
+def load_training_state(path: Path, model, opt, dev) -> tuple[list[dict], int]:
+    """Restore a checkpoint into ``model`` and ``opt``; return (history, epochs done)."""
+    import torch
+
+    if not path.is_file():
+        return [], 0
+    state = torch.load(path, map_location=dev, weights_only=True)
+    model.load_state_dict(state["model"])
+    opt.load_state_dict(state["optimizer"])
+    torch.set_rng_state(state["rng"])
+    return json.loads(state["history"]), int(state["epoch"])
+
+
+def _epoch(model, opt, tX, tY, d, epoch: int, g) -> float:
+    """One epoch; returns the training MSE (full batch for Rprop: before its step)."""
+    import torch
+
+    model.train()
+    if d.optimizer == "rprop":
+        opt.zero_grad()
+        mse = mse_full(model, tX, tY, d.chunk_rows, backward=True)
+        opt.step()
+        return mse
+    g.manual_seed(d.seed + epoch)
+    perm = torch.randperm(len(tX), generator=g)
+    acc = 0.0
+    for i in range(0, len(tX), d.batch_size):
+        idx = perm[i:i + d.batch_size].to(tX.device)
+        opt.zero_grad()
+        loss = torch.mean((model(tX[idx]) - tY[idx]) ** 2)
+        loss.backward()
+        opt.step()
+        acc += loss.detach().item() * len(idx)
+    return acc / len(tX)
+
+
 def run(cfg: ExoConfig, *, dataset: Path, device: str = "cpu", force: bool = False,
         root: Path | None = None, progress: ProgressFn | None = None,
         stop_after: int | None = None) -> tuple[Path, dict]:
@@ -154,51 +227,27 @@ def run(cfg: ExoConfig, *, dataset: Path, device: str = "cpu", force: bool = Fal
     fields = INPUT_SETS[d.inputs]
     check_dataset(dataset, fields)
     dev = resolve_device(device)
-    ds_hash = _dataset_hash(dataset)
+    ds_hash = dataset_hash(dataset)
     key = train_key(cfg, ds_hash)
     final = stage_dir("train", key, root)
-    if (final / "manifest.json").is_file() and not force:
-        m = json.loads((final / "manifest.json").read_text())
-        m["cached"] = True
+    if not force and (m := cached_manifest(final)) is not None:
         return final, m
     ensure_writable(final.parent)
+    # a checkpoint of this very key is valid whatever the flags: --force retrains the
+    # published model, it does not throw away the epochs a Ctrl-C left behind
     work = final.with_name(final.name + ".partial")
-    if force and work.exists():
-        shutil.rmtree(work)
     work.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(d.threads or os.cpu_count() or 1)
 
     t_load = time.perf_counter()
-    X, Y, run_id, runs = load_arrays(dataset, cfg)
-    val = split_runs(run_id, runs, cfg)
-    Xtr, Ytr = X[~val], Y[~val]
-    Xva, Yva = X[val], Y[val]
-    del X, Y
-    if len(Xtr) == 0:
-        raise ExoError(f"{dataset}: no training samples left after the split and filters")
-    sx, sy = Scaler.fit(Xtr), Scaler.fit(Ytr)
-    for arr, sc in ((Xtr, sx), (Xva, sx), (Ytr, sy), (Yva, sy)):
-        arr *= sc.a.astype(np.float32)
-        arr += sc.b.astype(np.float32)
+    Xtr, Ytr, Xva, Yva, sx, sy = _prepare(dataset, cfg)
     t_load = time.perf_counter() - t_load
 
     torch.manual_seed(d.seed)
     model = build_mlp(Xtr.shape[1], list(d.hidden), 3).to(dev)
-    if d.optimizer == "rprop":
-        opt = torch.optim.Rprop(model.parameters(), lr=d.rprop_lr, etas=tuple(d.rprop_etas),
-                                step_sizes=tuple(d.rprop_step_sizes))
-    else:
-        opt = torch.optim.Adam(model.parameters(), lr=d.adam_lr)
-    history: list[dict] = []
-    start = 0
+    opt = _optimizer(model, d)
     ckpt = work / "checkpoint.pt"
-    if ckpt.is_file():
-        state = torch.load(ckpt, map_location=dev, weights_only=True)
-        model.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        history = json.loads(state["history"])
-        start = int(state["epoch"])
-        torch.set_rng_state(state["rng"])
+    history, start = load_training_state(ckpt, model, opt, dev)
     tX, tY = torch.from_numpy(Xtr).to(dev), torch.from_numpy(Ytr).to(dev)
     vX, vY = torch.from_numpy(Xva).to(dev), torch.from_numpy(Yva).to(dev)
     g = torch.Generator().manual_seed(d.seed)
@@ -207,39 +256,19 @@ def run(cfg: ExoConfig, *, dataset: Path, device: str = "cpu", force: bool = Fal
         if stop_after is not None and epoch >= start + stop_after:
             raise KeyboardInterrupt
         t0 = time.perf_counter()
-        model.train()
-        if d.optimizer == "rprop":
-            opt.zero_grad()
-            train_mse = _mse_full(model, tX, tY, d.chunk_rows, backward=True)
-            opt.step()
-        else:
-            g.manual_seed(d.seed + epoch)
-            perm = torch.randperm(len(tX), generator=g)
-            acc = 0.0
-            for i in range(0, len(tX), d.batch_size):
-                idx = perm[i:i + d.batch_size].to(dev)
-                opt.zero_grad()
-                loss = torch.mean((model(tX[idx]) - tY[idx]) ** 2)
-                loss.backward()
-                opt.step()
-                acc += loss.detach().item() * len(idx)
-            train_mse = acc / len(tX)
+        train_mse = _epoch(model, opt, tX, tY, d, epoch, g)
         model.eval()
-        val_mse = _mse_full(model, vX, vY, d.chunk_rows, backward=False) if len(vX) else float("nan")
+        val_mse = mse_full(model, vX, vY, d.chunk_rows, backward=False) if len(vX) else float("nan")
         dt = time.perf_counter() - t0
         history.append({"epoch": epoch + 1, "train_mse_pct": 100 * train_mse,
                         "val_mse_pct": 100 * val_mse, "seconds": dt})
         if progress:
             progress(epoch + 1, d.epochs, 100 * train_mse, 100 * val_mse, dt)
         if (epoch + 1) % d.checkpoint_every == 0 or epoch + 1 == d.epochs:
-            tmp = ckpt.with_name("checkpoint.pt.tmp")
-            torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(),
-                        "history": json.dumps(history), "epoch": epoch + 1,
-                        "rng": torch.get_rng_state()}, tmp)
-            os.replace(tmp, ckpt)
+            save_checkpoint(ckpt, model, opt, history, epoch + 1)
     # Rprop reports the loss before its step: evaluate the final weights once more
-    final_train = _mse_full(model, tX, tY, d.chunk_rows, backward=False)
-    final_val = _mse_full(model, vX, vY, d.chunk_rows, backward=False) if len(vX) else float("nan")
+    final_train = mse_full(model, tX, tY, d.chunk_rows, backward=False)
+    final_val = mse_full(model, vX, vY, d.chunk_rows, backward=False) if len(vX) else float("nan")
     meta = {
         "format": "exo-mlp-1", "hidden": list(d.hidden), "activation": d.activation,
         "input_set": d.inputs, "inputs": column_names(fields),
@@ -249,20 +278,22 @@ def run(cfg: ExoConfig, *, dataset: Path, device: str = "cpu", force: bool = Fal
         "mse_definition": "100 * mean((y_hat - y)^2) on outputs scaled to [-1, 1]",
     }
     epoch_s = [h["seconds"] for h in history[start:]]
-    manifest = {
-        "stage": "train", "key": key, "version": __version__, "device": dev,
-        "dataset_hash": ds_hash, "train_samples": len(Xtr), "val_samples": len(Xva),
-        "epochs": d.epochs, "final_train_mse_pct": 100 * final_train,
+    own = {
+        "device": dev, "dataset_hash": ds_hash, "train_samples": len(Xtr),
+        "val_samples": len(Xva), "epochs": d.epochs, "final_train_mse_pct": 100 * final_train,
         "final_val_mse_pct": 100 * final_val, "load_seconds": t_load,
         "epoch_seconds_median": float(np.median(epoch_s)) if epoch_s else None,
         "epoch_seconds_per_million": (float(np.median(epoch_s)) / (len(Xtr) / 1e6)) if epoch_s else None,
         "train_wall_s": time.perf_counter() - wall0, "resumed_from_epoch": start,
         "threads": torch.get_num_threads(),
     }
-    with atomic_dir(final) as tmp:
+
+    def build(tmp: Path) -> dict:
         save_model(tmp, model.cpu(), meta)
         (tmp / "history.json").write_text(json.dumps(history, indent=1))
-        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))
+        return own
+
+    manifest = publish(final, "train", key, build, upstream={"dataset": ds_hash},
+                       config={"dnn": d.model_dump(mode="json")})
     shutil.rmtree(work, ignore_errors=True)
-    manifest["cached"] = False
     return final, manifest

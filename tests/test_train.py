@@ -47,7 +47,7 @@ def synthetic_dataset(path: Path, n_runs: int = 8, n: int = 2500, seed: int = 0)
                      "solver_iterations": np.ones(n, np.int16),
                      "solver_time": np.zeros(n, np.float32),
                      "_outcome": np.array("ok"), "_reason": np.array("")}
-    gen_data._write_dataset(path, specs, shards, cfg, "synthetic")
+    gen_data.write_dataset(path, specs, shards, cfg, "synthetic")
 
 
 def test_learns_a_known_smooth_function(root, tmp_path):
