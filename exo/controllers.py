@@ -26,6 +26,7 @@ import numpy as np
 from exo.config import ExoConfig, Hybrid
 from exo.kernels import InterpretedCall, Kernels, find_compiler, load_kernels
 from exo.layout import HYBRID_OUT, OBS, PI_PAR
+from exo.network import INPUT_SETS
 from exo.nmpc import GaussNewtonSolver, SolveResult
 from exo.nmpc_problem import NmpcProblem
 from exo.policy import CPolicy, NumpyPolicy, policy_expression, policy_function
@@ -88,6 +89,7 @@ class NmpcController:
     """The NMPC expert behind the controller interface."""
 
     name = "nmpc"
+    last_parts = None  # no split of T_R
 
     def __init__(self, cfg: ExoConfig, kernels: Kernels | None = None):
         self.cfg = cfg
@@ -153,16 +155,18 @@ class _LearnedController:
     12 or 15 entries of :attr:`Observation.vector`."""
 
     def __init__(self, policy: NumpyPolicy, input_set: str, compiled: bool):
-        self.with_prev = input_set == "paper+prev"
         self.compiled = compiled and find_compiler() is not None
         self.cpolicy = CPolicy(policy) if self.compiled else None
 
-        self.n_in = 15 if self.with_prev else 12
+        # the observation vector starts with the network's inputs, 3 numbers per field
+        self.n_in = 3 * len(INPUT_SETS[input_set])
+        self.last_solve = None
 
 class DnnController(_LearnedController):
     """NMPC-DNN: the network's output applied as is."""
 
     name = "nmpc-dnn"
+    last_parts = None
 
     def __init__(self, policy: NumpyPolicy, input_set: str, compiled: bool = True):
         super().__init__(policy, input_set, compiled)

@@ -114,7 +114,6 @@ class Kernels:
     nmpc_rj: _Call
     nmpc_target: _Call
     lib: ctypes.CDLL | None = None
-    library_path: Path | None = None
 
 
 def _functions(substeps: int, P: int, M: int) -> list[ca.Function]:
@@ -193,7 +192,7 @@ def build_library(substeps: int, P: int, M: int, root: Path | None = None) -> Pa
 def load_kernels(substeps: int, P: int, M: int, mode: str = "auto") -> Kernels:
     """The loop's functions for this structure; ``mode`` is ``auto|compiled|interpreted``."""
     funcs = _functions(substeps, P, M)
-    lib = path = None
+    lib = None
     if mode in ("auto", "compiled"):
         try:
             path = build_library(substeps, P, M)
@@ -208,4 +207,4 @@ def load_kernels(substeps: int, P: int, M: int, mode: str = "auto") -> Kernels:
         calls = [InterpretedCall(f) for f in funcs]
         return Kernels("interpreted", substeps, P, M, *calls)
     calls = [CompiledCall(f, lib) for f in funcs]
-    return Kernels("compiled", substeps, P, M, *calls, lib=lib, library_path=path)
+    return Kernels("compiled", substeps, P, M, *calls, lib=lib)

@@ -30,7 +30,6 @@ import numpy as np
 
 JOINTS = ("ankle", "knee", "hip")
 """Joint names, in the order of every per-joint array."""
-N_JOINTS = len(JOINTS)
 N_PARAMS = 12
 GRAVITY = 9.81
 

@@ -18,6 +18,7 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import lsq_linear
 
+from exo.config import Simulation
 from exo.kernels import Kernels, load_kernels
 from exo.layout import LINE_SEARCH, NMPC_OUT, NMPC_STAT, NMPC_STEP
 from exo.nmpc_problem import NmpcProblem, nmpc_syms, residual_expr
@@ -61,7 +62,7 @@ class GaussNewtonSolver:
 
     def __init__(self, problem: NmpcProblem, kernels: Kernels | None = None, mode: str = "auto"):
         P, M = problem.prediction_horizon, problem.control_horizon
-        self.kernels = kernels or load_kernels(4, P, M, mode)
+        self.kernels = kernels or load_kernels(Simulation().substeps, P, M, mode)
         if (self.kernels.prediction_horizon, self.kernels.control_horizon) != (P, M):
             raise ValueError("kernels were built for other horizons")
         self.problem = problem

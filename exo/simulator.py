@@ -72,7 +72,13 @@ class Observation:
 
 
 class Controller(Protocol):
+    """What :func:`simulate` needs of a controller, and the diagnostics it records."""
+
     name: str
+    last_solve: SolveResult | None
+    """The last step's NMPC solve (status, iterations, time), or None for no solver."""
+    last_parts: tuple[np.ndarray, np.ndarray, np.ndarray] | None
+    """The last T_R's split (base, K_P part, K_I part) for PI controllers, else None."""
 
     def reset(self, case: SimCase) -> None: ...
 
@@ -242,7 +248,7 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
     tr_prev = np.zeros(3)
     lever = case.lever_arm
     controller.reset(case)
-    has_parts = hasattr(controller, "last_parts")
+    has_parts = getattr(controller, "last_parts", None) is not None
     if has_parts:  # a hybrid controller's split of T_R (DNN, P and I parts)
         for key in ("O", "P", "I"):
             rec[key] = np.full((n, 3), np.nan)

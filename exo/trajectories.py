@@ -21,7 +21,7 @@ path ``θ(s)``), so the human 'brain' gets consistent ``θ̈_ref``.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from functools import cache, lru_cache
 
 import casadi as ca
@@ -43,9 +43,6 @@ class SquatShape:
     descent_fraction: float
     hold_fraction: float
     stand_fraction: float
-
-    def as_dict(self) -> dict[str, float]:
-        return asdict(self)
 
 
 @cache

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import functools
 import json
-import sys
 import time
 from pathlib import Path
 from typing import Annotated
@@ -423,6 +422,3 @@ def _print_plan(specs) -> None:
                   f"{s.cycle_time:g}", f"{s.control_step * 1e3:g}", str(s.seed), f"{s.n_samples:,}")
     console.print(t)
 
-
-def main() -> None:  # pragma: no cover
-    sys.exit(app())

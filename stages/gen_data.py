@@ -40,6 +40,7 @@ a Dask one hash the same.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hashlib
 import itertools
@@ -151,7 +152,7 @@ def rollout(spec: RunSpec, cfg_json: str) -> dict:
     a = cfg.dataset.initial_offset_deg
     if a > 0:
         offset = np.random.default_rng(spec.seed).uniform(-a, a, 3)
-        case = case.__class__(**{**case.__dict__, "robot_offset": np.radians(offset)})
+        case = dataclasses.replace(case, robot_offset=np.radians(offset))
     run = simulate(case, ctl, ctl.kernels)
     s = run.series
     n = run.n_steps

@@ -30,6 +30,9 @@ from exo.model import JOINTS
 
 PAPER = {"train_mse_pct": 0.070, "reduction_pct": (30.9, 41.8, 29.7), "nmpc_ms": 60.0,
          "hybrid_ms": 0.04, "compute_reduction_pct": 99.93}
+"""The paper's numbers (Section 4), the one place they are typed."""
+GOALS = {"hybrid_vs_dnn": 0.3, "hybrid_vs_nmpc": 1.0, "hybrid_step_us": 5.0}
+"""The goals' thresholds: hybrid error ≤ this × NMPC-DNN's and × NMPC's, step time (µs)."""
 LABELS = {"nmpc": "NMPC", "nmpc+pi": "NMPC + PI", "pi": "PI alone", "nmpc-dnn": "NMPC-DNN",
           "hybrid": "Hybrid NMPC-DNN-PI", "none": "human alone"}
 
@@ -49,7 +52,8 @@ def fig_training(history: list[dict], path: Path) -> None:
     ep = [h["epoch"] for h in history]
     ax.semilogy(ep, [h["train_mse_pct"] for h in history], label="train")
     ax.semilogy(ep, [h["val_mse_pct"] for h in history], label="validation (held-out runs)")
-    ax.axhline(PAPER["train_mse_pct"], color="k", ls="--", lw=1, label="paper: 0.070 %")
+    ax.axhline(PAPER["train_mse_pct"], color="k", ls="--", lw=1,
+               label=f"paper: {PAPER['train_mse_pct']:.3f} %")
     ax.set_xlabel("epoch")
     ax.set_ylabel("MSE (%) on outputs scaled to [−1, 1]")
     ax.set_title("Fig. 4 — training MSE per epoch")
@@ -209,19 +213,22 @@ def goals(metrics: dict, train_manifest: dict) -> list[tuple[str, str, bool]]:
     out = []
     mse = train_manifest["final_train_mse_pct"]
     val = train_manifest["final_val_mse_pct"]
-    out.append(("train MSE ≤ 0.070 %", f"{mse:.4f} % (validation {val:.4f} %)",
-                mse <= 0.070))
+    out.append((f"train MSE ≤ {PAPER['train_mse_pct']:.3f} %",
+                f"{mse:.4f} % (validation {val:.4f} %)", mse <= PAPER["train_mse_pct"]))
     h, d, n = c["hybrid"], c["nmpc-dnn"], c["nmpc"]
     if all("rms_tracking_error" in x for x in (h, d, n)):
         ratio = np.asarray(h["rms_tracking_error"]) / np.asarray(d["rms_tracking_error"])
-        out.append(("hybrid RMS tracking error ≤ 0.3 × NMPC-DNN's, every joint",
-                    " / ".join(f"{x:.3f}" for x in ratio), bool(np.all(ratio <= 0.3))))
+        lim = GOALS["hybrid_vs_dnn"]
+        out.append((f"hybrid RMS tracking error ≤ {lim:g} × NMPC-DNN's, every joint",
+                    " / ".join(f"{x:.3f}" for x in ratio), bool(np.all(ratio <= lim))))
         vs = np.asarray(h["rms_tracking_error"]) / np.asarray(n["rms_tracking_error"])
         out.append(("hybrid RMS tracking error no worse than NMPC's, every joint",
-                    "hybrid/NMPC " + " / ".join(f"{x:.2f}" for x in vs), bool(np.all(vs <= 1.0))))
+                    "hybrid/NMPC " + " / ".join(f"{x:.2f}" for x in vs),
+                    bool(np.all(vs <= GOALS["hybrid_vs_nmpc"]))))
     if "human_torque_reduction_pct" in h:
         red = np.asarray(h["human_torque_reduction_pct"])
-        out.append(("human RMS torque reduction ≥ paper's (30.9 / 41.8 / 29.7 %)",
+        paper = " / ".join(f"{x:g}" for x in PAPER["reduction_pct"])
+        out.append((f"human RMS torque reduction ≥ paper's ({paper} %)",
                     " / ".join(f"{x:.1f}" for x in red), bool(np.all(red >= PAPER["reduction_pct"]))))
     env = metrics.get("population", {}).get("envelope", {})
     if "nmpc" in env:
@@ -232,8 +239,9 @@ def goals(metrics: dict, train_manifest: dict) -> list[tuple[str, str, bool]]:
                     f"{e['within_bounds_cells']}/{e['cells']}",
                     e["within_bounds_cells"] == e["cells"]))
     if "step_time_median_us" in h:
-        out.append(("hybrid controller step ≤ 5 µs median", f"{h['step_time_median_us']:.2f} µs",
-                    h["step_time_median_us"] <= 5.0))
+        lim = GOALS["hybrid_step_us"]
+        out.append((f"hybrid controller step ≤ {lim:g} µs median",
+                    f"{h['step_time_median_us']:.2f} µs", h["step_time_median_us"] <= lim))
     return out
 
 
@@ -271,20 +279,24 @@ def paper_table(metrics: dict, train_manifest: dict) -> tuple[list[str], list[li
     h, n = c["hybrid"], c["nmpc"]
     red = h.get("human_torque_reduction_pct", [float("nan")] * 3)
     rows = [
-        ["training MSE (%)", "0.070", f"{train_manifest['final_train_mse_pct']:.4f} "
+        ["training MSE (%)", f"{PAPER['train_mse_pct']:.3f}", f"{train_manifest['final_train_mse_pct']:.4f} "
                                        f"(val {train_manifest['final_val_mse_pct']:.4f})"],
-        ["RMS human torque reduction ankle / knee / hip (%)", "30.9 / 41.8 / 29.7",
+        ["RMS human torque reduction ankle / knee / hip (%)",
+         " / ".join(f"{x:g}" for x in PAPER["reduction_pct"]),
          " / ".join(f"{x:.1f}" for x in red)],
-        ["NMPC per control step (ms)", "60", f"{n.get('step_time_median_us', float('nan')) / 1e3:.4f}"],
-        ["hybrid per control step (ms)", "0.04", f"{h.get('step_time_median_us', float('nan')) / 1e3:.4f}"],
-        ["compute reduction hybrid vs NMPC (%)", "99.93",
+        ["NMPC per control step (ms)", f"{PAPER['nmpc_ms']:g}",
+         f"{n.get('step_time_median_us', float('nan')) / 1e3:.4f}"],
+        ["hybrid per control step (ms)", f"{PAPER['hybrid_ms']:g}",
+         f"{h.get('step_time_median_us', float('nan')) / 1e3:.4f}"],
+        ["compute reduction hybrid vs NMPC (%)", f"{PAPER['compute_reduction_pct']:g}",
          f"{metrics.get('compute_reduction_pct', float('nan')):.2f}"],
     ]
     if "nmpc_ipopt" in metrics:
         ip = metrics["nmpc_ipopt"]
-        rows.insert(3, ["NMPC per control step, IPOPT on the same problem (ms)", "60 (SNOPT)",
+        rows.insert(3, ["NMPC per control step, IPOPT on the same problem (ms)",
+                        f"{PAPER['nmpc_ms']:g} (SNOPT)",
                         f"{ip['step_time_median_us'] / 1e3:.3f}"])
-        rows.append(["compute reduction hybrid vs IPOPT-NMPC (%)", "99.93",
+        rows.append(["compute reduction hybrid vs IPOPT-NMPC (%)", f"{PAPER['compute_reduction_pct']:g}",
                      f"{metrics['compute_reduction_vs_ipopt_pct']:.3f}"])
     return ["quantity", "paper", "this run"], rows
 

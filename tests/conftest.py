@@ -5,13 +5,38 @@ per-test temporary folder."""
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+SMOKE = REPO / "configs" / "smoke.yaml"
 KERNEL_CACHE = REPO / "artifacts" / "test-cache"
 os.environ.setdefault("EXO_ARTIFACTS", str(KERNEL_CACHE))
+
+
+def run_exo(*args, root: Path | None = None, env: dict | None = None) -> subprocess.CompletedProcess:
+    """The real CLI (``python -m exo_cli``) in the repository, output captured; ``root``
+    sets the artifacts folder, ``env`` adds variables."""
+    full = {**os.environ, **(env or {})}
+    if root is not None:
+        full["EXO_ARTIFACTS"] = str(root)
+    return subprocess.run([sys.executable, "-m", "exo_cli", *map(str, args)], cwd=REPO,
+                          env=full, capture_output=True, text=True)
+
+
+def fresh_root(folder: Path) -> Path:
+    """An empty artifacts root that shares the suite's compiled kernels."""
+    (folder / "kernels").symlink_to(Path(os.environ["EXO_ARTIFACTS"]).resolve() / "kernels")
+    return folder
+
+
+@pytest.fixture
+def root(tmp_path):
+    """A fresh artifacts root (per test) sharing the compiled kernels."""
+    return fresh_root(tmp_path)
 
 
 @pytest.fixture(scope="session")

@@ -1,5 +1,7 @@
 """Closed loop on a training condition (issue: 75 kg / 1.70 m, 3 s, no disturbance, 2 ms)."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -54,7 +56,7 @@ def test_disturbance_is_the_configured_signal(paper_cfg, kernels):
     """d(t) = 5 sin t + 0.2 sin(1000 t + π/2) recorded at t_k, closed form."""
     case = make_case(paper_cfg, mass=80, height=1.90, cycle_time=1.75, trajectory=25,
                      disturbance=True)
-    case = case.__class__(**{**case.__dict__, "duration": 0.2})
+    case = dataclasses.replace(case, duration=0.2)
     run = simulate(case, NmpcController(paper_cfg, kernels), kernels)
     t = run.series["t"]
     expect = 5 * np.sin(t) + 0.2 * np.sin(1000 * t + np.pi / 2)

@@ -2,22 +2,15 @@
 
 import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import h5py
 import pytest
+from conftest import REPO
+from conftest import run_exo as exo
 
 from exo.config import load_config
 from exo.errors import ConfigError
-
-REPO = Path(__file__).resolve().parents[1]
-
-
-def exo(*args, env=None):
-    return subprocess.run([sys.executable, "-m", "exo_cli", *args], cwd=REPO,
-                          capture_output=True, text=True, env={**os.environ, **(env or {})})
 
 
 def test_paper_config_holds_the_spec_numbers(paper_cfg):

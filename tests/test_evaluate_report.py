@@ -1,22 +1,17 @@
 """`exo evaluate` and `exo report` on the smoke pipeline, through the real CLI."""
 
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
+from conftest import SMOKE, fresh_root, run_exo
 
 from exo.config import Hybrid, load_config
 from exo.controllers import DnnController, HybridController
 from exo.simulator import Observation, make_case, simulate
 from stages.evaluate import load_policy
 
-REPO = Path(__file__).resolve().parents[1]
-SMOKE = REPO / "configs" / "smoke.yaml"
 FIGURES = ("fig4_training_mse.png", "fig5_tracking.png", "fig6_hybrid_split.png",
            "fig7_robot_states.png", "fig8_human_torque.png", "population_cycle_time.png",
            "population_disturbance.png")
@@ -24,13 +19,11 @@ FIGURES = ("fig4_training_mse.png", "fig5_tracking.png", "fig6_hybrid_split.png"
 
 @pytest.fixture(scope="module")
 def pipeline(tmp_path_factory):
-    root = tmp_path_factory.mktemp("pipeline")
-    (root / "kernels").symlink_to(Path(os.environ["EXO_ARTIFACTS"]).resolve() / "kernels")
-    env = {**os.environ, "EXO_ARTIFACTS": str(root)}
+    root = fresh_root(tmp_path_factory.mktemp("pipeline"))
+    env = {"EXO_ARTIFACTS": str(root)}
     outs = {}
     for stage in ("gen-data", "train", "evaluate", "report"):
-        p = subprocess.run([sys.executable, "-m", "exo_cli", stage, "--config", str(SMOKE)],
-                           cwd=REPO, env=env, capture_output=True, text=True)
+        p = run_exo(stage, "--config", SMOKE, root=root)
         assert p.returncode == 0, (stage, p.stderr)
         outs[stage] = p.stdout
     ev = next(f for f in (root / "evaluate").iterdir() if not f.name.startswith("."))
@@ -86,8 +79,7 @@ def test_cached_reruns_and_missing_or_mismatched_artifacts(pipeline, tmp_path):
     env = pipeline["env"]
 
     def exo(*args, env=env):
-        return subprocess.run([sys.executable, "-m", "exo_cli", *args], cwd=REPO, env=env,
-                              capture_output=True, text=True)
+        return run_exo(*args, env=env)
 
     p = exo("evaluate", "--config", str(SMOKE))
     assert p.returncode == 0 and "cached" in p.stdout
@@ -97,7 +89,7 @@ def test_cached_reruns_and_missing_or_mismatched_artifacts(pipeline, tmp_path):
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert p.returncode == 2 and len(lines) == 1 and "input set 'paper'" in lines[0], p.stderr
     # nothing generated yet in an empty root
-    empty = {**os.environ, "EXO_ARTIFACTS": str(tmp_path)}
+    empty = {"EXO_ARTIFACTS": str(tmp_path)}
     for stage in ("evaluate", "report"):
         p = exo(stage, "--config", str(SMOKE), env=empty)
         lines = [ln for ln in p.stderr.splitlines() if ln.strip()]

@@ -11,27 +11,16 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from conftest import REPO, SMOKE
+from conftest import run_exo as exo
 
 from exo.config import load_config
 from stages import gen_data
 
-REPO = Path(__file__).resolve().parents[1]
-SMOKE = REPO / "configs" / "smoke.yaml"
 # 4 cycle times × 12 = 48 short rollouts: long enough to be killed midway
 LONGER = ["dataset.cycle_times=[1.5,2.0,2.5,3.0]"]
 
 
-@pytest.fixture
-def root(tmp_path):
-    """A fresh artifacts root that shares the suite's compiled kernels."""
-    (tmp_path / "kernels").symlink_to(Path(os.environ["EXO_ARTIFACTS"]).resolve() / "kernels")
-    return tmp_path
-
-
-def exo(*args, root):
-    env = {**os.environ, "EXO_ARTIFACTS": str(root)}
-    return subprocess.run([sys.executable, "-m", "exo_cli", *args], cwd=REPO, env=env,
-                          capture_output=True, text=True)
 
 
 def test_smoke_end_to_end_layout_matches_the_plan(root):
@@ -143,8 +132,6 @@ def test_bad_input_one_line_and_nothing_lost(root, tmp_path):
         locked.mkdir()
         locked.chmod(0o500)
     env_root = locked / "artifacts"
-    p = subprocess.run([sys.executable, "-m", "exo_cli", "gen-data", "--config", str(SMOKE)],
-                       cwd=REPO, capture_output=True, text=True,
-                       env={**os.environ, "EXO_ARTIFACTS": str(env_root)})
+    p = exo("gen-data", "--config", SMOKE, root=env_root)
     _one_line_error(p, "cannot write the output folder")
     assert (folder / "dataset.h5").read_bytes() == before

@@ -3,13 +3,10 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import REPO, SMOKE, run_exo
 
 from exo.config import Hybrid, load_config
 from exo.controllers import NmpcController, PiOnBase
@@ -19,8 +16,6 @@ from exo.stability import loop_warnings
 from stages import population
 from stages.report import _map_grid, envelope_rows, fig_population
 
-REPO = Path(__file__).resolve().parents[1]
-SMOKE = REPO / "configs" / "smoke.yaml"
 CORNERS = [(1.45, 18.0), (1.45, 35.0), (2.00, 18.0), (2.00, 35.0)]
 
 
@@ -81,16 +76,12 @@ def test_loop_check_warns_on_weak_straps_and_not_on_defaults(paper_cfg):
     assert len(lines) == 1 and "75 kg / 1.7 m" in lines[0] and "unstable" in lines[0]
 
 
-def test_simulate_cli_warns_before_running(tmp_path):
-    env = {**os.environ, "EXO_ARTIFACTS": str(tmp_path)}
-    (tmp_path / "kernels").symlink_to(Path(os.environ["EXO_ARTIFACTS"]).resolve() / "kernels")
-    p = subprocess.run([sys.executable, "-m", "exo_cli", "simulate", "--config", str(SMOKE),
-                        "--cycle-time", "0.5", "--set", "straps.damping=[50,50,50]"],
-                       cwd=REPO, env=env, capture_output=True, text=True)
+def test_simulate_cli_warns_before_running(root):
+    p = run_exo("simulate", "--config", SMOKE, "--cycle-time", "0.5",
+                "--set", "straps.damping=[50,50,50]", root=root)
     assert p.returncode == 0, p.stderr
     assert "warning:" in p.stderr and "unstable" in p.stderr
-    p = subprocess.run([sys.executable, "-m", "exo_cli", "simulate", "--config", str(SMOKE),
-                        "--cycle-time", "0.5"], cwd=REPO, env=env, capture_output=True, text=True)
+    p = run_exo("simulate", "--config", SMOKE, "--cycle-time", "0.5", root=root)
     assert p.returncode == 0 and "warning:" not in p.stderr, p.stderr
 
 

@@ -1,30 +1,19 @@
 """`exo train`: learning, saving/reloading, the fast inference paths, resume, bad input."""
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
 import torch
+from conftest import SMOKE, run_exo
 
 from exo.config import load_config
 from exo.errors import ExoError
 from exo.network import load_model
 from exo.policy import CPolicy, NumpyPolicy
 from stages import gen_data, train
-
-REPO = Path(__file__).resolve().parents[1]
-SMOKE = REPO / "configs" / "smoke.yaml"
-
-
-@pytest.fixture
-def root(tmp_path):
-    (tmp_path / "kernels").symlink_to(Path(os.environ["EXO_ARTIFACTS"]).resolve() / "kernels")
-    return tmp_path
 
 
 def synthetic_dataset(path: Path, n_runs: int = 8, n: int = 2500, seed: int = 0) -> None:
@@ -64,11 +53,8 @@ def test_learns_a_known_smooth_function(root, tmp_path):
 
 
 def test_smoke_pipeline_through_the_cli_and_reload(root):
-    env = {**os.environ, "EXO_ARTIFACTS": str(root)}
-
     def exo(*args):
-        return subprocess.run([sys.executable, "-m", "exo_cli", *args], cwd=REPO, env=env,
-                              capture_output=True, text=True)
+        return run_exo(*args, root=root)
 
     assert exo("gen-data", "--config", str(SMOKE), "--workers", "2").returncode == 0
     p = exo("train", "--config", str(SMOKE))
@@ -142,9 +128,7 @@ def test_bad_input_one_clear_line(root, tmp_path):
     with pytest.raises(ExoError, match="do not match the architecture"):
         load_model(bad)
     if not torch.cuda.is_available():
-        p = subprocess.run([sys.executable, "-m", "exo_cli", "train", "--config", str(SMOKE),
-                            "--device", "cuda"], cwd=REPO, capture_output=True, text=True,
-                           env={**os.environ, "EXO_ARTIFACTS": str(root)})
+        p = run_exo("train", "--config", SMOKE, "--device", "cuda", root=root)
         assert p.returncode == 2
         lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
         assert len(lines) == 1 and "CUDA is not available" in lines[0], p.stderr
