@@ -8,6 +8,7 @@ the new one is complete.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import platform
@@ -16,6 +17,7 @@ import tempfile
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 from exo.errors import ExoError
@@ -63,28 +65,84 @@ def atomic_dir(final: Path) -> Iterator[Path]:
 
 
 MANIFEST = "manifest.json"
+CHECKSUM = "blake2b-128"
 
 
-def cached_manifest(final: Path) -> dict | None:
-    """The manifest of a finished artifact folder, flagged ``cached``; ``None`` when the
-    folder has none (never built, or an interrupted build that was never published)."""
+def file_checksum(path: Path) -> str:
+    """BLAKE2b (128-bit) of a file, read in 4 MiB blocks (0.5 s for the 324 MB paper
+    dataset here)."""
+    h = hashlib.blake2b(digest_size=16)
+    with open(path, "rb") as fh:
+        while block := fh.read(1 << 22):
+            h.update(block)
+    return h.hexdigest()
+
+
+def file_checksums(folder: Path) -> dict[str, dict]:
+    """``{relative path: {size, blake2b-128}}`` of every file of an artifact folder except
+    its manifest."""
+    out = {}
+    for path in sorted(folder.rglob("*")):
+        if path.is_file() and path.name != MANIFEST:
+            out[str(path.relative_to(folder))] = {"size": path.stat().st_size,
+                                                  CHECKSUM: file_checksum(path)}
+    return out
+
+
+def verify(folder: Path, manifest: dict) -> list[str]:
+    """What differs between an artifact folder and the checksums its manifest recorded
+    (sizes first, so a truncated file costs no read); empty when intact.  A manifest
+    without checksums (written before they were recorded) cannot be checked."""
+    problems = []
+    for name, rec in manifest.get("files", {}).items():
+        path = folder / name
+        if not path.is_file():
+            problems.append(f"{name}: missing")
+        elif path.stat().st_size != rec["size"]:
+            problems.append(f"{name}: {path.stat().st_size:,} bytes, manifest says {rec['size']:,}")
+        elif file_checksum(path) != rec[CHECKSUM]:
+            problems.append(f"{name}: checksum differs from the manifest's")
+    return problems
+
+
+@dataclass
+class Cached:
+    """What a stage finds at its artifact's place: a verified manifest, or the damage that
+    makes it rebuild (``manifest`` None)."""
+
+    manifest: dict | None
+    damage: list[str]
+
+
+def check_cached(final: Path) -> Cached:
+    """The manifest of a finished artifact folder, flagged ``cached``, if every file it
+    lists is intact; otherwise ``manifest=None`` and, for a damaged folder, what is wrong
+    (never built, or an interrupted build that was never published: no damage)."""
     path = final / MANIFEST
     if not path.is_file():
-        return None
-    manifest = json.loads(path.read_text())
+        return Cached(None, [])
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return Cached(None, [f"{MANIFEST}: not readable JSON"])
+    damage = verify(final, manifest)
+    if damage:
+        return Cached(None, damage)
     manifest["cached"] = True
-    return manifest
+    return Cached(manifest, [])
 
 
 def publish(final: Path, stage: str, key: str, build: Callable[[Path], dict],
-            *, config: dict | None = None, upstream: dict | None = None) -> dict:
+            *, config: dict | None = None, upstream: dict | None = None,
+            replaced: list[str] | None = None) -> dict:
     """The one way a stage writes its artifact.
 
     ``build(tmp)`` writes the stage's files into a temporary folder and returns the
     stage's own manifest fields; ``manifest.json`` gets those plus what every stage
     records (stage, key, package version, upstream hashes, resolved config, wall time,
-    machine); the folder is then renamed into place (:func:`atomic_dir`).  Returns the
-    manifest with ``cached: False``.
+    machine, every file's size and checksum); the folder is then renamed into place
+    (:func:`atomic_dir`).  ``replaced`` is the damage of the artifact this one replaces.
+    Returns the manifest with ``cached: False``.
     """
     from exo import __version__
     from exo.machine import cpu_model
@@ -98,8 +156,11 @@ def publish(final: Path, stage: str, key: str, build: Callable[[Path], dict],
                     "machine": {"cpu": cpu_model(), "host": platform.node(),
                                 "python": platform.python_version()},
                     "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+        if replaced:
+            manifest["replaced_damaged_artifact"] = replaced
         if config is not None:
             manifest["config"] = config
+        manifest["files"] = file_checksums(tmp)
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2))
     manifest["cached"] = False
     return manifest

@@ -33,7 +33,8 @@ Range = tuple[float, float]
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # no inf/nan anywhere: a bound of inf or a gain of nan is never what a user meant
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class Body(_Strict):
@@ -357,7 +358,7 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
         where = f" (line {line + 1})" if line is not None else ""
         raise ConfigError([f"{path}: not valid YAML{where}"]) from None
     if data is None:
-        data = {}
+        raise ConfigError([f"{path}: the file is empty; start from configs/paper.yaml"])
     if not isinstance(data, dict):
         raise ConfigError([f"{path}: top level must be a mapping of sections"])
     return data
@@ -389,24 +390,62 @@ def apply_overrides(tree: dict[str, Any], overrides: list[str]) -> dict[str, Any
     return tree
 
 
-def _format_error(err: dict[str, Any]) -> str:
+def _tuple_length(tree: dict[str, Any], loc: tuple) -> int | None:
+    """Expected length of the fixed-size tuple field at ``loc`` (None if not one)."""
+    model: Any = ExoConfig
+    for part in loc:
+        field = getattr(model, "model_fields", {}).get(part)
+        if field is None:
+            return None
+        ann = field.annotation
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            model = ann
+            continue
+        args = getattr(ann, "__args__", ())
+        if getattr(ann, "__origin__", None) is tuple and args and Ellipsis not in args:
+            return len(args)
+        return None
+    return None
+
+
+def _format_error(err: dict[str, Any], tree: dict[str, Any] | None = None) -> str:
     loc = ".".join(str(p) for p in err["loc"] if not str(p).startswith("function-"))
     msg = err["msg"]
     if err["type"] == "extra_forbidden":
         msg = "unknown key"
     elif err["type"] == "missing":
         msg = "required"
+    elif err["type"] == "finite_number":
+        msg = "must be a finite number"
+    if err["type"] in ("missing", "too_long") and err["loc"]:
+        # a short or long fixed-size list: name the list and the count, not item 2
+        parent = err["loc"][:-1] if err["type"] == "missing" else err["loc"]
+        n = _tuple_length(tree or {}, tuple(p for p in parent if isinstance(p, str)))
+        if n is not None and all(isinstance(p, str) for p in parent):
+            got = _lookup(tree or {}, parent)
+            count = len(got) if isinstance(got, list | tuple) else "?"
+            per = ", one per joint" if n == 3 else ""
+            return f"{'.'.join(parent)}: expected {n} values{per} (got {count}: {got!r})"
     inp = err.get("input")
     quiet = err["type"] in ("extra_forbidden", "missing") or isinstance(inp, dict)
     shown = "" if quiet else f" (got {inp!r})"
     return f"{loc or '<root>'}: {msg}{shown}"
 
 
+def _lookup(tree: Any, loc) -> Any:
+    for part in loc:
+        if not isinstance(tree, dict):
+            return None
+        tree = tree.get(part)
+    return tree
+
+
 def validate(tree: dict[str, Any]) -> ExoConfig:
     try:
         return ExoConfig.model_validate(tree)
     except ValidationError as exc:
-        raise ConfigError([_format_error(e) for e in exc.errors()]) from None
+        lines = list(dict.fromkeys(_format_error(e, tree) for e in exc.errors()))
+        raise ConfigError(lines) from None
 
 
 def check_consistency(cfg: ExoConfig) -> None:

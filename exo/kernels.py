@@ -143,8 +143,9 @@ def compile_functions(funcs: list[ca.Function], subdir: str, extra_sources: tupl
     if cc is None:
         raise CompilerMissing("no C compiler found (set CC or install gcc)")
     base = ((root or artifacts_root()) / subdir).resolve()
-    base.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=base, prefix=".build-") as tmp:
+    # generate and hash in the system's temporary folder, so a cached library is found
+    # without writing anything under the artifacts (which may be read-only)
+    with tempfile.TemporaryDirectory(prefix="exo-build-") as tmp:
         tmpdir = Path(tmp)
         names = []
         if funcs:
@@ -168,13 +169,22 @@ def compile_functions(funcs: list[ca.Function], subdir: str, extra_sources: tupl
         lib = final / "libexo.so"
         if lib.is_file():
             return lib
+        try:
+            base.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ExoError(f"{base}: cannot create the kernel cache "
+                           f"({exc.strerror or type(exc).__name__})") from None
         c_files = [n for n in names if n.endswith(".c")]
         cmd = [cc, *CFLAGS, "-o", str(tmpdir / "libexo.so"), *c_files, "-lm"]
         proc = subprocess.run(cmd, cwd=tmpdir, capture_output=True, text=True)
         if proc.returncode != 0:
             raise ExoError(f"compiling {subdir} failed: {proc.stderr.strip()[:500]}")
         staged = base / f".staged-{key}-{os.getpid()}"
-        shutil.copytree(tmpdir, staged)
+        try:
+            shutil.copytree(tmpdir, staged)
+        except OSError as exc:
+            raise ExoError(f"{base}: cannot write the kernel cache "
+                           f"({exc.strerror or type(exc).__name__})") from None
         try:
             os.rename(staged, final)
         except OSError:  # another process finished first: theirs is identical

@@ -89,11 +89,36 @@ def save_model(folder: Path, model, meta: dict) -> None:
     (folder / "model.json").write_text(json.dumps(meta, indent=2))
 
 
+META_KEYS = ("inputs", "outputs", "hidden", "input_set", "input_scaler", "output_scaler")
+RETRAIN = "retrain it with `exo train --force`"
+
+
 def read_meta(folder: Path) -> dict:
+    """``model.json``, checked for what inference needs: every key present, the scalers as
+    long as the input and output lists (one line naming the file otherwise)."""
     path = Path(folder) / "model.json"
     if not path.is_file():
         raise ExoError(f"{folder}: no model.json (not a model folder from `exo train`)")
-    return json.loads(path.read_text())
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        raise ExoError(f"{path}: not valid JSON (truncated or damaged); {RETRAIN}") from None
+    if not isinstance(meta, dict):
+        raise ExoError(f"{path}: not a model description (top level is not an object); {RETRAIN}")
+    missing = [k for k in META_KEYS if k not in meta]
+    if missing:
+        raise ExoError(f"{path}: missing {', '.join(missing)}; {RETRAIN}")
+    for key, names in (("input_scaler", "inputs"), ("output_scaler", "outputs")):
+        sc = meta[key]
+        n = len(meta[names])
+        ok = isinstance(sc, dict) and all(
+            isinstance(sc.get(side), list) and len(sc[side]) == n
+            and all(isinstance(v, int | float) and np.isfinite(v) for v in sc[side])
+            for side in ("lo", "hi"))
+        if not ok:
+            raise ExoError(f"{path}: {key} must hold lo and hi lists of {n} finite numbers, "
+                           f"one per entry of {names}; {RETRAIN}")
+    return meta
 
 
 def load_model(folder: Path):
@@ -103,14 +128,20 @@ def load_model(folder: Path):
     folder = Path(folder)
     meta = read_meta(folder)
     model = build_mlp(len(meta["inputs"]), meta["hidden"], len(meta["outputs"]))
+    path = folder / "model.pt"
+    if not path.is_file():
+        raise ExoError(f"{path}: file not found")
     try:
-        state = torch.load(folder / "model.pt", map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise ExoError(f"{folder / 'model.pt'}: file not found") from None
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises RuntimeError, UnpicklingError, EOFError, ...
+        what = "empty" if path.stat().st_size == 0 else "not a readable torch checkpoint"
+        raise ExoError(f"{path}: {what} ({type(exc).__name__}); {RETRAIN}") from None
+    if not isinstance(state, dict):
+        raise ExoError(f"{path}: not a state_dict; {RETRAIN}")
     try:
         model.load_state_dict(state)
-    except RuntimeError:
-        shapes = {k: tuple(v.shape) for k, v in state.items()}
+    except (RuntimeError, AttributeError, TypeError):
+        shapes = {k: tuple(getattr(v, 'shape', ())) for k, v in state.items()}
         raise ExoError(f"{folder / 'model.pt'}: weights {shapes} do not match the architecture "
                        f"in model.json (inputs {len(meta['inputs'])}, hidden {meta['hidden']})"
                        ) from None

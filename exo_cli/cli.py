@@ -188,6 +188,7 @@ def gen_data(
 
     from stages import gen_data as stage
 
+    _check_workers(workers)
     if executor not in ("local", "dask"):
         raise ExoError(f"--executor: must be local or dask (got {executor!r})")
     if scheduler and executor != "dask":
@@ -223,8 +224,9 @@ def gen_data(
         err_console.print("[yellow]interrupted:[/yellow] finished rollouts are kept; run the "
                           "same command again to resume")
         raise typer.Exit(130) from None
+    _say_replaced(m)
     if m.get("cached"):
-        console.print(f"cached: {folder} (same resolved config; --force rebuilds)")
+        console.print(f"cached: {folder} (same resolved config, files verified; --force rebuilds)")
     t = Table(title="gen-data summary")
     t.add_column("")
     t.add_column("", justify="right")
@@ -261,6 +263,7 @@ def train(
     cfg = _load(config, list(set_ or []))
     dataset = dataset or dataset_path(cfg)
     stage.resolve_device(device)
+    stage.check_dataset(dataset, stage.INPUT_SETS[cfg.dnn.inputs])  # before the progress bar
     bar = Progress(TextColumn("[bold]epoch"), BarColumn(), MofNCompleteColumn(),
                    TextColumn("{task.fields[info]}"), TextColumn("ETA"), TimeRemainingColumn(),
                    console=console)
@@ -278,6 +281,7 @@ def train(
         err_console.print("[yellow]interrupted:[/yellow] the last checkpoint is kept; run the "
                           "same command again to resume")
         raise typer.Exit(130) from None
+    _say_replaced(m)
     if m.get("cached"):
         console.print(f"cached: {folder} (same config and dataset; --force retrains)")
     console.print(f"train MSE {m['final_train_mse_pct']:.4f} %, validation MSE "
@@ -311,8 +315,7 @@ def evaluate(
     from stages.locate import model_folder
 
     cfg = _load(config, list(set_ or []))
-    if workers is not None and workers < 1:
-        raise ExoError(f"--workers: must be at least 1 (got {workers})")
+    _check_workers(workers)
     model = model or model_folder(cfg, config_path=str(config))
     stage.load_policy(model, cfg)  # input set and architecture checked before any work
     _warn(stage.preflight(cfg))
@@ -335,6 +338,7 @@ def evaluate(
         err_console.print("[yellow]interrupted:[/yellow] finished population tasks are kept; "
                           "run the same command again to resume")
         raise typer.Exit(130) from None
+    _say_replaced(manifest)
     if manifest.get("cached"):
         console.print(f"cached: {folder}")
     m = stage.read_metrics(folder)
@@ -369,6 +373,18 @@ def _print_envelope(pop: dict) -> None:
                   f"{e['diverged_runs']}/{e['runs']}",
                   " / ".join(f"{100 * x:.1f}" for x in med) if med else "—")
     console.print(t)
+
+
+def _say_replaced(manifest: dict) -> None:
+    """One line when a stage rebuilt a cached artifact whose files were damaged."""
+    damage = manifest.get("replaced_damaged_artifact")
+    if damage and not manifest.get("cached"):
+        _warn([f"the cached artifact was damaged ({'; '.join(damage)}); rebuilt it"])
+
+
+def _check_workers(workers: int | None) -> None:
+    if workers is not None and workers < 1:
+        raise ExoError(f"--workers: must be at least 1 (got {workers}); leave it out for one per core")
 
 
 def _warn(lines: list[str]) -> None:

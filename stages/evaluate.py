@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from exo import __version__
-from exo.artifacts import cached_manifest, ensure_writable, publish, stage_dir
+from exo.artifacts import check_cached, ensure_writable, publish, stage_dir
 from exo.config import ExoConfig, content_hash, resolved_dict
 from exo.controllers import CONTROLLERS, make_controller
 from exo.errors import ExoError
@@ -128,9 +128,10 @@ def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None =
     policy, meta = load_policy(model, cfg)
     key = evaluate_key(cfg, model)
     final = stage_dir("evaluate", key, root)
-    if not force and (cached := cached_manifest(final)) is not None:
-        return final, cached
-    workers = workers or os.cpu_count() or 1
+    found = check_cached(final)
+    if found.manifest is not None and not force:
+        return final, found.manifest
+    workers = (os.cpu_count() or 1) if workers is None else workers
     if workers < 1:
         raise ExoError(f"--workers: must be at least 1 (got {workers})")
     ensure_writable(final.parent)
@@ -164,7 +165,8 @@ def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None =
                 "population_tasks": metrics["population"]["tasks"]}
 
     d = resolved_dict(cfg)
-    manifest = publish(final, "evaluate", key, build, upstream={"model": model_hash(model)},
+    manifest = publish(final, "evaluate", key, build, replaced=found.damage,
+                       upstream={"model": model_hash(model)},
                        config={k: d[k] for k in EVAL_SECTIONS})
     shutil.rmtree(work, ignore_errors=True)
     return final, manifest

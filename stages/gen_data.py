@@ -56,7 +56,7 @@ import h5py
 import numpy as np
 
 from exo import __version__
-from exo.artifacts import cached_manifest, ensure_writable, publish, stage_dir
+from exo.artifacts import check_cached, ensure_writable, publish, stage_dir
 from exo.config import ExoConfig, content_hash, resolved_dict, validate
 from exo.errors import ExoError
 from exo.parallel import imap_tasks
@@ -321,9 +321,10 @@ def run(cfg: ExoConfig, *, workers: int | None = None, executor: str = "local",
     check_plan(specs)
     key = data_key(cfg)
     final = stage_dir("gen-data", key, root)
-    if not force and (cached := cached_manifest(final)) is not None:
-        return final, cached
-    workers = workers or os.cpu_count() or 1
+    found = check_cached(final)
+    if found.manifest is not None and not force:
+        return final, found.manifest
+    workers = (os.cpu_count() or 1) if workers is None else workers
     if workers < 1:
         raise ExoError(f"--workers: must be at least 1 (got {workers})")
     if executor not in ("local", "dask"):
@@ -380,6 +381,7 @@ def run(cfg: ExoConfig, *, workers: int | None = None, executor: str = "local",
                 "samples_per_s": ((done_samples - resumed_samples) / gen_wall) if todo else None,
                 **counts}
 
-    manifest = publish(final, "gen-data", key, build, config=resolved_dict(cfg))
+    manifest = publish(final, "gen-data", key, build, replaced=found.damage,
+                       config=resolved_dict(cfg))
     shutil.rmtree(work, ignore_errors=True)
     return final, manifest

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from exo import __version__
-from exo.artifacts import cached_manifest, publish, stage_dir
+from exo.artifacts import check_cached, ensure_writable, publish, stage_dir
 from exo.config import content_hash
 from exo.h5io import read_group
 from exo.model import JOINTS
@@ -309,8 +309,10 @@ def run(*, train_folder: Path, evaluate_folder: Path, root: Path | None = None,
     results = evaluate_folder / "results.h5"
     key = content_hash({"train": tman["key"], "evaluate": metrics["key"], "version": __version__})
     final = stage_dir("report", key, root)
-    if not force and (cached := cached_manifest(final)) is not None:
-        return final, cached
+    found = check_cached(final)
+    if found.manifest is not None and not force:
+        return final, found.manifest
+    ensure_writable(final.parent)
     runs = {k: read_group(results, f"unseen/{k}") for k in ("nmpc", "nmpc-dnn", "hybrid", "none")}
     hy = metrics["controllers"]["hybrid"]
 
@@ -386,7 +388,7 @@ def run(*, train_folder: Path, evaluate_folder: Path, root: Path | None = None,
                                                     "goals": goals(metrics, tman)}, indent=2))
         return {"report": "report.md"}
 
-    manifest = publish(final, "report", key, build,
+    manifest = publish(final, "report", key, build, replaced=found.damage,
                        upstream={"train": tman["key"], "evaluate": metrics["key"],
                                  "dataset": tman.get("dataset_hash"),
                                  "model": metrics.get("model_hash")})

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from exo import __version__
-from exo.artifacts import cached_manifest, ensure_writable, publish, stage_dir
+from exo.artifacts import check_cached, ensure_writable, publish, stage_dir
 from exo.config import ExoConfig, content_hash, resolved_dict
 from exo.controllers import NmpcController
 from exo.h5io import write_run
@@ -94,8 +94,9 @@ def run(cfg: ExoConfig, root: Path | None = None, force: bool = False) -> tuple[
     key = content_hash({"config": resolved_dict(cfg), "version": __version__,
                         "format": SUMMARY_FORMAT})
     folder = stage_dir("simulate", key, root)
-    if not force and (cached := cached_manifest(folder)) is not None:
-        return folder, cached
+    found = check_cached(folder)
+    if found.manifest is not None and not force:
+        return folder, found.manifest
     ensure_writable(folder.parent)
     n = cfg.nmpc
     case = make_case(cfg, mass=c.body.mass, height=c.body.height, cycle_time=c.cycle_time,
@@ -115,4 +116,5 @@ def run(cfg: ExoConfig, root: Path | None = None, force: bool = False) -> tuple[
         return {"outcome": robot.outcome, "plant_calls": case.plant_calls,
                 "substep_s": case.substep}
 
-    return folder, publish(folder, "simulate", key, build, config=resolved_dict(cfg))
+    return folder, publish(folder, "simulate", key, build, replaced=found.damage,
+                           config=resolved_dict(cfg))

@@ -29,7 +29,7 @@ import h5py
 import numpy as np
 
 from exo import __version__
-from exo.artifacts import cached_manifest, ensure_writable, publish, stage_dir
+from exo.artifacts import check_cached, ensure_writable, publish, stage_dir
 from exo.config import ExoConfig, content_hash
 from exo.errors import ExoError
 from exo.network import INPUT_SETS, OUTPUT_FIELDS, Scaler, build_mlp, column_names, save_model
@@ -75,6 +75,15 @@ def check_dataset(path: Path, fields: tuple[str, ...]) -> None:
 def load_arrays(path: Path, cfg: ExoConfig):
     """``(X, Y, run_id)`` float32 / int32 after the explicit filters, read once into
     preallocated arrays (no intermediate copies of the columns)."""
+    try:
+        return _read_arrays(path, cfg)
+    except (OSError, KeyError, ValueError) as exc:
+        raise ExoError(f"{path}: cannot read the dataset ({type(exc).__name__}: "
+                       f"{str(exc).splitlines()[0][:80]}); the file is damaged: run "
+                       f"`exo gen-data` again (it verifies and rebuilds its artifact)") from None
+
+
+def _read_arrays(path: Path, cfg: ExoConfig):
     d = cfg.dnn
     fields = INPUT_SETS[d.inputs]
     with h5py.File(path, "r") as f:
@@ -230,18 +239,18 @@ def run(cfg: ExoConfig, *, dataset: Path, device: str = "cpu", force: bool = Fal
     ds_hash = dataset_hash(dataset)
     key = train_key(cfg, ds_hash)
     final = stage_dir("train", key, root)
-    if not force and (m := cached_manifest(final)) is not None:
-        return final, m
+    found = check_cached(final)
+    if found.manifest is not None and not force:
+        return final, found.manifest
     ensure_writable(final.parent)
+    torch.set_num_threads(d.threads or os.cpu_count() or 1)
+    t_load = time.perf_counter()
+    Xtr, Ytr, Xva, Yva, sx, sy = _prepare(dataset, cfg)
+    t_load = time.perf_counter() - t_load
     # a checkpoint of this very key is valid whatever the flags: --force retrains the
     # published model, it does not throw away the epochs a Ctrl-C left behind
     work = final.with_name(final.name + ".partial")
     work.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(d.threads or os.cpu_count() or 1)
-
-    t_load = time.perf_counter()
-    Xtr, Ytr, Xva, Yva, sx, sy = _prepare(dataset, cfg)
-    t_load = time.perf_counter() - t_load
 
     torch.manual_seed(d.seed)
     model = build_mlp(Xtr.shape[1], list(d.hidden), 3).to(dev)
@@ -293,7 +302,7 @@ def run(cfg: ExoConfig, *, dataset: Path, device: str = "cpu", force: bool = Fal
         (tmp / "history.json").write_text(json.dumps(history, indent=1))
         return own
 
-    manifest = publish(final, "train", key, build, upstream={"dataset": ds_hash},
+    manifest = publish(final, "train", key, build, replaced=found.damage, upstream={"dataset": ds_hash},
                        config={"dnn": d.model_dump(mode="json")})
     shutil.rmtree(work, ignore_errors=True)
     return final, manifest

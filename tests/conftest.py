@@ -29,6 +29,7 @@ def run_exo(*args, root: Path | None = None, env: dict | None = None) -> subproc
 
 def fresh_root(folder: Path) -> Path:
     """An empty artifacts root that shares the suite's compiled kernels."""
+    folder.mkdir(parents=True, exist_ok=True)
     (folder / "kernels").symlink_to(Path(os.environ["EXO_ARTIFACTS"]).resolve() / "kernels")
     return folder
 
@@ -60,3 +61,22 @@ def kernels(paper_cfg):
     n = paper_cfg.nmpc
     return load_kernels(paper_cfg.simulation.substeps, n.prediction_horizon, n.control_horizon,
                         "compiled")
+
+
+@pytest.fixture(scope="session")
+def pipeline(tmp_path_factory):
+    """The smoke pipeline run once per session through the real CLI (gen-data → train →
+    evaluate → report); tests that damage files work on copies."""
+    root = fresh_root(tmp_path_factory.mktemp("pipeline"))
+    env = {"EXO_ARTIFACTS": str(root)}
+    outs = {}
+    for stage in ("gen-data", "train", "evaluate", "report"):
+        p = run_exo(stage, "--config", SMOKE, root=root)
+        assert p.returncode == 0, (stage, p.stderr)
+        outs[stage] = p.stdout
+
+    def only(stage):
+        return next(f for f in (root / stage).iterdir() if not f.name.startswith("."))
+
+    return {"root": root, "env": env, "evaluate": only("evaluate"), "report": only("report"),
+            "model": only("train"), "dataset": only("gen-data") / "dataset.h5", "out": outs}

@@ -4,8 +4,7 @@ import json
 
 import h5py
 import numpy as np
-import pytest
-from conftest import SMOKE, fresh_root, run_exo
+from conftest import SMOKE, run_exo
 
 from exo.config import Hybrid, load_config
 from exo.controllers import DnnController, HybridController
@@ -15,21 +14,6 @@ from stages.evaluate import load_policy
 FIGURES = ("fig4_training_mse.png", "fig5_tracking.png", "fig6_hybrid_split.png",
            "fig7_robot_states.png", "fig8_human_torque.png", "population_cycle_time.png",
            "population_disturbance.png")
-
-
-@pytest.fixture(scope="module")
-def pipeline(tmp_path_factory):
-    root = fresh_root(tmp_path_factory.mktemp("pipeline"))
-    env = {"EXO_ARTIFACTS": str(root)}
-    outs = {}
-    for stage in ("gen-data", "train", "evaluate", "report"):
-        p = run_exo(stage, "--config", SMOKE, root=root)
-        assert p.returncode == 0, (stage, p.stderr)
-        outs[stage] = p.stdout
-    ev = next(f for f in (root / "evaluate").iterdir() if not f.name.startswith("."))
-    rep = next(f for f in (root / "report").iterdir() if not f.name.startswith("."))
-    model = next(f for f in (root / "train").iterdir() if not f.name.startswith("."))
-    return {"root": root, "env": env, "evaluate": ev, "report": rep, "model": model, "out": outs}
 
 
 def test_every_figure_and_metric_exists(pipeline):

@@ -123,8 +123,10 @@ def test_bad_input_one_clear_line(root, tmp_path):
     bad = tmp_path / "model"
     bad.mkdir()
     torch.save(train.build_mlp(12, [20, 20], 3).state_dict(), bad / "model.pt")
-    (bad / "model.json").write_text(json.dumps({"inputs": ["x"] * 12, "outputs": ["y"] * 3,
-                                                "hidden": [50, 50, 50]}))
+    scaler = {"lo": [0.0] * 12, "hi": [1.0] * 12}
+    (bad / "model.json").write_text(json.dumps({
+        "inputs": ["x"] * 12, "outputs": ["y"] * 3, "hidden": [50, 50, 50], "input_set": "paper",
+        "input_scaler": scaler, "output_scaler": {"lo": [0.0] * 3, "hi": [1.0] * 3}}))
     with pytest.raises(ExoError, match="do not match the architecture"):
         load_model(bad)
     if not torch.cuda.is_available():
