@@ -15,13 +15,32 @@ from rich.table import Table
 from exo.errors import ExoError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
-                  help="Hybrid NMPC-DNN-PI exoskeleton toolkit (squats).")
+                  context_settings={"help_option_names": ["-h", "--help"]},
+                  help="Hybrid NMPC-DNN-PI exoskeleton toolkit (squats). The pipeline: "
+                       "gen-data → train → evaluate → report; `make reproduce` runs it on "
+                       "configs/paper.yaml.")
 console = Console()
 err_console = Console(stderr=True)
 
-ConfigOpt = Annotated[Path, typer.Option("--config", "-c", help="YAML config file.")]
+ConfigOpt = Annotated[Path, typer.Option("--config", "-c", metavar="FILE", help="YAML config file.")]
 SetOpt = Annotated[list[str] | None, typer.Option(
-    "--set", help="Dotted override KEY=VALUE, e.g. nmpc.du_max=4 (repeatable).")]
+    "--set", metavar="KEY=VALUE", help="Dotted override, e.g. nmpc.du_max=4 (repeatable).")]
+
+
+def _version(value: bool) -> None:
+    if value:
+        from exo import __version__
+
+        console.print(f"exo {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main_options(
+    version: Annotated[bool, typer.Option("--version", metavar="", callback=_version, is_eager=True,
+                                          help="Print the version and exit.")] = False,
+) -> None:
+    """Hybrid NMPC-DNN-PI exoskeleton toolkit (squats)."""
 
 
 def user_errors(fn):
@@ -52,20 +71,20 @@ def _fmt(v: float, nd: int = 2) -> str:
     return f"{v:.{nd}f}"
 
 
-@app.command()
 @user_errors
 def simulate(
     config: ConfigOpt = Path("configs/paper.yaml"),
-    controller: Annotated[str | None, typer.Option(help="nmpc | none (the human alone).")] = None,
-    mass: Annotated[float | None, typer.Option(help="Body mass, kg.")] = None,
-    height: Annotated[float | None, typer.Option(help="Body height, m.")] = None,
-    cycle_time: Annotated[float | None, typer.Option(help="Squat cycle time, s.")] = None,
-    cycles: Annotated[int | None, typer.Option(help="Number of squat cycles.")] = None,
-    trajectory: Annotated[int | None, typer.Option(help="Trajectory id.")] = None,
-    control_step: Annotated[float | None, typer.Option(help="Control step, s.")] = None,
+    controller: Annotated[str | None, typer.Option(
+        metavar="NAME", help="nmpc | none (the human alone).")] = None,
+    mass: Annotated[float | None, typer.Option(metavar="KG", help="Body mass, kg.")] = None,
+    height: Annotated[float | None, typer.Option(metavar="M", help="Body height, m.")] = None,
+    cycle_time: Annotated[float | None, typer.Option(metavar="S", help="Squat cycle time, s.")] = None,
+    cycles: Annotated[int | None, typer.Option(metavar="N", help="Number of squat cycles.")] = None,
+    trajectory: Annotated[int | None, typer.Option(metavar="ID", help="Trajectory id.")] = None,
+    control_step: Annotated[float | None, typer.Option(metavar="S", help="Control step, s.")] = None,
     disturbance: Annotated[bool | None, typer.Option(
         "--disturbance/--no-disturbance", help="Apply the config's disturbance.")] = None,
-    force: Annotated[bool, typer.Option(help="Recompute even if cached.")] = False,
+    force: Annotated[bool, typer.Option("--force", metavar="", help="Recompute even if cached.")] = False,
     set_: SetOpt = None,
 ) -> None:
     """Run one closed-loop case; write run.h5, figure.png and summary.json."""
@@ -112,14 +131,15 @@ def _print_summary(s: dict) -> None:
                       f"{s['solver_iterations_mean']:.2f}, failures {s['solver_failures']}")
 
 
-@app.command()
 @user_errors
 def bench(
     config: ConfigOpt = Path("configs/paper.yaml"),
-    steps: Annotated[int, typer.Option(help="Minimum closed-loop steps.")] = 1000,
-    ipopt_samples: Annotated[int, typer.Option(help="States re-solved by IPOPT.")] = 200,
-    json_out: Annotated[Path | None, typer.Option("--json", help="Also write figures here.")] = None,
-    only: Annotated[str | None, typer.Option(help="nmpc | gen-data | train (default: all).")] = None,
+    steps: Annotated[int, typer.Option(metavar="N", help="Minimum closed-loop steps.")] = 1000,
+    ipopt_samples: Annotated[int, typer.Option(metavar="N", help="States re-solved by IPOPT.")] = 200,
+    json_out: Annotated[Path | None, typer.Option(
+        "--json", metavar="FILE", help="Also write figures here.")] = None,
+    only: Annotated[str | None, typer.Option(
+        metavar="PART", help="nmpc | gen-data | train (default: all).")] = None,
     set_: SetOpt = None,
 ) -> None:
     """Print speed figures: NMPC µs per step beside IPOPT, gen-data samples/s."""
@@ -165,15 +185,15 @@ def _print_nmpc_bench(r: dict) -> None:
                   f"{r['loop_step_median_us']:.1f} µs/step")
 
 
-@app.command("gen-data")
 @user_errors
 def gen_data(
     config: ConfigOpt = Path("configs/paper.yaml"),
-    workers: Annotated[int | None, typer.Option(help="Worker processes (default: one per core).")] = None,
-    executor: Annotated[str, typer.Option(help="local | dask.")] = "local",
-    scheduler: Annotated[str | None, typer.Option(
+    workers: Annotated[int | None, typer.Option(
+        metavar="N", help="Worker processes (default: one per core).")] = None,
+    executor: Annotated[str, typer.Option(metavar="NAME", help="local | dask.")] = "local",
+    scheduler: Annotated[str | None, typer.Option(metavar="ADDRESS",
         help="Dask scheduler address, e.g. tcp://host:8786 (default: a local cluster).")] = None,
-    force: Annotated[bool, typer.Option(help="Rebuild even if cached.")] = False,
+    force: Annotated[bool, typer.Option("--force", metavar="", help="Rebuild even if cached.")] = False,
     set_: SetOpt = None,
 ) -> None:
     """Generate the NMPC closed-loop dataset (plan, parallel rollouts, resumable)."""
@@ -244,14 +264,13 @@ def gen_data(
     console.print(f"artifacts: {folder}")
 
 
-@app.command()
 @user_errors
 def train(
     config: ConfigOpt = Path("configs/paper.yaml"),
-    dataset: Annotated[Path | None, typer.Option(
+    dataset: Annotated[Path | None, typer.Option(metavar="FILE",
         help="dataset.h5 (default: the gen-data artifact of this config).")] = None,
-    device: Annotated[str, typer.Option(help="cpu | cuda | auto.")] = "cpu",
-    force: Annotated[bool, typer.Option(help="Retrain even if cached.")] = False,
+    device: Annotated[str, typer.Option(metavar="NAME", help="cpu | cuda | auto.")] = "cpu",
+    force: Annotated[bool, typer.Option("--force", metavar="", help="Retrain even if cached.")] = False,
     set_: SetOpt = None,
 ) -> None:
     """Train the NMPC-imitating network (Rprop full-batch by default, as the paper)."""
@@ -291,14 +310,14 @@ def train(
     console.print(f"artifacts: {folder}")
 
 
-@app.command()
 @user_errors
 def evaluate(
     config: ConfigOpt = Path("configs/paper.yaml"),
-    model: Annotated[Path | None, typer.Option(
+    model: Annotated[Path | None, typer.Option(metavar="FOLDER",
         help="Model folder from `exo train` (default: this config's).")] = None,
-    workers: Annotated[int | None, typer.Option(help="Worker processes (default: one per core).")] = None,
-    force: Annotated[bool, typer.Option(help="Re-run even if cached.")] = False,
+    workers: Annotated[int | None, typer.Option(
+        metavar="N", help="Worker processes (default: one per core).")] = None,
+    force: Annotated[bool, typer.Option("--force", metavar="", help="Re-run even if cached.")] = False,
     set_: SetOpt = None,
 ) -> None:
     """Run the unseen case for every controller, then the population (SPEC §9)."""
@@ -392,12 +411,12 @@ def _warn(lines: list[str]) -> None:
         err_console.print(f"[yellow]warning:[/yellow] {line}", highlight=False, soft_wrap=True)
 
 
-@app.command()
 @user_errors
 def report(
     config: ConfigOpt = Path("configs/paper.yaml"),
-    model: Annotated[Path | None, typer.Option(help="Model folder (default: this config's).")] = None,
-    force: Annotated[bool, typer.Option(help="Rewrite even if cached.")] = False,
+    model: Annotated[Path | None, typer.Option(
+        metavar="FOLDER", help="Model folder (default: this config's).")] = None,
+    force: Annotated[bool, typer.Option("--force", metavar="", help="Rewrite even if cached.")] = False,
     set_: SetOpt = None,
 ) -> None:
     """Write report.md/.html and the paper's figures from the artifacts (no simulation)."""
@@ -438,3 +457,15 @@ def _print_plan(specs) -> None:
                   f"{s.cycle_time:g}", f"{s.control_step * 1e3:g}", str(s.seed), f"{s.n_samples:,}")
     console.print(t)
 
+
+EXAMPLES = {
+    "gen-data": "exo gen-data --config configs/smoke.yaml --workers 2",
+    "train": "exo train --config configs/smoke.yaml",
+    "evaluate": "exo evaluate --config configs/smoke.yaml --set evaluation.population.bmi=[18,35]",
+    "report": "exo report --config configs/smoke.yaml",
+    "simulate": "exo simulate --mass 55 --height 1.5 --cycle-time 1.75 --disturbance",
+    "bench": "exo bench --config configs/paper.yaml",
+}
+for _name, _fn in (("gen-data", gen_data), ("train", train), ("evaluate", evaluate),
+                   ("report", report), ("simulate", simulate), ("bench", bench)):
+    app.command(_name, epilog=f"Example: {EXAMPLES[_name]}")(_fn)
