@@ -131,10 +131,10 @@ def _nmpc_dims(funcs: list[ca.Function], P: int, M: int) -> str:
 
 
 def compile_functions(funcs: list[ca.Function], subdir: str, extra_sources: tuple[Path, ...] = (),
-                      dims: str = "", root: Path | None = None) -> Path:
+                      dims: str = "", root: Path | None = None, dry_run: bool = False) -> Path | None:
     """Generate C for ``funcs`` (none: hand-written sources only) plus ``extra_sources``,
     compile one shared library and cache it under ``<root>/<subdir>/<hash>/libexo.so``;
-    return its path.
+    return its path (``dry_run``: the path if cached, else None, compiling nothing).
 
     The hash covers the generated source, the extra sources, the compiler command and
     CasADi's version.
@@ -169,6 +169,8 @@ def compile_functions(funcs: list[ca.Function], subdir: str, extra_sources: tupl
         lib = final / "libexo.so"
         if lib.is_file():
             return lib
+        if dry_run:
+            return None
         try:
             base.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -190,6 +192,16 @@ def compile_functions(funcs: list[ca.Function], subdir: str, extra_sources: tupl
         except OSError:  # another process finished first: theirs is identical
             shutil.rmtree(staged, ignore_errors=True)
         return lib
+
+
+def library_cached(substeps: int, P: int, M: int, root: Path | None = None) -> bool:
+    """Whether the loop's library for this structure is already compiled (the check
+    generates the source to hash it, ~1 s, and writes nothing)."""
+    if find_compiler() is None:
+        return True  # nothing to compile: the interpreted kernels load at once
+    funcs = _functions(substeps, P, M)
+    return compile_functions(funcs, "kernels", (CSRC / "gnsqp.c",), _nmpc_dims(funcs, P, M),
+                             root, dry_run=True) is not None
 
 
 def build_library(substeps: int, P: int, M: int, root: Path | None = None) -> Path:

@@ -99,6 +99,7 @@ def simulate(
     cfg = _load(config, overrides)
     from stages import simulate as stage
 
+    _prepare_kernels(cfg)
     _warn(stage.preflight(cfg))
     with console.status("simulating (first use compiles the NMPC kernels, ~1 min)..."):
         folder, _ = stage.run(cfg, force=force)
@@ -197,14 +198,7 @@ def gen_data(
     set_: SetOpt = None,
 ) -> None:
     """Generate the NMPC closed-loop dataset (plan, parallel rollouts, resumable)."""
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
+    from rich.progress import TextColumn
 
     from stages import gen_data as stage
 
@@ -217,12 +211,11 @@ def gen_data(
     specs = stage.plan(cfg)
     stage.check_plan(specs)
     _print_plan(specs)
-    bar = Progress(TextColumn("[bold]rollouts"), BarColumn(), MofNCompleteColumn(),
-                   TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TextColumn("ETA"),
-                   TimeRemainingColumn(), console=console)
+    bar = _progress("rollouts", TextColumn("{task.fields[rate]}"))
     state: dict = {}
 
     def on_start(all_specs, done):
+        _prepare_kernels(cfg)
         _warn(stage.preflight(cfg, all_specs))  # after every input check, before any rollout
         state.update(t0=time.perf_counter(), done0=done, samples0=None)
         state["task"] = bar.add_task("gen", total=len(all_specs), completed=done, rate="")
@@ -274,7 +267,7 @@ def train(
     set_: SetOpt = None,
 ) -> None:
     """Train the NMPC-imitating network (Rprop full-batch by default, as the paper)."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+    from rich.progress import TextColumn
 
     from stages import train as stage
     from stages.locate import dataset_path
@@ -283,9 +276,7 @@ def train(
     dataset = dataset or dataset_path(cfg)
     stage.resolve_device(device)
     stage.check_dataset(dataset, stage.INPUT_SETS[cfg.dnn.inputs])  # before the progress bar
-    bar = Progress(TextColumn("[bold]epoch"), BarColumn(), MofNCompleteColumn(),
-                   TextColumn("{task.fields[info]}"), TextColumn("ETA"), TimeRemainingColumn(),
-                   console=console)
+    bar = _progress("epoch", TextColumn("{task.fields[info]}"))
     task = bar.add_task("train", total=cfg.dnn.epochs, info="loading data…")
 
     def progress(epoch, total, tr, va, dt):
@@ -321,14 +312,6 @@ def evaluate(
     set_: SetOpt = None,
 ) -> None:
     """Run the unseen case for every controller, then the population (SPEC §9)."""
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
 
     from stages import evaluate as stage
     from stages.locate import model_folder
@@ -337,9 +320,9 @@ def evaluate(
     _check_workers(workers)
     model = model or model_folder(cfg, config_path=str(config))
     stage.load_policy(model, cfg)  # input set and architecture checked before any work
+    _prepare_kernels(cfg)
     _warn(stage.preflight(cfg))
-    bar = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                   TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=console)
+    bar = _progress("population")
     state: dict = {}
 
     def on_population(done, total):
@@ -404,6 +387,77 @@ def _say_replaced(manifest: dict) -> None:
 def _check_workers(workers: int | None) -> None:
     if workers is not None and workers < 1:
         raise ExoError(f"--workers: must be at least 1 (got {workers}); leave it out for one per core")
+
+
+class _LogProgress:
+    """Progress for a log (output not a terminal): one line each time another 5 % is done,
+    with the counts, the fields (rate) and the elapsed time and ETA."""
+
+    def __init__(self, label: str):
+        self.label = label
+        self.tasks: dict[int, dict] = {}
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def add_task(self, _name: str, total: int, completed: int = 0, **fields) -> int:
+        tid = len(self.tasks)
+        self.tasks[tid] = {"total": max(total, 1), "start": completed, "next": 0.0,
+                           "t0": time.perf_counter(), **fields}
+        return tid
+
+    def update(self, tid: int, completed: int, **fields) -> None:
+        t = self.tasks[tid]
+        t.update(fields)
+        frac = completed / t["total"]
+        if frac + 1e-12 < t["next"] and completed < t["total"]:
+            return
+        t["next"] = (int(frac * 20) + 1) / 20
+        dt = time.perf_counter() - t["t0"]
+        rate = (completed - t["start"]) / dt if dt > 0 else 0.0
+        eta = (t["total"] - completed) / rate if rate > 0 else float("nan")
+        info = " ".join(str(v) for k, v in fields.items() if v)
+        console.print(f"{self.label}: {100 * frac:3.0f} % ({completed:,}/{t['total']:,}) {info} "
+                      f"elapsed {_clock(dt)}, ETA {_clock(eta)}", highlight=False, soft_wrap=True)
+
+
+def _clock(s: float) -> str:
+    if s != s:  # nan
+        return "?"
+    return f"{int(s // 60)}:{int(s % 60):02d}"
+
+
+def _progress(label: str, *columns):
+    """A rich progress bar on a terminal, :class:`_LogProgress` lines otherwise."""
+    if not console.is_terminal:
+        return _LogProgress(label)
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    return Progress(TextColumn(f"[bold]{label}"), BarColumn(), MofNCompleteColumn(), *columns,
+                    TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=console)
+
+
+def _prepare_kernels(cfg) -> None:
+    """Compile the NMPC kernels once in this process, saying so, before any worker starts
+    (so compile time never counts in a stage's throughput)."""
+    from exo.kernels import library_cached, load_kernels
+
+    n = cfg.nmpc
+    if n.solver == "interpreted" or library_cached(cfg.simulation.substeps, n.prediction_horizon,
+                                                   n.control_horizon):
+        return
+    console.print("compiling NMPC kernels (first run, ~1 min)...")
+    load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon, n.solver)
 
 
 def _warn(lines: list[str]) -> None:
