@@ -5,7 +5,7 @@ PY      = $(VENV)/bin/python
 EXO     = $(VENV)/bin/exo
 STAMP   = $(VENV)/.installed
 
-.PHONY: setup test reproduce smoke pipeline bench lint clean
+.PHONY: setup test reproduce smoke pipeline bench lint clean report-check
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -38,6 +38,16 @@ pipeline:
 
 bench: $(STAMP)
 	$(EXO) bench --config configs/paper.yaml
+
+# render the latest report.html of CONFIG in headless Chromium (Debian's `chromium`) to a
+# PNG beside it, to look at the page as a reader would; installs chromium when missing
+REPORT_CONFIG ?= configs/smoke.yaml
+report-check: $(STAMP)
+	@command -v chromium >/dev/null || (apt-get update -qq && apt-get install -y -qq chromium)
+	@html=$$($(PY) -c "import sys; from exo.config import load_config; from stages.locate import report_folder; print(report_folder(load_config('$(REPORT_CONFIG)')) / 'report.html')") && \
+	  chromium --headless --no-sandbox --disable-gpu --hide-scrollbars --window-size=1200,6000 \
+	    --screenshot="$${html%.html}.png" "file://$$(realpath $$html)" 2>/dev/null && \
+	  echo "rendered: $${html%.html}.png"
 
 clean:
 	rm -rf artifacts

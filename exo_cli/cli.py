@@ -492,9 +492,14 @@ def report(
     g = Table(title="goals")
     for col in ("goal", "measured", "met"):
         g.add_column(col)
+    expected = table.get("goals_expected", True)
     for goal, measured, ok in table["goals"]:
-        g.add_row(goal, measured, "[green]yes[/green]" if ok else "[red]NO[/red]")
+        miss = "[red]NO[/red]" if expected else "[yellow]no[/yellow]"
+        g.add_row(goal, measured, "[green]yes[/green]" if ok else miss)
     console.print(g)
+    if not expected:
+        console.print(f"(the '{table['config_name']}' config is a shrunken run: it is not "
+                      "expected to meet the paper's goals; `make reproduce` runs the paper's)")
     console.print(f"report: {folder / 'report.md'} (and report.html)")
 
 

@@ -42,3 +42,16 @@ def evaluate_folder(cfg: ExoConfig, model: Path, root: Path | None = None,
     folder = stage_dir("evaluate", evaluate_key(cfg, model), root)
     require(folder / "metrics.json", f"exo evaluate --config {config_path}")
     return folder
+
+
+def report_folder(cfg: ExoConfig, root: Path | None = None, config_path: str = "CONFIG") -> Path:
+    import json
+
+    from stages.report import report_key
+
+    model = model_folder(cfg, root, config_path)
+    ev = evaluate_folder(cfg, model, root, config_path)
+    keys = [json.loads((f / "manifest.json").read_text())["key"] for f in (model, ev)]
+    folder = stage_dir("report", report_key(*keys), root)
+    require(folder / "report.html", f"exo report --config {config_path}")
+    return folder

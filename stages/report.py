@@ -46,7 +46,23 @@ def _plt():
     return plt
 
 
+DPI = 150
+
+
+def _change(pct: float) -> str:
+    """An RMS change in words, so its sign cannot be misread."""
+    return f"RMS reduced by {pct:.1f} %" if pct >= 0 else f"RMS increased by {-pct:.1f} %"
+
+
+def case_title(case: dict) -> str:
+    return (f"{case['mass']:g} kg / {case['height']:g} m, {case['cycle_time']:g} s cycle × "
+            f"{case['n_cycles']}, trajectory {case['trajectory']}, disturbance "
+            f"{'on' if case['disturbance'] else 'off'}")
+
+
 def fig_training(history: list[dict], path: Path) -> None:
+    from matplotlib.ticker import MaxNLocator
+
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.5, 4))
     ep = [h["epoch"] for h in history]
@@ -54,74 +70,75 @@ def fig_training(history: list[dict], path: Path) -> None:
     ax.semilogy(ep, [h["val_mse_pct"] for h in history], label="validation (held-out runs)")
     ax.axhline(PAPER["train_mse_pct"], color="k", ls="--", lw=1,
                label=f"paper: {PAPER['train_mse_pct']:.3f} %")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_xlabel("epoch")
     ax.set_ylabel("MSE (%) on outputs scaled to [−1, 1]")
     ax.set_title("Fig. 4 — training MSE per epoch")
     ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    fig.savefig(path, dpi=DPI)
     plt.close(fig)
 
 
-def _per_joint(path: Path, title, draw) -> None:
-    """One panel per joint: ``draw(ax, j)`` plots, ``title(j, name)`` names the panel."""
+def _per_joint(path: Path, title, draw, suptitle: str, ylabel: str = "N·m") -> None:
+    """One panel per joint: ``draw(ax, j)`` plots, ``title(j, name)`` names the panel; one
+    legend for the figure, below the panels."""
     plt = _plt()
-    fig, ax = plt.subplots(1, 3, figsize=(15, 4))
+    fig, ax = plt.subplots(1, 3, figsize=(15, 4.4))
     for j, name in enumerate(JOINTS):
         draw(ax[j], j)
-        ax[j].set_title(title(j, name))
+        ax[j].set_title(title(j, name), fontsize=10)
         ax[j].set_xlabel("t (s)")
-        ax[j].set_ylabel("N·m")
-    ax[0].legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
+        ax[j].set_ylabel(ylabel)
+    handles, labels = ax[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=9, frameon=False)
+    fig.suptitle(suptitle, fontsize=11)
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    fig.savefig(path, dpi=DPI)
     plt.close(fig)
 
 
-def fig_tracking(runs: dict[str, dict], path: Path) -> None:
+def fig_tracking(runs: dict[str, dict], path: Path, case: str) -> None:
     def draw(ax, j):
         ref = runs["hybrid"]
-        ax.plot(ref["t"], ref["T_intd"][:, j], "k--", lw=1.4, label="desired $T_{int,d}$ (hybrid)")
+        ax.plot(ref["t"], ref["T_intd"][:, j], "k--", lw=1.4, label="desired $T_{int,d}$ (hybrid run)")
         for key, style in (("hybrid", "-"), ("nmpc-dnn", "-"), ("nmpc", ":")):
             if key in runs:
-                ax.plot(runs[key]["t"], runs[key]["T_int"][:, j], style, lw=1, label=LABELS[key])
+                ax.plot(runs[key]["t"], runs[key]["T_int"][:, j], style, lw=1,
+                        label=f"$T_{{int}}$, {LABELS[key]}")
 
-    _per_joint(path, lambda j, name: f"Fig. 5 — {name}: interaction torque", draw)
+    _per_joint(path, lambda j, name: f"{name}: interaction torque", draw,
+               f"Fig. 5 — interaction torque against its desired value; {case}")
 
 
-def fig_split(r: dict, path: Path) -> None:
+def fig_split(r: dict, path: Path, case: str) -> None:
     def draw(ax, j):
-        ax.plot(r["t"], r["T_R"][:, j], lw=1.4, label="total $T_R$")
-        ax.plot(r["t"], r["O"][:, j], lw=1, label="DNN part O")
-        ax.plot(r["t"], r["P"][:, j] + r["I"][:, j], lw=1, label="PI part")
+        ax.plot(r["t"], r["T_R"][:, j], "k", lw=1.4, label="robot torque $T_R$ (sum)")
+        ax.plot(r["t"], r["O"][:, j], lw=1, label="network output O")
+        ax.plot(r["t"], r["P"][:, j], lw=1, label="proportional part $K_P\\,ΔF$")
+        ax.plot(r["t"], r["I"][:, j], lw=1, label="integral part $K_I\\,ΣΔF$")
 
-    _per_joint(path, lambda j, name: f"Fig. 6 — {name}: hybrid torque", draw)
-
-
-def fig_states(r: dict, path: Path) -> None:
-    plt = _plt()
-    fig, ax = plt.subplots(1, 2, figsize=(12, 4))
-    for j, name in enumerate(JOINTS):
-        ax[0].plot(r["t"], np.degrees(r["theta_r"][:, j]), label=name)
-        ax[1].plot(r["t"], np.degrees(r["dtheta_r"][:, j]), label=name)
-    ax[0].set_title("Fig. 7 — robot joint angles (hybrid)")
-    ax[0].set_ylabel("deg")
-    ax[1].set_title("robot joint velocities (hybrid)")
-    ax[1].set_ylabel("deg/s")
-    for a in ax:
-        a.set_xlabel("t (s)")
-        a.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    _per_joint(path, lambda j, name: f"{name}: hybrid torque and its parts", draw,
+               f"Fig. 6 — Hybrid NMPC-DNN-PI torque split; {case}")
 
 
-def fig_human(r: dict, alone: dict, red: list[float], path: Path) -> None:
+def fig_states(r: dict, path: Path, case: str) -> None:
     def draw(ax, j):
-        ax.plot(alone["t"], alone["T_H"][:, j], lw=1.2, label="without robot")
-        ax.plot(r["t"], r["T_H"][:, j], lw=1.2, label="with robot (hybrid)")
+        ax.plot(r["t"], np.degrees(r["theta_ref"][:, j]), "k--", lw=1.2, label="reference")
+        ax.plot(r["t"], np.degrees(r["theta_h"][:, j]), lw=1.2, label="human")
+        ax.plot(r["t"], np.degrees(r["theta_r"][:, j]), lw=1, label="robot")
 
-    _per_joint(path, lambda j, name: f"Fig. 8 — {name}: human torque (RMS −{red[j]:.1f} %)", draw)
+    _per_joint(path, lambda j, name: f"{name} angle", draw,
+               f"Fig. 7 — joint angles under the hybrid; {case}", ylabel="deg")
+
+
+def fig_human(r: dict, alone: dict, red: list[float], path: Path, case: str) -> None:
+    def draw(ax, j):
+        ax.plot(alone["t"], alone["T_H"][:, j], lw=1.2, label="human alone (no robot)")
+        ax.plot(r["t"], r["T_H"][:, j], lw=1.2, label="with the hybrid-controlled robot")
+
+    _per_joint(path, lambda j, name: f"{name}: {_change(red[j])}", draw,
+               f"Fig. 8 — human joint torque; {case}")
 
 
 def _map_grid(pop: dict, name: str, which: str):
@@ -176,7 +193,7 @@ def fig_population(pop: dict, which: str, path: Path) -> None:
     fig.colorbar(im, ax=axes[0].tolist(), label="worst-joint error / its bound (≤ 1: within)")
     fig.suptitle("Robustness map — bodies × " + ("cycle time" if which == "cycle" else
                                                 "disturbance scale"), fontsize=10)
-    fig.savefig(path, dpi=150, bbox_inches="tight")
+    fig.savefig(path, dpi=DPI, bbox_inches="tight")
     plt.close(fig)
 
 
@@ -245,7 +262,15 @@ def goals(metrics: dict, train_manifest: dict) -> list[tuple[str, str, bool]]:
     return out
 
 
-def _render(blocks: list[tuple], title: str) -> tuple[str, str]:
+def _data_uri(path: Path) -> str:
+    import base64
+
+    return "data:image/png;base64," + base64.b64encode(path.read_bytes()).decode()
+
+
+def _render(blocks: list[tuple], title: str, folder: Path) -> tuple[str, str]:
+    """Markdown (figures as files beside it) and a self-contained HTML page (figures
+    embedded), so report.html can be mailed or attached on its own."""
     md, ht = [f"# {title}", ""], [f"<html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
                                   "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}"
                                   "td,th{border:1px solid #ccc;padding:4px 8px}"
@@ -269,7 +294,8 @@ def _render(blocks: list[tuple], title: str) -> tuple[str, str]:
             ht.append("</table>")
         elif kind == "img":
             md += [f"![{rest[1]}]({rest[0]})", ""]
-            ht.append(f"<p><img src='{rest[0]}' alt='{html.escape(rest[1])}' style='max-width:100%'></p>")
+            ht.append(f"<p><img src='{_data_uri(folder / rest[0])}' alt='{html.escape(rest[1])}' "
+                      "style='max-width:100%'></p>")
     ht.append("</body></html>")
     return "\n".join(md), "\n".join(ht)
 
@@ -301,13 +327,17 @@ def paper_table(metrics: dict, train_manifest: dict) -> tuple[list[str], list[li
     return ["quantity", "paper", "this run"], rows
 
 
+def report_key(train_key: str, evaluate_key: str) -> str:
+    return content_hash({"train": train_key, "evaluate": evaluate_key, "version": __version__})
+
+
 def run(*, train_folder: Path, evaluate_folder: Path, root: Path | None = None,
         force: bool = False) -> tuple[Path, dict]:
     history = json.loads((train_folder / "history.json").read_text())
     tman = json.loads((train_folder / "manifest.json").read_text())
     metrics = json.loads((evaluate_folder / "metrics.json").read_text())
     results = evaluate_folder / "results.h5"
-    key = content_hash({"train": tman["key"], "evaluate": metrics["key"], "version": __version__})
+    key = report_key(tman["key"], metrics["key"])
     final = stage_dir("report", key, root)
     found = check_cached(final)
     if found.manifest is not None and not force:
@@ -318,11 +348,14 @@ def run(*, train_folder: Path, evaluate_folder: Path, root: Path | None = None,
 
     def build(tmp: Path) -> dict:
         fig_training(history, tmp / "fig4_training_mse.png")
-        fig_tracking(runs, tmp / "fig5_tracking.png")
-        fig_split(runs["hybrid"], tmp / "fig6_hybrid_split.png")
-        fig_states(runs["hybrid"], tmp / "fig7_robot_states.png")
+        title = case_title(metrics["case"])
+        cfg_name = metrics.get("config_name", "?")
+        expected = cfg_name == "paper"
+        fig_tracking(runs, tmp / "fig5_tracking.png", title)
+        fig_split(runs["hybrid"], tmp / "fig6_hybrid_split.png", title)
+        fig_states(runs["hybrid"], tmp / "fig7_robot_states.png", title)
         fig_human(runs["hybrid"], runs["none"], hy.get("human_torque_reduction_pct", [np.nan] * 3),
-                  tmp / "fig8_human_torque.png")
+                  tmp / "fig8_human_torque.png", title)
         pop = metrics["population"]
         fig_population(pop, "cycle", tmp / "population_cycle_time.png")
         fig_population(pop, "disturbance", tmp / "population_disturbance.png")
@@ -339,8 +372,13 @@ def run(*, train_folder: Path, evaluate_folder: Path, root: Path | None = None,
                   f"{metrics.get('model_hash')}); config: {metrics.get('config_name', '?')}."),
             ("h2", "Paper vs this run"), ("table", head, rows),
             ("h2", "Goals"),
+            *([] if expected else [("p", f"This is the '{cfg_name}' config, a shrunken run (few "
+                                         "bodies, few epochs) for tests and a first look: it is "
+                                         "not expected to meet the paper's goals; "
+                                         "`make reproduce` runs the paper's.")]),
             ("table", ["goal", "measured", "met"],
-             [[g, m, "yes" if ok else "NO"] for g, m, ok in goals(metrics, tman)]),
+             [[g, m, "yes" if ok else ("NO" if expected else "no (not expected here)")]
+              for g, m, ok in goals(metrics, tman)]),
             ("h2", "Per controller (unseen case)"),
         ]
         crow = []
@@ -381,11 +419,13 @@ def run(*, train_folder: Path, evaluate_folder: Path, root: Path | None = None,
             blocks.append(("h2", "Diverged runs"))
             blocks.append(("table", ["body", "cycle s", "disturbance ×", "controller", "runs"],
                            div))
-        md, ht = _render(blocks, "exo report — Hybrid NMPC-DNN-PI, paper vs this run")
+        md, ht = _render(blocks, "exo report — Hybrid NMPC-DNN-PI, paper vs this run", tmp)
         (tmp / "report.md").write_text(md)
         (tmp / "report.html").write_text(ht)
         (tmp / "table.json").write_text(json.dumps({"head": head, "rows": rows,
-                                                    "goals": goals(metrics, tman)}, indent=2))
+                                                    "goals": goals(metrics, tman),
+                                                    "goals_expected": expected,
+                                                    "config_name": cfg_name}, indent=2))
         return {"report": "report.md"}
 
     manifest = publish(final, "report", key, build, replaced=found.damage,
