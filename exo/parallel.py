@@ -12,6 +12,16 @@ from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 
+def resolve_workers(workers: int | None) -> int:
+    """``None`` → one per core; anything below 1 is an input error."""
+    from exo.errors import ExoError
+
+    n = (os.cpu_count() or 1) if workers is None else workers
+    if n < 1:
+        raise ExoError(f"--workers: must be at least 1 (got {workers}); leave it out for one per core")
+    return n
+
+
 def _call(args):
     fn, task = args
     return task, fn(task)

@@ -91,16 +91,21 @@ class SquatTrajectory:
         f = _path_function()
         self._path = f
 
-    def phase(self, t: np.ndarray):
-        """Phase ``s(t)`` and its time derivatives ``ṡ, s̈``."""
-        sh, T = self.shape, self.cycle_time
-        tau = np.mod(np.asarray(t, float), T) / T
+    def _bounds(self) -> tuple[float, float, float, float, float]:
+        """Cycle fractions where the descent starts (a), ends (b), the ascent starts (c),
+        and the descent and ascent durations."""
+        sh = self.shape
         move = 1.0 - sh.stand_fraction - sh.hold_fraction
         t_down = sh.descent_fraction * move
-        t_up = move - t_down
         a = sh.stand_fraction
         b = a + t_down
-        c = b + sh.hold_fraction
+        return a, b, b + sh.hold_fraction, t_down, move - t_down
+
+    def phase(self, t: np.ndarray):
+        """Phase ``s(t)`` and its time derivatives ``ṡ, s̈``."""
+        T = self.cycle_time
+        tau = np.mod(np.asarray(t, float), T) / T
+        a, b, c, t_down, t_up = self._bounds()
         s = np.zeros_like(tau)
         sd = np.zeros_like(tau)
         sdd = np.zeros_like(tau)
@@ -137,12 +142,7 @@ class SquatTrajectory:
         :meth:`evaluate`, for a variable-step integrator that samples it where it likes."""
         sh, T = self.shape, self.cycle_time
         tau = ca.fmod(t, T) / T
-        move = 1.0 - sh.stand_fraction - sh.hold_fraction
-        t_down = sh.descent_fraction * move
-        t_up = move - t_down
-        a = sh.stand_fraction
-        b = a + t_down
-        c = b + sh.hold_fraction
+        a, b, c, t_down, t_up = self._bounds()
         xd = (tau - a) / t_down
         xu = (tau - c) / t_up
         pd, dpd, ddpd = _quintic(xd)

@@ -229,14 +229,9 @@ def gen_data(
         rate = (samples - state["samples0"]) / dt if dt > 0 else 0.0
         bar.update(state["task"], completed=done, rate=f"{rate:,.0f} samples/s")
 
-    try:
-        with bar:
-            folder, m = stage.run(cfg, workers=workers, executor=executor, scheduler=scheduler,
-                                  force=force, progress=progress, on_start=on_start)
-    except KeyboardInterrupt:
-        err_console.print("[yellow]interrupted:[/yellow] finished rollouts are kept; run the "
-                          "same command again to resume")
-        raise typer.Exit(130) from None
+    folder, m = _interruptible(bar, "finished rollouts are", lambda: stage.run(
+        cfg, workers=workers, executor=executor, scheduler=scheduler, force=force,
+        progress=progress, on_start=on_start))
     _say_replaced(m)
     if m.get("cached"):
         console.print(f"cached: {folder} (same resolved config, files verified; --force rebuilds)")
@@ -283,14 +278,8 @@ def train(
         bar.update(task, completed=epoch,
                    info=f"train {tr:.4f} %  val {va:.4f} %  {dt:.1f} s/epoch")
 
-    try:
-        with bar:
-            folder, m = stage.run(cfg, dataset=dataset, device=device, force=force,
-                                  progress=progress)
-    except KeyboardInterrupt:
-        err_console.print("[yellow]interrupted:[/yellow] the last checkpoint is kept; run the "
-                          "same command again to resume")
-        raise typer.Exit(130) from None
+    folder, m = _interruptible(bar, "the last checkpoint is", lambda: stage.run(
+        cfg, dataset=dataset, device=device, force=force, progress=progress))
     _say_replaced(m)
     if m.get("cached"):
         console.print(f"cached: {folder} (same config and dataset; --force retrains)")
@@ -332,14 +321,9 @@ def evaluate(
                 console.print(f"resuming: {done} of {total} population tasks already done")
         bar.update(state["task"], completed=done)
 
-    try:
-        with bar:
-            folder, manifest = stage.run(cfg, model=model, force=force, workers=workers,
-                                         progress=lambda msg: None, on_population=on_population)
-    except KeyboardInterrupt:
-        err_console.print("[yellow]interrupted:[/yellow] finished population tasks are kept; "
-                          "run the same command again to resume")
-        raise typer.Exit(130) from None
+    folder, manifest = _interruptible(bar, "finished population tasks are", lambda: stage.run(
+        cfg, model=model, force=force, workers=workers, progress=lambda msg: None,
+        on_population=on_population))
     _say_replaced(manifest)
     if manifest.get("cached"):
         console.print(f"cached: {folder}")
@@ -385,8 +369,21 @@ def _say_replaced(manifest: dict) -> None:
 
 
 def _check_workers(workers: int | None) -> None:
-    if workers is not None and workers < 1:
-        raise ExoError(f"--workers: must be at least 1 (got {workers}); leave it out for one per core")
+    from exo.parallel import resolve_workers
+
+    if workers is not None:
+        resolve_workers(workers)
+
+
+def _interruptible(bar, what: str, fn):
+    """Run ``fn()`` inside the progress display; Ctrl-C says what is kept and exits 130."""
+    try:
+        with bar:
+            return fn()
+    except KeyboardInterrupt:
+        err_console.print(f"[yellow]interrupted:[/yellow] {what} kept; run the same command "
+                          "again to resume")
+        raise typer.Exit(130) from None
 
 
 class _LogProgress:

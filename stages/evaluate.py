@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
 import time
 from collections.abc import Callable
@@ -40,6 +39,7 @@ from exo.metrics import run_metrics
 from exo.model import JOINTS
 from exo.network import load_model, read_meta
 from exo.nmpc import ipopt_replay
+from exo.parallel import resolve_workers
 from exo.policy import NumpyPolicy
 from exo.simulator import make_case, simulate
 from stages import population
@@ -131,9 +131,7 @@ def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None =
     found = check_cached(final)
     if found.manifest is not None and not force:
         return final, found.manifest
-    workers = (os.cpu_count() or 1) if workers is None else workers
-    if workers < 1:
-        raise ExoError(f"--workers: must be at least 1 (got {workers})")
+    workers = resolve_workers(workers)
     ensure_writable(final.parent)
     ev = cfg.evaluation
     n = cfg.nmpc

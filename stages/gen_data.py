@@ -59,7 +59,7 @@ from exo import __version__
 from exo.artifacts import check_cached, ensure_writable, publish, stage_dir
 from exo.config import ExoConfig, content_hash, resolved_dict, validate
 from exo.errors import ExoError
-from exo.parallel import imap_tasks
+from exo.parallel import imap_tasks, resolve_workers
 
 SAMPLE_FIELDS = {
     "theta_r": ("theta_r", np.float32), "dtheta_r": ("dtheta_r", np.float32),
@@ -324,9 +324,7 @@ def run(cfg: ExoConfig, *, workers: int | None = None, executor: str = "local",
     found = check_cached(final)
     if found.manifest is not None and not force:
         return final, found.manifest
-    workers = (os.cpu_count() or 1) if workers is None else workers
-    if workers < 1:
-        raise ExoError(f"--workers: must be at least 1 (got {workers})")
+    workers = resolve_workers(workers)
     if executor not in ("local", "dask"):
         raise ExoError(f"--executor: must be local or dask (got {executor!r})")
     ensure_writable(final.parent)
