@@ -123,3 +123,24 @@ def test_read_only_artifacts(pipeline, tmp_path):
     one_error_line(p, "cannot")
     p = run_exo("report", "--config", SMOKE, root=locked / "art")
     one_error_line(p)
+
+
+def test_force_after_ctrl_c_keeps_the_finished_rollouts(root):
+    """Ctrl-C (here: the progress callback raising KeyboardInterrupt after 4 rollouts),
+    then the same command with --force: the 4 finished rollouts are reused, not redone,
+    and the result is the same dataset as an uninterrupted run."""
+    from exo.config import load_config
+    from stages import gen_data
+
+    cfg = load_config(SMOKE)
+
+    def stop_after_four(done, total, samples):
+        if done >= 4:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        gen_data.run(cfg, workers=1, root=root, progress=stop_after_four)
+    _, m = gen_data.run(cfg, workers=1, root=root, force=True)
+    assert m["resumed_runs"] == 4 and m["runs"] == 12
+    _, fresh = gen_data.run(cfg, workers=1, root=fresh_root(root / "other"), force=True)
+    assert fresh["resumed_runs"] == 0 and fresh["content_hash"] == m["content_hash"]
