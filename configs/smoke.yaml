@@ -1,128 +1,31 @@
-# A shrunken variant of paper.yaml for tests and `make smoke`: same model and controller,
-# a small data grid and short runs.
-# The paper's experiment (Aliyari & Vossoughi, arXiv 2510.00188) with the defaults of
-# ../shared/SPEC.md for what the paper leaves out.  Units: SI, angles in degrees where the
-# key says _deg.  Every field is documented in exo/config.py.
+# A shrunken variant of paper.yaml for tests and `make smoke`: the same model and
+# controller, a small data grid, 20 epochs, short runs and the population's corners.
+# Only what differs from paper.yaml is here (`extends` merges it on top).
+extends: paper.yaml
 name: smoke
 
-human:
-  brain:                    # feedback-linearising "brain" (SPEC §4): ë + Kd ė + Kp e = 0
-    kp: [400.0, 400.0, 400.0]   # 1/s²  (20 rad/s, critically damped with kd)
-    kd: [40.0, 40.0, 40.0]      # 1/s
-  sensing_delay: 0.002      # s, lag of the felt T_int the brain compensates (SPEC §4)
+trajectories: {n_train: 3, n_eval: 1}
 
-robot:                      # SPEC §3: slender rods, joints aligned with the human's
-  masses: [2.5, 3.5, 5.0]   # kg
-  com_fraction: [0.5, 0.5, 0.5]
-  lengths: null             # null = the human's link lengths
+simulate: {cycle_time: 1.5}
 
-straps:                     # SPEC §4; see README "Strap model" for the choice
-  stiffness: [1000.0, 1000.0, 1000.0]  # N·m/rad     (4.0 / 6.25 / 6.25 kN/m cuffs: K = k r²)
-  damping: [200.0, 100.0, 100.0]      # N·m·s/rad   (800 / 625 / 625 N·s/m: B = c r²)
-  lever_arm: [0.5, 0.4, 0.4]          # m, F = T / r (effective torque arm)
-
-nmpc:                       # SPEC §5, Eqs. 2–3, 8–9
-  prediction_horizon: 3
-  control_horizon: 3
-  r1_diag: [1.0, 1.0, 1.0, 0.05, 0.05, 0.05]
-  r2: 1.0e-5
-  du_max: 5.0               # N·m per step
-  c1: [0.05, 0.05, 0.1]
-  c2: [0.01, 0.01, 0.03]
-  cost_scale: 1.0e5
-  max_iter: 20
-  tol: 1.0e-10              # N·m
-  solver: auto
-
-hybrid:                     # Eq. 10
-  kp: 0.2
-  ki: 0.13
-  anti_windup: false
-  integral_limit: null
-  output_limit: null
-
-disturbance:                # d(t) = 5 sin t + 0.2 sin(1000 t + π/2), N·m on every robot joint
-  terms:
-    - {amplitude: 5.0, frequency: 1.0, phase: 0.0}
-    - {amplitude: 0.2, frequency: 1000.0, phase: 1.5707963267948966}
-
-simulation:
-  control_step: 0.002       # s
-  substeps: 4
-  max_substep: 0.0005       # s, at most (resolves the 1000 rad/s disturbance term)
-  stability_margin: 0.5     # substep ≤ this × the plant's largest stable RK4 step, per case
-  joint_lower_deg: [10.0, -30.0, -180.0]
-  joint_upper_deg: [130.0, 165.0, 45.0]
-
-trajectories:               # SPEC §7
-  seed: 2025
-  n_train: 3
-  n_eval: 1
-  knee_flexion_deg: [60.0, 125.0]
-  ankle_knee_ratio: [0.25, 0.45]
-  com_offset: [0.0, 0.03]
-  descent_fraction: [0.35, 0.5]
-  hold_fraction: [0.0, 0.15]
-  stand_fraction: 0.1
-  foot_support: [-0.03, 0.10]
-
-simulate:                   # `exo simulate` default case: a training condition
-  body: {mass: 75.0, height: 1.70}
-  cycle_time: 1.5
-  n_cycles: 1
-  trajectory: 0
-  disturbance: false
-  controller: nmpc
-
-dataset:                    # SPEC §7, Table 1
+dataset:
   bodies:
     - {mass: 60.0, height: 1.65}
     - {mass: 90.0, height: 1.75}
   cycle_times: [1.5]
   control_steps: [0.002, 0.008]
   cycles_per_run: 1
-  disturbance: false
 
-dnn:                        # Section 3.3
-  hidden: [50, 50, 50]
-  activation: tanh          # = the paper's bipolar sigmoid up to weight scale
-  inputs: paper             # θ_R, θ̇_R, T_int, T_intd; paper+prev adds the previous T_R
-  optimizer: rprop          # full batch, as the paper; adam: mini-batch
+dnn:
   epochs: 20
-  seed: 0
-  rprop_lr: 0.01
-  rprop_etas: [0.5, 1.2]
-  rprop_step_sizes: [1.0e-6, 1.0]
-  adam_lr: 0.001
-  batch_size: 4096
-  val_fraction: 0.1         # of the remaining runs, whole runs only
-  val_bodies: []   # every run of these bodies is held out
-  checkpoint_every: 25
-  chunk_rows: 16384
-  threads: null             # every core
-  exclude_diverged: true
-  exclude_failed_solves: true
+  val_bodies: []
 
-evaluation:                 # Section 4, SPEC §8: conditions the network never saw
-  body: {mass: 80.0, height: 1.90}
-  cycle_time: 1.75
+evaluation:
   n_cycles: 1
-  trajectory: 3             # held out (ids ≥ trajectories.n_train)
-  control_step: 0.002
-  disturbance: true
-  ipopt_samples: 100        # NMPC states re-solved by IPOPT (the paper's kind of NLP solver)
+  trajectory: 3             # the one held-out trajectory
   population:               # the population's corners only, short squats
     heights: [1.45, 2.00]
     bmi: [18.0, 35.0]
     cycle_times: [1.25]
     disturbance_scales: [3.0]
     base_cycle_time: 1.25
-    base_disturbance_scale: 1.0
-    trajectories: null
-    n_cycles: 1
-    control_step: 0.002
-    controllers: [nmpc, nmpc+pi, pi, nmpc-dnn, hybrid]
-    error_bounds: [0.2, 0.1, 0.1]
-
-checks:                     # pre-run checks: they warn, they do not stop a run
-  max_loop_growth_rate: 2.0 # 1/s; NMPC loop linearised at standing (exo.stability)

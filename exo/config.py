@@ -347,8 +347,32 @@ class ExoConfig(_Strict):
 # ---------------------------------------------------------------------------------------
 
 
-def read_yaml(path: str | Path) -> dict[str, Any]:
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``over`` on top of ``base``: mappings merge key by key, anything else replaces."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def read_yaml(path: str | Path, _seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """A config file as a tree; ``extends: other.yaml`` (relative to this file) starts
+    from that file's tree and applies this one's keys on top (mappings merge, lists and
+    values replace), so a variant states only what it changes."""
     path = Path(path)
+    tree = _read_one(path)
+    base = tree.pop("extends", None)
+    if base is None:
+        return tree
+    if not isinstance(base, str):
+        raise ConfigError([f"{path}: extends: must be a file name (got {base!r})"])
+    base_path = (path.parent / base).resolve()
+    if base_path in _seen or base_path == path.resolve():
+        raise ConfigError([f"{path}: extends: {base} makes a cycle"])
+    return _merge(read_yaml(base_path, (*_seen, path.resolve())), tree)
+
+
+def _read_one(path: Path) -> dict[str, Any]:
     if not path.is_file():
         raise ConfigError([f"{path}: config file not found"])
     try:

@@ -143,7 +143,8 @@ def load_model(folder: Path):
     except (RuntimeError, AttributeError, TypeError):
         shapes = {k: tuple(getattr(v, 'shape', ())) for k, v in state.items()}
         raise ExoError(f"{folder / 'model.pt'}: weights {shapes} do not match the architecture "
-                       f"in model.json (inputs {len(meta['inputs'])}, hidden {meta['hidden']})"
+                       f"in model.json (inputs {len(meta['inputs'])}, hidden {meta['hidden']}): the "
+                       f"model's files disagree"
                        ) from None
     model.eval()
     return model, meta

@@ -514,6 +514,42 @@ def _print_plan(specs) -> None:
     console.print(t)
 
 
+@user_errors
+def export(
+    config: ConfigOpt = Path("configs/paper.yaml"),
+    model: Annotated[Path | None, typer.Option(
+        metavar="FOLDER", help="Model folder from `exo train` (default: this config's).")] = None,
+    precision: Annotated[str, typer.Option(metavar="TYPE", help="float32 | float64.")] = "float32",
+    out: Annotated[Path | None, typer.Option(
+        metavar="DIR", help="Write here instead of artifacts/export/<hash>/.")] = None,
+    verify: Annotated[bool, typer.Option(
+        "--verify", metavar="", help="Compile, replay evaluate's unseen case, time the step.")] = False,
+    force: Annotated[bool, typer.Option("--force", metavar="", help="Rewrite even if cached.")] = False,
+    set_: SetOpt = None,
+) -> None:
+    """Export the hybrid controller as dependency-free C99 (header + source), verified."""
+    from stages import export as stage
+    from stages.locate import evaluate_folder, model_folder
+
+    cfg = _load(config, list(set_ or []))
+    model = model or model_folder(cfg, config_path=str(config))
+    results = evaluate_folder(cfg, Path(model), config_path=str(config)) / "results.h5" if verify else None
+    folder, m = stage.run(cfg, model=model, precision=precision, verify=verify, results=results,
+                          out=out, force=force)
+    if m.get("cached"):
+        console.print(f"cached: {folder}")
+    console.print(f"{precision}: {m['flash_bytes_weights']:,} bytes of weights, "
+                  f"{m['ram_bytes_state']} + {m['ram_bytes_scratch']} bytes of state + scratch, "
+                  f"{m['multiply_adds_per_step']:,} multiply-adds per step")
+    if "verify" in m:
+        v = m["verify"]
+        for name, r in v["replay"].items():
+            console.print(f"replay {name}: max |ΔT_R| = {r['max_abs_diff_Nm']:.3g} N·m over "
+                          f"{r['steps']} steps against the evaluated controller")
+        console.print(f"C hybrid step: {v['hybrid_step_ns']:.0f} ns per call")
+    console.print(f"artifacts: {folder} (exo_hybrid.h, exo_hybrid.c, example.c)")
+
+
 EXAMPLES = {
     "gen-data": "exo gen-data --config configs/smoke.yaml --workers 2",
     "train": "exo train --config configs/smoke.yaml",
@@ -521,7 +557,9 @@ EXAMPLES = {
     "report": "exo report --config configs/smoke.yaml",
     "simulate": "exo simulate --mass 55 --height 1.5 --cycle-time 1.75 --disturbance",
     "bench": "exo bench --config configs/paper.yaml",
+    "export": "exo export --config configs/smoke.yaml --precision float64 --verify",
 }
 for _name, _fn in (("gen-data", gen_data), ("train", train), ("evaluate", evaluate),
-                   ("report", report), ("simulate", simulate), ("bench", bench)):
+                   ("report", report), ("export", export), ("simulate", simulate),
+                   ("bench", bench)):
     app.command(_name, epilog=f"Example: {EXAMPLES[_name]}")(_fn)

@@ -1,0 +1,370 @@
+"""``exo export``: the trained controller as dependency-free C99, proven equal to the one
+evaluated.
+
+Layout under ``<artifacts>/export/<key>/`` (``key`` covers the model's files, the
+``hybrid`` and ``straps`` sections, the precision and the package version)::
+
+    exo_hybrid.h    the API, every input (name, unit, order), the gains, the lever arms,
+                    the training envelope (per-input min/max) and the model hash
+    exo_hybrid.c    the network with its scalers folded in as ``static const`` arrays and
+                    Eq. 10's PI law with the config's anti-windup and saturation; needs only
+                    <math.h>; no allocation, no global mutable state (the integral lives
+                    in a caller-owned ``exo_hybrid_state``)
+    example.c       a ten-line program that runs one step
+    manifest.json   flash bytes (weights), RAM bytes (state + scratch), multiply-adds per
+                    step, and, after ``--verify``, the replay figures
+
+``verify`` compiles the export with the system compiler, replays the observations that
+``exo evaluate`` recorded for the hybrid and NMPC-DNN on the unseen case, and compares the
+exported T_R step by step with the evaluated controller's; it also times the C step in a
+loop compiled with the export (ns per call).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from exo import __version__
+from exo.artifacts import check_cached, ensure_writable, publish, stage_dir
+from exo.config import ExoConfig, content_hash
+from exo.controllers import pi_parameters
+from exo.errors import ExoError
+from exo.h5io import read_group
+from exo.kernels import find_compiler
+from exo.layout import PI_PAR
+from exo.model import JOINTS
+from exo.network import INPUT_SETS, Scaler
+from exo.policy import NumpyPolicy
+
+UNITS = {"theta_r": "rad", "dtheta_r": "rad/s", "T_int": "N·m", "T_intd": "N·m",
+         "T_R_prev": "N·m"}
+MEANING = {"theta_r": "robot joint angle", "dtheta_r": "robot joint velocity",
+           "T_int": "measured interaction torque", "T_intd": "desired interaction torque",
+           "T_R_prev": "previously applied robot torque"}
+CTYPE = {"float32": "float", "float64": "double"}
+CFLAGS = ["-O2", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
+
+
+def export_key(cfg: ExoConfig, model_hash: str, precision: str) -> str:
+    return content_hash({"model": model_hash, "hybrid": cfg.hybrid.model_dump(mode="json"),
+                         "lever_arm": list(cfg.straps.lever_arm), "precision": precision,
+                         "version": __version__})
+
+
+def _array(name: str, values: np.ndarray, ctype: str) -> str:
+    body = ", ".join(_lit(float(v), ctype) for v in np.asarray(values, float).ravel())
+    return f"static const exo_real {name}[{values.size}] = {{{body}}};\n"
+
+
+def _lit(v: float, ctype: str) -> str:
+    """A C literal that reads back to exactly ``v`` (double) or ``float32(v)`` (float)."""
+    v = float(v)
+    if not np.isfinite(v):
+        return "INFINITY"
+    return repr(v) if ctype == "double" else f"{float(np.float32(v))!r}f"
+
+
+def sizes(policy: NumpyPolicy, precision: str) -> dict:
+    """Flash (weights), RAM (state + scratch) and multiply-adds of one hybrid step."""
+    word = 4 if precision == "float32" else 8
+    n_par = sum(W.size + b.size for W, b in policy.layers)
+    widest = max(W.shape[0] for W, _ in policy.layers)
+    macs = sum(W.size for W, _ in policy.layers)
+    return {"flash_bytes_weights": n_par * word, "parameters": n_par,
+            "ram_bytes_state": 3 * word, "ram_bytes_scratch": 2 * widest * word,
+            "multiply_adds_per_step": macs}
+
+
+def render(policy: NumpyPolicy, meta: dict, cfg: ExoConfig, model_hash: str,
+           precision: str) -> tuple[str, str, str]:
+    """``(exo_hybrid.h, exo_hybrid.c, example.c)`` for this network and PI law."""
+    ct = CTYPE[precision]
+    fields = INPUT_SETS[meta["input_set"]]
+    n_in = 3 * len(fields)
+    if len(meta["inputs"]) != n_in:
+        raise ExoError(f"model.json: {len(meta['inputs'])} inputs listed but input set "
+                       f"{meta['input_set']!r} has {n_in}; the model's files disagree")
+    if policy.layers[0][0].shape[1] != n_in:
+        raise ExoError(f"model.pt: first layer takes {policy.layers[0][0].shape[1]} inputs, "
+                       f"model.json lists {n_in}; the model's files disagree")
+    env = Scaler.from_json(meta["input_scaler"])
+    par = pi_parameters(cfg.hybrid, tuple(cfg.straps.lever_arm))
+    v = PI_PAR.views(par)
+    widths = [n_in] + [W.shape[0] for W, _ in policy.layers]
+    doc_inputs = "\n".join(
+        f" *   x[{3 * i + j:2d}]  {f}[{name}]  {MEANING[f]}, {UNITS[f]}   "
+        f"training range [{env.lo[3 * i + j]:.6g}, {env.hi[3 * i + j]:.6g}]"
+        for i, f in enumerate(fields) for j, name in enumerate(JOINTS))
+    s = sizes(policy, precision)
+    header = f"""/*
+ * exo_hybrid.h: the Hybrid NMPC-DNN-PI controller (Aliyari & Vossoughi, Eq. 10), exported
+ * by exo {__version__} from model {model_hash} ({precision}).  C99, <math.h> only, no
+ * allocation, no global mutable state: call exo_hybrid_init once, then exo_hybrid_step
+ * every control step with the measured inputs.
+ *
+ * Inputs x[EXO_N_IN], in this order (joints ankle, knee, hip):
+{doc_inputs}
+ * Outside the training range the network extrapolates: check x against EXO_X_MIN/MAX.
+ *
+ * Output t_r[3]: robot joint torque T_R, N·m (ankle, knee, hip).
+ *   T_R = O(x) + K_P e + K_I sum(e),  e = (T_int - T_intd) / r   (N, per joint)
+ *   K_P = {v['kp'][0]:g} N·m/N, K_I = {v['ki'][0]:g} N·m/N (sum over control steps),
+ *   lever arms r = {', '.join(f'{x:g}' for x in v['lever'])} m,
+ *   anti-windup {'on' if v['anti_windup'][0] else 'off'} (|K_I sum| <= {v['integral_limit'][0]:g} N·m),
+ *   saturation |T_R| <= {v['output_limit'][0]:g} N·m.
+ * Sizes: {s['flash_bytes_weights']} bytes of weights, {s['ram_bytes_state']} bytes of state,
+ * {s['ram_bytes_scratch']} bytes of stack scratch, {s['multiply_adds_per_step']} multiply-adds per step.
+ */
+#ifndef EXO_HYBRID_H
+#define EXO_HYBRID_H
+
+#define EXO_N_IN {n_in}
+#define EXO_N_OUT 3
+#define EXO_MODEL_HASH "{model_hash}"
+
+typedef {ct} exo_real;
+
+/* The PI law's memory: the running sum of e per joint (N). */
+typedef struct {{
+    exo_real s[3];
+}} exo_hybrid_state;
+
+/* Per-input training envelope (the min/max seen in training), same order as x. */
+extern const exo_real EXO_X_MIN[EXO_N_IN];
+extern const exo_real EXO_X_MAX[EXO_N_IN];
+
+void exo_hybrid_init(exo_hybrid_state *s);
+/* The network alone (NMPC-DNN): o[3] = O(x), N·m. */
+void exo_dnn_step(const exo_real x[EXO_N_IN], exo_real o[3]);
+/* One control step of the hybrid: updates s, writes t_r[3]. */
+void exo_hybrid_step(exo_hybrid_state *s, const exo_real x[EXO_N_IN], exo_real t_r[3]);
+
+#endif
+"""
+    arrays = ""
+    for i, (W, b) in enumerate(policy.layers):
+        arrays += _array(f"W{i}", W, ct) + _array(f"B{i}", b, ct)
+    arrays += (f"const exo_real EXO_X_MIN[EXO_N_IN] = {{{', '.join(_lit(x, ct) for x in env.lo)}}};\n"
+               f"const exo_real EXO_X_MAX[EXO_N_IN] = {{{', '.join(_lit(x, ct) for x in env.hi)}}};\n")
+    exp_fn = "expf" if ct == "float" else "exp"
+    widest = max(widths[1:])
+    i_tint, i_tintd = 3 * fields.index("T_int"), 3 * fields.index("T_intd")
+    layers_code = []
+    n_layers = len(policy.layers)
+    for i in range(n_layers):
+        src = "x" if i == 0 else ("h0" if i % 2 == 1 else "h1")
+        dst = "o" if i == n_layers - 1 else ("h0" if i % 2 == 0 else "h1")
+        n = widths[i]
+        act = "" if i == n_layers - 1 else f"\n        {dst}[i] = exo_tanh({dst}[i]);"
+        # four partial sums: breaks the add-latency chain of one long dot product
+        layers_code.append(f"""    for (int i = 0; i < {widths[i + 1]}; ++i) {{
+        const exo_real *w = W{i} + i * {n};
+        exo_real a0 = 0, a1 = 0, a2 = 0, a3 = 0;
+        int j = 0;
+        for (; j + 4 <= {n}; j += 4) {{
+            a0 += w[j] * {src}[j];
+            a1 += w[j + 1] * {src}[j + 1];
+            a2 += w[j + 2] * {src}[j + 2];
+            a3 += w[j + 3] * {src}[j + 3];
+        }}
+        for (; j < {n}; ++j) a0 += w[j] * {src}[j];
+        {dst}[i] = B{i}[i] + ((a0 + a1) + (a2 + a3));{act}
+    }}""")
+    source = f"""/* exo_hybrid.c: see exo_hybrid.h.  Generated by `exo export`; do not edit. */
+#include <math.h>
+#include "exo_hybrid.h"
+
+/* Layer i: W{{i}} (out x in, row-major) and B{{i}}, input and output scaling folded in. */
+{arrays}
+#define EXO_KP {_lit(v['kp'][0], ct)}
+#define EXO_KI {_lit(v['ki'][0], ct)}
+#define EXO_ILIM {_lit(v['integral_limit'][0], ct)}
+#define EXO_ULIM {_lit(v['output_limit'][0], ct)}
+#define EXO_ANTI_WINDUP {int(v['anti_windup'][0])}
+static const exo_real EXO_LEVER[3] = {{{', '.join(_lit(x, ct) for x in v['lever'])}}};
+
+/* tanh(v) = (e^2v - 1) / (e^2v + 1), cheaper than libm's tanh; |v| <= 20 loses nothing
+ * (tanh(20) = 1 in double precision) and keeps e^2v finite */
+static exo_real exo_tanh(exo_real v) {{
+    if (v > 20) v = 20;
+    if (v < -20) v = -20;
+    exo_real e = {exp_fn}(2 * v);
+    return (e - 1) / (e + 1);
+}}
+
+void exo_hybrid_init(exo_hybrid_state *s) {{
+    s->s[0] = s->s[1] = s->s[2] = 0;
+}}
+
+void exo_dnn_step(const exo_real x[EXO_N_IN], exo_real o[3]) {{
+    exo_real h0[{widest}], h1[{widest}];
+    (void)h0; (void)h1;
+{chr(10).join(layers_code)}
+}}
+
+void exo_hybrid_step(exo_hybrid_state *s, const exo_real x[EXO_N_IN], exo_real t_r[3]) {{
+    exo_real O[3];
+    exo_dnn_step(x, O);
+    for (int j = 0; j < 3; ++j) {{
+        exo_real e = (x[{i_tint} + j] - x[{i_tintd} + j]) / EXO_LEVER[j];
+        exo_real s_try = s->s[j] + e;
+        exo_real unsat = O[j] + EXO_KP * e + EXO_KI * s_try;
+        exo_real s_new = (EXO_ANTI_WINDUP && fabs(unsat) > EXO_ULIM && e * unsat > 0)
+                         ? s->s[j] : s_try;
+        if (EXO_KI > 0) {{
+            exo_real bound = EXO_ILIM / EXO_KI;
+            if (s_new > bound) s_new = bound;
+            if (s_new < -bound) s_new = -bound;
+        }}
+        s->s[j] = s_new;
+        exo_real T = O[j] + EXO_KP * e + EXO_KI * s_new;
+        if (T > EXO_ULIM) T = EXO_ULIM;
+        if (T < -EXO_ULIM) T = -EXO_ULIM;
+        t_r[j] = T;
+    }}
+}}
+"""
+    example = """/* example.c: one control step of the exported controller.
+ * cc -O2 -std=c99 example.c exo_hybrid.c -lm -o example && ./example */
+#include <stdio.h>
+#include "exo_hybrid.h"
+
+int main(void) {
+    exo_hybrid_state s;
+    exo_real x[EXO_N_IN] = {0};   /* fill from the sensors, in the header's order */
+    exo_real t_r[3];
+    exo_hybrid_init(&s);
+    x[0] = 1.5707963f;            /* standing: shank upright */
+    exo_hybrid_step(&s, x, t_r);  /* call once per control step */
+    printf("T_R = %g %g %g N·m\\n", (double)t_r[0], (double)t_r[1], (double)t_r[2]);
+    return 0;
+}
+"""
+    return header, source, example
+
+
+def _compile_shared(folder: Path, out: Path) -> None:
+    cc = find_compiler()
+    cmd = [cc, *CFLAGS, "-fPIC", "-shared", "-o", str(out), str(folder / "exo_hybrid.c"), "-lm"]
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    if p.returncode != 0:
+        raise ExoError(f"{folder / 'exo_hybrid.c'}: does not compile: {p.stderr.strip()[:300]}")
+
+
+BENCH_C = r"""
+#define _POSIX_C_SOURCE 199309L
+#include <stdio.h>
+#include <time.h>
+#include "exo_hybrid.h"
+int main(void) {
+    exo_hybrid_state s; exo_real x[EXO_N_IN], t[3]; exo_real acc = 0;
+    for (int i = 0; i < EXO_N_IN; ++i) x[i] = (exo_real)(0.5 * (EXO_X_MIN[i] + EXO_X_MAX[i]));
+    exo_hybrid_init(&s);
+    const int n = 200000;
+    struct timespec a, b;
+    clock_gettime(CLOCK_MONOTONIC, &a);
+    for (int k = 0; k < n; ++k) { x[0] += (exo_real)1e-9; exo_hybrid_step(&s, x, t); acc += t[0]; }
+    clock_gettime(CLOCK_MONOTONIC, &b);
+    double ns = ((b.tv_sec - a.tv_sec) * 1e9 + (b.tv_nsec - a.tv_nsec)) / n;
+    printf("%.3f %g\n", ns, (double)acc);
+    return 0;
+}
+"""
+
+
+def time_step(folder: Path) -> float:
+    """Nanoseconds per ``exo_hybrid_step`` call, in a C loop compiled with the export."""
+    cc = find_compiler()
+    with tempfile.TemporaryDirectory() as tmp:
+        src, exe = Path(tmp) / "bench.c", Path(tmp) / "bench"
+        src.write_text(BENCH_C)
+        p = subprocess.run([cc, "-O2", "-std=c99", f"-I{folder}", "-o", str(exe), str(src),
+                            str(folder / "exo_hybrid.c"), "-lm"], capture_output=True, text=True)
+        if p.returncode != 0:
+            raise ExoError(f"timing harness does not compile: {p.stderr.strip()[:300]}")
+        runs = [float(subprocess.run([str(exe)], capture_output=True, text=True,
+                                     check=True).stdout.split()[0]) for _ in range(3)]
+    return min(runs)
+
+
+def replay(folder: Path, results: Path, precision: str, input_set: str) -> dict:
+    """Feed the exported C the observations ``exo evaluate`` recorded on the unseen case;
+    max |ΔT_R| against the evaluated hybrid and NMPC-DNN, step by step."""
+    ct = ctypes.c_float if precision == "float32" else ctypes.c_double
+    dt = np.float32 if precision == "float32" else np.float64
+    fields = INPUT_SETS[input_set]
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        lib_path = Path(tmp) / "libexo_export.so"
+        _compile_shared(folder, lib_path)
+        lib = ctypes.CDLL(str(lib_path))
+        state = (ct * 3)()
+        y = np.zeros(3, dt)
+        for name, fn in (("hybrid", lib.exo_hybrid_step), ("nmpc-dnn", lib.exo_dnn_step)):
+            g = read_group(results, f"unseen/{name}")
+            src = {"theta_r": g["theta_r"], "dtheta_r": g["dtheta_r"], "T_int": g["T_int"],
+                   "T_intd": g["T_intd"],
+                   "T_R_prev": np.vstack([np.zeros((1, 3)), g["T_R"][:-1]])}
+            X = np.ascontiguousarray(np.hstack([src[f] for f in fields]), dt)
+            lib.exo_hybrid_init(state)
+            got = np.zeros((len(X), 3))
+            yp = y.ctypes.data_as(ctypes.c_void_p)
+            for k in range(len(X)):
+                xp = X[k].ctypes.data_as(ctypes.c_void_p)
+                if name == "hybrid":
+                    fn(state, xp, yp)
+                else:
+                    fn(xp, yp)
+                got[k] = y
+            out[name] = {"steps": len(X),
+                         "max_abs_diff_Nm": float(np.max(np.abs(got - g["T_R"])))}
+    return out
+
+
+def run(cfg: ExoConfig, *, model: Path, precision: str = "float32", verify: bool = False,
+        results: Path | None = None, root: Path | None = None, out: Path | None = None,
+        force: bool = False) -> tuple[Path, dict]:
+    """Export the model's controller; with ``verify``, replay ``results`` (evaluate's
+    results.h5) through the compiled export and time it."""
+    from stages.evaluate import load_policy, model_hash
+
+    if precision not in CTYPE:
+        raise ExoError(f"--precision: must be float32 or float64 (got {precision!r})")
+    model = Path(model)
+    policy, meta = load_policy(model, cfg)
+    mh = model_hash(model)
+    key = export_key(cfg, mh, precision)
+    final = Path(out) if out is not None else stage_dir("export", key, root)
+    if verify and find_compiler() is None:
+        raise ExoError("--verify: no C compiler found (set CC or install gcc)")
+    if verify and (results is None or not Path(results).is_file()):
+        raise ExoError(f"--verify: no evaluate results at {results}; run `exo evaluate` first")
+    found = check_cached(final)
+    if found.manifest is not None and not force and (not verify or "verify" in found.manifest):
+        return final, found.manifest
+    ensure_writable(final.parent)
+    header, source, example = render(policy, meta, cfg, mh, precision)
+
+    def build(tmp: Path) -> dict:
+        (tmp / "exo_hybrid.h").write_text(header)
+        (tmp / "exo_hybrid.c").write_text(source)
+        (tmp / "example.c").write_text(example)
+        own = {"precision": precision, "model_hash": mh, "input_set": meta["input_set"],
+               "inputs": meta["inputs"], **sizes(policy, precision)}
+        if verify:
+            own["verify"] = {"replay": replay(tmp, Path(results), precision, meta["input_set"]),
+                             "hybrid_step_ns": time_step(tmp)}
+        return own
+
+    return final, publish(final, "export", key, build, replaced=found.damage,
+                          upstream={"model": mh}, config={"hybrid": cfg.hybrid.model_dump(mode="json")})
+
+
+def manifest_json(folder: Path) -> dict:
+    return json.loads((folder / "manifest.json").read_text())

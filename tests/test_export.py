@@ -1,0 +1,107 @@
+"""`exo export`: the exported C99 controller against the evaluated one."""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+from conftest import SMOKE, run_exo
+
+from exo.config import load_config
+from exo.controllers import HybridController
+from exo.errors import ExoError
+from exo.kernels import find_compiler
+from exo.simulator import Observation
+from stages import export
+from stages.evaluate import load_policy
+
+needs_cc = pytest.mark.skipif(find_compiler() is None, reason="no C compiler (gcc) on this machine")
+
+
+@needs_cc
+@pytest.mark.parametrize("precision,tol", [("float32", 1e-4), ("float64", 1e-9)])
+def test_replay_matches_the_evaluated_controller(pipeline, tmp_path, precision, tol):
+    """Every step of the unseen case, fed the recorded observations: float64 reproduces
+    the evaluated C policy to rounding (same operations), float32 to its 7 digits on
+    torques of ~100 N·m (the issue's bounds, 1e-9 and 1e-4 N·m)."""
+    cfg = load_config(SMOKE)
+    _, m = export.run(cfg, model=pipeline["model"], precision=precision, verify=True,
+                      results=pipeline["evaluate"] / "results.h5", out=tmp_path / "exp")
+    for name in ("hybrid", "nmpc-dnn"):
+        r = m["verify"]["replay"][name]
+        assert r["steps"] > 100 and r["max_abs_diff_Nm"] <= tol, (name, r)
+    assert m["verify"]["hybrid_step_ns"] > 0
+    # the example compiles and runs against the header alone
+    exe = tmp_path / "example"
+    subprocess.run([find_compiler(), "-std=c99", "-Wall", "-Werror", "-o", str(exe),
+                    str(tmp_path / "exp" / "example.c"), str(tmp_path / "exp" / "exo_hybrid.c"),
+                    "-lm"], check=True)
+    assert "T_R =" in subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout
+
+
+def test_header_documents_inputs_and_envelope_from_model_json(pipeline):
+    cfg = load_config(SMOKE)
+    policy, meta = load_policy(pipeline["model"], cfg)
+    header, _, _ = export.render(policy, meta, cfg, "abc", "float32")
+    rows = re.findall(r"x\[\s*(\d+)\]\s+(\S+)\s.*training range \[(\S+), (\S+)\]", header)
+    assert [r[1] for r in rows] == meta["inputs"]  # order and names as in model.json
+    lo, hi = meta["input_scaler"]["lo"], meta["input_scaler"]["hi"]
+    for (_, _, a, b), x, y in zip(rows, lo, hi, strict=True):
+        assert float(a) == pytest.approx(x, rel=1e-5) and float(b) == pytest.approx(y, rel=1e-5)
+    assert "#define EXO_N_IN 12" in header and 'EXO_MODEL_HASH "abc"' in header
+    sizes = export.sizes(policy, "float32")
+    assert sizes["multiply_adds_per_step"] == 12 * 50 + 50 * 50 * 2 + 50 * 3
+    assert sizes["flash_bytes_weights"] == 4 * sizes["parameters"] <= 24 * 1024
+
+
+def test_export_refuses_a_model_whose_files_disagree(pipeline, tmp_path):
+    bad = tmp_path / "model"
+    shutil.copytree(pipeline["model"], bad)
+    meta = json.loads((bad / "model.json").read_text())
+    meta["inputs"] = meta["inputs"] + ["T_R_prev[ankle]", "T_R_prev[knee]", "T_R_prev[hip]"]
+    meta["input_set"] = "paper+prev"
+    for side in ("lo", "hi"):
+        meta["input_scaler"][side] += [0.0, 0.0, 0.0] if side == "lo" else [1.0, 1.0, 1.0]
+    (bad / "model.json").write_text(json.dumps(meta))
+    cfg = load_config(SMOKE, ["dnn.inputs=paper+prev"])
+    with pytest.raises(ExoError, match="disagree"):
+        export.run(cfg, model=bad, out=tmp_path / "exp")
+    p = run_exo("export", "--config", SMOKE, "--set", "dnn.inputs=paper+prev", "--model", bad,
+                "--out", tmp_path / "exp2", env=pipeline["env"])
+    errors = [ln for ln in p.stderr.splitlines() if ln.startswith("error:")]
+    assert p.returncode == 2 and len(errors) == 1 and "disagree" in errors[0], p.stderr
+
+
+@needs_cc
+def test_anti_windup_and_saturation_match_the_python_controller(pipeline, tmp_path):
+    """A constant force error the saturated output cannot remove, 400 steps: the exported
+    C (float64) and the evaluated controller give the same T_R at every step."""
+    cfg = load_config(SMOKE, ["hybrid.anti_windup=true", "hybrid.integral_limit=15",
+                              "hybrid.output_limit=20"])
+    policy, meta = load_policy(pipeline["model"], cfg)
+    folder, _ = export.run(cfg, model=pipeline["model"], precision="float64", out=tmp_path / "e")
+    lib_path = tmp_path / "lib.so"
+    export._compile_shared(folder, lib_path)
+    lib = ctypes.CDLL(str(lib_path))
+    lever = cfg.straps.lever_arm
+    obs = Observation.make(0.0, np.radians([70, 60, -80]), np.zeros(3), np.array([30.0, 80, -60]),
+                           np.array([0.0, 60, -90]), np.zeros(3), lever)
+    ref = HybridController(policy, meta["input_set"], cfg.hybrid, lever)
+    ref.reset(None)
+    state = (ctypes.c_double * 3)()
+    lib.exo_hybrid_init(state)
+    x = np.ascontiguousarray(obs.vector[:12])
+    y = np.zeros(3)
+    saturated = 0
+    for _ in range(400):
+        want = ref.step(obs)
+        lib.exo_hybrid_step(state, x.ctypes.data_as(ctypes.c_void_p), y.ctypes.data_as(ctypes.c_void_p))
+        np.testing.assert_allclose(y, want, rtol=0, atol=1e-12)
+        saturated += int(np.any(np.abs(y) >= 20.0 - 1e-12))
+    assert saturated > 300  # the trace really saturates
+    np.testing.assert_allclose(np.array(state[:]), ref.integral_sum, atol=1e-12)
