@@ -35,9 +35,11 @@ nmpc:                       # SPEC §5, Eqs. 2–3, 8–9
 hybrid:                     # Eq. 10
   kp: 0.2
   ki: 0.13
-  anti_windup: false
-  integral_limit: null
+  anti_windup: true         # with the move bound on, the sum would wind up to 1e5 N·m on
+  integral_limit: 20.0      # 6 s squats and tip tall bodies over (README): |K_I Σ| ≤ 20 N·m
   output_limit: null
+  rate_limit: 5.0           # N·m per step, = nmpc.du_max: the expert's own move bound, which
+                            # the static network cannot learn (null: Eq. 10 exactly; README)
 
 disturbance:                # d(t) = 5 sin t + 0.2 sin(1000 t + π/2), N·m on every robot joint
   terms:

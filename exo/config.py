@@ -132,6 +132,11 @@ class Hybrid(_Strict):
     """|K_I Σ| bound per joint when anti_windup is on, N·m."""
     output_limit: PosFloat | None = None
     """|T_R| saturation per joint, N·m; null for none."""
+    rate_limit: PosFloat | None = None
+    """|T_R(k) − T_R(k−1)| bound per joint and control step, N·m, for every controller
+    without the NMPC's own move bound (NMPC-DNN, hybrid, NMPC + PI, PI alone): the expert
+    never moves T_R by more than nmpc.du_max per step, a static network cannot know that.
+    null: none (Eq. 10 exactly)."""
 
 
 class DisturbanceTerm(_Strict):

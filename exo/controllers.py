@@ -9,8 +9,10 @@
 
   a sum over control steps, as written.  Optional (off by default, which reproduces Eq. 10
   exactly): anti-windup, which clamps ``|K_I Σ e|`` to ``integral_limit`` and stops adding
-  to the sum while the output is saturated in the direction the error pushes, and output
-  saturation ``|T_R| ≤ output_limit``.
+  to the sum while the output is saturated in the direction the error pushes, output
+  saturation ``|T_R| ≤ output_limit``, and the move bound ``|T_R(k) − T_R(k−1)| ≤
+  rate_limit`` (:class:`RateLimit`, also on NMPC-DNN and the PI baselines: the NMPC's own
+  ``|Δu| ≤ du_max``, which a static network cannot learn).
 
 Both run the network (scalers folded in) and, for the hybrid, the PI law in hand-written C
 (``csrc/policy.c``) behind one ctypes call per step.  Without a compiler, or with
@@ -82,6 +84,7 @@ def pi_parameters(gains: Hybrid, lever_arm) -> np.ndarray:
     v["integral_limit"][:] = gains.integral_limit if gains.anti_windup else np.inf
     v["output_limit"][:] = gains.output_limit if gains.output_limit is not None else np.inf
     v["anti_windup"][:], v["lever"][:] = float(gains.anti_windup), lever_arm
+    v["rate_limit"][:] = gains.rate_limit if gains.rate_limit is not None else np.inf
     return par
 
 
@@ -111,6 +114,23 @@ class NmpcController:
         return self.last_solve.u
 
 
+class RateLimit:
+    """``|T_R(k) − T_R(k−1)| ≤ limit`` per joint (``hybrid.rate_limit``; None: off)."""
+
+    def __init__(self, limit: float | None):
+        self.limit = limit
+        self.prev = np.zeros(3)
+
+    def reset(self) -> None:
+        self.prev[:] = 0.0
+
+    def __call__(self, u: np.ndarray) -> np.ndarray:
+        if self.limit is not None:
+            u = self.prev + np.clip(u - self.prev, -self.limit, self.limit)
+        self.prev[:] = u
+        return u
+
+
 class PiOnBase:
     """Eq. 10's PI added to a base controller's output (``base=None``: PI alone, T_R =
     K_P e + K_I Σe).  With NMPC as the base this is the NMPC + PI baseline: the same PI as
@@ -128,10 +148,12 @@ class PiOnBase:
         self._O = np.zeros(3)
         self.last_parts = (np.zeros(3), np.zeros(3), np.zeros(3))
         self.last_solve = None
+        self._rate = RateLimit(gains.rate_limit)
 
     def reset(self, case) -> None:
         self._call.arg["s"][:] = 0.0
         self._O[:] = 0.0
+        self._rate.reset()
         if self.base is not None:
             self.base.reset(case)
         self.last_solve = None
@@ -147,7 +169,7 @@ class PiOnBase:
         c()
         c.arg["s"][:] = c.res["s_next"]
         self.last_parts = (self._O.copy(), c.res["P"].copy(), c.res["I"].copy())
-        return c.res["T_R"].copy()
+        return self._rate(c.res["T_R"].copy())
 
 
 class _LearnedController:
@@ -168,21 +190,27 @@ class DnnController(_LearnedController):
     name = "nmpc-dnn"
     last_parts = None
 
-    def __init__(self, policy: NumpyPolicy, input_set: str, compiled: bool = True):
+    def __init__(self, policy: NumpyPolicy, input_set: str, compiled: bool = True,
+                 rate_limit: float | None = None):
         super().__init__(policy, input_set, compiled)
+        self._rate = RateLimit(rate_limit)
         if self.cpolicy is not None:
-            self._run, self._x, self._y = self.cpolicy, self.cpolicy.x, self.cpolicy.y
+            self._x, self._y = self.cpolicy.x, self.cpolicy.y
+            lim = np.inf if rate_limit is None else float(rate_limit)
+            self._run = lambda: self.cpolicy.limited(lim, self._rate.prev.ctypes.data)
         else:
             call = InterpretedCall(policy_function(policy))
             self._run, self._x, self._y = call, call.inputs[0], call.outputs[0]
 
     def reset(self, case) -> None:
-        pass
+        self._rate.reset()
 
     def step(self, obs) -> np.ndarray:
         self._x[:] = obs.vector[: self.n_in]
         self._run()
-        return self._y.copy()
+        if self.cpolicy is not None:
+            return self._y.copy()  # the move bound was applied in C
+        return self._rate(self._y.copy())
 
 
 class HybridController(_LearnedController):
@@ -200,9 +228,11 @@ class HybridController(_LearnedController):
         parts = HYBRID_OUT.views(self.out)
         self._T = parts["T_R"]
         self.last_parts = (parts["O"], parts["P"], parts["I"])
+        self._rate = RateLimit(gains.rate_limit)
         if self.cpolicy is not None:
             self._x = self.cpolicy.x
-            self._ptrs = (self.par.ctypes.data, self.sum.ctypes.data, self.out.ctypes.data)
+            self._ptrs = (self.par.ctypes.data, self.sum.ctypes.data, self._rate.prev.ctypes.data,
+                          self.out.ctypes.data)
         else:
             self._call = InterpretedCall(hybrid_function(policy))
             self._x = self._call.inputs[0]
@@ -210,6 +240,7 @@ class HybridController(_LearnedController):
 
     def reset(self, case) -> None:
         self.sum[:] = 0.0
+        self._rate.reset()
 
     @property
     def integral_sum(self) -> np.ndarray:
@@ -218,7 +249,8 @@ class HybridController(_LearnedController):
     def step(self, obs) -> np.ndarray:
         self._x[:] = obs.vector[: self.n_in]
         if self.cpolicy is not None:
-            self.cpolicy.hybrid_step(*self._ptrs)
+            self.cpolicy.hybrid_step(*self._ptrs)  # the move bound included, in C
+            return self._T.copy()
         else:
             c = self._call
             c.arg["s"][:] = self.sum
@@ -226,7 +258,7 @@ class HybridController(_LearnedController):
             for name in ("T_R", "O", "P", "I"):
                 HYBRID_OUT.view(self.out, name)[:] = c.res[name]
             self.sum[:] = c.res["s_next"]
-        return self._T.copy()
+        return self._rate(self._T.copy())
 
 
 CONTROLLERS = ("nmpc", "nmpc+pi", "pi", "nmpc-dnn", "hybrid")
@@ -247,7 +279,7 @@ def make_controller(name: str, cfg, kernels, policy: NumpyPolicy | None = None,
     if name in LEARNED and policy is None:
         raise ValueError(f"controller {name!r} needs a trained policy")
     if name == "nmpc-dnn":
-        return DnnController(policy, input_set)
+        return DnnController(policy, input_set, rate_limit=cfg.hybrid.rate_limit)
     if name == "hybrid":
         return HybridController(policy, input_set, cfg.hybrid, lever)
     raise ValueError(f"unknown controller {name!r}; one of {', '.join(CONTROLLERS)}")

@@ -69,8 +69,8 @@ NMPC_OUT = Layout("out", (("u0", 3), ("iterations", 1), ("cost", 1), ("status", 
 
 PI_PAR = Layout("par", (
     ("kp", 1), ("ki", 1), ("integral_limit", 1), ("output_limit", 1), ("anti_windup", 1),
-    ("lever", 3)))
-"""Eq. 10's PI law (limits may be ``inf``; anti_windup 0 or 1)."""
+    ("lever", 3), ("rate_limit", 1)))
+"""Eq. 10's PI law and the move bound (limits may be ``inf``; anti_windup 0 or 1)."""
 
 HYBRID_OUT = Layout("hyb", (("T_R", 3), ("O", 3), ("P", 3), ("I", 3)))
 """One hybrid step's output: T_R and its DNN, K_P and K_I parts."""

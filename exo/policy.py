@@ -67,7 +67,8 @@ class CPolicy:
     """The folded network in hand-written C (``csrc/policy.c``), weights in arrays.
 
     ``x`` and ``y`` are the input and output buffers: fill ``x``, call, read ``y``.
-    ``hybrid_step(par, s, out)`` runs Eq. 10 on the same network (see policy.c)."""
+    ``hybrid_step(par, s, prev, out)`` runs Eq. 10 on the same network, ``limited`` the
+    network with the move bound (see policy.c)."""
 
     def __init__(self, policy: NumpyPolicy):
         import ctypes
@@ -89,7 +90,9 @@ class CPolicy:
         self._eval = lib.exo_mlp_eval
         self._eval.argtypes = [vp, ctypes.c_int, vp, vp, vp, vp]
         self._hyb = lib.exo_hybrid_step
-        self._hyb.argtypes = [vp, ctypes.c_int, vp, vp, vp, vp, vp, vp]
+        self._hyb.argtypes = [vp, ctypes.c_int, vp, vp, vp, vp, vp, vp, vp]
+        self._lim = lib.exo_mlp_limited
+        self._lim.argtypes = [vp, ctypes.c_int, vp, vp, vp, vp, ctypes.c_double, vp]
         self._p = (self.sizes.ctypes.data, self.params.ctypes.data, self.x.ctypes.data,
                    self.y.ctypes.data, self.work.ctypes.data)
 
@@ -97,6 +100,11 @@ class CPolicy:
         sz, pr, x, y, w = self._p
         self._eval(sz, self.n_layers, pr, x, y, w)
 
-    def hybrid_step(self, par_ptr: int, s_ptr: int, out_ptr: int) -> None:
+    def hybrid_step(self, par_ptr: int, s_ptr: int, prev_ptr: int, out_ptr: int) -> None:
         sz, pr, x, _, w = self._p
-        self._hyb(sz, self.n_layers, pr, x, par_ptr, s_ptr, out_ptr, w)
+        self._hyb(sz, self.n_layers, pr, x, par_ptr, s_ptr, prev_ptr, out_ptr, w)
+
+    def limited(self, limit: float, prev_ptr: int) -> None:
+        """The network, its output moved at most ``limit`` from ``prev`` (updated)."""
+        sz, pr, x, y, w = self._p
+        self._lim(sz, self.n_layers, pr, x, y, w, limit, prev_ptr)

@@ -51,6 +51,9 @@ CTYPE = {"float32": "float", "float64": "double"}
 CFLAGS = ["-O2", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
 
 
+STATE_WORDS = 6  # exo_hybrid_state: the integral sum and the last output, 3 each
+
+
 def export_key(cfg: ExoConfig, model_hash: str, precision: str) -> str:
     return content_hash({"model": model_hash, "hybrid": cfg.hybrid.model_dump(mode="json"),
                          "lever_arm": list(cfg.straps.lever_arm), "precision": precision,
@@ -77,7 +80,7 @@ def sizes(policy: NumpyPolicy, precision: str) -> dict:
     widest = max(W.shape[0] for W, _ in policy.layers)
     macs = sum(W.size for W, _ in policy.layers)
     return {"flash_bytes_weights": n_par * word, "parameters": n_par,
-            "ram_bytes_state": 3 * word, "ram_bytes_scratch": 2 * widest * word,
+            "ram_bytes_state": STATE_WORDS * word, "ram_bytes_scratch": 2 * widest * word,
             "multiply_adds_per_step": macs}
 
 
@@ -96,6 +99,7 @@ def render(policy: NumpyPolicy, meta: dict, cfg: ExoConfig, model_hash: str,
     env = Scaler.from_json(meta["input_scaler"])
     par = pi_parameters(cfg.hybrid, tuple(cfg.straps.lever_arm))
     v = PI_PAR.views(par)
+    rate = cfg.hybrid.rate_limit if cfg.hybrid.rate_limit is not None else float("inf")
     widths = [n_in] + [W.shape[0] for W, _ in policy.layers]
     doc_inputs = "\n".join(
         f" *   x[{3 * i + j:2d}]  {f}[{name}]  {MEANING[f]}, {UNITS[f]}   "
@@ -117,7 +121,8 @@ def render(policy: NumpyPolicy, meta: dict, cfg: ExoConfig, model_hash: str,
  *   K_P = {v['kp'][0]:g} N·m/N, K_I = {v['ki'][0]:g} N·m/N (sum over control steps),
  *   lever arms r = {', '.join(f'{x:g}' for x in v['lever'])} m,
  *   anti-windup {'on' if v['anti_windup'][0] else 'off'} (|K_I sum| <= {v['integral_limit'][0]:g} N·m),
- *   saturation |T_R| <= {v['output_limit'][0]:g} N·m.
+ *   saturation |T_R| <= {v['output_limit'][0]:g} N·m,
+ *   move bound |T_R(k) - T_R(k-1)| <= {rate:g} N·m per step (inf: none).
  * Sizes: {s['flash_bytes_weights']} bytes of weights, {s['ram_bytes_state']} bytes of state,
  * {s['ram_bytes_scratch']} bytes of stack scratch, {s['multiply_adds_per_step']} multiply-adds per step.
  */
@@ -130,9 +135,11 @@ def render(policy: NumpyPolicy, meta: dict, cfg: ExoConfig, model_hash: str,
 
 typedef {ct} exo_real;
 
-/* The PI law's memory: the running sum of e per joint (N). */
+/* The controller's memory: the running sum of e per joint (N) and the last output
+ * T_R(k-1) (N·m), which the move bound is relative to. */
 typedef struct {{
     exo_real s[3];
+    exo_real t_prev[3];
 }} exo_hybrid_state;
 
 /* Per-input training envelope (the min/max seen in training), same order as x. */
@@ -187,6 +194,7 @@ void exo_hybrid_step(exo_hybrid_state *s, const exo_real x[EXO_N_IN], exo_real t
 #define EXO_ILIM {_lit(v['integral_limit'][0], ct)}
 #define EXO_ULIM {_lit(v['output_limit'][0], ct)}
 #define EXO_ANTI_WINDUP {int(v['anti_windup'][0])}
+#define EXO_RATE {_lit(rate, ct)}
 static const exo_real EXO_LEVER[3] = {{{', '.join(_lit(x, ct) for x in v['lever'])}}};
 
 /* tanh(v) = (e^2v - 1) / (e^2v + 1), cheaper than libm's tanh; |v| <= 20 loses nothing
@@ -199,7 +207,7 @@ static exo_real exo_tanh(exo_real v) {{
 }}
 
 void exo_hybrid_init(exo_hybrid_state *s) {{
-    s->s[0] = s->s[1] = s->s[2] = 0;
+    for (int j = 0; j < 3; ++j) s->s[j] = s->t_prev[j] = 0;
 }}
 
 void exo_dnn_step(const exo_real x[EXO_N_IN], exo_real o[3]) {{
@@ -226,6 +234,9 @@ void exo_hybrid_step(exo_hybrid_state *s, const exo_real x[EXO_N_IN], exo_real t
         exo_real T = O[j] + EXO_KP * e + EXO_KI * s_new;
         if (T > EXO_ULIM) T = EXO_ULIM;
         if (T < -EXO_ULIM) T = -EXO_ULIM;
+        if (T > s->t_prev[j] + EXO_RATE) T = s->t_prev[j] + EXO_RATE;
+        if (T < s->t_prev[j] - EXO_RATE) T = s->t_prev[j] - EXO_RATE;
+        s->t_prev[j] = T;
         t_r[j] = T;
     }}
 }}
@@ -304,7 +315,7 @@ def replay(folder: Path, results: Path, precision: str, input_set: str) -> dict:
         lib_path = Path(tmp) / "libexo_export.so"
         _compile_shared(folder, lib_path)
         lib = ctypes.CDLL(str(lib_path))
-        state = (ct * 3)()
+        state = (ct * STATE_WORDS)()
         y = np.zeros(3, dt)
         for name, fn in (("hybrid", lib.exo_hybrid_step), ("nmpc-dnn", lib.exo_dnn_step)):
             g = read_group(results, f"unseen/{name}")

@@ -79,10 +79,11 @@ def test_export_refuses_a_model_whose_files_disagree(pipeline, tmp_path):
 
 @needs_cc
 def test_anti_windup_and_saturation_match_the_python_controller(pipeline, tmp_path):
-    """A constant force error the saturated output cannot remove, 400 steps: the exported
-    C (float64) and the evaluated controller give the same T_R at every step."""
+    """A constant force error the saturated output cannot remove, 400 steps, with the move
+    bound on (it binds on the first steps): the exported C (float64) and the evaluated
+    controller give the same T_R at every step."""
     cfg = load_config(SMOKE, ["hybrid.anti_windup=true", "hybrid.integral_limit=15",
-                              "hybrid.output_limit=20"])
+                              "hybrid.output_limit=20", "hybrid.rate_limit=3"])
     policy, meta = load_policy(pipeline["model"], cfg)
     folder, _ = export.run(cfg, model=pipeline["model"], precision="float64", out=tmp_path / "e")
     lib_path = tmp_path / "lib.so"
@@ -93,7 +94,7 @@ def test_anti_windup_and_saturation_match_the_python_controller(pipeline, tmp_pa
                            np.array([0.0, 60, -90]), np.zeros(3), lever)
     ref = HybridController(policy, meta["input_set"], cfg.hybrid, lever)
     ref.reset(None)
-    state = (ctypes.c_double * 3)()
+    state = (ctypes.c_double * export.STATE_WORDS)()
     lib.exo_hybrid_init(state)
     x = np.ascontiguousarray(obs.vector[:12])
     y = np.zeros(3)
@@ -104,4 +105,4 @@ def test_anti_windup_and_saturation_match_the_python_controller(pipeline, tmp_pa
         np.testing.assert_allclose(y, want, rtol=0, atol=1e-12)
         saturated += int(np.any(np.abs(y) >= 20.0 - 1e-12))
     assert saturated > 300  # the trace really saturates
-    np.testing.assert_allclose(np.array(state[:]), ref.integral_sum, atol=1e-12)
+    np.testing.assert_allclose(np.array(state[:3]), ref.integral_sum, atol=1e-12)

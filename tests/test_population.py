@@ -43,8 +43,9 @@ def test_pi_alone_with_zero_gains_applies_nothing(smoke_cfg, kernels, short_case
 
 def test_pi_law_matches_eq_10_by_hand(smoke_cfg, kernels, short_case):
     """T_R(k) = O(k) + K_P e(k) + K_I Σ_{i≤k} e(i), e = F_int − F_intd, recomputed from
-    the recorded forces with a plain cumulative sum."""
-    run = simulate(short_case, PiOnBase(NmpcController(smoke_cfg, kernels), smoke_cfg.hybrid,
+    the recorded forces with a plain cumulative sum (Eq. 10 exactly: no anti-windup, no
+    saturation, no move bound)."""
+    run = simulate(short_case, PiOnBase(NmpcController(smoke_cfg, kernels), Hybrid(kp=0.2, ki=0.13),
                                         smoke_cfg.straps.lever_arm), kernels)
     s = run.series
     e = s["F_int"] - s["F_intd"]
@@ -131,3 +132,20 @@ def test_a_diverged_run_is_named_counted_and_never_averaged(smoke_cfg, tmp_path)
     fig_population(pop, "cycle", tmp_path / "map.png")
     assert (tmp_path / "map.png").stat().st_size > 5000
     json.dumps(pop)  # metrics.json-ready
+
+
+def test_move_bound_holds_on_every_step_and_off_is_eq_10(smoke_cfg, kernels, short_case):
+    """hybrid.rate_limit bounds |T_R(k) − T_R(k−1)| (from T_R(−1) = 0) on every step for
+    the PI baselines; null leaves Eq. 10 untouched (here PI alone, whose first steps jump
+    by more than 1 N·m)."""
+    lever = smoke_cfg.straps.lever_arm
+    free = simulate(short_case, PiOnBase(None, Hybrid(kp=0.2, ki=0.13), lever), kernels)
+    bound = simulate(short_case, PiOnBase(None, Hybrid(kp=0.2, ki=0.13, rate_limit=1.0), lever),
+                     kernels)
+    step = np.abs(np.diff(np.vstack([np.zeros(3), bound.series["T_R"]]), axis=0))
+    assert step.max() <= 1.0 + 1e-12
+    jumps = np.abs(np.diff(np.vstack([np.zeros(3), free.series["T_R"]]), axis=0))
+    assert jumps.max() > 1.0  # so the bound did act
+    s = free.series
+    e = s["F_int"] - s["F_intd"]
+    np.testing.assert_allclose(s["T_R"], 0.2 * e + 0.13 * np.cumsum(e, axis=0), atol=1e-9)

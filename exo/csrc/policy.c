@@ -55,10 +55,26 @@ int exo_mlp_eval(const int *sizes, int n_layers, const double *params, const dou
  * with T_int, T_intd where the observation layout puts them (EXO_OBS_TINT, _TINTD).
  * par = (K_P, K_I, I_lim, U_lim, anti_windup, r1, r2, r3) as EXO_PAR_*; limits may be
  * INFINITY.  With anti_windup, s holds while the output saturates in the direction e
- * pushes, and |K_I s| <= I_lim.  s is updated in place; out = (T, O, P, I) as EXO_HYB_*.
+ * pushes, and |K_I s| <= I_lim.  Last, the move bound |T - prev| <= EXO_PAR_RATE_LIMIT.
+ * s and prev (the last output) are updated in place; out = (T, O, P, I) as EXO_HYB_*.
  */
+static double move_bound(double T, double *prev, double rate) {
+    if (T > *prev + rate) T = *prev + rate;
+    if (T < *prev - rate) T = *prev - rate;
+    *prev = T;
+    return T;
+}
+
+/* The network alone with the move bound |y - prev| <= rate (INFINITY: none). */
+int exo_mlp_limited(const int *sizes, int n_layers, const double *params, const double *x,
+                    double *y, double *work, double rate, double *prev) {
+    exo_mlp_eval(sizes, n_layers, params, x, y, work);
+    for (int j = 0; j < 3; ++j) y[j] = move_bound(y[j], prev + j, rate);
+    return 0;
+}
+
 int exo_hybrid_step(const int *sizes, int n_layers, const double *params, const double *x,
-                    const double *par, double *s, double *out, double *work) {
+                    const double *par, double *s, double *prev, double *out, double *work) {
     double O[3];
     exo_mlp_eval(sizes, n_layers, params, x, O, work);
     const double kp = par[EXO_PAR_KP], ki = par[EXO_PAR_KI];
@@ -78,7 +94,7 @@ int exo_hybrid_step(const int *sizes, int n_layers, const double *params, const 
         double T = O[j] + kp * e + ki * s_new;
         if (T > ulim) T = ulim;
         if (T < -ulim) T = -ulim;
-        out[EXO_HYB_T_R + j] = T;
+        out[EXO_HYB_T_R + j] = move_bound(T, prev + j, par[EXO_PAR_RATE_LIMIT]);
         out[EXO_HYB_O + j] = O[j];
         out[EXO_HYB_P + j] = kp * e;
         out[EXO_HYB_I + j] = ki * s_new;
