@@ -38,10 +38,13 @@ class Layout:
     def zeros(self) -> np.ndarray:
         return np.zeros(self.total)
 
+    def slice(self, field: str) -> slice:
+        off = self.offset(field)
+        return slice(off, off + self.size(field))
+
     def view(self, buf: np.ndarray, field: str) -> np.ndarray:
         """The slice of ``buf`` holding ``field`` (a view: writing to it fills ``buf``)."""
-        off = self.offset(field)
-        return buf[off:off + self.size(field)]
+        return buf[self.slice(field)]
 
     def views(self, buf: np.ndarray) -> dict[str, np.ndarray]:
         return {name: self.view(buf, name) for name, _ in self.fields}

@@ -29,6 +29,8 @@ from exo.nmpc import SolveResult
 from exo.stability import PlantModes, integration_substep, plant_calls_for, plant_modes
 from exo.trajectories import SquatTrajectory, reference
 
+_THETA, _DTHETA, _TINT, _TINTD, _TR_PREV = (OBS.slice(f) for f, _ in OBS.fields)
+
 
 @dataclass(frozen=True)
 class Observation:
@@ -52,23 +54,23 @@ class Observation:
 
     @property
     def theta(self) -> np.ndarray:
-        return OBS.view(self.vector, "theta")
+        return self.vector[_THETA]
 
     @property
     def dtheta(self) -> np.ndarray:
-        return OBS.view(self.vector, "dtheta")
+        return self.vector[_DTHETA]
 
     @property
     def tint(self) -> np.ndarray:
-        return OBS.view(self.vector, "tint")
+        return self.vector[_TINT]
 
     @property
     def tintd(self) -> np.ndarray:
-        return OBS.view(self.vector, "tintd")
+        return self.vector[_TINTD]
 
     @property
     def tr_prev(self) -> np.ndarray:
-        return OBS.view(self.vector, "tr_prev")
+        return self.vector[_TR_PREV]
 
 
 class Controller(Protocol):
@@ -253,12 +255,17 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
         for key in ("O", "P", "I"):
             rec[key] = np.full((n, 3), np.nan)
     outcome, reason = "ok", ""
+    lo6, hi6 = np.tile(case.lower, 2), np.tile(case.upper, 2)
+    both = np.zeros(6)
     wall0 = time.perf_counter()
     k = 0
     for k in range(n):
         t = t_arr[k]
-        reason = _divergence(xh[0:3], case, "human", t) or _divergence(xr[0:3], case, "robot", t)
-        if reason:
+        # one vectorised test per step (NaN fails it too); the reason only when it fails
+        both[0:3], both[3:6] = xh[0:3], xr[0:3]
+        if not np.logical_and(lo6 <= both, both <= hi6).all():
+            reason = (_divergence(xh[0:3], case, "human", t)
+                      or _divergence(xr[0:3], case, "robot", t))
             outcome = "diverged"
             break
         vec = np.concatenate((xr, tint, tintd, tr_prev))

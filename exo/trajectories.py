@@ -132,9 +132,14 @@ class SquatTrajectory:
         return np.array(th).T, np.array(d1).T, np.array(d2).T, np.array(arg).ravel()
 
     def evaluate(self, t: np.ndarray):
-        """Reference ``θ, θ̇, θ̈`` at times ``t``, each of shape (N, 3), radians."""
+        """Reference ``θ, θ̇, θ̈`` at times ``t``, each of shape (N, 3), radians.
+
+        The path ``θ(s)`` and its ``s``-derivatives come from :func:`_path_table`, a
+        quintic Hermite interpolant of the exact CasADi path (error below 1e-12 rad,
+        ``tests/test_trajectories.py``), so a long run's reference at every RK4 stage
+        costs a fraction of a µs per point instead of a CasADi evaluation each."""
         s, sd, sdd = self.phase(t)
-        th, d1, d2, _ = self.joint_path(s)
+        th, d1, d2 = _path_table(self.shape).evaluate(s)
         return th, d1 * sd[:, None], d2 * (sd**2)[:, None] + d1 * sdd[:, None]
 
     def symbolic(self, t: ca.SX) -> ca.SX:
@@ -157,6 +162,49 @@ class SquatTrajectory:
         th, d1, d2, _ = self._path(s, np.radians(sh.knee_flexion_deg), sh.ankle_knee_ratio,
                                    sh.com_offset)
         return ca.vertcat(th, d1 * sd, d2 * sd**2 + d1 * sdd)
+
+
+class _PathTable:
+    """Quintic Hermite interpolation of ``θ(s)`` on ``s ∈ [0, 1]`` from the exact values,
+    first and second derivatives at ``n`` nodes: ``θ``, ``dθ/ds`` and ``d²θ/ds²`` are the
+    interpolant's own, so they stay consistent with each other."""
+
+    def __init__(self, traj: SquatTrajectory, n: int = 2049):
+        self.n = n
+        self.h = 1.0 / (n - 1)
+        nodes = np.linspace(0.0, 1.0, n)
+        self.p, self.m, self.a, _ = traj.joint_path(nodes)
+
+    def evaluate(self, s: np.ndarray):
+        s = np.clip(np.asarray(s, float), 0.0, 1.0)
+        k = np.minimum((s / self.h).astype(int), self.n - 2)
+        u = (s - k * self.h) / self.h
+        h = self.h
+        p0, p1 = self.p[k], self.p[k + 1]
+        m0, m1 = self.m[k] * h, self.m[k + 1] * h
+        a0, a1 = self.a[k] * h * h, self.a[k + 1] * h * h
+        u = u[:, None]
+        u2, u3 = u * u, u * u * u
+        u4, u5 = u3 * u, u3 * u2
+        H = (1 - 10 * u3 + 15 * u4 - 6 * u5, u - 6 * u3 + 8 * u4 - 3 * u5,
+             0.5 * u2 - 1.5 * u3 + 1.5 * u4 - 0.5 * u5, 0.5 * u3 - u4 + 0.5 * u5,
+             -4 * u3 + 7 * u4 - 3 * u5, 10 * u3 - 15 * u4 + 6 * u5)
+        dH = (-30 * u2 + 60 * u3 - 30 * u4, 1 - 18 * u2 + 32 * u3 - 15 * u4,
+              u - 4.5 * u2 + 6 * u3 - 2.5 * u4, 1.5 * u2 - 4 * u3 + 2.5 * u4,
+              -12 * u2 + 28 * u3 - 15 * u4, 30 * u2 - 60 * u3 + 30 * u4)
+        ddH = (-60 * u + 180 * u2 - 120 * u3, -36 * u + 96 * u2 - 60 * u3,
+               1 - 9 * u + 18 * u2 - 10 * u3, 3 * u - 12 * u2 + 10 * u3,
+               -24 * u + 84 * u2 - 60 * u3, 60 * u - 180 * u2 + 120 * u3)
+        coef = (p0, m0, a0, a1, m1, p1)
+        th = sum(b * c for b, c in zip(H, coef, strict=True))
+        d1 = sum(b * c for b, c in zip(dH, coef, strict=True)) / h
+        d2 = sum(b * c for b, c in zip(ddH, coef, strict=True)) / (h * h)
+        return th, d1, d2
+
+
+@lru_cache(maxsize=64)
+def _path_table(shape: SquatShape) -> _PathTable:
+    return _PathTable(SquatTrajectory(shape, 1.0))
 
 
 def _draw_shape(rng: np.random.Generator, cfg: Trajectories) -> SquatShape:

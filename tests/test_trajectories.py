@@ -52,3 +52,20 @@ def test_derivatives_match_finite_differences_and_time_scaling():
     th0, thd0, _ = r.evaluate(np.array([0.0, 2.0]))
     np.testing.assert_allclose(th0, np.radians([[90, 0, 0]] * 2), atol=1e-12)
     np.testing.assert_allclose(thd0, 0, atol=1e-12)
+
+
+def test_path_table_matches_the_exact_path(paper_cfg):
+    """The quintic Hermite table the simulator samples against the exact CasADi path at
+    2,000 random phases: angles to 1e-12 rad, dθ/ds to 1e-9, d²θ/ds² to 1e-6 (the
+    interpolant's errors scale as h⁶, h⁵, h⁴ with h = 1/2048)."""
+    import numpy as np
+
+    from exo.trajectories import _path_table, reference
+
+    traj = reference(paper_cfg.trajectories, 7, 2.0)
+    s = np.random.default_rng(0).uniform(0, 1, 2000)
+    th, d1, d2, _ = traj.joint_path(s)
+    ti, d1i, d2i = _path_table(traj.shape).evaluate(s)
+    assert np.abs(ti - th).max() < 1e-12
+    assert np.abs(d1i - d1).max() < 1e-9
+    assert np.abs(d2i - d2).max() < 1e-6
