@@ -164,7 +164,7 @@ def bench(
         console.print(f"train: {t['epoch_s_per_million']:.2f} s per full-batch epoch per million "
                       f"samples ({t['threads']} threads, {t['chunk_rows']}-row chunks)")
         console.print(f"inference, one sample: torch eager {t['torch_eager_us']:.1f} µs, numpy "
-                      f"{t['numpy_us']:.1f} µs, generated C {t['compiled_c_us']:.2f} µs; whole "
+                      f"{t['numpy_us']:.1f} µs, hand-written C {t['compiled_c_us']:.2f} µs; whole "
                       f"hybrid controller step {t['hybrid_step_us']:.2f} µs")
     if json_out:
         json_out.write_text(json.dumps(figures, indent=2))

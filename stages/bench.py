@@ -80,7 +80,7 @@ def gen_data_bench(cfg: ExoConfig, workers: int | None = None) -> dict:
 
 def train_bench(cfg: ExoConfig, rows: int = 1_000_000, epochs: int = 3, calls: int = 20000) -> dict:
     """Full-batch epoch seconds per million samples (random data, the config's network and
-    chunking, all threads) and single-sample inference µs: torch eager, numpy, generated C,
+    chunking, all threads) and single-sample inference µs: torch eager, numpy, hand-written C,
     and the whole hybrid controller step."""
     import os
     import time
