@@ -23,6 +23,10 @@ console = Console()
 err_console = Console(stderr=True)
 
 ConfigOpt = Annotated[Path, typer.Option("--config", "-c", metavar="FILE", help="YAML config file.")]
+ModelOpt = Annotated[Path | None, typer.Option(
+    metavar="FOLDER", help="Model folder from `exo train` (default: this config's).")]
+WorkersOpt = Annotated[int | None, typer.Option(
+    metavar="N", help="Worker processes (default: one per core).")]
 SetOpt = Annotated[list[str] | None, typer.Option(
     "--set", metavar="KEY=VALUE", help="Dotted override, e.g. nmpc.du_max=4 (repeatable).")]
 
@@ -189,8 +193,7 @@ def _print_nmpc_bench(r: dict) -> None:
 @user_errors
 def gen_data(
     config: ConfigOpt = Path("configs/paper.yaml"),
-    workers: Annotated[int | None, typer.Option(
-        metavar="N", help="Worker processes (default: one per core).")] = None,
+    workers: WorkersOpt = None,
     executor: Annotated[str, typer.Option(metavar="NAME", help="local | dask.")] = "local",
     scheduler: Annotated[str | None, typer.Option(metavar="ADDRESS",
         help="Dask scheduler address, e.g. tcp://host:8786 (default: a local cluster).")] = None,
@@ -293,10 +296,8 @@ def train(
 @user_errors
 def evaluate(
     config: ConfigOpt = Path("configs/paper.yaml"),
-    model: Annotated[Path | None, typer.Option(metavar="FOLDER",
-        help="Model folder from `exo train` (default: this config's).")] = None,
-    workers: Annotated[int | None, typer.Option(
-        metavar="N", help="Worker processes (default: one per core).")] = None,
+    model: ModelOpt = None,
+    workers: WorkersOpt = None,
     force: Annotated[bool, typer.Option("--force", metavar="", help="Re-run even if cached.")] = False,
     set_: SetOpt = None,
 ) -> None:
@@ -465,8 +466,7 @@ def _warn(lines: list[str]) -> None:
 @user_errors
 def report(
     config: ConfigOpt = Path("configs/paper.yaml"),
-    model: Annotated[Path | None, typer.Option(
-        metavar="FOLDER", help="Model folder (default: this config's).")] = None,
+    model: ModelOpt = None,
     force: Annotated[bool, typer.Option("--force", metavar="", help="Rewrite even if cached.")] = False,
     set_: SetOpt = None,
 ) -> None:
@@ -517,8 +517,7 @@ def _print_plan(specs) -> None:
 @user_errors
 def export(
     config: ConfigOpt = Path("configs/paper.yaml"),
-    model: Annotated[Path | None, typer.Option(
-        metavar="FOLDER", help="Model folder from `exo train` (default: this config's).")] = None,
+    model: ModelOpt = None,
     precision: Annotated[str, typer.Option(metavar="TYPE", help="float32 | float64.")] = "float32",
     out: Annotated[Path | None, typer.Option(
         metavar="DIR", help="Write here instead of artifacts/export/<hash>/.")] = None,
