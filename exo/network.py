@@ -90,7 +90,7 @@ def save_model(folder: Path, model, meta: dict) -> None:
 
 
 META_KEYS = ("inputs", "outputs", "hidden", "input_set", "input_scaler", "output_scaler")
-RETRAIN = "retrain it with `exo train --force`"
+RETRAIN = "retrain it with `exo train --config CONFIG --force` or pass another --model"
 
 
 def read_meta(folder: Path) -> dict:

@@ -22,6 +22,16 @@ def resolve_workers(workers: int | None) -> int:
     return n
 
 
+def _worker_init(initializer, initargs) -> None:
+    """Workers ignore Ctrl-C: the parent catches it, terminates the pool and reports once
+    (otherwise every worker prints its own traceback)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if initializer is not None:
+        initializer(*initargs)
+
+
 def _call(args):
     fn, task = args
     return task, fn(task)
@@ -45,7 +55,8 @@ def imap_tasks(fn: Callable[[Any], Any], tasks: Iterable[Any], workers: int,
     import multiprocessing as mp
 
     ctx = mp.get_context("fork" if hasattr(os, "fork") else "spawn")
-    with ctx.Pool(min(workers, len(tasks)), initializer=initializer, initargs=initargs) as pool:
+    with ctx.Pool(min(workers, len(tasks)), initializer=_worker_init,
+                  initargs=(initializer, initargs)) as pool:
         try:
             yield from pool.imap_unordered(_call, [(fn, t) for t in tasks], chunksize=1)
         except BaseException:

@@ -55,7 +55,10 @@ def user_errors(fn):
         try:
             return fn(*args, **kwargs)
         except ExoError as exc:
+            # library messages say `--config CONFIG`: name the file this command was given
+            config = str(kwargs.get("config", "CONFIG"))
             for line in exc.lines():
+                line = line.replace("--config CONFIG", f"--config {config}")
                 err_console.print(f"[red]error:[/red] {line}", highlight=False, soft_wrap=True)
             raise typer.Exit(2) from None
         except KeyboardInterrupt:
@@ -79,13 +82,19 @@ def _fmt(v: float, nd: int = 2) -> str:
 def simulate(
     config: ConfigOpt = Path("configs/paper.yaml"),
     controller: Annotated[str | None, typer.Option(
-        metavar="NAME", help="nmpc | none (the human alone).")] = None,
-    mass: Annotated[float | None, typer.Option(metavar="KG", help="Body mass, kg.")] = None,
-    height: Annotated[float | None, typer.Option(metavar="M", help="Body height, m.")] = None,
-    cycle_time: Annotated[float | None, typer.Option(metavar="S", help="Squat cycle time, s.")] = None,
-    cycles: Annotated[int | None, typer.Option(metavar="N", help="Number of squat cycles.")] = None,
-    trajectory: Annotated[int | None, typer.Option(metavar="ID", help="Trajectory id.")] = None,
-    control_step: Annotated[float | None, typer.Option(metavar="S", help="Control step, s.")] = None,
+        metavar="NAME", help="nmpc | none (the human alone); default: simulate.controller.")] = None,
+    mass: Annotated[float | None, typer.Option(
+        metavar="KG", help="Body mass, kg (default: simulate.body.mass).")] = None,
+    height: Annotated[float | None, typer.Option(
+        metavar="M", help="Body height, m (default: simulate.body.height).")] = None,
+    cycle_time: Annotated[float | None, typer.Option(
+        metavar="S", help="Squat cycle time, s (default: simulate.cycle_time).")] = None,
+    cycles: Annotated[int | None, typer.Option(
+        metavar="N", help="Squat cycles (default: simulate.n_cycles).")] = None,
+    trajectory: Annotated[int | None, typer.Option(
+        metavar="ID", help="Trajectory id (default: simulate.trajectory).")] = None,
+    control_step: Annotated[float | None, typer.Option(
+        metavar="S", help="Control step, s (default: simulation.control_step).")] = None,
     disturbance: Annotated[bool | None, typer.Option(
         "--disturbance/--no-disturbance", help="Apply the config's disturbance.")] = None,
     force: Annotated[bool, typer.Option("--force", metavar="", help="Recompute even if cached.")] = False,
@@ -148,6 +157,10 @@ def bench(
     set_: SetOpt = None,
 ) -> None:
     """Print speed figures: NMPC µs per step beside IPOPT, gen-data samples/s."""
+    if only not in (None, "nmpc", "gen-data", "train"):
+        raise ExoError(f"--only: must be nmpc, gen-data or train (got {only!r})")
+    if steps < 1 or ipopt_samples < 1:
+        raise ExoError(f"--steps and --ipopt-samples: must be at least 1 (got {steps}, {ipopt_samples})")
     cfg = _load(config, list(set_ or []))
     from stages.bench import gen_data_bench, nmpc_bench, train_bench
 
@@ -213,6 +226,7 @@ def gen_data(
     cfg = _load(config, list(set_ or []))
     specs = stage.plan(cfg)
     stage.check_plan(specs)
+    _check_writable("gen-data")
     _print_plan(specs)
     bar = _progress("rollouts", TextColumn("{task.fields[rate]}"))
     state: dict = {}
@@ -445,6 +459,16 @@ def _progress(label: str, *columns):
                     TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=console)
 
 
+def _check_writable(stage: str) -> None:
+    """Fail before any output when the artifacts root cannot take this stage's folder."""
+    from exo.artifacts import artifacts_root, ensure_writable
+
+    try:
+        ensure_writable(artifacts_root() / stage)
+    except ExoError as exc:
+        raise ExoError(f"{exc.lines()[0]}; set EXO_ARTIFACTS to a writable folder") from None
+
+
 def _prepare_kernels(cfg) -> None:
     """Compile the NMPC kernels once in this process, saying so, before any worker starts
     (so compile time never counts in a stage's throughput)."""
@@ -454,6 +478,7 @@ def _prepare_kernels(cfg) -> None:
     if n.solver == "interpreted" or library_cached(cfg.simulation.substeps, n.prediction_horizon,
                                                    n.control_horizon):
         return
+    _check_writable("kernels")
     console.print("compiling NMPC kernels (first run, ~1 min)...")
     load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon, n.solver)
 
@@ -526,7 +551,7 @@ def export(
     force: Annotated[bool, typer.Option("--force", metavar="", help="Rewrite even if cached.")] = False,
     set_: SetOpt = None,
 ) -> None:
-    """Export the hybrid controller as dependency-free C99 (header + source), verified."""
+    """Export the hybrid controller as dependency-free C99 (header + source); --verify proves it."""
     from stages import export as stage
     from stages.locate import evaluate_folder, model_folder
 

@@ -58,7 +58,8 @@ def dataset_hash(path: Path) -> str:
 def check_dataset(path: Path, fields: tuple[str, ...]) -> None:
     """One-line errors for a missing file, a non-HDF5 file or a missing field."""
     if not path.is_file():
-        raise ExoError(f"{path}: dataset not found (run `exo gen-data` first or pass --dataset)")
+        raise ExoError(f"{path}: dataset not found (run `exo gen-data --config CONFIG` first "
+                       f"or pass --dataset)")
     try:
         f = h5py.File(path, "r")
     except OSError:
@@ -80,7 +81,8 @@ def load_arrays(path: Path, cfg: ExoConfig):
     except (OSError, KeyError, ValueError) as exc:
         raise ExoError(f"{path}: cannot read the dataset ({type(exc).__name__}: "
                        f"{str(exc).splitlines()[0][:80]}); the file is damaged: run "
-                       f"`exo gen-data` again (it verifies and rebuilds its artifact)") from None
+                       f"`exo gen-data --config CONFIG` again (it verifies and rebuilds its "
+                       f"artifact)") from None
 
 
 def _read_arrays(path: Path, cfg: ExoConfig):

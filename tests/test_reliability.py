@@ -44,7 +44,8 @@ def test_damaged_model_pt(pipeline, model_copy, damage, needle):
     damage(model_copy / "model.pt")
     before = snapshot(pipeline["root"])
     p = run_exo("evaluate", "--config", SMOKE, "--model", model_copy, env=pipeline["env"])
-    one_error_line(p, "model.pt", needle, "exo train --force")
+    # the hint names the config this command was given
+    one_error_line(p, "model.pt", needle, f"exo train --config {SMOKE} --force")
     assert snapshot(pipeline["root"]) == before
 
 
