@@ -544,6 +544,7 @@ def export(
     config: ConfigOpt = Path("configs/paper.yaml"),
     model: ModelOpt = None,
     precision: Annotated[str, typer.Option(metavar="TYPE", help="float32 | float64.")] = "float32",
+    fmt: Annotated[str, typer.Option("--format", metavar="FORMAT", help="c | onnx | all.")] = "all",
     out: Annotated[Path | None, typer.Option(
         metavar="DIR", help="Write here instead of artifacts/export/<hash>/.")] = None,
     verify: Annotated[bool, typer.Option(
@@ -559,19 +560,25 @@ def export(
     model = model or model_folder(cfg, config_path=str(config))
     results = evaluate_folder(cfg, Path(model), config_path=str(config)) / "results.h5" if verify else None
     folder, m = stage.run(cfg, model=model, precision=precision, verify=verify, results=results,
-                          out=out, force=force)
+                          out=out, force=force, fmt=fmt)
     if m.get("cached"):
         console.print(f"cached: {folder}")
-    console.print(f"{precision}: {m['flash_bytes_weights']:,} bytes of weights, "
+    console.print(f"{precision}, format {m.get('format', 'c')}: "
+                  f"{m['flash_bytes_weights']:,} bytes of weights, "
                   f"{m['ram_bytes_state']} + {m['ram_bytes_scratch']} bytes of state + scratch, "
                   f"{m['multiply_adds_per_step']:,} multiply-adds per step")
-    if "verify" in m:
-        v = m["verify"]
-        for name, r in v["replay"].items():
-            console.print(f"replay {name}: max |ΔT_R| = {r['max_abs_diff_Nm']:.3g} N·m over "
-                          f"{r['steps']} steps against the evaluated controller")
+    v = m.get("verify", {})
+    for name, r in v.get("replay", {}).items():
+        console.print(f"C replay {name}: max |ΔT_R| = {r['max_abs_diff_Nm']:.3g} N·m over "
+                      f"{r['steps']} steps against the evaluated controller")
+    if "hybrid_step_ns" in v:
         console.print(f"C hybrid step: {v['hybrid_step_ns']:.0f} ns per call")
-    console.print(f"artifacts: {folder} (exo_hybrid.h, exo_hybrid.c, example.c)")
+    for name, r in v.get("onnx", {}).items():
+        console.print(f"ONNX {name} (onnxruntime): max |ΔT_R| = {r['max_abs_diff_vs_torch_Nm']:.3g} "
+                      f"N·m against torch, {r['max_abs_diff_vs_evaluated_Nm']:.3g} against the "
+                      f"evaluated controller, {r['steps']} steps")
+    files = [p.name for p in sorted(folder.iterdir()) if p.suffix in (".h", ".c", ".onnx")]
+    console.print(f"artifacts: {folder} ({', '.join(files)})")
 
 
 EXAMPLES = {

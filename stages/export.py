@@ -338,39 +338,57 @@ def replay(folder: Path, results: Path, precision: str, input_set: str) -> dict:
     return out
 
 
+FORMATS = ("c", "onnx", "all")
+
+
 def run(cfg: ExoConfig, *, model: Path, precision: str = "float32", verify: bool = False,
         results: Path | None = None, root: Path | None = None, out: Path | None = None,
-        force: bool = False) -> tuple[Path, dict]:
+        force: bool = False, fmt: str = "c") -> tuple[Path, dict]:
     """Export the model's controller; with ``verify``, replay ``results`` (evaluate's
     results.h5) through the compiled export and time it."""
     from stages.evaluate import load_policy, model_hash
 
     if precision not in CTYPE:
         raise ExoError(f"--precision: must be float32 or float64 (got {precision!r})")
+    if fmt not in FORMATS:
+        raise ExoError(f"--format: must be c, onnx or all (got {fmt!r})")
+    want_c, want_onnx = fmt in ("c", "all"), fmt in ("onnx", "all")
     model = Path(model)
     policy, meta = load_policy(model, cfg)
     mh = model_hash(model)
-    key = export_key(cfg, mh, precision)
+    key = export_key(cfg, mh, precision + "/" + fmt)
     final = Path(out) if out is not None else stage_dir("export", key, root)
-    if verify and find_compiler() is None:
+    if verify and want_c and find_compiler() is None:
         raise ExoError("--verify: no C compiler found (set CC or install gcc)")
     if verify and (results is None or not Path(results).is_file()):
         raise ExoError(f"--verify: no evaluate results at {results}; run `exo evaluate` first")
     found = check_cached(final)
     if found.manifest is not None and not force and (not verify or "verify" in found.manifest):
         return final, found.manifest
+    if want_onnx:
+        try:
+            import onnx  # noqa: F401
+        except ImportError:
+            raise ExoError("--format onnx needs the onnx package: pip install 'exo[export]'") from None
     ensure_writable(final.parent)
     header, source, example = render(policy, meta, cfg, mh, precision)
 
     def build(tmp: Path) -> dict:
-        (tmp / "exo_hybrid.h").write_text(header)
-        (tmp / "exo_hybrid.c").write_text(source)
-        (tmp / "example.c").write_text(example)
-        own = {"precision": precision, "model_hash": mh, "input_set": meta["input_set"],
-               "inputs": meta["inputs"], **sizes(policy, precision)}
+        own = {"precision": precision, "format": fmt, "model_hash": mh,
+               "input_set": meta["input_set"], "inputs": meta["inputs"], **sizes(policy, precision)}
+        if want_c:
+            (tmp / "exo_hybrid.h").write_text(header)
+            (tmp / "exo_hybrid.c").write_text(source)
+            (tmp / "example.c").write_text(example)
+        if want_onnx:
+            own.update(export_onnx(tmp, policy, meta, cfg, precision))
         if verify:
-            own["verify"] = {"replay": replay(tmp, Path(results), precision, meta["input_set"]),
-                             "hybrid_step_ns": time_step(tmp)}
+            own["verify"] = {}
+            if want_c:
+                own["verify"]["replay"] = replay(tmp, Path(results), precision, meta["input_set"])
+                own["verify"]["hybrid_step_ns"] = time_step(tmp)
+            if want_onnx:
+                own["verify"]["onnx"] = replay_onnx(tmp, Path(results), policy, meta, cfg, precision)
         return own
 
     return final, publish(final, "export", key, build, replaced=found.damage,
@@ -379,3 +397,134 @@ def run(cfg: ExoConfig, *, model: Path, precision: str = "float32", verify: bool
 
 def manifest_json(folder: Path) -> dict:
     return json.loads((folder / "manifest.json").read_text())
+
+
+ONNX_OPSET = 17
+
+
+def _torch_modules(policy: NumpyPolicy, meta: dict, cfg: ExoConfig, precision: str):
+    """The folded network and one hybrid step as torch modules in the export's precision
+    (the graphs ONNX gets): ``net(x) -> O`` and ``step(x, s, prev) -> (T_R, s⁺, prev⁺)``."""
+    import torch
+    from torch import nn
+
+    dt = torch.float32 if precision == "float32" else torch.float64
+    fields = INPUT_SETS[meta["input_set"]]
+    i_tint, i_tintd = 3 * fields.index("T_int"), 3 * fields.index("T_intd")
+    par = PI_PAR.views(pi_parameters(cfg.hybrid, tuple(cfg.straps.lever_arm)))
+    rate = cfg.hybrid.rate_limit if cfg.hybrid.rate_limit is not None else float("inf")
+    big = 1e30  # stands for inf in the graph (ONNX Clip takes finite bounds)
+
+    def fin(v):
+        return float(v) if np.isfinite(v) else big
+
+    class Net(nn.Module):
+        def __init__(self):
+            super().__init__()
+            mods = []
+            for i, (W, b) in enumerate(policy.layers):
+                lin = nn.Linear(W.shape[1], W.shape[0]).to(dt)
+                with torch.no_grad():
+                    lin.weight.copy_(torch.as_tensor(W, dtype=dt))
+                    lin.bias.copy_(torch.as_tensor(b, dtype=dt))
+                mods.append(lin)
+                if i < len(policy.layers) - 1:
+                    mods.append(nn.Tanh())
+            self.f = nn.Sequential(*mods)
+
+        def forward(self, x):
+            return self.f(x)
+
+    class Step(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.net = Net()
+            self.register_buffer("lever", torch.as_tensor(par["lever"], dtype=dt))
+            self.kp, self.ki = float(par["kp"][0]), float(par["ki"][0])
+            self.ilim, self.ulim = fin(par["integral_limit"][0]), fin(par["output_limit"][0])
+            self.aw, self.rate = bool(par["anti_windup"][0]), fin(rate)
+
+        def forward(self, x, s, prev):
+            O = self.net(x)
+            e = (x[:, i_tint:i_tint + 3] - x[:, i_tintd:i_tintd + 3]) / self.lever
+            s_try = s + e
+            s_new = s_try
+            if self.aw:
+                unsat = O + self.kp * e + self.ki * s_try
+                pushing = (torch.abs(unsat) > self.ulim) & (e * unsat > 0)
+                s_new = torch.where(pushing, s, s_try)
+            if self.ki > 0:
+                bound = self.ilim / self.ki
+                s_new = torch.clamp(s_new, -bound, bound)
+            T = torch.clamp(O + self.kp * e + self.ki * s_new, -self.ulim, self.ulim)
+            T = torch.minimum(torch.maximum(T, prev - self.rate), prev + self.rate)
+            return T, s_new, T
+
+    return Net().eval(), Step().eval(), dt
+
+
+def export_onnx(folder: Path, policy: NumpyPolicy, meta: dict, cfg: ExoConfig,
+                precision: str) -> dict:
+    """``policy.onnx`` (x → O, scaling folded in) and ``hybrid_step.onnx`` (x, s, prev →
+    T_R, s⁺, prev⁺: ONNX is stateless, so the integral and the last output are explicit
+    inputs and outputs), both checked by ``onnx.checker``."""
+    try:
+        import onnx
+        import torch
+    except ImportError:
+        raise ExoError("--format onnx needs the onnx package: pip install 'exo[export]'") from None
+    net, step, dt = _torch_modules(policy, meta, cfg, precision)
+    n_in = len(meta["inputs"])
+    x = torch.zeros(1, n_in, dtype=dt)
+    z = torch.zeros(1, 3, dtype=dt)
+    batch = {"x": {0: "batch"}, "s": {0: "batch"}, "prev": {0: "batch"}}
+    with torch.no_grad():
+        torch.onnx.export(net, (x,), str(folder / "policy.onnx"), dynamo=False,
+                          opset_version=ONNX_OPSET, input_names=["x"], output_names=["O"],
+                          dynamic_axes={"x": {0: "batch"}, "O": {0: "batch"}})
+        torch.onnx.export(step, (x, z, z), str(folder / "hybrid_step.onnx"), dynamo=False,
+                          opset_version=ONNX_OPSET, input_names=["x", "s", "prev"],
+                          output_names=["T_R", "s_next", "prev_next"], dynamic_axes=batch)
+    for name in ("policy.onnx", "hybrid_step.onnx"):
+        onnx.checker.check_model(onnx.load(str(folder / name)))
+    return {"onnx_opset": ONNX_OPSET, "onnx_files": ["policy.onnx", "hybrid_step.onnx"]}
+
+
+def replay_onnx(folder: Path, results: Path, policy: NumpyPolicy, meta: dict, cfg: ExoConfig,
+                precision: str) -> dict:
+    """The recorded unseen case through onnxruntime: max |ΔT_R| against torch (the same
+    graph in the same precision) and against the evaluated controller."""
+    try:
+        import onnxruntime as ort
+        import torch
+    except ImportError:
+        raise ExoError("--verify of the ONNX export needs onnxruntime: pip install 'exo[export]'") from None
+    net, step, dt = _torch_modules(policy, meta, cfg, precision)
+    npdt = np.float32 if precision == "float32" else np.float64
+    fields = INPUT_SETS[meta["input_set"]]
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1
+    out = {}
+    for name, graph in (("nmpc-dnn", "policy.onnx"), ("hybrid", "hybrid_step.onnx")):
+        sess = ort.InferenceSession(str(folder / graph), opts, providers=["CPUExecutionProvider"])
+        g = read_group(results, f"unseen/{name}")
+        src = {"theta_r": g["theta_r"], "dtheta_r": g["dtheta_r"], "T_int": g["T_int"],
+               "T_intd": g["T_intd"], "T_R_prev": np.vstack([np.zeros((1, 3)), g["T_R"][:-1]])}
+        X = np.hstack([src[f] for f in fields]).astype(npdt)
+        if name == "nmpc-dnn":
+            got = sess.run(["O"], {"x": X})[0]
+            with torch.no_grad():
+                ref = net(torch.as_tensor(X)).numpy()
+        else:
+            s, p = np.zeros((1, 3), npdt), np.zeros((1, 3), npdt)
+            ts, tp = torch.zeros(1, 3, dtype=dt), torch.zeros(1, 3, dtype=dt)
+            got, ref = np.zeros((len(X), 3)), np.zeros((len(X), 3))
+            with torch.no_grad():
+                for k in range(len(X)):
+                    T, s, p = sess.run(None, {"x": X[k:k + 1], "s": s, "prev": p})
+                    got[k] = T[0]
+                    Tt, ts, tp = step(torch.as_tensor(X[k:k + 1]), ts, tp)
+                    ref[k] = Tt.numpy()[0]
+        out[name] = {"steps": len(X), "max_abs_diff_vs_torch_Nm": float(np.max(np.abs(got - ref))),
+                     "max_abs_diff_vs_evaluated_Nm": float(np.max(np.abs(got - g["T_R"])))}
+    return out

@@ -106,3 +106,21 @@ def test_anti_windup_and_saturation_match_the_python_controller(pipeline, tmp_pa
         saturated += int(np.any(np.abs(y) >= 20.0 - 1e-12))
     assert saturated > 300  # the trace really saturates
     np.testing.assert_allclose(np.array(state[:3]), ref.integral_sum, atol=1e-12)
+
+
+@pytest.mark.parametrize("precision,tol", [("float32", 1e-4), ("float64", 1e-9)])
+def test_onnx_graphs_run_in_onnxruntime_like_torch(pipeline, tmp_path, precision, tol):
+    """policy.onnx and the stateless hybrid_step.onnx pass onnx.checker and, run by
+    onnxruntime over the recorded unseen case, agree with the same graph in torch and with
+    the evaluated controller: to rounding in float64; in float32 to a few ULPs of torques
+    of ~150 N·m (ULP 1.5e-5 N·m there), hence 1e-4."""
+    pytest.importorskip("onnxruntime")
+    cfg = load_config(SMOKE)
+    folder, m = export.run(cfg, model=pipeline["model"], precision=precision, verify=True,
+                           results=pipeline["evaluate"] / "results.h5", out=tmp_path / "o",
+                           fmt="onnx")
+    assert (folder / "policy.onnx").is_file() and (folder / "hybrid_step.onnx").is_file()
+    assert m["onnx_opset"] == export.ONNX_OPSET
+    for name in ("nmpc-dnn", "hybrid"):
+        r = m["verify"]["onnx"][name]
+        assert r["max_abs_diff_vs_torch_Nm"] <= tol and r["max_abs_diff_vs_evaluated_Nm"] <= tol, r
