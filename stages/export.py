@@ -478,7 +478,12 @@ def export_onnx(folder: Path, policy: NumpyPolicy, meta: dict, cfg: ExoConfig,
     x = torch.zeros(1, n_in, dtype=dt)
     z = torch.zeros(1, 3, dtype=dt)
     batch = {"x": {0: "batch"}, "s": {0: "batch"}, "prev": {0: "batch"}}
-    with torch.no_grad():
+    import warnings
+
+    # the TorchScript exporter is deprecated in favour of torch.export, which needs
+    # onnxscript; these graphs are plain MLP + elementwise ops, which it handles exactly
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
         torch.onnx.export(net, (x,), str(folder / "policy.onnx"), dynamo=False,
                           opset_version=ONNX_OPSET, input_names=["x"], output_names=["O"],
                           dynamic_axes={"x": {0: "batch"}, "O": {0: "batch"}})
