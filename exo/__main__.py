@@ -1,5 +1,7 @@
 """``python -m exo``: the same command line as ``exo``."""
 
-from exo_cli.cli import app
+import sys
 
-app(prog_name="exo")
+from exo_cli.cli import main
+
+sys.exit(main())

@@ -1,3 +1,5 @@
-from exo_cli.cli import app
+import sys
 
-app()
+from exo_cli.cli import main
+
+sys.exit(main())

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import json
+import sys
 import time
 from pathlib import Path
 from typing import Annotated
@@ -594,3 +595,43 @@ for _name, _fn in (("gen-data", gen_data), ("train", train), ("evaluate", evalua
                    ("report", report), ("export", export), ("simulate", simulate),
                    ("bench", bench)):
     app.command(_name, epilog=f"Example: {EXAMPLES[_name]}")(_fn)
+
+
+def _click_exceptions():
+    """click's exception module as typer uses it (typer ≥ 0.25 vendors its own click)."""
+    try:
+        from typer._click import exceptions
+    except ImportError:  # an older typer on plain click
+        from click import exceptions
+    return exceptions
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The ``exo`` entry point: the typer app, with click's usage errors (an unknown option
+    or command, a missing value) turned into one ``error:`` line and exit code 2 like every
+    other input error."""
+    ce = _click_exceptions()
+    try:
+        # without standalone mode click returns a command's typer.Exit code instead of exiting
+        rv = app(args=argv, prog_name="exo", standalone_mode=False)
+    except getattr(ce, "NoArgsIsHelpError", ()):  # `exo` alone: the help was shown
+        return 0
+    except ce.UsageError as exc:
+        where = f" ({exc.ctx.command_path})" if getattr(exc, "ctx", None) is not None else ""
+        err_console.print(f"[red]error:[/red] {exc.format_message()}{where}; see `exo -h`",
+                          highlight=False, soft_wrap=True)
+        return 2
+    except ce.ClickException as exc:
+        err_console.print(f"[red]error:[/red] {exc.format_message()}", highlight=False,
+                          soft_wrap=True)
+        return exc.exit_code
+    except typer.Exit as exc:
+        return exc.exit_code
+    except typer.Abort:
+        err_console.print("[yellow]interrupted[/yellow]")
+        return 130
+    return rv if isinstance(rv, int) else 0
+
+
+def main_exit() -> None:  # the console script
+    sys.exit(main())

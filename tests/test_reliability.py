@@ -145,3 +145,12 @@ def test_force_after_ctrl_c_keeps_the_finished_rollouts(root):
     assert m["resumed_runs"] == 4 and m["runs"] == 12
     _, fresh = gen_data.run(cfg, workers=1, root=fresh_root(root / "other"), force=True)
     assert fresh["resumed_runs"] == 0 and fresh["content_hash"] == m["content_hash"]
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["gen-data", "--bogus"], "No such option: --bogus"),
+    (["frobnicate"], "No such command"),
+    (["train", "--config"], "requires an argument"),
+])
+def test_usage_errors_are_one_line_too(args, needle):
+    one_error_line(run_exo(*args), needle)
