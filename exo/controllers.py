@@ -33,6 +33,8 @@ from exo.nmpc import GaussNewtonSolver, SolveResult
 from exo.nmpc_problem import NmpcProblem
 from exo.policy import CPolicy, NumpyPolicy, policy_expression, policy_function
 
+_TR_PREV = OBS.slice("tr_prev")
+
 
 def pi_law(O, e, s, par):
     """Eq. 10's PI on top of a base torque ``O``: ``T = O + K_P e + K_I Σe`` with the
@@ -161,7 +163,7 @@ class PiOnBase:
     def step(self, obs) -> np.ndarray:
         if self.base is not None:
             own = type(obs)(obs.t, obs.vector.copy(), obs.fint, obs.fintd)
-            OBS.view(own.vector, "tr_prev")[:] = self._O  # the base's own previous output
+            own.vector[_TR_PREV] = self._O  # the base's own previous output
             self._O[:] = self.base.step(own)
             self.last_solve = getattr(self.base, "last_solve", None)
         c = self._call

@@ -67,6 +67,10 @@ def _forward(x, tau, p):
     return ca.vertcat(x[3:6], chain_functions().forward(x[0:3], x[3:6], tau, p))
 
 
+RHS_INPUTS = ("x", "t", "u", "ref", "ph", "pr", "strap", "brain", "tau_s", "dist")
+N_STATE = 15  # x = (x_h, x_R, T̂_int)
+
+
 def coupled_rhs_expr(x, t, u, ref, ph, pr, strap, brain, tau_s, dist):
     """Right-hand side of the coupled plant, an ODE in ``x = (x_h, x_R, T̂_int)`` (15).
 
@@ -95,10 +99,6 @@ def build_coupled_rhs() -> ca.Function:
     args = [x, t, u, ref, ph, pr, strap, brain, tau_s, dist]
     return ca.Function("coupled_rhs", args,
                        [coupled_rhs_expr(*args)], list(RHS_INPUTS), ["xdot"])
-
-
-RHS_INPUTS = ("x", "t", "u", "ref", "ph", "pr", "strap", "brain", "tau_s", "dist")
-N_STATE = 15
 
 
 def ref_points(substeps: int) -> int:

@@ -196,6 +196,19 @@ def _reference_table(case: SimCase) -> np.ndarray:
     return np.concatenate([th, thd, thdd], axis=1).reshape(n, nc, 9 * npts)
 
 
+def load_case_constants(kernels: Kernels, case: SimCase, disturbance: bool = True) -> None:
+    """Fill the plant-step and observe buffers that stay fixed over a run of ``case``:
+    bodies, straps, brain, sensing lag, disturbance (zeros when ``disturbance`` is false)
+    and the plant call's length."""
+    a = kernels.plant_step.arg
+    a["h"][:] = case.control_step / case.plant_calls
+    a["ph"][:], a["pr"][:] = case.human.vector(), case.robot.vector()
+    a["strap"][:], a["brain"][:], a["tau_s"][:] = case.strap, case.brain, case.sensing_delay
+    a["dist"][:] = case.dist if disturbance else 0.0
+    ob = kernels.observe.arg
+    ob["ph"][:], ob["strap"][:] = case.human.vector(), case.strap
+
+
 def _divergence(theta: np.ndarray, case: SimCase, who: str, t: float) -> str:
     if not np.all(np.isfinite(theta)):
         return f"{who} state not finite at t={t:.3f} s"
@@ -237,13 +250,9 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
     xr[0:3] += case.robot_offset
     nc = case.plant_calls
     dt_call = h / nc
-    a["h"][:] = dt_call
-    a["ph"][:], a["pr"][:] = case.human.vector(), case.robot.vector()
-    a["strap"][:], a["brain"][:], a["dist"][:] = case.strap, case.brain, case.dist
-    a["tau_s"][:] = case.sensing_delay
+    load_case_constants(kernels, case)
     ob = kernels.observe
     ob.arg["xh"][:], ob.arg["xr"][:] = xh, xr
-    ob.arg["ph"][:], ob.arg["strap"][:] = case.human.vector(), case.strap
     ob()
     tint, tintd = ob.res["T_int"].copy(), ob.res["T_intd"].copy()
     felt[:] = tint  # the human has felt the straps' initial torque for long

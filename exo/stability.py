@@ -141,20 +141,16 @@ def closed_loop_check(case, controller, kernels, eps: float = 1e-6) -> LoopCheck
     The controller must be memoryless apart from ``T_R(k−1)`` (the NMPC); it is reset
     first.
     """
-    from exo.simulator import Observation
+    from exo.simulator import Observation, load_case_constants
 
     th0, _, _ = case.trajectory.evaluate(np.array([0.0]))
     q0 = th0[0]
     ps, ob = kernels.plant_step, kernels.observe
     a, res = ps.arg, ps.res
     nc = case.plant_calls
-    a["h"][:] = case.control_step / nc
-    a["ph"][:], a["pr"][:] = case.human.vector(), case.robot.vector()
-    a["strap"][:], a["brain"][:] = case.strap, case.brain
-    a["tau_s"][:], a["dist"][:] = case.sensing_delay, 0.0
+    load_case_constants(kernels, case, disturbance=False)
     a["ref"][:] = np.tile(np.concatenate([q0, np.zeros(6)]), len(a["ref"]) // 9)
     a["t0"][:] = 0.0
-    ob.arg["ph"][:], ob.arg["strap"][:] = case.human.vector(), case.strap
     z0 = np.zeros(18)
     z0[0:3] = z0[6:9] = q0
     controller.reset(case)

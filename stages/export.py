@@ -54,10 +54,10 @@ CFLAGS = ["-O2", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
 STATE_WORDS = 6  # exo_hybrid_state: the integral sum and the last output, 3 each
 
 
-def export_key(cfg: ExoConfig, model_hash: str, precision: str) -> str:
+def export_key(cfg: ExoConfig, model_hash: str, precision: str, fmt: str) -> str:
     return content_hash({"model": model_hash, "hybrid": cfg.hybrid.model_dump(mode="json"),
                          "lever_arm": list(cfg.straps.lever_arm), "precision": precision,
-                         "version": __version__})
+                         "format": fmt, "version": __version__})
 
 
 def _array(name: str, values: np.ndarray, ctype: str) -> str:
@@ -304,6 +304,15 @@ def time_step(folder: Path) -> float:
     return min(runs)
 
 
+def recorded_inputs(results: Path, name: str, fields: tuple[str, ...], dtype) -> tuple:
+    """The network inputs ``exo evaluate`` recorded for controller ``name`` on the unseen
+    case (T_R(k−1) rebuilt from T_R), and the group with what the controller output."""
+    g = read_group(results, f"unseen/{name}")
+    src = {"theta_r": g["theta_r"], "dtheta_r": g["dtheta_r"], "T_int": g["T_int"],
+           "T_intd": g["T_intd"], "T_R_prev": np.vstack([np.zeros((1, 3)), g["T_R"][:-1]])}
+    return np.ascontiguousarray(np.hstack([src[f] for f in fields]), dtype), g
+
+
 def replay(folder: Path, results: Path, precision: str, input_set: str) -> dict:
     """Feed the exported C the observations ``exo evaluate`` recorded on the unseen case;
     max |ΔT_R| against the evaluated hybrid and NMPC-DNN, step by step."""
@@ -318,11 +327,7 @@ def replay(folder: Path, results: Path, precision: str, input_set: str) -> dict:
         state = (ct * STATE_WORDS)()
         y = np.zeros(3, dt)
         for name, fn in (("hybrid", lib.exo_hybrid_step), ("nmpc-dnn", lib.exo_dnn_step)):
-            g = read_group(results, f"unseen/{name}")
-            src = {"theta_r": g["theta_r"], "dtheta_r": g["dtheta_r"], "T_int": g["T_int"],
-                   "T_intd": g["T_intd"],
-                   "T_R_prev": np.vstack([np.zeros((1, 3)), g["T_R"][:-1]])}
-            X = np.ascontiguousarray(np.hstack([src[f] for f in fields]), dt)
+            X, g = recorded_inputs(results, name, fields, dt)
             lib.exo_hybrid_init(state)
             got = np.zeros((len(X), 3))
             yp = y.ctypes.data_as(ctypes.c_void_p)
@@ -356,7 +361,7 @@ def run(cfg: ExoConfig, *, model: Path, precision: str = "float32", verify: bool
     model = Path(model)
     policy, meta = load_policy(model, cfg)
     mh = model_hash(model)
-    key = export_key(cfg, mh, precision + "/" + fmt)
+    key = export_key(cfg, mh, precision, fmt)
     final = Path(out) if out is not None else stage_dir("export", key, root)
     if verify and want_c and find_compiler() is None:
         raise ExoError("--verify: no C compiler found (set CC or install gcc)")
@@ -512,10 +517,7 @@ def replay_onnx(folder: Path, results: Path, policy: NumpyPolicy, meta: dict, cf
     out = {}
     for name, graph in (("nmpc-dnn", "policy.onnx"), ("hybrid", "hybrid_step.onnx")):
         sess = ort.InferenceSession(str(folder / graph), opts, providers=["CPUExecutionProvider"])
-        g = read_group(results, f"unseen/{name}")
-        src = {"theta_r": g["theta_r"], "dtheta_r": g["dtheta_r"], "T_int": g["T_int"],
-               "T_intd": g["T_intd"], "T_R_prev": np.vstack([np.zeros((1, 3)), g["T_R"][:-1]])}
-        X = np.hstack([src[f] for f in fields]).astype(npdt)
+        X, g = recorded_inputs(results, name, fields, npdt)
         if name == "nmpc-dnn":
             got = sess.run(["O"], {"x": X})[0]
             with torch.no_grad():
