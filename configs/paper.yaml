@@ -47,7 +47,6 @@ disturbance:                # d(t) = 5 sin t + 0.2 sin(1000 t + π/2), N·m on e
     - {amplitude: 0.2, frequency: 1000.0, phase: 1.5707963267948966}
 
 simulation:
-  control_step: 0.002       # s
   substeps: 4
   max_substep: 0.0005       # s, at most (resolves the 1000 rad/s disturbance term)
   stability_margin: 0.5     # substep ≤ this × the plant's largest stable RK4 step, per case
@@ -65,12 +64,17 @@ trajectories:               # SPEC §7
   hold_fraction: [0.0, 0.15]
   stand_fraction: 0.1
   foot_support: [-0.03, 0.10]
+  plausibility:             # a drawn squat is kept only when it satisfies these
+    max_hip_argument: 0.95  # |arcsine argument| of the hip solution (1: edge of reach)
+    hip_min_deg: -160.0
+    hip_max_deg: 10.0
 
 simulate:                   # `exo simulate` default case: a training condition
   body: {mass: 75.0, height: 1.70}
   cycle_time: 3.0
   n_cycles: 1
   trajectory: 0
+  control_step: 0.002       # s
   disturbance: false
   controller: nmpc
 
@@ -115,7 +119,7 @@ evaluation:                 # Section 4, SPEC §8: conditions the network never 
   cycle_time: 1.75
   n_cycles: 2
   trajectory: 25             # held out (ids ≥ trajectories.n_train)
-  control_step: 0.002
+  control_step: 0.002       # s, also the population's
   disturbance: true
   ipopt_samples: 100        # NMPC states re-solved by IPOPT (the paper's kind of NLP solver)
   population:               # SPEC §9: every adult a user may fit the exoskeleton to
@@ -127,7 +131,6 @@ evaluation:                 # Section 4, SPEC §8: conditions the network never 
     base_disturbance_scale: 1.0
     trajectories: null                              # every held-out trajectory
     n_cycles: 1
-    control_step: 0.002
     controllers: [nmpc, nmpc+pi, pi, nmpc-dnn, hybrid]
     error_bounds: [0.2, 0.1, 0.1]                   # × RMS T_intd, ankle / knee / hip
 

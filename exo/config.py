@@ -160,8 +160,6 @@ class Disturbance(_Strict):
 class Simulation(_Strict):
     """Closed-loop simulation (SPEC §6)."""
 
-    control_step: Annotated[float, Field(gt=0, le=0.05)] = 0.002
-    """Zero-order-hold control step, s."""
     substeps: Annotated[int, Field(ge=1, le=64)] = 4
     """RK4 plant substeps per call of the compiled plant step (a structure number)."""
     max_substep: Annotated[float, Field(gt=0, le=0.01)] = 0.0005
@@ -175,6 +173,18 @@ class Simulation(_Strict):
     """Joint limits (θ1, θ2, θ3) below which a run counts as diverged, degrees."""
     joint_upper_deg: Vec3 = (130.0, 165.0, 45.0)
     """Joint limits above which a run counts as diverged, degrees."""
+
+
+class Plausibility(_Strict):
+    """What a drawn squat must satisfy to enter the family (exo.trajectories)."""
+
+    max_hip_argument: Annotated[float, Field(gt=0, le=1)] = 0.95
+    """|argument| of the hip's arcsine solution stays below this along the path (1 is the
+    edge of reach, where the hip angle's derivatives blow up)."""
+    hip_min_deg: float = -160.0
+    """Lowest hip angle θ3 a person takes (trunk flexion), degrees."""
+    hip_max_deg: float = 10.0
+    """Highest hip angle θ3 (trunk extension), degrees."""
 
 
 class Trajectories(_Strict):
@@ -197,6 +207,7 @@ class Trajectories(_Strict):
     """Pause standing at the start of each cycle, fraction of the cycle."""
     foot_support: Range = (-0.03, 0.10)
     """Heel and toe positions relative to the ankle, fraction of height; the COM stays between."""
+    plausibility: Plausibility = Plausibility()
 
 
 class Case(_Strict):
@@ -208,12 +219,36 @@ class Case(_Strict):
     n_cycles: Annotated[int, Field(ge=1, le=100)] = 1
     trajectory: Annotated[int, Field(ge=0)] = 0
     """Trajectory id: 0..n_train−1 are training ones, n_train.. held out."""
+    control_step: Annotated[float, Field(gt=0, le=0.05)] = 0.002
+    """Zero-order-hold control step, s (``exo simulate`` and ``exo bench``)."""
     disturbance: bool = False
     controller: Literal["nmpc", "none"] = "nmpc"
 
 
+class Sampling(_Strict):
+    """Rollout conditions drawn over the adult population instead of a grid (issue 9):
+    height, BMI, cycle time, disturbance amplitude and phase from one seeded Latin
+    hypercube; per run, a seeded draw decides whether the disturbance is on, which
+    trajectory (of ``dataset.trajectories``) and which control step (of
+    ``dataset.control_steps``) it takes."""
+
+    runs: Annotated[int, Field(ge=1)] = 100
+    """Rollouts."""
+    seed: int = 0
+    heights: Range = (1.45, 2.00)
+    """Body heights, m (uniform in the hypercube)."""
+    bmi: Range = (18.0, 35.0)
+    """Body mass indices, kg/m² (mass = BMI · height²)."""
+    cycle_times: Range = (1.25, 6.0)
+    """Squat cycle times, s."""
+    disturbance_share: Annotated[float, Field(ge=0, le=1)] = 0.5
+    """Share of runs with the disturbance on."""
+    disturbance_scales: Range = (0.0, 3.0)
+    """Factor on every disturbance amplitude, on the runs that have it."""
+
+
 class Dataset(_Strict):
-    """The training-data grid (SPEC §7)."""
+    """The training-data grid (SPEC §7), or population sampling (``sampling``)."""
 
     trajectories: list[Annotated[int, Field(ge=0)]] | None = None
     """Trajectory ids to roll out; null = every training trajectory (0..n_train−1)."""
@@ -231,6 +266,9 @@ class Dataset(_Strict):
     initial_offset_deg: NonNegFloat = 0.0
     """Robot joints start offset from the human's by U(−a, a) degrees drawn from the run's
     seed (0: aligned, the rollouts are then fully deterministic)."""
+    sampling: Sampling | None = None
+    """Draw bodies, cycle times and disturbances over the population (then ``bodies``,
+    ``cycle_times`` and ``disturbance`` are not used); null: the grid."""
 
 
 class Dnn(_Strict):
@@ -240,8 +278,9 @@ class Dnn(_Strict):
     """Hidden layer widths."""
     activation: Literal["tanh"] = "tanh"
     """tanh = the paper's bipolar sigmoid 2/(1+e^(−x)) − 1 = tanh(x/2), up to weight scale."""
-    inputs: Literal["paper", "paper+prev"] = "paper"
-    """'paper': θ_R, θ̇_R, T_int, T_intd (12); 'paper+prev' adds the previous T_R (15)."""
+    inputs: Literal["paper", "paper+prev", "paper+body", "paper+step", "paper+body+step"] = "paper"
+    """'paper': θ_R, θ̇_R, T_int, T_intd (12); 'paper+prev' adds the previous T_R (15);
+    'paper+body' the subject's mass and height (14); 'paper+step' the control step (13)."""
     optimizer: Literal["rprop", "adam"] = "rprop"
     """'rprop': full-batch Resilient Backpropagation (the paper); 'adam': mini-batch."""
     epochs: Annotated[int, Field(ge=1)] = 275
@@ -298,8 +337,6 @@ class Population(_Strict):
     trajectories: list[Annotated[int, Field(ge=0)]] | None = None
     """Trajectory ids; null = every held-out one (n_train..n_train+n_eval−1)."""
     n_cycles: Annotated[int, Field(ge=1, le=20)] = 1
-    control_step: Annotated[float, Field(gt=0, le=0.05)] = 0.002
-    """Control step, s."""
     controllers: list[ControllerName] = ["nmpc", "nmpc+pi", "pi", "nmpc-dnn", "hybrid"]
     error_bounds: tuple[PosFloat, PosFloat, PosFloat] = (0.2, 0.1, 0.1)
     """A run is within bounds when RMS(T_int − T_intd) ≤ this × RMS(T_intd), per joint
@@ -316,10 +353,51 @@ class Evaluation(_Strict):
     trajectory: Annotated[int, Field(ge=0)] = 25
     """A held-out trajectory id (≥ trajectories.n_train)."""
     control_step: Annotated[float, Field(gt=0, le=0.05)] = 0.002
+    """Control step of the unseen case and of the whole population, s."""
     disturbance: bool = True
     ipopt_samples: Annotated[int, Field(ge=0)] = 100
     """States of the NMPC run re-solved by IPOPT for the paper-comparable NMPC timing."""
     population: Population = Population()
+
+
+class Dagger(_Strict):
+    """Dataset aggregation (issue 9): roll the learned controller out, label every state it
+    visits with the expert's NMPC solution there, add them to the data, retrain."""
+
+    rounds: Annotated[int, Field(ge=0, le=20)] = 0
+    """Rounds; 0: none (the paper)."""
+    controller: Literal["nmpc-dnn", "hybrid"] = "hybrid"
+    """The learned controller that drives the rollouts (the expert only labels)."""
+    sampling: Sampling = Sampling(seed=1000)
+    """The conditions of each round's rollouts (``sampling.seed + round`` seeds round r);
+    trajectories and control steps from ``dataset``."""
+    epochs: Annotated[int, Field(ge=1)] = 100
+    """Training epochs per round, warm-started from the previous round's model (its
+    input and output scalers kept)."""
+    rprop_lr: PosFloat = 0.001
+    """Rprop's initial step size in a round (the warm start is near a minimum: the first
+    training's 0.01 steps throw it out, measured on the smoke config: MSE 0.26 → 1.9 %)."""
+    evaluate_rounds: bool = True
+    """Evaluate every round's learned controllers on the population (the per-round
+    robustness envelope of the report)."""
+
+
+class Guard(_Strict):
+    """A runtime guard for the learned controllers (issue 9): when the network's input is
+    outside the training envelope, the controller falls back.  Off reproduces the paper."""
+
+    enabled: bool = False
+    kind: Literal["range", "mahalanobis"] = "range"
+    """'range': some input beyond the training min/max by more than ``margin``;
+    'mahalanobis': the squared Mahalanobis distance of the scaled input from the training
+    mean above ``threshold``."""
+    margin: NonNegFloat = 0.1
+    """Allowed excess beyond the training range, as a fraction of that range ('range')."""
+    threshold: PosFloat | None = None
+    """'mahalanobis': d² above which the guard fires; null: 2 × the largest d² of the
+    training set (saved with the model)."""
+    fallback: Literal["nmpc", "hold"] = "nmpc"
+    """What runs while it fires: the NMPC expert, or the previous output held."""
 
 
 class Checks(_Strict):
@@ -346,6 +424,8 @@ class ExoConfig(_Strict):
     dataset: Dataset = Dataset()
     dnn: Dnn = Dnn()
     evaluation: Evaluation = Evaluation()
+    dagger: Dagger = Dagger()
+    guard: Guard = Guard()
     checks: Checks = Checks()
 
 
@@ -477,6 +557,23 @@ def validate(tree: dict[str, Any]) -> ExoConfig:
         raise ConfigError(lines) from None
 
 
+def _sampling_problems(where: str, sa: Sampling) -> list[str]:
+    out = []
+    for name in ("heights", "bmi", "cycle_times", "disturbance_scales"):
+        lo, hi = getattr(sa, name)
+        if lo > hi:
+            out.append(f"{where}.{name}: lower bound {lo} above upper bound {hi}")
+    if not (1.0 < sa.heights[0] and sa.heights[1] <= 2.5):
+        out.append(f"{where}.heights: must lie within (1.0, 2.5] m (got {list(sa.heights)})")
+    if not (10 < sa.bmi[0] and sa.bmi[1] <= 60):
+        out.append(f"{where}.bmi: must lie within (10, 60] kg/m² (got {list(sa.bmi)})")
+    if sa.cycle_times[0] <= 0.2:
+        out.append(f"{where}.cycle_times: must be above 0.2 s (got {list(sa.cycle_times)})")
+    if sa.disturbance_scales[0] < 0:
+        out.append(f"{where}.disturbance_scales: must be ≥ 0 (got {list(sa.disturbance_scales)})")
+    return out
+
+
 def check_consistency(cfg: ExoConfig) -> None:
     """Relations between fields, all in one place."""
     problems = []
@@ -515,11 +612,21 @@ def check_consistency(cfg: ExoConfig) -> None:
         if not cfg.trajectories.n_train <= tid < n_traj:
             problems.append(f"evaluation.population.trajectories: id {tid} is not a held-out "
                             f"trajectory ({cfg.trajectories.n_train}..{n_traj - 1})")
+    for where, sa in (("dataset.sampling", ds.sampling), ("dagger.sampling", cfg.dagger.sampling)):
+        if sa is not None:
+            problems += _sampling_problems(where, sa)
     hy = cfg.hybrid
     if hy.anti_windup and hy.integral_limit is None:
         problems.append("hybrid.integral_limit: required when hybrid.anti_windup is true")
+    pl = cfg.trajectories.plausibility
+    if pl.hip_min_deg >= pl.hip_max_deg:
+        problems.append(f"trajectories.plausibility.hip_min_deg: {pl.hip_min_deg} is not below "
+                        f"hip_max_deg {pl.hip_max_deg}")
     if problems:
         raise ConfigError(problems)
+    from exo.trajectories import squat_family
+
+    squat_family(cfg.trajectories)  # draws the family once (cached): ConfigError if it cannot
 
 
 def load_config(path: str | Path, overrides: list[str] | None = None) -> ExoConfig:
@@ -533,6 +640,35 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> ExoConf
 def resolved_dict(cfg: ExoConfig) -> dict[str, Any]:
     """Plain JSON-able dict of every value (defaults included)."""
     return cfg.model_dump(mode="json")
+
+
+SOLVER_MODE = ("nmpc.solver",)
+"""Fields that change how a stage computes, not what: compiled or interpreted NMPC give the
+same solutions (tests/test_nmpc.py), so they stay out of every cache key."""
+
+
+def stage_config(cfg: ExoConfig, reads: tuple[str, ...],
+                 ignores: tuple[str, ...] = ()) -> dict[str, Any]:
+    """The part of the resolved config a stage reads: the sections or fields named in
+    ``reads`` (dotted), less the fields in ``ignores`` (ones that change how, not what, it
+    computes).  A stage's cache key and manifest are made from this alone, so changing a
+    field another stage reads never invalidates its artifact."""
+    full = resolved_dict(cfg)
+    out: dict[str, Any] = {}
+    for path in reads:
+        parts = path.split(".")
+        src, dst = full, out
+        for p in parts[:-1]:
+            src = src[p]
+            dst = dst.setdefault(p, {})
+        dst[parts[-1]] = src[parts[-1]]
+    for path in ignores:
+        *head, last = path.split(".")
+        node = out
+        for p in head:
+            node = node.get(p, {})
+        node.pop(last, None)
+    return out
 
 
 def content_hash(obj: Any, length: int = 16) -> str:

@@ -28,6 +28,7 @@ import casadi as ca
 import numpy as np
 
 from exo.config import Trajectories
+from exo.errors import ConfigError
 from exo.model import WINTER_COM, WINTER_LENGTH, WINTER_MASS
 
 _MAX_DRAWS = 10_000
@@ -223,13 +224,15 @@ def _draw_shape(rng: np.random.Generator, cfg: Trajectories) -> SquatShape:
 
 def is_plausible(shape: SquatShape, cfg: Trajectories, n: int = 101) -> bool:
     """COM over the foot (by construction) with a real hip solution and a hip angle
-    that a person can take (between −160° and 10°) along the whole path."""
+    that a person can take (``trajectories.plausibility``) along the whole path."""
     traj = SquatTrajectory(shape, 1.0)
     th, _, _, arg = traj.joint_path(np.linspace(0, 1, n))
     heel, toe = cfg.foot_support
+    lim = cfg.plausibility
+    hip = np.degrees(th[:, 2])
     inside = heel <= 0.0 and shape.com_offset <= toe
-    return bool(inside and np.all(np.abs(arg) < 0.95)
-                and np.all(np.degrees(th[:, 2]) > -160) and np.all(np.degrees(th[:, 2]) < 10))
+    return bool(inside and np.all(np.abs(arg) < lim.max_hip_argument)
+                and np.all(hip > lim.hip_min_deg) and np.all(hip < lim.hip_max_deg))
 
 
 @lru_cache(maxsize=32)
@@ -243,8 +246,8 @@ def _family(cfg: Trajectories) -> tuple[SquatShape, ...]:
             shapes.append(shape)
             if len(shapes) == total:
                 return tuple(shapes)
-    raise ValueError(f"trajectories: only {len(shapes)} of {total} plausible squats in "
-                     f"{_MAX_DRAWS} draws; widen the ranges")
+    raise ConfigError([f"trajectories: only {len(shapes)} of {total} plausible squats in "
+                       f"{_MAX_DRAWS} draws; widen the ranges or trajectories.plausibility"])
 
 
 def squat_family(cfg: Trajectories) -> list[SquatShape]:

@@ -95,7 +95,7 @@ def simulate(
     trajectory: Annotated[int | None, typer.Option(
         metavar="ID", help="Trajectory id (default: simulate.trajectory).")] = None,
     control_step: Annotated[float | None, typer.Option(
-        metavar="S", help="Control step, s (default: simulation.control_step).")] = None,
+        metavar="S", help="Control step, s (default: simulate.control_step).")] = None,
     disturbance: Annotated[bool | None, typer.Option(
         "--disturbance/--no-disturbance", help="Apply the config's disturbance.")] = None,
     force: Annotated[bool, typer.Option("--force", metavar="", help="Recompute even if cached.")] = False,
@@ -109,7 +109,7 @@ def simulate(
         if val is not None:
             overrides.append(f"simulate.{key}={json.dumps(val)}")
     if control_step is not None:
-        overrides.append(f"simulation.control_step={control_step}")
+        overrides.append(f"simulate.control_step={control_step}")
     cfg = _load(config, overrides)
     from stages import simulate as stage
 
@@ -305,6 +305,72 @@ def train(
                   f"{m['final_val_mse_pct']:.4f} % (outputs scaled to [-1, 1]; paper: 0.070 %)"
                   f" — {m['train_samples']:,} / {m['val_samples']:,} samples, "
                   f"{m['epochs']} epochs, {m['train_wall_s']:.0f} s")
+    console.print(f"artifacts: {folder}")
+
+
+@user_errors
+def dagger(
+    config: ConfigOpt = Path("configs/population.yaml"),
+    workers: WorkersOpt = None,
+    force: Annotated[bool, typer.Option("--force", metavar="", help="Re-run even if cached.")] = False,
+    set_: SetOpt = None,
+) -> None:
+    """DAgger rounds: the learned controller drives, the NMPC labels, retrain (issue 9)."""
+    from rich.progress import TextColumn
+
+    from stages import dagger as stage
+    from stages.locate import base_model_folder, dataset_path
+
+    cfg = _load(config, list(set_ or []))
+    _check_workers(workers)
+    if cfg.dagger.rounds < 1:
+        raise ExoError(f"dagger.rounds: 0 in {config}; set it (e.g. --set dagger.rounds=2) or "
+                       "use configs/population.yaml")
+    model = base_model_folder(cfg, config_path=str(config))
+    stage.load_policy(model, cfg)  # input set and architecture checked before any work
+    _check_writable("dagger-round")
+    _prepare_kernels(cfg)
+    bar = _progress("dagger", TextColumn("{task.fields[info]}"))
+    state: dict = {}
+
+    def task(total: int, completed: int, info: str = ""):
+        if state.get("total") != total or "id" not in state:
+            state["id"] = bar.add_task("dagger", total=total, completed=completed, info=info)
+            state["total"] = total
+        bar.update(state["id"], completed=completed, info=info)
+
+    def on_round(r, what):
+        state.clear()
+        console.print(f"round {r}: {what}")
+
+    folder, m = _interruptible(bar, "finished rollouts, checkpoints and population tasks are",
+                               lambda: stage.run(
+        cfg, dataset=dataset_path(cfg), model=model, workers=workers, force=force,
+        on_round=on_round,
+        rollout_progress=lambda done, total, samples: task(total, done, f"{samples:,} samples"),
+        train_progress=lambda e, total, tr, va, dt: task(total, e, f"train {tr:.4f} %  val {va:.4f} %"),
+        on_population=lambda done, total: task(total, done, "population")))
+    _say_replaced(m)
+    if m.get("cached"):
+        console.print(f"cached: {folder}")
+    s = stage.read_summary(folder)
+    t = Table(title=f"DAgger ({s['controller']} drives, NMPC labels)")
+    for col in ("round", "samples added", "train / val MSE %", "hybrid stable / in bounds",
+                "nmpc-dnn stable / in bounds"):
+        t.add_column(col, justify="right")
+    def cells(env: dict, name: str) -> str:
+        e = env.get(name)
+        return f"{e['stable_cells']} / {e['within_bounds_cells']} of {e['cells']}" if e else "-"
+
+    for r in s["rounds"]:
+        env = r.get("envelope", {})
+
+        mse = (f"{r['final_train_mse_pct']:.4f} / {r['final_val_mse_pct']:.4f}"
+               if "final_train_mse_pct" in r else "(exo train)")
+        t.add_row(str(r["round"]), f"{r.get('samples', 0):,}", mse, cells(env, "hybrid"),
+                  cells(env, "nmpc-dnn"))
+    console.print(t)
+    console.print(f"final model: {m['final_model']}")
     console.print(f"artifacts: {folder}")
 
 
@@ -585,13 +651,15 @@ def export(
 EXAMPLES = {
     "gen-data": "exo gen-data --config configs/smoke.yaml --workers 2",
     "train": "exo train --config configs/smoke.yaml",
+    "dagger": "exo dagger --config configs/population.yaml --set dagger.rounds=1",
     "evaluate": "exo evaluate --config configs/smoke.yaml --set evaluation.population.bmi=[18,35]",
     "report": "exo report --config configs/smoke.yaml",
     "simulate": "exo simulate --mass 55 --height 1.5 --cycle-time 1.75 --disturbance",
     "bench": "exo bench --config configs/paper.yaml",
     "export": "exo export --config configs/smoke.yaml --precision float64 --verify",
 }
-for _name, _fn in (("gen-data", gen_data), ("train", train), ("evaluate", evaluate),
+for _name, _fn in (("gen-data", gen_data), ("train", train), ("dagger", dagger),
+                   ("evaluate", evaluate),
                    ("report", report), ("export", export), ("simulate", simulate),
                    ("bench", bench)):
     app.command(_name, epilog=f"Example: {EXAMPLES[_name]}")(_fn)

@@ -22,9 +22,10 @@ def nmpc_bench(cfg: ExoConfig, min_steps: int = 1000, ipopt_samples: int = 200) 
     n = cfg.nmpc
     kernels = load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon,
                            n.solver)
-    cycles = max(c.n_cycles, int(np.ceil(min_steps * cfg.simulation.control_step / c.cycle_time)))
+    cycles = max(c.n_cycles, int(np.ceil(min_steps * c.control_step / c.cycle_time)))
     case = make_case(cfg, mass=c.body.mass, height=c.body.height, cycle_time=c.cycle_time,
-                     trajectory=c.trajectory, disturbance=c.disturbance, n_cycles=cycles)
+                     trajectory=c.trajectory, control_step=c.control_step,
+                     disturbance=c.disturbance, n_cycles=cycles)
     ctl = NmpcController(cfg, kernels)
     run = simulate(case, ctl, kernels)
     s = run.series

@@ -24,7 +24,7 @@ import numpy as np
 
 from exo import __version__
 from exo.artifacts import check_cached, ensure_writable, publish, stage_dir
-from exo.config import ExoConfig, content_hash, resolved_dict
+from exo.config import SOLVER_MODE, ExoConfig, content_hash, resolved_dict, stage_config
 from exo.controllers import NmpcController
 from exo.h5io import write_run
 from exo.kernels import load_kernels
@@ -33,6 +33,8 @@ from exo.model import JOINTS
 from exo.simulator import RunResult, make_case, simulate
 
 SUMMARY_FORMAT = 2  # bump when summary.json's fields change
+SIMULATE_READS = ("human", "robot", "straps", "nmpc", "disturbance", "simulation",
+                  "trajectories", "simulate")
 
 
 def summarize(run: RunResult, alone: RunResult) -> dict:
@@ -84,14 +86,15 @@ def preflight(cfg: ExoConfig) -> list[str]:
     c = cfg.simulate
     if c.controller == "none":
         return []
-    return loop_warnings(cfg, [(c.body.mass, c.body.height, cfg.simulation.control_step)])
+    return loop_warnings(cfg, [(c.body.mass, c.body.height, c.control_step)])
 
 
 def run(cfg: ExoConfig, root: Path | None = None, force: bool = False) -> tuple[Path, dict]:
     """Simulate ``cfg.simulate``; return the artifact folder and its manifest (reused when
     it exists); the figures of merit are in ``summary.json``."""
     c = cfg.simulate
-    key = content_hash({"config": resolved_dict(cfg), "version": __version__,
+    key = content_hash({"config": stage_config(cfg, SIMULATE_READS, SOLVER_MODE),
+                        "version": __version__,
                         "format": SUMMARY_FORMAT})
     folder = stage_dir("simulate", key, root)
     found = check_cached(folder)
@@ -100,7 +103,8 @@ def run(cfg: ExoConfig, root: Path | None = None, force: bool = False) -> tuple[
     ensure_writable(folder.parent)
     n = cfg.nmpc
     case = make_case(cfg, mass=c.body.mass, height=c.body.height, cycle_time=c.cycle_time,
-                     trajectory=c.trajectory, disturbance=c.disturbance, n_cycles=c.n_cycles)
+                     trajectory=c.trajectory, control_step=c.control_step,
+                     disturbance=c.disturbance, n_cycles=c.n_cycles)
     kernels = load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon,
                            n.solver)
     alone = simulate(case, None, kernels)
@@ -117,4 +121,4 @@ def run(cfg: ExoConfig, root: Path | None = None, force: bool = False) -> tuple[
                 "substep_s": case.substep}
 
     return folder, publish(folder, "simulate", key, build, replaced=found.damage,
-                           config=resolved_dict(cfg))
+                           config=stage_config(cfg, SIMULATE_READS, SOLVER_MODE))

@@ -21,7 +21,7 @@ def test_paper_config_holds_the_spec_numbers(paper_cfg):
     assert (c.hybrid.kp, c.hybrid.ki) == (0.2, 0.13)
     assert len(c.dataset.bodies) == 9 and c.dataset.cycle_times == [1.5, 2, 2.5, 3, 4, 5]
     assert (c.evaluation.body.mass, c.evaluation.body.height, c.evaluation.cycle_time) == (80, 1.9, 1.75)
-    assert c.simulation.control_step == 0.002 and c.robot.masses == (2.5, 3.5, 5.0)
+    assert c.simulate.control_step == 0.002 and c.robot.masses == (2.5, 3.5, 5.0)
     assert c.dnn.hidden == [50, 50, 50] and c.dnn.epochs == 275
 
 
@@ -77,3 +77,48 @@ def test_simulate_end_to_end_through_the_cli(tmp_path):
     p = exo("simulate", "--config", "configs/smoke.yaml", "--controller", "none",
             "--cycle-time", "1.0", env=env)
     assert p.returncode == 0 and "none" in p.stdout
+
+
+def test_each_stage_key_moves_only_with_the_fields_it_reads(tmp_path, paper_cfg):
+    """A stage's cache key is made from the config fields it reads (issue 11): the
+    control step of ``exo simulate`` or the network's epochs must not invalidate a
+    dataset, and every field a stage does read must."""
+    from exo.config import SOLVER_MODE, apply_overrides, content_hash, resolved_dict, stage_config, validate
+    from stages.evaluate import evaluate_key
+    from stages.gen_data import data_key
+    from stages.simulate import SIMULATE_READS
+    from stages.train import train_key
+
+    model = tmp_path / "model"
+    model.mkdir()
+    for name in ("model.json", "model.pt"):
+        (model / name).write_bytes(b"x")
+
+    def keys(*overrides):
+        cfg = validate(apply_overrides(resolved_dict(paper_cfg), list(overrides)))
+        return {"data": data_key(cfg), "train": train_key(cfg, "h"),
+                "evaluate": evaluate_key(cfg, model),
+                "simulate": content_hash(stage_config(cfg, SIMULATE_READS, SOLVER_MODE))}
+
+    base = keys()
+    for override, moved in [
+        ("simulate.control_step=0.004", {"simulate"}),
+        ("dnn.epochs=10", {"train"}),
+        ("dnn.threads=1", set()),
+        ("nmpc.solver=interpreted", set()),
+        ("checks.max_loop_growth_rate=5", set()),
+        ("evaluation.control_step=0.004", {"evaluate"}),
+        ("hybrid.kp=0.3", {"evaluate"}),
+        ("dataset.seed=3", {"data"}),
+        ("straps.damping=[150,100,100]", {"data", "evaluate", "simulate"}),
+        ("trajectories.plausibility.hip_min_deg=-170", {"data", "evaluate", "simulate"}),
+    ]:
+        got = keys(override)
+        changed = {k for k in base if got[k] != base[k]}
+        assert changed == moved, override
+
+
+def test_implausible_trajectory_limits_are_a_config_error():
+    with pytest.raises(ConfigError, match=r"trajectories\.plausibility"):
+        load_config(REPO / "configs" / "smoke.yaml",
+                    ["trajectories.plausibility.hip_max_deg=-150"])
