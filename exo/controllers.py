@@ -25,10 +25,10 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from exo.config import ExoConfig, Hybrid
+from exo.config import ExoConfig, Guard, Hybrid
 from exo.kernels import InterpretedCall, Kernels, find_compiler, load_kernels
 from exo.layout import HYBRID_OUT, OBS, PI_PAR
-from exo.network import INPUT_SETS
+from exo.network import input_width, observation_index
 from exo.nmpc import GaussNewtonSolver, SolveResult
 from exo.nmpc_problem import NmpcProblem
 from exo.policy import CPolicy, NumpyPolicy, policy_expression, policy_function
@@ -175,15 +175,15 @@ class PiOnBase:
 
 
 class _LearnedController:
-    """Shared input handling: ``x = (θ_R, θ̇_R, T_int, T_intd[, T_R_prev])``, the first
-    12 or 15 entries of :attr:`Observation.vector`."""
+    """Shared input handling: ``x`` = the input set's fields of :attr:`Observation.vector`
+    (a slice of its first entries for the paper's sets)."""
 
     def __init__(self, policy: NumpyPolicy, input_set: str, compiled: bool):
         self.compiled = compiled and find_compiler() is not None
         self.cpolicy = CPolicy(policy) if self.compiled else None
 
-        # the observation vector starts with the network's inputs, 3 numbers per field
-        self.n_in = 3 * len(INPUT_SETS[input_set])
+        self.n_in = input_width(input_set)
+        self.index = observation_index(input_set)
         self.last_solve = None
 
 class DnnController(_LearnedController):
@@ -208,7 +208,7 @@ class DnnController(_LearnedController):
         self._rate.reset()
 
     def step(self, obs) -> np.ndarray:
-        self._x[:] = obs.vector[: self.n_in]
+        self._x[:] = obs.vector[self.index]
         self._run()
         if self.cpolicy is not None:
             return self._y.copy()  # the move bound was applied in C
@@ -249,7 +249,7 @@ class HybridController(_LearnedController):
         return self.sum.copy()
 
     def step(self, obs) -> np.ndarray:
-        self._x[:] = obs.vector[: self.n_in]
+        self._x[:] = obs.vector[self.index]
         if self.cpolicy is not None:
             self.cpolicy.hybrid_step(*self._ptrs)  # the move bound included, in C
             return self._T.copy()
@@ -261,6 +261,109 @@ class HybridController(_LearnedController):
                 HYBRID_OUT.view(self.out, name)[:] = c.res[name]
             self.sum[:] = c.res["s_next"]
         return self._rate(self._T.copy())
+
+
+class ExpertLabels:
+    """DAgger's rollouts: the learner drives; at every state it visits the expert solves
+    too, seeing the learner's last output as the previously applied torque, and its
+    answer is kept in :attr:`labels` (row ``k`` for control step ``k``) but not applied.
+    ``last_solve`` is the expert's, so the run records the label's solver status."""
+
+    def __init__(self, learner, expert: NmpcController):
+        self.learner, self.expert = learner, expert
+        self.name = f"{learner.name} (labelled by nmpc)"
+        self.kernels = expert.kernels
+        self.labels = np.zeros((0, 3))
+        self.last_solve: SolveResult | None = None
+        self._k = 0
+
+    @property
+    def last_parts(self):
+        return self.learner.last_parts
+
+    def reset(self, case) -> None:
+        self.learner.reset(case)
+        self.expert.reset(case)
+        self.labels = np.full((case.n_steps, 3), np.nan)
+        self._k = 0
+
+    def step(self, obs) -> np.ndarray:
+        self.labels[self._k] = self.expert.step(obs)
+        self.last_solve = self.expert.last_solve
+        self._k += 1
+        return self.learner.step(obs)
+
+
+class InputGuard:
+    """Is a network input inside the training envelope (``guard`` config)?  'range': every
+    scaled input within ``1 + 2·margin`` (the training min/max map to ±1, so ``margin``
+    is a fraction of each input's range); 'mahalanobis': ``|W (x_s − mean)|² ≤
+    threshold`` with the mean and whitening ``W`` saved at training time.  A non-finite
+    input is always outside."""
+
+    def __init__(self, guard: Guard, policy: NumpyPolicy):
+        from exo.errors import ExoError
+
+        self.kind = guard.kind
+        self.a, self.b = policy.input_scaler.a, policy.input_scaler.b
+        if guard.kind == "range":
+            self.limit = 1.0 + 2.0 * guard.margin
+        else:
+            env = policy.envelope
+            if env is None:
+                raise ExoError("guard.kind mahalanobis: the model has no input_envelope (trained "
+                               "before the guard existed); retrain, or use guard.kind range")
+            self.mean, self.W = np.asarray(env["mean"]), np.asarray(env["whiten"])
+            self.limit = guard.threshold if guard.threshold is not None else 2.0 * env["d2_max"]
+
+    def outside(self, x: np.ndarray) -> bool:
+        xs = self.a * x + self.b
+        if self.kind == "range":
+            return not bool(np.all(np.abs(xs) <= self.limit))
+        z = self.W @ (xs - self.mean)
+        return not bool(z @ z <= self.limit)
+
+
+class GuardedController:
+    """A learned controller behind an :class:`InputGuard`: while the input is outside, the
+    fallback (the NMPC, or ``None``: the previous output held) gives ``T_R`` and the
+    learner is not stepped (its integral holds; its move bound restarts from the applied
+    torque).  :attr:`fired` counts the steps it fired in the last run."""
+
+    def __init__(self, inner, guard: InputGuard, fallback: NmpcController | None):
+        self.inner, self.guard, self.fallback = inner, guard, fallback
+        self.name = inner.name
+        self.kernels = getattr(fallback, "kernels", None)
+        self.index = inner.index
+        self.fired = 0
+        self.last_solve: SolveResult | None = None
+        self._held = (np.zeros(3), np.zeros(3), np.zeros(3))
+        self.last_parts = inner.last_parts
+
+    def reset(self, case) -> None:
+        self.inner.reset(case)
+        if self.fallback is not None:
+            self.fallback.reset(case)
+        self.fired = 0
+        self.last_parts = self.inner.last_parts
+
+    def step(self, obs) -> np.ndarray:
+        if not self.guard.outside(obs.vector[self.index]):
+            self.last_solve = None
+            self.last_parts = self.inner.last_parts
+            return self.inner.step(obs)
+        self.fired += 1
+        if self.fallback is not None:
+            u = self.fallback.step(obs)
+            self.last_solve = self.fallback.last_solve
+        else:
+            u = obs.tr_prev.copy()
+            self.last_solve = None
+        self.inner._rate.prev[:] = u  # the learner's move bound starts from what was applied
+        if self.inner.last_parts is not None:
+            self._held[0][:] = u
+            self.last_parts = self._held
+        return u
 
 
 CONTROLLERS = ("nmpc", "nmpc+pi", "pi", "nmpc-dnn", "hybrid")
@@ -278,10 +381,16 @@ def make_controller(name: str, cfg, kernels, policy: NumpyPolicy | None = None,
         return PiOnBase(NmpcController(cfg, kernels), cfg.hybrid, lever)
     if name == "pi":
         return PiOnBase(None, cfg.hybrid, lever)
-    if name in LEARNED and policy is None:
+    if name not in LEARNED:
+        raise ValueError(f"unknown controller {name!r}; one of {', '.join(CONTROLLERS)}")
+    if policy is None:
         raise ValueError(f"controller {name!r} needs a trained policy")
+    input_set = input_set or policy.input_set
     if name == "nmpc-dnn":
-        return DnnController(policy, input_set, rate_limit=cfg.hybrid.rate_limit)
-    if name == "hybrid":
-        return HybridController(policy, input_set, cfg.hybrid, lever)
-    raise ValueError(f"unknown controller {name!r}; one of {', '.join(CONTROLLERS)}")
+        ctl = DnnController(policy, input_set, rate_limit=cfg.hybrid.rate_limit)
+    else:
+        ctl = HybridController(policy, input_set, cfg.hybrid, lever)
+    if not cfg.guard.enabled:
+        return ctl
+    fallback = NmpcController(cfg, kernels) if cfg.guard.fallback == "nmpc" else None
+    return GuardedController(ctl, InputGuard(cfg.guard, policy), fallback)

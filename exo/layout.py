@@ -55,8 +55,11 @@ class Layout:
         return [*lines, f"#define EXO_{tag}_SIZE {self.total}"]
 
 
-OBS = Layout("obs", (("theta", 3), ("dtheta", 3), ("tint", 3), ("tintd", 3), ("tr_prev", 3)))
-"""A controller's observation vector (the networks' inputs are its first 12 or 15)."""
+OBS = Layout("obs", (("theta", 3), ("dtheta", 3), ("tint", 3), ("tintd", 3), ("tr_prev", 3),
+                    ("body", 2), ("step", 1)))
+"""A controller's observation vector: the robot's state, the interaction torques, the last
+output, and the constants a fitted controller knows (subject mass and height, control
+step).  The networks' inputs are some of its fields (:data:`exo.network.INPUT_SETS`)."""
 
 NMPC_STAT = Layout("stat", (
     ("h", 1), ("pr", 12), ("w", 6), ("r2s", 1), ("c1", 3), ("c2", 3), ("lever", 3),

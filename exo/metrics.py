@@ -20,6 +20,8 @@ def run_metrics(run: RunResult, alone: RunResult) -> dict:
     n = run.n_steps
     out: dict = {"controller": run.controller, "outcome": run.outcome, "reason": run.reason,
                  "steps": n, "wall_time_s": run.wall_time}
+    if "guard_fires" in run.meta:  # steps the runtime guard handed to its fallback
+        out["guard_fires"] = run.meta["guard_fires"]
     if n == 0:
         return out
     base = rms(alone.series["T_H"][:n])

@@ -25,15 +25,49 @@ import numpy as np
 from exo.errors import ExoError
 from exo.model import JOINTS
 
+_PAPER = ("theta_r", "dtheta_r", "T_int", "T_intd")
 INPUT_SETS: dict[str, tuple[str, ...]] = {
-    "paper": ("theta_r", "dtheta_r", "T_int", "T_intd"),
-    "paper+prev": ("theta_r", "dtheta_r", "T_int", "T_intd", "T_R_prev"),
+    "paper": _PAPER,
+    "paper+prev": (*_PAPER, "T_R_prev"),
+    "paper+body": (*_PAPER, "body"),
+    "paper+step": (*_PAPER, "control_step"),
+    "paper+body+step": (*_PAPER, "body", "control_step"),
 }
+"""The networks' input sets, by field; every set starts with the paper's 12 inputs."""
 OUTPUT_FIELDS = ("T_R",)
+FIELD_OBS = {"theta_r": "theta", "dtheta_r": "dtheta", "T_int": "tint", "T_intd": "tintd",
+             "T_R_prev": "tr_prev", "body": "body", "control_step": "step"}
+"""Each input field's place in the controller's observation (:data:`exo.layout.OBS`)."""
+_COLUMNS = {"body": ("mass", "height"), "control_step": ("control_step",)}
 
 
 def column_names(fields: tuple[str, ...]) -> list[str]:
-    return [f"{f}[{j}]" for f in fields for j in JOINTS]
+    """One name per input column: ``theta_r[ankle]`` …, ``mass``, ``height``, ``control_step``."""
+    return [c for f in fields for c in _COLUMNS.get(f, [f"{f}[{j}]" for j in JOINTS])]
+
+
+def input_width(input_set: str) -> int:
+    return len(column_names(INPUT_SETS[input_set]))
+
+
+def observation_index(input_set: str) -> slice | np.ndarray:
+    """Where the set's inputs sit in the observation vector: a slice when they are its
+    first entries (the paper's sets), else an index array."""
+    from exo.layout import OBS
+
+    idx = np.concatenate([np.arange(OBS.slice(FIELD_OBS[f]).start, OBS.slice(FIELD_OBS[f]).stop)
+                          for f in INPUT_SETS[input_set]])
+    if np.array_equal(idx, np.arange(len(idx))):
+        return slice(0, len(idx))
+    return idx
+
+
+def input_matrix(fields: tuple[str, ...], columns: dict[str, np.ndarray], n: int,
+                 dtype=np.float32) -> np.ndarray:
+    """``(n, width)`` inputs from per-field arrays (``(n, 3)``, ``body`` ``(n, 2)``,
+    ``control_step`` ``(n,)``)."""
+    parts = [np.asarray(columns[f], dtype).reshape(n, -1) for f in fields]
+    return np.ascontiguousarray(np.hstack(parts), dtype)
 
 
 @dataclass(frozen=True)

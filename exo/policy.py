@@ -10,9 +10,20 @@ the C kernels of ``csrc/policy.c`` (:class:`CPolicy`).
 
 from __future__ import annotations
 
+import hashlib
+from pathlib import Path
+
 import numpy as np
 
 from exo.network import Scaler
+
+
+def model_hash(model: Path) -> str:
+    """SHA-256 of a model folder's ``model.json`` and ``model.pt``, truncated."""
+    h = hashlib.sha256()
+    for name in ("model.json", "model.pt"):
+        h.update((Path(model) / name).read_bytes())
+    return h.hexdigest()[:16]
 
 
 def weights_from_state(state: dict) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -34,6 +45,10 @@ class NumpyPolicy:
         WL, bL = layers[-1]
         layers[-1] = (WL / sy.a[:, None], (bL - sy.b) / sy.a)
         self.layers = layers
+        self.input_set: str | None = meta.get("input_set")
+        self.input_scaler = sx
+        self.envelope: dict | None = meta.get("input_envelope")
+        """The training inputs' mean, whitening matrix and d² figures (runtime guard)."""
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         h = np.asarray(x, np.float64)

@@ -29,16 +29,18 @@ from exo.nmpc import SolveResult
 from exo.stability import PlantModes, integration_substep, plant_calls_for, plant_modes
 from exo.trajectories import SquatTrajectory, reference
 
-_THETA, _DTHETA, _TINT, _TINTD, _TR_PREV = (OBS.slice(f) for f, _ in OBS.fields)
+_THETA, _DTHETA, _TINT, _TINTD, _TR_PREV = (OBS.slice(f) for f, _ in OBS.fields[:5])
 
 
 @dataclass(frozen=True)
 class Observation:
     """What a controller sees at ``t``: the robot's state and the interaction torques.
 
-    ``vector`` packs ``(θ_R, θ̇_R, T_int, T_intd, T_R_prev)`` (15 values, the networks'
-    inputs in order) in one contiguous array, as a sensor layer would hand it over; the
-    named fields are views into it.  Build one with :meth:`make`.
+    ``vector`` packs the fields of :data:`~exo.layout.OBS` — ``(θ_R, θ̇_R, T_int, T_intd,
+    T_R_prev, (mass, height), control step)``, 18 values — in one contiguous array, as a
+    sensor layer would hand it over (the last three are the fitted subject's and the
+    controller's constants); the named fields are views into it.  Build one with
+    :meth:`make`.
     """
 
     t: float
@@ -47,8 +49,10 @@ class Observation:
     fintd: np.ndarray
 
     @classmethod
-    def make(cls, t, theta, dtheta, tint, tintd, tr_prev, lever_arm) -> Observation:
-        vec = np.concatenate((theta, dtheta, tint, tintd, tr_prev)).astype(float, copy=False)
+    def make(cls, t, theta, dtheta, tint, tintd, tr_prev, lever_arm,
+             body=(np.nan, np.nan), control_step=np.nan) -> Observation:
+        vec = np.concatenate((theta, dtheta, tint, tintd, tr_prev, body, [control_step])
+                             ).astype(float, copy=False)
         lever = np.asarray(lever_arm, float)
         return cls(float(t), vec, vec[6:9] / lever, vec[9:12] / lever)
 
@@ -107,6 +111,7 @@ class SimCase:
     upper: np.ndarray
     robot_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))  # rad at t = 0
     fastest_mode: float = float("nan")  # max |λ| of the linearised plant, 1/s
+    body: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))  # (mass kg, height m)
 
     @property
     def n_steps(self) -> int:
@@ -130,8 +135,10 @@ def case_plant_modes(cfg: ExoConfig, human: ChainParams, robot: ChainParams,
 
 def make_case(cfg: ExoConfig, *, mass: float, height: float, cycle_time: float,
               trajectory: int, control_step: float | None = None, disturbance: bool = False,
-              n_cycles: int = 1, disturbance_scale: float = 1.0) -> SimCase:
-    """Resolve a case from the config and the case's own parameters.
+              n_cycles: int = 1, disturbance_scale: float = 1.0,
+              disturbance_phase: float = 0.0) -> SimCase:
+    """Resolve a case from the config and the case's own parameters
+    (``disturbance_phase``, rad, is added to every term's phase).
 
     The integration step comes from the plant itself: ``simulation.stability_margin``
     times the largest stable RK4 step of its fastest mode, at most
@@ -144,9 +151,9 @@ def make_case(cfg: ExoConfig, *, mass: float, height: float, cycle_time: float,
     if disturbance:
         for i, term in enumerate(cfg.disturbance.terms):
             dist[3 * i:3 * i + 3] = (disturbance_scale * term.amplitude, term.frequency,
-                                     term.phase)
+                                     term.phase + disturbance_phase)
     s, sim = cfg.straps, cfg.simulation
-    h = control_step or sim.control_step
+    h = control_step or cfg.simulate.control_step
     ref = reference(cfg.trajectories, trajectory, cycle_time)
     modes = case_plant_modes(cfg, human, robot, ref)
     substep = integration_substep(modes, sim.stability_margin, sim.max_substep)
@@ -165,6 +172,7 @@ def make_case(cfg: ExoConfig, *, mass: float, height: float, cycle_time: float,
         lower=np.radians(sim.joint_lower_deg),
         upper=np.radians(sim.joint_upper_deg),
         fastest_mode=modes.fastest,
+        body=np.array([mass, height], float),
     )
 
 
@@ -258,6 +266,7 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
     felt[:] = tint  # the human has felt the straps' initial torque for long
     tr_prev = np.zeros(3)
     lever = case.lever_arm
+    consts = np.array([*case.body, h])  # the observation's (mass, height, control step)
     controller.reset(case)
     has_parts = getattr(controller, "last_parts", None) is not None
     if has_parts:  # a hybrid controller's split of T_R (DNN, P and I parts)
@@ -277,7 +286,7 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
                       or _divergence(xr[0:3], case, "robot", t))
             outcome = "diverged"
             break
-        vec = np.concatenate((xr, tint, tintd, tr_prev))
+        vec = np.concatenate((xr, tint, tintd, tr_prev, consts))
         obs = Observation(t, vec, vec[6:9] / lever, vec[9:12] / lever)
         c0 = time.perf_counter()
         u = controller.step(obs)
@@ -310,7 +319,8 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
     series = {key: val[:k] for key, val in rec.items()}
     series.update(t=t_arr[:k], solver_status=status[:k], solver_iterations=iters[:k],
                   solver_time=solve_time[:k], step_time=step_time[:k])
-    return RunResult(series, outcome, reason, wall, getattr(controller, "name", "custom"))
+    meta = {"guard_fires": controller.fired} if hasattr(controller, "fired") else {}
+    return RunResult(series, outcome, reason, wall, getattr(controller, "name", "custom"), meta)
 
 
 def _simulate_human_alone(case: SimCase, kernels: Kernels) -> RunResult:

@@ -18,7 +18,6 @@ processes.  Layout under ``<artifacts>/evaluate/<key>/``::
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 import time
@@ -29,7 +28,7 @@ import numpy as np
 
 from exo import __version__
 from exo.artifacts import check_cached, ensure_writable, publish, stage_dir
-from exo.config import ExoConfig, content_hash, resolved_dict
+from exo.config import SOLVER_MODE, ExoConfig, content_hash, resolved_dict, stage_config
 from exo.controllers import CONTROLLERS, make_controller
 from exo.errors import ExoError
 from exo.h5io import write_run
@@ -40,24 +39,18 @@ from exo.model import JOINTS
 from exo.network import load_model, read_meta
 from exo.nmpc import ipopt_replay
 from exo.parallel import resolve_workers
-from exo.policy import NumpyPolicy
+from exo.policy import NumpyPolicy, model_hash
 from exo.simulator import make_case, simulate
 from stages import population
 
-EVAL_SECTIONS = ("human", "robot", "straps", "nmpc", "hybrid", "disturbance", "simulation",
-                 "trajectories", "evaluation")
-
-
-def model_hash(model: Path) -> str:
-    h = hashlib.sha256()
-    for name in ("model.json", "model.pt"):
-        h.update((model / name).read_bytes())
-    return h.hexdigest()[:16]
+EVAL_READS = ("human", "robot", "straps", "nmpc", "hybrid", "disturbance", "simulation",
+              "trajectories", "evaluation", "guard")
+"""What the evaluation reads besides the model (``nmpc.solver``: how, not what)."""
 
 
 def evaluate_key(cfg: ExoConfig, model: Path) -> str:
-    d = resolved_dict(cfg)
-    return content_hash({"config": {k: d[k] for k in EVAL_SECTIONS}, "model": model_hash(model),
+    return content_hash({"config": stage_config(cfg, EVAL_READS, SOLVER_MODE),
+                         "model": model_hash(model),
                          "version": __version__})
 
 
@@ -75,9 +68,9 @@ def preflight(cfg: ExoConfig) -> list[str]:
     """Warnings of the pre-run loop check for every body and step this stage simulates."""
     from exo.stability import loop_warnings
 
-    ev, pop = cfg.evaluation, cfg.evaluation.population
+    ev = cfg.evaluation
     conds = [(ev.body.mass, ev.body.height, ev.control_step)]
-    conds += [(c.mass, c.height, pop.control_step) for c in population.plan(cfg)[0]]
+    conds += [(c.mass, c.height, ev.control_step) for c in population.plan(cfg)[0]]
     return loop_warnings(cfg, conds)
 
 
@@ -162,10 +155,9 @@ def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None =
         return {"model": str(model), "wall_time_s": metrics["wall_time_s"],
                 "population_tasks": metrics["population"]["tasks"]}
 
-    d = resolved_dict(cfg)
     manifest = publish(final, "evaluate", key, build, replaced=found.damage,
                        upstream={"model": model_hash(model)},
-                       config={k: d[k] for k in EVAL_SECTIONS})
+                       config=stage_config(cfg, EVAL_READS, SOLVER_MODE))
     shutil.rmtree(work, ignore_errors=True)
     return final, manifest
 

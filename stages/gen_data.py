@@ -57,7 +57,7 @@ import numpy as np
 
 from exo import __version__
 from exo.artifacts import check_cached, ensure_writable, publish, stage_dir
-from exo.config import ExoConfig, content_hash, resolved_dict, validate
+from exo.config import SOLVER_MODE, ExoConfig, Sampling, content_hash, resolved_dict, stage_config, validate
 from exo.errors import ExoError
 from exo.parallel import imap_tasks, resolve_workers
 
@@ -68,8 +68,9 @@ SAMPLE_FIELDS = {
 }
 UNHASHED = {"solver_time"}
 CHUNK_ROWS = 1 << 16
-DATA_SECTIONS = ("human", "robot", "straps", "nmpc", "disturbance", "simulation",
-                 "trajectories", "dataset")
+DATA_READS = ("human", "robot", "straps", "nmpc", "disturbance", "simulation", "trajectories",
+              "dataset")
+"""What the rollouts read (less :data:`~exo.config.SOLVER_MODE`)."""
 
 
 @dataclass(frozen=True)
@@ -84,23 +85,66 @@ class RunSpec:
     control_step: float
     seed: int
     n_samples: int
+    disturbance_scale: float = 0.0
+    """Factor on the config's disturbance amplitudes (0: no disturbance)."""
+    disturbance_phase: float = 0.0
+    """Added to every disturbance term's phase, rad."""
 
 
 def data_key(cfg: ExoConfig) -> str:
     """Artifact key: the config sections the data depends on, plus the code version."""
-    d = resolved_dict(cfg)
-    return content_hash({"config": {k: d[k] for k in DATA_SECTIONS}, "version": __version__})
+    return content_hash({"config": stage_config(cfg, DATA_READS, SOLVER_MODE),
+                         "version": __version__})
 
 
 def plan(cfg: ExoConfig) -> list[RunSpec]:
+    """The rollouts: the grid, or ``dataset.sampling``'s draws over the population."""
     ds = cfg.dataset
+    if ds.sampling is not None:
+        return sample_plan(cfg, ds.sampling)
     tids = ds.trajectories if ds.trajectories is not None else range(cfg.trajectories.n_train)
     specs = []
     grid = itertools.product(tids, ds.bodies, ds.cycle_times, ds.control_steps)
+    scale = 1.0 if ds.disturbance else 0.0
     for i, (tid, body, tc, h) in enumerate(grid):
         n = round(ds.cycles_per_run * tc / h)
         specs.append(RunSpec(i, int(tid), body.mass, body.height, float(tc), float(h),
-                             ds.seed + i, n))
+                             ds.seed + i, n, scale))
+    return specs
+
+
+def sample_plan(cfg: ExoConfig, sa: Sampling, seed: int | None = None) -> list[RunSpec]:
+    """``sa.runs`` rollouts drawn as ``sa`` says: height, BMI, cycle time,
+    disturbance amplitude and phase from one scrambled Latin hypercube (seeded), the
+    disturbance's on/off, the trajectory and the control step from a generator of the
+    same seed.  Masses and times are rounded (to 0.1 kg, 1 ms) so plans print and hash
+    stably."""
+    from scipy.stats import qmc
+
+    ds = cfg.dataset
+    seed = sa.seed if seed is None else seed
+    runs = sa.runs
+    tids = ds.trajectories if ds.trajectories is not None else range(cfg.trajectories.n_train)
+    tids = [int(t) for t in tids]
+    u = qmc.LatinHypercube(d=5, seed=np.random.default_rng(seed)).random(runs)
+    rng = np.random.default_rng([seed, 1])
+
+    def span(r, x):
+        return r[0] + (r[1] - r[0]) * x
+
+    specs = []
+    for i in range(runs):
+        h = round(float(span(sa.heights, u[i, 0])), 3)
+        mass = round(float(span(sa.bmi, u[i, 1])) * h * h, 1)
+        tc = round(float(span(sa.cycle_times, u[i, 2])), 3)
+        on = rng.random() < sa.disturbance_share
+        scale = round(float(span(sa.disturbance_scales, u[i, 3])), 3) if on else 0.0
+        phase = round(float(2 * np.pi * u[i, 4]), 4) if on else 0.0
+        tid = tids[int(rng.integers(len(tids)))]
+        step = float(ds.control_steps[int(rng.integers(len(ds.control_steps)))])
+        n = round(ds.cycles_per_run * tc / step)
+        specs.append(RunSpec(i, tid, mass, h, tc, step, ds.seed + seed * 100_003 + i, n,
+                             scale, phase))
     return specs
 
 
@@ -126,39 +170,66 @@ def plan_hash(specs: list[RunSpec]) -> str:
 _WORKER: dict = {}
 
 
-def _worker_controller(cfg_json: str):
-    """Config and NMPC controller of this process, built once per config."""
-    if _WORKER.get("key") != cfg_json:
-        from exo.controllers import NmpcController
+@dataclass(frozen=True)
+class Learner:
+    """A learned controller that drives the rollouts while the expert only labels (DAgger)."""
+
+    controller: str  # "nmpc-dnn" or "hybrid"
+    policy: object  # exo.policy.NumpyPolicy
+    input_set: str
+    key: str  # the model's hash: identifies the learner across processes
+
+
+def _worker_controller(cfg_json: str, learner: Learner | None = None):
+    """Config and controller of this process, built once per config: the NMPC, or the
+    learner with the NMPC labelling every state it visits."""
+    if _WORKER.get("key") != (cfg_json, learner.key if learner else None):
+        from exo.controllers import ExpertLabels, NmpcController, make_controller
 
         cfg = validate(json.loads(cfg_json))
-        _WORKER.update(key=cfg_json, cfg=cfg, ctl=NmpcController(cfg))
+        ctl = NmpcController(cfg)
+        if learner is not None:
+            ctl = ExpertLabels(make_controller(learner.controller, cfg, ctl.kernels,
+                                               learner.policy, learner.input_set), ctl)
+        _WORKER.update(key=(cfg_json, learner.key if learner else None), cfg=cfg, ctl=ctl)
     return _WORKER["cfg"], _WORKER["ctl"]
 
 
-def init_worker(cfg_json: str) -> None:
+def init_worker(cfg_json: str, learner: Learner | None = None) -> None:
     """Pool initializer: build (or load) the compiled solver before the first task."""
-    _worker_controller(cfg_json)
+    _worker_controller(cfg_json, learner)
 
 
-def rollout(spec: RunSpec, cfg_json: str) -> dict:
-    """Run one planned rollout and return its samples and outcome (no files written)."""
-    from exo.simulator import make_case, simulate
+def run_case(cfg: ExoConfig, spec: RunSpec):
+    """The simulator case of one planned rollout (its disturbance and initial offset)."""
+    from exo.simulator import make_case
 
-    cfg, ctl = _worker_controller(cfg_json)
     case = make_case(cfg, mass=spec.mass, height=spec.height, cycle_time=spec.cycle_time,
                      trajectory=spec.trajectory, control_step=spec.control_step,
-                     disturbance=cfg.dataset.disturbance, n_cycles=cfg.dataset.cycles_per_run)
+                     disturbance=spec.disturbance_scale > 0, n_cycles=cfg.dataset.cycles_per_run,
+                     disturbance_scale=spec.disturbance_scale,
+                     disturbance_phase=spec.disturbance_phase)
     a = cfg.dataset.initial_offset_deg
     if a > 0:
         offset = np.random.default_rng(spec.seed).uniform(-a, a, 3)
         case = dataclasses.replace(case, robot_offset=np.radians(offset))
-    run = simulate(case, ctl, ctl.kernels)
+    return case
+
+
+def rollout(spec: RunSpec, cfg_json: str, learner: Learner | None = None) -> dict:
+    """Run one planned rollout and return its samples and outcome (no files written).
+    With a learner, the learner drives and the targets are the expert's labels."""
+    from exo.simulator import simulate
+
+    cfg, ctl = _worker_controller(cfg_json, learner)
+    run = simulate(run_case(cfg, spec), ctl, ctl.kernels)
     s = run.series
     n = run.n_steps
-    T_R = s["T_R"]
+    T_R = s["T_R"]  # what was applied
     T_R_prev = np.vstack([np.zeros((1, 3)), T_R[:-1]]) if n else np.zeros((0, 3))
     out = {key: s[src].astype(dt) for key, (src, dt) in SAMPLE_FIELDS.items()}
+    if learner is not None:
+        out["T_R"] = ctl.labels[:n].astype(np.float32)
     out.update(
         T_R_prev=T_R_prev.astype(np.float32),
         t=s["t"].astype(np.float32),
@@ -176,9 +247,10 @@ def rollout(spec: RunSpec, cfg_json: str) -> dict:
 # -- executors --------------------------------------------------------------------------
 
 
-def _local_results(todo: list[RunSpec], cfg_json: str, workers: int) -> Iterator[tuple[RunSpec, dict]]:
-    yield from imap_tasks(functools.partial(rollout, cfg_json=cfg_json), todo, workers,
-                          init_worker, (cfg_json,))
+def _local_results(todo: list[RunSpec], cfg_json: str, workers: int,
+                   learner: Learner | None = None) -> Iterator[tuple[RunSpec, dict]]:
+    yield from imap_tasks(functools.partial(rollout, cfg_json=cfg_json, learner=learner), todo,
+                          workers, init_worker, (cfg_json, learner))
 
 
 def connect_dask(scheduler: str | None, workers: int):
@@ -198,10 +270,10 @@ def connect_dask(scheduler: str | None, workers: int):
     return Client(cluster), cluster
 
 
-def _dask_results(todo, cfg_json, client) -> Iterator[tuple[RunSpec, dict]]:
+def _dask_results(todo, cfg_json, client, learner=None) -> Iterator[tuple[RunSpec, dict]]:
     from dask.distributed import as_completed
 
-    futures = client.map(rollout, todo, cfg_json=cfg_json, pure=False)
+    futures = client.map(rollout, todo, cfg_json=cfg_json, learner=learner, pure=False)
     by_key = {f.key: spec for f, spec in zip(futures, todo, strict=True)}
     try:
         for fut in as_completed(futures):
@@ -264,7 +336,7 @@ def dataset_content_hash(path: Path) -> str:
 
 
 def write_dataset(path: Path, specs: list[RunSpec], shards: dict[int, dict], cfg: ExoConfig,
-                   p_hash: str) -> dict:
+                  p_hash: str, driver: str = "nmpc") -> dict:
     fields = [*SAMPLE_FIELDS, "T_R_prev", "t", "control_step", "run_id", "solver_status",
               "solver_iterations", "solver_time"]
     ordered = [shards[s.run_id] for s in specs]
@@ -278,6 +350,8 @@ def write_dataset(path: Path, specs: list[RunSpec], shards: dict[int, dict], cfg
         "cycle_time": np.array([s.cycle_time for s in specs]),
         "control_step": np.array([s.control_step for s in specs]),
         "seed": np.array([s.seed for s in specs], np.int64),
+        "disturbance_scale": np.array([s.disturbance_scale for s in specs]),
+        "disturbance_phase": np.array([s.disturbance_phase for s in specs]),
         "start": np.concatenate([[0], np.cumsum(n)[:-1]]).astype(np.int64),
         "n_samples": n,
         "solver_failures": np.array([int(np.sum(d["solver_status"] != 0)) for d in ordered]),
@@ -298,6 +372,7 @@ def write_dataset(path: Path, specs: list[RunSpec], shards: dict[int, dict], cfg
         f.attrs["plan_hash"] = p_hash
         f.attrs["content_hash"] = c_hash
         f.attrs["version"] = __version__
+        f.attrs["driver"] = driver
     diverged = [(int(s.run_id), str(runs["reason"][i])) for i, s in enumerate(specs)
                 if runs["outcome"][i] != "ok"]
     return {"samples": total, "runs": len(specs), "content_hash": c_hash,
@@ -319,8 +394,23 @@ def run(cfg: ExoConfig, *, workers: int | None = None, executor: str = "local",
     """
     specs = plan(cfg)
     check_plan(specs)
-    key = data_key(cfg)
-    final = stage_dir("gen-data", key, root)
+    return build_dataset(cfg, specs, "gen-data", data_key(cfg),
+                         config=stage_config(cfg, DATA_READS, SOLVER_MODE), workers=workers,
+                         executor=executor, scheduler=scheduler, force=force, root=root,
+                         progress=progress, on_start=on_start)
+
+
+def build_dataset(cfg: ExoConfig, specs: list[RunSpec], stage: str, key: str, *, config: dict,
+                  upstream: dict | None = None, learner: Learner | None = None,
+                  workers: int | None = None, executor: str = "local",
+                  scheduler: str | None = None, force: bool = False, root: Path | None = None,
+                  progress: ProgressFn | None = None,
+                  on_start: Callable[[list[RunSpec], int], None] | None = None,
+                  ) -> tuple[Path, dict]:
+    """Roll ``specs`` out (the expert, or ``learner`` labelled by it), in parallel and
+    resumable, into ``<stage>/<key>/dataset.h5``; the shared body of gen-data and of
+    every DAgger round."""
+    final = stage_dir(stage, key, root)
     found = check_cached(final)
     if found.manifest is not None and not force:
         return final, found.manifest
@@ -355,9 +445,9 @@ def run(cfg: ExoConfig, *, workers: int | None = None, executor: str = "local",
     try:
         results: Iterable[tuple[RunSpec, dict]]
         if client is not None:
-            results = _dask_results(todo, cfg_json, client)
+            results = _dask_results(todo, cfg_json, client, learner)
         else:
-            results = _local_results(todo, cfg_json, min(workers, max(len(todo), 1)))
+            results = _local_results(todo, cfg_json, min(workers, max(len(todo), 1)), learner)
         for spec, data in results:
             _save_shard(work, spec.run_id, data)
             shards[spec.run_id] = data
@@ -372,14 +462,15 @@ def run(cfg: ExoConfig, *, workers: int | None = None, executor: str = "local",
     gen_wall = time.perf_counter() - t0
 
     def build(tmp: Path) -> dict:
-        counts = write_dataset(tmp / "dataset.h5", specs, shards, cfg, p_hash)
+        driver = "nmpc" if learner is None else f"{learner.controller} (labelled by nmpc)"
+        counts = write_dataset(tmp / "dataset.h5", specs, shards, cfg, p_hash, driver)
         return {"plan_hash": p_hash, "executor": executor, "workers": workers,
                 "resumed_runs": len(specs) - len(todo),
                 "wall_time_s": time.perf_counter() - t0, "generation_wall_time_s": gen_wall,
                 "samples_per_s": ((done_samples - resumed_samples) / gen_wall) if todo else None,
                 **counts}
 
-    manifest = publish(final, "gen-data", key, build, replaced=found.damage,
-                       config=resolved_dict(cfg))
+    manifest = publish(final, stage, key, build, replaced=found.damage, config=config,
+                       upstream=upstream)
     shutil.rmtree(work, ignore_errors=True)
     return final, manifest

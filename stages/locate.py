@@ -26,13 +26,36 @@ def require(path: Path, command: str) -> Path:
     return path
 
 
-def model_folder(cfg: ExoConfig, root: Path | None = None, config_path: str = "CONFIG") -> Path:
+def base_model_folder(cfg: ExoConfig, root: Path | None = None,
+                      config_path: str = "CONFIG") -> Path:
+    """``exo train``'s model (DAgger's round 0)."""
     from stages.train import dataset_hash, train_key
 
     ds = require(dataset_path(cfg, root), f"exo gen-data --config {config_path}")
     folder = stage_dir("train", train_key(cfg, dataset_hash(ds)), root)
     require(folder / "manifest.json", f"exo train --config {config_path}")
     return folder
+
+
+def model_folder(cfg: ExoConfig, root: Path | None = None, config_path: str = "CONFIG") -> Path:
+    """The model the later stages use: ``exo train``'s, or with ``dagger.rounds`` the last
+    round's (``exo dagger``)."""
+    base = base_model_folder(cfg, root, config_path)
+    if cfg.dagger.rounds == 0:
+        return base
+    from stages.dagger import chain
+
+    return chain(cfg, dataset_path(cfg, root), base, root, config_path)[-1].model
+
+
+def dagger_folder(cfg: ExoConfig, root: Path | None = None, config_path: str = "CONFIG") -> Path:
+    from exo.policy import model_hash
+    from stages.dagger import chain, summary_key
+
+    rounds = chain(cfg, dataset_path(cfg, root), base_model_folder(cfg, root, config_path), root,
+                   config_path)
+    folder = stage_dir("dagger", summary_key(cfg, [model_hash(r.model) for r in rounds]), root)
+    return require(folder / "summary.json", f"exo dagger --config {config_path}").parent
 
 
 def evaluate_folder(cfg: ExoConfig, model: Path, root: Path | None = None,

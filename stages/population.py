@@ -103,7 +103,7 @@ def compact_metrics(run, alone) -> dict:
 
     m = run_metrics(run, alone)
     keep = ("outcome", "reason", "steps", "relative_tracking_error", "rms_tracking_error",
-            "human_torque_reduction_pct")
+            "human_torque_reduction_pct", "guard_fires")
     out = {k: m[k] for k in keep if k in m}
     if run.outcome != "ok":
         for k in ("relative_tracking_error", "rms_tracking_error", "human_torque_reduction_pct"):
@@ -117,7 +117,7 @@ def run_task(task: Task) -> dict:
     cfg, kernels = _WORKER["cfg"], _WORKER["kernels"]
     pop = cfg.evaluation.population
     case = make_case(cfg, mass=task.mass, height=task.height, cycle_time=task.cycle_time,
-                     trajectory=task.trajectory, control_step=pop.control_step,
+                     trajectory=task.trajectory, control_step=cfg.evaluation.control_step,
                      disturbance=task.disturbance_scale > 0, n_cycles=pop.n_cycles,
                      disturbance_scale=task.disturbance_scale)
     alone = simulate(case, None, kernels)
@@ -190,12 +190,16 @@ def summarize(cfg: ExoConfig, cells: list[Cell], runs: list[dict]) -> dict:
             div = [f"trajectory {tid}: {m['reason']}" for tid, m in ms if m["outcome"] != "ok"]
             rel = np.array([m["relative_tracking_error"] for m in ok]) if ok else None
             worst = rel.max(axis=0).tolist() if rel is not None else None
+            absolute = np.array([m["rms_tracking_error"] for m in ok]) if ok else None
             per[name] = {
                 "runs": len(ms), "diverged": len(div), "diverged_runs": div,
                 "stable": not div and bool(ms),
                 "within_bounds": bool(not div and ms and np.all(np.asarray(worst) <= bounds)),
                 "worst_relative_error": worst,
                 "mean_relative_error": rel.mean(axis=0).tolist() if rel is not None else None,
+                "mean_rms_tracking_error": (absolute.mean(axis=0).tolist()
+                                            if absolute is not None else None),
+                "guard_fires": sum(m.get("guard_fires", 0) for _, m in ms),
                 "mean_human_torque_reduction_pct": (
                     np.mean([m["human_torque_reduction_pct"] for m in ok], axis=0).tolist()
                     if ok else None),
@@ -213,6 +217,39 @@ def summarize(cfg: ExoConfig, cells: list[Cell], runs: list[dict]) -> dict:
             "median_worst_relative_error": (np.median(worst, axis=0).tolist()
                                             if worst is not None else None),
             "max_worst_relative_error": worst.max(axis=0).tolist() if worst is not None else None,
+            "guard_fires": sum(c["guard_fires"] for c in cs),
         }
     return {"cells": out_cells, "envelope": envelope, "error_bounds": bounds.tolist(),
-            "controllers": list(pop.controllers), "tasks": len(runs)}
+            "controllers": list(pop.controllers), "tasks": len(runs),
+            "goals": goals(out_cells, pop.controllers)}
+
+
+def goals(cells: list[dict], controllers) -> dict:
+    """Issue 9's population goals, measured: the learned controllers' stability on the
+    cells where the NMPC is stable, and the hybrid's mean RMS(T_int − T_intd) over NMPC +
+    PI's on every cell both are stable on, per joint (the worst ratio and how many cells
+    exceed 1.5)."""
+    out: dict = {}
+    names = set(controllers)
+    if "nmpc" in names:
+        base = [c for c in cells if c["controllers"]["nmpc"]["stable"]]
+        out["nmpc_stable_cells"] = len(base)
+        for name in ("hybrid", "nmpc-dnn"):
+            if name in names:
+                k = sum(c["controllers"][name]["stable"] for c in base)
+                out[f"{name}_stable_where_nmpc_stable"] = k
+                out[f"{name}_stable_share_pct"] = 100.0 * k / len(base) if base else None
+    if {"hybrid", "nmpc+pi"} <= names:
+        ratios = []
+        for c in cells:
+            h, p = c["controllers"]["hybrid"], c["controllers"]["nmpc+pi"]
+            if h["stable"] and p["stable"]:
+                ratios.append(np.asarray(h["mean_rms_tracking_error"])
+                              / np.maximum(np.asarray(p["mean_rms_tracking_error"]), 1e-12))
+        if ratios:
+            r = np.array(ratios)
+            out["hybrid_over_nmpc_pi_cells"] = len(r)
+            out["hybrid_over_nmpc_pi_worst"] = r.max(axis=0).tolist()
+            out["hybrid_over_nmpc_pi_median"] = np.median(r, axis=0).tolist()
+            out["hybrid_over_nmpc_pi_cells_above_1_5"] = int(np.sum(np.any(r > 1.5, axis=1)))
+    return out

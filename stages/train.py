@@ -32,7 +32,8 @@ from exo import __version__
 from exo.artifacts import check_cached, ensure_writable, publish, stage_dir
 from exo.config import ExoConfig, content_hash
 from exo.errors import ExoError
-from exo.network import INPUT_SETS, OUTPUT_FIELDS, Scaler, build_mlp, column_names, save_model
+from exo.network import INPUT_SETS, OUTPUT_FIELDS, Scaler, build_mlp, column_names, input_width, save_model
+from exo.policy import model_hash
 
 
 def resolve_device(device: str) -> str:
@@ -65,7 +66,8 @@ def check_dataset(path: Path, fields: tuple[str, ...]) -> None:
     except OSError:
         raise ExoError(f"{path}: not an HDF5 file") from None
     with f:
-        for name in (*fields, *OUTPUT_FIELDS, "run_id", "solver_status"):
+        for name in (*[f for f in fields if f != "body"], *OUTPUT_FIELDS, "run_id",
+                     "solver_status"):
             if f"samples/{name}" not in f:
                 raise ExoError(f"{path}: dataset has no field samples/{name}")
         for name in ("run_id", "outcome", "mass", "height"):
@@ -73,9 +75,21 @@ def check_dataset(path: Path, fields: tuple[str, ...]) -> None:
                 raise ExoError(f"{path}: dataset has no field runs/{name}")
 
 
-def load_arrays(path: Path, cfg: ExoConfig):
-    """``(X, Y, run_id)`` float32 / int32 after the explicit filters, read once into
-    preallocated arrays (no intermediate copies of the columns)."""
+def load_arrays(path: Path | list[Path], cfg: ExoConfig):
+    """``(X, Y, run_id, runs)`` float32 / int32 after the explicit filters, read once into
+    preallocated arrays (no intermediate copies of the columns).  Several datasets (the
+    gen-data one and DAgger's rounds) are stacked, their run ids offset to stay unique."""
+    if isinstance(path, list | tuple):
+        parts, offset = [], 0
+        for p in path:
+            X, Y, rid, runs = load_arrays(p, cfg)
+            parts.append((X, Y, rid + offset, {**runs, "run_id": runs["run_id"] + offset}))
+            offset += int(runs["run_id"].max()) + 1 if len(runs["run_id"]) else 0
+        if len(parts) == 1:
+            return parts[0]
+        runs = {k: np.concatenate([p[3][k] for p in parts]) for k in parts[0][3]}
+        return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
+                np.concatenate([p[2] for p in parts]), runs)
     try:
         return _read_arrays(path, cfg)
     except (OSError, KeyError, ValueError) as exc:
@@ -95,14 +109,27 @@ def _read_arrays(path: Path, cfg: ExoConfig):
         run_id = s["run_id"][()]
         if d.exclude_failed_solves:
             keep &= s["solver_status"][()] == 0
-        if d.exclude_diverged:
+        # a learner's rollout (DAgger) that diverged still visited states the expert
+        # labelled; only an expert that diverged gives bad targets
+        expert = f.attrs.get("driver", "nmpc") == "nmpc"
+        if d.exclude_diverged and expert:
             outcome = f["runs/outcome"].asstr()[()]
             bad = f["runs/run_id"][()][outcome != "ok"]
             keep &= ~np.isin(run_id, bad)
         runs = {k: f["runs"][k][()] for k in ("run_id", "mass", "height")}
-        X = np.empty((n, 3 * len(fields)), np.float32)
-        for i, name in enumerate(fields):
-            s[name].read_direct(X, np.s_[:, :], np.s_[:, 3 * i:3 * i + 3])
+        X = np.empty((n, input_width(d.inputs)), np.float32)
+        col = 0
+        for name in fields:
+            if name == "body":  # the run's subject, per sample
+                row = np.searchsorted(runs["run_id"], run_id)
+                X[:, col], X[:, col + 1] = runs["mass"][row], runs["height"][row]
+                col += 2
+            elif name == "control_step":
+                s["control_step"].read_direct(X, np.s_[:], np.s_[:, col])
+                col += 1
+            else:
+                s[name].read_direct(X, np.s_[:, :], np.s_[:, col:col + 3])
+                col += 3
         Y = np.empty((n, 3), np.float32)
         s["T_R"].read_direct(Y)
     if not keep.all():
@@ -123,12 +150,18 @@ def split_runs(run_id: np.ndarray, runs: dict, cfg: ExoConfig) -> np.ndarray:
     return np.isin(run_id, val_runs)
 
 
-def train_key(cfg: ExoConfig, dataset_hash: str) -> str:
+def train_key(cfg: ExoConfig, dataset_hash: str | list[str], init: str | None = None) -> str:
+    """The ``dnn`` fields that change the model (not threads, chunking, checkpointing), the
+    content hash of every dataset it is fit to, the warm-start model's hash, the version."""
     dnn = cfg.dnn.model_dump(mode="json")
     dnn.pop("threads", None)
     dnn.pop("chunk_rows", None)
     dnn.pop("checkpoint_every", None)
-    return content_hash({"dnn": dnn, "dataset": dataset_hash, "version": __version__})
+    data = dataset_hash if isinstance(dataset_hash, str) else "+".join(dataset_hash)
+    key: dict = {"dnn": dnn, "dataset": data, "version": __version__}
+    if init is not None:
+        key["init"] = init
+    return content_hash(key)
 
 
 def mse_full(model, X, Y, chunk: int, backward: bool) -> float:
@@ -152,8 +185,24 @@ def mse_full(model, X, Y, chunk: int, backward: bool) -> float:
 ProgressFn = Callable[[int, int, float, float, float], None]  # epoch, total, train, val, s
 
 
-def _prepare(dataset: Path, cfg: ExoConfig):
-    """Training and validation arrays, scaled to [−1, 1] by the training split's min/max."""
+def input_envelope(Xs: np.ndarray, rows: int = 1 << 20, seed: int = 0) -> dict:
+    """What the runtime guard needs of the training inputs (already scaled): their mean, a
+    whitening matrix ``W`` with ``d² = |W (x − mean)|²`` the squared Mahalanobis distance,
+    and d²'s largest value and 99.99th percentile over (up to ``rows``) training rows."""
+    rng = np.random.default_rng(seed)
+    sub = Xs if len(Xs) <= rows else Xs[np.sort(rng.choice(len(Xs), rows, replace=False))]
+    sub = sub.astype(np.float64)
+    mean = sub.mean(axis=0)
+    cov = np.cov(sub, rowvar=False) + 1e-9 * np.eye(sub.shape[1])  # constant columns
+    W = np.linalg.inv(np.linalg.cholesky(cov))
+    d2 = np.sum(((sub - mean) @ W.T) ** 2, axis=1)
+    return {"mean": mean.tolist(), "whiten": W.tolist(), "d2_max": float(d2.max()),
+            "d2_p9999": float(np.percentile(d2, 99.99)), "rows": len(sub)}
+
+
+def _prepare(dataset: Path | list[Path], cfg: ExoConfig, scalers: tuple | None = None):
+    """Training and validation arrays, scaled to [−1, 1] by the training split's min/max
+    (or by ``scalers`` = (input, output) of a warm-start model)."""
     X, Y, run_id, runs = load_arrays(dataset, cfg)
     val = split_runs(run_id, runs, cfg)
     Xtr, Ytr = X[~val], Y[~val]
@@ -161,7 +210,7 @@ def _prepare(dataset: Path, cfg: ExoConfig):
     del X, Y
     if len(Xtr) == 0:
         raise ExoError(f"{dataset}: no training samples left after the split and filters")
-    sx, sy = Scaler.fit(Xtr), Scaler.fit(Ytr)
+    sx, sy = scalers if scalers is not None else (Scaler.fit(Xtr), Scaler.fit(Ytr))
     for arr, sc in ((Xtr, sx), (Xva, sx), (Ytr, sy), (Yva, sy)):
         arr *= sc.a.astype(np.float32)
         arr += sc.b.astype(np.float32)
@@ -225,10 +274,12 @@ def _epoch(model, opt, tX, tY, d, epoch: int, g) -> float:
     return acc / len(tX)
 
 
-def run(cfg: ExoConfig, *, dataset: Path, device: str = "cpu", force: bool = False,
+def run(cfg: ExoConfig, *, dataset: Path | list[Path], device: str = "cpu", force: bool = False,
         root: Path | None = None, progress: ProgressFn | None = None,
-        stop_after: int | None = None) -> tuple[Path, dict]:
-    """Train (or reuse) the network on ``dataset``; return the model folder and manifest.
+        stop_after: int | None = None, init: Path | None = None) -> tuple[Path, dict]:
+    """Train (or reuse) the network on ``dataset`` (one file, or several stacked); return
+    the model folder and manifest.  ``init``: a model folder to warm-start from (its
+    weights and scalers; DAgger's rounds).
 
     ``stop_after`` ends the run after that many epochs as if interrupted (tests).
     """
@@ -236,10 +287,23 @@ def run(cfg: ExoConfig, *, dataset: Path, device: str = "cpu", force: bool = Fal
 
     d = cfg.dnn
     fields = INPUT_SETS[d.inputs]
-    check_dataset(dataset, fields)
+    datasets = [Path(p) for p in (dataset if isinstance(dataset, list | tuple) else [dataset])]
+    for p in datasets:
+        check_dataset(p, fields)
     dev = resolve_device(device)
-    ds_hash = dataset_hash(dataset)
-    key = train_key(cfg, ds_hash)
+    ds_hashes = [dataset_hash(p) for p in datasets]
+    init_meta = None
+    if init is not None:
+        from exo.network import read_meta
+
+        init_meta = read_meta(Path(init))
+        if init_meta.get("input_set") != d.inputs or init_meta.get("hidden") != list(d.hidden):
+            raise ExoError(f"{init}: warm-start model has input set {init_meta.get('input_set')!r} "
+                           f"and hidden {init_meta.get('hidden')}, the config "
+                           f"{d.inputs!r} and {list(d.hidden)}")
+    init_hash = model_hash(Path(init)) if init is not None else None
+    key = train_key(cfg, ds_hashes[0] if len(ds_hashes) == 1 else ds_hashes, init_hash)
+    ds_hash = "+".join(ds_hashes)
     final = stage_dir("train", key, root)
     found = check_cached(final)
     if found.manifest is not None and not force:
@@ -247,7 +311,13 @@ def run(cfg: ExoConfig, *, dataset: Path, device: str = "cpu", force: bool = Fal
     ensure_writable(final.parent)
     torch.set_num_threads(d.threads or os.cpu_count() or 1)
     t_load = time.perf_counter()
-    Xtr, Ytr, Xva, Yva, sx, sy = _prepare(dataset, cfg)
+    scalers = None
+    if init_meta is not None:
+        scalers = (Scaler.from_json(init_meta["input_scaler"]),
+                   Scaler.from_json(init_meta["output_scaler"]))
+    Xtr, Ytr, Xva, Yva, sx, sy = _prepare(datasets if len(datasets) > 1 else datasets[0], cfg,
+                                          scalers)
+    envelope = input_envelope(Xtr, seed=d.seed)
     t_load = time.perf_counter() - t_load
     # a checkpoint of this very key is valid whatever the flags: --force retrains the
     # published model, it does not throw away the epochs a Ctrl-C left behind
@@ -258,6 +328,9 @@ def run(cfg: ExoConfig, *, dataset: Path, device: str = "cpu", force: bool = Fal
     model = build_mlp(Xtr.shape[1], list(d.hidden), 3).to(dev)
     opt = _optimizer(model, d)
     ckpt = work / "checkpoint.pt"
+    if init is not None:
+        model.load_state_dict(torch.load(Path(init) / "model.pt", map_location=dev,
+                                         weights_only=True))
     history, start = load_training_state(ckpt, model, opt, dev)
     tX, tY = torch.from_numpy(Xtr).to(dev), torch.from_numpy(Ytr).to(dev)
     vX, vY = torch.from_numpy(Xva).to(dev), torch.from_numpy(Yva).to(dev)
@@ -285,7 +358,9 @@ def run(cfg: ExoConfig, *, dataset: Path, device: str = "cpu", force: bool = Fal
         "input_set": d.inputs, "inputs": column_names(fields),
         "outputs": column_names(OUTPUT_FIELDS),
         "input_scaler": sx.to_json(), "output_scaler": sy.to_json(),
-        "dataset": str(dataset), "dataset_hash": ds_hash, "training": d.model_dump(mode="json"),
+        "dataset": ", ".join(str(p) for p in datasets), "dataset_hash": ds_hash,
+        "init": str(init) if init is not None else None, "input_envelope": envelope,
+        "training": d.model_dump(mode="json"),
         "mse_definition": "100 * mean((y_hat - y)^2) on outputs scaled to [-1, 1]",
     }
     epoch_s = [h["seconds"] for h in history[start:]]
@@ -304,7 +379,8 @@ def run(cfg: ExoConfig, *, dataset: Path, device: str = "cpu", force: bool = Fal
         (tmp / "history.json").write_text(json.dumps(history, indent=1))
         return own
 
-    manifest = publish(final, "train", key, build, replaced=found.damage, upstream={"dataset": ds_hash},
+    upstream = {"dataset": ds_hash, **({"init": init_hash} if init_hash else {})}
+    manifest = publish(final, "train", key, build, replaced=found.damage, upstream=upstream,
                        config={"dnn": d.model_dump(mode="json")})
     shutil.rmtree(work, ignore_errors=True)
     return final, manifest

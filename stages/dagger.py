@@ -1,0 +1,191 @@
+"""``exo dagger``: dataset aggregation (issue 9), as OCS2's MPC-Net does for its policies.
+
+Round ``r`` (1..``dagger.rounds``) takes the model of round ``r − 1`` (round 0: ``exo
+train``'s) and
+
+1. rolls the learned controller (``dagger.controller``) out on conditions drawn as
+   ``dagger.sampling`` says (seed ``dagger.sampling.seed + r``); at every state it visits the
+   NMPC solves too, seeing the learner's last output as the previously applied torque,
+   and its solution is the label (the expert never drives).  The labelled states are a
+   dataset of gen-data's format (``driver`` attribute: the learner), a cached artifact of
+   its own, resumable and parallel like gen-data (:func:`stages.gen_data.build_dataset`);
+2. retrains on the gen-data set plus every round's so far, warm-started from the previous
+   model (its weights and scalers) for ``dagger.epochs`` epochs: an ``exo train`` artifact;
+3. when ``dagger.evaluate_rounds``, evaluates the learned controllers on the population
+   (the per-round robustness envelope of the report).
+
+Layout::
+
+    <artifacts>/dagger-round/<key>/dataset.h5    round r's labelled states (+ manifest)
+    <artifacts>/train/<key>/                     round r's model
+    <artifacts>/dagger/<key>/summary.json        per round: dataset and model keys, samples,
+                                                 MSEs, and the population envelope and goals
+                                                 of the learned controllers
+
+A round's key covers the config fields the rollouts read, ``dagger``, the previous model's
+hash and every earlier dataset's content hash, so each round is cached on its own.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from exo import __version__
+from exo.artifacts import check_cached, ensure_writable, publish, stage_dir
+from exo.config import SOLVER_MODE, ExoConfig, content_hash, stage_config
+from exo.controllers import LEARNED
+from exo.errors import ExoError
+from exo.parallel import resolve_workers
+from exo.policy import model_hash
+from stages import population
+from stages.evaluate import EVAL_READS, load_policy
+from stages.gen_data import DATA_READS, Learner, ProgressFn, build_dataset, sample_plan
+from stages.train import dataset_hash
+
+ROUND_READS = (*DATA_READS, "hybrid", "dagger")
+"""What a round's rollouts read (the hybrid's gains drive them when it is the learner)."""
+
+
+def round_key(cfg: ExoConfig, r: int, model: str, datasets: list[str]) -> str:
+    return content_hash({"config": stage_config(cfg, ROUND_READS, SOLVER_MODE), "round": r,
+                         "model": model, "datasets": datasets, "version": __version__})
+
+
+def round_train_config(cfg: ExoConfig) -> ExoConfig:
+    """The ``dnn`` of a round: the config's, with ``dagger.epochs`` epochs and Rprop's
+    initial step ``dagger.rprop_lr``."""
+    d = cfg.dagger
+    return cfg.model_copy(update={"dnn": cfg.dnn.model_copy(
+        update={"epochs": d.epochs, "rprop_lr": d.rprop_lr})})
+
+
+def _learned_only(cfg: ExoConfig) -> ExoConfig:
+    ev = cfg.evaluation
+    pop = ev.population.model_copy(update={"controllers": [c for c in ev.population.controllers
+                                                           if c in LEARNED]})
+    return cfg.model_copy(update={"evaluation": ev.model_copy(update={"population": pop})})
+
+
+@dataclass(frozen=True)
+class Round:
+    """Where round ``r``'s artifacts are (or will be)."""
+
+    round: int
+    dataset: Path  # round 0: gen-data's
+    model: Path
+
+
+def chain(cfg: ExoConfig, dataset: Path, model: Path, root: Path | None = None,
+          config_path: str = "CONFIG") -> list[Round]:
+    """Every round's artifacts, found from the config and round 0's; a missing one is a
+    one-line error naming the command that makes it (``exo dagger``)."""
+    from stages.train import train_key
+
+    rounds = [Round(0, dataset, model)]
+    hashes = [dataset_hash(dataset)]
+    tcfg = round_train_config(cfg)
+    for r in range(1, cfg.dagger.rounds + 1):
+        prev = rounds[-1].model
+        if not (prev / "manifest.json").is_file():
+            raise ExoError(f"missing artifact {prev}: run `exo dagger --config {config_path}` first")
+        ds = stage_dir("dagger-round", round_key(cfg, r, model_hash(prev), hashes), root)
+        if not (ds / "manifest.json").is_file():
+            raise ExoError(f"missing artifact {ds}: run `exo dagger --config {config_path}` first")
+        hashes.append(dataset_hash(ds / "dataset.h5"))
+        m = stage_dir("train", train_key(tcfg, hashes, model_hash(prev)), root)
+        rounds.append(Round(r, ds / "dataset.h5", m))
+    if not (rounds[-1].model / "manifest.json").is_file():
+        raise ExoError(f"missing artifact {rounds[-1].model}: run `exo dagger --config "
+                       f"{config_path}` first")
+    return rounds
+
+
+def summary_key(cfg: ExoConfig, models: list[str]) -> str:
+    return content_hash({"config": stage_config(cfg, (*EVAL_READS, "dagger"), SOLVER_MODE),
+                         "models": models, "version": __version__})
+
+
+RoundFn = Callable[[int, str], None]  # (round, what starts now)
+
+
+def run(cfg: ExoConfig, *, dataset: Path, model: Path, workers: int | None = None,
+        force: bool = False, root: Path | None = None, on_round: RoundFn | None = None,
+        rollout_progress: ProgressFn | None = None,
+        train_progress: Callable | None = None,
+        on_population: Callable[[int, int], None] | None = None) -> tuple[Path, dict]:
+    """Run (or reuse) every round; return the summary folder and its manifest."""
+    from stages import train
+
+    if cfg.dagger.rounds < 1:
+        raise ExoError("dagger.rounds: 0 rounds configured; set dagger.rounds (e.g. "
+                       "--set dagger.rounds=2) or use configs/population.yaml")
+    tcfg = round_train_config(cfg)
+    datasets, models = [Path(dataset)], [Path(model)]
+    hashes = [dataset_hash(datasets[0])]
+    rounds = [{"round": 0, "dataset": str(datasets[0]), "model": str(models[0]),
+               "model_hash": model_hash(models[0])}]
+    t0 = time.perf_counter()
+    for r in range(1, cfg.dagger.rounds + 1):
+        policy, meta = load_policy(models[-1], cfg)
+        learner = Learner(cfg.dagger.controller, policy, meta["input_set"], model_hash(models[-1]))
+        specs = sample_plan(cfg, cfg.dagger.sampling, cfg.dagger.sampling.seed + r)
+        key = round_key(cfg, r, learner.key, hashes)
+        if on_round:
+            on_round(r, "rollouts")
+        folder, man = build_dataset(
+            cfg, specs, "dagger-round", key, learner=learner,
+            config=stage_config(cfg, ROUND_READS, SOLVER_MODE),
+            upstream={"model": learner.key, "datasets": "+".join(hashes)},
+            workers=workers, force=force, root=root, progress=rollout_progress)
+        datasets.append(folder / "dataset.h5")
+        hashes.append(man["content_hash"])
+        if on_round:
+            on_round(r, "training")
+        mfolder, mman = train.run(tcfg, dataset=list(datasets), init=models[-1], force=force,
+                                  root=root, progress=train_progress)
+        models.append(mfolder)
+        rounds.append({"round": r, "dataset": str(datasets[-1]), "samples": man["samples"],
+                       "diverged_runs": man["diverged_runs"],
+                       "solver_failures": man["solver_failures"], "model": str(mfolder),
+                       "model_hash": model_hash(mfolder),
+                       "final_train_mse_pct": mman["final_train_mse_pct"],
+                       "final_val_mse_pct": mman["final_val_mse_pct"]})
+    skey = summary_key(cfg, [r["model_hash"] for r in rounds])
+    final = stage_dir("dagger", skey, root)
+    found = check_cached(final)
+    if found.manifest is not None and not force:
+        return final, found.manifest
+    ensure_writable(final.parent)
+    work = final.with_name(final.name + ".partial")
+    if cfg.dagger.evaluate_rounds:
+        lcfg = _learned_only(cfg)
+        for entry, m in zip(rounds, models, strict=True):
+            if on_round:
+                on_round(entry["round"], "population")
+            policy, meta = load_policy(m, cfg)
+            pop = population.run(lcfg, policy, meta["input_set"], work / f"round-{entry['round']}",
+                                 resolve_workers(workers), on_population)
+            entry["envelope"] = pop["envelope"]
+            entry["goals"] = pop["goals"]
+    summary = {"rounds": rounds, "controller": cfg.dagger.controller,
+               "wall_time_s": time.perf_counter() - t0}
+
+    def build(tmp: Path) -> dict:
+        (tmp / "summary.json").write_text(json.dumps(summary, indent=2))
+        return {"rounds": len(rounds) - 1, "final_model": str(models[-1]),
+                "wall_time_s": summary["wall_time_s"]}
+
+    manifest = publish(final, "dagger", skey, build, replaced=found.damage,
+                       upstream={"models": [r["model_hash"] for r in rounds]},
+                       config=stage_config(cfg, (*EVAL_READS, "dagger"), SOLVER_MODE))
+    shutil.rmtree(work, ignore_errors=True)
+    return final, manifest
+
+
+def read_summary(folder: Path) -> dict:
+    return json.loads((Path(folder) / "summary.json").read_text())
