@@ -180,22 +180,43 @@ def closed_loop_check(case, controller, kernels, eps: float = 1e-6) -> LoopCheck
     return LoopCheck(float(np.abs(ev[k])), complex(ev[k]), case.control_step)
 
 
-def loop_warnings(cfg, conditions, kernels=None) -> list[str]:
+def extreme_conditions(conditions, limit: int) -> list[tuple[float, float, float]]:
+    """At most ``limit`` of the distinct ``(mass, height, control_step)`` conditions: all of
+    them when few, else per control step the lightest, heaviest, shortest, tallest, and
+    lowest and highest BMI body (the loop's growth is monotone in neither mass nor height
+    alone, so both and their ratio are covered), largest steps first."""
+    distinct = sorted(set(conditions))
+    if len(distinct) <= limit:
+        return distinct
+    picked: list[tuple[float, float, float]] = []
+    for h in sorted({c[2] for c in distinct}, reverse=True):
+        group = [c for c in distinct if c[2] == h]
+        for key in (lambda c: c[0], lambda c: c[1], lambda c: c[0] / c[1] ** 2):
+            for c in (min(group, key=key), max(group, key=key)):
+                if c not in picked:
+                    picked.append(c)
+    return sorted(picked[:limit])
+
+
+def loop_warnings(cfg, conditions, kernels=None, limit: int = 24) -> list[str]:
     """Pre-run check of the NMPC loop for every ``(mass, height, control_step)`` in
-    ``conditions``: one line per condition whose linearised loop at standing grows faster
-    than ``checks.max_loop_growth_rate`` (at most five lines, then a count).  The check does
-    not depend on the trajectory or the cycle time (every squat starts standing)."""
+    ``conditions`` (for more than ``limit`` distinct ones, such as a sampled population,
+    the extremes: :func:`extreme_conditions`): one line per condition whose linearised loop
+    at standing grows faster than ``checks.max_loop_growth_rate`` (at most five lines,
+    then a count).  The check does not depend on the trajectory or the cycle time (every
+    squat starts standing); it takes about 0.3 s per condition."""
     from exo.controllers import NmpcController
     from exo.simulator import make_case
 
     ctl = NmpcController(cfg, kernels)
-    limit = cfg.checks.max_loop_growth_rate
+    limit_rate = cfg.checks.max_loop_growth_rate
+    checked = extreme_conditions(conditions, limit)
     flagged = []
-    for mass, height, h in sorted(set(conditions)):
+    for mass, height, h in checked:
         case = make_case(cfg, mass=mass, height=height, cycle_time=1.0, trajectory=0,
                          control_step=h)
         chk = closed_loop_check(case, ctl, ctl.kernels)
-        if chk.growth_rate > limit:
+        if chk.growth_rate > limit_rate:
             flagged.append((chk.growth_rate, mass, height, h, chk))
     lines = []
     for rate, mass, height, h, chk in sorted(flagged, reverse=True)[:5]:
@@ -204,5 +225,8 @@ def loop_warnings(cfg, conditions, kernels=None) -> list[str]:
                      f"e-fold every {1 / rate:.2g} s (ρ = {chk.spectral_radius:.4f}); expect "
                      f"ringing limited by nmpc.du_max, large tracking errors or divergence")
     if len(flagged) > 5:
-        lines.append(f"... and {len(flagged) - 5} more of {len(set(conditions))} conditions")
+        lines.append(f"... and {len(flagged) - 5} more of {len(checked)} conditions checked")
+    if lines and len(checked) < len(set(conditions)):
+        lines.append(f"(checked the {len(checked)} extreme of {len(set(conditions))} distinct "
+                     "body and step conditions)")
     return lines

@@ -1,0 +1,35 @@
+# Learned controllers for the whole adult population (issue 9): the paper's model and
+# controller (paper.yaml, which stays the paper's experiment), trained on bodies, cycle
+# times and disturbances drawn over the population of SPEC §9, then DAgger rounds.
+# `make population` runs gen-data → train → dagger → evaluate → report on it.
+extends: paper.yaml
+name: population
+
+# one set of ranges for the training data and for DAgger's rollouts (YAML anchor)
+dataset:
+  sampling: &population
+    runs: 3600
+    seed: 0
+    heights: [1.45, 2.00]          # m, SPEC §9
+    bmi: [18.0, 35.0]              # kg/m²
+    cycle_times: [1.25, 6.0]       # s
+    disturbance_share: 0.5         # of the runs have the disturbance ...
+    disturbance_scales: [0.0, 3.0] # ... at a random amplitude factor and a random phase
+  control_steps: [0.002, 0.004, 0.008]
+  cycles_per_run: 1
+  initial_offset_deg: 2.0          # robot joints start U(−2°, 2°) off the human's
+
+dnn:
+  epochs: 250
+  val_bodies: []                   # every body is drawn once: validation = 10 % of the runs
+
+dagger:
+  rounds: 2
+  controller: hybrid               # the controller a user runs drives the rollouts
+  sampling:
+    <<: *population
+    runs: 400
+    seed: 1000
+  epochs: 75
+  rprop_lr: 0.001
+  evaluate_rounds: true
