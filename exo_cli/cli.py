@@ -570,7 +570,13 @@ def report(
     model = model or model_folder(cfg, config_path=str(config))
     require(Path(model) / "history.json", f"exo train --config {config}")
     ev = evaluate_folder(cfg, Path(model), config_path=str(config))
-    folder, _ = stage.run(train_folder=Path(model), evaluate_folder=ev, force=force)
+    dagger = None
+    if cfg.dagger.rounds > 0:
+        from stages.locate import dagger_folder
+
+        dagger = dagger_folder(cfg, config_path=str(config))
+    folder, _ = stage.run(train_folder=Path(model), evaluate_folder=ev, dagger_folder=dagger,
+                          force=force)
     table = json.loads((folder / "table.json").read_text())
     t = Table(title="paper vs this run")
     for col in table["head"]:
@@ -586,6 +592,13 @@ def report(
         miss = "[red]NO[/red]" if expected else "[yellow]no[/yellow]"
         g.add_row(goal, measured, "[green]yes[/green]" if ok else miss)
     console.print(g)
+    if table.get("population_goals"):
+        pg = Table(title="population goals")
+        for col in ("goal", "measured", "met"):
+            pg.add_column(col)
+        for goal, measured, ok in table["population_goals"]:
+            pg.add_row(goal, measured, "[green]yes[/green]" if ok else "[red]NO[/red]")
+        console.print(pg)
     if not expected:
         console.print(f"(the '{table['config_name']}' config is a shrunken run: it is not "
                       "expected to meet the paper's goals; `make reproduce` runs the paper's)")

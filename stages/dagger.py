@@ -171,7 +171,8 @@ def run(cfg: ExoConfig, *, dataset: Path, model: Path, workers: int | None = Non
             pop = population.run(lcfg, policy, meta["input_set"], work / f"round-{entry['round']}",
                                  resolve_workers(workers), on_population)
             entry["envelope"] = pop["envelope"]
-            entry["goals"] = pop["goals"]
+            entry["cells"] = [{"cell": c["cell"], "controllers": c["controllers"]}
+                              for c in pop["cells"]]
     summary = {"rounds": rounds, "controller": cfg.dagger.controller,
                "wall_time_s": time.perf_counter() - t0}
 

@@ -117,7 +117,7 @@ def sample_plan(cfg: ExoConfig, sa: Sampling, seed: int | None = None) -> list[R
     """``sa.runs`` rollouts drawn as ``sa`` says: height, BMI, cycle time,
     disturbance amplitude and phase from one scrambled Latin hypercube (seeded), the
     disturbance's on/off, the trajectory and the control step from a generator of the
-    same seed.  Masses and times are rounded (to 0.1 kg, 1 ms) so plans print and hash
+    same seed.  Heights, masses and times are rounded (to 0.1 mm, 0.1 kg, 1 ms) so plans print and hash
     stably."""
     from scipy.stats import qmc
 
@@ -134,7 +134,7 @@ def sample_plan(cfg: ExoConfig, sa: Sampling, seed: int | None = None) -> list[R
 
     specs = []
     for i in range(runs):
-        h = round(float(span(sa.heights, u[i, 0])), 3)
+        h = round(float(span(sa.heights, u[i, 0])), 4)
         mass = round(float(span(sa.bmi, u[i, 1])) * h * h, 1)
         tc = round(float(span(sa.cycle_times, u[i, 2])), 3)
         on = rng.random() < sa.disturbance_share

@@ -327,17 +327,104 @@ def paper_table(metrics: dict, train_manifest: dict) -> tuple[list[str], list[li
     return ["quantity", "paper", "this run"], rows
 
 
-def report_key(train_key: str, evaluate_key: str) -> str:
-    return content_hash({"train": train_key, "evaluate": evaluate_key, "version": __version__})
+def report_key(train_key: str, evaluate_key: str, dagger_key: str | None = None) -> str:
+    key = {"train": train_key, "evaluate": evaluate_key, "version": __version__}
+    if dagger_key is not None:
+        key["dagger"] = dagger_key
+    return content_hash(key)
 
 
-def run(*, train_folder: Path, evaluate_folder: Path, root: Path | None = None,
-        force: bool = False) -> tuple[Path, dict]:
+def population_goals(pop: dict, rounds: list[dict] | None = None) -> list[tuple[str, str, bool]]:
+    """Issue 9's population goals, recomputed from the cells: (goal, measured, met)."""
+    from stages.population import goals as measure
+
+    g = measure(pop["cells"], pop["controllers"])
+    out = []
+    if "hybrid_stable_share_pct" in g:
+        out.append(("hybrid stable on 100 % of the cells where NMPC is stable",
+                    f"{g['hybrid_stable_where_nmpc_stable']}/{g['nmpc_stable_cells']} "
+                    f"({g['hybrid_stable_share_pct']:.1f} %)", g["hybrid_stable_share_pct"] >= 100))
+    if "nmpc-dnn_stable_share_pct" in g:
+        out.append(("NMPC-DNN stable on ≥ 95 % of the cells where NMPC is stable",
+                    f"{g['nmpc-dnn_stable_where_nmpc_stable']}/{g['nmpc_stable_cells']} "
+                    f"({g['nmpc-dnn_stable_share_pct']:.1f} %)", g["nmpc-dnn_stable_share_pct"] >= 95))
+    if "hybrid_over_nmpc_pi_worst" in g:
+        worst = g["hybrid_over_nmpc_pi_worst"]
+        out.append(("hybrid RMS(T_int − T_intd) ≤ 1.5 × NMPC + PI's on every stable cell, "
+                    "every joint",
+                    f"worst ratio {' / '.join(f'{x:.2f}' for x in worst)} (median "
+                    f"{' / '.join(f'{x:.2f}' for x in g['hybrid_over_nmpc_pi_median'])}); "
+                    f"{g['hybrid_over_nmpc_pi_cells_above_1_5']} of "
+                    f"{g['hybrid_over_nmpc_pi_cells']} cells above 1.5",
+                    g["hybrid_over_nmpc_pi_cells_above_1_5"] == 0))
+    return out
+
+
+def fig_dagger(rounds: list[dict], path: Path) -> None:
+    """Per DAgger round: the learned controllers' stable and within-bounds cells."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.5, 3.6))
+    r = [x["round"] for x in rounds]
+    for name, colour in (("hybrid", "C0"), ("nmpc-dnn", "C1")):
+        env = [x.get("envelope", {}).get(name) for x in rounds]
+        if not all(env):
+            continue
+        ax.plot(r, [e["within_bounds_cells"] for e in env], "o-", color=colour,
+                label=f"{LABELS[name]}: within bounds")
+        ax.plot(r, [e["stable_cells"] for e in env], "s--", color=colour, alpha=0.6,
+                label=f"{LABELS[name]}: stable")
+        total = env[0]["cells"]
+    ax.set_xticks(r)
+    ax.set_xlabel("DAgger round (0: exo train's model)")
+    ax.set_ylabel(f"population cells (of {total})")
+    ax.set_ylim(0, total * 1.05)
+    ax.legend(fontsize=7)
+    ax.set_title("Robustness envelope per DAgger round", fontsize=10)
+    fig.savefig(path, dpi=DPI, bbox_inches="tight")
+    plt.close(fig)
+
+
+def dagger_blocks(summary: dict, pop: dict) -> list[tuple]:
+    """The report's DAgger section: a table per round and the envelope figure; each
+    round's goals use the final evaluation's NMPC and NMPC + PI cells (the same cells)."""
+    rows = []
+    for r in summary["rounds"]:
+        env = r.get("envelope", {})
+        cells = {c["cell"]: c["controllers"] for c in r.get("cells", [])}
+        merged = {"controllers": pop["controllers"], "cells": [
+            {**c, "controllers": {**c["controllers"], **cells.get(c["cell"], {})}}
+            for c in pop["cells"]]} if cells else None
+        g = {k: (m, ok) for k, m, ok in population_goals(merged)} if merged else {}
+
+        def cells_of(name, env=env):
+            e = env.get(name)
+            return f"{e['stable_cells']} / {e['within_bounds_cells']}" if e else "—"
+
+        ratio = next((m for k, (m, _) in g.items() if "1.5" in k), "—")
+        rows.append([str(r["round"]), f"{r.get('samples', 0):,}",
+                     (f"{r['final_train_mse_pct']:.4f} / {r['final_val_mse_pct']:.4f}"
+                      if "final_train_mse_pct" in r else "exo train"),
+                     cells_of("hybrid"), cells_of("nmpc-dnn"), ratio])
+    return [("h2", f"DAgger ({summary['controller']} drives, the NMPC labels)"),
+            ("p", "Round 0 is exo train's model; each round adds the states its predecessor's "
+                  "controller visited, labelled by the expert, and retrains warm-started. "
+                  "Cells: stable / within bounds, of the population's."),
+            ("table", ["round", "samples added", "train / val MSE %", "hybrid cells",
+                       "NMPC-DNN cells", "hybrid ÷ NMPC + PI (a / k / h)"], rows),
+            ("img", "dagger_rounds.png", "robustness envelope per DAgger round")]
+
+
+def run(*, train_folder: Path, evaluate_folder: Path, dagger_folder: Path | None = None,
+        root: Path | None = None, force: bool = False) -> tuple[Path, dict]:
     history = json.loads((train_folder / "history.json").read_text())
     tman = json.loads((train_folder / "manifest.json").read_text())
     metrics = json.loads((evaluate_folder / "metrics.json").read_text())
     results = evaluate_folder / "results.h5"
-    key = report_key(tman["key"], metrics["key"])
+    dagger = None
+    if dagger_folder is not None:
+        dagger = json.loads((dagger_folder / "summary.json").read_text())
+        dagger["key"] = json.loads((dagger_folder / "manifest.json").read_text())["key"]
+    key = report_key(tman["key"], metrics["key"], dagger["key"] if dagger else None)
     final = stage_dir("report", key, root)
     found = check_cached(final)
     if found.manifest is not None and not force:
@@ -410,6 +497,15 @@ def run(*, train_folder: Path, evaluate_folder: Path, root: Path | None = None,
                             f"ankle / knee / hip. Error figures stand on the stable cells only; "
                             f"diverged runs are counted, never averaged."))
         blocks.append(("table", ENVELOPE_HEAD, envelope_rows(pop)))
+        pgoals = population_goals(pop)
+        if pgoals:
+            blocks.append(("p", "Population goals (issue 9: learned controllers that hold "
+                                "across the adult population):"))
+            blocks.append(("table", ["goal", "measured", "met"],
+                           [[g, m, "yes" if ok else "NO"] for g, m, ok in pgoals]))
+        if dagger is not None:
+            fig_dagger(dagger["rounds"], tmp / "dagger_rounds.png")
+            blocks.extend(dagger_blocks(dagger, pop))
         blocks.append(("img", "population_cycle_time.png", "robustness map, bodies × cycle time"))
         blocks.append(("img", "population_disturbance.png", "robustness map, bodies × disturbance"))
         div = [[f"{c['height']:.2f} m / BMI {c['bmi']:g}", f"{c['cycle_time']:g}",
@@ -424,12 +520,14 @@ def run(*, train_folder: Path, evaluate_folder: Path, root: Path | None = None,
         (tmp / "report.html").write_text(ht)
         (tmp / "table.json").write_text(json.dumps({"head": head, "rows": rows,
                                                     "goals": goals(metrics, tman),
+                                                    "population_goals": pgoals,
                                                     "goals_expected": expected,
                                                     "config_name": cfg_name}, indent=2))
         return {"report": "report.md"}
 
     manifest = publish(final, "report", key, build, replaced=found.damage,
                        upstream={"train": tman["key"], "evaluate": metrics["key"],
+                                 **({"dagger": dagger["key"]} if dagger else {}),
                                  "dataset": tman.get("dataset_hash"),
                                  "model": metrics.get("model_hash")})
     return final, manifest
