@@ -5,7 +5,7 @@ PY      = $(VENV)/bin/python
 EXO     = $(VENV)/bin/exo
 STAMP   = $(VENV)/.installed
 
-.PHONY: setup test reproduce smoke pipeline bench lint clean report-check
+.PHONY: setup test reproduce population smoke pipeline bench lint clean report-check
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -26,6 +26,15 @@ lint: $(STAMP)
 # the whole pipeline; every stage reuses its cached artifact when the config is unchanged
 reproduce: $(STAMP)
 	$(MAKE) --no-print-directory pipeline CONFIG=configs/paper.yaml
+
+# learned controllers for the whole adult population (issue 9): sampled training data,
+# DAgger rounds, then the same evaluation and report; configs/population.yaml
+population: $(STAMP)
+	$(EXO) gen-data --config configs/population.yaml
+	$(EXO) train --config configs/population.yaml
+	$(EXO) dagger --config configs/population.yaml
+	$(EXO) evaluate --config configs/population.yaml
+	$(EXO) report --config configs/population.yaml
 
 smoke: $(STAMP)
 	$(MAKE) --no-print-directory pipeline CONFIG=configs/smoke.yaml

@@ -301,13 +301,17 @@ class InputGuard:
     threshold`` with the mean and whitening ``W`` saved at training time.  A non-finite
     input is always outside."""
 
-    def __init__(self, guard: Guard, policy: NumpyPolicy):
+    def __init__(self, guard: Guard, policy: NumpyPolicy, cpolicy: CPolicy | None = None):
         from exo.errors import ExoError
 
         self.kind = guard.kind
-        self.a, self.b = policy.input_scaler.a, policy.input_scaler.b
+        sx = policy.input_scaler
+        self.a, self.b = sx.a, sx.b
         if guard.kind == "range":
-            self.limit = 1.0 + 2.0 * guard.margin
+            span = sx.hi - sx.lo
+            self.lo, self.hi = sx.lo - guard.margin * span, sx.hi + guard.margin * span
+            self.limit = 0.0
+            par = [self.lo, self.hi]
         else:
             env = policy.envelope
             if env is None:
@@ -315,12 +319,21 @@ class InputGuard:
                                "before the guard existed); retrain, or use guard.kind range")
             self.mean, self.W = np.asarray(env["mean"]), np.asarray(env["whiten"])
             self.limit = guard.threshold if guard.threshold is not None else 2.0 * env["d2_max"]
+            par = [self.a, self.b, self.mean, self.W.ravel()]
+        # the same test in C (policy.c's exo_guard) when the network runs there
+        self._c = cpolicy.guard if cpolicy is not None else None
+        self._par = np.ascontiguousarray(np.concatenate(par), float)
+        self._x = np.zeros(len(self.a))
+        self._args = (0 if guard.kind == "range" else 1, len(self.a), self._x.ctypes.data,
+                      self._par.ctypes.data, float(self.limit))
 
     def outside(self, x: np.ndarray) -> bool:
-        xs = self.a * x + self.b
+        if self._c is not None:
+            self._x[:] = x
+            return bool(self._c(*self._args))
         if self.kind == "range":
-            return not bool(np.all(np.abs(xs) <= self.limit))
-        z = self.W @ (xs - self.mean)
+            return not bool(np.all((x >= self.lo) & (x <= self.hi)))
+        z = self.W @ (self.a * x + self.b - self.mean)
         return not bool(z @ z <= self.limit)
 
 
@@ -393,4 +406,4 @@ def make_controller(name: str, cfg, kernels, policy: NumpyPolicy | None = None,
     if not cfg.guard.enabled:
         return ctl
     fallback = NmpcController(cfg, kernels) if cfg.guard.fallback == "nmpc" else None
-    return GuardedController(ctl, InputGuard(cfg.guard, policy), fallback)
+    return GuardedController(ctl, InputGuard(cfg.guard, policy, ctl.cpolicy), fallback)

@@ -108,6 +108,8 @@ class CPolicy:
         self._hyb.argtypes = [vp, ctypes.c_int, vp, vp, vp, vp, vp, vp, vp]
         self._lim = lib.exo_mlp_limited
         self._lim.argtypes = [vp, ctypes.c_int, vp, vp, vp, vp, ctypes.c_double, vp]
+        self.guard = lib.exo_guard
+        self.guard.argtypes = [ctypes.c_int, ctypes.c_int, vp, vp, ctypes.c_double]
         self._p = (self.sizes.ctypes.data, self.params.ctypes.data, self.x.ctypes.data,
                    self.y.ctypes.data, self.work.ctypes.data)
 

@@ -184,6 +184,11 @@ def bench(
         console.print(f"inference, one sample: torch eager {t['torch_eager_us']:.1f} µs, numpy "
                       f"{t['numpy_us']:.1f} µs, hand-written C {t['compiled_c_us']:.2f} µs; whole "
                       f"hybrid controller step {t['hybrid_step_us']:.2f} µs")
+        console.print(f"runtime guard (issue 9), hybrid step with it: range "
+                      f"{t['hybrid_guard_range_us']:.2f} µs, Mahalanobis "
+                      f"{t['hybrid_guard_mahalanobis_us']:.2f} µs (the guard costs "
+                      f"{t['hybrid_guard_range_us'] - t['hybrid_step_us']:.2f} / "
+                      f"{t['hybrid_guard_mahalanobis_us'] - t['hybrid_step_us']:.2f} µs)")
     if json_out:
         json_out.write_text(json.dumps(figures, indent=2))
 

@@ -88,15 +88,15 @@ def train_bench(cfg: ExoConfig, rows: int = 1_000_000, epochs: int = 3, calls: i
 
     import torch
 
-    from exo.config import Hybrid
-    from exo.controllers import HybridController
-    from exo.network import INPUT_SETS, build_mlp
+    from exo.config import Guard, Hybrid
+    from exo.controllers import GuardedController, HybridController, InputGuard
+    from exo.network import build_mlp, input_width
     from exo.policy import CPolicy, NumpyPolicy
     from exo.simulator import Observation
     from stages.train import mse_full
 
     d = cfg.dnn
-    n_in = 3 * len(INPUT_SETS[d.inputs])
+    n_in = input_width(d.inputs)
     torch.set_num_threads(d.threads or os.cpu_count() or 1)
     torch.manual_seed(0)
     X, Y = torch.rand(rows, n_in) * 2 - 1, torch.rand(rows, 3) * 2 - 1
@@ -111,7 +111,9 @@ def train_bench(cfg: ExoConfig, rows: int = 1_000_000, epochs: int = 3, calls: i
 
     state = {k: v.numpy() for k, v in model.state_dict().items()}
     ones = {"lo": [-1.0] * n_in, "hi": [1.0] * n_in}
-    meta = {"input_scaler": ones, "output_scaler": {"lo": [-1.0] * 3, "hi": [1.0] * 3}}
+    envelope = {"mean": [0.0] * n_in, "whiten": np.eye(n_in).tolist(), "d2_max": 3.0 * n_in}
+    meta = {"input_scaler": ones, "output_scaler": {"lo": [-1.0] * 3, "hi": [1.0] * 3},
+            "input_set": d.inputs, "input_envelope": envelope}
     pol = NumpyPolicy(state, meta)
     fast = CPolicy(pol)
     x = np.random.default_rng(0).uniform(-1, 1, n_in)
@@ -136,8 +138,17 @@ def train_bench(cfg: ExoConfig, rows: int = 1_000_000, epochs: int = 3, calls: i
     hyb = HybridController(pol, d.inputs, Hybrid(), tuple(cfg.straps.lever_arm))
     hyb.reset(None)
     obs = Observation.make(0.0, x[0:3], x[3:6], x[6:9] * 50, x[9:12] * 50, np.zeros(3),
-                           cfg.straps.lever_arm)
+                           cfg.straps.lever_arm, (75.0, 1.7), 0.002)
+    obs.vector[hyb.index] = x  # inside the envelope: the guard checks, the network runs
+    guarded = {kind: GuardedController(hyb, InputGuard(Guard(enabled=True, kind=kind), pol,
+                                                           hyb.cpolicy), None)
+               for kind in ("range", "mahalanobis")}
+    hybrid_us = per_call(lambda: hyb.step(obs))
+    guard_us = {kind: per_call(lambda g=g: g.step(obs)) for kind, g in guarded.items()}
+    assert all(g.fired == 0 for g in guarded.values())
     return {"rows": rows, "epoch_s_per_million": epoch_per_m, "threads": torch.get_num_threads(),
             "chunk_rows": d.chunk_rows, "torch_eager_us": torch_us,
             "numpy_us": per_call(lambda: pol(x)), "compiled_c_us": per_call(c_call),
-            "hybrid_step_us": per_call(lambda: hyb.step(obs))}
+            "hybrid_step_us": hybrid_us,
+            "hybrid_guard_range_us": guard_us["range"],
+            "hybrid_guard_mahalanobis_us": guard_us["mahalanobis"]}

@@ -267,6 +267,25 @@ def test_the_guard_fires_far_outside_the_envelope_and_never_on_training_inputs(t
     assert meta["input_envelope"]["d2_max"] > 0
 
 
+@pytest.mark.parametrize("kind", ["range", "mahalanobis"])
+def test_the_c_guard_agrees_with_numpy(trained, kind):
+    """policy.c's exo_guard against the numpy test, on inputs around the envelope's edge."""
+    from exo.config import Guard
+    from exo.controllers import InputGuard
+    from exo.policy import CPolicy
+
+    policy, _, X = trained
+    g = Guard(enabled=True, kind=kind, margin=0.0)
+    slow, fast = InputGuard(g, policy), InputGuard(g, policy, CPolicy(policy))
+    rng = np.random.default_rng(0)
+    span = policy.input_scaler.hi - policy.input_scaler.lo
+    scale = np.repeat([0.0, 0.001, 0.003, 0.01, 0.03, 0.1, 0.3, 1.0], 50)[:, None]
+    xs = X[rng.integers(len(X), size=400)] + scale * rng.normal(0, 1, (400, X.shape[1])) * span
+    verdicts = [slow.outside(x) for x in xs]
+    assert [fast.outside(x) for x in xs] == verdicts
+    assert 20 < sum(verdicts) < 380  # both kinds of answer are exercised
+
+
 def _guarded(cfg_overrides, policy, kernels, name="hybrid"):
     from exo.controllers import make_controller
 

@@ -101,3 +101,30 @@ int exo_hybrid_step(const int *sizes, int n_layers, const double *params, const 
     }
     return 0;
 }
+
+/*
+ * The runtime guard (issue 9): 1 when the network input x (n values) is outside the
+ * training envelope, else 0; a non-finite input is always outside.
+ *   kind 0 (range):       p = lo[n], hi[n] in raw units (margins included); outside when
+ *                         some x[i] is not within [lo[i], hi[i]].
+ *   kind 1 (Mahalanobis): p = a[n], b[n], mean[n], W[n*n] (row-major); outside when
+ *                         |W (a x + b - mean)|^2 > limit (a x + b: the input scaler).
+ */
+int exo_guard(int kind, int n, const double *x, const double *p, double limit) {
+    if (kind == 0) {
+        for (int i = 0; i < n; ++i)
+            if (!(x[i] >= p[i] && x[i] <= p[n + i])) return 1;
+        return 0;
+    }
+    double z[64];
+    if (n > 64) return 1;
+    for (int i = 0; i < n; ++i) z[i] = p[i] * x[i] + p[n + i] - p[2 * n + i];
+    const double *W = p + 3 * n;
+    double d2 = 0.0;
+    for (int r = 0; r < n; ++r) {
+        double acc = 0.0;
+        for (int c = 0; c < n; ++c) acc += W[r * n + c] * z[c];
+        d2 += acc * acc;
+    }
+    return !(d2 <= limit);
+}
