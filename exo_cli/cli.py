@@ -97,7 +97,7 @@ def simulate(
     control_step: Annotated[float | None, typer.Option(
         metavar="S", help="Control step, s (default: simulate.control_step).")] = None,
     disturbance: Annotated[bool | None, typer.Option(
-        "--disturbance/--no-disturbance", help="Apply the config's disturbance.")] = None,
+        "--disturbance/--no-disturbance", metavar="", help="Apply the config's disturbance.")] = None,
     force: Annotated[bool, typer.Option("--force", metavar="", help="Recompute even if cached.")] = False,
     set_: SetOpt = None,
 ) -> None:

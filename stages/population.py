@@ -190,7 +190,9 @@ def summarize(cfg: ExoConfig, cells: list[Cell], runs: list[dict]) -> dict:
             div = [f"trajectory {tid}: {m['reason']}" for tid, m in ms if m["outcome"] != "ok"]
             rel = np.array([m["relative_tracking_error"] for m in ok]) if ok else None
             worst = rel.max(axis=0).tolist() if rel is not None else None
-            absolute = np.array([m["rms_tracking_error"] for m in ok]) if ok else None
+            absolute = (np.array([m["rms_tracking_error"] for m in ok])
+                        if ok and all(m.get("rms_tracking_error") is not None for m in ok)
+                        else None)
             per[name] = {
                 "runs": len(ms), "diverged": len(div), "diverged_runs": div,
                 "stable": not div and bool(ms),

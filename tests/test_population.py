@@ -99,13 +99,17 @@ def _fake_runs(cells, diverge_cell: int):
     runs = []
     for c in cells:
         ctl = {}
-        for name in ("nmpc", "hybrid"):
+        for name in ("nmpc", "nmpc+pi", "nmpc-dnn", "hybrid"):
             if name == "hybrid" and c.cell == diverge_cell:
                 ctl[name] = {"outcome": "diverged", "reason": "robot knee angle 170° at t=0.1 s",
-                             "relative_tracking_error": None}
+                             "relative_tracking_error": None, "rms_tracking_error": None}
             else:
+                # the hybrid's absolute error: 1.2 × NMPC + PI's, 2 × on cell 5's knee
+                k = 2.0 if (name == "hybrid" and c.cell == 5) else 1.0
+                base = 1.2 if name == "hybrid" else 1.0
                 ctl[name] = {"outcome": "ok", "reason": "",
                              "relative_tracking_error": [0.05, 0.02, 0.01 * (1 + c.cell)],
+                             "rms_tracking_error": [base, base * k, base],
                              "human_torque_reduction_pct": [10.0, 20.0, 30.0]}
         runs.append({"cell": c.cell, "trajectory": 3, "controllers": ctl})
     return runs
@@ -132,6 +136,21 @@ def test_a_diverged_run_is_named_counted_and_never_averaged(smoke_cfg, tmp_path)
     fig_population(pop, "cycle", tmp_path / "map.png")
     assert (tmp_path / "map.png").stat().st_size > 5000
     json.dumps(pop)  # metrics.json-ready
+
+
+def test_the_population_goals_count_cells_against_nmpc_and_nmpc_pi():
+    """Issue 9's goals from the cells: the hybrid's stability where the NMPC is stable, and
+    its error over NMPC + PI's per joint (cell 5's knee at 2.4 / 1.0 is the one above 1.5;
+    the diverged cell 2 is left out of the ratio)."""
+    cfg = load_config(SMOKE, ["evaluation.population.controllers=[nmpc,nmpc+pi,nmpc-dnn,hybrid]"])
+    cells, _ = population.plan(cfg)
+    g = population.summarize(cfg, cells, _fake_runs(cells, diverge_cell=2))["goals"]
+    assert g["nmpc_stable_cells"] == 8 and g["hybrid_stable_where_nmpc_stable"] == 7
+    assert g["hybrid_stable_share_pct"] == pytest.approx(87.5)
+    assert g["nmpc-dnn_stable_share_pct"] == 100
+    assert g["hybrid_over_nmpc_pi_cells"] == 7
+    assert g["hybrid_over_nmpc_pi_worst"] == pytest.approx([1.2, 2.4, 1.2])
+    assert g["hybrid_over_nmpc_pi_cells_above_1_5"] == 1
 
 
 def test_move_bound_holds_on_every_step_and_off_is_eq_10(smoke_cfg, kernels, short_case):
