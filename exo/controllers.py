@@ -296,10 +296,11 @@ class ExpertLabels:
 
 class InputGuard:
     """Is a network input inside the training envelope (``guard`` config)?  'range': every
-    scaled input within ``1 + 2·margin`` (the training min/max map to ±1, so ``margin``
-    is a fraction of each input's range); 'mahalanobis': ``|W (x_s − mean)|² ≤
-    threshold`` with the mean and whitening ``W`` saved at training time.  A non-finite
-    input is always outside."""
+    input within the training min/max widened by ``margin`` × its range (a constant
+    column, e.g. one control step, by 1e-6 of its value: float32 storage); 'mahalanobis':
+    ``|W (x_s − mean)|² ≤ threshold`` with the mean and whitening ``W`` saved at training
+    time.  A non-finite input is always outside.  The min/max are the model's training
+    inputs' (``input_envelope``), which after DAgger exceed its warm-started scalers."""
 
     def __init__(self, guard: Guard, policy: NumpyPolicy, cpolicy: CPolicy | None = None):
         from exo.errors import ExoError
@@ -307,14 +308,16 @@ class InputGuard:
         self.kind = guard.kind
         sx = policy.input_scaler
         self.a, self.b = sx.a, sx.b
+        env = policy.envelope or {}
         if guard.kind == "range":
-            span = sx.hi - sx.lo
-            self.lo, self.hi = sx.lo - guard.margin * span, sx.hi + guard.margin * span
+            lo = np.asarray(env.get("lo", sx.lo), float)
+            hi = np.asarray(env.get("hi", sx.hi), float)
+            tol = guard.margin * (hi - lo) + 1e-6 * np.maximum(np.abs(lo), np.abs(hi)) + 1e-12
+            self.lo, self.hi = lo - tol, hi + tol
             self.limit = 0.0
             par = [self.lo, self.hi]
         else:
-            env = policy.envelope
-            if env is None:
+            if not env:
                 raise ExoError("guard.kind mahalanobis: the model has no input_envelope (trained "
                                "before the guard existed); retrain, or use guard.kind range")
             self.mean, self.W = np.asarray(env["mean"]), np.asarray(env["whiten"])
@@ -341,7 +344,9 @@ class GuardedController:
     """A learned controller behind an :class:`InputGuard`: while the input is outside, the
     fallback (the NMPC, or ``None``: the previous output held) gives ``T_R`` and the
     learner is not stepped (its integral holds; its move bound restarts from the applied
-    torque).  :attr:`fired` counts the steps it fired in the last run."""
+    torque).  The NMPC fallback starts cold each time the guard starts firing (its warm
+    start would date from its last use).  :attr:`fired` counts the steps it fired in the
+    last run."""
 
     def __init__(self, inner, guard: InputGuard, fallback: NmpcController | None):
         self.inner, self.guard, self.fallback = inner, guard, fallback
@@ -349,6 +354,7 @@ class GuardedController:
         self.kernels = getattr(fallback, "kernels", None)
         self.index = inner.index
         self.fired = 0
+        self._firing = False
         self.last_solve: SolveResult | None = None
         self._held = (np.zeros(3), np.zeros(3), np.zeros(3))
         self.last_parts = inner.last_parts
@@ -358,20 +364,25 @@ class GuardedController:
         if self.fallback is not None:
             self.fallback.reset(case)
         self.fired = 0
+        self._firing = False
         self.last_parts = self.inner.last_parts
 
     def step(self, obs) -> np.ndarray:
         if not self.guard.outside(obs.vector[self.index]):
+            self._firing = False
             self.last_solve = None
             self.last_parts = self.inner.last_parts
             return self.inner.step(obs)
         self.fired += 1
         if self.fallback is not None:
+            if not self._firing:
+                self.fallback.solver.reset()
             u = self.fallback.step(obs)
             self.last_solve = self.fallback.last_solve
         else:
             u = obs.tr_prev.copy()
             self.last_solve = None
+        self._firing = True
         self.inner._rate.prev[:] = u  # the learner's move bound starts from what was applied
         if self.inner.last_parts is not None:
             self._held[0][:] = u

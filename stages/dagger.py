@@ -44,11 +44,19 @@ from exo.parallel import resolve_workers
 from exo.policy import model_hash
 from stages import population
 from stages.evaluate import EVAL_READS, load_policy
-from stages.gen_data import DATA_READS, Learner, ProgressFn, build_dataset, sample_plan
+from stages.gen_data import Learner, ProgressFn, build_dataset, sample_plan
 from stages.train import dataset_hash
 
-ROUND_READS = (*DATA_READS, "hybrid", "dagger")
-"""What a round's rollouts read (the hybrid's gains drive them when it is the learner)."""
+ROUND_READS = ("human", "robot", "straps", "nmpc", "disturbance", "simulation", "trajectories",
+               "dataset.trajectories", "dataset.control_steps", "dataset.cycles_per_run",
+               "dataset.initial_offset_deg", "dataset.seed", "hybrid", "dagger.controller",
+               "dagger.sampling")
+"""What a round's rollouts read: the plant and expert, the dataset fields a sampled plan
+uses, the hybrid's gains (it may be the learner), which learner and where it is rolled
+out.  Not ``dagger.rounds``/``epochs``/...: adding a round keeps every earlier one (the
+previous model's hash covers how it was trained).  Not ``guard``: the learner always runs
+unguarded in DAgger (with an NMPC fallback the expert would drive the very states DAgger
+is after)."""
 
 
 def round_key(cfg: ExoConfig, r: int, model: str, datasets: list[str]) -> str:
@@ -91,18 +99,23 @@ def chain(cfg: ExoConfig, dataset: Path, model: Path, root: Path | None = None,
     tcfg = round_train_config(cfg)
     for r in range(1, cfg.dagger.rounds + 1):
         prev = rounds[-1].model
-        if not (prev / "manifest.json").is_file():
-            raise ExoError(f"missing artifact {prev}: run `exo dagger --config {config_path}` first")
+        _require(prev, config_path)
         ds = stage_dir("dagger-round", round_key(cfg, r, model_hash(prev), hashes), root)
-        if not (ds / "manifest.json").is_file():
-            raise ExoError(f"missing artifact {ds}: run `exo dagger --config {config_path}` first")
+        _require(ds, config_path)
         hashes.append(dataset_hash(ds / "dataset.h5"))
         m = stage_dir("train", train_key(tcfg, hashes, model_hash(prev)), root)
         rounds.append(Round(r, ds / "dataset.h5", m))
-    if not (rounds[-1].model / "manifest.json").is_file():
-        raise ExoError(f"missing artifact {rounds[-1].model}: run `exo dagger --config "
-                       f"{config_path}` first")
+    _require(rounds[-1].model, config_path)
     return rounds
+
+
+def _require(folder: Path, config_path: str) -> None:
+    """A finished artifact with its files intact (checksums verified), else one line."""
+    found = check_cached(folder)
+    if found.manifest is None:
+        what = "damaged" if found.damage else "missing"
+        raise ExoError(f"{what} artifact {folder}: run `exo dagger --config {config_path}` "
+                       "(it rebuilds what is missing or damaged)")
 
 
 def summary_key(cfg: ExoConfig, models: list[str]) -> str:

@@ -38,15 +38,15 @@ from exo.errors import ExoError
 from exo.h5io import read_group
 from exo.kernels import find_compiler
 from exo.layout import PI_PAR
-from exo.model import JOINTS
-from exo.network import INPUT_SETS, Scaler
+from exo.network import INPUT_SETS, Scaler, column_names, input_matrix
 from exo.policy import NumpyPolicy
 
 UNITS = {"theta_r": "rad", "dtheta_r": "rad/s", "T_int": "N·m", "T_intd": "N·m",
-         "T_R_prev": "N·m"}
+         "T_R_prev": "N·m", "mass": "kg", "height": "m", "control_step": "s"}
 MEANING = {"theta_r": "robot joint angle", "dtheta_r": "robot joint velocity",
            "T_int": "measured interaction torque", "T_intd": "desired interaction torque",
-           "T_R_prev": "previously applied robot torque"}
+           "T_R_prev": "previously applied robot torque", "mass": "the subject's body mass",
+           "height": "the subject's height", "control_step": "the control step"}
 CTYPE = {"float32": "float", "float64": "double"}
 CFLAGS = ["-O2", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
 
@@ -89,7 +89,8 @@ def render(policy: NumpyPolicy, meta: dict, cfg: ExoConfig, model_hash: str,
     """``(exo_hybrid.h, exo_hybrid.c, example.c)`` for this network and PI law."""
     ct = CTYPE[precision]
     fields = INPUT_SETS[meta["input_set"]]
-    n_in = 3 * len(fields)
+    columns = column_names(fields)
+    n_in = len(columns)
     if len(meta["inputs"]) != n_in:
         raise ExoError(f"model.json: {len(meta['inputs'])} inputs listed but input set "
                        f"{meta['input_set']!r} has {n_in}; the model's files disagree")
@@ -101,10 +102,12 @@ def render(policy: NumpyPolicy, meta: dict, cfg: ExoConfig, model_hash: str,
     v = PI_PAR.views(par)
     rate = cfg.hybrid.rate_limit if cfg.hybrid.rate_limit is not None else float("inf")
     widths = [n_in] + [W.shape[0] for W, _ in policy.layers]
+    def field(col: str) -> str:
+        return col.split("[")[0]
+
     doc_inputs = "\n".join(
-        f" *   x[{3 * i + j:2d}]  {f}[{name}]  {MEANING[f]}, {UNITS[f]}   "
-        f"training range [{env.lo[3 * i + j]:.6g}, {env.hi[3 * i + j]:.6g}]"
-        for i, f in enumerate(fields) for j, name in enumerate(JOINTS))
+        f" *   x[{i:2d}]  {col}  {MEANING[field(col)]}, {UNITS[field(col)]}   "
+        f"training range [{env.lo[i]:.6g}, {env.hi[i]:.6g}]" for i, col in enumerate(columns))
     s = sizes(policy, precision)
     header = f"""/*
  * exo_hybrid.h: the Hybrid NMPC-DNN-PI controller (Aliyari & Vossoughi, Eq. 10), exported
@@ -308,9 +311,13 @@ def recorded_inputs(results: Path, name: str, fields: tuple[str, ...], dtype) ->
     """The network inputs ``exo evaluate`` recorded for controller ``name`` on the unseen
     case (T_R(k−1) rebuilt from T_R), and the group with what the controller output."""
     g = read_group(results, f"unseen/{name}")
+    n = len(g["t"])
+    case = json.loads((Path(results).parent / "metrics.json").read_text())["case"]
     src = {"theta_r": g["theta_r"], "dtheta_r": g["dtheta_r"], "T_int": g["T_int"],
-           "T_intd": g["T_intd"], "T_R_prev": np.vstack([np.zeros((1, 3)), g["T_R"][:-1]])}
-    return np.ascontiguousarray(np.hstack([src[f] for f in fields]), dtype), g
+           "T_intd": g["T_intd"], "T_R_prev": np.vstack([np.zeros((1, 3)), g["T_R"][:-1]]),
+           "body": np.tile([case["mass"], case["height"]], (n, 1)),
+           "control_step": np.full(n, case["control_step"])}
+    return input_matrix(fields, src, n, dtype), g
 
 
 def replay(folder: Path, results: Path, precision: str, input_set: str) -> dict:

@@ -184,12 +184,14 @@ def _worker_controller(cfg_json: str, learner: Learner | None = None):
     """Config and controller of this process, built once per config: the NMPC, or the
     learner with the NMPC labelling every state it visits."""
     if _WORKER.get("key") != (cfg_json, learner.key if learner else None):
+        from exo.config import Guard
         from exo.controllers import ExpertLabels, NmpcController, make_controller
 
         cfg = validate(json.loads(cfg_json))
         ctl = NmpcController(cfg)
-        if learner is not None:
-            ctl = ExpertLabels(make_controller(learner.controller, cfg, ctl.kernels,
+        if learner is not None:  # unguarded: DAgger wants the states the learner reaches
+            bare = cfg.model_copy(update={"guard": Guard()})
+            ctl = ExpertLabels(make_controller(learner.controller, bare, ctl.kernels,
                                                learner.policy, learner.input_set), ctl)
         _WORKER.update(key=(cfg_json, learner.key if learner else None), cfg=cfg, ctl=ctl)
     return _WORKER["cfg"], _WORKER["ctl"]

@@ -245,7 +245,8 @@ def goals(cells: list[dict], controllers) -> dict:
         ratios = []
         for c in cells:
             h, p = c["controllers"]["hybrid"], c["controllers"]["nmpc+pi"]
-            if h["stable"] and p["stable"]:
+            if (h["stable"] and p["stable"] and h.get("mean_rms_tracking_error") is not None
+                    and p.get("mean_rms_tracking_error") is not None):
                 ratios.append(np.asarray(h["mean_rms_tracking_error"])
                               / np.maximum(np.asarray(p["mean_rms_tracking_error"]), 1e-12))
         if ratios:

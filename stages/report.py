@@ -340,6 +340,9 @@ def population_goals(pop: dict, rounds: list[dict] | None = None) -> list[tuple[
 
     g = measure(pop["cells"], pop["controllers"])
     out = []
+    if g.get("nmpc_stable_cells") == 0:
+        return [("NMPC stable on some population cell (the goals compare against it)",
+                 "0 cells", False)]
     if "hybrid_stable_share_pct" in g:
         out.append(("hybrid stable on 100 % of the cells where NMPC is stable",
                     f"{g['hybrid_stable_where_nmpc_stable']}/{g['nmpc_stable_cells']} "
@@ -384,7 +387,7 @@ def fig_dagger(rounds: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def dagger_blocks(summary: dict, pop: dict) -> list[tuple]:
+def dagger_blocks(summary: dict, pop: dict, figure: bool = True) -> list[tuple]:
     """The report's DAgger section: a table per round and the envelope figure; each
     round's goals use the final evaluation's NMPC and NMPC + PI cells (the same cells)."""
     rows = []
@@ -411,7 +414,9 @@ def dagger_blocks(summary: dict, pop: dict) -> list[tuple]:
                   "Cells: stable / within bounds, of the population's."),
             ("table", ["round", "samples added", "train / val MSE %", "hybrid cells",
                        "NMPC-DNN cells", "hybrid ÷ NMPC + PI (a / k / h)"], rows),
-            ("img", "dagger_rounds.png", "robustness envelope per DAgger round")]
+            *([("img", "dagger_rounds.png", "robustness envelope per DAgger round")] if figure
+              else [("p", "The rounds were not evaluated on the population "
+                          "(dagger.evaluate_rounds: false).")])]
 
 
 def run(*, train_folder: Path, evaluate_folder: Path, dagger_folder: Path | None = None,
@@ -504,8 +509,10 @@ def run(*, train_folder: Path, evaluate_folder: Path, dagger_folder: Path | None
             blocks.append(("table", ["goal", "measured", "met"],
                            [[g, m, "yes" if ok else "NO"] for g, m, ok in pgoals]))
         if dagger is not None:
-            fig_dagger(dagger["rounds"], tmp / "dagger_rounds.png")
-            blocks.extend(dagger_blocks(dagger, pop))
+            evaluated = all("envelope" in r for r in dagger["rounds"])
+            if evaluated:
+                fig_dagger(dagger["rounds"], tmp / "dagger_rounds.png")
+            blocks.extend(dagger_blocks(dagger, pop, evaluated))
         blocks.append(("img", "population_cycle_time.png", "robustness map, bodies × cycle time"))
         blocks.append(("img", "population_disturbance.png", "robustness map, bodies × disturbance"))
         div = [[f"{c['height']:.2f} m / BMI {c['bmi']:g}", f"{c['cycle_time']:g}",

@@ -75,21 +75,9 @@ def check_dataset(path: Path, fields: tuple[str, ...]) -> None:
                 raise ExoError(f"{path}: dataset has no field runs/{name}")
 
 
-def load_arrays(path: Path | list[Path], cfg: ExoConfig):
+def load_arrays(path: Path, cfg: ExoConfig):
     """``(X, Y, run_id, runs)`` float32 / int32 after the explicit filters, read once into
-    preallocated arrays (no intermediate copies of the columns).  Several datasets (the
-    gen-data one and DAgger's rounds) are stacked, their run ids offset to stay unique."""
-    if isinstance(path, list | tuple):
-        parts, offset = [], 0
-        for p in path:
-            X, Y, rid, runs = load_arrays(p, cfg)
-            parts.append((X, Y, rid + offset, {**runs, "run_id": runs["run_id"] + offset}))
-            offset += int(runs["run_id"].max()) + 1 if len(runs["run_id"]) else 0
-        if len(parts) == 1:
-            return parts[0]
-        runs = {k: np.concatenate([p[3][k] for p in parts]) for k in parts[0][3]}
-        return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
-                np.concatenate([p[2] for p in parts]), runs)
+    preallocated arrays (no intermediate copies of the columns)."""
     try:
         return _read_arrays(path, cfg)
     except (OSError, KeyError, ValueError) as exc:
@@ -185,10 +173,11 @@ def mse_full(model, X, Y, chunk: int, backward: bool) -> float:
 ProgressFn = Callable[[int, int, float, float, float], None]  # epoch, total, train, val, s
 
 
-def input_envelope(Xs: np.ndarray, rows: int = 1 << 20, seed: int = 0) -> dict:
-    """What the runtime guard needs of the training inputs (already scaled): their mean, a
-    whitening matrix ``W`` with ``d² = |W (x − mean)|²`` the squared Mahalanobis distance,
-    and d²'s largest value and 99.99th percentile over (up to ``rows``) training rows."""
+def input_envelope(Xs: np.ndarray, raw: Scaler, rows: int = 1 << 20, seed: int = 0) -> dict:
+    """What the runtime guard needs of the training inputs (``Xs`` already scaled): their
+    raw min and max (``raw``: after DAgger they exceed the warm start's scalers), their
+    mean, a whitening matrix ``W`` with ``d² = |W (x_s − mean)|²`` the squared Mahalanobis
+    distance, and d²'s largest value and 99.99th percentile over (up to ``rows``) rows."""
     rng = np.random.default_rng(seed)
     sub = Xs if len(Xs) <= rows else Xs[np.sort(rng.choice(len(Xs), rows, replace=False))]
     sub = sub.astype(np.float64)
@@ -196,25 +185,34 @@ def input_envelope(Xs: np.ndarray, rows: int = 1 << 20, seed: int = 0) -> dict:
     cov = np.cov(sub, rowvar=False) + 1e-9 * np.eye(sub.shape[1])  # constant columns
     W = np.linalg.inv(np.linalg.cholesky(cov))
     d2 = np.sum(((sub - mean) @ W.T) ** 2, axis=1)
-    return {"mean": mean.tolist(), "whiten": W.tolist(), "d2_max": float(d2.max()),
+    return {"lo": raw.lo.tolist(), "hi": raw.hi.tolist(),
+            "mean": mean.tolist(), "whiten": W.tolist(), "d2_max": float(d2.max()),
             "d2_p9999": float(np.percentile(d2, 99.99)), "rows": len(sub)}
 
 
-def _prepare(dataset: Path | list[Path], cfg: ExoConfig, scalers: tuple | None = None):
+def _prepare(datasets: list[Path], cfg: ExoConfig, scalers: tuple | None = None):
     """Training and validation arrays, scaled to [−1, 1] by the training split's min/max
-    (or by ``scalers`` = (input, output) of a warm-start model)."""
-    X, Y, run_id, runs = load_arrays(dataset, cfg)
-    val = split_runs(run_id, runs, cfg)
-    Xtr, Ytr = X[~val], Y[~val]
-    Xva, Yva = X[val], Y[val]
-    del X, Y
+    (or by ``scalers`` = (input, output) of a warm-start model), and the training inputs'
+    raw min/max.  Each dataset is split on its own (whole runs), so the gen-data set's
+    validation runs stay the same in every DAgger round and never train a model that a
+    later round starts from."""
+    parts = []
+    for path in datasets:
+        X, Y, run_id, runs = load_arrays(path, cfg)
+        val = split_runs(run_id, runs, cfg)
+        parts.append((X[~val], Y[~val], X[val], Y[val]))
+        del X, Y
+    Xtr, Ytr, Xva, Yva = (np.concatenate([p[i] for p in parts]) if len(parts) > 1 else parts[0][i]
+                          for i in range(4))
+    del parts
     if len(Xtr) == 0:
-        raise ExoError(f"{dataset}: no training samples left after the split and filters")
-    sx, sy = scalers if scalers is not None else (Scaler.fit(Xtr), Scaler.fit(Ytr))
+        raise ExoError(f"{datasets[0]}: no training samples left after the split and filters")
+    raw = Scaler.fit(Xtr)
+    sx, sy = scalers if scalers is not None else (raw, Scaler.fit(Ytr))
     for arr, sc in ((Xtr, sx), (Xva, sx), (Ytr, sy), (Yva, sy)):
         arr *= sc.a.astype(np.float32)
         arr += sc.b.astype(np.float32)
-    return Xtr, Ytr, Xva, Yva, sx, sy
+    return Xtr, Ytr, Xva, Yva, sx, sy, raw
 
 
 def _optimizer(model, d):
@@ -315,9 +313,8 @@ def run(cfg: ExoConfig, *, dataset: Path | list[Path], device: str = "cpu", forc
     if init_meta is not None:
         scalers = (Scaler.from_json(init_meta["input_scaler"]),
                    Scaler.from_json(init_meta["output_scaler"]))
-    Xtr, Ytr, Xva, Yva, sx, sy = _prepare(datasets if len(datasets) > 1 else datasets[0], cfg,
-                                          scalers)
-    envelope = input_envelope(Xtr, seed=d.seed)
+    Xtr, Ytr, Xva, Yva, sx, sy, raw = _prepare(datasets, cfg, scalers)
+    envelope = input_envelope(Xtr, raw, seed=d.seed)
     t_load = time.perf_counter() - t_load
     # a checkpoint of this very key is valid whatever the flags: --force retrains the
     # published model, it does not throw away the epochs a Ctrl-C left behind

@@ -327,3 +327,63 @@ def test_a_guard_that_always_fires_hands_over_to_its_fallback(trained, kernels, 
         np.testing.assert_array_equal(run.series["T_R"], nmpc.series["T_R"])
     else:  # the previous output held from the start: zero torque throughout
         assert not run.series["T_R"].any()
+
+
+# -- what the review found (keys, split, envelope, export) ------------------------------
+
+
+def test_a_rounds_key_moves_with_what_its_rollouts_read_only():
+    from stages.dagger import round_key
+
+    def key(*o):
+        return round_key(_cfg(*ROUND, *o), 1, "model", ["data"])
+
+    base = key()
+    for same in ("dagger.rounds=3", "dagger.epochs=50", "dagger.evaluate_rounds=false",
+                 "dagger.rprop_lr=0.01", "guard.enabled=true", "dnn.epochs=7",
+                 "evaluation.n_cycles=3", "dataset.bodies=[{mass: 70, height: 1.7}]"):
+        assert key(same) == base, same
+    for other in ("dagger.sampling.runs=3", "dagger.sampling.seed=5", "dagger.controller=nmpc-dnn",
+                  "hybrid.kp=0.3", "dataset.control_steps=[0.004]", "straps.stiffness=[900,900,900]"):
+        assert key(other) != base, other
+
+
+def test_each_dataset_is_split_on_its_own(pipeline, dagger_round):
+    """The gen-data set's validation runs in a DAgger round are exactly round 0's."""
+    from stages import train
+
+    cfg = _cfg()
+    r1 = dagger_round["summary"]["rounds"][1]
+    Xtr0, _, Xva0, _, sx, sy, _ = train._prepare([pipeline["dataset"]], cfg)
+    Xtr1, _, Xva1, *_ = train._prepare([pipeline["dataset"], r1["dataset"]], cfg, (sx, sy))
+    np.testing.assert_array_equal(Xva1[: len(Xva0)], Xva0)
+    np.testing.assert_array_equal(Xtr1[: len(Xtr0)], Xtr0)
+
+
+def test_the_range_guard_uses_the_training_inputs_not_the_warm_start_scalers(dagger_round):
+    from exo.config import Guard
+    from exo.controllers import InputGuard
+    from stages.evaluate import load_policy
+
+    r = dagger_round["summary"]["rounds"]
+    cfg = _cfg()
+    p0, _ = load_policy(r[0]["model"], cfg)
+    p1, m1 = load_policy(r[1]["model"], cfg)
+    np.testing.assert_array_equal(p1.input_scaler.lo, p0.input_scaler.lo)  # warm start
+    env = m1["input_envelope"]
+    g = InputGuard(Guard(enabled=True, kind="range", margin=0.0), p1)
+    assert np.all(g.lo <= np.asarray(env["lo"])) and np.all(g.hi >= np.asarray(env["hi"]))
+    inside = np.asarray(env["hi"])  # the training maximum itself is inside
+    assert not g.outside(inside)
+
+
+def test_export_documents_body_inputs(pipeline, root, tmp_path):
+    from stages import export, train
+
+    cfg = _cfg("dnn.inputs=paper+body", "dnn.epochs=2")
+    folder, _ = train.run(cfg, dataset=pipeline["dataset"], root=root)
+    out, _ = export.run(cfg, model=folder, precision="float64", out=tmp_path / "exp", root=root)
+    header = (out / "exo_hybrid.h").read_text()
+    assert "#define EXO_N_IN 14" in header
+    assert "x[12]  mass  the subject's body mass, kg" in header
+    assert "x[13]  height  the subject's height, m" in header
