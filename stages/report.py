@@ -363,47 +363,70 @@ def population_goals(pop: dict, rounds: list[dict] | None = None) -> list[tuple[
     return out
 
 
-def fig_dagger(rounds: list[dict], path: Path) -> None:
-    """Per DAgger round: the learned controllers' stable and within-bounds cells."""
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.5, 3.6))
-    r = [x["round"] for x in rounds]
-    for name, colour in (("hybrid", "C0"), ("nmpc-dnn", "C1")):
-        env = [x.get("envelope", {}).get(name) for x in rounds]
-        if not all(env):
+def round_goals(summary: dict, pop: dict) -> list[dict]:
+    """Per DAgger round, the population goals measured with that round's learned cells and
+    the final evaluation's NMPC and NMPC + PI cells (the same cells, model-independent)."""
+    from stages.population import goals as measure
+
+    out = []
+    for r in summary["rounds"]:
+        cells = {c["cell"]: c["controllers"] for c in r.get("cells", [])}
+        if not cells:
+            out.append({})
             continue
-        ax.plot(r, [e["within_bounds_cells"] for e in env], "o-", color=colour,
-                label=f"{LABELS[name]}: within bounds")
-        ax.plot(r, [e["stable_cells"] for e in env], "s--", color=colour, alpha=0.6,
-                label=f"{LABELS[name]}: stable")
-        total = env[0]["cells"]
-    ax.set_xticks(r)
-    ax.set_xlabel("DAgger round (0: exo train's model)")
-    ax.set_ylabel(f"population cells (of {total})")
-    ax.set_ylim(0, total * 1.05)
-    ax.legend(fontsize=7)
-    ax.set_title("Robustness envelope per DAgger round", fontsize=10)
+        merged = [{**c, "controllers": {**c["controllers"], **cells.get(c["cell"], {})}}
+                  for c in pop["cells"]]
+        out.append(measure(merged, pop["controllers"]))
+    return out
+
+
+def fig_dagger(rounds: list[dict], per_round: list[dict], path: Path) -> None:
+    """Per DAgger round: the learned controllers' stable and within-bounds cells, and the
+    hybrid's worst and median error over NMPC + PI's per joint."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
+    r = np.array([x["round"] for x in rounds])
+    total = rounds[0]["envelope"][next(iter(rounds[0]["envelope"]))]["cells"]
+    for ax, key, title in ((axes[0], "stable_cells", "stable cells"),
+                           (axes[1], "within_bounds_cells", "cells within bounds")):
+        for k, (name, colour) in enumerate((("hybrid", "C0"), ("nmpc-dnn", "C1"))):
+            env = [x["envelope"].get(name) for x in rounds]
+            if all(env):
+                ax.plot(r + 0.04 * (k - 0.5), [e[key] for e in env], "o-", color=colour,
+                        label=LABELS[name])
+        ax.set_ylim(-0.5, total * 1.05)
+        ax.set_ylabel(f"of {total} cells")
+        ax.set_title(title, fontsize=9)
+    for j, joint in enumerate(JOINTS):
+        worst = [g.get("hybrid_over_nmpc_pi_worst", [np.nan] * 3)[j] for g in per_round]
+        med = [g.get("hybrid_over_nmpc_pi_median", [np.nan] * 3)[j] for g in per_round]
+        axes[2].plot(r, worst, "o-", color=f"C{j + 2}", label=f"{joint}, worst cell")
+        axes[2].plot(r, med, "s:", color=f"C{j + 2}", label=f"{joint}, median")
+    axes[2].axhline(1.5, color="k", lw=0.8, ls="--", label="goal ≤ 1.5")
+    axes[2].set_yscale("log")
+    axes[2].set_title("hybrid ÷ NMPC + PI, RMS(T_int − T_intd)", fontsize=9)
+    for ax in axes:
+        ax.set_xticks(r)
+        ax.set_xlabel("DAgger round (0: exo train's model)")
+        ax.legend(fontsize=6)
+    fig.suptitle("Robustness envelope per DAgger round", fontsize=10, y=1.03)
     fig.savefig(path, dpi=DPI, bbox_inches="tight")
     plt.close(fig)
 
 
 def dagger_blocks(summary: dict, pop: dict, figure: bool = True) -> list[tuple]:
-    """The report's DAgger section: a table per round and the envelope figure; each
-    round's goals use the final evaluation's NMPC and NMPC + PI cells (the same cells)."""
+    """The report's DAgger section: a table per round and the envelope figure."""
     rows = []
-    for r in summary["rounds"]:
+    for r, g in zip(summary["rounds"], round_goals(summary, pop), strict=True):
         env = r.get("envelope", {})
-        cells = {c["cell"]: c["controllers"] for c in r.get("cells", [])}
-        merged = {"controllers": pop["controllers"], "cells": [
-            {**c, "controllers": {**c["controllers"], **cells.get(c["cell"], {})}}
-            for c in pop["cells"]]} if cells else None
-        g = {k: (m, ok) for k, m, ok in population_goals(merged)} if merged else {}
 
         def cells_of(name, env=env):
             e = env.get(name)
             return f"{e['stable_cells']} / {e['within_bounds_cells']}" if e else "—"
 
-        ratio = next((m for k, (m, _) in g.items() if "1.5" in k), "—")
+        worst = g.get("hybrid_over_nmpc_pi_worst")
+        ratio = (f"{' / '.join(f'{x:.2f}' for x in worst)} "
+                 f"({g['hybrid_over_nmpc_pi_cells_above_1_5']} cells > 1.5)") if worst else "—"
         rows.append([str(r["round"]), f"{r.get('samples', 0):,}",
                      (f"{r['final_train_mse_pct']:.4f} / {r['final_val_mse_pct']:.4f}"
                       if "final_train_mse_pct" in r else "exo train"),
@@ -411,9 +434,11 @@ def dagger_blocks(summary: dict, pop: dict, figure: bool = True) -> list[tuple]:
     return [("h2", f"DAgger ({summary['controller']} drives, the NMPC labels)"),
             ("p", "Round 0 is exo train's model; each round adds the states its predecessor's "
                   "controller visited, labelled by the expert, and retrains warm-started. "
-                  "Cells: stable / within bounds, of the population's."),
+                  "Cells: stable / within bounds, of the population's. Validation MSE from "
+                  "round 1 on includes the rounds' own held-out runs (states the learner "
+                  "visited, harder than the expert's)."),
             ("table", ["round", "samples added", "train / val MSE %", "hybrid cells",
-                       "NMPC-DNN cells", "hybrid ÷ NMPC + PI (a / k / h)"], rows),
+                       "NMPC-DNN cells", "hybrid ÷ NMPC + PI, worst cell a / k / h"], rows),
             *([("img", "dagger_rounds.png", "robustness envelope per DAgger round")] if figure
               else [("p", "The rounds were not evaluated on the population "
                           "(dagger.evaluate_rounds: false).")])]
@@ -511,7 +536,7 @@ def run(*, train_folder: Path, evaluate_folder: Path, dagger_folder: Path | None
         if dagger is not None:
             evaluated = all("envelope" in r for r in dagger["rounds"])
             if evaluated:
-                fig_dagger(dagger["rounds"], tmp / "dagger_rounds.png")
+                fig_dagger(dagger["rounds"], round_goals(dagger, pop), tmp / "dagger_rounds.png")
             blocks.extend(dagger_blocks(dagger, pop, evaluated))
         blocks.append(("img", "population_cycle_time.png", "robustness map, bodies × cycle time"))
         blocks.append(("img", "population_disturbance.png", "robustness map, bodies × disturbance"))
