@@ -228,6 +228,37 @@ def _divergence(theta: np.ndarray, case: SimCase, who: str, t: float) -> str:
     return ""
 
 
+_SERIES = ("theta_h", "dtheta_h", "theta_r", "dtheta_r", "T_int", "T_intd", "F_int", "F_intd",
+           "T_R", "T_H", "d", "theta_ref")
+"""The per-step (n, 3) series of a controlled run (``O``, ``P``, ``I`` added for a
+controller that splits its output)."""
+
+
+def _recorder(n: int, with_parts: bool) -> dict[str, np.ndarray]:
+    """Empty series of a run of ``n`` steps: the (n, 3) ones, NaN until written, and the
+    solver's status (−1: no solve), iterations and times."""
+    rec = {k: np.full((n, 3), np.nan) for k in (*_SERIES, *(("O", "P", "I") if with_parts else ()))}
+    rec.update(solver_status=np.full(n, -1, np.int8), solver_iterations=np.zeros(n, np.int16),
+               solver_time=np.full(n, np.nan), step_time=np.full(n, np.nan))
+    return rec
+
+
+def _start(case: SimCase, kernels: Kernels, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Put the plant at t = 0 — the human on its reference, the robot aligned with it up to
+    the case's offset, the felt torque settled — and return the first (T_int, T_intd)."""
+    a = kernels.plant_step.arg
+    a["xh"][:] = ref[0, 0, 0:6]
+    a["xr"][:] = a["xh"]
+    a["xr"][0:3] += case.robot_offset
+    load_case_constants(kernels, case)
+    ob = kernels.observe
+    ob.arg["xh"][:], ob.arg["xr"][:] = a["xh"], a["xr"]
+    ob()
+    tint, tintd = ob.res["T_int"].copy(), ob.res["T_intd"].copy()
+    a["tfelt"][:] = tint  # the human has felt the straps' initial torque for long
+    return tint, tintd
+
+
 def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | None = None
              ) -> RunResult:
     """Run one case; ``controller=None`` simulates the human alone (no robot, no straps)."""
@@ -239,39 +270,23 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
         return _simulate_human_alone(case, kernels)
     n, h = case.n_steps, case.control_step
     ref = _reference_table(case)
-    rec = {k: np.full((n, 3), np.nan) for k in
-           ("theta_h", "dtheta_h", "theta_r", "dtheta_r", "T_int", "T_intd", "F_int",
-            "F_intd", "T_R", "T_H", "d", "theta_ref")}
     t_arr = np.arange(n) * h
-    status = np.full(n, -1, np.int8)
-    iters = np.zeros(n, np.int16)
-    solve_time = np.full(n, np.nan)
-    step_time = np.full(n, np.nan)
-
     ps = kernels.plant_step
     a, res = ps.arg, ps.res
     xh, xr, felt = a["xh"], a["xr"], a["tfelt"]
     a_t0, a_ref, a_u = a["t0"], a["ref"], a["u"]
     xh_next, xr_next, felt_next = res["xh_next"], res["xr_next"], res["tfelt_next"]
-    xh[:] = ref[0, 0, 0:6]  # human starts on its reference
-    xr[:] = xh  # robot aligned with the human, up to the case's initial offset
-    xr[0:3] += case.robot_offset
     nc = case.plant_calls
     dt_call = h / nc
-    load_case_constants(kernels, case)
-    ob = kernels.observe
-    ob.arg["xh"][:], ob.arg["xr"][:] = xh, xr
-    ob()
-    tint, tintd = ob.res["T_int"].copy(), ob.res["T_intd"].copy()
-    felt[:] = tint  # the human has felt the straps' initial torque for long
+    tint, tintd = _start(case, kernels, ref)
     tr_prev = np.zeros(3)
     lever = case.lever_arm
     consts = np.array([*case.body, h])  # the observation's (mass, height, control step)
     controller.reset(case)
-    has_parts = getattr(controller, "last_parts", None) is not None
-    if has_parts:  # a hybrid controller's split of T_R (DNN, P and I parts)
-        for key in ("O", "P", "I"):
-            rec[key] = np.full((n, 3), np.nan)
+    has_parts = getattr(controller, "last_parts", None) is not None  # hybrid: DNN, P, I
+    rec = _recorder(n, has_parts)
+    status, iters = rec["solver_status"], rec["solver_iterations"]
+    solve_time, step_time = rec["solver_time"], rec["step_time"]
     outcome, reason = "ok", ""
     lo6, hi6 = np.tile(case.lower, 2), np.tile(case.upper, 2)
     both = np.zeros(6)
@@ -317,8 +332,7 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
         k = n
     wall = time.perf_counter() - wall0
     series = {key: val[:k] for key, val in rec.items()}
-    series.update(t=t_arr[:k], solver_status=status[:k], solver_iterations=iters[:k],
-                  solver_time=solve_time[:k], step_time=step_time[:k])
+    series["t"] = t_arr[:k]
     meta = {"guard_fires": controller.fired} if hasattr(controller, "fired") else {}
     return RunResult(series, outcome, reason, wall, getattr(controller, "name", "custom"), meta)
 
