@@ -24,12 +24,14 @@ dnn:
   val_bodies: []                   # every body is drawn once: validation = 10 % of the runs
 
 dagger:
-  rounds: 2
+  rounds: 3
   controller: hybrid               # the controller a user runs drives the rollouts
   sampling:
     <<: *population
-    runs: 400
+    runs: 800
     seed: 1000
+    cycle_time_scale: log          # fast squats, where the hybrid trails NMPC + PI most,
+                                   # get as many samples as slow ones (README)
   epochs: 75
   rprop_lr: 0.001
   evaluate_rounds: true

@@ -241,6 +241,10 @@ class Sampling(_Strict):
     """Body mass indices, kg/m² (mass = BMI · height²)."""
     cycle_times: Range = (1.25, 6.0)
     """Squat cycle times, s."""
+    cycle_time_scale: Literal["linear", "log"] = "linear"
+    """How cycle times fill their range: 'linear' uniformly; 'log' with density ∝ 1/T, so
+    that every cycle time gets about as many samples (a run's samples grow with T) and fast
+    squats are not outnumbered five to one by slow ones."""
     disturbance_share: Annotated[float, Field(ge=0, le=1)] = 0.5
     """Share of runs with the disturbance on."""
     disturbance_scales: Range = (0.0, 3.0)

@@ -136,7 +136,11 @@ def sample_plan(cfg: ExoConfig, sa: Sampling, seed: int | None = None) -> list[R
     for i in range(runs):
         h = round(float(span(sa.heights, u[i, 0])), 4)
         mass = round(float(span(sa.bmi, u[i, 1])) * h * h, 1)
-        tc = round(float(span(sa.cycle_times, u[i, 2])), 3)
+        if sa.cycle_time_scale == "log":
+            lo, hi = np.log(sa.cycle_times[0]), np.log(sa.cycle_times[1])
+            tc = round(float(np.exp(lo + (hi - lo) * u[i, 2])), 3)
+        else:
+            tc = round(float(span(sa.cycle_times, u[i, 2])), 3)
         on = rng.random() < sa.disturbance_share
         scale = round(float(span(sa.disturbance_scales, u[i, 3])), 3) if on else 0.0
         phase = round(float(2 * np.pi * u[i, 4]), 4) if on else 0.0

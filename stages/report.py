@@ -427,13 +427,16 @@ def dagger_blocks(summary: dict, pop: dict, figure: bool = True) -> list[tuple]:
         worst = g.get("hybrid_over_nmpc_pi_worst")
         ratio = (f"{' / '.join(f'{x:.2f}' for x in worst)} "
                  f"({g['hybrid_over_nmpc_pi_cells_above_1_5']} cells > 1.5)") if worst else "—"
-        rows.append([str(r["round"]), f"{r.get('samples', 0):,}",
+        if "final_train_mse_pct" not in r and Path(r["model"], "manifest.json").is_file():
+            r = {**json.loads(Path(r["model"], "manifest.json").read_text()), **r}  # round 0
+        rows.append([str(r["round"]), f"{r['samples']:,}" if "samples" in r else "—",
                      (f"{r['final_train_mse_pct']:.4f} / {r['final_val_mse_pct']:.4f}"
-                      if "final_train_mse_pct" in r else "exo train"),
+                      if "final_train_mse_pct" in r else "—"),
                      cells_of("hybrid"), cells_of("nmpc-dnn"), ratio])
     return [("h2", f"DAgger ({summary['controller']} drives, the NMPC labels)"),
-            ("p", "Round 0 is exo train's model; each round adds the states its predecessor's "
-                  "controller visited, labelled by the expert, and retrains warm-started. "
+            ("p", "Round 0 is exo train's model (on the gen-data set); each round adds the "
+                  "states its predecessor's controller visited, labelled by the expert, and "
+                  "retrains warm-started. "
                   "Cells: stable / within bounds, of the population's. Validation MSE from "
                   "round 1 on includes the rounds' own held-out runs (states the learner "
                   "visited, harder than the expert's)."),
@@ -467,7 +470,7 @@ def run(*, train_folder: Path, evaluate_folder: Path, dagger_folder: Path | None
         fig_training(history, tmp / "fig4_training_mse.png")
         title = case_title(metrics["case"])
         cfg_name = metrics.get("config_name", "?")
-        expected = cfg_name == "paper"
+        expected = cfg_name != "smoke"  # the smoke config is shrunken: goals not expected
         fig_tracking(runs, tmp / "fig5_tracking.png", title)
         fig_split(runs["hybrid"], tmp / "fig6_hybrid_split.png", title)
         fig_states(runs["hybrid"], tmp / "fig7_robot_states.png", title)
