@@ -150,12 +150,12 @@ class PiOnBase:
         self._O = np.zeros(3)
         self.last_parts = (np.zeros(3), np.zeros(3), np.zeros(3))
         self.last_solve = None
-        self._rate = RateLimit(gains.rate_limit)
+        self.move_bound = RateLimit(gains.rate_limit)
 
     def reset(self, case) -> None:
         self._call.arg["s"][:] = 0.0
         self._O[:] = 0.0
-        self._rate.reset()
+        self.move_bound.reset()
         if self.base is not None:
             self.base.reset(case)
         self.last_solve = None
@@ -171,7 +171,7 @@ class PiOnBase:
         c()
         c.arg["s"][:] = c.res["s_next"]
         self.last_parts = (self._O.copy(), c.res["P"].copy(), c.res["I"].copy())
-        return self._rate(c.res["T_R"].copy())
+        return self.move_bound(c.res["T_R"].copy())
 
 
 class _LearnedController:
@@ -195,24 +195,24 @@ class DnnController(_LearnedController):
     def __init__(self, policy: NumpyPolicy, input_set: str, compiled: bool = True,
                  rate_limit: float | None = None):
         super().__init__(policy, input_set, compiled)
-        self._rate = RateLimit(rate_limit)
+        self.move_bound = RateLimit(rate_limit)
         if self.cpolicy is not None:
             self._x, self._y = self.cpolicy.x, self.cpolicy.y
             lim = np.inf if rate_limit is None else float(rate_limit)
-            self._run = lambda: self.cpolicy.limited(lim, self._rate.prev.ctypes.data)
+            self._run = lambda: self.cpolicy.limited(lim, self.move_bound.prev.ctypes.data)
         else:
             call = InterpretedCall(policy_function(policy))
             self._run, self._x, self._y = call, call.inputs[0], call.outputs[0]
 
     def reset(self, case) -> None:
-        self._rate.reset()
+        self.move_bound.reset()
 
     def step(self, obs) -> np.ndarray:
         self._x[:] = obs.vector[self.index]
         self._run()
         if self.cpolicy is not None:
             return self._y.copy()  # the move bound was applied in C
-        return self._rate(self._y.copy())
+        return self.move_bound(self._y.copy())
 
 
 class HybridController(_LearnedController):
@@ -230,10 +230,10 @@ class HybridController(_LearnedController):
         parts = HYBRID_OUT.views(self.out)
         self._T = parts["T_R"]
         self.last_parts = (parts["O"], parts["P"], parts["I"])
-        self._rate = RateLimit(gains.rate_limit)
+        self.move_bound = RateLimit(gains.rate_limit)
         if self.cpolicy is not None:
             self._x = self.cpolicy.x
-            self._ptrs = (self.par.ctypes.data, self.sum.ctypes.data, self._rate.prev.ctypes.data,
+            self._ptrs = (self.par.ctypes.data, self.sum.ctypes.data, self.move_bound.prev.ctypes.data,
                           self.out.ctypes.data)
         else:
             self._call = InterpretedCall(hybrid_function(policy))
@@ -242,7 +242,7 @@ class HybridController(_LearnedController):
 
     def reset(self, case) -> None:
         self.sum[:] = 0.0
-        self._rate.reset()
+        self.move_bound.reset()
 
     @property
     def integral_sum(self) -> np.ndarray:
@@ -260,7 +260,7 @@ class HybridController(_LearnedController):
             for name in ("T_R", "O", "P", "I"):
                 HYBRID_OUT.view(self.out, name)[:] = c.res[name]
             self.sum[:] = c.res["s_next"]
-        return self._rate(self._T.copy())
+        return self.move_bound(self._T.copy())
 
 
 class ExpertLabels:
@@ -383,7 +383,7 @@ class GuardedController:
             u = obs.tr_prev.copy()
             self.last_solve = None
         self._firing = True
-        self.inner._rate.prev[:] = u  # the learner's move bound starts from what was applied
+        self.inner.move_bound.prev[:] = u  # the learner's move bound starts from what was applied
         if self.inner.last_parts is not None:
             self._held[0][:] = u
             self.last_parts = self._held

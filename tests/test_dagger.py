@@ -44,6 +44,12 @@ def test_sampled_plan_is_a_seeded_latin_hypercube_within_the_ranges():
     assert abs(on.sum() - 100) <= 35
     assert all(s.disturbance_phase == 0 for s in specs if s.disturbance_scale == 0)
     assert {s.control_step for s in specs} == set(cfg.dataset.control_steps)
+    # log-spaced cycle times: half the runs below the range's geometric mean (a Latin
+    # hypercube: exactly, up to rounding), against 27 % of uniformly spaced ones
+    log = plan(_cfg("dataset.sampling.runs=200", "dataset.sampling.cycle_time_scale=log"))
+    gm = np.sqrt(sa.cycle_times[0] * sa.cycle_times[1])
+    assert abs(np.mean([s.cycle_time < gm for s in log]) - 0.5) <= 0.01
+    assert abs(np.mean(tc < gm) - (gm - sa.cycle_times[0]) / np.ptp(sa.cycle_times)) <= 0.01
 
 
 def test_a_sampled_rollout_runs_its_disturbance_and_offset(smoke_cfg):
