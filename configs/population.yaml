@@ -20,6 +20,8 @@ dataset:
   initial_offset_deg: 2.0          # robot joints start U(−2°, 2°) off the human's
 
 dnn:
+  inputs: paper+body               # + the subject's mass and height: measured better here
+                                   # (README: 160 against 147 cells within bounds at round 0)
   epochs: 250
   val_bodies: []                   # every body is drawn once: validation = 10 % of the runs
 
