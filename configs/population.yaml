@@ -20,8 +20,9 @@ dataset:
   initial_offset_deg: 2.0          # robot joints start U(−2°, 2°) off the human's
 
 dnn:
-  inputs: paper+body               # + the subject's mass and height: measured better here
-                                   # (README: 160 against 147 cells within bounds at round 0)
+  inputs: paper+step               # + the control step (the data mixes 2, 4 and 8 ms):
+                                   # measured best here (README: at round 0, 163 cells within
+                                   # bounds against 160 with the body, 147 with the paper's)
   epochs: 250
   val_bodies: []                   # every body is drawn once: validation = 10 % of the runs
 
