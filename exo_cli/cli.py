@@ -19,7 +19,8 @@ app = typer.Typer(add_completion=False, no_args_is_help=True,
                   context_settings={"help_option_names": ["-h", "--help"]},
                   help="Hybrid NMPC-DNN-PI exoskeleton toolkit (squats). The pipeline: "
                        "gen-data → train → evaluate → report; `make reproduce` runs it on "
-                       "configs/paper.yaml.")
+                       "configs/paper.yaml, `make population` adds dagger after train on "
+                       "configs/population.yaml.")
 console = Console()
 err_console = Console(stderr=True)
 
@@ -320,7 +321,7 @@ def dagger(
     force: Annotated[bool, typer.Option("--force", metavar="", help="Re-run even if cached.")] = False,
     set_: SetOpt = None,
 ) -> None:
-    """DAgger rounds: the learned controller drives, the NMPC labels, retrain (issue 9)."""
+    """DAgger rounds: the learned controller drives, the NMPC labels its states, retrain."""
     from rich.progress import TextColumn
 
     from stages import dagger as stage
