@@ -198,7 +198,7 @@ def extreme_conditions(conditions, limit: int) -> list[tuple[float, float, float
     return sorted(picked[:limit])
 
 
-def loop_warnings(cfg, conditions, kernels=None, limit: int = 24) -> list[str]:
+def loop_warnings(cfg, conditions, kernels=None, limit: int = 40) -> list[str]:
     """Pre-run check of the NMPC loop for every ``(mass, height, control_step)`` in
     ``conditions`` (for more than ``limit`` distinct ones, such as a sampled population,
     the extremes: :func:`extreme_conditions`): one line per condition whose linearised loop
