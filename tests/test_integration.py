@@ -86,3 +86,21 @@ def test_substep_follows_the_fastest_mode(smoke_cfg):
     assert short.substep < tall.substep
     for case in (short, tall):
         assert case.substep * case.fastest_mode <= 2.7853 * smoke_cfg.simulation.stability_margin
+
+
+def test_the_loop_check_covers_a_sampled_population_by_its_extremes():
+    """Few conditions: all of them; a sampled population: per step the lightest, heaviest,
+    shortest, tallest and extreme-BMI bodies."""
+    from exo.stability import extreme_conditions
+
+    rng = np.random.default_rng(0)
+    few = [(float(m), 1.7, 0.002) for m in range(50, 77)]
+    assert extreme_conditions(few, 40) == sorted(few)
+    many = [(float(rng.uniform(38, 140)), float(rng.uniform(1.45, 2.0)), h)
+            for h in (0.002, 0.008) for _ in range(1500)]
+    picked = extreme_conditions(many, 40)
+    assert len(picked) <= 12
+    for h in (0.002, 0.008):
+        group = [c for c in many if c[2] == h]
+        for key in (lambda c: c[0], lambda c: c[1], lambda c: c[0] / c[1] ** 2):
+            assert min(group, key=key) in picked and max(group, key=key) in picked
