@@ -404,6 +404,16 @@ def fig_dagger(rounds: list[dict], per_round: list[dict], path: Path) -> None:
         axes[2].plot(r, med, "s:", color=f"C{j + 2}", label=f"{joint}, median")
     axes[2].axhline(1.5, color="k", lw=0.8, ls="--", label="goal ≤ 1.5")
     axes[2].set_yscale("log")
+    from matplotlib.ticker import NullFormatter
+
+    ticks = [0.1, 0.2, 0.5, 1, 1.5, 2, 3, 5, 10]
+    axes[2].set_yticks(ticks, [f"{t:g}" for t in ticks])
+    axes[2].yaxis.set_minor_formatter(NullFormatter())
+    axes[2].set_ylabel("ratio (≤ 1: the hybrid is better)")
+    for x, g in zip(r, per_round, strict=True):  # the goal's count: cells above 1.5
+        if "hybrid_over_nmpc_pi_cells_above_1_5" in g:
+            axes[2].annotate(f"{g['hybrid_over_nmpc_pi_cells_above_1_5']} cells > 1.5", (x, 1.5),
+                             textcoords="offset points", xytext=(0, 4), ha="center", fontsize=6)
     axes[2].set_title("hybrid ÷ NMPC + PI, RMS(T_int − T_intd)", fontsize=9)
     for ax in axes:
         ax.set_xticks(r)
