@@ -590,25 +590,25 @@ def report(
     for row in table["rows"]:
         t.add_row(*row)
     console.print(t)
-    g = Table(title="goals")
-    for col in ("goal", "measured", "met"):
-        g.add_column(col)
     expected = table.get("goals_expected", True)
-    for goal, measured, ok in table["goals"]:
-        miss = "[red]NO[/red]" if expected else "[yellow]no[/yellow]"
-        g.add_row(goal, measured, "[green]yes[/green]" if ok else miss)
-    console.print(g)
+    _print_goals("goals", table["goals"], expected)
     if table.get("population_goals"):
-        pg = Table(title="population goals")
-        for col in ("goal", "measured", "met"):
-            pg.add_column(col)
-        for goal, measured, ok in table["population_goals"]:
-            pg.add_row(goal, measured, "[green]yes[/green]" if ok else "[red]NO[/red]")
-        console.print(pg)
+        _print_goals("population goals", table["population_goals"], expected)
     if not expected:
         console.print(f"(the '{table['config_name']}' config is a shrunken run: it is not "
                       "expected to meet the paper's goals; `make reproduce` runs the paper's)")
     console.print(f"report: {folder / 'report.md'} (and report.html)")
+
+
+def _print_goals(title: str, rows: list, expected: bool) -> None:
+    """A goals table: a miss in red where the config is meant to meet it, else in yellow."""
+    t = Table(title=title)
+    for col in ("goal", "measured", "met"):
+        t.add_column(col)
+    miss = "[red]NO[/red]" if expected else "[yellow]no[/yellow]"
+    for goal, measured, ok in rows:
+        t.add_row(goal, measured, "[green]yes[/green]" if ok else miss)
+    console.print(t)
 
 
 def _print_plan(specs) -> None:

@@ -155,6 +155,9 @@ def run(cfg: ExoConfig, *, dataset: Path, model: Path, workers: int | None = Non
             config=stage_config(cfg, ROUND_READS, SOLVER_MODE),
             upstream={"model": learner.key, "datasets": "+".join(hashes)},
             workers=workers, force=force, root=root, progress=rollout_progress)
+        if man.get("replaced_damaged_artifact") and on_round:
+            on_round(r, f"rebuilt the damaged {folder} "
+                        f"({'; '.join(man['replaced_damaged_artifact'])})")
         datasets.append(folder / "dataset.h5")
         hashes.append(man["content_hash"])
         if on_round:
