@@ -15,7 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from exo.network import Scaler
+from exo.config import ExoConfig
+from exo.errors import ExoError
+from exo.network import Scaler, load_model, read_meta
 
 
 def model_hash(model: Path) -> str:
@@ -125,3 +127,15 @@ class CPolicy:
         """The network, its output moved at most ``limit`` from ``prev`` (updated)."""
         sz, pr, x, y, w = self._p
         self._lim(sz, self.n_layers, pr, x, y, w, limit, prev_ptr)
+
+
+def load_policy(model: Path, cfg: ExoConfig) -> tuple[NumpyPolicy, dict]:
+    """The model folder's network as a :class:`NumpyPolicy` and its ``model.json``, checked
+    against the config's input set (one line naming the folder otherwise)."""
+    model = Path(model)
+    meta = read_meta(model)
+    if meta.get("input_set") != cfg.dnn.inputs:
+        raise ExoError(f"{model}: model was trained on input set {meta.get('input_set')!r} but "
+                       f"dnn.inputs is {cfg.dnn.inputs!r}; retrain or --set dnn.inputs=...")
+    net, _ = load_model(model)  # loads the weights once and checks them against model.json
+    return NumpyPolicy({k: v.detach().numpy() for k, v in net.state_dict().items()}, meta), meta

@@ -324,6 +324,7 @@ def dagger(
     """DAgger rounds: the learned controller drives, the NMPC labels its states, retrain."""
     from rich.progress import TextColumn
 
+    from exo.policy import load_policy
     from stages import dagger as stage
     from stages.locate import base_model_folder, dataset_path
 
@@ -333,7 +334,7 @@ def dagger(
         raise ExoError(f"dagger.rounds: 0 in {config}; set it (e.g. --set dagger.rounds=2) or "
                        "use configs/population.yaml")
     model = base_model_folder(cfg, config_path=str(config))
-    stage.load_policy(model, cfg)  # input set and architecture checked before any work
+    load_policy(model, cfg)  # input set and architecture checked before any work
     _check_writable("dagger-round")
     _prepare_kernels(cfg)
     bar = _progress("dagger", TextColumn("{task.fields[info]}"))
@@ -390,13 +391,14 @@ def evaluate(
 ) -> None:
     """Run the unseen case for every controller, then the population (SPEC §9)."""
 
+    from exo.policy import load_policy
     from stages import evaluate as stage
     from stages.locate import model_folder
 
     cfg = _load(config, list(set_ or []))
     _check_workers(workers)
     model = model or model_folder(cfg, config_path=str(config))
-    stage.load_policy(model, cfg)  # input set and architecture checked before any work
+    load_policy(model, cfg)  # input set and architecture checked before any work
     _prepare_kernels(cfg)
     _warn(stage.preflight(cfg))
     bar = _progress("population")

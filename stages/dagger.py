@@ -35,15 +35,14 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from exo import __version__
+from exo import __version__, population
 from exo.artifacts import check_cached, ensure_writable, publish, stage_dir
 from exo.config import SOLVER_MODE, ExoConfig, content_hash, stage_config
 from exo.controllers import LEARNED
 from exo.errors import ExoError
 from exo.parallel import resolve_workers
-from exo.policy import model_hash
-from stages import population
-from stages.evaluate import EVAL_READS, load_policy
+from exo.policy import load_policy, model_hash
+from stages.evaluate import EVAL_READS
 from stages.gen_data import Learner, ProgressFn, build_dataset, sample_plan
 from stages.train import dataset_hash
 

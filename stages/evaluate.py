@@ -2,7 +2,7 @@
 
 Runs the unseen case (``evaluation``: 80 kg / 1.90 m, 1.75 s cycle, a held-out trajectory,
 the disturbance, 2 ms) for the human alone, NMPC, NMPC + PI, PI alone, NMPC-DNN and Hybrid
-NMPC-DNN-PI in one process, then the population (:mod:`stages.population`) over worker
+NMPC-DNN-PI in one process, then the population (:mod:`exo.population`) over worker
 processes.  Layout under ``<artifacts>/evaluate/<key>/``::
 
     results.h5      /unseen/<controller>/<series>     (series as in ``exo simulate``; the
@@ -26,22 +26,19 @@ from pathlib import Path
 
 import numpy as np
 
-from exo import __version__
+from exo import __version__, population
 from exo.artifacts import check_cached, ensure_writable, publish, stage_dir
 from exo.config import SOLVER_MODE, ExoConfig, content_hash, resolved_dict, stage_config
 from exo.controllers import CONTROLLERS, make_controller
-from exo.errors import ExoError
 from exo.h5io import write_run
 from exo.kernels import load_kernels
 from exo.machine import cpu_model
 from exo.metrics import run_metrics
 from exo.model import JOINTS
-from exo.network import load_model, read_meta
 from exo.nmpc import ipopt_replay
 from exo.parallel import resolve_workers
-from exo.policy import NumpyPolicy, model_hash
+from exo.policy import load_policy, model_hash
 from exo.simulator import make_case, simulate
-from stages import population
 
 EVAL_READS = ("human", "robot", "straps", "nmpc", "hybrid", "disturbance", "simulation",
               "trajectories", "evaluation", "guard")
@@ -52,16 +49,6 @@ def evaluate_key(cfg: ExoConfig, model: Path) -> str:
     return content_hash({"config": stage_config(cfg, EVAL_READS, SOLVER_MODE),
                          "model": model_hash(model),
                          "version": __version__})
-
-
-def load_policy(model: Path, cfg: ExoConfig) -> tuple[NumpyPolicy, dict]:
-    model = Path(model)
-    meta = read_meta(model)
-    if meta.get("input_set") != cfg.dnn.inputs:
-        raise ExoError(f"{model}: model was trained on input set {meta.get('input_set')!r} but "
-                       f"dnn.inputs is {cfg.dnn.inputs!r}; retrain or --set dnn.inputs=...")
-    net, _ = load_model(model)  # loads the weights once and checks them against model.json
-    return NumpyPolicy({k: v.detach().numpy() for k, v in net.state_dict().items()}, meta), meta
 
 
 def preflight(cfg: ExoConfig) -> list[str]:

@@ -358,8 +358,7 @@ def run(cfg: ExoConfig, *, model: Path, precision: str = "float32", verify: bool
         force: bool = False, fmt: str = "c") -> tuple[Path, dict]:
     """Export the model's controller; with ``verify``, replay ``results`` (evaluate's
     results.h5) through the compiled export and time it."""
-    from exo.policy import model_hash
-    from stages.evaluate import load_policy
+    from exo.policy import load_policy, model_hash
 
     if precision not in CTYPE:
         raise ExoError(f"--precision: must be float32 or float64 (got {precision!r})")

@@ -336,7 +336,7 @@ def report_key(train_key: str, evaluate_key: str, dagger_key: str | None = None)
 
 def population_goals(pop: dict, rounds: list[dict] | None = None) -> list[tuple[str, str, bool]]:
     """Issue 9's population goals, recomputed from the cells: (goal, measured, met)."""
-    from stages.population import goals as measure
+    from exo.population import goals as measure
 
     g = measure(pop["cells"], pop["controllers"])
     out = []
@@ -366,7 +366,7 @@ def population_goals(pop: dict, rounds: list[dict] | None = None) -> list[tuple[
 def round_goals(summary: dict, pop: dict) -> list[dict]:
     """Per DAgger round, the population goals measured with that round's learned cells and
     the final evaluation's NMPC and NMPC + PI cells (the same cells, model-independent)."""
-    from stages.population import goals as measure
+    from exo.population import goals as measure
 
     out = []
     for r in summary["rounds"]:

@@ -85,8 +85,8 @@ def test_a_dagger_round_adds_exactly_the_visited_states_labelled_by_the_expert(d
     from exo.kernels import load_kernels
     from exo.nmpc import GaussNewtonSolver
     from exo.nmpc_problem import NmpcProblem
+    from exo.policy import load_policy
     from exo.simulator import simulate
-    from stages.evaluate import load_policy
     from stages.gen_data import sample_plan
 
     cfg, pipe = dagger_round["cfg"], dagger_round["pipeline"]
@@ -186,8 +186,8 @@ def test_dagger_through_the_cli_locates_the_last_round(dagger_round):
 def test_body_and_step_inputs_come_from_the_run_and_the_model_refuses_the_paper_set(pipeline, root):
     from exo.errors import ExoError
     from exo.network import column_names, observation_index
+    from exo.policy import load_policy
     from stages import train
-    from stages.evaluate import load_policy
 
     cfg = _cfg("dnn.inputs=paper+body+step", "dnn.epochs=2")
     X, _, run_id, runs = train.load_arrays(pipeline["dataset"], cfg)
@@ -216,9 +216,9 @@ def test_body_and_step_inputs_come_from_the_run_and_the_model_refuses_the_paper_
 def test_a_body_input_controller_sees_the_case_constants(pipeline, root, kernels):
     """In the loop the network gets the subject's mass and height and the control step."""
     from exo.controllers import make_controller
+    from exo.policy import load_policy
     from exo.simulator import make_case, simulate
     from stages import train
-    from stages.evaluate import load_policy
 
     cfg = _cfg("dnn.inputs=paper+body+step", "dnn.epochs=2")
     folder, _ = train.run(cfg, dataset=pipeline["dataset"], root=root)
@@ -244,8 +244,8 @@ def test_a_body_input_controller_sees_the_case_constants(pipeline, root, kernels
 
 @pytest.fixture(scope="module")
 def trained(pipeline):
+    from exo.policy import load_policy
     from stages import train
-    from stages.evaluate import load_policy
 
     cfg = _cfg()
     policy, meta = load_policy(pipeline["model"], cfg)
@@ -369,7 +369,7 @@ def test_each_dataset_is_split_on_its_own(pipeline, dagger_round):
 def test_the_range_guard_uses_the_training_inputs_not_the_warm_start_scalers(dagger_round):
     from exo.config import Guard
     from exo.controllers import InputGuard
-    from stages.evaluate import load_policy
+    from exo.policy import load_policy
 
     r = dagger_round["summary"]["rounds"]
     cfg = _cfg()

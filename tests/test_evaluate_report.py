@@ -8,8 +8,8 @@ from conftest import SMOKE, run_exo
 
 from exo.config import Hybrid, load_config
 from exo.controllers import DnnController, HybridController
+from exo.policy import load_policy
 from exo.simulator import Observation, make_case, simulate
-from stages.evaluate import load_policy
 
 FIGURES = ("fig4_training_mse.png", "fig5_tracking.png", "fig6_hybrid_split.png",
            "fig7_robot_states.png", "fig8_human_torque.png", "population_cycle_time.png",

@@ -16,9 +16,9 @@ from exo.config import load_config
 from exo.controllers import HybridController
 from exo.errors import ExoError
 from exo.kernels import find_compiler
+from exo.policy import load_policy
 from exo.simulator import Observation
 from stages import export
-from stages.evaluate import load_policy
 
 needs_cc = pytest.mark.skipif(find_compiler() is None, reason="no C compiler (gcc) on this machine")
 

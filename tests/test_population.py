@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 from conftest import REPO, SMOKE, run_exo
 
+from exo import population
 from exo.config import Hybrid, load_config
 from exo.controllers import NmpcController, PiOnBase
 from exo.metrics import rms
 from exo.simulator import make_case, simulate
 from exo.stability import loop_warnings
-from stages import population
 from stages.report import _map_grid, envelope_rows, fig_population
 
 CORNERS = [(1.45, 18.0), (1.45, 35.0), (2.00, 18.0), (2.00, 35.0)]

@@ -1,0 +1,114 @@
+"""One cached stage: what every stage's artifact goes through, written once.
+
+A stage is declared by a :class:`StageSpec` (its folder name, the config fields it reads,
+those it ignores) and run through a :class:`CachedStage`, which owns the protocol::
+
+    spec.key(cfg, **inputs)        content hash of what the stage reads + upstream hashes
+    stage = spec.open(key, root)   <root>/<name>/<key>/: verified against its manifest
+    stage.cached(force)            the manifest when intact and not forced, else None
+    stage.begin()                  the output folder is writable (one-line error otherwise)
+    stage.work                     <key>.partial/: finished pieces of an interrupted run
+    stage.publish(build, ...)      build into a temporary folder, manifest, rename, cleanup
+
+so a stage implements only its computation and its ``build(tmp) -> manifest fields``.  A
+damaged artifact (a file whose size or checksum differs from the manifest) is rebuilt and
+the new manifest says what was wrong with the old one; the ``.partial`` folder survives
+``--force`` and Ctrl-C, so a resumed run reuses what was finished for the same key.
+"""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from exo import __version__
+from exo.artifacts import check_cached, ensure_writable, publish, stage_dir
+from exo.config import ExoConfig, content_hash, stage_config
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    """What a cached stage is: its artifact folder's name and the config it reads.
+
+    ``reads`` are the sections or dotted fields of the resolved config the stage's output
+    depends on, ``ignores`` the fields among them that change how, not what, it computes
+    (they stay out of the key).  ``config_field`` is where that part of the config sits in
+    the key: under ``"config"``, or merged at the top level (``None``: the layout the train,
+    export and report keys have always had, kept so their artifacts' keys do not move).
+    """
+
+    name: str
+    reads: tuple[str, ...] = ()
+    ignores: tuple[str, ...] = ()
+    config_field: str | None = "config"
+
+    def config(self, cfg: ExoConfig | None) -> dict[str, Any]:
+        """The part of ``cfg`` this stage reads (recorded in its manifest)."""
+        if cfg is None or not self.reads:
+            return {}
+        return stage_config(cfg, self.reads, self.ignores)
+
+    def key(self, cfg: ExoConfig | None, **inputs: Any) -> str:
+        """The artifact key: the config the stage reads, its upstream ``inputs`` (hashes of
+        models and datasets, flags that change the output) and the package version.  An
+        input given as None is left out (an optional upstream)."""
+        part = self.config(cfg)
+        obj: dict[str, Any] = {self.config_field: part} if self.config_field else dict(part)
+        obj.update({k: v for k, v in inputs.items() if v is not None})
+        obj["version"] = __version__
+        return content_hash(obj)
+
+    def folder(self, key: str, root: Path | None = None) -> Path:
+        return stage_dir(self.name, key, root)
+
+    def open(self, key: str, root: Path | None = None, folder: Path | None = None) -> CachedStage:
+        """The stage's artifact at ``key`` (or at an explicit ``folder``)."""
+        return CachedStage(self, key, folder or self.folder(key, root))
+
+
+class CachedStage:
+    """One artifact of one stage: found and verified on creation, published once."""
+
+    def __init__(self, spec: StageSpec, key: str, folder: Path):
+        self.spec, self.key, self.folder = spec, key, folder
+        self.found = check_cached(folder)
+
+    @property
+    def damage(self) -> list[str]:
+        """What was wrong with a damaged artifact at this place (empty: none or intact)."""
+        return self.found.damage
+
+    def cached(self, force: bool = False) -> dict | None:
+        """The verified manifest (``cached: True``), or None to build (``force``, absent or
+        damaged)."""
+        return None if force else self.found.manifest
+
+    @property
+    def work(self) -> Path:
+        """``<key>.partial``: the pieces an interrupted build of this very key left behind
+        (valid whatever the flags: ``--force`` rebuilds the artifact, it does not throw away
+        finished pieces)."""
+        return self.folder.with_name(self.folder.name + ".partial")
+
+    def begin(self) -> Path:
+        """Check, before any work, that the artifact can be written; return :attr:`work`
+        (not created: a stage that resumes makes it)."""
+        ensure_writable(self.folder.parent)
+        return self.work
+
+    def publish(self, build: Callable[[Path], dict], *, cfg: ExoConfig | None = None,
+                config: dict | None = None, upstream: dict | None = None) -> dict:
+        """Write the artifact (:func:`exo.artifacts.publish`) and remove the work folder.
+
+        The manifest records the config this stage reads (from ``cfg``, or ``config`` when
+        the stage records something else) and the ``upstream`` hashes.
+        """
+        if config is None and cfg is not None:
+            config = self.spec.config(cfg)
+        manifest = publish(self.folder, self.spec.name, self.key, build, config=config,
+                           upstream=upstream, replaced=self.damage)
+        shutil.rmtree(self.work, ignore_errors=True)
+        return manifest
