@@ -1,4 +1,4 @@
-# Learned controllers for the whole adult population (issue 9): the paper's model and
+# Learned controllers for the whole adult population: the paper's model and
 # controller (paper.yaml, which stays the paper's experiment), trained on bodies, cycle
 # times and disturbances drawn over the population of SPEC §9, then DAgger rounds.
 # `make population` runs gen-data → train → dagger → evaluate → report on it.

@@ -29,3 +29,6 @@ evaluation:
     cycle_times: [1.25]
     disturbance_scales: [3.0]
     base_cycle_time: 1.25
+
+report:
+  goals_expected: false     # shrunken: its goal misses are expected, not failures

@@ -1,439 +1,75 @@
-"""Configuration: schema (with units), loading, dotted overrides, validation, hashing.
+"""Configuration: loading, dotted overrides, validation; the one import for config users.
 
 The pipeline is deliberately split in steps (STYLE.md):
 
 1. :func:`read_yaml` reads a file with ``yaml.safe_load``;
-2. :func:`apply_overrides` applies ``--set a.b.c=value`` overrides (values parsed as YAML);
-3. :func:`validate` checks the tree against :class:`ExoConfig` (unknown keys rejected,
-   every problem reported as one line naming its dotted path), and
-4. :func:`check_consistency` checks relations between fields in one place.
+2. :func:`apply_overrides` applies ``a.b.c=value`` overrides (values parsed as YAML);
+3. :func:`validate` checks the tree against :class:`~exo.schema.ExoConfig` (unknown keys
+   rejected, every problem reported as one line naming its dotted path), and
+4. :func:`~exo.consistency.check_consistency` checks relations between fields in one place.
 
-:func:`load_config` runs all four.  Every number of SPEC.md lives in ``configs/paper.yaml``;
-the defaults below are only what a field means when a file leaves it out.
+:func:`load_config` runs all four.  The schema lives in :mod:`exo.schema`, the cache keys
+in :mod:`exo.cache_keys`; both are re-exported here, so ``from exo.config import X`` is the
+one import a config user needs.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Any
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ValidationError
 
+from exo.cache_keys import SOLVER_MODE, content_hash, resolved_dict, stage_config
+from exo.consistency import check_consistency
 from exo.errors import ConfigError
-
-PosFloat = Annotated[float, Field(gt=0)]
-NonNegFloat = Annotated[float, Field(ge=0)]
-Vec3 = tuple[float, float, float]
-PosVec3 = tuple[PosFloat, PosFloat, PosFloat]
-NonNegVec3 = tuple[NonNegFloat, NonNegFloat, NonNegFloat]
-Range = tuple[float, float]
-
-
-class _Strict(BaseModel):
-    # no inf/nan anywhere: a bound of inf or a gain of nan is never what a user meant
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-
-class Body(_Strict):
-    """A human body."""
-
-    mass: Annotated[float, Field(gt=20, le=250)] = 75.0
-    """Total body mass, kg."""
-    height: Annotated[float, Field(gt=1.0, le=2.5)] = 1.75
-    """Standing height, m."""
-
-
-class Brain(_Strict):
-    """The human's feedback-linearising 'brain' (SPEC §4)."""
-
-    kp: PosVec3 = (400.0, 400.0, 400.0)
-    """Position gains of the error dynamics ë + Kd ė + Kp e = 0, 1/s²."""
-    kd: PosVec3 = (40.0, 40.0, 40.0)
-    """Velocity gains, 1/s."""
-
-
-class Human(_Strict):
-    brain: Brain = Brain()
-    sensing_delay: Annotated[float, Field(gt=0, le=0.2)] = 0.002
-    """Time constant τ_s of the human's sensing of the interaction torque, s: the brain
-    compensates T̂_int with dT̂/dt = (T_int − T̂) / τ_s (a first-order lag, so the plant
-    stays an ODE and does not change when the integration step does)."""
-
-
-class Robot(_Strict):
-    """Exoskeleton links as slender rods (SPEC §3)."""
-
-    masses: PosVec3 = (2.5, 3.5, 5.0)
-    """Link masses shank, thigh, upper body, kg."""
-    com_fraction: tuple[
-        Annotated[float, Field(gt=0, lt=1)],
-        Annotated[float, Field(gt=0, lt=1)],
-        Annotated[float, Field(gt=0, lt=1)],
-    ] = (0.5, 0.5, 0.5)
-    """COM position from the lower joint, fraction of the link length."""
-    lengths: PosVec3 | None = None
-    """Link lengths, m; null aligns them with the human's links."""
-
-
-class Straps(_Strict):
-    """Human–robot straps as joint-space spring–dampers (SPEC §4)."""
-
-    stiffness: PosVec3 = (1000.0, 1000.0, 1000.0)
-    """K_s per joint, N·m/rad."""
-    damping: NonNegVec3 = (200.0, 100.0, 100.0)
-    """B_s per joint, N·m·s/rad."""
-    lever_arm: PosVec3 = (0.5, 0.4, 0.4)
-    """Torque arm r per joint converting torque to strap force F = T / r, m."""
-
-
-class Nmpc(_Strict):
-    """The NMPC expert (SPEC §5)."""
-
-    prediction_horizon: Annotated[int, Field(ge=1, le=50)] = 3
-    """P, control steps."""
-    control_horizon: Annotated[int, Field(ge=1, le=50)] = 3
-    """M ≤ P, control steps; inputs after move M are held."""
-    r1_diag: tuple[NonNegFloat, NonNegFloat, NonNegFloat, NonNegFloat, NonNegFloat, NonNegFloat] = (
-        1.0, 1.0, 1.0, 0.05, 0.05, 0.05,
-    )
-    """diag of one block of R1 = I_P ⊗ diag(r1_diag) on (θ, θ̇) errors."""
-    r2: NonNegFloat = 1e-5
-    """R2 = r2 · I on Δu, 1/(N·m)²."""
-    du_max: PosFloat = 5.0
-    """Bound on |Δu| per step and joint, N·m."""
-    c1: NonNegVec3 = (0.05, 0.05, 0.1)
-    """C1 diagonal of Eq. 8, rad/N."""
-    c2: NonNegVec3 = (0.01, 0.01, 0.03)
-    """C2 diagonal of Eq. 9, rad/(s·N)."""
-    cost_scale: PosFloat = 1e5
-    """Factor on the whole cost (optimum unchanged; keeps solver tolerances meaningful)."""
-    max_iter: Annotated[int, Field(ge=1, le=200)] = 20
-    """SQP iteration cap; reaching it is flagged per solve."""
-    tol: PosFloat = 1e-10
-    """SQP stops when the step's largest |Δu| change is below this, N·m."""
-    solver: Literal["auto", "compiled", "interpreted"] = "auto"
-    """'compiled': generated C (needs a C compiler); 'interpreted': CasADi + SciPy;
-    'auto': compiled when a compiler is found, else interpreted with a warning."""
-
-
-class Hybrid(_Strict):
-    """Hybrid NMPC-DNN-PI (Eq. 10)."""
-
-    kp: NonNegFloat = 0.2
-    """K_P on F_int − F_intd, N·m/N."""
-    ki: NonNegFloat = 0.13
-    """K_I on the running sum of F_int − F_intd over control steps, N·m/N."""
-    anti_windup: bool = False
-    """Clamp the integral sum (off reproduces Eq. 10 exactly)."""
-    integral_limit: PosFloat | None = None
-    """|K_I Σ| bound per joint when anti_windup is on, N·m."""
-    output_limit: PosFloat | None = None
-    """|T_R| saturation per joint, N·m; null for none."""
-    rate_limit: PosFloat | None = None
-    """|T_R(k) − T_R(k−1)| bound per joint and control step, N·m, for every controller
-    without the NMPC's own move bound (NMPC-DNN, hybrid, NMPC + PI, PI alone): the expert
-    never moves T_R by more than nmpc.du_max per step, a static network cannot know that.
-    null: none (Eq. 10 exactly)."""
-
-
-class DisturbanceTerm(_Strict):
-    amplitude: float
-    """N·m."""
-    frequency: NonNegFloat
-    """Angular frequency ω, rad/s."""
-    phase: float = 0.0
-    """rad."""
-
-
-class Disturbance(_Strict):
-    """d(t) = Σ a sin(ω t + φ) on every robot joint (SPEC §6)."""
-
-    terms: Annotated[list[DisturbanceTerm], Field(max_length=4)] = [
-        DisturbanceTerm(amplitude=5.0, frequency=1.0, phase=0.0),
-        DisturbanceTerm(amplitude=0.2, frequency=1000.0, phase=1.5707963267948966),
-    ]
-
-
-class Simulation(_Strict):
-    """Closed-loop simulation (SPEC §6)."""
-
-    substeps: Annotated[int, Field(ge=1, le=64)] = 4
-    """RK4 plant substeps per call of the compiled plant step (a structure number)."""
-    max_substep: Annotated[float, Field(gt=0, le=0.01)] = 0.0005
-    """Longest RK4 substep, s, whatever the body (resolves the disturbance's 1000 rad/s
-    term: ω Δt ≤ 0.5)."""
-    stability_margin: Annotated[float, Field(gt=0, le=1)] = 0.5
-    """Per case the substep is at most this fraction of the largest stable RK4 step of
-    the plant's fastest mode (exo.stability); a control step takes as many plant calls
-    as that needs."""
-    joint_lower_deg: Vec3 = (10.0, -30.0, -180.0)
-    """Joint limits (θ1, θ2, θ3) below which a run counts as diverged, degrees."""
-    joint_upper_deg: Vec3 = (130.0, 165.0, 45.0)
-    """Joint limits above which a run counts as diverged, degrees."""
-
-
-class Plausibility(_Strict):
-    """What a drawn squat must satisfy to enter the family (exo.trajectories)."""
-
-    max_hip_argument: Annotated[float, Field(gt=0, le=1)] = 0.95
-    """|argument| of the hip's arcsine solution stays below this along the path (1 is the
-    edge of reach, where the hip angle's derivatives blow up)."""
-    hip_min_deg: float = -160.0
-    """Lowest hip angle θ3 a person takes (trunk flexion), degrees."""
-    hip_max_deg: float = 10.0
-    """Highest hip angle θ3 (trunk extension), degrees."""
-
-
-class Trajectories(_Strict):
-    """The synthetic squat family (SPEC §7); angles in degrees, times as cycle fractions."""
-
-    seed: int = 2025
-    n_train: Annotated[int, Field(ge=1)] = 25
-    n_eval: Annotated[int, Field(ge=1)] = 5
-    knee_flexion_deg: Range = (60.0, 125.0)
-    """Peak knee flexion θ2."""
-    ankle_knee_ratio: Range = (0.25, 0.45)
-    """Peak ankle dorsiflexion (90° − θ1) over peak knee flexion."""
-    com_offset: Range = (0.0, 0.03)
-    """Whole-body COM ahead of the ankle at the bottom, fraction of height."""
-    descent_fraction: Range = (0.35, 0.5)
-    """Share of the moving part of the cycle spent going down."""
-    hold_fraction: Range = (0.0, 0.15)
-    """Pause at the bottom, fraction of the cycle."""
-    stand_fraction: Annotated[float, Field(ge=0, lt=0.5)] = 0.1
-    """Pause standing at the start of each cycle, fraction of the cycle."""
-    foot_support: Range = (-0.03, 0.10)
-    """Heel and toe positions relative to the ankle, fraction of height; the COM stays between."""
-    plausibility: Plausibility = Plausibility()
-
-
-class Case(_Strict):
-    """One closed-loop case (``exo simulate``)."""
-
-    body: Body = Body(mass=75.0, height=1.70)
-    cycle_time: Annotated[float, Field(gt=0.2, le=20)] = 3.0
-    """Squat cycle time, s."""
-    n_cycles: Annotated[int, Field(ge=1, le=100)] = 1
-    trajectory: Annotated[int, Field(ge=0)] = 0
-    """Trajectory id: 0..n_train−1 are training ones, n_train.. held out."""
-    control_step: Annotated[float, Field(gt=0, le=0.05)] = 0.002
-    """Zero-order-hold control step, s (``exo simulate`` and ``exo bench``)."""
-    disturbance: bool = False
-    controller: Literal["nmpc", "none"] = "nmpc"
-
-
-class Sampling(_Strict):
-    """Rollout conditions drawn over the adult population instead of a grid (issue 9):
-    height, BMI, cycle time, disturbance amplitude and phase from one seeded Latin
-    hypercube; per run, a seeded draw decides whether the disturbance is on, which
-    trajectory (of ``dataset.trajectories``) and which control step (of
-    ``dataset.control_steps``) it takes."""
-
-    runs: Annotated[int, Field(ge=1)] = 100
-    """Rollouts."""
-    seed: int = 0
-    heights: Range = (1.45, 2.00)
-    """Body heights, m (uniform in the hypercube)."""
-    bmi: Range = (18.0, 35.0)
-    """Body mass indices, kg/m² (mass = BMI · height²)."""
-    cycle_times: Range = (1.25, 6.0)
-    """Squat cycle times, s."""
-    cycle_time_scale: Literal["linear", "log"] = "linear"
-    """How cycle times fill their range: 'linear' uniformly; 'log' with density ∝ 1/T, so
-    that every cycle time gets about as many samples (a run's samples grow with T) and fast
-    squats are not outnumbered five to one by slow ones."""
-    disturbance_share: Annotated[float, Field(ge=0, le=1)] = 0.5
-    """Share of runs with the disturbance on."""
-    disturbance_scales: Range = (0.0, 3.0)
-    """Factor on every disturbance amplitude, on the runs that have it."""
-
-
-class Dataset(_Strict):
-    """The training-data grid (SPEC §7), or population sampling (``sampling``)."""
-
-    trajectories: list[Annotated[int, Field(ge=0)]] | None = None
-    """Trajectory ids to roll out; null = every training trajectory (0..n_train−1)."""
-    bodies: list[Body] = [Body()]
-    cycle_times: list[PosFloat] = [3.0]
-    """Squat cycle times, s."""
-    control_steps: list[Annotated[float, Field(gt=0, le=0.05)]] = [0.002]
-    """Control steps, s (the paper: several, larger ones giving larger tracking errors)."""
-    cycles_per_run: Annotated[int, Field(ge=1)] = 1
-    """Squat cycles in one rollout."""
-    disturbance: bool = False
-    """Apply the config's disturbance during data generation."""
-    seed: int = 0
-    """Base of the per-run seeds (run seed = seed + run id)."""
-    initial_offset_deg: NonNegFloat = 0.0
-    """Robot joints start offset from the human's by U(−a, a) degrees drawn from the run's
-    seed (0: aligned, the rollouts are then fully deterministic)."""
-    sampling: Sampling | None = None
-    """Draw bodies, cycle times and disturbances over the population (then ``bodies``,
-    ``cycle_times`` and ``disturbance`` are not used); null: the grid."""
-
-
-class Dnn(_Strict):
-    """The NMPC-imitating network and its training (Section 3.3)."""
-
-    hidden: Annotated[list[Annotated[int, Field(ge=1, le=4096)]], Field(min_length=1)] = [50, 50, 50]
-    """Hidden layer widths."""
-    activation: Literal["tanh"] = "tanh"
-    """tanh = the paper's bipolar sigmoid 2/(1+e^(−x)) − 1 = tanh(x/2), up to weight scale."""
-    inputs: Literal["paper", "paper+prev", "paper+body", "paper+step", "paper+body+step"] = "paper"
-    """'paper': θ_R, θ̇_R, T_int, T_intd (12); 'paper+prev' adds the previous T_R (15);
-    'paper+body' the subject's mass and height (14); 'paper+step' the control step (13)."""
-    optimizer: Literal["rprop", "adam"] = "rprop"
-    """'rprop': full-batch Resilient Backpropagation (the paper); 'adam': mini-batch."""
-    epochs: Annotated[int, Field(ge=1)] = 275
-    seed: int = 0
-    """Seeds the weight initialisation and the validation split."""
-    rprop_lr: PosFloat = 0.01
-    """Rprop initial step size."""
-    rprop_etas: tuple[PosFloat, PosFloat] = (0.5, 1.2)
-    """Rprop step decrease and increase factors (η−, η+)."""
-    rprop_step_sizes: tuple[PosFloat, PosFloat] = (1e-6, 1.0)
-    """Rprop minimum and maximum step size."""
-    adam_lr: PosFloat = 1e-3
-    batch_size: Annotated[int, Field(ge=1)] = 4096
-    """Adam mini-batch size."""
-    val_fraction: Annotated[float, Field(ge=0, lt=1)] = 0.1
-    """Share of the (non-held-out) runs kept for validation, whole runs only."""
-    val_bodies: list[Body] = []
-    """Bodies whose every run goes to validation (held-out bodies)."""
-    checkpoint_every: Annotated[int, Field(ge=1)] = 25
-    """Epochs between resumable checkpoints."""
-    chunk_rows: Annotated[int, Field(ge=1024)] = 16384
-    """Rows per forward/backward chunk of a full-batch epoch: bounds memory, and 16k rows
-    keep the activations in cache (3× faster per epoch than 1M-row chunks, measured)."""
-    threads: Annotated[int, Field(ge=1)] | None = None
-    """Torch CPU threads; null = every core."""
-    exclude_diverged: bool = True
-    """Leave out samples of diverged runs (the explicit filter of the data stage)."""
-    exclude_failed_solves: bool = True
-    """Leave out samples whose NMPC solve did not succeed."""
-
-
-ControllerName = Literal["nmpc", "nmpc+pi", "pi", "nmpc-dnn", "hybrid"]
-
-
-class Population(_Strict):
-    """The population robustness evaluation (SPEC §9): bodies height × BMI (mass = BMI·h²),
-    each under every cycle time (at ``base_disturbance_scale``) and every disturbance scale
-    (at ``base_cycle_time``), on every held-out trajectory, for every controller."""
-
-    heights: Annotated[list[Annotated[float, Field(gt=1.0, le=2.5)]], Field(min_length=1)] = [
-        1.45, 1.56, 1.67, 1.78, 1.89, 2.00]
-    """Body heights, m."""
-    bmi: Annotated[list[Annotated[float, Field(gt=10, le=60)]], Field(min_length=1)] = [
-        18.0, 23.7, 29.3, 35.0]
-    """Body mass indices, kg/m²."""
-    cycle_times: list[Annotated[float, Field(gt=0.2, le=20)]] = [1.25, 1.75, 3.0, 6.0]
-    """Squat cycle times of the bodies × cycle-time map, s."""
-    disturbance_scales: list[NonNegFloat] = [0.0, 1.0, 2.0, 3.0]
-    """Factors on the disturbance amplitudes of the bodies × disturbance map."""
-    base_cycle_time: Annotated[float, Field(gt=0.2, le=20)] = 1.75
-    """Cycle time of the bodies × disturbance map, s."""
-    base_disturbance_scale: NonNegFloat = 1.0
-    """Disturbance scale of the bodies × cycle-time map."""
-    trajectories: list[Annotated[int, Field(ge=0)]] | None = None
-    """Trajectory ids; null = every held-out one (n_train..n_train+n_eval−1)."""
-    n_cycles: Annotated[int, Field(ge=1, le=20)] = 1
-    controllers: list[ControllerName] = ["nmpc", "nmpc+pi", "pi", "nmpc-dnn", "hybrid"]
-    error_bounds: tuple[PosFloat, PosFloat, PosFloat] = (0.2, 0.1, 0.1)
-    """A run is within bounds when RMS(T_int − T_intd) ≤ this × RMS(T_intd), per joint
-    (ankle, knee, hip; SPEC §9)."""
-
-
-class Evaluation(_Strict):
-    """The unseen case of Section 4 (SPEC §8) and the population evaluation (SPEC §9)."""
-
-    body: Body = Body(mass=80.0, height=1.90)
-    cycle_time: PosFloat = 1.75
-    """Squat cycle time, s."""
-    n_cycles: Annotated[int, Field(ge=1, le=50)] = 2
-    trajectory: Annotated[int, Field(ge=0)] = 25
-    """A held-out trajectory id (≥ trajectories.n_train)."""
-    control_step: Annotated[float, Field(gt=0, le=0.05)] = 0.002
-    """Control step of the unseen case and of the whole population, s."""
-    disturbance: bool = True
-    ipopt_samples: Annotated[int, Field(ge=0)] = 100
-    """States of the NMPC run re-solved by IPOPT for the paper-comparable NMPC timing."""
-    population: Population = Population()
-
-
-class Dagger(_Strict):
-    """Dataset aggregation (issue 9): roll the learned controller out, label every state it
-    visits with the expert's NMPC solution there, add them to the data, retrain."""
-
-    rounds: Annotated[int, Field(ge=0, le=20)] = 0
-    """Rounds; 0: none (the paper)."""
-    controller: Literal["nmpc-dnn", "hybrid"] = "hybrid"
-    """The learned controller that drives the rollouts (the expert only labels)."""
-    sampling: Sampling = Sampling(seed=1000)
-    """The conditions of each round's rollouts (``sampling.seed + round`` seeds round r);
-    trajectories and control steps from ``dataset``."""
-    epochs: Annotated[int, Field(ge=1)] = 100
-    """Training epochs per round, warm-started from the previous round's model (its
-    input and output scalers kept)."""
-    rprop_lr: PosFloat = 0.001
-    """Rprop's initial step size in a round (the warm start is near a minimum: the first
-    training's 0.01 steps throw it out, measured on the smoke config: MSE 0.26 → 1.9 %)."""
-    evaluate_rounds: bool = True
-    """Evaluate every round's learned controllers on the population (the per-round
-    robustness envelope of the report)."""
-
-
-class Guard(_Strict):
-    """A runtime guard for the learned controllers (issue 9): when the network's input is
-    outside the training envelope, the controller falls back.  Off reproduces the paper."""
-
-    enabled: bool = False
-    kind: Literal["range", "mahalanobis"] = "range"
-    """'range': some input beyond the training min/max by more than ``margin``;
-    'mahalanobis': the squared Mahalanobis distance of the scaled input from the training
-    mean above ``threshold``."""
-    margin: NonNegFloat = 0.1
-    """Allowed excess beyond the training range, as a fraction of that range ('range')."""
-    threshold: PosFloat | None = None
-    """'mahalanobis': d² above which the guard fires; null: 2 × the largest d² of the
-    training set (saved with the model)."""
-    fallback: Literal["nmpc", "hold"] = "nmpc"
-    """What runs while it fires: the NMPC expert, or the previous output held."""
-
-
-class Checks(_Strict):
-    """Checks made before a stage runs (they warn, they do not stop the run)."""
-
-    max_loop_growth_rate: NonNegFloat = 2.0
-    """Warn when the NMPC closed loop linearised at standing has a mode growing faster
-    than this, 1/s (2: e-fold in 0.5 s, visible within one squat), exo.stability."""
-
-
-class ExoConfig(_Strict):
-    """The whole configuration."""
-
-    name: str = "unnamed"
-    human: Human = Human()
-    robot: Robot = Robot()
-    straps: Straps = Straps()
-    nmpc: Nmpc = Nmpc()
-    hybrid: Hybrid = Hybrid()
-    disturbance: Disturbance = Disturbance()
-    simulation: Simulation = Simulation()
-    trajectories: Trajectories = Trajectories()
-    simulate: Case = Case()
-    dataset: Dataset = Dataset()
-    dnn: Dnn = Dnn()
-    evaluation: Evaluation = Evaluation()
-    dagger: Dagger = Dagger()
-    guard: Guard = Guard()
-    checks: Checks = Checks()
-
-
-# ---------------------------------------------------------------------------------------
+from exo.schema import (
+    Body,
+    Brain,
+    Case,
+    Checks,
+    ControllerName,
+    Dagger,
+    Dataset,
+    Disturbance,
+    DisturbanceTerm,
+    Dnn,
+    Evaluation,
+    ExoConfig,
+    Guard,
+    Human,
+    Hybrid,
+    Nmpc,
+    NonNegFloat,
+    NonNegVec3,
+    Plausibility,
+    Population,
+    PosFloat,
+    PosVec3,
+    Range,
+    Report,
+    Robot,
+    Sampling,
+    Simulation,
+    Straps,
+    Trajectories,
+    Vec3,
+)
+
+__all__ = [
+    "SOLVER_MODE", "Body", "Brain", "Case", "Checks", "ControllerName", "Dagger", "Dataset",
+    "Disturbance", "DisturbanceTerm", "Dnn", "Evaluation", "ExoConfig", "Guard", "Human",
+    "Hybrid", "Nmpc", "NonNegFloat", "NonNegVec3", "Plausibility", "Population", "PosFloat",
+    "PosVec3", "Range", "Report", "Robot", "Sampling", "Simulation", "Straps", "Trajectories",
+    "Vec3", "apply_overrides", "check_consistency", "content_hash", "load_config",
+    "read_yaml", "resolved_dict", "stage_config", "validate",
+]
+
+OVERRIDE = "override"
+"""The argument name of an override problem (:class:`~exo.errors.ConfigError`): a front
+end shows its own option for it (the CLI's ``--set``)."""
 
 
 def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
@@ -482,22 +118,25 @@ def apply_overrides(tree: dict[str, Any], overrides: list[str]) -> dict[str, Any
     tree = json.loads(json.dumps(tree))
     for item in overrides:
         if "=" not in item:
-            raise ConfigError([f"--set {item!r}: expected KEY=VALUE, e.g. nmpc.du_max=4"])
+            raise ConfigError([f"{OVERRIDE} {item!r}: expected KEY=VALUE, e.g. nmpc.du_max=4"],
+                              argument=OVERRIDE)
         key, raw = item.split("=", 1)
         parts = key.strip().split(".")
         if not all(parts):
-            raise ConfigError([f"--set {item!r}: empty part in key {key!r}"])
+            raise ConfigError([f"{OVERRIDE} {item!r}: empty part in key {key!r}"], argument=OVERRIDE)
         try:
             value = yaml.safe_load(raw)
         except yaml.YAMLError:
-            raise ConfigError([f"--set {key}: value {raw!r} is not valid YAML"]) from None
+            raise ConfigError([f"{OVERRIDE} {key}: value {raw!r} is not valid YAML"],
+                              argument=OVERRIDE) from None
         node = tree
         for part in parts[:-1]:
             nxt = node.get(part)
             if nxt is None:
                 nxt = node[part] = {}
             if not isinstance(nxt, dict):
-                raise ConfigError([f"--set {key}: {part!r} is a value, not a section"])
+                raise ConfigError([f"{OVERRIDE} {key}: {part!r} is a value, not a section"],
+                                  argument=OVERRIDE)
             node = nxt
         node[parts[-1]] = value
     return tree
@@ -561,121 +200,9 @@ def validate(tree: dict[str, Any]) -> ExoConfig:
         raise ConfigError(lines) from None
 
 
-def _sampling_problems(where: str, sa: Sampling) -> list[str]:
-    out = []
-    for name in ("heights", "bmi", "cycle_times", "disturbance_scales"):
-        lo, hi = getattr(sa, name)
-        if lo > hi:
-            out.append(f"{where}.{name}: lower bound {lo} above upper bound {hi}")
-    if not (1.0 < sa.heights[0] and sa.heights[1] <= 2.5):
-        out.append(f"{where}.heights: must lie within (1.0, 2.5] m (got {list(sa.heights)})")
-    if not (10 < sa.bmi[0] and sa.bmi[1] <= 60):
-        out.append(f"{where}.bmi: must lie within (10, 60] kg/m² (got {list(sa.bmi)})")
-    if sa.cycle_times[0] <= 0.2:
-        out.append(f"{where}.cycle_times: must be above 0.2 s (got {list(sa.cycle_times)})")
-    if sa.disturbance_scales[0] < 0:
-        out.append(f"{where}.disturbance_scales: must be ≥ 0 (got {list(sa.disturbance_scales)})")
-    return out
-
-
-def check_consistency(cfg: ExoConfig) -> None:
-    """Relations between fields, all in one place."""
-    problems = []
-    if cfg.nmpc.control_horizon > cfg.nmpc.prediction_horizon:
-        problems.append(
-            "nmpc.control_horizon: must be ≤ nmpc.prediction_horizon "
-            f"({cfg.nmpc.control_horizon} > {cfg.nmpc.prediction_horizon})"
-        )
-    for name in ("knee_flexion_deg", "ankle_knee_ratio", "com_offset", "descent_fraction",
-                 "hold_fraction", "foot_support"):
-        lo, hi = getattr(cfg.trajectories, name)
-        if lo > hi:
-            problems.append(f"trajectories.{name}: lower bound {lo} above upper bound {hi}")
-    lo, hi = cfg.trajectories.knee_flexion_deg
-    if lo < 0 or hi > 150:
-        problems.append(f"trajectories.knee_flexion_deg: must lie within [0, 150] (got {lo}, {hi})")
-    n_traj = cfg.trajectories.n_train + cfg.trajectories.n_eval
-    for section in ("simulate", "evaluation"):
-        tid = getattr(cfg, section).trajectory
-        if tid >= n_traj:
-            problems.append(f"{section}.trajectory: id {tid} out of range 0..{n_traj - 1}")
-    sim = cfg.simulation
-    for j, (a, b) in enumerate(zip(sim.joint_lower_deg, sim.joint_upper_deg, strict=True)):
-        if a >= b:
-            problems.append(f"simulation.joint_lower_deg: joint {j + 1} lower limit {a} ≥ upper {b}")
-    if cfg.evaluation.trajectory < cfg.trajectories.n_train:
-        problems.append(f"evaluation.trajectory: id {cfg.evaluation.trajectory} is a training "
-                        f"trajectory; use one of {cfg.trajectories.n_train}..{n_traj - 1}")
-    ds = cfg.dataset
-    for tid in ds.trajectories or []:
-        if tid >= cfg.trajectories.n_train:
-            problems.append(f"dataset.trajectories: id {tid} is not a training trajectory "
-                            f"(0..{cfg.trajectories.n_train - 1})")
-    pop = cfg.evaluation.population
-    for tid in pop.trajectories or []:
-        if not cfg.trajectories.n_train <= tid < n_traj:
-            problems.append(f"evaluation.population.trajectories: id {tid} is not a held-out "
-                            f"trajectory ({cfg.trajectories.n_train}..{n_traj - 1})")
-    for where, sa in (("dataset.sampling", ds.sampling), ("dagger.sampling", cfg.dagger.sampling)):
-        if sa is not None:
-            problems += _sampling_problems(where, sa)
-    hy = cfg.hybrid
-    if hy.anti_windup and hy.integral_limit is None:
-        problems.append("hybrid.integral_limit: required when hybrid.anti_windup is true")
-    pl = cfg.trajectories.plausibility
-    if pl.hip_min_deg >= pl.hip_max_deg:
-        problems.append(f"trajectories.plausibility.hip_min_deg: {pl.hip_min_deg} is not below "
-                        f"hip_max_deg {pl.hip_max_deg}")
-    if problems:
-        raise ConfigError(problems)
-    from exo.trajectories import squat_family
-
-    squat_family(cfg.trajectories)  # draws the family once (cached): ConfigError if it cannot
-
-
 def load_config(path: str | Path, overrides: list[str] | None = None) -> ExoConfig:
     """Read, override, validate and cross-check a config file."""
     tree = apply_overrides(read_yaml(path), overrides or [])
     cfg = validate(tree)
     check_consistency(cfg)
     return cfg
-
-
-def resolved_dict(cfg: ExoConfig) -> dict[str, Any]:
-    """Plain JSON-able dict of every value (defaults included)."""
-    return cfg.model_dump(mode="json")
-
-
-SOLVER_MODE = ("nmpc.solver",)
-"""Fields that change how a stage computes, not what: compiled or interpreted NMPC give the
-same solutions (tests/test_nmpc.py), so they stay out of every cache key."""
-
-
-def stage_config(cfg: ExoConfig, reads: tuple[str, ...],
-                 ignores: tuple[str, ...] = ()) -> dict[str, Any]:
-    """The part of the resolved config a stage reads: the sections or fields named in
-    ``reads`` (dotted), less the fields in ``ignores`` (ones that change how, not what, it
-    computes).  A stage's cache key and manifest are made from this alone, so changing a
-    field another stage reads never invalidates its artifact."""
-    full = resolved_dict(cfg)
-    out: dict[str, Any] = {}
-    for path in reads:
-        parts = path.split(".")
-        src, dst = full, out
-        for p in parts[:-1]:
-            src = src[p]
-            dst = dst.setdefault(p, {})
-        dst[parts[-1]] = src[parts[-1]]
-    for path in ignores:
-        *head, last = path.split(".")
-        node = out
-        for p in head:
-            node = node.get(p, {})
-        node.pop(last, None)
-    return out
-
-
-def content_hash(obj: Any, length: int = 16) -> str:
-    """SHA-256 of sorted-key JSON, truncated; the key of every cached artifact."""
-    blob = json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str).encode()
-    return hashlib.sha256(blob).hexdigest()[:length]

@@ -390,9 +390,7 @@ class GuardedController:
         return u
 
 
-CONTROLLERS = ("nmpc", "nmpc+pi", "pi", "nmpc-dnn", "hybrid")
-"""Every controller ``exo evaluate`` can run, by name (the human alone is ``none``)."""
-LEARNED = ("nmpc-dnn", "hybrid")
+from exo.names import CONTROLLERS, LEARNED  # noqa: E402  (the one list of names)
 
 
 def make_controller(name: str, cfg, kernels, policy: NumpyPolicy | None = None,

@@ -22,18 +22,12 @@ from pathlib import Path
 
 import numpy as np
 
-from exo.errors import ExoError
+from exo.errors import ExoError, Hint
+from exo.layout import OBS
 from exo.model import JOINTS
+from exo.names import INPUT_SETS
 
-_PAPER = ("theta_r", "dtheta_r", "T_int", "T_intd")
-INPUT_SETS: dict[str, tuple[str, ...]] = {
-    "paper": _PAPER,
-    "paper+prev": (*_PAPER, "T_R_prev"),
-    "paper+body": (*_PAPER, "body"),
-    "paper+step": (*_PAPER, "control_step"),
-    "paper+body+step": (*_PAPER, "body", "control_step"),
-}
-"""The networks' input sets, by field; every set starts with the paper's 12 inputs."""
+__all__ = ["INPUT_SETS"]  # the input sets' one definition is exo.names'; re-exported here
 OUTPUT_FIELDS = ("T_R",)
 FIELD_OBS = {"theta_r": "theta", "dtheta_r": "dtheta", "T_int": "tint", "T_intd": "tintd",
              "T_R_prev": "tr_prev", "body": "body", "control_step": "step"}
@@ -53,8 +47,6 @@ def input_width(input_set: str) -> int:
 def observation_index(input_set: str) -> slice | np.ndarray:
     """Where the set's inputs sit in the observation vector: a slice when they are its
     first entries (the paper's sets), else an index array."""
-    from exo.layout import OBS
-
     idx = np.concatenate([np.arange(OBS.slice(FIELD_OBS[f]).start, OBS.slice(FIELD_OBS[f]).stop)
                           for f in INPUT_SETS[input_set]])
     if np.array_equal(idx, np.arange(len(idx))):
@@ -104,7 +96,7 @@ class Scaler:
 
 
 def build_mlp(n_in: int, hidden: list[int], n_out: int):
-    import torch.nn as nn
+    import torch.nn as nn  # torch only where a model is built: inference runs without it
 
     layers: list = []
     width = n_in
@@ -116,7 +108,7 @@ def build_mlp(n_in: int, hidden: list[int], n_out: int):
 
 
 def save_model(folder: Path, model, meta: dict) -> None:
-    import torch
+    import torch  # torch only where a model is saved: inference runs without it
 
     folder.mkdir(parents=True, exist_ok=True)
     torch.save({k: v.detach().cpu() for k, v in model.state_dict().items()}, folder / "model.pt")
@@ -124,7 +116,8 @@ def save_model(folder: Path, model, meta: dict) -> None:
 
 
 META_KEYS = ("inputs", "outputs", "hidden", "input_set", "input_scaler", "output_scaler")
-RETRAIN = "retrain it with `exo train --config CONFIG --force` or pass another --model"
+RETRAIN = Hint(command="train", force=True, instead="model")
+"""A damaged or mismatched model: retrain it, or pass another one."""
 
 
 def read_meta(folder: Path) -> dict:
@@ -136,12 +129,13 @@ def read_meta(folder: Path) -> dict:
     try:
         meta = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, ValueError):
-        raise ExoError(f"{path}: not valid JSON (truncated or damaged); {RETRAIN}") from None
+        raise ExoError(f"{path}: not valid JSON (truncated or damaged)", hint=RETRAIN) from None
     if not isinstance(meta, dict):
-        raise ExoError(f"{path}: not a model description (top level is not an object); {RETRAIN}")
+        raise ExoError(f"{path}: not a model description (top level is not an object)",
+                       hint=RETRAIN)
     missing = [k for k in META_KEYS if k not in meta]
     if missing:
-        raise ExoError(f"{path}: missing {', '.join(missing)}; {RETRAIN}")
+        raise ExoError(f"{path}: missing {', '.join(missing)}", hint=RETRAIN)
     for key, names in (("input_scaler", "inputs"), ("output_scaler", "outputs")):
         sc = meta[key]
         n = len(meta[names])
@@ -151,13 +145,13 @@ def read_meta(folder: Path) -> dict:
             for side in ("lo", "hi"))
         if not ok:
             raise ExoError(f"{path}: {key} must hold lo and hi lists of {n} finite numbers, "
-                           f"one per entry of {names}; {RETRAIN}")
+                           f"one per entry of {names}", hint=RETRAIN)
     return meta
 
 
 def load_model(folder: Path):
     """``(torch model, meta)`` from a model folder; the architecture is checked."""
-    import torch
+    import torch  # torch only where a model is loaded: inference runs without it
 
     folder = Path(folder)
     meta = read_meta(folder)
@@ -169,9 +163,9 @@ def load_model(folder: Path):
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises RuntimeError, UnpicklingError, EOFError, ...
         what = "empty" if path.stat().st_size == 0 else "not a readable torch checkpoint"
-        raise ExoError(f"{path}: {what} ({type(exc).__name__}); {RETRAIN}") from None
+        raise ExoError(f"{path}: {what} ({type(exc).__name__})", hint=RETRAIN) from None
     if not isinstance(state, dict):
-        raise ExoError(f"{path}: not a state_dict; {RETRAIN}")
+        raise ExoError(f"{path}: not a state_dict", hint=RETRAIN)
     try:
         model.load_state_dict(state)
     except (RuntimeError, AttributeError, TypeError):

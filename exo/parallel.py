@@ -7,26 +7,27 @@ so the caller can save each one at once and an interrupted run resumes from what
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import os
+import signal
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any
+
+from exo.errors import ExoError
 
 
 def resolve_workers(workers: int | None) -> int:
     """``None`` → one per core; anything below 1 is an input error."""
-    from exo.errors import ExoError
-
     n = (os.cpu_count() or 1) if workers is None else workers
     if n < 1:
-        raise ExoError(f"--workers: must be at least 1 (got {workers}); leave it out for one per core")
+        raise ExoError(f"workers: must be at least 1 (got {workers}); leave it out for one per "
+                       "core", argument="workers")
     return n
 
 
 def _worker_init(initializer, initargs) -> None:
     """Workers ignore Ctrl-C: the parent catches it, terminates the pool and reports once
     (otherwise every worker prints its own traceback)."""
-    import signal
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if initializer is not None:
         initializer(*initargs)
@@ -52,8 +53,6 @@ def imap_tasks(fn: Callable[[Any], Any], tasks: Iterable[Any], workers: int,
         for task in tasks:
             yield task, fn(task)
         return
-    import multiprocessing as mp
-
     ctx = mp.get_context("fork" if hasattr(os, "fork") else "spawn")
     with ctx.Pool(min(workers, len(tasks)), initializer=_worker_init,
                   initargs=(initializer, initargs)) as pool:

@@ -27,9 +27,9 @@ from functools import cache, lru_cache
 import casadi as ca
 import numpy as np
 
-from exo.config import Trajectories
 from exo.errors import ConfigError
 from exo.model import WINTER_COM, WINTER_LENGTH, WINTER_MASS
+from exo.schema import Trajectories
 
 _MAX_DRAWS = 10_000
 

@@ -80,14 +80,11 @@ def test_simulate_end_to_end_through_the_cli(tmp_path):
 
 
 def test_each_stage_key_moves_only_with_the_fields_it_reads(tmp_path, paper_cfg):
-    """A stage's cache key is made from the config fields it reads (issue 11): the
+    """A stage's cache key is made from the config fields it reads: the
     control step of ``exo simulate`` or the network's epochs must not invalidate a
     dataset, and every field a stage does read must."""
-    from exo.config import SOLVER_MODE, apply_overrides, content_hash, resolved_dict, stage_config, validate
-    from stages.evaluate import evaluate_key
-    from stages.gen_data import data_key
-    from stages.simulate import SIMULATE_READS
-    from stages.train import train_key
+    from exo.config import apply_overrides, resolved_dict, validate
+    from exo.pipeline import SIMULATE, data_key, evaluate_key, train_key
 
     model = tmp_path / "model"
     model.mkdir()
@@ -98,7 +95,7 @@ def test_each_stage_key_moves_only_with_the_fields_it_reads(tmp_path, paper_cfg)
         cfg = validate(apply_overrides(resolved_dict(paper_cfg), list(overrides)))
         return {"data": data_key(cfg), "train": train_key(cfg, "h"),
                 "evaluate": evaluate_key(cfg, model),
-                "simulate": content_hash(stage_config(cfg, SIMULATE_READS, SOLVER_MODE))}
+                "simulate": SIMULATE.key(cfg)}
 
     base = keys()
     for override, moved in [

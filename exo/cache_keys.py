@@ -1,0 +1,53 @@
+"""Cache keys: the part of a resolved config a stage reads, and its content hash.
+
+A stage's key is made from the fields it reads alone (:func:`stage_config`), so changing a
+field another stage reads never invalidates its artifact (STYLE.md: cache by content).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from typing import Any
+
+from exo.schema import ExoConfig
+
+
+def resolved_dict(cfg: ExoConfig) -> dict[str, Any]:
+    """Plain JSON-able dict of every value (defaults included)."""
+    return cfg.model_dump(mode="json")
+
+
+SOLVER_MODE = ("nmpc.solver",)
+"""Fields that change how a stage computes, not what: compiled or interpreted NMPC give the
+same solutions (tests/test_nmpc.py), so they stay out of every cache key."""
+
+
+def stage_config(cfg: ExoConfig, reads: tuple[str, ...],
+                 ignores: tuple[str, ...] = ()) -> dict[str, Any]:
+    """The part of the resolved config a stage reads: the sections or fields named in
+    ``reads`` (dotted), less the fields in ``ignores`` (ones that change how, not what, it
+    computes).  A stage's cache key and manifest are made from this alone, so changing a
+    field another stage reads never invalidates its artifact."""
+    full = resolved_dict(cfg)
+    out: dict[str, Any] = {}
+    for path in reads:
+        parts = path.split(".")
+        src, dst = full, out
+        for p in parts[:-1]:
+            src = src[p]
+            dst = dst.setdefault(p, {})
+        dst[parts[-1]] = src[parts[-1]]
+    for path in ignores:
+        *head, last = path.split(".")
+        node = out
+        for p in head:
+            node = node.get(p, {})
+        node.pop(last, None)
+    return out
+
+
+def content_hash(obj: Any, length: int = 16) -> str:
+    """SHA-256 of sorted-key JSON, truncated; the key of every cached artifact."""
+    blob = json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str).encode()
+    return hashlib.sha256(blob).hexdigest()[:length]

@@ -1,0 +1,81 @@
+"""Relations between config fields, all checked in one place (STYLE.md).
+
+Above both the schema and the squat family: a config is consistent only when its
+trajectory ranges can draw the family, so :func:`check_consistency` draws it once.
+"""
+
+from __future__ import annotations
+
+from exo.errors import ConfigError
+from exo.schema import ExoConfig, Sampling
+from exo.trajectories import squat_family
+
+
+def _sampling_problems(where: str, sa: Sampling) -> list[str]:
+    out = []
+    for name in ("heights", "bmi", "cycle_times", "disturbance_scales"):
+        lo, hi = getattr(sa, name)
+        if lo > hi:
+            out.append(f"{where}.{name}: lower bound {lo} above upper bound {hi}")
+    if not (1.0 < sa.heights[0] and sa.heights[1] <= 2.5):
+        out.append(f"{where}.heights: must lie within (1.0, 2.5] m (got {list(sa.heights)})")
+    if not (10 < sa.bmi[0] and sa.bmi[1] <= 60):
+        out.append(f"{where}.bmi: must lie within (10, 60] kg/m² (got {list(sa.bmi)})")
+    if sa.cycle_times[0] <= 0.2:
+        out.append(f"{where}.cycle_times: must be above 0.2 s (got {list(sa.cycle_times)})")
+    if sa.disturbance_scales[0] < 0:
+        out.append(f"{where}.disturbance_scales: must be ≥ 0 (got {list(sa.disturbance_scales)})")
+    return out
+
+
+def check_consistency(cfg: ExoConfig) -> None:
+    """Relations between fields, all in one place."""
+    problems = []
+    if cfg.nmpc.control_horizon > cfg.nmpc.prediction_horizon:
+        problems.append(
+            "nmpc.control_horizon: must be ≤ nmpc.prediction_horizon "
+            f"({cfg.nmpc.control_horizon} > {cfg.nmpc.prediction_horizon})"
+        )
+    for name in ("knee_flexion_deg", "ankle_knee_ratio", "com_offset", "descent_fraction",
+                 "hold_fraction", "foot_support"):
+        lo, hi = getattr(cfg.trajectories, name)
+        if lo > hi:
+            problems.append(f"trajectories.{name}: lower bound {lo} above upper bound {hi}")
+    lo, hi = cfg.trajectories.knee_flexion_deg
+    if lo < 0 or hi > 150:
+        problems.append(f"trajectories.knee_flexion_deg: must lie within [0, 150] (got {lo}, {hi})")
+    n_traj = cfg.trajectories.n_train + cfg.trajectories.n_eval
+    for section in ("simulate", "evaluation"):
+        tid = getattr(cfg, section).trajectory
+        if tid >= n_traj:
+            problems.append(f"{section}.trajectory: id {tid} out of range 0..{n_traj - 1}")
+    sim = cfg.simulation
+    for j, (a, b) in enumerate(zip(sim.joint_lower_deg, sim.joint_upper_deg, strict=True)):
+        if a >= b:
+            problems.append(f"simulation.joint_lower_deg: joint {j + 1} lower limit {a} ≥ upper {b}")
+    if cfg.evaluation.trajectory < cfg.trajectories.n_train:
+        problems.append(f"evaluation.trajectory: id {cfg.evaluation.trajectory} is a training "
+                        f"trajectory; use one of {cfg.trajectories.n_train}..{n_traj - 1}")
+    ds = cfg.dataset
+    for tid in ds.trajectories or []:
+        if tid >= cfg.trajectories.n_train:
+            problems.append(f"dataset.trajectories: id {tid} is not a training trajectory "
+                            f"(0..{cfg.trajectories.n_train - 1})")
+    pop = cfg.evaluation.population
+    for tid in pop.trajectories or []:
+        if not cfg.trajectories.n_train <= tid < n_traj:
+            problems.append(f"evaluation.population.trajectories: id {tid} is not a held-out "
+                            f"trajectory ({cfg.trajectories.n_train}..{n_traj - 1})")
+    for where, sa in (("dataset.sampling", ds.sampling), ("dagger.sampling", cfg.dagger.sampling)):
+        if sa is not None:
+            problems += _sampling_problems(where, sa)
+    hy = cfg.hybrid
+    if hy.anti_windup and hy.integral_limit is None:
+        problems.append("hybrid.integral_limit: required when hybrid.anti_windup is true")
+    pl = cfg.trajectories.plausibility
+    if pl.hip_min_deg >= pl.hip_max_deg:
+        problems.append(f"trajectories.plausibility.hip_min_deg: {pl.hip_min_deg} is not below "
+                        f"hip_max_deg {pl.hip_max_deg}")
+    if problems:
+        raise ConfigError(problems)
+    squat_family(cfg.trajectories)  # draws the family once (cached): ConfigError if it cannot

@@ -1,0 +1,433 @@
+"""The configuration schema: every field with its unit, its bounds and what it means.
+
+Strict pydantic models (unknown keys rejected, no inf/nan); the defaults are only what a
+field means when a file leaves it out: every number of SPEC.md lives in
+``configs/paper.yaml``.  Loading, overrides and error wording are :mod:`exo.config`'s,
+relations between fields :mod:`exo.consistency`'s, cache keys :mod:`exo.cache_keys`'.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from exo.names import CONTROLLERS, INPUT_SETS, LEARNED
+
+PosFloat = Annotated[float, Field(gt=0)]
+NonNegFloat = Annotated[float, Field(ge=0)]
+Vec3 = tuple[float, float, float]
+PosVec3 = tuple[PosFloat, PosFloat, PosFloat]
+NonNegVec3 = tuple[NonNegFloat, NonNegFloat, NonNegFloat]
+Range = tuple[float, float]
+
+
+class _Strict(BaseModel):
+    # no inf/nan anywhere: a bound of inf or a gain of nan is never what a user meant
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class Body(_Strict):
+    """A human body."""
+
+    mass: Annotated[float, Field(gt=20, le=250)] = 75.0
+    """Total body mass, kg."""
+    height: Annotated[float, Field(gt=1.0, le=2.5)] = 1.75
+    """Standing height, m."""
+
+
+class Brain(_Strict):
+    """The human's feedback-linearising 'brain' (SPEC §4)."""
+
+    kp: PosVec3 = (400.0, 400.0, 400.0)
+    """Position gains of the error dynamics ë + Kd ė + Kp e = 0, 1/s²."""
+    kd: PosVec3 = (40.0, 40.0, 40.0)
+    """Velocity gains, 1/s."""
+
+
+class Human(_Strict):
+    brain: Brain = Brain()
+    sensing_delay: Annotated[float, Field(gt=0, le=0.2)] = 0.002
+    """Time constant τ_s of the human's sensing of the interaction torque, s: the brain
+    compensates T̂_int with dT̂/dt = (T_int − T̂) / τ_s (a first-order lag, so the plant
+    stays an ODE and does not change when the integration step does)."""
+
+
+class Robot(_Strict):
+    """Exoskeleton links as slender rods (SPEC §3)."""
+
+    masses: PosVec3 = (2.5, 3.5, 5.0)
+    """Link masses shank, thigh, upper body, kg."""
+    com_fraction: tuple[
+        Annotated[float, Field(gt=0, lt=1)],
+        Annotated[float, Field(gt=0, lt=1)],
+        Annotated[float, Field(gt=0, lt=1)],
+    ] = (0.5, 0.5, 0.5)
+    """COM position from the lower joint, fraction of the link length."""
+    lengths: PosVec3 | None = None
+    """Link lengths, m; null aligns them with the human's links."""
+
+
+class Straps(_Strict):
+    """Human–robot straps as joint-space spring–dampers (SPEC §4)."""
+
+    stiffness: PosVec3 = (1000.0, 1000.0, 1000.0)
+    """K_s per joint, N·m/rad."""
+    damping: NonNegVec3 = (200.0, 100.0, 100.0)
+    """B_s per joint, N·m·s/rad."""
+    lever_arm: PosVec3 = (0.5, 0.4, 0.4)
+    """Torque arm r per joint converting torque to strap force F = T / r, m."""
+
+
+class Nmpc(_Strict):
+    """The NMPC expert (SPEC §5)."""
+
+    prediction_horizon: Annotated[int, Field(ge=1, le=50)] = 3
+    """P, control steps."""
+    control_horizon: Annotated[int, Field(ge=1, le=50)] = 3
+    """M ≤ P, control steps; inputs after move M are held."""
+    r1_diag: tuple[NonNegFloat, NonNegFloat, NonNegFloat, NonNegFloat, NonNegFloat, NonNegFloat] = (
+        1.0, 1.0, 1.0, 0.05, 0.05, 0.05,
+    )
+    """diag of one block of R1 = I_P ⊗ diag(r1_diag) on (θ, θ̇) errors."""
+    r2: NonNegFloat = 1e-5
+    """R2 = r2 · I on Δu, 1/(N·m)²."""
+    du_max: PosFloat = 5.0
+    """Bound on |Δu| per step and joint, N·m."""
+    c1: NonNegVec3 = (0.05, 0.05, 0.1)
+    """C1 diagonal of Eq. 8, rad/N."""
+    c2: NonNegVec3 = (0.01, 0.01, 0.03)
+    """C2 diagonal of Eq. 9, rad/(s·N)."""
+    cost_scale: PosFloat = 1e5
+    """Factor on the whole cost (optimum unchanged; keeps solver tolerances meaningful)."""
+    max_iter: Annotated[int, Field(ge=1, le=200)] = 20
+    """SQP iteration cap; reaching it is flagged per solve."""
+    tol: PosFloat = 1e-10
+    """SQP stops when the step's largest |Δu| change is below this, N·m."""
+    solver: Literal["auto", "compiled", "interpreted"] = "auto"
+    """'compiled': generated C (needs a C compiler); 'interpreted': CasADi + SciPy;
+    'auto': compiled when a compiler is found, else interpreted with a warning."""
+
+
+class Hybrid(_Strict):
+    """Hybrid NMPC-DNN-PI (Eq. 10)."""
+
+    kp: NonNegFloat = 0.2
+    """K_P on F_int − F_intd, N·m/N."""
+    ki: NonNegFloat = 0.13
+    """K_I on the running sum of F_int − F_intd over control steps, N·m/N."""
+    anti_windup: bool = False
+    """Clamp the integral sum (off reproduces Eq. 10 exactly)."""
+    integral_limit: PosFloat | None = None
+    """|K_I Σ| bound per joint when anti_windup is on, N·m."""
+    output_limit: PosFloat | None = None
+    """|T_R| saturation per joint, N·m; null for none."""
+    rate_limit: PosFloat | None = None
+    """|T_R(k) − T_R(k−1)| bound per joint and control step, N·m, for every controller
+    without the NMPC's own move bound (NMPC-DNN, hybrid, NMPC + PI, PI alone): the expert
+    never moves T_R by more than nmpc.du_max per step, a static network cannot know that.
+    null: none (Eq. 10 exactly)."""
+
+
+class DisturbanceTerm(_Strict):
+    amplitude: float
+    """N·m."""
+    frequency: NonNegFloat
+    """Angular frequency ω, rad/s."""
+    phase: float = 0.0
+    """rad."""
+
+
+class Disturbance(_Strict):
+    """d(t) = Σ a sin(ω t + φ) on every robot joint (SPEC §6)."""
+
+    terms: Annotated[list[DisturbanceTerm], Field(max_length=4)] = [
+        DisturbanceTerm(amplitude=5.0, frequency=1.0, phase=0.0),
+        DisturbanceTerm(amplitude=0.2, frequency=1000.0, phase=1.5707963267948966),
+    ]
+
+
+class Simulation(_Strict):
+    """Closed-loop simulation (SPEC §6)."""
+
+    substeps: Annotated[int, Field(ge=1, le=64)] = 4
+    """RK4 plant substeps per call of the compiled plant step (a structure number)."""
+    max_substep: Annotated[float, Field(gt=0, le=0.01)] = 0.0005
+    """Longest RK4 substep, s, whatever the body (resolves the disturbance's 1000 rad/s
+    term: ω Δt ≤ 0.5)."""
+    stability_margin: Annotated[float, Field(gt=0, le=1)] = 0.5
+    """Per case the substep is at most this fraction of the largest stable RK4 step of
+    the plant's fastest mode (exo.stability); a control step takes as many plant calls
+    as that needs."""
+    joint_lower_deg: Vec3 = (10.0, -30.0, -180.0)
+    """Joint limits (θ1, θ2, θ3) below which a run counts as diverged, degrees."""
+    joint_upper_deg: Vec3 = (130.0, 165.0, 45.0)
+    """Joint limits above which a run counts as diverged, degrees."""
+
+
+class Plausibility(_Strict):
+    """What a drawn squat must satisfy to enter the family (exo.trajectories)."""
+
+    max_hip_argument: Annotated[float, Field(gt=0, le=1)] = 0.95
+    """|argument| of the hip's arcsine solution stays below this along the path (1 is the
+    edge of reach, where the hip angle's derivatives blow up)."""
+    hip_min_deg: float = -160.0
+    """Lowest hip angle θ3 a person takes (trunk flexion), degrees."""
+    hip_max_deg: float = 10.0
+    """Highest hip angle θ3 (trunk extension), degrees."""
+
+
+class Trajectories(_Strict):
+    """The synthetic squat family (SPEC §7); angles in degrees, times as cycle fractions."""
+
+    seed: int = 2025
+    n_train: Annotated[int, Field(ge=1)] = 25
+    n_eval: Annotated[int, Field(ge=1)] = 5
+    knee_flexion_deg: Range = (60.0, 125.0)
+    """Peak knee flexion θ2."""
+    ankle_knee_ratio: Range = (0.25, 0.45)
+    """Peak ankle dorsiflexion (90° − θ1) over peak knee flexion."""
+    com_offset: Range = (0.0, 0.03)
+    """Whole-body COM ahead of the ankle at the bottom, fraction of height."""
+    descent_fraction: Range = (0.35, 0.5)
+    """Share of the moving part of the cycle spent going down."""
+    hold_fraction: Range = (0.0, 0.15)
+    """Pause at the bottom, fraction of the cycle."""
+    stand_fraction: Annotated[float, Field(ge=0, lt=0.5)] = 0.1
+    """Pause standing at the start of each cycle, fraction of the cycle."""
+    foot_support: Range = (-0.03, 0.10)
+    """Heel and toe positions relative to the ankle, fraction of height; the COM stays between."""
+    plausibility: Plausibility = Plausibility()
+
+
+class Case(_Strict):
+    """One closed-loop case (``exo simulate``)."""
+
+    body: Body = Body(mass=75.0, height=1.70)
+    cycle_time: Annotated[float, Field(gt=0.2, le=20)] = 3.0
+    """Squat cycle time, s."""
+    n_cycles: Annotated[int, Field(ge=1, le=100)] = 1
+    trajectory: Annotated[int, Field(ge=0)] = 0
+    """Trajectory id: 0..n_train−1 are training ones, n_train.. held out."""
+    control_step: Annotated[float, Field(gt=0, le=0.05)] = 0.002
+    """Zero-order-hold control step, s (``exo simulate`` and ``exo bench``)."""
+    disturbance: bool = False
+    controller: Literal["nmpc", "none"] = "nmpc"
+
+
+class Sampling(_Strict):
+    """Rollout conditions drawn over the adult population instead of a grid:
+    height, BMI, cycle time, disturbance amplitude and phase from one seeded Latin
+    hypercube; per run, a seeded draw decides whether the disturbance is on, which
+    trajectory (of ``dataset.trajectories``) and which control step (of
+    ``dataset.control_steps``) it takes."""
+
+    runs: Annotated[int, Field(ge=1)] = 100
+    """Rollouts."""
+    seed: int = 0
+    heights: Range = (1.45, 2.00)
+    """Body heights, m (uniform in the hypercube)."""
+    bmi: Range = (18.0, 35.0)
+    """Body mass indices, kg/m² (mass = BMI · height²)."""
+    cycle_times: Range = (1.25, 6.0)
+    """Squat cycle times, s."""
+    cycle_time_scale: Literal["linear", "log"] = "linear"
+    """How cycle times fill their range: 'linear' uniformly; 'log' with density ∝ 1/T, so
+    that every cycle time gets about as many samples (a run's samples grow with T) and fast
+    squats are not outnumbered five to one by slow ones."""
+    disturbance_share: Annotated[float, Field(ge=0, le=1)] = 0.5
+    """Share of runs with the disturbance on."""
+    disturbance_scales: Range = (0.0, 3.0)
+    """Factor on every disturbance amplitude, on the runs that have it."""
+
+
+class Dataset(_Strict):
+    """The training-data grid (SPEC §7), or population sampling (``sampling``)."""
+
+    trajectories: list[Annotated[int, Field(ge=0)]] | None = None
+    """Trajectory ids to roll out; null = every training trajectory (0..n_train−1)."""
+    bodies: list[Body] = [Body()]
+    cycle_times: list[PosFloat] = [3.0]
+    """Squat cycle times, s."""
+    control_steps: list[Annotated[float, Field(gt=0, le=0.05)]] = [0.002]
+    """Control steps, s (the paper: several, larger ones giving larger tracking errors)."""
+    cycles_per_run: Annotated[int, Field(ge=1)] = 1
+    """Squat cycles in one rollout."""
+    disturbance: bool = False
+    """Apply the config's disturbance during data generation."""
+    seed: int = 0
+    """Base of the per-run seeds (run seed = seed + run id)."""
+    initial_offset_deg: NonNegFloat = 0.0
+    """Robot joints start offset from the human's by U(−a, a) degrees drawn from the run's
+    seed (0: aligned, the rollouts are then fully deterministic)."""
+    sampling: Sampling | None = None
+    """Draw bodies, cycle times and disturbances over the population (then ``bodies``,
+    ``cycle_times`` and ``disturbance`` are not used); null: the grid."""
+
+
+class Dnn(_Strict):
+    """The NMPC-imitating network and its training (Section 3.3)."""
+
+    hidden: Annotated[list[Annotated[int, Field(ge=1, le=4096)]], Field(min_length=1)] = [50, 50, 50]
+    """Hidden layer widths."""
+    activation: Literal["tanh"] = "tanh"
+    """tanh = the paper's bipolar sigmoid 2/(1+e^(−x)) − 1 = tanh(x/2), up to weight scale."""
+    inputs: Literal[tuple(INPUT_SETS)] = "paper"
+    """'paper': θ_R, θ̇_R, T_int, T_intd (12); 'paper+prev' adds the previous T_R (15);
+    'paper+body' the subject's mass and height (14); 'paper+step' the control step (13)."""
+    optimizer: Literal["rprop", "adam"] = "rprop"
+    """'rprop': full-batch Resilient Backpropagation (the paper); 'adam': mini-batch."""
+    epochs: Annotated[int, Field(ge=1)] = 275
+    seed: int = 0
+    """Seeds the weight initialisation and the validation split."""
+    rprop_lr: PosFloat = 0.01
+    """Rprop initial step size."""
+    rprop_etas: tuple[PosFloat, PosFloat] = (0.5, 1.2)
+    """Rprop step decrease and increase factors (η−, η+)."""
+    rprop_step_sizes: tuple[PosFloat, PosFloat] = (1e-6, 1.0)
+    """Rprop minimum and maximum step size."""
+    adam_lr: PosFloat = 1e-3
+    batch_size: Annotated[int, Field(ge=1)] = 4096
+    """Adam mini-batch size."""
+    val_fraction: Annotated[float, Field(ge=0, lt=1)] = 0.1
+    """Share of the (non-held-out) runs kept for validation, whole runs only."""
+    val_bodies: list[Body] = []
+    """Bodies whose every run goes to validation (held-out bodies)."""
+    checkpoint_every: Annotated[int, Field(ge=1)] = 25
+    """Epochs between resumable checkpoints."""
+    chunk_rows: Annotated[int, Field(ge=1024)] = 16384
+    """Rows per forward/backward chunk of a full-batch epoch: bounds memory, and 16k rows
+    keep the activations in cache (3× faster per epoch than 1M-row chunks, measured)."""
+    threads: Annotated[int, Field(ge=1)] | None = None
+    """Torch CPU threads; null = every core."""
+    exclude_diverged: bool = True
+    """Leave out samples of diverged runs (the explicit filter of the data stage)."""
+    exclude_failed_solves: bool = True
+    """Leave out samples whose NMPC solve did not succeed."""
+
+
+ControllerName = Literal[CONTROLLERS]
+
+
+class Population(_Strict):
+    """The population robustness evaluation (SPEC §9): bodies height × BMI (mass = BMI·h²),
+    each under every cycle time (at ``base_disturbance_scale``) and every disturbance scale
+    (at ``base_cycle_time``), on every held-out trajectory, for every controller."""
+
+    heights: Annotated[list[Annotated[float, Field(gt=1.0, le=2.5)]], Field(min_length=1)] = [
+        1.45, 1.56, 1.67, 1.78, 1.89, 2.00]
+    """Body heights, m."""
+    bmi: Annotated[list[Annotated[float, Field(gt=10, le=60)]], Field(min_length=1)] = [
+        18.0, 23.7, 29.3, 35.0]
+    """Body mass indices, kg/m²."""
+    cycle_times: list[Annotated[float, Field(gt=0.2, le=20)]] = [1.25, 1.75, 3.0, 6.0]
+    """Squat cycle times of the bodies × cycle-time map, s."""
+    disturbance_scales: list[NonNegFloat] = [0.0, 1.0, 2.0, 3.0]
+    """Factors on the disturbance amplitudes of the bodies × disturbance map."""
+    base_cycle_time: Annotated[float, Field(gt=0.2, le=20)] = 1.75
+    """Cycle time of the bodies × disturbance map, s."""
+    base_disturbance_scale: NonNegFloat = 1.0
+    """Disturbance scale of the bodies × cycle-time map."""
+    trajectories: list[Annotated[int, Field(ge=0)]] | None = None
+    """Trajectory ids; null = every held-out one (n_train..n_train+n_eval−1)."""
+    n_cycles: Annotated[int, Field(ge=1, le=20)] = 1
+    controllers: list[ControllerName] = list(CONTROLLERS)
+    error_bounds: tuple[PosFloat, PosFloat, PosFloat] = (0.2, 0.1, 0.1)
+    """A run is within bounds when RMS(T_int − T_intd) ≤ this × RMS(T_intd), per joint
+    (ankle, knee, hip; SPEC §9)."""
+
+
+class Evaluation(_Strict):
+    """The unseen case of Section 4 (SPEC §8) and the population evaluation (SPEC §9)."""
+
+    body: Body = Body(mass=80.0, height=1.90)
+    cycle_time: PosFloat = 1.75
+    """Squat cycle time, s."""
+    n_cycles: Annotated[int, Field(ge=1, le=50)] = 2
+    trajectory: Annotated[int, Field(ge=0)] = 25
+    """A held-out trajectory id (≥ trajectories.n_train)."""
+    control_step: Annotated[float, Field(gt=0, le=0.05)] = 0.002
+    """Control step of the unseen case and of the whole population, s."""
+    disturbance: bool = True
+    ipopt_samples: Annotated[int, Field(ge=0)] = 100
+    """States of the NMPC run re-solved by IPOPT for the paper-comparable NMPC timing."""
+    population: Population = Population()
+
+
+class Dagger(_Strict):
+    """Dataset aggregation: roll the learned controller out, label every state it
+    visits with the expert's NMPC solution there, add them to the data, retrain."""
+
+    rounds: Annotated[int, Field(ge=0, le=20)] = 0
+    """Rounds; 0: none (the paper)."""
+    controller: Literal[LEARNED] = "hybrid"
+    """The learned controller that drives the rollouts (the expert only labels)."""
+    sampling: Sampling = Sampling(seed=1000)
+    """The conditions of each round's rollouts (``sampling.seed + round`` seeds round r);
+    trajectories and control steps from ``dataset``."""
+    epochs: Annotated[int, Field(ge=1)] = 100
+    """Training epochs per round, warm-started from the previous round's model (its
+    input and output scalers kept)."""
+    rprop_lr: PosFloat = 0.001
+    """Rprop's initial step size in a round (the warm start is near a minimum: the first
+    training's 0.01 steps throw it out, measured on the smoke config: MSE 0.26 → 1.9 %)."""
+    evaluate_rounds: bool = True
+    """Evaluate every round's learned controllers on the population (the per-round
+    robustness envelope of the report)."""
+
+
+class Guard(_Strict):
+    """A runtime guard for the learned controllers: when the network's input is
+    outside the training envelope, the controller falls back.  Off reproduces the paper."""
+
+    enabled: bool = False
+    kind: Literal["range", "mahalanobis"] = "range"
+    """'range': some input beyond the training min/max by more than ``margin``;
+    'mahalanobis': the squared Mahalanobis distance of the scaled input from the training
+    mean above ``threshold``."""
+    margin: NonNegFloat = 0.1
+    """Allowed excess beyond the training range, as a fraction of that range ('range')."""
+    threshold: PosFloat | None = None
+    """'mahalanobis': d² above which the guard fires; null: 2 × the largest d² of the
+    training set (saved with the model)."""
+    fallback: Literal["nmpc", "hold"] = "nmpc"
+    """What runs while it fires: the NMPC expert, or the previous output held."""
+
+
+class Checks(_Strict):
+    """Checks made before a stage runs (they warn, they do not stop the run)."""
+
+    max_loop_growth_rate: NonNegFloat = 2.0
+    """Warn when the NMPC closed loop linearised at standing has a mode growing faster
+    than this, 1/s (2: e-fold in 0.5 s, visible within one squat), exo.stability."""
+
+
+class Report(_Strict):
+    """``exo report`` (no other stage reads it, so it moves no other artifact's key)."""
+
+    goals_expected: bool = True
+    """Whether this config is meant to meet the paper's goals: a miss is then shown as one
+    ("NO", in red); false for a shrunken config (configs/smoke.yaml) that is not, whose
+    misses are shown as expected ("no", in yellow)."""
+
+
+class ExoConfig(_Strict):
+    """The whole configuration."""
+
+    name: str = "unnamed"
+    human: Human = Human()
+    robot: Robot = Robot()
+    straps: Straps = Straps()
+    nmpc: Nmpc = Nmpc()
+    hybrid: Hybrid = Hybrid()
+    disturbance: Disturbance = Disturbance()
+    simulation: Simulation = Simulation()
+    trajectories: Trajectories = Trajectories()
+    simulate: Case = Case()
+    dataset: Dataset = Dataset()
+    dnn: Dnn = Dnn()
+    evaluation: Evaluation = Evaluation()
+    dagger: Dagger = Dagger()
+    guard: Guard = Guard()
+    checks: Checks = Checks()
+    report: Report = Report()
