@@ -14,10 +14,17 @@
   rate_limit`` (:class:`RateLimit`, also on NMPC-DNN and the PI baselines: the NMPC's own
   ``|Δu| ≤ du_max``, which a static network cannot learn).
 
-Both run the network (scalers folded in) and, for the hybrid, the PI law in hand-written C
-(``csrc/policy.c``) behind one ctypes call per step.  Without a compiler, or with
-``compiled=False``, the same laws run as interpreted CasADi functions
-(:func:`hybrid_function`), which the tests also use as the reference of the C code.
+The network (scalers folded in) and the PI law run in hand-written C (``csrc/policy.c``)
+behind one ctypes call per step: the hybrid's network and PI together, the PI baselines'
+PI alone (``exo_pi_step``, the same function).  Without a compiler, or with
+``compiled=False``, the same laws run as interpreted CasADi functions (:func:`pi_law`,
+:func:`hybrid_function`, :func:`pi_function`), which the tests also use as the reference
+of the C code.
+
+Every controller has the members of :class:`exo.simulator.Controller` (``name``,
+``kernels``, ``last_solve``, ``last_parts``, ``reset``, ``step``, ``set_applied``,
+``run_meta``); the wrappers (:class:`PiOnBase`, :class:`ExpertLabels`,
+:class:`GuardedController`) use only those of what they wrap.
 """
 
 from __future__ import annotations
@@ -26,19 +33,23 @@ import casadi as ca
 import numpy as np
 
 from exo.config import ExoConfig, Guard, Hybrid
+from exo.errors import ExoError
 from exo.kernels import InterpretedCall, Kernels, find_compiler, load_kernels
 from exo.layout import HYBRID_OUT, OBS, PI_PAR
 from exo.network import input_width, observation_index
 from exo.nmpc import GaussNewtonSolver, SolveResult
 from exo.nmpc_problem import NmpcProblem
-from exo.policy import CPolicy, NumpyPolicy, policy_expression, policy_function
+from exo.policy import CPiLaw, CPolicy, NumpyPolicy, policy_expression, policy_function
+from exo.simulator import Controller, Observation, SimCase
 
 _TR_PREV = OBS.slice("tr_prev")
 
 
 def pi_law(O, e, s, par):
     """Eq. 10's PI on top of a base torque ``O``: ``T = O + K_P e + K_I Σe`` with the
-    optional anti-windup and saturation (module doc); returns ``(T, P, I, s⁺)``."""
+    optional anti-windup and saturation (module doc); returns ``(T, P, I, s⁺)``.  The
+    reference of policy.c's ``exo_pi_step``, which does the same operations in the same
+    order (so the two agree bit for bit)."""
     kp, ki = par[PI_PAR.offset("kp")], par[PI_PAR.offset("ki")]
     ilim, ulim = par[PI_PAR.offset("integral_limit")], par[PI_PAR.offset("output_limit")]
     aw = par[PI_PAR.offset("anti_windup")]
@@ -104,16 +115,27 @@ class NmpcController:
         self.solver: GaussNewtonSolver | None = None
         self.last_solve: SolveResult | None = None
 
-    def reset(self, case) -> None:
+    def reset(self, case: SimCase) -> None:
         problem = NmpcProblem.from_config(self.cfg, case.robot, case.control_step)
         if self.solver is None or self.solver.problem != problem:
             self.solver = GaussNewtonSolver(problem, self.kernels)
         self.solver.reset()
         self.last_solve = None
 
-    def step(self, obs) -> np.ndarray:
+    def cold_start(self) -> None:
+        """Forget the warm start: the next solve starts from zero moves, as after
+        :meth:`reset` (for a fallback whose last solve dates from long ago)."""
+        self.solver.reset()
+
+    def step(self, obs: Observation) -> np.ndarray:
         self.last_solve = self.solver.solve(obs.vector[0:6], obs.tr_prev, obs.tint, obs.tintd)
         return self.last_solve.u
+
+    def set_applied(self, u: np.ndarray) -> None:
+        """Nothing to do: the NMPC reads the applied torque from the next observation."""
+
+    def run_meta(self) -> dict:
+        return {}
 
 
 class RateLimit:
@@ -139,44 +161,74 @@ class PiOnBase:
     the hybrid, on the expert instead of its imitation.  The base sees its *own* previous
     output as the previously applied torque, so that its move bound and cost are those of
     the expert alone; with zero gains the output is the base's, bit for bit.
-    ``last_parts = (O, P, I)`` as for the hybrid."""
+    ``last_parts = (O, P, I)`` as for the hybrid.
 
-    def __init__(self, base, gains: Hybrid, lever_arm, name: str | None = None):
+    The PI runs in C (:class:`~exo.policy.CPiLaw`) when a compiler is there and
+    ``compiled``, else as the interpreted CasADi :func:`pi_function`; both give the same
+    numbers bit for bit.  The move bound stays :class:`RateLimit`'s ``prev + clip(T −
+    prev)`` in either case (the C clamp rounds differently, which the closed loop would
+    amplify into other baseline runs than those evaluated so far)."""
+
+    def __init__(self, base: Controller | None, gains: Hybrid, lever_arm,
+                 name: str | None = None, compiled: bool = True):
         self.base = base
         self.name = name or (f"{base.name}+pi" if base is not None else "pi")
-        self.kernels = getattr(base, "kernels", None)
-        self._call = InterpretedCall(pi_function())
-        self._call.arg["par"][:] = pi_parameters(gains, lever_arm)
-        self._O = np.zeros(3)
+        self.kernels = base.kernels if base is not None else None
+        par = pi_parameters(gains, lever_arm)
+        self.compiled = compiled and find_compiler() is not None
+        if self.compiled:
+            self._c = CPiLaw(par)
+            self._sum, self._O = self._c.s, self._c.O
+        else:
+            self._call = InterpretedCall(pi_function())
+            self._call.arg["par"][:] = par
+            self._sum, self._O = self._call.arg["s"], self._call.arg["O"]
         self.last_parts = (np.zeros(3), np.zeros(3), np.zeros(3))
-        self.last_solve = None
+        self.last_solve: SolveResult | None = None
         self.move_bound = RateLimit(gains.rate_limit)
 
-    def reset(self, case) -> None:
-        self._call.arg["s"][:] = 0.0
+    def reset(self, case: SimCase) -> None:
+        self._sum[:] = 0.0
         self._O[:] = 0.0
         self.move_bound.reset()
         if self.base is not None:
             self.base.reset(case)
         self.last_solve = None
 
-    def step(self, obs) -> np.ndarray:
+    def step(self, obs: Observation) -> np.ndarray:
         if self.base is not None:
-            own = type(obs)(obs.t, obs.vector.copy(), obs.fint, obs.fintd)
+            own = Observation(obs.t, obs.vector.copy(), obs.fint, obs.fintd)
             own.vector[_TR_PREV] = self._O  # the base's own previous output
             self._O[:] = self.base.step(own)
-            self.last_solve = getattr(self.base, "last_solve", None)
-        c = self._call
-        c.arg["O"][:], c.arg["tint"][:], c.arg["tintd"][:] = self._O, obs.tint, obs.tintd
-        c()
-        c.arg["s"][:] = c.res["s_next"]
-        self.last_parts = (self._O.copy(), c.res["P"].copy(), c.res["I"].copy())
-        return self.move_bound(c.res["T_R"].copy())
+            self.last_solve = self.base.last_solve
+        if self.compiled:
+            c = self._c
+            c.tint[:], c.tintd[:] = obs.tint, obs.tintd
+            c()
+            T, P, I = c.views["T_R"], c.views["P"], c.views["I"]
+        else:
+            c = self._call
+            c.arg["tint"][:], c.arg["tintd"][:] = obs.tint, obs.tintd
+            c()
+            self._sum[:] = c.res["s_next"]
+            T, P, I = c.res["T_R"], c.res["P"], c.res["I"]
+        self.last_parts = (self._O.copy(), P.copy(), I.copy())
+        return self.move_bound(T.copy())
+
+    def set_applied(self, u: np.ndarray) -> None:
+        """The move bound continues from ``u``; the base still sees its own last output."""
+        self.move_bound.prev[:] = u
+
+    def run_meta(self) -> dict:
+        return {}
 
 
 class _LearnedController:
     """Shared input handling: ``x`` = the input set's fields of :attr:`Observation.vector`
     (a slice of its first entries for the paper's sets)."""
+
+    move_bound: RateLimit
+    """``|T_R(k) − T_R(k−1)|`` bound; set by each subclass."""
 
     def __init__(self, policy: NumpyPolicy, input_set: str, compiled: bool):
         self.compiled = compiled and find_compiler() is not None
@@ -184,7 +236,18 @@ class _LearnedController:
 
         self.n_in = input_width(input_set)
         self.index = observation_index(input_set)
-        self.last_solve = None
+        """Where the network's inputs sit in :attr:`Observation.vector`."""
+        self.kernels: Kernels | None = None  # no NMPC
+        self.last_solve: SolveResult | None = None
+
+    def set_applied(self, u: np.ndarray) -> None:
+        """The move bound continues from ``u`` (the network and the integral are
+        unaffected)."""
+        self.move_bound.prev[:] = u
+
+    def run_meta(self) -> dict:
+        return {}
+
 
 class DnnController(_LearnedController):
     """NMPC-DNN: the network's output applied as is."""
@@ -204,10 +267,10 @@ class DnnController(_LearnedController):
             call = InterpretedCall(policy_function(policy))
             self._run, self._x, self._y = call, call.inputs[0], call.outputs[0]
 
-    def reset(self, case) -> None:
+    def reset(self, case: SimCase) -> None:
         self.move_bound.reset()
 
-    def step(self, obs) -> np.ndarray:
+    def step(self, obs: Observation) -> np.ndarray:
         self._x[:] = obs.vector[self.index]
         self._run()
         if self.cpolicy is not None:
@@ -240,7 +303,7 @@ class HybridController(_LearnedController):
             self._x = self._call.inputs[0]
             self._call.arg["par"][:] = self.par
 
-    def reset(self, case) -> None:
+    def reset(self, case: SimCase) -> None:
         self.sum[:] = 0.0
         self.move_bound.reset()
 
@@ -248,7 +311,7 @@ class HybridController(_LearnedController):
     def integral_sum(self) -> np.ndarray:
         return self.sum.copy()
 
-    def step(self, obs) -> np.ndarray:
+    def step(self, obs: Observation) -> np.ndarray:
         self._x[:] = obs.vector[self.index]
         if self.cpolicy is not None:
             self.cpolicy.hybrid_step(*self._ptrs)  # the move bound included, in C
@@ -269,7 +332,7 @@ class ExpertLabels:
     answer is kept in :attr:`labels` (row ``k`` for control step ``k``) but not applied.
     ``last_solve`` is the expert's, so the run records the label's solver status."""
 
-    def __init__(self, learner, expert: NmpcController):
+    def __init__(self, learner: Controller, expert: NmpcController):
         self.learner, self.expert = learner, expert
         self.name = f"{learner.name} (labelled by nmpc)"
         self.kernels = expert.kernels
@@ -281,17 +344,23 @@ class ExpertLabels:
     def last_parts(self):
         return self.learner.last_parts
 
-    def reset(self, case) -> None:
+    def reset(self, case: SimCase) -> None:
         self.learner.reset(case)
         self.expert.reset(case)
         self.labels = np.full((case.n_steps, 3), np.nan)
         self._k = 0
 
-    def step(self, obs) -> np.ndarray:
+    def step(self, obs: Observation) -> np.ndarray:
         self.labels[self._k] = self.expert.step(obs)
         self.last_solve = self.expert.last_solve
         self._k += 1
         return self.learner.step(obs)
+
+    def set_applied(self, u: np.ndarray) -> None:
+        self.learner.set_applied(u)
+
+    def run_meta(self) -> dict:
+        return {}  # a labelled rollout records its labels, not the learner's diagnostics
 
 
 class InputGuard:
@@ -303,8 +372,6 @@ class InputGuard:
     inputs' (``input_envelope``), which after DAgger exceed its warm-started scalers."""
 
     def __init__(self, guard: Guard, policy: NumpyPolicy, cpolicy: CPolicy | None = None):
-        from exo.errors import ExoError
-
         self.kind = guard.kind
         sx = policy.input_scaler
         self.a, self.b = sx.a, sx.b
@@ -348,10 +415,11 @@ class GuardedController:
     start would date from its last use).  :attr:`fired` counts the steps it fired in the
     last run."""
 
-    def __init__(self, inner, guard: InputGuard, fallback: NmpcController | None):
+    def __init__(self, inner: DnnController | HybridController, guard: InputGuard,
+                 fallback: NmpcController | None):
         self.inner, self.guard, self.fallback = inner, guard, fallback
         self.name = inner.name
-        self.kernels = getattr(fallback, "kernels", None)
+        self.kernels = fallback.kernels if fallback is not None else None
         self.index = inner.index
         self.fired = 0
         self._firing = False
@@ -359,7 +427,7 @@ class GuardedController:
         self._held = (np.zeros(3), np.zeros(3), np.zeros(3))
         self.last_parts = inner.last_parts
 
-    def reset(self, case) -> None:
+    def reset(self, case: SimCase) -> None:
         self.inner.reset(case)
         if self.fallback is not None:
             self.fallback.reset(case)
@@ -367,7 +435,7 @@ class GuardedController:
         self._firing = False
         self.last_parts = self.inner.last_parts
 
-    def step(self, obs) -> np.ndarray:
+    def step(self, obs: Observation) -> np.ndarray:
         if not self.guard.outside(obs.vector[self.index]):
             self._firing = False
             self.last_solve = None
@@ -376,18 +444,24 @@ class GuardedController:
         self.fired += 1
         if self.fallback is not None:
             if not self._firing:
-                self.fallback.solver.reset()
+                self.fallback.cold_start()
             u = self.fallback.step(obs)
             self.last_solve = self.fallback.last_solve
         else:
             u = obs.tr_prev.copy()
             self.last_solve = None
         self._firing = True
-        self.inner.move_bound.prev[:] = u  # the learner's move bound starts from what was applied
+        self.inner.set_applied(u)  # the learner's move bound starts from what was applied
         if self.inner.last_parts is not None:
             self._held[0][:] = u
             self.last_parts = self._held
         return u
+
+    def set_applied(self, u: np.ndarray) -> None:
+        self.inner.set_applied(u)
+
+    def run_meta(self) -> dict:
+        return {"guard_fires": self.fired}
 
 
 from exo.names import CONTROLLERS, LEARNED  # noqa: E402  (the one list of names)

@@ -5,19 +5,29 @@ A model folder from ``exo train`` holds the torch ``state_dict`` and ``model.jso
 the input and output scalers folded into the first and last layer
 (:class:`NumpyPolicy`); the same folded weights drive a CasADi expression
 (:func:`policy_expression`, the reference of the C code and the interpreted fallback) and
-the C kernels of ``csrc/policy.c`` (:class:`CPolicy`).
+the C kernels of ``csrc/policy.c`` (:class:`CPolicy`).  The same library holds Eq. 10's PI
+step on any base torque (:class:`CPiLaw`, the PI baselines'), and the part of it that
+``exo export`` copies into the exported controller (:func:`shared_c_source`).
 """
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
+from functools import cache
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 
 from exo.config import ExoConfig
 from exo.errors import ExoError
+from exo.kernels import CSRC, compile_functions
+from exo.layout import HYBRID_OUT, OBS, PI_PAR, c_header
 from exo.network import Scaler, load_model, read_meta
+
+POLICY_C = CSRC / "policy.c"
+_SHARED_BEGIN, _SHARED_END = "/* exo:shared begin */", "/* exo:shared end */"
 
 
 def model_hash(model: Path) -> str:
@@ -62,8 +72,6 @@ class NumpyPolicy:
 
 def policy_expression(layers, x):
     """The folded network as a CasADi expression of ``x`` (SX)."""
-    import casadi as ca
-
     h = x
     for W, b in layers[:-1]:
         h = ca.tanh(ca.mtimes(ca.DM(W), h) + ca.DM(b))
@@ -71,13 +79,38 @@ def policy_expression(layers, x):
     return ca.mtimes(ca.DM(W), h) + ca.DM(b)
 
 
-def policy_function(policy: NumpyPolicy):
+def policy_function(policy: NumpyPolicy) -> ca.Function:
     """``policy(x) -> T_R`` as a CasADi Function with the folded weights as constants."""
-    import casadi as ca
-
     n_in = policy.layers[0][0].shape[1]
     x = ca.SX.sym("x", n_in)
     return ca.Function("exo_policy", [x], [policy_expression(policy.layers, x)], ["x"], ["T_R"])
+
+
+def shared_c_source() -> str:
+    """The part of ``csrc/policy.c`` written for the export too (between its
+    ``exo:shared`` markers): the network, the move bound and Eq. 10's PI step, in
+    ``exo_real`` with ``EXO_SHARED`` entry points (see the file's head)."""
+    text = POLICY_C.read_text()
+    begin, end = text.find(_SHARED_BEGIN), text.find(_SHARED_END)
+    if begin < 0 or end < begin:
+        raise ExoError(f"{POLICY_C}: the exo:shared markers are missing or out of order")
+    return text[begin + len(_SHARED_BEGIN):end].strip("\n") + "\n"
+
+
+@cache
+def policy_library() -> ctypes.CDLL:
+    """``csrc/policy.c`` compiled (once per source, cached like the loop's kernels) and
+    loaded, its functions' argument types set; needs a C compiler
+    (:class:`exo.kernels.CompilerMissing` otherwise)."""
+    lib = ctypes.CDLL(str(compile_functions([], "policies", (POLICY_C,),
+                                            c_header(OBS, PI_PAR, HYBRID_OUT))))
+    vp, i, d = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
+    lib.exo_mlp_eval.argtypes = [vp, i, vp, vp, vp, vp]
+    lib.exo_hybrid_step.argtypes = [vp, i, vp, vp, vp, vp, vp, vp, vp]
+    lib.exo_mlp_limited.argtypes = [vp, i, vp, vp, vp, vp, d, vp]
+    lib.exo_pi_step.argtypes = [vp] * 7
+    lib.exo_guard.argtypes = [i, i, vp, vp, d]
+    return lib
 
 
 class CPolicy:
@@ -88,13 +121,7 @@ class CPolicy:
     network with the move bound (see policy.c)."""
 
     def __init__(self, policy: NumpyPolicy):
-        import ctypes
-
-        from exo.kernels import CSRC, compile_functions
-        from exo.layout import HYBRID_OUT, OBS, PI_PAR, c_header
-
-        lib = ctypes.CDLL(str(compile_functions([], "policies", (CSRC / "policy.c",),
-                                                c_header(OBS, PI_PAR, HYBRID_OUT))))
+        lib = policy_library()
         self.sizes = np.array([policy.layers[0][0].shape[1]] + [W.shape[0] for W, _ in policy.layers],
                               np.int32)
         self.params = np.concatenate([np.concatenate([W.ravel(order="C"), b])
@@ -103,15 +130,8 @@ class CPolicy:
         self.x = np.zeros(int(self.sizes[0]))
         self.y = np.zeros(int(self.sizes[-1]))
         self.n_layers = len(policy.layers)
-        vp = ctypes.c_void_p
-        self._eval = lib.exo_mlp_eval
-        self._eval.argtypes = [vp, ctypes.c_int, vp, vp, vp, vp]
-        self._hyb = lib.exo_hybrid_step
-        self._hyb.argtypes = [vp, ctypes.c_int, vp, vp, vp, vp, vp, vp, vp]
-        self._lim = lib.exo_mlp_limited
-        self._lim.argtypes = [vp, ctypes.c_int, vp, vp, vp, vp, ctypes.c_double, vp]
+        self._eval, self._hyb, self._lim = lib.exo_mlp_eval, lib.exo_hybrid_step, lib.exo_mlp_limited
         self.guard = lib.exo_guard
-        self.guard.argtypes = [ctypes.c_int, ctypes.c_int, vp, vp, ctypes.c_double]
         self._p = (self.sizes.ctypes.data, self.params.ctypes.data, self.x.ctypes.data,
                    self.y.ctypes.data, self.work.ctypes.data)
 
@@ -127,6 +147,29 @@ class CPolicy:
         """The network, its output moved at most ``limit`` from ``prev`` (updated)."""
         sz, pr, x, y, w = self._p
         self._lim(sz, self.n_layers, pr, x, y, w, limit, prev_ptr)
+
+
+class CPiLaw:
+    """Eq. 10's PI step on a base torque in C (policy.c's ``exo_pi_step``, the hybrid's
+    own), without the move bound: fill :attr:`O` and :attr:`tint`/:attr:`tintd`, call,
+    read :attr:`out` (``T_R, O, P, I`` as :data:`HYBRID_OUT`); :attr:`s` is the running
+    sum of ``e``.  ``par`` is laid out as :data:`PI_PAR`."""
+
+    def __init__(self, par: np.ndarray):
+        self._f = policy_library().exo_pi_step
+        self.par = np.array(par, float)
+        self.O, self.s, self.out = np.zeros(3), np.zeros(3), HYBRID_OUT.zeros()
+        self.torques = np.zeros(6)
+        """``(T_int, T_intd)``, N·m; :attr:`tint` and :attr:`tintd` are views."""
+        self.tint, self.tintd = self.torques[0:3], self.torques[3:6]
+        self.views = HYBRID_OUT.views(self.out)
+        word = self.torques.itemsize
+        self._args = (self.O.ctypes.data, self.torques.ctypes.data,
+                      self.torques.ctypes.data + 3 * word, self.par.ctypes.data,
+                      self.s.ctypes.data, None, self.out.ctypes.data)
+
+    def __call__(self) -> None:
+        self._f(*self._args)
 
 
 def load_policy(model: Path, cfg: ExoConfig) -> tuple[NumpyPolicy, dict]:

@@ -1,9 +1,10 @@
 """Closed-loop simulation of human + exoskeleton + straps (SPEC §4, §6).
 
-A controller is anything with ``reset(case)`` and ``step(obs) -> T_R`` (N·m, 3); it may
-expose ``last_solve`` (a :class:`~exo.nmpc.SolveResult`) for solver diagnostics.  The
-plant advances one control step per call of the compiled ``plant_step`` (RK4 substeps,
-zero-order hold on ``T_R``); the human's brain runs at every substep.
+A controller is anything with the members of :class:`Controller`: ``reset(case)``,
+``step(obs) -> T_R`` (N·m, 3) and the diagnostics a run records (``last_solve``, a
+:class:`~exo.nmpc.SolveResult`; ``last_parts``; ``run_meta()``).  The plant advances one
+control step per call of the compiled ``plant_step`` (RK4 substeps, zero-order hold on
+``T_R``); the human's brain runs at every substep.
 
 A run records, per control step ``k`` at ``t_k = k h``: the state at ``t_k``, the
 interaction torques measured there, the torque ``T_R(k)`` the controller applied over
@@ -26,7 +27,7 @@ from exo.kernels import Kernels, load_kernels
 from exo.layout import OBS
 from exo.model import JOINTS, ChainParams, slender_robot, winter_human
 from exo.nmpc import SolveResult
-from exo.stability import PlantModes, integration_substep, plant_calls_for, plant_modes
+from exo.plant_modes import PlantModes, integration_substep, plant_calls_for, plant_modes
 from exo.trajectories import SquatTrajectory, reference
 
 _THETA, _DTHETA, _TINT, _TINTD, _TR_PREV = (OBS.slice(f) for f, _ in OBS.fields[:5])
@@ -78,17 +79,39 @@ class Observation:
 
 
 class Controller(Protocol):
-    """What :func:`simulate` needs of a controller, and the diagnostics it records."""
+    """What :func:`simulate` and the controllers that wrap others (NMPC + PI, the guard,
+    DAgger's labeller: :mod:`exo.controllers`) need of a controller, and the diagnostics a
+    run records."""
 
     name: str
+    """How results name it."""
+    kernels: Kernels | None
+    """The loop's compiled functions it was built with (its NMPC's), which a simulation
+    without its own can share; None: it has none."""
     last_solve: SolveResult | None
     """The last step's NMPC solve (status, iterations, time), or None for no solver."""
     last_parts: tuple[np.ndarray, np.ndarray, np.ndarray] | None
-    """The last T_R's split (base, K_P part, K_I part) for PI controllers, else None."""
+    """The last T_R's split (base, K_P part, K_I part) for PI controllers, else None (for
+    the whole run: a controller that splits its output does so from its first step)."""
 
-    def reset(self, case: SimCase) -> None: ...
+    def reset(self, case: SimCase) -> None:
+        """Forget the last run; the next step is the first of a run of ``case``."""
+        ...
 
-    def step(self, obs: Observation) -> np.ndarray: ...
+    def step(self, obs: Observation) -> np.ndarray:
+        """``T_R(k)`` for this observation, N·m (3)."""
+        ...
+
+    def set_applied(self, u: np.ndarray) -> None:
+        """This step applied ``u`` instead of the controller's own output (a wrapper's
+        fallback did): whatever it keeps of its last output (its move bound) continues
+        from ``u``."""
+        ...
+
+    def run_meta(self) -> dict:
+        """What a run records of the controller besides its series (the guard: how often
+        it fired, ``guard_fires``); usually empty."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -263,7 +286,8 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
              ) -> RunResult:
     """Run one case; ``controller=None`` simulates the human alone (no robot, no straps)."""
     # the plant does not depend on the NMPC's horizons: any bundle with these substeps will do
-    kernels = kernels or getattr(controller, "kernels", None) or load_kernels(case.substeps, 3, 3)
+    kernels = (kernels or (controller.kernels if controller is not None else None)
+               or load_kernels(case.substeps, 3, 3))
     if kernels.substeps != case.substeps:
         raise ValueError("kernels were built for another number of substeps")
     if controller is None:
@@ -283,7 +307,7 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
     lever = case.lever_arm
     consts = np.array([*case.body, h])  # the observation's (mass, height, control step)
     controller.reset(case)
-    has_parts = getattr(controller, "last_parts", None) is not None  # hybrid: DNN, P, I
+    has_parts = controller.last_parts is not None  # PI controllers: base, P, I
     rec = _recorder(n, has_parts)
     status, iters = rec["solver_status"], rec["solver_iterations"]
     solve_time, step_time = rec["solver_time"], rec["step_time"]
@@ -306,7 +330,7 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
         c0 = time.perf_counter()
         u = controller.step(obs)
         step_time[k] = time.perf_counter() - c0
-        sol: SolveResult | None = getattr(controller, "last_solve", None)
+        sol = controller.last_solve
         if sol is not None:
             status[k], iters[k], solve_time[k] = sol.status, sol.iterations, sol.solve_time
         if has_parts:
@@ -333,8 +357,7 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
     wall = time.perf_counter() - wall0
     series = {key: val[:k] for key, val in rec.items()}
     series["t"] = t_arr[:k]
-    meta = {"guard_fires": controller.fired} if hasattr(controller, "fired") else {}
-    return RunResult(series, outcome, reason, wall, getattr(controller, "name", "custom"), meta)
+    return RunResult(series, outcome, reason, wall, controller.name, controller.run_meta())
 
 
 def _simulate_human_alone(case: SimCase, kernels: Kernels) -> RunResult:

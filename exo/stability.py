@@ -1,100 +1,34 @@
-"""How fast the coupled plant is, and the integration step that follows from it.
+"""Is the NMPC closed loop stable: the loop linearised at standing, before any run.
 
-The plant (human + robot + straps + the human's brain and sensing lag, SPEC §4) is the
-ODE ``ẋ = f(t, x, u)`` of :func:`exo.dynamics.coupled_rhs_expr`.  Linearised at a posture,
-its Jacobian ``A = ∂f/∂x`` has eigenvalues ``λ``; classical RK4 with step ``Δt`` is stable
-on a mode when ``|R(λΔt)| ≤ 1`` with ``R(z) = 1 + z + z²/2 + z³/6 + z⁴/24`` (on the real
-axis down to ``z ≈ −2.785``).  The fastest mode is the strap damping acting on the robot's
-light links, ``λ ≈ −B_s / I_R`` with ``I_R`` the robot's smallest effective inertia, so
-the stable step shrinks with the robot's link lengths squared (a short body), with lighter
-robot links and with stiffer, more damped straps.  :func:`integration_substep` therefore
-derives the RK4 substep per case from ``λ_max``, with a margin, instead of fixing it.
+:func:`closed_loop_check` linearises one control step of plant + controller at rest and
+returns its spectral radius (:class:`LoopCheck`); :func:`loop_warnings` runs it over a
+run's body and step conditions (the extremes of many: :func:`extreme_conditions`) and says
+which loops would grow.  How fast the plant itself is, and the RK4 step that follows from
+it, is :mod:`exo.plant_modes` (below the simulator); its names are re-exported here.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cache
 
-import casadi as ca
 import numpy as np
 
-from exo.dynamics import N_STATE, build_coupled_rhs
+from exo.config import ExoConfig
+from exo.controllers import NmpcController
+from exo.kernels import Kernels
+from exo.plant_modes import (
+    PlantModes,
+    integration_substep,
+    plant_calls_for,
+    plant_modes,
+    rk4_amplification,
+    rk4_stable_step,
+)
+from exo.simulator import Controller, Observation, SimCase, load_case_constants, make_case
 
-
-@cache
-def _rhs_jacobian() -> ca.Function:
-    rhs = build_coupled_rhs()
-    ins = rhs.mx_in()
-    jac = ca.jacobian(rhs(*ins), ins[0])
-    return ca.Function("coupled_rhs_jac", ins, [jac])
-
-
-def rk4_amplification(z: np.ndarray) -> np.ndarray:
-    """``|R(z)|`` of classical RK4 (the stability function of one step)."""
-    z = np.asarray(z, complex)
-    return np.abs(1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24)
-
-
-def rk4_stable_step(eigenvalues: np.ndarray) -> float:
-    """Largest ``Δt`` with ``|R(λΔt)| ≤ 1`` for every eigenvalue with negative real part
-    (bisection; RK4's region is star-shaped along each ray from the origin that it
-    covers, so the set of stable steps on a ray is an interval)."""
-    lam = np.asarray(eigenvalues, complex)
-    lam = lam[lam.real < -1e-9]
-    if lam.size == 0:
-        return np.inf
-    lo, hi = 0.0, 10.0 / float(np.max(np.abs(lam)))
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        if np.all(rk4_amplification(lam * mid) <= 1.0 + 1e-12):
-            lo = mid
-        else:
-            hi = mid
-    return lo
-
-
-@dataclass(frozen=True)
-class PlantModes:
-    """Eigenvalues of the linearised plant at a few postures and what they imply."""
-
-    eigenvalues: np.ndarray  # all postures' eigenvalues, concatenated (complex)
-    fastest: float  # max |λ|, 1/s
-    stable_step: float  # largest stable RK4 step over every posture, s
-
-
-def plant_modes(human_vec: np.ndarray, robot_vec: np.ndarray, strap: np.ndarray,
-                brain: np.ndarray, tau_s: float, postures: np.ndarray) -> PlantModes:
-    """Linearise the coupled plant at each posture ``q`` (rows of ``postures``, rad):
-    human and robot at rest at ``q``, the reference standing still there, straps relaxed.
-
-    The postures are not all equilibria (gravity pulls away from a squat), but the
-    eigenvalues of the frozen Jacobian give the local time scales, which is what the
-    integration step has to resolve.
-    """
-    jac = _rhs_jacobian()
-    eig = []
-    for q in np.atleast_2d(postures):
-        x = np.zeros(N_STATE)
-        x[0:3] = q
-        x[6:9] = q
-        ref = np.concatenate([q, np.zeros(6)])
-        A = np.array(jac(x, 0.0, np.zeros(3), ref, human_vec, robot_vec, strap, brain,
-                         tau_s, np.zeros(12)))
-        eig.append(np.linalg.eigvals(A))
-    lam = np.concatenate(eig)
-    return PlantModes(lam, float(np.max(np.abs(lam))), rk4_stable_step(lam))
-
-
-def integration_substep(modes: PlantModes, margin: float, max_substep: float) -> float:
-    """The RK4 substep for a case: ``margin`` times the stable step, at most
-    ``max_substep`` (which resolves the disturbance's 1000 rad/s term and the reference)."""
-    return min(max_substep, margin * modes.stable_step)
-
-
-def plant_calls_for(control_step: float, substeps: int, substep: float) -> int:
-    """Plant calls per control step so that none of its ``substeps`` exceeds ``substep``."""
-    return max(1, int(np.ceil(control_step / (substeps * substep) - 1e-9)))
+__all__ = ["LoopCheck", "PlantModes", "closed_loop_check", "extreme_conditions",
+           "integration_substep", "loop_warnings", "plant_calls_for", "plant_modes",
+           "rk4_amplification", "rk4_stable_step"]
 
 
 @dataclass(frozen=True)
@@ -127,7 +61,8 @@ class LoopCheck:
         return abs(float(np.angle(self.dominant))) / (2 * np.pi * self.control_step)
 
 
-def closed_loop_check(case, controller, kernels, eps: float = 1e-6) -> LoopCheck:
+def closed_loop_check(case: SimCase, controller: Controller, kernels: Kernels,
+                      eps: float = 1e-6) -> LoopCheck:
     """Linearise the closed loop ``z_{k+1} = Φ(z_k)`` at rest in the case's starting
     posture by central finite differences and return its spectral radius.
 
@@ -141,8 +76,6 @@ def closed_loop_check(case, controller, kernels, eps: float = 1e-6) -> LoopCheck
     The controller must be memoryless apart from ``T_R(k−1)`` (the NMPC); it is reset
     first.
     """
-    from exo.simulator import Observation, load_case_constants
-
     th0, _, _ = case.trajectory.evaluate(np.array([0.0]))
     q0 = th0[0]
     ps, ob = kernels.plant_step, kernels.observe
@@ -198,16 +131,14 @@ def extreme_conditions(conditions, limit: int) -> list[tuple[float, float, float
     return sorted(picked[:limit])
 
 
-def loop_warnings(cfg, conditions, kernels=None, limit: int = 40) -> list[str]:
+def loop_warnings(cfg: ExoConfig, conditions, kernels: Kernels | None = None,
+                  limit: int = 40) -> list[str]:
     """Pre-run check of the NMPC loop for every ``(mass, height, control_step)`` in
     ``conditions`` (for more than ``limit`` distinct ones, such as a sampled population,
     the extremes: :func:`extreme_conditions`): one line per condition whose linearised loop
     at standing grows faster than ``checks.max_loop_growth_rate`` (at most five lines,
     then a count).  The check does not depend on the trajectory or the cycle time (every
     squat starts standing); it takes about 0.3 s per condition."""
-    from exo.controllers import NmpcController
-    from exo.simulator import make_case
-
     ctl = NmpcController(cfg, kernels)
     limit_rate = cfg.checks.max_loop_growth_rate
     checked = extreme_conditions(conditions, limit)

@@ -1,31 +1,48 @@
 /*
- * The learned controllers in plain C: a dense tanh MLP and the Hybrid NMPC-DNN-PI step.
+ * The learned controllers in plain C: a dense tanh MLP, Eq. 10's PI step on any base
+ * torque, the Hybrid NMPC-DNN-PI step that joins them, and the runtime guard.
  *
- * sizes[0..n_layers] are the widths (input, hidden..., output); params holds, layer after
- * layer, W (row-major, out x in) then b.  Hidden layers use tanh, the last is linear.
- * Input/output scalers are folded into the first and last layers by the caller.
- * work needs 2 * max(sizes) doubles.  Weights stay in arrays (generated straight-line
- * code with every weight as a literal was slower); measured here, 12-50-50-50-3 takes
- * about 3 µs, two thirds of it in the 150 exp calls.
+ * The part between the "exo:shared" markers is also the body of the exported controller:
+ * `exo export` (stages/export.py) copies it into exo_hybrid.c, so Eq. 10 and the network
+ * are written once.  That part is written in exo_real (double here, the export's
+ * precision there), with integer literals (exact in either type), the maths through
+ * EXO_EXP, EXO_FABS, EXO_FMIN and EXO_FMAX, and its entry points declared EXO_SHARED
+ * (exported from this library, static in the export).
  */
 #include <math.h>
 #include "exo_dims.h" /* EXO_OBS_*, EXO_PAR_*, EXO_HYB_*: offsets from exo/layout.py */
 
-int exo_mlp_eval(const int *sizes, int n_layers, const double *params, const double *x,
-                 double *y, double *work) {
+typedef double exo_real;
+#define EXO_SHARED
+#define EXO_EXP exp
+#define EXO_FABS fabs
+#define EXO_FMIN fmin
+#define EXO_FMAX fmax
+
+/* exo:shared begin */
+/*
+ * The network: sizes[0..n_layers] are the widths (input, hidden..., output); params holds,
+ * layer after layer, W (row-major, out x in) then b.  Hidden layers use tanh, the last is
+ * linear.  Input/output scalers are folded into the first and last layers by the caller.
+ * work needs 2 * max(sizes[1..n_layers]) values.  Weights stay in arrays (generated
+ * straight-line code with every weight as a literal was slower); measured here,
+ * 12-50-50-50-3 takes about 3 µs, two thirds of it in the 150 exp calls.
+ */
+EXO_SHARED int exo_mlp_eval(const int *sizes, int n_layers, const exo_real *params,
+                            const exo_real *x, exo_real *y, exo_real *work) {
     int widest = 0;
-    for (int l = 0; l <= n_layers; ++l) if (sizes[l] > widest) widest = sizes[l];
-    const double *in = x;
-    double *bufs[2] = {work, work + widest};
-    const double *p = params;
+    for (int l = 1; l <= n_layers; ++l) if (sizes[l] > widest) widest = sizes[l];
+    const exo_real *in = x;
+    exo_real *bufs[2] = {work, work + widest};
+    const exo_real *p = params;
     for (int l = 0; l < n_layers; ++l) {
         int n_in = sizes[l], n_out = sizes[l + 1];
-        double *out = (l == n_layers - 1) ? y : bufs[l & 1];
-        const double *W = p, *b = p + n_in * n_out;
+        exo_real *out = (l == n_layers - 1) ? y : bufs[l & 1];
+        const exo_real *W = p, *b = p + n_in * n_out;
         for (int i = 0; i < n_out; ++i) {
             /* four partial sums: breaks the add-latency chain of one long dot product */
-            const double *row = W + i * n_in;
-            double a0 = 0.0, a1 = 0.0, a2 = 0.0, a3 = 0.0;
+            const exo_real *row = W + i * n_in;
+            exo_real a0 = 0, a1 = 0, a2 = 0, a3 = 0;
             int j = 0;
             for (; j + 4 <= n_in; j += 4) {
                 a0 += row[j] * in[j];
@@ -38,10 +55,10 @@ int exo_mlp_eval(const int *sizes, int n_layers, const double *params, const dou
         }
         if (l < n_layers - 1) {
             /* tanh(v) = (e^2v − 1) / (e^2v + 1), cheaper than libm's tanh; |v| ≤ 20 loses
-             * nothing since tanh(20) = 1 in double precision */
+             * nothing since tanh(20) = 1 in double precision, and keeps e^2v finite */
             for (int i = 0; i < n_out; ++i) {
-                double e = exp(2.0 * fmin(fmax(out[i], -20.0), 20.0));
-                out[i] = (e - 1.0) / (e + 1.0);
+                exo_real e = EXO_EXP(2 * EXO_FMIN(EXO_FMAX(out[i], -20), 20));
+                out[i] = (e - 1) / (e + 1);
             }
         }
         p = b + n_out;
@@ -50,61 +67,72 @@ int exo_mlp_eval(const int *sizes, int n_layers, const double *params, const dou
     return 0;
 }
 
-/*
- * One step of Eq. 10: T = O + K_P e + K_I s,  s <- s + e,  e = (T_int - T_intd) / r,
- * with T_int, T_intd where the observation layout puts them (EXO_OBS_TINT, _TINTD).
- * par = (K_P, K_I, I_lim, U_lim, anti_windup, r1, r2, r3) as EXO_PAR_*; limits may be
- * INFINITY.  With anti_windup, s holds while the output saturates in the direction e
- * pushes, and |K_I s| <= I_lim.  Last, the move bound |T - prev| <= EXO_PAR_RATE_LIMIT.
- * s and prev (the last output) are updated in place; out = (T, O, P, I) as EXO_HYB_*.
- */
-static double move_bound(double T, double *prev, double rate) {
+/* The move bound |T - prev| <= rate (INFINITY: none); prev becomes the result. */
+static exo_real exo_move_bound(exo_real T, exo_real *prev, exo_real rate) {
     if (T > *prev + rate) T = *prev + rate;
     if (T < *prev - rate) T = *prev - rate;
     *prev = T;
     return T;
 }
 
-/* The network alone with the move bound |y - prev| <= rate (INFINITY: none). */
-int exo_mlp_limited(const int *sizes, int n_layers, const double *params, const double *x,
-                    double *y, double *work, double rate, double *prev) {
-    exo_mlp_eval(sizes, n_layers, params, x, y, work);
-    for (int j = 0; j < 3; ++j) y[j] = move_bound(y[j], prev + j, rate);
-    return 0;
-}
-
-int exo_hybrid_step(const int *sizes, int n_layers, const double *params, const double *x,
-                    const double *par, double *s, double *prev, double *out, double *work) {
-    double O[3];
-    exo_mlp_eval(sizes, n_layers, params, x, O, work);
-    const double kp = par[EXO_PAR_KP], ki = par[EXO_PAR_KI];
-    const double ilim = par[EXO_PAR_INTEGRAL_LIMIT], ulim = par[EXO_PAR_OUTPUT_LIMIT];
-    const int aw = par[EXO_PAR_ANTI_WINDUP] > 0.0;
+/*
+ * One step of Eq. 10 on a base torque O (the network's, the NMPC's, or zero), per joint:
+ *   T = O + K_P e + K_I s,  s <- s + e,  e = (T_int - T_intd) / r.
+ * par = (K_P, K_I, I_lim, U_lim, anti_windup, r1, r2, r3, rate) as EXO_PAR_*; limits may
+ * be INFINITY.  With anti_windup, s holds while the output saturates in the direction e
+ * pushes, and |K_I s| <= I_lim; then |T| <= U_lim.  With prev (the last output, updated)
+ * the move bound |T - prev| <= rate follows; prev NULL: none (the caller bounds it).
+ * s is updated in place; out = (T, O, P, I) as EXO_HYB_* (out must not alias the inputs).
+ * The operations are those of the CasADi reference, exo.controllers.pi_law, in its order.
+ */
+EXO_SHARED int exo_pi_step(const exo_real *O, const exo_real *tint, const exo_real *tintd,
+                           const exo_real *par, exo_real *s, exo_real *prev, exo_real *out) {
+    const exo_real kp = par[EXO_PAR_KP], ki = par[EXO_PAR_KI];
+    const exo_real ilim = par[EXO_PAR_INTEGRAL_LIMIT], ulim = par[EXO_PAR_OUTPUT_LIMIT];
+    const int aw = par[EXO_PAR_ANTI_WINDUP] > 0;
     for (int j = 0; j < 3; ++j) {
-        double e = (x[EXO_OBS_TINT + j] - x[EXO_OBS_TINTD + j]) / par[EXO_PAR_LEVER + j];
-        double s_try = s[j] + e;
-        double unsat = O[j] + kp * e + ki * s_try;
-        double s_new = (aw && fabs(unsat) > ulim && e * unsat > 0.0) ? s[j] : s_try;
-        if (ki > 0.0) {
-            double bound = ilim / ki;
+        exo_real e = (tint[j] - tintd[j]) / par[EXO_PAR_LEVER + j];
+        exo_real s_try = s[j] + e;
+        exo_real unsat = O[j] + kp * e + ki * s_try;
+        exo_real s_new = (aw && EXO_FABS(unsat) > ulim && e * unsat > 0) ? s[j] : s_try;
+        if (ki > 0) {
+            exo_real bound = ilim / ki;
             if (s_new > bound) s_new = bound;
             if (s_new < -bound) s_new = -bound;
         }
         s[j] = s_new;
-        double T = O[j] + kp * e + ki * s_new;
+        exo_real T = O[j] + kp * e + ki * s_new;
         if (T > ulim) T = ulim;
         if (T < -ulim) T = -ulim;
-        out[EXO_HYB_T_R + j] = move_bound(T, prev + j, par[EXO_PAR_RATE_LIMIT]);
+        out[EXO_HYB_T_R + j] = prev ? exo_move_bound(T, prev + j, par[EXO_PAR_RATE_LIMIT]) : T;
         out[EXO_HYB_O + j] = O[j];
         out[EXO_HYB_P + j] = kp * e;
         out[EXO_HYB_I + j] = ki * s_new;
     }
     return 0;
 }
+/* exo:shared end */
+
+/* The network alone with the move bound |y - prev| <= rate (INFINITY: none). */
+int exo_mlp_limited(const int *sizes, int n_layers, const double *params, const double *x,
+                    double *y, double *work, double rate, double *prev) {
+    exo_mlp_eval(sizes, n_layers, params, x, y, work);
+    for (int j = 0; j < 3; ++j) y[j] = exo_move_bound(y[j], prev + j, rate);
+    return 0;
+}
+
+/* The hybrid: Eq. 10 with the move bound on the network's output O(x), T_int and T_intd
+ * taken from x where the observation layout puts them (EXO_OBS_TINT, _TINTD). */
+int exo_hybrid_step(const int *sizes, int n_layers, const double *params, const double *x,
+                    const double *par, double *s, double *prev, double *out, double *work) {
+    double O[3];
+    exo_mlp_eval(sizes, n_layers, params, x, O, work);
+    return exo_pi_step(O, x + EXO_OBS_TINT, x + EXO_OBS_TINTD, par, s, prev, out);
+}
 
 /*
- * The runtime guard (issue 9): 1 when the network input x (n values) is outside the
- * training envelope, else 0; a non-finite input is always outside.
+ * The runtime guard: 1 when the network input x (n values) is outside the training
+ * envelope, else 0; a non-finite input is always outside.
  *   kind 0 (range):       p = lo[n], hi[n] in raw units (margins included); outside when
  *                         some x[i] is not within [lo[i], hi[i]].
  *   kind 1 (Mahalanobis): p = a[n], b[n], mean[n], W[n*n] (row-major); outside when
