@@ -27,7 +27,11 @@ from pathlib import Path
 import numpy as np
 
 from exo.config import ExoConfig, validate
+from exo.controllers import make_controller
+from exo.kernels import load_kernels
+from exo.metrics import run_metrics
 from exo.parallel import imap_tasks
+from exo.simulator import make_case, simulate
 
 
 @dataclass(frozen=True)
@@ -84,9 +88,6 @@ _WORKER: dict = {}
 
 def init_worker(cfg_json: str, policy, input_set: str) -> None:
     """Build the kernels and every controller once per worker process."""
-    from exo.controllers import make_controller
-    from exo.kernels import load_kernels
-
     cfg = validate(json.loads(cfg_json))
     n = cfg.nmpc
     kernels = load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon,
@@ -99,8 +100,6 @@ def init_worker(cfg_json: str, policy, input_set: str) -> None:
 def compact_metrics(run, alone) -> dict:
     """What the population keeps of a run: outcome, relative and absolute RMS tracking
     error and the human torque reduction per joint (null where diverged)."""
-    from exo.metrics import run_metrics
-
     m = run_metrics(run, alone)
     keep = ("outcome", "reason", "steps", "relative_tracking_error", "rms_tracking_error",
             "human_torque_reduction_pct", "guard_fires")
@@ -112,8 +111,6 @@ def compact_metrics(run, alone) -> dict:
 
 
 def run_task(task: Task) -> dict:
-    from exo.simulator import make_case, simulate
-
     cfg, kernels = _WORKER["cfg"], _WORKER["kernels"]
     pop = cfg.evaluation.population
     case = make_case(cfg, mass=task.mass, height=task.height, cycle_time=task.cycle_time,

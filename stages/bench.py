@@ -7,14 +7,27 @@ at a sample of the states that run visited, with the largest first-move differen
 
 from __future__ import annotations
 
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
 import numpy as np
 
-from exo.config import ExoConfig
-from exo.controllers import NmpcController
+from exo.artifacts import artifacts_root
+from exo.config import ExoConfig, Guard, Hybrid, apply_overrides, validate
+from exo.controllers import GuardedController, HybridController, InputGuard, NmpcController
 from exo.kernels import load_kernels
 from exo.machine import cpu_model
+from exo.network import build_mlp, input_width
 from exo.nmpc import ipopt_replay
-from exo.simulator import make_case, simulate
+from exo.pipeline import GEN_DATA, data_key
+from exo.plan import plan
+from exo.policy import CPolicy, NumpyPolicy
+from exo.rollouts import build_dataset
+from exo.simulator import Observation, make_case, simulate
+from exo.training import mse_full
 
 
 def nmpc_bench(cfg: ExoConfig, min_steps: int = 1000, ipopt_samples: int = 200) -> dict:
@@ -58,22 +71,15 @@ def gen_data_bench(cfg: ExoConfig, workers: int | None = None) -> dict:
     """gen-data throughput on a fixed slice of the grid (trajectories 0–1, every body,
     1.5 s and 3 s cycles, every control step), all cores, in a throw-away artifacts root
     that shares the compiled kernels."""
-    import json
-    import os
-    import tempfile
-    from pathlib import Path
-
-    from exo.artifacts import artifacts_root
-    from exo.config import apply_overrides, validate
-    from stages import gen_data
-
     sliced = validate(apply_overrides(json.loads(json.dumps(cfg.model_dump(mode="json"))), GEN_SLICE))
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         kernels = artifacts_root().resolve() / "kernels"
         if kernels.is_dir():
             (root / "kernels").symlink_to(kernels)
-        _, m = gen_data.run(sliced, workers=workers or os.cpu_count(), root=root, force=True)
+        _, m = build_dataset(GEN_DATA.open(data_key(sliced), root), sliced, plan(sliced),
+                             config=GEN_DATA.config(sliced), workers=workers or os.cpu_count(),
+                             force=True)
     return {"slice": GEN_SLICE, "runs": m["runs"], "samples": m["samples"],
             "workers": m["workers"], "generation_s": m["generation_wall_time_s"],
             "samples_per_s": m["samples_per_s"], "total_s": m["wall_time_s"]}
@@ -83,17 +89,7 @@ def train_bench(cfg: ExoConfig, rows: int = 1_000_000, epochs: int = 3, calls: i
     """Full-batch epoch seconds per million samples (random data, the config's network and
     chunking, all threads) and single-sample inference µs: torch eager, numpy, hand-written C,
     and the whole hybrid controller step."""
-    import os
-    import time
-
-    import torch
-
-    from exo.config import Guard, Hybrid
-    from exo.controllers import GuardedController, HybridController, InputGuard
-    from exo.network import build_mlp, input_width
-    from exo.policy import CPolicy, NumpyPolicy
-    from exo.simulator import Observation
-    from stages.train import mse_full
+    import torch  # optional heavy dependency: only this part of the bench needs it
 
     d = cfg.dnn
     n_in = input_width(d.inputs)

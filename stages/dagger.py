@@ -1,4 +1,4 @@
-"""``exo dagger``: dataset aggregation (issue 9), as OCS2's MPC-Net does for its policies.
+"""``exo dagger``: dataset aggregation, as OCS2's MPC-Net does for its policies.
 
 Round ``r`` (1..``dagger.rounds``) takes the model of round ``r − 1`` (round 0: ``exo
 train``'s) and
@@ -8,7 +8,7 @@ train``'s) and
    NMPC solves too, seeing the learner's last output as the previously applied torque,
    and its solution is the label (the expert never drives).  The labelled states are a
    dataset of gen-data's format (``driver`` attribute: the learner), a cached artifact of
-   its own, resumable and parallel like gen-data (:func:`stages.gen_data.build_dataset`);
+   its own, resumable and parallel like gen-data (:func:`exo.rollouts.build_dataset`);
 2. retrains on the gen-data set plus every round's so far, warm-started from the previous
    model (its weights and scalers) for ``dagger.epochs`` epochs: an ``exo train`` artifact;
 3. when ``dagger.evaluate_rounds``, evaluates the learned controllers on the population
@@ -29,46 +29,21 @@ hash and every earlier dataset's content hash, so each round is cached on its ow
 from __future__ import annotations
 
 import json
-import shutil
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
-from exo import __version__, population
-from exo.artifacts import check_cached, ensure_writable, publish, stage_dir
-from exo.config import SOLVER_MODE, ExoConfig, content_hash, stage_config
+from exo import population
+from exo.config import ExoConfig
 from exo.controllers import LEARNED
+from exo.dataset import dataset_hash
 from exo.errors import ExoError
 from exo.parallel import resolve_workers
+from exo.pipeline import DAGGER, DAGGER_ROUND, round_key, round_train_config, summary_key
+from exo.plan import sample_plan
 from exo.policy import load_policy, model_hash
-from stages.evaluate import EVAL_READS
-from stages.gen_data import Learner, ProgressFn, build_dataset, sample_plan
-from stages.train import dataset_hash
-
-ROUND_READS = ("human", "robot", "straps", "nmpc", "disturbance", "simulation", "trajectories",
-               "dataset.trajectories", "dataset.control_steps", "dataset.cycles_per_run",
-               "dataset.initial_offset_deg", "dataset.seed", "hybrid", "dagger.controller",
-               "dagger.sampling")
-"""What a round's rollouts read: the plant and expert, the dataset fields a sampled plan
-uses, the hybrid's gains (it may be the learner), which learner and where it is rolled
-out.  Not ``dagger.rounds``/``epochs``/...: adding a round keeps every earlier one (the
-previous model's hash covers how it was trained).  Not ``guard``: the learner always runs
-unguarded in DAgger (with an NMPC fallback the expert would drive the very states DAgger
-is after)."""
-
-
-def round_key(cfg: ExoConfig, r: int, model: str, datasets: list[str]) -> str:
-    return content_hash({"config": stage_config(cfg, ROUND_READS, SOLVER_MODE), "round": r,
-                         "model": model, "datasets": datasets, "version": __version__})
-
-
-def round_train_config(cfg: ExoConfig) -> ExoConfig:
-    """The ``dnn`` of a round: the config's, with ``dagger.epochs`` epochs and Rprop's
-    initial step ``dagger.rprop_lr``."""
-    d = cfg.dagger
-    return cfg.model_copy(update={"dnn": cfg.dnn.model_copy(
-        update={"epochs": d.epochs, "rprop_lr": d.rprop_lr})})
+from exo.rollouts import Learner, ProgressFn, build_dataset
+from exo.training import train
 
 
 def _learned_only(cfg: ExoConfig) -> ExoConfig:
@@ -76,50 +51,6 @@ def _learned_only(cfg: ExoConfig) -> ExoConfig:
     pop = ev.population.model_copy(update={"controllers": [c for c in ev.population.controllers
                                                            if c in LEARNED]})
     return cfg.model_copy(update={"evaluation": ev.model_copy(update={"population": pop})})
-
-
-@dataclass(frozen=True)
-class Round:
-    """Where round ``r``'s artifacts are (or will be)."""
-
-    round: int
-    dataset: Path  # round 0: gen-data's
-    model: Path
-
-
-def chain(cfg: ExoConfig, dataset: Path, model: Path, root: Path | None = None,
-          config_path: str = "CONFIG") -> list[Round]:
-    """Every round's artifacts, found from the config and round 0's; a missing one is a
-    one-line error naming the command that makes it (``exo dagger``)."""
-    from stages.train import train_key
-
-    rounds = [Round(0, dataset, model)]
-    hashes = [dataset_hash(dataset)]
-    tcfg = round_train_config(cfg)
-    for r in range(1, cfg.dagger.rounds + 1):
-        prev = rounds[-1].model
-        _require(prev, config_path)
-        ds = stage_dir("dagger-round", round_key(cfg, r, model_hash(prev), hashes), root)
-        _require(ds, config_path)
-        hashes.append(dataset_hash(ds / "dataset.h5"))
-        m = stage_dir("train", train_key(tcfg, hashes, model_hash(prev)), root)
-        rounds.append(Round(r, ds / "dataset.h5", m))
-    _require(rounds[-1].model, config_path)
-    return rounds
-
-
-def _require(folder: Path, config_path: str) -> None:
-    """A finished artifact with its files intact (checksums verified), else one line."""
-    found = check_cached(folder)
-    if found.manifest is None:
-        what = "damaged" if found.damage else "missing"
-        raise ExoError(f"{what} artifact {folder}: run `exo dagger --config {config_path}` "
-                       "(it rebuilds what is missing or damaged)")
-
-
-def summary_key(cfg: ExoConfig, models: list[str]) -> str:
-    return content_hash({"config": stage_config(cfg, (*EVAL_READS, "dagger"), SOLVER_MODE),
-                         "models": models, "version": __version__})
 
 
 RoundFn = Callable[[int, str], None]  # (round, what starts now)
@@ -131,8 +62,6 @@ def run(cfg: ExoConfig, *, dataset: Path, model: Path, workers: int | None = Non
         train_progress: Callable | None = None,
         on_population: Callable[[int, int], None] | None = None) -> tuple[Path, dict]:
     """Run (or reuse) every round; return the summary folder and its manifest."""
-    from stages import train
-
     if cfg.dagger.rounds < 1:
         raise ExoError("dagger.rounds: 0 rounds configured; set dagger.rounds (e.g. "
                        "--set dagger.rounds=2) or use configs/population.yaml")
@@ -150,10 +79,10 @@ def run(cfg: ExoConfig, *, dataset: Path, model: Path, workers: int | None = Non
         if on_round:
             on_round(r, "rollouts")
         folder, man = build_dataset(
-            cfg, specs, "dagger-round", key, learner=learner,
-            config=stage_config(cfg, ROUND_READS, SOLVER_MODE),
+            DAGGER_ROUND.open(key, root), cfg, specs, learner=learner,
+            config=DAGGER_ROUND.config(cfg),
             upstream={"model": learner.key, "datasets": "+".join(hashes)},
-            workers=workers, force=force, root=root, progress=rollout_progress)
+            workers=workers, force=force, progress=rollout_progress)
         if man.get("replaced_damaged_artifact") and on_round:
             on_round(r, f"rebuilt the damaged {folder} "
                         f"({'; '.join(man['replaced_damaged_artifact'])})")
@@ -161,7 +90,7 @@ def run(cfg: ExoConfig, *, dataset: Path, model: Path, workers: int | None = Non
         hashes.append(man["content_hash"])
         if on_round:
             on_round(r, "training")
-        mfolder, mman = train.run(tcfg, dataset=list(datasets), init=models[-1], force=force,
+        mfolder, mman = train(tcfg, dataset=list(datasets), init=models[-1], force=force,
                                   root=root, progress=train_progress)
         models.append(mfolder)
         rounds.append({"round": r, "dataset": str(datasets[-1]), "samples": man["samples"],
@@ -171,12 +100,10 @@ def run(cfg: ExoConfig, *, dataset: Path, model: Path, workers: int | None = Non
                        "final_train_mse_pct": mman["final_train_mse_pct"],
                        "final_val_mse_pct": mman["final_val_mse_pct"]})
     skey = summary_key(cfg, [r["model_hash"] for r in rounds])
-    final = stage_dir("dagger", skey, root)
-    found = check_cached(final)
-    if found.manifest is not None and not force:
-        return final, found.manifest
-    ensure_writable(final.parent)
-    work = final.with_name(final.name + ".partial")
+    stage = DAGGER.open(skey, root)
+    if (cached := stage.cached(force)) is not None:
+        return stage.folder, cached
+    work = stage.begin()
     if cfg.dagger.evaluate_rounds:
         lcfg = _learned_only(cfg)
         for entry, m in zip(rounds, models, strict=True):
@@ -196,11 +123,8 @@ def run(cfg: ExoConfig, *, dataset: Path, model: Path, workers: int | None = Non
         return {"rounds": len(rounds) - 1, "final_model": str(models[-1]),
                 "wall_time_s": summary["wall_time_s"]}
 
-    manifest = publish(final, "dagger", skey, build, replaced=found.damage,
-                       upstream={"models": [r["model_hash"] for r in rounds]},
-                       config=stage_config(cfg, (*EVAL_READS, "dagger"), SOLVER_MODE))
-    shutil.rmtree(work, ignore_errors=True)
-    return final, manifest
+    return stage.folder, stage.publish(build, cfg=cfg,
+                                       upstream={"models": [r["model_hash"] for r in rounds]})
 
 
 def read_summary(folder: Path) -> dict:

@@ -19,7 +19,6 @@ processes.  Layout under ``<artifacts>/evaluate/<key>/``::
 from __future__ import annotations
 
 import json
-import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -27,8 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from exo import __version__, population
-from exo.artifacts import check_cached, ensure_writable, publish, stage_dir
-from exo.config import SOLVER_MODE, ExoConfig, content_hash, resolved_dict, stage_config
+from exo.config import ExoConfig, resolved_dict
 from exo.controllers import CONTROLLERS, make_controller
 from exo.h5io import write_run
 from exo.kernels import load_kernels
@@ -37,24 +35,14 @@ from exo.metrics import run_metrics
 from exo.model import JOINTS
 from exo.nmpc import ipopt_replay
 from exo.parallel import resolve_workers
+from exo.pipeline import EVALUATE, evaluate_key
 from exo.policy import load_policy, model_hash
 from exo.simulator import make_case, simulate
-
-EVAL_READS = ("human", "robot", "straps", "nmpc", "hybrid", "disturbance", "simulation",
-              "trajectories", "evaluation", "guard")
-"""What the evaluation reads besides the model (``nmpc.solver``: how, not what)."""
-
-
-def evaluate_key(cfg: ExoConfig, model: Path) -> str:
-    return content_hash({"config": stage_config(cfg, EVAL_READS, SOLVER_MODE),
-                         "model": model_hash(model),
-                         "version": __version__})
+from exo.stability import loop_warnings
 
 
 def preflight(cfg: ExoConfig) -> list[str]:
     """Warnings of the pre-run loop check for every body and step this stage simulates."""
-    from exo.stability import loop_warnings
-
     ev = cfg.evaluation
     conds = [(ev.body.mass, ev.body.height, ev.control_step)]
     conds += [(c.mass, c.height, ev.control_step) for c in population.plan(cfg)[0]]
@@ -107,12 +95,11 @@ def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None =
     model = Path(model)
     policy, meta = load_policy(model, cfg)
     key = evaluate_key(cfg, model)
-    final = stage_dir("evaluate", key, root)
-    found = check_cached(final)
-    if found.manifest is not None and not force:
-        return final, found.manifest
+    stage = EVALUATE.open(key, root)
+    if (cached := stage.cached(force)) is not None:
+        return stage.folder, cached
     workers = resolve_workers(workers)
-    ensure_writable(final.parent)
+    work = stage.begin()
     ev = cfg.evaluation
     n = cfg.nmpc
     kernels = load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon, n.solver)
@@ -130,7 +117,6 @@ def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None =
     }
     metrics.update(_timing(cfg, unseen, metrics["controllers"]))
     # finished tasks of this very key (config + model) stay valid even under --force
-    work = final.with_name(final.name + ".partial")
     metrics["population"] = population.run(cfg, policy, meta["input_set"], work, workers,
                                            on_population)
     metrics["wall_time_s"] = time.perf_counter() - t0
@@ -142,11 +128,7 @@ def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None =
         return {"model": str(model), "wall_time_s": metrics["wall_time_s"],
                 "population_tasks": metrics["population"]["tasks"]}
 
-    manifest = publish(final, "evaluate", key, build, replaced=found.damage,
-                       upstream={"model": model_hash(model)},
-                       config=stage_config(cfg, EVAL_READS, SOLVER_MODE))
-    shutil.rmtree(work, ignore_errors=True)
-    return final, manifest
+    return stage.folder, stage.publish(build, cfg=cfg, upstream={"model": model_hash(model)})
 
 
 def read_metrics(folder: Path) -> dict:

@@ -22,19 +22,17 @@ from pathlib import Path
 
 import numpy as np
 
-from exo import __version__
-from exo.artifacts import check_cached, ensure_writable, publish, stage_dir
-from exo.config import SOLVER_MODE, ExoConfig, content_hash, resolved_dict, stage_config
+from exo.config import ExoConfig, resolved_dict
 from exo.controllers import NmpcController
 from exo.h5io import write_run
 from exo.kernels import load_kernels
 from exo.metrics import run_metrics
 from exo.model import JOINTS
+from exo.pipeline import SIMULATE
 from exo.simulator import RunResult, make_case, simulate
+from exo.stability import loop_warnings
 
 SUMMARY_FORMAT = 2  # bump when summary.json's fields change
-SIMULATE_READS = ("human", "robot", "straps", "nmpc", "disturbance", "simulation",
-                  "trajectories", "simulate")
 
 
 def summarize(run: RunResult, alone: RunResult) -> dict:
@@ -81,8 +79,6 @@ def plot_run(run: RunResult, alone: RunResult, path: Path) -> None:
 
 def preflight(cfg: ExoConfig) -> list[str]:
     """Warnings of the pre-run NMPC loop check for this case (none for the human alone)."""
-    from exo.stability import loop_warnings
-
     c = cfg.simulate
     if c.controller == "none":
         return []
@@ -93,14 +89,10 @@ def run(cfg: ExoConfig, root: Path | None = None, force: bool = False) -> tuple[
     """Simulate ``cfg.simulate``; return the artifact folder and its manifest (reused when
     it exists); the figures of merit are in ``summary.json``."""
     c = cfg.simulate
-    key = content_hash({"config": stage_config(cfg, SIMULATE_READS, SOLVER_MODE),
-                        "version": __version__,
-                        "format": SUMMARY_FORMAT})
-    folder = stage_dir("simulate", key, root)
-    found = check_cached(folder)
-    if found.manifest is not None and not force:
-        return folder, found.manifest
-    ensure_writable(folder.parent)
+    stage = SIMULATE.open(SIMULATE.key(cfg, format=SUMMARY_FORMAT), root)
+    if (cached := stage.cached(force)) is not None:
+        return stage.folder, cached
+    stage.begin()
     n = cfg.nmpc
     case = make_case(cfg, mass=c.body.mass, height=c.body.height, cycle_time=c.cycle_time,
                      trajectory=c.trajectory, control_step=c.control_step,
@@ -120,5 +112,4 @@ def run(cfg: ExoConfig, root: Path | None = None, force: bool = False) -> tuple[
         return {"outcome": robot.outcome, "plant_calls": case.plant_calls,
                 "substep_s": case.substep}
 
-    return folder, publish(folder, "simulate", key, build, replaced=found.damage,
-                           config=stage_config(cfg, SIMULATE_READS, SOLVER_MODE))
+    return stage.folder, stage.publish(build, cfg=cfg)

@@ -1,5 +1,4 @@
-"""Population sampling, DAgger rounds, the input sets with body and step, the runtime guard
-(issue 9)."""
+"""Population sampling, DAgger rounds, the input sets with body and step, the runtime guard."""
 
 import dataclasses
 import json
@@ -20,7 +19,7 @@ def _cfg(*overrides):
 
 
 def test_sampled_plan_is_a_seeded_latin_hypercube_within_the_ranges():
-    from stages.gen_data import plan
+    from exo.plan import plan
 
     cfg = _cfg("dataset.sampling.runs=200", "dataset.sampling.disturbance_share=0.5")
     specs = plan(cfg)
@@ -54,7 +53,8 @@ def test_sampled_plan_is_a_seeded_latin_hypercube_within_the_ranges():
 
 def test_a_sampled_rollout_runs_its_disturbance_and_offset(smoke_cfg):
     """The case of a planned run carries its own amplitude factor and phase."""
-    from stages.gen_data import RunSpec, run_case
+    from exo.plan import RunSpec
+    from exo.rollouts import run_case
 
     cfg = _cfg("dataset.initial_offset_deg=2")
     spec = RunSpec(0, 0, 70.0, 1.7, 1.0, 0.002, 5, 500, 2.0, 1.0)
@@ -85,9 +85,9 @@ def test_a_dagger_round_adds_exactly_the_visited_states_labelled_by_the_expert(d
     from exo.kernels import load_kernels
     from exo.nmpc import GaussNewtonSolver
     from exo.nmpc_problem import NmpcProblem
+    from exo.plan import sample_plan
     from exo.policy import load_policy
     from exo.simulator import simulate
-    from stages.gen_data import sample_plan
 
     cfg, pipe = dagger_round["cfg"], dagger_round["pipeline"]
     r1 = dagger_round["summary"]["rounds"][1]
@@ -100,7 +100,7 @@ def test_a_dagger_round_adds_exactly_the_visited_states_labelled_by_the_expert(d
         s = {k: f["samples"][k][()] for k in f["samples"]}
         starts, counts = f["runs/start"][()], f["runs/n_samples"][()]
     assert len(s["t"]) == sum(counts) == r1["samples"]
-    from stages.gen_data import run_case
+    from exo.rollouts import run_case
 
     checked = 0
     for spec, start, count in zip(specs, starts, counts, strict=True):
@@ -148,7 +148,7 @@ def test_a_dagger_rerun_is_a_cache_hit_and_trains_on_all_the_data(dagger_round):
 
 def test_dagger_through_the_cli_locates_the_last_round(dagger_round):
     """``exo dagger`` then ``exo evaluate`` on the same config picks the last round's model."""
-    from stages.locate import model_folder
+    from exo.pipeline import model_folder
 
     root = dagger_round["root"]
     pipe = dagger_round["pipeline"]
@@ -184,13 +184,14 @@ def test_dagger_through_the_cli_locates_the_last_round(dagger_round):
 
 
 def test_body_and_step_inputs_come_from_the_run_and_the_model_refuses_the_paper_set(pipeline, root):
+    from exo.dataset import load_arrays
     from exo.errors import ExoError
     from exo.network import column_names, observation_index
     from exo.policy import load_policy
     from stages import train
 
     cfg = _cfg("dnn.inputs=paper+body+step", "dnn.epochs=2")
-    X, _, run_id, runs = train.load_arrays(pipeline["dataset"], cfg)
+    X, _, run_id, runs = load_arrays(pipeline["dataset"], cfg)
     names = column_names(("theta_r", "dtheta_r", "T_int", "T_intd", "body", "control_step"))
     assert X.shape[1] == len(names) == 15 and names[12:] == ["mass", "height", "control_step"]
     with h5py.File(pipeline["dataset"]) as f:
@@ -214,7 +215,11 @@ def test_body_and_step_inputs_come_from_the_run_and_the_model_refuses_the_paper_
 
 
 def test_a_body_input_controller_sees_the_case_constants(pipeline, root, kernels):
-    """In the loop the network gets the subject's mass and height and the control step."""
+    """In the loop the network gets the subject's mass and height and the control step:
+    the hybrid's recorded network part O(k) is the policy evaluated (here, independently,
+    by numpy) on the recorded robot state and torques plus exactly those constants, and not
+    on another body's.  Tolerance 1e-9 N·m: the C and numpy networks agree to rounding
+    (~1e-12 on torques of tens of N·m); another body moves O by far more."""
     from exo.controllers import make_controller
     from exo.policy import load_policy
     from exo.simulator import make_case, simulate
@@ -223,20 +228,19 @@ def test_a_body_input_controller_sees_the_case_constants(pipeline, root, kernels
     cfg = _cfg("dnn.inputs=paper+body+step", "dnn.epochs=2")
     folder, _ = train.run(cfg, dataset=pipeline["dataset"], root=root)
     policy, _ = load_policy(folder, cfg)
-    ctl = make_controller("nmpc-dnn", cfg, kernels, policy)
-    seen = []
-    inner = ctl._run
-
-    def spy():
-        seen.append(ctl._x.copy())
-        inner()
-
-    ctl._run = spy
-    case = make_case(cfg, mass=71.0, height=1.73, cycle_time=0.2 + 0.05, trajectory=0,
+    case = make_case(cfg, mass=71.0, height=1.73, cycle_time=0.25, trajectory=0,
                      control_step=0.004)
-    simulate(case, ctl, kernels)
-    seen = np.array(seen)
-    assert np.all(seen[:, 12:] == [71.0, 1.73, 0.004])
+    run = simulate(case, make_controller("hybrid", cfg, kernels, policy), kernels)
+    s = run.series
+    assert run.n_steps > 10
+
+    def network_part(mass, height, step):
+        x = np.column_stack([s["theta_r"], s["dtheta_r"], s["T_int"], s["T_intd"],
+                             np.tile([mass, height, step], (run.n_steps, 1))])
+        return np.array([policy(row) for row in x])
+
+    np.testing.assert_allclose(s["O"], network_part(71.0, 1.73, 0.004), rtol=0, atol=1e-9)
+    assert np.abs(s["O"] - network_part(90.0, 1.90, 0.004)).max() > 1e-3
 
 
 # -- the runtime guard ---------------------------------------------------------------------
@@ -244,13 +248,14 @@ def test_a_body_input_controller_sees_the_case_constants(pipeline, root, kernels
 
 @pytest.fixture(scope="module")
 def trained(pipeline):
+    from exo.dataset import load_arrays
     from exo.policy import load_policy
-    from stages import train
+    from exo.training import split_runs
 
     cfg = _cfg()
     policy, meta = load_policy(pipeline["model"], cfg)
-    X, _, run_id, runs = train.load_arrays(pipeline["dataset"], cfg)
-    val = train.split_runs(run_id, runs, cfg)  # the envelope is the training split's
+    X, _, run_id, runs = load_arrays(pipeline["dataset"], cfg)
+    val = split_runs(run_id, runs, cfg)  # the envelope is the training split's
     return policy, meta, X[~val].astype(np.float64)
 
 
@@ -339,7 +344,7 @@ def test_a_guard_that_always_fires_hands_over_to_its_fallback(trained, kernels, 
 
 
 def test_a_rounds_key_moves_with_what_its_rollouts_read_only():
-    from stages.dagger import round_key
+    from exo.pipeline import round_key
 
     def key(*o):
         return round_key(_cfg(*ROUND, *o), 1, "model", ["data"])
@@ -356,12 +361,12 @@ def test_a_rounds_key_moves_with_what_its_rollouts_read_only():
 
 def test_each_dataset_is_split_on_its_own(pipeline, dagger_round):
     """The gen-data set's validation runs in a DAgger round are exactly round 0's."""
-    from stages import train
+    from exo.training import prepare
 
     cfg = _cfg()
     r1 = dagger_round["summary"]["rounds"][1]
-    Xtr0, _, Xva0, _, sx, sy, _ = train._prepare([pipeline["dataset"]], cfg)
-    Xtr1, _, Xva1, *_ = train._prepare([pipeline["dataset"], r1["dataset"]], cfg, (sx, sy))
+    Xtr0, _, Xva0, _, sx, sy, _ = prepare([pipeline["dataset"]], cfg)
+    Xtr1, _, Xva1, *_ = prepare([pipeline["dataset"], r1["dataset"]], cfg, (sx, sy))
     np.testing.assert_array_equal(Xva1[: len(Xva0)], Xva0)
     np.testing.assert_array_equal(Xtr1[: len(Xtr0)], Xtr0)
 

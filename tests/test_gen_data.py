@@ -15,12 +15,13 @@ from conftest import REPO, SMOKE
 from conftest import run_exo as exo
 
 from exo.config import load_config
+from exo.dataset import dataset_content_hash
+from exo.pipeline import data_key
+from exo.plan import plan
 from stages import gen_data
 
 # 4 cycle times × 12 = 48 short rollouts: long enough to be killed midway
 LONGER = ["dataset.cycle_times=[1.5,2.0,2.5,3.0]"]
-
-
 
 
 def test_smoke_end_to_end_layout_matches_the_plan(root):
@@ -28,8 +29,8 @@ def test_smoke_end_to_end_layout_matches_the_plan(root):
     assert p.returncode == 0, p.stderr
     assert "12 rollouts" in p.stdout
     cfg = load_config(SMOKE)
-    specs = gen_data.plan(cfg)
-    folder = root / "gen-data" / gen_data.data_key(cfg)
+    specs = plan(cfg)
+    folder = root / "gen-data" / data_key(cfg)
     manifest = json.loads((folder / "manifest.json").read_text())
     assert manifest["runs"] == len(specs) == 12
     assert manifest["samples"] == sum(s.n_samples for s in specs)
@@ -49,7 +50,7 @@ def test_smoke_end_to_end_layout_matches_the_plan(root):
         np.testing.assert_array_equal(prev[1:750], T_R[0:749])
         assert np.all(prev[0] == 0)
         assert json.loads(f.attrs["config"])["name"] == "smoke"
-    assert gen_data.dataset_content_hash(folder / "dataset.h5") == manifest["content_hash"]
+    assert dataset_content_hash(folder / "dataset.h5") == manifest["content_hash"]
 
 
 def test_kill_midway_then_resume_gives_the_uninterrupted_content(root, tmp_path_factory):
@@ -57,7 +58,7 @@ def test_kill_midway_then_resume_gives_the_uninterrupted_content(root, tmp_path_
     for o in LONGER:
         args += ["--set", o]
     cfg = load_config(SMOKE, LONGER)
-    key = gen_data.data_key(cfg)
+    key = data_key(cfg)
     env = {**os.environ, "EXO_ARTIFACTS": str(root)}
     proc = subprocess.Popen([sys.executable, "-m", "exo_cli", *args], cwd=REPO, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -104,9 +105,9 @@ def test_cached_second_call_and_changed_config(root):
     assert not folder.with_name(folder.name + ".partial").exists()
     assert (folder / "dataset.h5").stat().st_mtime_ns == mtime
     changed = load_config(SMOKE, ["nmpc.du_max=4.5"])
-    assert gen_data.data_key(changed) != gen_data.data_key(cfg)
+    assert data_key(changed) != data_key(cfg)
     # a section the data does not depend on leaves the key alone
-    assert gen_data.data_key(load_config(SMOKE, ["dnn.epochs=3"])) == gen_data.data_key(cfg)
+    assert data_key(load_config(SMOKE, ["dnn.epochs=3"])) == data_key(cfg)
 
 
 def _one_line_error(p, needle):

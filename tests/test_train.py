@@ -10,10 +10,12 @@ import torch
 from conftest import SMOKE, run_exo
 
 from exo.config import load_config
+from exo.dataset import write_dataset
 from exo.errors import ExoError
-from exo.network import load_model
+from exo.network import build_mlp, load_model
+from exo.plan import RunSpec
 from exo.policy import CPolicy, NumpyPolicy
-from stages import gen_data, train
+from stages import train
 
 
 def synthetic_dataset(path: Path, n_runs: int = 8, n: int = 2500, seed: int = 0) -> None:
@@ -23,7 +25,7 @@ def synthetic_dataset(path: Path, n_runs: int = 8, n: int = 2500, seed: int = 0)
     cfg = load_config(SMOKE)
     specs, shards = [], {}
     for r in range(n_runs):
-        specs.append(gen_data.RunSpec(r, 0, 60.0 + 10 * (r % 2), 1.7, 1.5, 0.002, r, n))
+        specs.append(RunSpec(r, 0, 60.0 + 10 * (r % 2), 1.7, 1.5, 0.002, r, n))
         th = rng.uniform([0.8, 0, -2], [1.6, 2, 0], (n, 3)).astype(np.float32)
         dth = rng.uniform(-2, 2, (n, 3)).astype(np.float32)
         ti, tid = (rng.uniform(-60, 60, (n, 3)).astype(np.float32) for _ in range(2))
@@ -36,7 +38,7 @@ def synthetic_dataset(path: Path, n_runs: int = 8, n: int = 2500, seed: int = 0)
                      "solver_iterations": np.ones(n, np.int16),
                      "solver_time": np.zeros(n, np.float32),
                      "_outcome": np.array("ok"), "_reason": np.array("")}
-    gen_data.write_dataset(path, specs, shards, cfg, "synthetic")
+    write_dataset(path, specs, shards, cfg, "synthetic")
 
 
 def test_learns_a_known_smooth_function(root, tmp_path):
@@ -69,7 +71,7 @@ def test_smoke_pipeline_through_the_cli_and_reload(root):
     model, meta = load_model(folder)  # weights_only=True inside
     x = torch.randn(64, 12) * 0.5
     state = torch.load(folder / "model.pt", weights_only=True)
-    fresh = train.build_mlp(12, [50, 50, 50], 3)
+    fresh = build_mlp(12, [50, 50, 50], 3)
     fresh.load_state_dict(state)
     torch.testing.assert_close(model(x), fresh(x), rtol=0, atol=0)
 
@@ -122,7 +124,7 @@ def test_bad_input_one_clear_line(root, tmp_path):
     # a checkpoint whose weights do not fit the architecture in model.json
     bad = tmp_path / "model"
     bad.mkdir()
-    torch.save(train.build_mlp(12, [20, 20], 3).state_dict(), bad / "model.pt")
+    torch.save(build_mlp(12, [20, 20], 3).state_dict(), bad / "model.pt")
     scaler = {"lo": [0.0] * 12, "hi": [1.0] * 12}
     (bad / "model.json").write_text(json.dumps({
         "inputs": ["x"] * 12, "outputs": ["y"] * 3, "hidden": [50, 50, 50], "input_set": "paper",

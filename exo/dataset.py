@@ -1,0 +1,193 @@
+"""The dataset format: one HDF5 file of closed-loop samples, written and read here only.
+
+``dataset.h5`` (chunked, gzip, plain h5py)::
+
+    /samples/theta_r, dtheta_r, T_int, T_intd   (N, 3) float32  network inputs
+    /samples/T_R                                (N, 3) float32  NMPC output (the target)
+    /samples/T_R_prev                           (N, 3) float32  previously applied T_R
+    /samples/t, control_step                    (N,)   float32  s
+    /samples/run_id                             (N,)   int32
+    /samples/solver_status                      (N,)   int8     0 solved, 1 iteration cap,
+                                                                2 QP fail, 3 non-finite,
+                                                                4 line search
+    /samples/solver_iterations                  (N,)   int16
+    /samples/solver_time                        (N,)   float32  s (wall time; not hashed)
+    /runs/<column>                              one row per run: run_id, trajectory, mass,
+                                                height, cycle_time, control_step, seed,
+                                                start, n_samples, solver_failures,
+                                                outcome ("ok"/"diverged"), reason
+    attrs: config (JSON), plan_hash, content_hash, version
+
+The content hash covers every dataset except ``solver_time`` (wall-clock timing differs
+between runs of the same plan), so an interrupted-and-resumed run, an uninterrupted one and
+a Dask one hash the same.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from exo import __version__
+from exo.config import ExoConfig, resolved_dict
+from exo.errors import ExoError
+from exo.network import INPUT_SETS, OUTPUT_FIELDS, input_width
+from exo.plan import RunSpec
+
+SAMPLE_FIELDS = {
+    "theta_r": ("theta_r", np.float32), "dtheta_r": ("dtheta_r", np.float32),
+    "T_int": ("T_int", np.float32), "T_intd": ("T_intd", np.float32),
+    "T_R": ("T_R", np.float32),
+}
+"""The sample columns a rollout records from the simulator's series (name: (series, dtype))."""
+UNHASHED = {"solver_time"}
+CHUNK_ROWS = 1 << 16
+
+
+def _hash_groups(groups: dict[str, dict[str, np.ndarray]]) -> str:
+    h = hashlib.sha256()
+    for group in ("samples", "runs"):
+        for name in sorted(groups[group]):
+            if name in UNHASHED:
+                continue
+            arr = np.asarray(groups[group][name])
+            if arr.dtype.kind in "OUS":
+                arr = np.array([str(x.decode() if isinstance(x, bytes) else x) for x in arr])
+                blob = "\x00".join(arr.tolist()).encode()
+                h.update(f"{group}/{name}:str:{arr.shape}".encode() + blob)
+                continue
+            h.update(f"{group}/{name}:{arr.dtype.str}:{arr.shape}".encode())
+            h.update(np.ascontiguousarray(arr).tobytes())
+    return h.hexdigest()[:16]
+
+
+def dataset_content_hash(path: Path) -> str:
+    """SHA-256 over every dataset but the timing ones, in sorted order."""
+    with h5py.File(path, "r") as f:
+        return _hash_groups({g: {k: v[()] for k, v in f[g].items()} for g in ("samples", "runs")})
+
+
+def write_dataset(path: Path, specs: list[RunSpec], shards: dict[int, dict], cfg: ExoConfig,
+                  p_hash: str, driver: str = "nmpc") -> dict:
+    fields = [*SAMPLE_FIELDS, "T_R_prev", "t", "control_step", "run_id", "solver_status",
+              "solver_iterations", "solver_time"]
+    ordered = [shards[s.run_id] for s in specs]
+    samples = {name: np.concatenate([d[name] for d in ordered]) for name in fields}
+    n = np.array([len(d["t"]) for d in ordered], np.int64)
+    runs = {
+        "run_id": np.array([s.run_id for s in specs], np.int32),
+        "trajectory": np.array([s.trajectory for s in specs], np.int32),
+        "mass": np.array([s.mass for s in specs]),
+        "height": np.array([s.height for s in specs]),
+        "cycle_time": np.array([s.cycle_time for s in specs]),
+        "control_step": np.array([s.control_step for s in specs]),
+        "seed": np.array([s.seed for s in specs], np.int64),
+        "disturbance_scale": np.array([s.disturbance_scale for s in specs]),
+        "disturbance_phase": np.array([s.disturbance_phase for s in specs]),
+        "start": np.concatenate([[0], np.cumsum(n)[:-1]]).astype(np.int64),
+        "n_samples": n,
+        "solver_failures": np.array([int(np.sum(d["solver_status"] != 0)) for d in ordered]),
+        "outcome": np.array([str(d["_outcome"]) for d in ordered], dtype=object),
+        "reason": np.array([str(d["_reason"]) for d in ordered], dtype=object),
+    }
+    c_hash = _hash_groups({"samples": samples, "runs": runs})
+    total = int(n.sum())
+    with h5py.File(path, "w") as f:
+        g = f.create_group("samples")
+        for name, arr in samples.items():
+            g.create_dataset(name, data=arr, chunks=(min(CHUNK_ROWS, max(total, 1)), *arr.shape[1:]),
+                             compression="gzip", compression_opts=1, shuffle=True)
+        r = f.create_group("runs")
+        for k, v in runs.items():
+            r.create_dataset(k, data=v.astype(h5py.string_dtype()) if v.dtype == object else v)
+        f.attrs["config"] = json.dumps(resolved_dict(cfg))
+        f.attrs["plan_hash"] = p_hash
+        f.attrs["content_hash"] = c_hash
+        f.attrs["version"] = __version__
+        f.attrs["driver"] = driver
+    diverged = [(int(s.run_id), str(runs["reason"][i])) for i, s in enumerate(specs)
+                if runs["outcome"][i] != "ok"]
+    return {"samples": total, "runs": len(specs), "content_hash": c_hash,
+            "solver_failures": int(runs["solver_failures"].sum()),
+            "diverged_runs": len(diverged), "diverged": diverged[:50]}
+
+
+def dataset_hash(path: Path) -> str:
+    """The content hash a dataset file records (its identity in every downstream key)."""
+    with h5py.File(path, "r") as f:
+        if "content_hash" not in f.attrs:
+            raise ExoError(f"{path}: no content_hash attribute (not a gen-data dataset)")
+        return str(f.attrs["content_hash"])
+
+
+def check_dataset(path: Path, fields: tuple[str, ...]) -> None:
+    """One-line errors for a missing file, a non-HDF5 file or a missing field."""
+    if not path.is_file():
+        raise ExoError(f"{path}: dataset not found (run `exo gen-data --config CONFIG` first "
+                       f"or pass --dataset)")
+    try:
+        f = h5py.File(path, "r")
+    except OSError:
+        raise ExoError(f"{path}: not an HDF5 file") from None
+    with f:
+        for name in (*[f for f in fields if f != "body"], *OUTPUT_FIELDS, "run_id",
+                     "solver_status"):
+            if f"samples/{name}" not in f:
+                raise ExoError(f"{path}: dataset has no field samples/{name}")
+        for name in ("run_id", "outcome", "mass", "height"):
+            if f"runs/{name}" not in f:
+                raise ExoError(f"{path}: dataset has no field runs/{name}")
+
+
+def load_arrays(path: Path, cfg: ExoConfig):
+    """``(X, Y, run_id, runs)`` float32 / int32 after the explicit filters, read once into
+    preallocated arrays (no intermediate copies of the columns)."""
+    try:
+        return _read_arrays(path, cfg)
+    except (OSError, KeyError, ValueError) as exc:
+        raise ExoError(f"{path}: cannot read the dataset ({type(exc).__name__}: "
+                       f"{str(exc).splitlines()[0][:80]}); the file is damaged: run "
+                       f"`exo gen-data --config CONFIG` again (it verifies and rebuilds its "
+                       f"artifact)") from None
+
+
+def _read_arrays(path: Path, cfg: ExoConfig):
+    d = cfg.dnn
+    fields = INPUT_SETS[d.inputs]
+    with h5py.File(path, "r") as f:
+        s = f["samples"]
+        n = s["run_id"].shape[0]
+        keep = np.ones(n, bool)
+        run_id = s["run_id"][()]
+        if d.exclude_failed_solves:
+            keep &= s["solver_status"][()] == 0
+        # a learner's rollout (DAgger) that diverged still visited states the expert
+        # labelled; only an expert that diverged gives bad targets
+        expert = f.attrs.get("driver", "nmpc") == "nmpc"
+        if d.exclude_diverged and expert:
+            outcome = f["runs/outcome"].asstr()[()]
+            bad = f["runs/run_id"][()][outcome != "ok"]
+            keep &= ~np.isin(run_id, bad)
+        runs = {k: f["runs"][k][()] for k in ("run_id", "mass", "height")}
+        X = np.empty((n, input_width(d.inputs)), np.float32)
+        col = 0
+        for name in fields:
+            if name == "body":  # the run's subject, per sample
+                row = np.searchsorted(runs["run_id"], run_id)
+                X[:, col], X[:, col + 1] = runs["mass"][row], runs["height"][row]
+                col += 2
+            elif name == "control_step":
+                s["control_step"].read_direct(X, np.s_[:], np.s_[:, col])
+                col += 1
+            else:
+                s[name].read_direct(X, np.s_[:, :], np.s_[:, col:col + 3])
+                col += 3
+        Y = np.empty((n, 3), np.float32)
+        s["T_R"].read_direct(Y)
+    if not keep.all():
+        X, Y, run_id = X[keep], Y[keep], run_id[keep]
+    return X, Y, run_id, runs

@@ -1,0 +1,197 @@
+"""The pipeline's stages, registered once: what each reads, its key, where its artifact is.
+
+Stages talk only through files; each finds its inputs from the resolved config alone::
+
+    gen-data/<data_key>/dataset.h5 ─ content hash ─▶ train/<train_key>/  (DAgger's round 0)
+        ─▶ dagger-round/<round_key>/dataset.h5 ─▶ train/<train_key>/ …   (dagger.rounds)
+        ─▶ evaluate/<evaluate_key>/ ─▶ report/<report_key>/
+    simulate/<key>/ and export/<key>/ stand beside them.
+
+Adding a stage means a :class:`~exo.stage.StageSpec` here (its name, the config it reads,
+what it ignores) and a module under ``stages/`` that builds it through
+:meth:`~exo.stage.StageSpec.open`; the cache protocol itself is :mod:`exo.stage`'s.  The
+locators below turn a missing or damaged upstream artifact into one line naming the
+command that makes it.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from exo.artifacts import check_cached
+from exo.config import SOLVER_MODE, ExoConfig
+from exo.dataset import dataset_hash
+from exo.errors import ExoError
+from exo.policy import model_hash
+from exo.stage import StageSpec
+
+PLANT_READS = ("human", "robot", "straps", "nmpc", "disturbance", "simulation", "trajectories")
+"""The plant, the expert and the squats: what every closed-loop stage reads."""
+
+DATA_READS = (*PLANT_READS, "dataset")
+"""What gen-data's rollouts read (less :data:`~exo.config.SOLVER_MODE`)."""
+
+TRAIN_IGNORES = ("dnn.threads", "dnn.chunk_rows", "dnn.checkpoint_every")
+"""``dnn`` fields that change how training runs, not the model it gives."""
+
+EVAL_READS = ("human", "robot", "straps", "nmpc", "hybrid", "disturbance", "simulation",
+              "trajectories", "evaluation", "guard")
+"""What the evaluation reads besides the model (``nmpc.solver``: how, not what)."""
+
+ROUND_READS = (*PLANT_READS, "dataset.trajectories", "dataset.control_steps",
+               "dataset.cycles_per_run", "dataset.initial_offset_deg", "dataset.seed", "hybrid",
+               "dagger.controller", "dagger.sampling")
+"""What a DAgger round's rollouts read: the plant and expert, the dataset fields a sampled
+plan uses, the hybrid's gains (it may be the learner), which learner and where it is rolled
+out.  Not ``dagger.rounds``/``epochs``/...: adding a round keeps every earlier one (the
+previous model's hash covers how it was trained).  Not ``guard``: the learner always runs
+unguarded in DAgger (with an NMPC fallback the expert would drive the very states DAgger
+is after)."""
+
+SIMULATE_READS = (*PLANT_READS, "simulate")
+
+GEN_DATA = StageSpec("gen-data", DATA_READS, SOLVER_MODE)
+TRAIN = StageSpec("train", ("dnn",), TRAIN_IGNORES, config_field=None)
+DAGGER_ROUND = StageSpec("dagger-round", ROUND_READS, SOLVER_MODE)
+DAGGER = StageSpec("dagger", (*EVAL_READS, "dagger"), SOLVER_MODE)
+EVALUATE = StageSpec("evaluate", EVAL_READS, SOLVER_MODE)
+REPORT = StageSpec("report", config_field=None)
+SIMULATE = StageSpec("simulate", SIMULATE_READS, SOLVER_MODE)
+EXPORT = StageSpec("export", ("hybrid",), config_field=None)
+
+STAGES: dict[str, StageSpec] = {s.name: s for s in (GEN_DATA, TRAIN, DAGGER_ROUND, DAGGER,
+                                                    EVALUATE, REPORT, SIMULATE, EXPORT)}
+"""Every cached stage by its artifact folder's name."""
+
+
+# -- keys -------------------------------------------------------------------------------
+
+
+def data_key(cfg: ExoConfig) -> str:
+    return GEN_DATA.key(cfg)
+
+
+def train_key(cfg: ExoConfig, dataset_hash: str | list[str], init: str | None = None) -> str:
+    """The model's key: the ``dnn`` fields that change it, the content hash of every dataset
+    it is fit to (joined by ``+``), the warm-start model's hash."""
+    data = dataset_hash if isinstance(dataset_hash, str) else "+".join(dataset_hash)
+    return TRAIN.key(cfg, dataset=data, init=init)
+
+
+def round_key(cfg: ExoConfig, r: int, model: str, datasets: list[str]) -> str:
+    """DAgger round ``r``'s dataset: the rollouts' config, the learner's hash, every earlier
+    dataset's content hash."""
+    return DAGGER_ROUND.key(cfg, round=r, model=model, datasets=datasets)
+
+
+def summary_key(cfg: ExoConfig, models: list[str]) -> str:
+    return DAGGER.key(cfg, models=models)
+
+
+def evaluate_key(cfg: ExoConfig, model: Path) -> str:
+    return EVALUATE.key(cfg, model=model_hash(model))
+
+
+def report_key(train_key: str, evaluate_key: str, dagger_key: str | None = None) -> str:
+    return REPORT.key(None, train=train_key, evaluate=evaluate_key, dagger=dagger_key)
+
+
+def round_train_config(cfg: ExoConfig) -> ExoConfig:
+    """The ``dnn`` of a DAgger round: the config's, with ``dagger.epochs`` epochs and
+    Rprop's initial step ``dagger.rprop_lr``."""
+    d = cfg.dagger
+    return cfg.model_copy(update={"dnn": cfg.dnn.model_copy(
+        update={"epochs": d.epochs, "rprop_lr": d.rprop_lr})})
+
+
+# -- locating upstream artifacts --------------------------------------------------------
+
+
+def require(path: Path, command: str) -> Path:
+    if not path.exists():
+        raise ExoError(f"missing artifact {path}: run `{command}` first")
+    return path
+
+
+def dataset_path(cfg: ExoConfig, root: Path | None = None) -> Path:
+    return GEN_DATA.folder(data_key(cfg), root) / "dataset.h5"
+
+
+def base_model_folder(cfg: ExoConfig, root: Path | None = None,
+                      config_path: str = "CONFIG") -> Path:
+    """``exo train``'s model (DAgger's round 0)."""
+    ds = require(dataset_path(cfg, root), f"exo gen-data --config {config_path}")
+    folder = TRAIN.folder(train_key(cfg, dataset_hash(ds)), root)
+    require(folder / "manifest.json", f"exo train --config {config_path}")
+    return folder
+
+
+@dataclass(frozen=True)
+class Round:
+    """Where DAgger round ``round``'s artifacts are (or will be)."""
+
+    round: int
+    dataset: Path  # round 0: gen-data's
+    model: Path
+
+
+def chain(cfg: ExoConfig, dataset: Path, model: Path, root: Path | None = None,
+          config_path: str = "CONFIG") -> list[Round]:
+    """Every DAgger round's artifacts, found from the config and round 0's; a missing or
+    damaged one is a one-line error naming the command that makes it (``exo dagger``)."""
+    rounds = [Round(0, dataset, model)]
+    hashes = [dataset_hash(dataset)]
+    tcfg = round_train_config(cfg)
+    for r in range(1, cfg.dagger.rounds + 1):
+        prev = rounds[-1].model
+        _require_intact(prev, config_path)
+        ds = DAGGER_ROUND.folder(round_key(cfg, r, model_hash(prev), hashes), root)
+        _require_intact(ds, config_path)
+        hashes.append(dataset_hash(ds / "dataset.h5"))
+        m = TRAIN.folder(train_key(tcfg, hashes, model_hash(prev)), root)
+        rounds.append(Round(r, ds / "dataset.h5", m))
+    _require_intact(rounds[-1].model, config_path)
+    return rounds
+
+
+def _require_intact(folder: Path, config_path: str) -> None:
+    """A finished artifact with its files intact (checksums verified), else one line."""
+    found = check_cached(folder)
+    if found.manifest is None:
+        what = "damaged" if found.damage else "missing"
+        raise ExoError(f"{what} artifact {folder}: run `exo dagger --config {config_path}` "
+                       "(it rebuilds what is missing or damaged)")
+
+
+def model_folder(cfg: ExoConfig, root: Path | None = None, config_path: str = "CONFIG") -> Path:
+    """The model the later stages use: ``exo train``'s, or with ``dagger.rounds`` the last
+    round's (``exo dagger``)."""
+    base = base_model_folder(cfg, root, config_path)
+    if cfg.dagger.rounds == 0:
+        return base
+    return chain(cfg, dataset_path(cfg, root), base, root, config_path)[-1].model
+
+
+def dagger_folder(cfg: ExoConfig, root: Path | None = None, config_path: str = "CONFIG") -> Path:
+    rounds = chain(cfg, dataset_path(cfg, root), base_model_folder(cfg, root, config_path), root,
+                   config_path)
+    folder = DAGGER.folder(summary_key(cfg, [model_hash(r.model) for r in rounds]), root)
+    return require(folder / "summary.json", f"exo dagger --config {config_path}").parent
+
+
+def evaluate_folder(cfg: ExoConfig, model: Path, root: Path | None = None,
+                    config_path: str = "CONFIG") -> Path:
+    folder = EVALUATE.folder(evaluate_key(cfg, model), root)
+    require(folder / "metrics.json", f"exo evaluate --config {config_path}")
+    return folder
+
+
+def report_folder(cfg: ExoConfig, root: Path | None = None, config_path: str = "CONFIG") -> Path:
+    model = model_folder(cfg, root, config_path)
+    ev = evaluate_folder(cfg, model, root, config_path)
+    keys = [json.loads((f / "manifest.json").read_text())["key"] for f in (model, ev)]
+    folder = REPORT.folder(report_key(*keys), root)
+    require(folder / "report.html", f"exo report --config {config_path}")
+    return folder

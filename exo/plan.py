@@ -1,0 +1,99 @@
+"""The rollout plan of a dataset: which runs, on which body, squat, step and disturbance.
+
+:func:`plan` is gen-data's grid ``dataset.trajectories × bodies × cycle_times ×
+control_steps`` in that nesting order (run ``i`` has seed ``dataset.seed + i``), or, with
+``dataset.sampling``, draws over the population (:func:`sample_plan`, also DAgger's).
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from scipy.stats import qmc
+
+from exo.config import ExoConfig, Sampling, content_hash
+from exo.errors import ExoError
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One planned rollout."""
+
+    run_id: int
+    trajectory: int
+    mass: float
+    height: float
+    cycle_time: float
+    control_step: float
+    seed: int
+    n_samples: int
+    disturbance_scale: float = 0.0
+    """Factor on the config's disturbance amplitudes (0: no disturbance)."""
+    disturbance_phase: float = 0.0
+    """Added to every disturbance term's phase, rad."""
+
+
+
+def plan(cfg: ExoConfig) -> list[RunSpec]:
+    """The rollouts: the grid, or ``dataset.sampling``'s draws over the population."""
+    ds = cfg.dataset
+    if ds.sampling is not None:
+        return sample_plan(cfg, ds.sampling)
+    tids = ds.trajectories if ds.trajectories is not None else range(cfg.trajectories.n_train)
+    specs = []
+    grid = itertools.product(tids, ds.bodies, ds.cycle_times, ds.control_steps)
+    scale = 1.0 if ds.disturbance else 0.0
+    for i, (tid, body, tc, h) in enumerate(grid):
+        n = round(ds.cycles_per_run * tc / h)
+        specs.append(RunSpec(i, int(tid), body.mass, body.height, float(tc), float(h),
+                             ds.seed + i, n, scale))
+    return specs
+
+
+def sample_plan(cfg: ExoConfig, sa: Sampling, seed: int | None = None) -> list[RunSpec]:
+    """``sa.runs`` rollouts drawn as ``sa`` says: height, BMI, cycle time,
+    disturbance amplitude and phase from one scrambled Latin hypercube (seeded), the
+    disturbance's on/off, the trajectory and the control step from a generator of the
+    same seed.  Heights, masses and times are rounded (to 0.1 mm, 0.1 kg, 1 ms) so plans print and hash
+    stably."""
+    ds = cfg.dataset
+    seed = sa.seed if seed is None else seed
+    runs = sa.runs
+    tids = ds.trajectories if ds.trajectories is not None else range(cfg.trajectories.n_train)
+    tids = [int(t) for t in tids]
+    u = qmc.LatinHypercube(d=5, seed=np.random.default_rng(seed)).random(runs)
+    rng = np.random.default_rng([seed, 1])
+
+    def span(r, x):
+        return r[0] + (r[1] - r[0]) * x
+
+    specs = []
+    for i in range(runs):
+        h = round(float(span(sa.heights, u[i, 0])), 4)
+        mass = round(float(span(sa.bmi, u[i, 1])) * h * h, 1)
+        if sa.cycle_time_scale == "log":
+            lo, hi = np.log(sa.cycle_times[0]), np.log(sa.cycle_times[1])
+            tc = round(float(np.exp(lo + (hi - lo) * u[i, 2])), 3)
+        else:
+            tc = round(float(span(sa.cycle_times, u[i, 2])), 3)
+        on = rng.random() < sa.disturbance_share
+        scale = round(float(span(sa.disturbance_scales, u[i, 3])), 3) if on else 0.0
+        phase = round(float(2 * np.pi * u[i, 4]), 4) if on else 0.0
+        tid = tids[int(rng.integers(len(tids)))]
+        step = float(ds.control_steps[int(rng.integers(len(ds.control_steps)))])
+        n = round(ds.cycles_per_run * tc / step)
+        specs.append(RunSpec(i, tid, mass, h, tc, step, ds.seed + seed * 100_003 + i, n,
+                             scale, phase))
+    return specs
+
+
+def check_plan(specs: list[RunSpec]) -> None:
+    if not specs:
+        raise ExoError("dataset: the plan has zero runs (dataset.trajectories, bodies, "
+                       "cycle_times and control_steps must all be non-empty)")
+
+
+def plan_hash(specs: list[RunSpec]) -> str:
+    return content_hash([asdict(s) for s in specs])

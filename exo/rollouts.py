@@ -1,0 +1,249 @@
+"""Closed-loop rollouts into a dataset: parallel, resumable, cached (gen-data and DAgger).
+
+Rollouts fan out to worker processes (``local``: multiprocessing, one per core by default;
+``dask``: a Dask distributed cluster), each of which builds the compiled NMPC once and keeps
+it.  Only the main process writes files: one shard per finished rollout in the artifact's
+``.partial`` folder (kept on interrupt), then the whole dataset (:mod:`exo.dataset`)::
+
+    <artifacts>/<stage>/<key>/             finished artifact (renamed into place whole)
+        dataset.h5
+        manifest.json                       resolved config, code version, plan hash,
+                                            counts, content hash, wall time
+    <artifacts>/<stage>/<key>.partial/     work in progress (kept on interrupt)
+        runs/<run_id>.npz                   one finished rollout each, written atomically
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import os
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from exo.config import ExoConfig, Guard, resolved_dict, validate
+from exo.controllers import ExpertLabels, NmpcController, make_controller
+from exo.dataset import SAMPLE_FIELDS, write_dataset
+from exo.errors import ExoError
+from exo.parallel import imap_tasks, resolve_workers
+from exo.plan import RunSpec, plan_hash
+from exo.simulator import make_case, simulate
+from exo.stage import CachedStage
+
+ProgressFn = Callable[[int, int, int], None]  # (runs done, runs total, samples done)
+
+
+# -- the worker side --------------------------------------------------------------------
+
+_WORKER: dict = {}
+
+
+@dataclass(frozen=True)
+class Learner:
+    """A learned controller that drives the rollouts while the expert only labels (DAgger)."""
+
+    controller: str  # "nmpc-dnn" or "hybrid"
+    policy: object  # exo.policy.NumpyPolicy
+    input_set: str
+    key: str  # the model's hash: identifies the learner across processes
+
+
+def _worker_controller(cfg_json: str, learner: Learner | None = None):
+    """Config and controller of this process, built once per config: the NMPC, or the
+    learner with the NMPC labelling every state it visits."""
+    if _WORKER.get("key") != (cfg_json, learner.key if learner else None):
+        cfg = validate(json.loads(cfg_json))
+        ctl = NmpcController(cfg)
+        if learner is not None:  # unguarded: DAgger wants the states the learner reaches
+            bare = cfg.model_copy(update={"guard": Guard()})
+            ctl = ExpertLabels(make_controller(learner.controller, bare, ctl.kernels,
+                                               learner.policy, learner.input_set), ctl)
+        _WORKER.update(key=(cfg_json, learner.key if learner else None), cfg=cfg, ctl=ctl)
+    return _WORKER["cfg"], _WORKER["ctl"]
+
+
+def init_worker(cfg_json: str, learner: Learner | None = None) -> None:
+    """Pool initializer: build (or load) the compiled solver before the first task."""
+    _worker_controller(cfg_json, learner)
+
+
+def run_case(cfg: ExoConfig, spec: RunSpec):
+    """The simulator case of one planned rollout (its disturbance and initial offset)."""
+    case = make_case(cfg, mass=spec.mass, height=spec.height, cycle_time=spec.cycle_time,
+                     trajectory=spec.trajectory, control_step=spec.control_step,
+                     disturbance=spec.disturbance_scale > 0, n_cycles=cfg.dataset.cycles_per_run,
+                     disturbance_scale=spec.disturbance_scale,
+                     disturbance_phase=spec.disturbance_phase)
+    a = cfg.dataset.initial_offset_deg
+    if a > 0:
+        offset = np.random.default_rng(spec.seed).uniform(-a, a, 3)
+        case = dataclasses.replace(case, robot_offset=np.radians(offset))
+    return case
+
+
+def rollout(spec: RunSpec, cfg_json: str, learner: Learner | None = None) -> dict:
+    """Run one planned rollout and return its samples and outcome (no files written).
+    With a learner, the learner drives and the targets are the expert's labels."""
+    cfg, ctl = _worker_controller(cfg_json, learner)
+    run = simulate(run_case(cfg, spec), ctl, ctl.kernels)
+    s = run.series
+    n = run.n_steps
+    T_R = s["T_R"]  # what was applied
+    T_R_prev = np.vstack([np.zeros((1, 3)), T_R[:-1]]) if n else np.zeros((0, 3))
+    out = {key: s[src].astype(dt) for key, (src, dt) in SAMPLE_FIELDS.items()}
+    if learner is not None:
+        out["T_R"] = ctl.labels[:n].astype(np.float32)
+    out.update(
+        T_R_prev=T_R_prev.astype(np.float32),
+        t=s["t"].astype(np.float32),
+        control_step=np.full(n, spec.control_step, np.float32),
+        run_id=np.full(n, spec.run_id, np.int32),
+        solver_status=s["solver_status"].astype(np.int8),
+        solver_iterations=s["solver_iterations"].astype(np.int16),
+        solver_time=s["solver_time"].astype(np.float32),
+    )
+    out["_outcome"] = np.array(run.outcome)
+    out["_reason"] = np.array(run.reason)
+    return out
+
+
+# -- executors --------------------------------------------------------------------------
+
+
+def _local_results(todo: list[RunSpec], cfg_json: str, workers: int,
+                   learner: Learner | None = None) -> Iterator[tuple[RunSpec, dict]]:
+    yield from imap_tasks(functools.partial(rollout, cfg_json=cfg_json, learner=learner), todo,
+                          workers, init_worker, (cfg_json, learner))
+
+
+def connect_dask(scheduler: str | None, workers: int):
+    """A Dask client: the given scheduler, or a local cluster of ``workers`` processes."""
+    try:
+        from dask.distributed import Client, LocalCluster  # optional: the cluster extra
+    except ImportError:
+        raise ExoError("--executor dask needs dask.distributed: pip install 'exo[cluster]'") from None
+    if scheduler:
+        try:
+            return Client(scheduler, timeout="5s"), None
+        except (OSError, TimeoutError) as exc:
+            raise ExoError(f"--scheduler {scheduler}: cannot reach the Dask scheduler "
+                           f"({type(exc).__name__})") from None
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                           dashboard_address=None)
+    return Client(cluster), cluster
+
+
+def _dask_results(todo, cfg_json, client, learner=None) -> Iterator[tuple[RunSpec, dict]]:
+    from dask.distributed import as_completed  # optional: the cluster extra
+
+    futures = client.map(rollout, todo, cfg_json=cfg_json, learner=learner, pure=False)
+    by_key = {f.key: spec for f, spec in zip(futures, todo, strict=True)}
+    try:
+        for fut in as_completed(futures):
+            yield by_key[fut.key], fut.result()
+    except BaseException:
+        client.cancel(futures)
+        raise
+
+
+# -- the main process -------------------------------------------------------------------
+
+
+def _shard_path(work: Path, run_id: int) -> Path:
+    return work / "runs" / f"{run_id:06d}.npz"
+
+
+def _save_shard(work: Path, run_id: int, data: dict) -> None:
+    final = _shard_path(work, run_id)
+    tmp = final.with_name(final.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        np.savez(fh, **data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, final)
+
+
+def _load_shard(work: Path, run_id: int) -> dict | None:
+    path = _shard_path(work, run_id)
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path) as z:
+            return {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError):
+        path.unlink(missing_ok=True)  # a damaged shard is simply recomputed
+        return None
+
+
+def build_dataset(stage: CachedStage, cfg: ExoConfig, specs: list[RunSpec], *, config: dict,
+                  upstream: dict | None = None, learner: Learner | None = None,
+                  workers: int | None = None, executor: str = "local",
+                  scheduler: str | None = None, force: bool = False,
+                  progress: ProgressFn | None = None,
+                  on_start: Callable[[list[RunSpec], int], None] | None = None,
+                  ) -> tuple[Path, dict]:
+    """Roll ``specs`` out (the expert, or ``learner`` labelled by it), in parallel and
+    resumable, into ``stage``'s ``dataset.h5``; the shared body of gen-data and of every
+    DAgger round.  ``config`` is what the manifest records of the config."""
+    if (cached := stage.cached(force)) is not None:
+        return stage.folder, cached
+    workers = resolve_workers(workers)
+    if executor not in ("local", "dask"):
+        raise ExoError(f"--executor: must be local or dask (got {executor!r})")
+    work = stage.begin()
+    # every check that can fail comes before anything on disk is touched
+    client = cluster = None
+    if executor == "dask":
+        client, cluster = connect_dask(scheduler, workers)
+    # Finished rollouts of this very key are valid whatever the flags (CachedStage.work).
+    (work / "runs").mkdir(parents=True, exist_ok=True)
+    cfg_json = json.dumps(resolved_dict(cfg))
+    p_hash = plan_hash(specs)
+    (work / "plan.json").write_text(json.dumps({"plan_hash": p_hash, "runs": len(specs)}))
+
+    shards: dict[int, dict] = {}
+    todo = []
+    for s in specs:
+        d = _load_shard(work, s.run_id)
+        if d is None:
+            todo.append(s)
+        else:
+            shards[s.run_id] = d
+    if on_start:
+        on_start(specs, len(shards))
+    t0 = time.perf_counter()
+    done_samples = resumed_samples = sum(len(d["t"]) for d in shards.values())
+    try:
+        results: Iterable[tuple[RunSpec, dict]]
+        if client is not None:
+            results = _dask_results(todo, cfg_json, client, learner)
+        else:
+            results = _local_results(todo, cfg_json, min(workers, max(len(todo), 1)), learner)
+        for spec, data in results:
+            _save_shard(work, spec.run_id, data)
+            shards[spec.run_id] = data
+            done_samples += len(data["t"])
+            if progress:
+                progress(len(shards), len(specs), done_samples)
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    gen_wall = time.perf_counter() - t0
+
+    def build(tmp: Path) -> dict:
+        driver = "nmpc" if learner is None else f"{learner.controller} (labelled by nmpc)"
+        counts = write_dataset(tmp / "dataset.h5", specs, shards, cfg, p_hash, driver)
+        return {"plan_hash": p_hash, "executor": executor, "workers": workers,
+                "resumed_runs": len(specs) - len(todo),
+                "wall_time_s": time.perf_counter() - t0, "generation_wall_time_s": gen_wall,
+                "samples_per_s": ((done_samples - resumed_samples) / gen_wall) if todo else None,
+                **counts}
+
+    return stage.folder, stage.publish(build, config=config, upstream=upstream)

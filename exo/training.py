@@ -1,0 +1,285 @@
+"""Fitting the network to the NMPC's outputs (Section 3.3): ``exo train`` and DAgger's rounds.
+
+Layout under ``<artifacts>/train/<key>/`` (``key`` covers the ``dnn`` config, the dataset's
+content hash and the package version)::
+
+    model.pt        state_dict (tensors only: torch.load(..., weights_only=True))
+    model.json      architecture, input/output names, scalers, dataset hash, training config
+    history.json    per epoch: train and validation MSE (%), epoch seconds
+    manifest.json   summary: final MSEs, sizes, wall time
+while training, ``<key>.partial/checkpoint.pt`` (model, optimiser, history, epoch) is
+written every ``dnn.checkpoint_every`` epochs, and an interrupted run resumes from it.
+
+**MSE in %** is ``100 · mean((ŷ_s − y_s)²)`` over samples and the three outputs, with
+outputs scaled to [−1, 1] by the training split's min/max (so 0.070 % is an RMS error of
+2.6 % of the half-range).  Validation takes whole runs: every run of ``dnn.val_bodies``
+and a seeded ``val_fraction`` of the others.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from exo.config import ExoConfig
+from exo.dataset import check_dataset, dataset_hash, load_arrays
+from exo.errors import ExoError
+from exo.network import INPUT_SETS, OUTPUT_FIELDS, Scaler, build_mlp, column_names, read_meta, save_model
+from exo.pipeline import TRAIN, train_key
+from exo.policy import model_hash
+
+
+def resolve_device(device: str) -> str:
+    import torch  # optional: the train extra; inference never needs it
+
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ExoError("--device cuda: CUDA is not available on this machine (torch "
+                       f"{torch.__version__}); use --device cpu or auto")
+    if device not in ("cpu", "cuda"):
+        raise ExoError(f"--device: must be cpu, cuda or auto (got {device!r})")
+    return device
+
+
+def split_runs(run_id: np.ndarray, runs: dict, cfg: ExoConfig) -> np.ndarray:
+    """Boolean mask of validation samples: whole runs only."""
+    d = cfg.dnn
+    held = np.zeros(len(runs["run_id"]), bool)
+    for b in d.val_bodies:
+        held |= np.isclose(runs["mass"], b.mass) & np.isclose(runs["height"], b.height)
+    others = runs["run_id"][~held]
+    rng = np.random.default_rng(d.seed)
+    n_val = round(d.val_fraction * len(others))
+    val_runs = np.concatenate([runs["run_id"][held], rng.permutation(others)[:n_val]])
+    return np.isin(run_id, val_runs)
+
+
+def mse_full(model, X, Y, chunk: int, backward: bool) -> float:
+    """Mean squared error over all rows (chunked); accumulates gradients if asked."""
+    import torch  # optional: the train extra; inference never needs it
+
+    n = X.shape[0]
+    total = 0.0
+    for i in range(0, n, chunk):
+        xb, yb = X[i:i + chunk], Y[i:i + chunk]
+        if backward:
+            loss = torch.sum((model(xb) - yb) ** 2) / (n * Y.shape[1])
+            loss.backward()
+            total += loss.detach().item()
+        else:
+            with torch.no_grad():
+                total += float(torch.sum((model(xb) - yb) ** 2)) / (n * Y.shape[1])
+    return total
+
+
+ProgressFn = Callable[[int, int, float, float, float], None]  # epoch, total, train, val, s
+
+
+def input_envelope(Xs: np.ndarray, raw: Scaler, rows: int = 1 << 20, seed: int = 0) -> dict:
+    """What the runtime guard needs of the training inputs (``Xs`` already scaled): their
+    raw min and max (``raw``: after DAgger they exceed the warm start's scalers), their
+    mean, a whitening matrix ``W`` with ``d² = |W (x_s − mean)|²`` the squared Mahalanobis
+    distance, and d²'s largest value and 99.99th percentile over (up to ``rows``) rows."""
+    rng = np.random.default_rng(seed)
+    sub = Xs if len(Xs) <= rows else Xs[np.sort(rng.choice(len(Xs), rows, replace=False))]
+    sub = sub.astype(np.float64)
+    mean = sub.mean(axis=0)
+    cov = np.cov(sub, rowvar=False) + 1e-9 * np.eye(sub.shape[1])  # constant columns
+    W = np.linalg.inv(np.linalg.cholesky(cov))
+    d2 = np.sum(((sub - mean) @ W.T) ** 2, axis=1)
+    return {"lo": raw.lo.tolist(), "hi": raw.hi.tolist(),
+            "mean": mean.tolist(), "whiten": W.tolist(), "d2_max": float(d2.max()),
+            "d2_p9999": float(np.percentile(d2, 99.99)), "rows": len(sub)}
+
+
+def prepare(datasets: list[Path], cfg: ExoConfig, scalers: tuple | None = None):
+    """Training and validation arrays, scaled to [−1, 1] by the training split's min/max
+    (or by ``scalers`` = (input, output) of a warm-start model), and the training inputs'
+    raw min/max.  Each dataset is split on its own (whole runs), so the gen-data set's
+    validation runs stay the same in every DAgger round and never train a model that a
+    later round starts from."""
+    parts = []
+    for path in datasets:
+        X, Y, run_id, runs = load_arrays(path, cfg)
+        val = split_runs(run_id, runs, cfg)
+        parts.append((X[~val], Y[~val], X[val], Y[val]))
+        del X, Y
+    Xtr, Ytr, Xva, Yva = (np.concatenate([p[i] for p in parts]) if len(parts) > 1 else parts[0][i]
+                          for i in range(4))
+    del parts
+    if len(Xtr) == 0:
+        raise ExoError(f"{datasets[0]}: no training samples left after the split and filters")
+    raw = Scaler.fit(Xtr)
+    sx, sy = scalers if scalers is not None else (raw, Scaler.fit(Ytr))
+    for arr, sc in ((Xtr, sx), (Xva, sx), (Ytr, sy), (Yva, sy)):
+        arr *= sc.a.astype(np.float32)
+        arr += sc.b.astype(np.float32)
+    return Xtr, Ytr, Xva, Yva, sx, sy, raw
+
+
+def _optimizer(model, d):
+    import torch  # optional: the train extra; inference never needs it
+
+    if d.optimizer == "rprop":
+        return torch.optim.Rprop(model.parameters(), lr=d.rprop_lr, etas=tuple(d.rprop_etas),
+                                 step_sizes=tuple(d.rprop_step_sizes))
+    return torch.optim.Adam(model.parameters(), lr=d.adam_lr)
+
+
+def save_checkpoint(path: Path, model, opt, history: list[dict], epoch: int) -> None:
+    """``<work>/checkpoint.pt``: weights, optimizer state, history, epoch and RNG state,
+    written to a temporary name and renamed (a crash never leaves half a checkpoint)."""
+    import torch  # optional: the train extra; inference never needs it
+
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(),
+                "history": json.dumps(history), "epoch": epoch,
+                "rng": torch.get_rng_state()}, tmp)
+    os.replace(tmp, path)
+
+
+def load_training_state(path: Path, model, opt, dev) -> tuple[list[dict], int]:
+    """Restore a checkpoint into ``model`` and ``opt``; return (history, epochs done)."""
+    import torch  # optional: the train extra; inference never needs it
+
+    if not path.is_file():
+        return [], 0
+    state = torch.load(path, map_location=dev, weights_only=True)
+    model.load_state_dict(state["model"])
+    opt.load_state_dict(state["optimizer"])
+    torch.set_rng_state(state["rng"])
+    return json.loads(state["history"]), int(state["epoch"])
+
+
+def _epoch(model, opt, tX, tY, d, epoch: int, g) -> float:
+    """One epoch; returns the training MSE (full batch for Rprop: before its step)."""
+    import torch  # optional: the train extra; inference never needs it
+
+    model.train()
+    if d.optimizer == "rprop":
+        opt.zero_grad()
+        mse = mse_full(model, tX, tY, d.chunk_rows, backward=True)
+        opt.step()
+        return mse
+    g.manual_seed(d.seed + epoch)
+    perm = torch.randperm(len(tX), generator=g)
+    acc = 0.0
+    for i in range(0, len(tX), d.batch_size):
+        idx = perm[i:i + d.batch_size].to(tX.device)
+        opt.zero_grad()
+        loss = torch.mean((model(tX[idx]) - tY[idx]) ** 2)
+        loss.backward()
+        opt.step()
+        acc += loss.detach().item() * len(idx)
+    return acc / len(tX)
+
+
+def train(cfg: ExoConfig, *, dataset: Path | list[Path], device: str = "cpu",
+          force: bool = False, root: Path | None = None, progress: ProgressFn | None = None,
+          stop_after: int | None = None, init: Path | None = None) -> tuple[Path, dict]:
+    """Train (or reuse) the network on ``dataset`` (one file, or several stacked); return
+    the model folder and manifest.  ``init``: a model folder to warm-start from (its
+    weights and scalers; DAgger's rounds).
+
+    ``stop_after`` ends the run after that many epochs as if interrupted (tests).
+    """
+    import torch  # optional: the train extra; inference never needs it
+
+    d = cfg.dnn
+    fields = INPUT_SETS[d.inputs]
+    datasets = [Path(p) for p in (dataset if isinstance(dataset, list | tuple) else [dataset])]
+    for p in datasets:
+        check_dataset(p, fields)
+    dev = resolve_device(device)
+    ds_hashes = [dataset_hash(p) for p in datasets]
+    init_meta = None
+    if init is not None:
+        init_meta = read_meta(Path(init))
+        if init_meta.get("input_set") != d.inputs or init_meta.get("hidden") != list(d.hidden):
+            raise ExoError(f"{init}: warm-start model has input set {init_meta.get('input_set')!r} "
+                           f"and hidden {init_meta.get('hidden')}, the config "
+                           f"{d.inputs!r} and {list(d.hidden)}")
+    init_hash = model_hash(Path(init)) if init is not None else None
+    key = train_key(cfg, ds_hashes[0] if len(ds_hashes) == 1 else ds_hashes, init_hash)
+    ds_hash = "+".join(ds_hashes)
+    stage = TRAIN.open(key, root)
+    if (cached := stage.cached(force)) is not None:
+        return stage.folder, cached
+    work = stage.begin()
+    torch.set_num_threads(d.threads or os.cpu_count() or 1)
+    t_load = time.perf_counter()
+    scalers = None
+    if init_meta is not None:
+        scalers = (Scaler.from_json(init_meta["input_scaler"]),
+                   Scaler.from_json(init_meta["output_scaler"]))
+    Xtr, Ytr, Xva, Yva, sx, sy, raw = prepare(datasets, cfg, scalers)
+    envelope = input_envelope(Xtr, raw, seed=d.seed)
+    t_load = time.perf_counter() - t_load
+    # a checkpoint of this very key is valid whatever the flags (CachedStage.work)
+    work.mkdir(parents=True, exist_ok=True)
+
+    torch.manual_seed(d.seed)
+    model = build_mlp(Xtr.shape[1], list(d.hidden), 3).to(dev)
+    opt = _optimizer(model, d)
+    ckpt = work / "checkpoint.pt"
+    if init is not None:
+        model.load_state_dict(torch.load(Path(init) / "model.pt", map_location=dev,
+                                         weights_only=True))
+    history, start = load_training_state(ckpt, model, opt, dev)
+    tX, tY = torch.from_numpy(Xtr).to(dev), torch.from_numpy(Ytr).to(dev)
+    vX, vY = torch.from_numpy(Xva).to(dev), torch.from_numpy(Yva).to(dev)
+    g = torch.Generator().manual_seed(d.seed)
+    wall0 = time.perf_counter()
+    for epoch in range(start, d.epochs):
+        if stop_after is not None and epoch >= start + stop_after:
+            raise KeyboardInterrupt
+        t0 = time.perf_counter()
+        train_mse = _epoch(model, opt, tX, tY, d, epoch, g)
+        model.eval()
+        val_mse = mse_full(model, vX, vY, d.chunk_rows, backward=False) if len(vX) else float("nan")
+        dt = time.perf_counter() - t0
+        history.append({"epoch": epoch + 1, "train_mse_pct": 100 * train_mse,
+                        "val_mse_pct": 100 * val_mse, "seconds": dt})
+        if progress:
+            progress(epoch + 1, d.epochs, 100 * train_mse, 100 * val_mse, dt)
+        if (epoch + 1) % d.checkpoint_every == 0 or epoch + 1 == d.epochs:
+            save_checkpoint(ckpt, model, opt, history, epoch + 1)
+    # Rprop reports the loss before its step: evaluate the final weights once more
+    final_train = mse_full(model, tX, tY, d.chunk_rows, backward=False)
+    final_val = mse_full(model, vX, vY, d.chunk_rows, backward=False) if len(vX) else float("nan")
+    meta = {
+        "format": "exo-mlp-1", "hidden": list(d.hidden), "activation": d.activation,
+        "input_set": d.inputs, "inputs": column_names(fields),
+        "outputs": column_names(OUTPUT_FIELDS),
+        "input_scaler": sx.to_json(), "output_scaler": sy.to_json(),
+        "dataset": ", ".join(str(p) for p in datasets), "dataset_hash": ds_hash,
+        "init": str(init) if init is not None else None, "input_envelope": envelope,
+        "training": d.model_dump(mode="json"),
+        "mse_definition": "100 * mean((y_hat - y)^2) on outputs scaled to [-1, 1]",
+    }
+    epoch_s = [h["seconds"] for h in history[start:]]
+    own = {
+        "device": dev, "dataset_hash": ds_hash, "train_samples": len(Xtr),
+        "val_samples": len(Xva), "epochs": d.epochs, "final_train_mse_pct": 100 * final_train,
+        "final_val_mse_pct": 100 * final_val, "load_seconds": t_load,
+        "epoch_seconds_median": float(np.median(epoch_s)) if epoch_s else None,
+        "epoch_seconds_per_million": (float(np.median(epoch_s)) / (len(Xtr) / 1e6)) if epoch_s else None,
+        "train_wall_s": time.perf_counter() - wall0, "resumed_from_epoch": start,
+        "threads": torch.get_num_threads(),
+    }
+
+    def build(tmp: Path) -> dict:
+        save_model(tmp, model.cpu(), meta)
+        (tmp / "history.json").write_text(json.dumps(history, indent=1))
+        return own
+
+    upstream = {"dataset": ds_hash, **({"init": init_hash} if init_hash else {})}
+    # the manifest records every dnn field, those that stay out of the key included
+    return stage.folder, stage.publish(build, upstream=upstream,
+                                       config={"dnn": d.model_dump(mode="json")})
