@@ -20,7 +20,9 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+from exo import __version__
 from exo.errors import ExoError
+from exo.machine import cpu_model
 
 
 def artifacts_root() -> Path:
@@ -144,9 +146,6 @@ def publish(final: Path, stage: str, key: str, build: Callable[[Path], dict],
     (:func:`atomic_dir`).  ``replaced`` is the damage of the artifact this one replaces.
     Returns the manifest with ``cached: False``.
     """
-    from exo import __version__
-    from exo.machine import cpu_model
-
     t0 = time.perf_counter()
     with atomic_dir(final) as tmp:
         own = build(tmp)

@@ -1,0 +1,123 @@
+"""The package's structure, checked from the source: the import graph of the library, the
+stages and the CLI has no cycle; the library knows neither the stages nor the CLI; no stage
+imports another; imports inside functions are only of optional heavy dependencies (so an
+import circle cannot hide behind one)."""
+
+import ast
+from collections import defaultdict
+from pathlib import Path
+
+from conftest import REPO
+
+PACKAGES = ("exo", "stages", "exo_cli")
+OPTIONAL = {"torch", "onnx", "onnxruntime", "matplotlib", "dask"}
+"""Imported where used: the train, export and cluster extras, and the figures' backend."""
+
+
+def _modules() -> dict[str, Path]:
+    mods = {}
+    for pkg in PACKAGES:
+        for f in sorted((REPO / pkg).rglob("*.py")):
+            parts = f.relative_to(REPO).with_suffix("").parts
+            mods[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = f
+    return mods
+
+
+def _imports(mods: dict[str, Path]):
+    """``(top-level imports per module, [(module, line, imported) inside functions]``,
+    names resolved to the project's modules where they are one (``from exo import x``)."""
+    top, local = defaultdict(set), []
+    for name, path in mods.items():
+        def visit(node, in_function, name=name):
+            for child in ast.iter_child_nodes(node):
+                if isinstance(child, ast.Import | ast.ImportFrom):
+                    if isinstance(child, ast.Import):
+                        targets = [a.name for a in child.names]
+                    else:
+                        base = child.module or ""
+                        targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in mods else base
+                                   for a in child.names]
+                    for t in targets:
+                        if in_function:
+                            local.append((name, child.lineno, t))
+                        else:
+                            top[name].add(t)
+                else:
+                    visit(child, in_function or isinstance(child, ast.FunctionDef
+                                                           | ast.AsyncFunctionDef))
+        visit(ast.parse(path.read_text()), False)
+    return top, local
+
+
+def _project(name: str, mods) -> str | None:
+    while name and name not in mods:
+        name = name.rpartition(".")[0]
+    return name or None
+
+
+def test_the_import_graph_has_no_cycle():
+    mods = _modules()
+    top, _ = _imports(mods)
+    graph = {m: {p for t in top[m] if (p := _project(t, mods)) and p != m} for m in mods}
+    state: dict[str, int] = {}
+    path: list[str] = []
+
+    def dfs(m):
+        state[m] = 1
+        path.append(m)
+        for n in sorted(graph[m]):
+            if state.get(n) == 1:
+                raise AssertionError("import cycle: " + " -> ".join([*path[path.index(n):], n]))
+            if n not in state:
+                dfs(n)
+        path.pop()
+        state[m] = 2
+
+    for m in sorted(mods):
+        if m not in state:
+            dfs(m)
+
+
+def test_the_library_knows_neither_the_stages_nor_the_cli_and_no_stage_another():
+    mods = _modules()
+    top, local = _imports(mods)
+    edges = [(m, t) for m, ts in top.items() for t in ts] + [(m, t) for m, _, t in local]
+    bad = [(m, t) for m, t in edges
+           if (m.split(".")[0] == "exo" and t.split(".")[0] in ("stages", "exo_cli"))
+           or (m.startswith("stages.") and t.startswith("stages."))]
+    assert not bad, bad
+
+
+def test_imports_inside_functions_are_only_of_optional_heavy_dependencies():
+    """The CLI is exempt: it imports a command's stage when that command runs, so that
+    ``exo --help`` starts without CasADi and torch."""
+    mods = _modules()
+    _, local = _imports(mods)
+    bad = [(m, line, t) for m, line, t in local
+           if not m.startswith("exo_cli") and t.split(".")[0] not in OPTIONAL]
+    assert not bad, bad
+
+
+def test_the_checks_see_a_planted_cycle(tmp_path, monkeypatch):
+    """The cycle check is not vacuous: two modules importing each other are found."""
+    import test_structure as me
+
+    for pkg in PACKAGES:
+        (tmp_path / pkg).mkdir()
+    (tmp_path / "exo" / "a.py").write_text("from exo.b import x\n")
+    (tmp_path / "exo" / "b.py").write_text("import exo.a\n")
+    (tmp_path / "stages" / "s.py").write_text("def f():\n    from stages import t\n")
+    (tmp_path / "stages" / "t.py").write_text("")
+    monkeypatch.setattr(me, "REPO", tmp_path)
+    try:
+        me.test_the_import_graph_has_no_cycle()
+    except AssertionError as exc:
+        assert "exo.a -> exo.b -> exo.a" in str(exc)
+    else:
+        raise AssertionError("the planted cycle was not found")
+    try:
+        me.test_the_library_knows_neither_the_stages_nor_the_cli_and_no_stage_another()
+    except AssertionError as exc:
+        assert "stages.t" in str(exc)
+    else:
+        raise AssertionError("the planted stage-to-stage import was not found")
