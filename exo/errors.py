@@ -46,9 +46,16 @@ class ExoError(Exception):
         self.argument = argument
         super().__init__(message if hint is None else f"{message}; {hint}")
 
+    def problem_lines(self) -> list[str]:
+        """The problems, one line each, without the hint."""
+        return [self.message]
+
     def lines(self) -> list[str]:
-        """The message, one line per problem, in the library's wording (hint included)."""
-        return [str(self)]
+        """The problems, one line each, in the library's wording, the hint after the last."""
+        out = self.problem_lines()
+        if self.hint is not None:
+            out[-1] = f"{out[-1]}; {self.hint}"
+        return out
 
 
 class ConfigError(ExoError):
@@ -60,5 +67,5 @@ class ConfigError(ExoError):
         if argument is not None and not all(p.startswith(argument) for p in problems):
             raise ValueError(f"every problem must start with its argument {argument!r}")
 
-    def lines(self) -> list[str]:
+    def problem_lines(self) -> list[str]:
         return list(self.problems)

@@ -1,0 +1,93 @@
+"""The goals of the reproduction, judged from the evaluation's metrics.
+
+Each judgement is ``(goal, measured, met)``: what is asked, what this run measured (as
+text), and whether it meets it; the numbers they compare with are :mod:`exo.paper`'s.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from exo.paper import GOALS, PAPER
+from exo.population import goals as measure
+
+
+def goals(metrics: dict, train_manifest: dict) -> list[tuple[str, str, bool]]:
+    """The paper's goals on the unseen case, each as (goal, measured, met)."""
+    c = metrics["controllers"]
+    out = []
+    mse = train_manifest["final_train_mse_pct"]
+    val = train_manifest["final_val_mse_pct"]
+    out.append((f"train MSE ≤ {PAPER['train_mse_pct']:.3f} %",
+                f"{mse:.4f} % (validation {val:.4f} %)", mse <= PAPER["train_mse_pct"]))
+    h, d, n = c["hybrid"], c["nmpc-dnn"], c["nmpc"]
+    if all("rms_tracking_error" in x for x in (h, d, n)):
+        ratio = np.asarray(h["rms_tracking_error"]) / np.asarray(d["rms_tracking_error"])
+        lim = GOALS["hybrid_vs_dnn"]
+        out.append((f"hybrid RMS tracking error ≤ {lim:g} × NMPC-DNN's, every joint",
+                    " / ".join(f"{x:.3f}" for x in ratio), bool(np.all(ratio <= lim))))
+        vs = np.asarray(h["rms_tracking_error"]) / np.asarray(n["rms_tracking_error"])
+        out.append(("hybrid RMS tracking error no worse than NMPC's, every joint",
+                    "hybrid/NMPC " + " / ".join(f"{x:.2f}" for x in vs),
+                    bool(np.all(vs <= GOALS["hybrid_vs_nmpc"]))))
+    if "human_torque_reduction_pct" in h:
+        red = np.asarray(h["human_torque_reduction_pct"])
+        paper = " / ".join(f"{x:g}" for x in PAPER["reduction_pct"])
+        out.append((f"human RMS torque reduction ≥ paper's ({paper} %)",
+                    " / ".join(f"{x:.1f}" for x in red), bool(np.all(red >= PAPER["reduction_pct"]))))
+    env = metrics.get("population", {}).get("envelope", {})
+    if "nmpc" in env:
+        e = env["nmpc"]
+        out.append(("NMPC (the expert) stable on every population cell",
+                    f"{e['stable_cells']}/{e['cells']}", e["stable_cells"] == e["cells"]))
+        out.append(("NMPC within the error bounds on every population cell",
+                    f"{e['within_bounds_cells']}/{e['cells']}",
+                    e["within_bounds_cells"] == e["cells"]))
+    if "step_time_median_us" in h:
+        lim = GOALS["hybrid_step_us"]
+        out.append((f"hybrid controller step ≤ {lim:g} µs median",
+                    f"{h['step_time_median_us']:.2f} µs", h["step_time_median_us"] <= lim))
+    return out
+
+
+def population_goals(pop: dict) -> list[tuple[str, str, bool]]:
+    """The population goals (learned controllers that hold across the adult
+    population), recomputed from the cells: (goal, measured, met)."""
+    g = measure(pop["cells"], pop["controllers"])
+    out = []
+    if g.get("nmpc_stable_cells") == 0:
+        return [("NMPC stable on some population cell (the goals compare against it)",
+                 "0 cells", False)]
+    if "hybrid_stable_share_pct" in g:
+        out.append(("hybrid stable on 100 % of the cells where NMPC is stable",
+                    f"{g['hybrid_stable_where_nmpc_stable']}/{g['nmpc_stable_cells']} "
+                    f"({g['hybrid_stable_share_pct']:.1f} %)", g["hybrid_stable_share_pct"] >= 100))
+    if "nmpc-dnn_stable_share_pct" in g:
+        out.append(("NMPC-DNN stable on ≥ 95 % of the cells where NMPC is stable",
+                    f"{g['nmpc-dnn_stable_where_nmpc_stable']}/{g['nmpc_stable_cells']} "
+                    f"({g['nmpc-dnn_stable_share_pct']:.1f} %)", g["nmpc-dnn_stable_share_pct"] >= 95))
+    if "hybrid_over_nmpc_pi_worst" in g:
+        worst = g["hybrid_over_nmpc_pi_worst"]
+        out.append(("hybrid RMS(T_int − T_intd) ≤ 1.5 × NMPC + PI's on every stable cell, "
+                    "every joint",
+                    f"worst ratio {' / '.join(f'{x:.2f}' for x in worst)} (median "
+                    f"{' / '.join(f'{x:.2f}' for x in g['hybrid_over_nmpc_pi_median'])}); "
+                    f"{g['hybrid_over_nmpc_pi_cells_above_1_5']} of "
+                    f"{g['hybrid_over_nmpc_pi_cells']} cells above 1.5",
+                    g["hybrid_over_nmpc_pi_cells_above_1_5"] == 0))
+    return out
+
+
+def round_goals(summary: dict, pop: dict) -> list[dict]:
+    """Per DAgger round, the population goals measured with that round's learned cells and
+    the final evaluation's NMPC and NMPC + PI cells (the same cells, model-independent)."""
+    out = []
+    for r in summary["rounds"]:
+        cells = {c["cell"]: c["controllers"] for c in r.get("cells", [])}
+        if not cells:
+            out.append({})
+            continue
+        merged = [{**c, "controllers": {**c["controllers"], **cells.get(c["cell"], {})}}
+                  for c in pop["cells"]]
+        out.append(measure(merged, pop["controllers"]))
+    return out

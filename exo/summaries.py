@@ -1,0 +1,140 @@
+"""One builder per summary table, shared by the terminal and the report, so the two
+cannot disagree.
+
+Each builder is a pure function of the artifacts' JSON (``metrics.json`` of ``exo
+evaluate``, ``summary.json`` of ``exo dagger``, a train manifest) returning ``(head,
+rows)``: the column titles and the rows, every cell already formatted as text.  The CLI
+renders them with rich, the report as Markdown and HTML.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from exo.names import CONTROLLER_LABELS as LABELS
+from exo.paper import PAPER
+
+Table = tuple[list[str], list[list[str]]]
+"""Column titles and rows of text."""
+
+
+def joints(values, fmt: str = ".2f", scale: float = 1.0) -> str:
+    """'a / k / h' of a per-joint sequence."""
+    return " / ".join(format(scale * x, fmt) for x in values)
+
+
+def _triple(m: dict, key: str, fmt: str) -> str:
+    """'a / k / h' of a run's per-joint metric; '—' for a diverged run, whose numbers only
+    measure the blow-up."""
+    if m.get("outcome") != "ok" or key not in m:
+        return "—"
+    return joints(m[key], fmt)
+
+
+def paper_table(metrics: dict, train_manifest: dict) -> Table:
+    """The paper's numbers beside this run's."""
+    c = metrics["controllers"]
+    h, n = c["hybrid"], c["nmpc"]
+    red = h.get("human_torque_reduction_pct", [float("nan")] * 3)
+    rows = [
+        ["training MSE (%)", f"{PAPER['train_mse_pct']:.3f}", f"{train_manifest['final_train_mse_pct']:.4f} "
+                                       f"(val {train_manifest['final_val_mse_pct']:.4f})"],
+        ["RMS human torque reduction ankle / knee / hip (%)",
+         " / ".join(f"{x:g}" for x in PAPER["reduction_pct"]),
+         " / ".join(f"{x:.1f}" for x in red)],
+        ["NMPC per control step (ms)", f"{PAPER['nmpc_ms']:g}",
+         f"{n.get('step_time_median_us', float('nan')) / 1e3:.4f}"],
+        ["hybrid per control step (ms)", f"{PAPER['hybrid_ms']:g}",
+         f"{h.get('step_time_median_us', float('nan')) / 1e3:.4f}"],
+        ["compute reduction hybrid vs NMPC (%)", f"{PAPER['compute_reduction_pct']:g}",
+         f"{metrics.get('compute_reduction_pct', float('nan')):.2f}"],
+    ]
+    if "nmpc_ipopt" in metrics:
+        ip = metrics["nmpc_ipopt"]
+        rows.insert(3, ["NMPC per control step, IPOPT on the same problem (ms)",
+                        f"{PAPER['nmpc_ms']:g} (SNOPT)",
+                        f"{ip['step_time_median_us'] / 1e3:.3f}"])
+        rows.append(["compute reduction hybrid vs IPOPT-NMPC (%)", f"{PAPER['compute_reduction_pct']:g}",
+                     f"{metrics['compute_reduction_vs_ipopt_pct']:.3f}"])
+    return ["quantity", "paper", "this run"], rows
+
+
+def controllers_table(metrics: dict) -> Table:
+    """The unseen case, one row per controller (the human alone left out)."""
+    rows = []
+    for name in [k for k in LABELS if k in metrics["controllers"] and k != "none"]:
+        m = metrics["controllers"][name]
+        rows.append([LABELS[name], m["outcome"] if m["outcome"] == "ok" else f"diverged: {m['reason']}",
+                     _triple(m, "rms_tracking_error", ".2f"),
+                     _triple(m, "human_torque_reduction_pct", ".1f"),
+                     f"{m.get('step_time_median_us', float('nan')):.2f}",
+                     f"{m.get('step_time_p95_us', float('nan')):.2f}"])
+    return ["controller", "outcome", "RMS(T_int−T_intd) N·m a/k/h",
+            "human torque reduction % a/k/h", "step µs median", "step µs p95"], rows
+
+
+def population_caption(pop: dict) -> str:
+    """The population's size and error bounds in one line."""
+    b = pop["error_bounds"]
+    return (f"population: {len(pop['cells'])} cells, {pop['tasks']} tasks; bounds "
+            f"{b[0]:.0%} / {b[1]:.0%} / {b[2]:.0%} of RMS T_intd (a/k/h)")
+
+
+def envelope_table(pop: dict) -> Table:
+    """The population's robustness envelope, one row per controller."""
+    rows = []
+    for name, e in pop["envelope"].items():
+        med, mx = e["median_worst_relative_error"], e["max_worst_relative_error"]
+        rows.append([LABELS[name], f"{e['stable_cells']}/{e['cells']} "
+                                   f"({100 * e['stable_cells'] / e['cells']:.0f} %)",
+                     f"{e['within_bounds_cells']}/{e['cells']} "
+                     f"({100 * e['within_bounds_cells'] / e['cells']:.0f} %)",
+                     f"{e['diverged_runs']}/{e['runs']}",
+                     joints(med, ".1f", 100) if med else "—",
+                     joints(mx, ".1f", 100) if mx else "—"])
+    return ["controller", "stable cells", "cells within bounds", "diverged runs",
+            "median over stable cells of the worst error % a/k/h",
+            "max over stable cells % a/k/h"], rows
+
+
+def with_round_zero_training(rounds: list[dict]) -> list[dict]:
+    """The DAgger rounds, round 0 (exo train's model, whose numbers ``summary.json`` does
+    not repeat) completed from its model's ``manifest.json`` where that is readable.  The one
+    function here that reads a file."""
+    out = []
+    for r in rounds:
+        if "final_train_mse_pct" not in r and Path(r["model"], "manifest.json").is_file():
+            r = {**json.loads(Path(r["model"], "manifest.json").read_text()), **r}
+        out.append(r)
+    return out
+
+
+def dagger_table(rounds: list[dict], per_round: list[dict] | None = None) -> Table:
+    """One row per DAgger round: samples added, training MSE, the learned controllers'
+    stable / within-bounds population cells; with ``per_round`` (the population goals
+    measured per round, :func:`exo.goals.round_goals`) also the hybrid's worst ratio to
+    NMPC + PI."""
+    rows = []
+    for k, r in enumerate(rounds):
+        env = r.get("envelope", {})
+
+        def cells(name, env=env):
+            e = env.get(name)
+            return f"{e['stable_cells']} / {e['within_bounds_cells']} of {e['cells']}" if e else "—"
+
+        row = [str(r["round"]), f"{r['samples']:,}" if "samples" in r else "—",
+               (f"{r['final_train_mse_pct']:.4f} / {r['final_val_mse_pct']:.4f}"
+                if "final_train_mse_pct" in r else "—"),
+               cells("hybrid"), cells("nmpc-dnn")]
+        if per_round is not None:
+            g = per_round[k]
+            worst = g.get("hybrid_over_nmpc_pi_worst")
+            row.append(f"{joints(worst)} ({g['hybrid_over_nmpc_pi_cells_above_1_5']} cells > 1.5)"
+                       if worst else "—")
+        rows.append(row)
+    head = ["round", "samples added", "train / val MSE %", "hybrid stable / in bounds",
+            "NMPC-DNN stable / in bounds"]
+    if per_round is not None:
+        head.append("hybrid ÷ NMPC + PI, worst cell a / k / h")
+    return head, rows

@@ -1,0 +1,329 @@
+"""The ``exo`` commands: parse options, check input, run a stage, print its summary.
+
+Each command imports its stage where it runs it: the stages together take about 1 s to
+import (CasADi, SciPy, h5py), which ``exo -h`` and every other command should not pay.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from exo.errors import ExoError
+from exo_cli import render
+from exo_cli.errors import user_errors
+from exo_cli.options import ConfigOpt, ForceOpt, ModelOpt, SetOpt, WorkersOpt
+from exo_cli.preflight import check_workers, check_writable, load, prepare_kernels
+from exo_cli.progress import interruptible, progress
+from exo_cli.render import console, say_replaced, warn
+
+
+@user_errors
+def simulate(
+    config: ConfigOpt = Path("configs/paper.yaml"),
+    controller: Annotated[str | None, typer.Option(
+        metavar="NAME", help="nmpc | none (the human alone); default: simulate.controller.")] = None,
+    mass: Annotated[float | None, typer.Option(
+        metavar="KG", help="Body mass, kg (default: simulate.body.mass).")] = None,
+    height: Annotated[float | None, typer.Option(
+        metavar="M", help="Body height, m (default: simulate.body.height).")] = None,
+    cycle_time: Annotated[float | None, typer.Option(
+        metavar="S", help="Squat cycle time, s (default: simulate.cycle_time).")] = None,
+    cycles: Annotated[int | None, typer.Option(
+        metavar="N", help="Squat cycles (default: simulate.n_cycles).")] = None,
+    trajectory: Annotated[int | None, typer.Option(
+        metavar="ID", help="Trajectory id (default: simulate.trajectory).")] = None,
+    control_step: Annotated[float | None, typer.Option(
+        metavar="S", help="Control step, s (default: simulate.control_step).")] = None,
+    disturbance: Annotated[bool | None, typer.Option(
+        "--disturbance/--no-disturbance", metavar="", help="Apply the config's disturbance.")] = None,
+    force: ForceOpt = False,
+    set_: SetOpt = None,
+) -> None:
+    """Run one closed-loop case; write run.h5, figure.png and summary.json."""
+    overrides = list(set_ or [])
+    for key, val in (("controller", controller), ("body.mass", mass), ("body.height", height),
+                     ("cycle_time", cycle_time), ("n_cycles", cycles),
+                     ("trajectory", trajectory), ("disturbance", disturbance)):
+        if val is not None:
+            overrides.append(f"simulate.{key}={json.dumps(val)}")
+    if control_step is not None:
+        overrides.append(f"simulate.control_step={control_step}")
+    cfg = load(config, overrides)
+    from stages import simulate as stage
+
+    prepare_kernels(cfg)
+    warn(stage.preflight(cfg))
+    with console.status("simulating (first use compiles the NMPC kernels, ~1 min)..."):
+        folder, _ = stage.run(cfg, force=force)
+    render.print_simulation(json.loads((folder / "summary.json").read_text()))
+    console.print(f"artifacts: {folder}")
+
+
+@user_errors
+def bench(
+    config: ConfigOpt = Path("configs/paper.yaml"),
+    steps: Annotated[int, typer.Option(metavar="N", help="Minimum closed-loop steps.")] = 1000,
+    ipopt_samples: Annotated[int, typer.Option(metavar="N", help="States re-solved by IPOPT.")] = 200,
+    json_out: Annotated[Path | None, typer.Option(
+        "--json", metavar="FILE", help="Also write figures here.")] = None,
+    only: Annotated[str | None, typer.Option(
+        metavar="PART", help="nmpc | gen-data | train (default: all).")] = None,
+    set_: SetOpt = None,
+) -> None:
+    """Print speed figures: NMPC µs per step beside IPOPT, gen-data samples/s."""
+    if only not in (None, "nmpc", "gen-data", "train"):
+        raise ExoError(f"--only: must be nmpc, gen-data or train (got {only!r})")
+    if steps < 1 or ipopt_samples < 1:
+        raise ExoError(f"--steps and --ipopt-samples: must be at least 1 (got {steps}, {ipopt_samples})")
+    cfg = load(config, list(set_ or []))
+    from stages.bench import gen_data_bench, nmpc_bench, train_bench
+
+    figures: dict = {}
+    if only in (None, "nmpc"):
+        with console.status("benchmarking the NMPC..."):
+            figures["nmpc"] = nmpc_bench(cfg, steps, ipopt_samples)
+        render.print_nmpc_bench(figures["nmpc"])
+    if only in (None, "gen-data"):
+        with console.status("benchmarking gen-data on a fixed slice..."):
+            figures["gen_data"] = gen_data_bench(cfg)
+        render.print_gen_bench(figures["gen_data"])
+    if only in (None, "train"):
+        with console.status("benchmarking training epochs and inference..."):
+            figures["train"] = train_bench(cfg)
+        render.print_train_bench(figures["train"])
+    if json_out:
+        json_out.write_text(json.dumps(figures, indent=2))
+
+
+@user_errors
+def gen_data(
+    config: ConfigOpt = Path("configs/paper.yaml"),
+    workers: WorkersOpt = None,
+    executor: Annotated[str, typer.Option(metavar="NAME", help="local | dask.")] = "local",
+    scheduler: Annotated[str | None, typer.Option(metavar="ADDRESS",
+        help="Dask scheduler address, e.g. tcp://host:8786 (default: a local cluster).")] = None,
+    force: ForceOpt = False,
+    set_: SetOpt = None,
+) -> None:
+    """Generate the NMPC closed-loop dataset (plan, parallel rollouts, resumable)."""
+    from stages import gen_data as stage
+
+    check_workers(workers)
+    if executor not in ("local", "dask"):
+        raise ExoError(f"--executor: must be local or dask (got {executor!r})")
+    if scheduler and executor != "dask":
+        raise ExoError("--scheduler: only meaningful with --executor dask")
+    cfg = load(config, list(set_ or []))
+    specs = stage.plan(cfg)
+    stage.check_plan(specs)
+    check_writable("gen-data")
+    render.print_plan(specs)
+    bar = progress("rollouts", "rate")
+    state: dict = {}
+
+    def on_start(all_specs, done):
+        prepare_kernels(cfg)
+        warn(stage.preflight(cfg, all_specs))  # after every input check, before any rollout
+        state.update(t0=time.perf_counter(), done0=done, samples0=None)
+        state["task"] = bar.add_task("gen", total=len(all_specs), completed=done, rate="")
+        if done:
+            console.print(f"resuming: {done} of {len(all_specs)} rollouts already done")
+
+    def on_progress(done, total, samples):
+        if state["samples0"] is None:
+            state["samples0"] = samples - 1
+        dt = time.perf_counter() - state["t0"]
+        rate = (samples - state["samples0"]) / dt if dt > 0 else 0.0
+        bar.update(state["task"], completed=done, rate=f"{rate:,.0f} samples/s")
+
+    folder, m = interruptible(bar, "finished rollouts are", lambda: stage.run(
+        cfg, workers=workers, executor=executor, scheduler=scheduler, force=force,
+        progress=on_progress, on_start=on_start))
+    say_replaced(m)
+    if m.get("cached"):
+        console.print(f"cached: {folder} (same resolved config, files verified; --force rebuilds)")
+    render.print_gen_data(m)
+    console.print(f"artifacts: {folder}")
+
+
+@user_errors
+def train(
+    config: ConfigOpt = Path("configs/paper.yaml"),
+    dataset: Annotated[Path | None, typer.Option(metavar="FILE",
+        help="dataset.h5 (default: the gen-data artifact of this config).")] = None,
+    device: Annotated[str, typer.Option(metavar="NAME", help="cpu | cuda | auto.")] = "cpu",
+    force: ForceOpt = False,
+    set_: SetOpt = None,
+) -> None:
+    """Train the NMPC-imitating network (Rprop full-batch by default, as the paper)."""
+    from exo.names import INPUT_SETS
+    from exo.pipeline import dataset_path
+    from stages import train as stage
+
+    cfg = load(config, list(set_ or []))
+    dataset = dataset or dataset_path(cfg)
+    stage.resolve_device(device)
+    stage.check_dataset(dataset, INPUT_SETS[cfg.dnn.inputs])  # before the progress bar
+    bar = progress("epoch", "info")
+    task = bar.add_task("train", total=cfg.dnn.epochs, info="loading data…")
+
+    def on_epoch(epoch, total, tr, va, dt):
+        bar.update(task, completed=epoch,
+                   info=f"train {tr:.4f} %  val {va:.4f} %  {dt:.1f} s/epoch")
+
+    folder, m = interruptible(bar, "the last checkpoint is", lambda: stage.run(
+        cfg, dataset=dataset, device=device, force=force, progress=on_epoch))
+    say_replaced(m)
+    if m.get("cached"):
+        console.print(f"cached: {folder} (same config and dataset; --force retrains)")
+    render.print_training(m)
+    console.print(f"artifacts: {folder}")
+
+
+@user_errors
+def dagger(
+    config: ConfigOpt = Path("configs/population.yaml"),
+    workers: WorkersOpt = None,
+    force: ForceOpt = False,
+    set_: SetOpt = None,
+) -> None:
+    """DAgger rounds: the learned controller drives, the NMPC labels its states, retrain."""
+    from exo.pipeline import base_model_folder, dataset_path
+    from exo.policy import load_policy
+    from stages import dagger as stage
+
+    cfg = load(config, list(set_ or []))
+    check_workers(workers)
+    if cfg.dagger.rounds < 1:
+        raise ExoError(f"dagger.rounds: 0 in {config}; set it (e.g. --set dagger.rounds=2) or "
+                       "use configs/population.yaml")
+    model = base_model_folder(cfg)
+    load_policy(model, cfg)  # input set and architecture checked before any work
+    check_writable("dagger-round")
+    prepare_kernels(cfg)
+    bar = progress("dagger", "info")
+    state: dict = {}
+
+    def task(total: int, completed: int, info: str = ""):
+        if state.get("total") != total or "id" not in state:
+            state["id"] = bar.add_task("dagger", total=total, completed=completed, info=info)
+            state["total"] = total
+        bar.update(state["id"], completed=completed, info=info)
+
+    def on_round(r, what):
+        state.clear()
+        console.print(f"round {r}: {what}")
+
+    folder, m = interruptible(bar, "finished rollouts, checkpoints and population tasks are",
+                              lambda: stage.run(
+        cfg, dataset=dataset_path(cfg), model=model, workers=workers, force=force,
+        on_round=on_round,
+        rollout_progress=lambda done, total, samples: task(total, done, f"{samples:,} samples"),
+        train_progress=lambda e, total, tr, va, dt: task(total, e, f"train {tr:.4f} %  val {va:.4f} %"),
+        on_population=lambda done, total: task(total, done, "population")))
+    say_replaced(m)
+    if m.get("cached"):
+        console.print(f"cached: {folder}")
+    render.print_dagger(stage.read_summary(folder))
+    console.print(f"final model: {m['final_model']}")
+    console.print(f"artifacts: {folder}")
+
+
+@user_errors
+def evaluate(
+    config: ConfigOpt = Path("configs/paper.yaml"),
+    model: ModelOpt = None,
+    workers: WorkersOpt = None,
+    force: ForceOpt = False,
+    set_: SetOpt = None,
+) -> None:
+    """Run the unseen case for every controller, then the population (SPEC §9)."""
+    from exo.pipeline import model_folder
+    from exo.policy import load_policy
+    from stages import evaluate as stage
+
+    cfg = load(config, list(set_ or []))
+    check_workers(workers)
+    model = model or model_folder(cfg)
+    load_policy(model, cfg)  # input set and architecture checked before any work
+    prepare_kernels(cfg)
+    warn(stage.preflight(cfg))
+    bar = progress("population")
+    state: dict = {}
+
+    def on_population(done, total):
+        if "task" not in state:
+            state["task"] = bar.add_task("population", total=total, completed=done)
+            if done:
+                console.print(f"resuming: {done} of {total} population tasks already done")
+        bar.update(state["task"], completed=done)
+
+    folder, manifest = interruptible(bar, "finished population tasks are", lambda: stage.run(
+        cfg, model=model, force=force, workers=workers, progress=lambda msg: None,
+        on_population=on_population))
+    say_replaced(manifest)
+    if manifest.get("cached"):
+        console.print(f"cached: {folder}")
+    render.print_evaluation(stage.read_metrics(folder))
+    console.print(f"artifacts: {folder}")
+
+
+@user_errors
+def report(
+    config: ConfigOpt = Path("configs/paper.yaml"),
+    model: ModelOpt = None,
+    force: ForceOpt = False,
+    set_: SetOpt = None,
+) -> None:
+    """Write report.md/.html and the paper's figures from the artifacts (no simulation)."""
+    from exo.pipeline import dagger_folder, evaluate_folder, model_folder, require
+    from stages import report as stage
+
+    cfg = load(config, list(set_ or []))
+    model = model or model_folder(cfg)
+    require(Path(model) / "history.json", "exo train --config CONFIG")
+    ev = evaluate_folder(cfg, Path(model))
+    dagger = dagger_folder(cfg) if cfg.dagger.rounds > 0 else None
+    folder, _ = stage.run(train_folder=Path(model), evaluate_folder=ev, dagger_folder=dagger,
+                          goals_expected=cfg.report.goals_expected, force=force)
+    render.print_report(json.loads((folder / "table.json").read_text()))
+    console.print(f"report: {folder / 'report.md'} (and report.html)")
+
+
+@user_errors
+def export(
+    config: ConfigOpt = Path("configs/paper.yaml"),
+    model: ModelOpt = None,
+    precision: Annotated[str, typer.Option(metavar="TYPE", help="float32 | float64.")] = "float32",
+    fmt: Annotated[str, typer.Option("--format", metavar="FORMAT", help="c | onnx | all.")] = "all",
+    out: Annotated[Path | None, typer.Option(
+        metavar="DIR", help="Write here instead of artifacts/export/<hash>/.")] = None,
+    verify: Annotated[bool, typer.Option(
+        "--verify", metavar="", help="Compile, replay evaluate's unseen case, time the step.")] = False,
+    force: ForceOpt = False,
+    set_: SetOpt = None,
+) -> None:
+    """Export the hybrid controller as dependency-free C99 (header + source); --verify proves it."""
+    from exo.pipeline import evaluate_folder, model_folder
+    from stages import export as stage
+
+    cfg = load(config, list(set_ or []))
+    model = model or model_folder(cfg)
+    results = evaluate_folder(cfg, Path(model)) / "results.h5" if verify else None
+    folder, m = stage.run(cfg, model=model, precision=precision, verify=verify, results=results,
+                          out=out, force=force, fmt=fmt)
+    if m.get("cached"):
+        console.print(f"cached: {folder}")
+    render.print_export(m, precision)
+    files = [p.name for p in sorted(folder.iterdir()) if p.suffix in (".h", ".c", ".onnx")]
+    console.print(f"artifacts: {folder} ({', '.join(files)})")
+
+
+COMMANDS = {"gen-data": gen_data, "train": train, "dagger": dagger, "evaluate": evaluate,
+            "report": report, "export": export, "simulate": simulate, "bench": bench}
+"""Every command by its name on the command line, in the order ``exo -h`` lists them."""

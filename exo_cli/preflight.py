@@ -1,0 +1,52 @@
+"""Checks and preparations made before a command's stage runs (they print, stages don't).
+
+The library modules are imported where they are used: the config schema, the squat family
+and the CasADi kernels take 0.3 s to import, which ``exo -h`` and ``exo --version`` should
+not pay.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from exo.artifacts import artifacts_root, ensure_writable
+from exo.errors import ExoError
+from exo.parallel import resolve_workers
+from exo_cli.render import console
+
+if TYPE_CHECKING:
+    from exo.config import ExoConfig
+
+
+def load(config: Path, overrides: list[str]) -> ExoConfig:
+    from exo.config import load_config  # imports the schema and the squat family (casadi)
+
+    return load_config(config, overrides)
+
+
+def check_workers(workers: int | None) -> None:
+    if workers is not None:
+        resolve_workers(workers)
+
+
+def check_writable(stage: str) -> None:
+    """Fail before any output when the artifacts root cannot take this stage's folder."""
+    try:
+        ensure_writable(artifacts_root() / stage)
+    except ExoError as exc:
+        raise ExoError(f"{exc.lines()[0]}; set EXO_ARTIFACTS to a writable folder") from None
+
+
+def prepare_kernels(cfg: ExoConfig) -> None:
+    """Compile the NMPC kernels once in this process, saying so, before any worker starts
+    (so compile time never counts in a stage's throughput)."""
+    from exo.kernels import library_cached, load_kernels  # casadi: only when a command compiles
+
+    n = cfg.nmpc
+    if n.solver == "interpreted" or library_cached(cfg.simulation.substeps, n.prediction_horizon,
+                                                   n.control_horizon):
+        return
+    check_writable("kernels")
+    console.print("compiling NMPC kernels (first run, ~1 min)...")
+    load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon, n.solver)

@@ -1,0 +1,196 @@
+"""Everything the CLI prints: the consoles, messages, and the summaries as rich tables.
+
+The tables the report also shows come from :mod:`exo.summaries` (one builder each), so
+the terminal and the report cannot disagree; the ones only the terminal shows are built
+here.
+"""
+
+from __future__ import annotations
+
+from rich.console import Console
+from rich.table import Table
+
+from exo import summaries
+
+console = Console()
+err_console = Console(stderr=True)
+
+
+def fmt(v: float, nd: int = 2) -> str:
+    return f"{v:.{nd}f}"
+
+
+def table(head: list[str], rows: list[list[str]], title: str | None = None,
+          justify: str = "right") -> Table:
+    """A rich table of a builder's ``(head, rows)``."""
+    t = Table(title=title)
+    for col in head:
+        t.add_column(col, justify=justify)
+    for row in rows:
+        t.add_row(*row)
+    return t
+
+
+def warn(lines: list[str]) -> None:
+    for line in lines:
+        err_console.print(f"[yellow]warning:[/yellow] {line}", highlight=False, soft_wrap=True)
+
+
+def error(line: str) -> None:
+    err_console.print(f"[red]error:[/red] {line}", highlight=False, soft_wrap=True)
+
+
+def say_replaced(manifest: dict) -> None:
+    """One line when a stage rebuilt a cached artifact whose files were damaged."""
+    damage = manifest.get("replaced_damaged_artifact")
+    if damage and not manifest.get("cached"):
+        warn([f"the cached artifact was damaged ({'; '.join(damage)}); rebuilt it"])
+
+
+def print_simulation(s: dict) -> None:
+    t = Table(title=f"{s['controller']} — {s['outcome']} ({s['steps']} steps)")
+    t.add_column("joint")
+    cols = [("rms_tracking_error", "RMS(T_int−T_intd) N·m"), ("rms_T_intd", "RMS T_intd N·m"),
+            ("human_rms_torque", "human RMS N·m"), ("human_rms_torque_alone", "alone RMS N·m"),
+            ("human_torque_reduction_pct", "reduction %")]
+    cols = [c for c in cols if c[0] in s]
+    for _, title in cols:
+        t.add_column(title, justify="right")
+    for j, name in enumerate(s["joints"]):
+        row = []
+        for key, _ in cols:
+            v = s[key][j]
+            row.append(fmt(v, 1) if key == "human_torque_reduction_pct" else fmt(v))
+        t.add_row(name, *row)
+    console.print(t)
+    if s.get("reason"):
+        console.print(f"[red]diverged:[/red] {s['reason']}")
+    if "solve_time_median_us" in s:
+        console.print(f"NMPC solve ({s.get('kernels')}): median {s['solve_time_median_us']:.1f} µs, "
+                      f"p95 {s['solve_time_p95_us']:.1f} µs, mean iterations "
+                      f"{s['solver_iterations_mean']:.2f}, failures {s['solver_failures']}")
+
+
+def print_nmpc_bench(r: dict) -> None:
+    t = Table(title=f"NMPC per control step — {r['cpu']}")
+    for col in ("solver", "median µs", "p95 µs", "samples"):
+        t.add_column(col, justify="right")
+    t.add_row(f"Gauss–Newton SQP ({r['kernels']})", fmt(r["gn_median_us"], 1),
+              fmt(r["gn_p95_us"], 1), str(r["steps"]))
+    t.add_row("IPOPT (same problem)", fmt(r["ipopt_median_us"], 1), fmt(r["ipopt_p95_us"], 1),
+              str(r["ipopt_samples"]))
+    console.print(t)
+    console.print(f"IPOPT / GN median ratio: {r['speedup_median']:.0f}×;  max |Δ first move| "
+                  f"{r['max_first_move_diff_Nm']:.2e} N·m;  GN mean iterations "
+                  f"{r['gn_iterations_mean']:.2f}, failures {r['gn_failures']};  controller step "
+                  f"median {r['controller_step_median_us']:.1f} µs;  whole loop "
+                  f"{r['loop_step_median_us']:.1f} µs/step")
+
+
+def print_gen_bench(g: dict) -> None:
+    console.print(f"gen-data: {g['samples']:,} samples in {g['runs']} rollouts, "
+                  f"{g['workers']} workers: {g['samples_per_s']:,.0f} samples/s "
+                  f"({g['generation_s']:.1f} s rollouts, {g['total_s']:.1f} s with writing)")
+
+
+def print_train_bench(t: dict) -> None:
+    console.print(f"train: {t['epoch_s_per_million']:.2f} s per full-batch epoch per million "
+                  f"samples ({t['threads']} threads, {t['chunk_rows']}-row chunks)")
+    console.print(f"inference, one sample: torch eager {t['torch_eager_us']:.1f} µs, numpy "
+                  f"{t['numpy_us']:.1f} µs, hand-written C {t['compiled_c_us']:.2f} µs; whole "
+                  f"hybrid controller step {t['hybrid_step_us']:.2f} µs")
+    console.print(f"runtime guard, hybrid step with it: range "
+                  f"{t['hybrid_guard_range_us']:.2f} µs, Mahalanobis "
+                  f"{t['hybrid_guard_mahalanobis_us']:.2f} µs (the guard costs "
+                  f"{t['hybrid_guard_range_us'] - t['hybrid_step_us']:.2f} / "
+                  f"{t['hybrid_guard_mahalanobis_us'] - t['hybrid_step_us']:.2f} µs)")
+
+
+def print_plan(specs) -> None:
+    t = Table(title=f"plan: {len(specs):,} rollouts, {sum(s.n_samples for s in specs):,} samples")
+    for col in ("run", "trajectory", "body", "cycle s", "step ms", "seed", "samples"):
+        t.add_column(col, justify="right")
+    shown = specs if len(specs) <= 12 else [*specs[:6], None, *specs[-5:]]
+    for s in shown:
+        if s is None:
+            t.add_row("…", "", "", "", "", "", "")
+            continue
+        t.add_row(str(s.run_id), str(s.trajectory), f"{s.mass:g} kg / {s.height:g} m",
+                  f"{s.cycle_time:g}", f"{s.control_step * 1e3:g}", str(s.seed), f"{s.n_samples:,}")
+    console.print(t)
+
+
+def print_gen_data(m: dict) -> None:
+    t = Table(title="gen-data summary")
+    t.add_column("")
+    t.add_column("", justify="right")
+    rate = m.get("samples_per_s")
+    for k, v in (("samples", f"{m['samples']:,}"), ("runs", f"{m['runs']:,}"),
+                 ("solver failures (samples)", f"{m['solver_failures']:,}"),
+                 ("diverged runs", str(m["diverged_runs"])),
+                 ("wall time", f"{m['wall_time_s']:.1f} s"),
+                 ("throughput", f"{rate:,.0f} samples/s" if rate else "-"),
+                 ("content hash", m["content_hash"])):
+        t.add_row(k, v)
+    console.print(t)
+    for run_id, reason in m.get("diverged", [])[:10]:
+        console.print(f"  run {run_id} diverged: {reason}")
+
+
+def print_training(m: dict) -> None:
+    console.print(f"train MSE {m['final_train_mse_pct']:.4f} %, validation MSE "
+                  f"{m['final_val_mse_pct']:.4f} % (outputs scaled to [-1, 1]; paper: 0.070 %)"
+                  f" — {m['train_samples']:,} / {m['val_samples']:,} samples, "
+                  f"{m['epochs']} epochs, {m['train_wall_s']:.0f} s")
+
+
+def print_dagger(s: dict) -> None:
+    rounds = summaries.with_round_zero_training(s["rounds"])
+    console.print(table(*summaries.dagger_table(rounds),
+                        title=f"DAgger ({s['controller']} drives, NMPC labels)"))
+
+
+def print_evaluation(m: dict) -> None:
+    console.print(table(*summaries.controllers_table(m),
+                        title="unseen case: " + ", ".join(f"{k}={v}" for k, v in m["case"].items())))
+    if "compute_reduction_pct" in m:
+        console.print(f"compute: hybrid {m['compute_ratio']:.0f}× faster than NMPC per step "
+                      f"({m['compute_reduction_pct']:.2f} % less) on {m['cpu']}")
+    console.print(table(*summaries.envelope_table(m["population"]),
+                        title=summaries.population_caption(m["population"])))
+
+
+def print_goals(title: str, rows: list, expected: bool) -> None:
+    """A goals table: a miss in red where the config is meant to meet it, else in yellow."""
+    miss = "[red]NO[/red]" if expected else "[yellow]no[/yellow]"
+    console.print(table(["goal", "measured", "met"],
+                        [[goal, measured, "[green]yes[/green]" if ok else miss]
+                         for goal, measured, ok in rows], title=title, justify="left"))
+
+
+def print_report(table_json: dict) -> None:
+    console.print(table(table_json["head"], table_json["rows"], title="paper vs this run"))
+    expected = table_json.get("goals_expected", True)
+    print_goals("goals", table_json["goals"], expected)
+    if table_json.get("population_goals"):
+        print_goals("population goals", table_json["population_goals"], expected)
+    if not expected:
+        console.print(f"(the '{table_json['config_name']}' config is a shrunken run: it is not "
+                      "expected to meet the paper's goals; `make reproduce` runs the paper's)")
+
+
+def print_export(m: dict, precision: str) -> None:
+    console.print(f"{precision}, format {m.get('format', 'c')}: "
+                  f"{m['flash_bytes_weights']:,} bytes of weights, "
+                  f"{m['ram_bytes_state']} + {m['ram_bytes_scratch']} bytes of state + scratch, "
+                  f"{m['multiply_adds_per_step']:,} multiply-adds per step")
+    v = m.get("verify", {})
+    for name, r in v.get("replay", {}).items():
+        console.print(f"C replay {name}: max |ΔT_R| = {r['max_abs_diff_Nm']:.3g} N·m over "
+                      f"{r['steps']} steps against the evaluated controller")
+    if "hybrid_step_ns" in v:
+        console.print(f"C hybrid step: {v['hybrid_step_ns']:.0f} ns per call")
+    for name, r in v.get("onnx", {}).items():
+        console.print(f"ONNX {name} (onnxruntime): max |ΔT_R| = {r['max_abs_diff_vs_torch_Nm']:.3g} "
+                      f"N·m against torch, {r['max_abs_diff_vs_evaluated_Nm']:.3g} against the "
+                      f"evaluated controller, {r['steps']} steps")
