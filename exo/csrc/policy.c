@@ -3,11 +3,12 @@
  * torque, the Hybrid NMPC-DNN-PI step that joins them, and the runtime guard.
  *
  * The part between the "exo:shared" markers is also the body of the exported controller:
- * `exo export` (stages/export.py) copies it into exo_hybrid.c, so Eq. 10 and the network
- * are written once.  That part is written in exo_real (double here, the export's
- * precision there), with integer literals (exact in either type), the maths through
- * EXO_EXP, EXO_FABS, EXO_FMIN and EXO_FMAX, and its entry points declared EXO_SHARED
- * (exported from this library, static in the export).
+ * `exo export` (stages/export.py) copies it into exo_hybrid.c, so the network's layer and
+ * Eq. 10 are written once (the export chains its layers in straight-line calls, which the
+ * compiler specialises to each layer's sizes).  That part is written in exo_real (double
+ * here, the export's precision there), with integer literals (exact in either type), the
+ * maths through EXO_EXP and EXO_FABS, and its entry point declared EXO_SHARED (exported
+ * from this library, static in the export).
  */
 #include <math.h>
 #include "exo_dims.h" /* EXO_OBS_*, EXO_PAR_*, EXO_HYB_*: offsets from exo/layout.py */
@@ -16,55 +17,43 @@ typedef double exo_real;
 #define EXO_SHARED
 #define EXO_EXP exp
 #define EXO_FABS fabs
-#define EXO_FMIN fmin
-#define EXO_FMAX fmax
 
 /* exo:shared begin */
 /*
- * The network: sizes[0..n_layers] are the widths (input, hidden..., output); params holds,
- * layer after layer, W (row-major, out x in) then b.  Hidden layers use tanh, the last is
- * linear.  Input/output scalers are folded into the first and last layers by the caller.
- * work needs 2 * max(sizes[1..n_layers]) values.  Weights stay in arrays (generated
- * straight-line code with every weight as a literal was slower); measured here,
- * 12-50-50-50-3 takes about 3 µs, two thirds of it in the 150 exp calls.
+ * One layer of the network: out = W in + b (W row-major, n_out x n_in), then tanh when
+ * hidden.  Input/output scalers are folded into the first and last layers by the caller.
+ * Weights stay in arrays (generated straight-line code with every weight as a literal was
+ * slower); measured here, 12-50-50-50-3 takes about 3 µs, two thirds of it in the 150
+ * exp calls.
  */
-EXO_SHARED int exo_mlp_eval(const int *sizes, int n_layers, const exo_real *params,
-                            const exo_real *x, exo_real *y, exo_real *work) {
-    int widest = 0;
-    for (int l = 1; l <= n_layers; ++l) if (sizes[l] > widest) widest = sizes[l];
-    const exo_real *in = x;
-    exo_real *bufs[2] = {work, work + widest};
-    const exo_real *p = params;
-    for (int l = 0; l < n_layers; ++l) {
-        int n_in = sizes[l], n_out = sizes[l + 1];
-        exo_real *out = (l == n_layers - 1) ? y : bufs[l & 1];
-        const exo_real *W = p, *b = p + n_in * n_out;
-        for (int i = 0; i < n_out; ++i) {
-            /* four partial sums: breaks the add-latency chain of one long dot product */
-            const exo_real *row = W + i * n_in;
-            exo_real a0 = 0, a1 = 0, a2 = 0, a3 = 0;
-            int j = 0;
-            for (; j + 4 <= n_in; j += 4) {
-                a0 += row[j] * in[j];
-                a1 += row[j + 1] * in[j + 1];
-                a2 += row[j + 2] * in[j + 2];
-                a3 += row[j + 3] * in[j + 3];
-            }
-            for (; j < n_in; ++j) a0 += row[j] * in[j];
-            out[i] = b[i] + ((a0 + a1) + (a2 + a3));
+static inline void exo_dense(int n_in, int n_out, const exo_real *W, const exo_real *b,
+                             const exo_real *in, exo_real *out, int hidden) {
+    for (int i = 0; i < n_out; ++i) {
+        /* four partial sums: breaks the add-latency chain of one long dot product */
+        const exo_real *row = W + i * n_in;
+        exo_real a0 = 0, a1 = 0, a2 = 0, a3 = 0;
+        int j = 0;
+        for (; j + 4 <= n_in; j += 4) {
+            a0 += row[j] * in[j];
+            a1 += row[j + 1] * in[j + 1];
+            a2 += row[j + 2] * in[j + 2];
+            a3 += row[j + 3] * in[j + 3];
         }
-        if (l < n_layers - 1) {
-            /* tanh(v) = (e^2v − 1) / (e^2v + 1), cheaper than libm's tanh; |v| ≤ 20 loses
-             * nothing since tanh(20) = 1 in double precision, and keeps e^2v finite */
-            for (int i = 0; i < n_out; ++i) {
-                exo_real e = EXO_EXP(2 * EXO_FMIN(EXO_FMAX(out[i], -20), 20));
-                out[i] = (e - 1) / (e + 1);
-            }
-        }
-        p = b + n_out;
-        in = out;
+        for (; j < n_in; ++j) a0 += row[j] * in[j];
+        out[i] = b[i] + ((a0 + a1) + (a2 + a3));
     }
-    return 0;
+    if (hidden) {
+        /* tanh(v) = (e^2v − 1) / (e^2v + 1), cheaper than libm's tanh; |v| ≤ 20 loses
+         * nothing since tanh(20) = 1 in double precision, and keeps e^2v finite.  The
+         * clamp is fmin(fmax(v, -20), 20) (NaN to -20 included) without the libm calls. */
+        for (int i = 0; i < n_out; ++i) {
+            exo_real v = out[i];
+            if (!(v >= -20)) v = -20;
+            if (v > 20) v = 20;
+            exo_real e = EXO_EXP(2 * v);
+            out[i] = (e - 1) / (e + 1);
+        }
+    }
 }
 
 /* The move bound |T - prev| <= rate (INFINITY: none); prev becomes the result. */
@@ -112,6 +101,28 @@ EXO_SHARED int exo_pi_step(const exo_real *O, const exo_real *tint, const exo_re
     return 0;
 }
 /* exo:shared end */
+
+/*
+ * The network: sizes[0..n_layers] are the widths (input, hidden..., output); params holds,
+ * layer after layer, W (row-major, out x in) then b.  Hidden layers use tanh, the last is
+ * linear.  work needs 2 * max(sizes[1..n_layers]) doubles.
+ */
+int exo_mlp_eval(const int *sizes, int n_layers, const double *params, const double *x,
+                 double *y, double *work) {
+    int widest = 0;
+    for (int l = 1; l <= n_layers; ++l) if (sizes[l] > widest) widest = sizes[l];
+    const double *in = x;
+    double *bufs[2] = {work, work + widest};
+    const double *p = params;
+    for (int l = 0; l < n_layers; ++l) {
+        int n_in = sizes[l], n_out = sizes[l + 1];
+        double *out = (l == n_layers - 1) ? y : bufs[l & 1];
+        exo_dense(n_in, n_out, p, p + n_in * n_out, in, out, l < n_layers - 1);
+        p += n_in * n_out + n_out;
+        in = out;
+    }
+    return 0;
+}
 
 /* The network alone with the move bound |y - prev| <= rate (INFINITY: none). */
 int exo_mlp_limited(const int *sizes, int n_layers, const double *params, const double *x,
