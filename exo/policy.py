@@ -151,14 +151,16 @@ class CPolicy:
 
 class CPiLaw:
     """Eq. 10's PI step on a base torque in C (policy.c's ``exo_pi_step``, the hybrid's
-    own), without the move bound: fill :attr:`O` and :attr:`tint`/:attr:`tintd`, call,
-    read :attr:`out` (``T_R, O, P, I`` as :data:`HYBRID_OUT`); :attr:`s` is the running
-    sum of ``e``.  ``par`` is laid out as :data:`PI_PAR`."""
+    own): fill :attr:`O` and :attr:`tint`/:attr:`tintd`, call, read :attr:`out` (``T_R, O,
+    P, I`` as :data:`HYBRID_OUT`, also by name in :attr:`views`); :attr:`s` is the running
+    sum of ``e``.  ``par`` is laid out as :data:`PI_PAR`.  With ``bound_moves`` the C step
+    applies the move bound too, from :attr:`prev` (the last ``T_R``, updated); without,
+    the caller bounds the moves (the PI baselines do, in numpy)."""
 
-    def __init__(self, par: np.ndarray):
+    def __init__(self, par: np.ndarray, bound_moves: bool = False):
         self._f = policy_library().exo_pi_step
         self.par = np.array(par, float)
-        self.O, self.s, self.out = np.zeros(3), np.zeros(3), HYBRID_OUT.zeros()
+        self.O, self.s, self.prev, self.out = np.zeros(3), np.zeros(3), np.zeros(3), HYBRID_OUT.zeros()
         self.torques = np.zeros(6)
         """``(T_int, T_intd)``, N·m; :attr:`tint` and :attr:`tintd` are views."""
         self.tint, self.tintd = self.torques[0:3], self.torques[3:6]
@@ -166,7 +168,8 @@ class CPiLaw:
         word = self.torques.itemsize
         self._args = (self.O.ctypes.data, self.torques.ctypes.data,
                       self.torques.ctypes.data + 3 * word, self.par.ctypes.data,
-                      self.s.ctypes.data, None, self.out.ctypes.data)
+                      self.s.ctypes.data, self.prev.ctypes.data if bound_moves else None,
+                      self.out.ctypes.data)
 
     def __call__(self) -> None:
         self._f(*self._args)

@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from exo.controllers import NmpcController
+from exo.controllers import NmpcController, PiOnBase
 from exo.metrics import rms
 from exo.simulator import make_case, simulate
 
@@ -61,3 +61,37 @@ def test_disturbance_is_the_configured_signal(paper_cfg, kernels):
     t = run.series["t"]
     expect = 5 * np.sin(t) + 0.2 * np.sin(1000 * t + np.pi / 2)
     np.testing.assert_allclose(run.series["d"][:, 0], expect, atol=1e-12)
+
+
+@pytest.mark.parametrize("with_nmpc", [True, False], ids=["nmpc+pi", "pi"])
+def test_compiled_pi_baselines_are_the_interpreted_ones_bit_for_bit(paper_cfg, kernels, with_nmpc):
+    """NMPC + PI and PI alone with the PI in C (policy.c's exo_pi_step) and as the
+    interpreted CasADi law give the same run to the last bit (the same double operations
+    in the same order), with anti-windup, saturation and the move bound all acting.  Only
+    exact equality is a real check here: the closed loop amplifies a last-bit change into
+    N·m within a second (a move bound rounded differently moved NMPC + PI's T_R by 4.5 N·m)."""
+    gains = paper_cfg.hybrid.model_copy(update={"output_limit": 40.0})
+    assert gains.anti_windup and gains.rate_limit is not None
+    case = make_case(paper_cfg, mass=80, height=1.90, cycle_time=1.5, trajectory=3,
+                     disturbance=True)
+    case = dataclasses.replace(case, duration=1.0)
+    lever = paper_cfg.straps.lever_arm
+
+    def run(compiled: bool):
+        base = NmpcController(paper_cfg, kernels) if with_nmpc else None
+        ctl = PiOnBase(base, gains, lever, compiled=compiled)
+        assert ctl.compiled == compiled
+        return simulate(case, ctl, kernels)
+
+    fast, ref = run(True), run(False)
+    assert fast.outcome == ref.outcome == "ok" and fast.n_steps == case.n_steps
+    for key, val in ref.series.items():
+        if key not in ("solver_time", "step_time"):
+            np.testing.assert_array_equal(fast.series[key], val, err_msg=key)
+    s = ref.series
+    unbounded = np.clip(s["O"] + s["P"] + s["I"], -gains.output_limit, gains.output_limit)
+    saturated = np.sum(np.abs(s["O"] + s["P"] + s["I"]) > gains.output_limit)
+    bounded = np.sum(s["T_R"] != unbounded)  # the move bound changed T_R
+    clamped = np.sum(np.abs(s["I"]) >= gains.integral_limit - 1e-9)
+    # measured (of 1500 joint-steps): 930 / 190 / 600 with the NMPC, 585 / 14 / 786 alone
+    assert saturated > 100 and bounded > 5 and clamped > 100, (saturated, bounded, clamped)

@@ -1,14 +1,26 @@
-"""The C controllers (csrc/policy.c) against their CasADi reference and numpy."""
+"""The C controllers (csrc/policy.c) against their CasADi reference and numpy, and every
+controller against the simulator's Controller protocol."""
 
 import numpy as np
 import pytest
 import torch
 
-from exo.config import Hybrid
-from exo.controllers import DnnController, HybridController
+from exo.config import Guard, Hybrid
+from exo.controllers import (
+    DnnController,
+    ExpertLabels,
+    GuardedController,
+    HybridController,
+    InputGuard,
+    NmpcController,
+    make_controller,
+    pi_function,
+    pi_parameters,
+)
+from exo.kernels import InterpretedCall
 from exo.network import build_mlp
-from exo.policy import CPolicy, NumpyPolicy
-from exo.simulator import Observation
+from exo.policy import CPiLaw, CPolicy, NumpyPolicy
+from exo.simulator import Controller, Observation
 
 LEVER = (0.5, 0.4, 0.4)
 
@@ -62,3 +74,66 @@ def test_dnn_controller_paths_agree(policy):
     fast, ref = DnnController(policy, "paper"), DnnController(policy, "paper", compiled=False)
     for obs in _observations(20):
         np.testing.assert_allclose(fast.step(obs), ref.step(obs), atol=1e-9)
+
+
+PI_GAINS = Hybrid(kp=0.2, ki=0.13, anti_windup=True, integral_limit=12.0, output_limit=30.0,
+                  rate_limit=2.0)
+"""Every option of the PI law on, with limits the random inputs below reach often."""
+
+
+def test_c_pi_step_is_the_casadi_pi_law_bit_for_bit():
+    """policy.c's exo_pi_step (the hybrid's and the PI baselines' PI) against the CasADi
+    reference :func:`pi_law`, with anti-windup, the integral clamp, saturation and the move
+    bound all active on many steps.  Exact equality: the C does the reference's IEEE
+    double operations in the same order (built with -std=c99, so GCC contracts no
+    multiply-add into an FMA), hence any difference is a different law."""
+    par = pi_parameters(PI_GAINS, LEVER)
+    c = CPiLaw(par, bound_moves=True)
+    ref = InterpretedCall(pi_function())
+    ref.arg["par"][:] = par
+    prev = np.zeros(3)
+    rng = np.random.default_rng(4)
+    held = clamped = saturated = bounded = 0
+    for k in range(2000):
+        # stretches of a steady push (windup, saturation) between random steps
+        push = rng.normal(0, 20, 3) if k % 200 < 100 else 0.0
+        O, tint, tintd = rng.normal(0, 15, 3), rng.normal(0, 20, 3) + push, rng.normal(0, 20, 3)
+        s_before = ref.arg["s"].copy()
+        c.O[:], c.tint[:], c.tintd[:] = O, tint, tintd
+        ref.arg["O"][:], ref.arg["tint"][:], ref.arg["tintd"][:] = O, tint, tintd
+        c()
+        ref()
+        rate = PI_GAINS.rate_limit
+        want_T = np.minimum(np.maximum(ref.res["T_R"], prev - rate), prev + rate)
+        np.testing.assert_array_equal(c.views["T_R"], want_T)
+        np.testing.assert_array_equal(c.views["O"], O)
+        np.testing.assert_array_equal(c.views["P"], ref.res["P"])
+        np.testing.assert_array_equal(c.views["I"], ref.res["I"])
+        np.testing.assert_array_equal(c.s, ref.res["s_next"])
+        np.testing.assert_array_equal(c.prev, want_T)
+        e = (tint - tintd) / np.asarray(LEVER)
+        unsat = O + PI_GAINS.kp * e + PI_GAINS.ki * (s_before + e)
+        held += int(np.sum((np.abs(unsat) > PI_GAINS.output_limit) & (e * unsat > 0)))
+        clamped += int(np.sum(np.abs(ref.res["I"]) == PI_GAINS.integral_limit))
+        saturated += int(np.sum(np.abs(ref.res["T_R"]) == PI_GAINS.output_limit))
+        bounded += int(np.sum(want_T != ref.res["T_R"]))
+        ref.arg["s"][:] = ref.res["s_next"]
+        prev = want_T
+    # of 6000 joint-steps each case occurs on 1000-5700 (seed 4); 100 proves it was exercised
+    assert min(held, clamped, saturated, bounded) > 100, (held, clamped, saturated, bounded)
+
+
+def test_every_controller_has_the_protocols_members(paper_cfg, kernels, policy):
+    """What the simulator and the wrappers use (:class:`exo.simulator.Controller`) is there
+    on every controller, so that none of them is probed for it."""
+    members = [*Controller.__annotations__, *(k for k, v in vars(Controller).items()
+                                              if callable(v) and not k.startswith("_"))]
+    assert {"kernels", "set_applied", "run_meta", "reset", "step"} <= set(members)
+    made = [make_controller(n, paper_cfg, kernels) for n in ("nmpc", "nmpc+pi", "pi")]
+    made += [DnnController(policy, "paper"), HybridController(policy, "paper", Hybrid(), LEVER)]
+    made += [GuardedController(made[-1], InputGuard(Guard(enabled=True), policy), None),
+             ExpertLabels(made[3], NmpcController(paper_cfg, kernels))]
+    for ctl in made:
+        missing = [m for m in members if not hasattr(ctl, m)]
+        assert not missing, (ctl.name, missing)
+        assert ctl.run_meta() == ({"guard_fires": 0} if isinstance(ctl, GuardedController) else {})

@@ -10,6 +10,7 @@ import subprocess
 
 import numpy as np
 import pytest
+import torch
 from conftest import SMOKE, run_exo
 
 from exo.config import load_config
@@ -106,6 +107,44 @@ def test_anti_windup_and_saturation_match_the_python_controller(pipeline, tmp_pa
         saturated += int(np.any(np.abs(y) >= 20.0 - 1e-12))
     assert saturated > 300  # the trace really saturates
     np.testing.assert_allclose(np.array(state[:3]), ref.integral_sum, atol=1e-12)
+
+
+@needs_cc
+def test_the_onnx_step_in_torch_is_the_exported_c_step(pipeline, tmp_path):
+    """The ONNX graph's source (the torch Step, a second writing of Eq. 10 kept because
+    ONNX needs a graph) against the exported C, float64, on random inputs around the
+    training envelope with anti-windup, the integral clamp, saturation and the move bound
+    all acting.  torch sums the network's dot products in another order than the C: a few
+    1e-14 N·m on torques of ~100 N·m, so 1e-9 N·m; a different law would show by > 0.1 N·m."""
+    cfg = load_config(SMOKE, ["hybrid.anti_windup=true", "hybrid.integral_limit=15",
+                              "hybrid.output_limit=20", "hybrid.rate_limit=3"])
+    policy, meta = load_policy(pipeline["model"], cfg)
+    folder, _ = export.run(cfg, model=pipeline["model"], precision="float64", out=tmp_path / "e")
+    export._compile_shared(folder, tmp_path / "lib.so")
+    lib = ctypes.CDLL(str(tmp_path / "lib.so"))
+    _, step, _ = export._torch_modules(policy, meta, cfg, "float64")
+    state = (ctypes.c_double * export.STATE_WORDS)()
+    lib.exo_hybrid_init(state)
+    ts, tp = torch.zeros(1, 3, dtype=torch.float64), torch.zeros(1, 3, dtype=torch.float64)
+    lo, hi = (np.asarray(meta["input_scaler"][k]) for k in ("lo", "hi"))
+    rng = np.random.default_rng(5)
+    y, prev = np.zeros(3), np.zeros(3)
+    saturated = bounded = clamped = 0
+    for k in range(600):
+        x = np.ascontiguousarray(lo + (hi - lo) * rng.uniform(-0.1, 1.1, len(lo)))
+        if k % 200 < 100:  # a steady push: windup, saturation
+            x[6:9] = x[9:12] + 40.0
+        lib.exo_hybrid_step(state, x.ctypes.data_as(ctypes.c_void_p), y.ctypes.data_as(ctypes.c_void_p))
+        with torch.no_grad():
+            T, ts, tp = step(torch.as_tensor(x[None]), ts, tp)
+        np.testing.assert_allclose(y, T[0].numpy(), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(np.array(state[:3]), ts[0].numpy(), rtol=0, atol=1e-9)
+        saturated += int(np.sum(np.abs(y) >= 20.0 - 1e-12))
+        clamped += int(np.sum(np.abs(cfg.hybrid.ki * np.array(state[:3])) >= 15.0 - 1e-9))
+        bounded += int(np.sum(np.abs(y - prev) >= 3.0 - 1e-12))
+        prev = y.copy()
+    # of 1800 joint-steps, measured 1125 / 1232 / 783; 100 shows each was exercised
+    assert saturated > 100 and clamped > 100 and bounded > 100, (saturated, clamped, bounded)
 
 
 @pytest.mark.parametrize("precision,tol", [("float32", 1e-4), ("float64", 1e-9)])

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+import exo.kernels as kernels_mod
 from exo.controllers import NmpcController
 from exo.kernels import load_kernels
 from exo.model import slender_robot, winter_human
@@ -72,8 +73,6 @@ def test_rate_bound_holds_in_closed_loop_including_active_steps(paper_cfg, kerne
 
 
 def test_without_a_compiler_the_solver_runs_interpreted_with_a_warning(monkeypatch, problem):
-    import exo.kernels as kernels_mod
-
     monkeypatch.setattr(kernels_mod, "find_compiler", lambda: None)
     with pytest.warns(RuntimeWarning, match="no C compiler"):
         k = kernels_mod.load_kernels.__wrapped__(4, 3, 3, "auto")
