@@ -28,6 +28,7 @@ import ctypes
 import json
 import subprocess
 import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -342,7 +343,7 @@ def run(cfg: ExoConfig, *, model: Path, precision: str = "float32", verify: bool
         return final, found.manifest
     if want_onnx:
         try:
-            import onnx  # noqa: F401
+            import onnx  # noqa: F401  (optional: the [export] extra; checked before any work)
         except ImportError:
             raise ExoError("--format onnx needs the onnx package: pip install 'exo[export]'") from None
     ensure_writable(final.parent)
@@ -379,8 +380,10 @@ ONNX_OPSET = 17
 
 def _torch_modules(policy: NumpyPolicy, meta: dict, cfg: ExoConfig, precision: str):
     """The folded network and one hybrid step as torch modules in the export's precision
-    (the graphs ONNX gets): ``net(x) -> O`` and ``step(x, s, prev) -> (T_R, s⁺, prev⁺)``."""
-    import torch
+    (the graphs ONNX gets): ``net(x) -> O`` and ``step(x, s, prev) -> (T_R, s⁺, prev⁺)``.
+    ``Step`` writes Eq. 10 a second time, as tensor operations (ONNX takes a graph, not
+    C); the tests hold it to the exported C, which is policy.c's."""
+    import torch  # optional and heavy: only the ONNX export needs it
     from torch import nn
 
     dt = torch.float32 if precision == "float32" else torch.float64
@@ -443,7 +446,7 @@ def export_onnx(folder: Path, policy: NumpyPolicy, meta: dict, cfg: ExoConfig,
     """``policy.onnx`` (x → O, scaling folded in) and ``hybrid_step.onnx`` (x, s, prev →
     T_R, s⁺, prev⁺: ONNX is stateless, so the integral and the last output are explicit
     inputs and outputs), both checked by ``onnx.checker``."""
-    try:
+    try:  # optional and heavy: the [export] extra
         import onnx
         import torch
     except ImportError:
@@ -453,8 +456,6 @@ def export_onnx(folder: Path, policy: NumpyPolicy, meta: dict, cfg: ExoConfig,
     x = torch.zeros(1, n_in, dtype=dt)
     z = torch.zeros(1, 3, dtype=dt)
     batch = {"x": {0: "batch"}, "s": {0: "batch"}, "prev": {0: "batch"}}
-    import warnings
-
     # the TorchScript exporter is deprecated in favour of torch.export, which needs
     # onnxscript; these graphs are plain MLP + elementwise ops, which it handles exactly
     with torch.no_grad(), warnings.catch_warnings():
@@ -474,7 +475,7 @@ def replay_onnx(folder: Path, results: Path, policy: NumpyPolicy, meta: dict, cf
                 precision: str) -> dict:
     """The recorded unseen case through onnxruntime: max |ΔT_R| against torch (the same
     graph in the same precision) and against the evaluated controller."""
-    try:
+    try:  # optional and heavy: the [export] extra
         import onnxruntime as ort
         import torch
     except ImportError:
