@@ -104,6 +104,7 @@ def test_each_stage_key_moves_only_with_the_fields_it_reads(tmp_path, paper_cfg)
         ("dnn.threads=1", set()),
         ("nmpc.solver=interpreted", set()),
         ("checks.max_loop_growth_rate=5", set()),
+        ("report.goals_expected=false", set()),
         ("evaluation.control_step=0.004", {"evaluate"}),
         ("hybrid.kp=0.3", {"evaluate"}),
         ("dataset.seed=3", {"data"}),
@@ -119,3 +120,48 @@ def test_implausible_trajectory_limits_are_a_config_error():
     with pytest.raises(ConfigError, match=r"trajectories\.plausibility"):
         load_config(REPO / "configs" / "smoke.yaml",
                     ["trajectories.plausibility.hip_max_deg=-150"])
+
+
+def test_errors_are_worded_by_the_cli_with_the_users_own_options():
+    """The library names an argument and a next step in its own terms (exo.errors); the
+    CLI shows the option and a command line with this command's --config and --set, quoted
+    for a shell; a message still written with the old `--config CONFIG` placeholder gets
+    the same options."""
+    from exo.errors import ExoError, Hint
+    from exo_cli.errors import error_lines
+
+    sets = ["dnn.epochs=3", "evaluation.population.bmi=[18,35]"]
+    user = "--config my.yaml --set dnn.epochs=3 --set 'evaluation.population.bmi=[18,35]'"
+    exc = ExoError("m/model.pt: empty", hint=Hint("train", force=True, instead="model"))
+    assert str(exc) == "m/model.pt: empty; rerun the train stage with force or pass another model"
+    assert error_lines(exc, "my.yaml", sets) == [
+        f"m/model.pt: empty; rebuild it with `exo train {user} --force` or pass another --model"]
+    assert error_lines(ExoError("d.h5: missing", hint=Hint("gen-data")), "my.yaml", []) == [
+        "d.h5: missing; run `exo gen-data --config my.yaml` first"]
+    exc = ExoError("workers: must be at least 1 (got 0)", argument="workers")
+    assert error_lines(exc, "my.yaml", []) == ["--workers: must be at least 1 (got 0)"]
+    legacy = ExoError("missing artifact x: run `exo evaluate --config CONFIG` first")
+    assert error_lines(legacy, "my.yaml", sets) == [
+        f"missing artifact x: run `exo evaluate {user}` first"]
+    with pytest.raises(ConfigError) as e:
+        load_config(REPO / "configs/paper.yaml", ["nmpc.du_max"])
+    assert e.value.lines() == ["override 'nmpc.du_max': expected KEY=VALUE, e.g. nmpc.du_max=4"]
+    assert error_lines(e.value, "x.yaml", []) == [
+        "--set 'nmpc.du_max': expected KEY=VALUE, e.g. nmpc.du_max=4"]
+
+
+def test_names_are_listed_once_and_the_schema_takes_them():
+    """Controllers and input sets: exo.names is the one list; the schema's allowed values,
+    the controllers' and the network's tuples are it."""
+    import typing
+
+    from exo import controllers, names, network
+    from exo.schema import Dagger, Dnn, Population
+
+    assert controllers.CONTROLLERS is names.CONTROLLERS and controllers.LEARNED is names.LEARNED
+    assert network.INPUT_SETS is names.INPUT_SETS
+    assert typing.get_args(Dnn.model_fields["inputs"].annotation) == tuple(names.INPUT_SETS)
+    item = typing.get_args(Population.model_fields["controllers"].annotation)[0]
+    assert typing.get_args(item) == names.CONTROLLERS
+    assert typing.get_args(Dagger.model_fields["controller"].annotation) == names.LEARNED
+    assert set(names.CONTROLLER_LABELS) == {*names.CONTROLLERS, "none"}

@@ -5,58 +5,135 @@ import json
 import h5py
 import numpy as np
 from conftest import SMOKE, run_exo
+from matplotlib import colormaps
+from matplotlib.colors import LogNorm
+from matplotlib.image import imread
 
 from exo.config import Hybrid, load_config
 from exo.controllers import DnnController, HybridController
+from exo.metrics import run_metrics
+from exo.model import JOINTS
+from exo.names import CONTROLLER_LABELS as LABELS
+from exo.names import CONTROLLERS
 from exo.policy import load_policy
-from exo.simulator import Observation, make_case, simulate
+from exo.simulator import Observation, RunResult, make_case, simulate
 
 FIGURES = ("fig4_training_mse.png", "fig5_tracking.png", "fig6_hybrid_split.png",
            "fig7_robot_states.png", "fig8_human_torque.png", "population_cycle_time.png",
            "population_disturbance.png")
 
 
-def test_every_figure_and_metric_exists(pipeline):
+DPI = 150
+"""The report's figures' resolution (exo.figures), dots per inch."""
+C0, C1, C2 = (31, 119, 180), (255, 127, 14), (44, 160, 44)
+"""matplotlib's first three default line colours: hybrid, NMPC-DNN, NMPC in Fig. 5."""
+
+
+def _rgb(path):
+    """A PNG as an (H, W, 3) array of 0..255 integers."""
+    return np.round(imread(path)[..., :3] * 255).astype(int)
+
+
+def _near(img, rgb, tol):
+    return np.abs(img - np.asarray(rgb)).max(axis=-1) <= tol
+
+
+def test_figures_are_drawn_at_their_size_with_the_data_in_every_panel(pipeline):
+    """Each fixed-size figure's pixel size is its figsize × DPI (6.5 × 4 in for Fig. 4,
+    15 × 4.4 in for the three-panel ones), and Fig. 5 has every controller's line in each
+    joint's panel, not only in the legend."""
     rep = pipeline["report"]
-    for fig in FIGURES:
-        assert (rep / fig).stat().st_size > 5000, fig
-    md = (rep / "report.md").read_text()
-    assert "Paper vs this run" in md and "30.9 / 41.8 / 29.7" in md
-    assert (rep / "report.html").read_text().startswith("<html>")
-    m = json.loads((pipeline["evaluate"] / "metrics.json").read_text())
-    for key in ("cpu", "case", "controllers", "population", "compute_ratio",
-                "compute_reduction_pct"):
-        assert key in m, key
-    for name in ("nmpc", "nmpc-dnn", "hybrid"):
-        c = m["controllers"][name]
-        for key in ("rms_tracking_error", "rms_T_intd", "human_rms_torque",
-                    "human_torque_reduction_pct", "step_time_median_us", "step_time_p95_us"):
-            assert len(np.atleast_1d(c[key])) in (1, 3), (name, key)
-    for key in ("rms_dnn_part", "rms_p_part", "rms_i_part"):
-        assert len(m["controllers"]["hybrid"][key]) == 3
-    pop = m["population"]
-    # 2 heights × 2 BMI × (1 cycle time + 1 disturbance scale), 1 held-out trajectory each
+    assert _rgb(rep / "fig4_training_mse.png").shape == (4 * DPI, round(6.5 * DPI), 3)
+    for fig in FIGURES[1:5]:
+        assert _rgb(rep / fig).shape == (round(4.4 * DPI), 15 * DPI, 3), fig
+    img = _rgb(rep / "fig5_tracking.png")
+    h, w, _ = img.shape
+    panels = [img[: int(0.85 * h), k * w // 3:(k + 1) * w // 3] for k in range(3)]  # legend below
+    for k, panel in enumerate(panels):
+        # a 1-pt line at 150 dpi spans about 2 px; 8 of 255 per channel allows its
+        # anti-aliased core, 100 px is a few percent of a line across the panel (measured
+        # 250 to 3,600 per line on the smoke run), far above the legend's handful
+        for name, rgb in (("desired", (0, 0, 0)), ("hybrid", C0), ("NMPC-DNN", C1), ("NMPC", C2)):
+            assert _near(panel, rgb, 8).sum() >= 100, (JOINTS[k], name)
+
+
+def test_population_maps_colour_each_cell_by_its_metrics(pipeline):
+    """Every stable cell's colour in the robustness maps is the colour map's value of the
+    cell's worst-joint error over its bound, recomputed here from metrics.json."""
+    pop = json.loads((pipeline["evaluate"] / "metrics.json").read_text())["population"]
+    # smoke: 2 heights × 2 BMI × (1 cycle time + 1 disturbance scale), 1 held-out trajectory
     assert len(pop["cells"]) == 8 and pop["tasks"] == 8
-    assert set(pop["envelope"]) == {"nmpc", "nmpc+pi", "pi", "nmpc-dnn", "hybrid"}
-    assert "Population (SPEC §9)" in (rep / "report.md").read_text()
-    assert "paper vs this run" in pipeline["out"]["report"]
+    assert set(pop["envelope"]) == set(CONTROLLERS)
+    cmap, norm = colormaps["RdYlGn_r"], LogNorm(vmin=0.1, vmax=10)
+    bounds = np.asarray(pop["error_bounds"])
+    checked = 0
+    for which, name in (("cycle", "population_cycle_time.png"),
+                        ("disturbance", "population_disturbance.png")):
+        img = _rgb(pipeline["report"] / name)
+        for cell in (c for c in pop["cells"] if which in c["maps"]):
+            for ctl, m in cell["controllers"].items():
+                if m["diverged"] or m["worst_relative_error"] is None:
+                    continue
+                ratio = max(np.asarray(m["worst_relative_error"]) / bounds)
+                rgb = np.round(np.asarray(cmap(norm(np.clip(ratio, 0.1, 10)))[:3]) * 255)
+                # ±1 per channel: the PNG's 8-bit rounding; a cell is about 21,000 px on the
+                # smoke maps, 5,000 leaves room for its printed value and the grid lines
+                assert _near(img, rgb, 1).sum() >= 5000, (which, cell["cell"], ctl, ratio)
+                checked += 1
+    assert checked >= 20  # 8 cells × 5 controllers less the diverged ones
 
 
-def test_metrics_recomputed_from_results_match(pipeline):
-    """RMS and reductions recomputed here from the stored series, by plain numpy."""
+def test_stored_metrics_are_the_stored_series_rms(pipeline):
+    """metrics.json against results.h5, by a formula of its own: RMS as ‖x‖₂ / √n (BLAS
+    nrm2, a scaled sum, not the mean of squares); and the report's per-controller table
+    shows the same numbers."""
     m = json.loads((pipeline["evaluate"] / "metrics.json").read_text())
+
+    def rms(x):
+        return np.linalg.norm(x, axis=0) / np.sqrt(len(x))
+
     with h5py.File(pipeline["evaluate"] / "results.h5") as f:
         alone = f["unseen/none/T_H"][()]
-        for name in ("nmpc", "nmpc-dnn", "hybrid"):
-            g = f[f"unseen/{name}"]
-            err = g["T_int"][()] - g["T_intd"][()]
-            rms_err = np.sqrt((err ** 2).mean(axis=0))
-            th = np.sqrt((g["T_H"][()] ** 2).mean(axis=0))
-            th0 = np.sqrt((alone[: len(g["T_H"])] ** 2).mean(axis=0))
-            c = m["controllers"][name]
-            np.testing.assert_allclose(c["rms_tracking_error"], rms_err, rtol=1e-12)
-            np.testing.assert_allclose(c["human_torque_reduction_pct"], 100 * (1 - th / th0), rtol=1e-12)
-            np.testing.assert_allclose(c["step_time_median_us"], np.median(g["step_time"][()]) * 1e6)
+        series = {name: {k: f[f"unseen/{name}/{k}"][()] for k in ("T_int", "T_intd", "T_H")}
+                  for name in ("nmpc", "nmpc-dnn", "hybrid")}
+    md = (pipeline["report"] / "report.md").read_text().splitlines()
+    for name, s in series.items():
+        c = m["controllers"][name]
+        assert c["outcome"] == "ok", name
+        err, th, th0 = rms(s["T_int"] - s["T_intd"]), rms(s["T_H"]), rms(alone[: len(s["T_H"])])
+        # both sides are float64 sums of a few thousand squares: they agree to ~n·eps ≈ 1e-13
+        np.testing.assert_allclose(c["rms_tracking_error"], err, rtol=1e-12)
+        np.testing.assert_allclose(c["human_rms_torque_alone"], th0, rtol=1e-12)
+        np.testing.assert_allclose(c["human_torque_reduction_pct"], 100 * (1 - th / th0),
+                                   rtol=1e-10, atol=1e-10)
+        # the report prints 2 and 1 decimals: agreement within half the last printed digit
+        row = next(r for r in md if r.startswith(f"| {LABELS[name]} |")).split(" | ")
+        shown_err = np.array([float(x) for x in row[2].split(" / ")])
+        shown_red = np.array([float(x) for x in row[3].split(" / ")])
+        assert np.all(np.abs(shown_err - err) <= 0.005 + 1e-9), (name, row)
+        assert np.all(np.abs(shown_red - 100 * (1 - th / th0)) <= 0.05 + 1e-9), (name, row)
+    assert "30.9 / 41.8 / 29.7" in "\n".join(md)  # the paper's reductions, beside this run's
+
+
+def test_run_metrics_of_a_closed_form_series():
+    """exo.metrics on sines over whole periods, whose RMS is amplitude / √2 exactly: the
+    tracking error, the reduction 100 (1 − B / C) and the step-time quantiles of a known
+    set."""
+    n = 1000  # 10 periods of 100 samples: Σ sin² = n / 2 exactly in exact arithmetic
+    t = np.arange(n) * 0.002
+    wave = np.sin(2 * np.pi * np.arange(n) / 100)[:, None] * np.ones(3)
+    a, b, c = np.array([1.0, 2.0, 3.0]), np.array([4.0, 6.0, 9.0]), np.array([8.0, 10.0, 12.0])
+    step = np.linspace(1e-6, 2e-6, n)  # median 1.5 µs, p95 1.95 µs (linear interpolation)
+    series = {"t": t, "T_int": 5 + a * wave, "T_intd": np.full((n, 3), 5.0), "T_H": b * wave,
+              "step_time": step, "solver_time": np.full(n, np.nan)}
+    run = RunResult(series, controller="hybrid")
+    alone = RunResult({"t": t, "T_H": c * wave})
+    out = run_metrics(run, alone)
+    # float64 rounding of 1,000-term sums: ~1e-13 relative, 1e-12 leaves a margin
+    np.testing.assert_allclose(out["rms_tracking_error"], a / np.sqrt(2), rtol=1e-12)
+    np.testing.assert_allclose(out["human_torque_reduction_pct"], 100 * (1 - b / c), rtol=1e-12)
+    np.testing.assert_allclose(out["step_time_median_us"], 1.5, rtol=1e-12)
+    np.testing.assert_allclose(out["step_time_p95_us"], 1.95, rtol=1e-12)
 
 
 def test_cached_reruns_and_missing_or_mismatched_artifacts(pipeline, tmp_path):
@@ -111,3 +188,29 @@ def test_anti_windup_bounds_the_integral_under_saturation(pipeline):
             assert np.all(np.abs(u) <= 20.0 + 1e-12)
     np.testing.assert_allclose(free.integral_sum, 400 * e, rtol=1e-12)
     assert np.all(np.abs(0.13 * aw.integral_sum) <= 15.0 + 1e-9)
+
+
+def test_goals_expected_comes_from_the_config(pipeline):
+    """smoke.yaml sets report.goals_expected: false: its misses read "no (not expected
+    here)"; overriding it to true rewrites the same report (its key is the upstream
+    artifacts') with misses as "NO"; the default run afterwards restores it."""
+    env = pipeline["env"]
+    rep = pipeline["report"]
+    assert "paper vs this run" in pipeline["out"]["report"]
+    assert "shrunken run" in pipeline["out"]["report"]
+    table = json.loads((rep / "table.json").read_text())
+    assert table["goals_expected"] is False
+    missed = [g for g, _, ok in table["goals"] if not ok]
+    md = (rep / "report.md").read_text()
+    assert all(f"| {g} |" in md for g in missed)
+    assert md.count("no (not expected here)") == len(missed)
+    p = run_exo("report", "--config", str(SMOKE), "--set", "report.goals_expected=true", env=env)
+    assert p.returncode == 0, p.stderr
+    assert "shrunken run" not in p.stdout and rep.name in p.stdout.replace("\n", "")
+    assert json.loads((rep / "table.json").read_text())["goals_expected"] is True
+    md = (rep / "report.md").read_text()
+    assert "not expected" not in md
+    assert sum(ln.endswith("| NO |") for ln in md.splitlines()) >= len(missed)
+    p = run_exo("report", "--config", str(SMOKE), env=env)
+    assert p.returncode == 0 and "shrunken run" in p.stdout, p.stderr
+    assert json.loads((rep / "table.json").read_text())["goals_expected"] is False
