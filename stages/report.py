@@ -12,6 +12,12 @@ Reads ``train/<key>/history.json`` and ``evaluate/<key>/{results.h5, metrics.jso
     fig8_human_torque.png     human joint torque with the hybrid robot and alone
     population_cycle_time.png  robustness map per controller, bodies × cycle time
     population_disturbance.png robustness map per controller, bodies × disturbance scale
+    dagger_rounds.png         the envelope per DAgger round (with dagger.rounds, evaluated)
+    table.json                the paper table and the goals, for ``exo report``'s terminal
+
+The figures are :mod:`exo.figures`', the goal judgements :mod:`exo.goals`', the tables
+:mod:`exo.summaries`' (shared with the terminal), the Markdown/HTML :mod:`exo.markup`'s;
+this module assembles them into the cached artifact.
 """
 
 from __future__ import annotations
