@@ -166,8 +166,10 @@ class PiOnBase:
     The PI runs in C (:class:`~exo.policy.CPiLaw`) when a compiler is there and
     ``compiled``, else as the interpreted CasADi :func:`pi_function`; both give the same
     numbers bit for bit.  The move bound stays :class:`RateLimit`'s ``prev + clip(T −
-    prev)`` in either case (the C clamp rounds differently, which the closed loop would
-    amplify into other baseline runs than those evaluated so far)."""
+    prev)`` in either case: the C step's clamp (``prev + rate`` when ``T`` exceeds it)
+    rounds differently, and the closed loop amplifies a last-bit change into N·m (4.5 N·m
+    on NMPC + PI's T_R in one measured run), so the baselines would no longer give the
+    runs they were evaluated with."""
 
     def __init__(self, base: Controller | None, gains: Hybrid, lever_arm,
                  name: str | None = None, compiled: bool = True):
@@ -467,8 +469,8 @@ class GuardedController:
 from exo.names import CONTROLLERS, LEARNED  # noqa: E402  (the one list of names)
 
 
-def make_controller(name: str, cfg, kernels, policy: NumpyPolicy | None = None,
-                    input_set: str | None = None):
+def make_controller(name: str, cfg: ExoConfig, kernels: Kernels | None,
+                    policy: NumpyPolicy | None = None, input_set: str | None = None) -> Controller:
     """A fresh controller by name; the learned ones need ``policy`` and its ``input_set``."""
     lever = tuple(cfg.straps.lever_arm)
     if name == "nmpc":
