@@ -58,6 +58,9 @@ def test_c_policy_matches_numpy(policy):
 @pytest.mark.parametrize("gains", [Hybrid(), Hybrid(output_limit=30.0),
                                    Hybrid(output_limit=30.0, anti_windup=True, integral_limit=12.0)])
 def test_c_hybrid_matches_casadi_reference(policy, gains):
+    """The network sums its dot products in another order in C and tanh goes through exp:
+    ~1e-13 N·m on ~100 N·m torques, so 1e-9; the PI part adds no error of its own (it is
+    the reference's operations, see the bit-for-bit test below)."""
     fast = HybridController(policy, "paper", gains, LEVER, compiled=True)
     ref = HybridController(policy, "paper", gains, LEVER, compiled=False)
     assert fast.compiled and not ref.compiled
@@ -71,6 +74,7 @@ def test_c_hybrid_matches_casadi_reference(policy, gains):
 
 
 def test_dnn_controller_paths_agree(policy):
+    """The network in C and in CasADi, summed in different orders: 1e-9 N·m as above."""
     fast, ref = DnnController(policy, "paper"), DnnController(policy, "paper", compiled=False)
     for obs in _observations(20):
         np.testing.assert_allclose(fast.step(obs), ref.step(obs), atol=1e-9)

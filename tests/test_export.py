@@ -25,11 +25,12 @@ needs_cc = pytest.mark.skipif(find_compiler() is None, reason="no C compiler (gc
 
 
 @needs_cc
-@pytest.mark.parametrize("precision,tol", [("float32", 1e-4), ("float64", 1e-9)])
+@pytest.mark.parametrize("precision,tol", [("float32", 1e-4), ("float64", 0.0)])
 def test_replay_matches_the_evaluated_controller(pipeline, tmp_path, precision, tol):
     """Every step of the unseen case, fed the recorded observations: float64 reproduces
-    the evaluated C policy to rounding (same operations), float32 to its 7 digits on
-    torques of ~100 N·m (the issue's bounds, 1e-9 and 1e-4 N·m)."""
+    the evaluated C policy bit for bit (the export is policy.c's shared part, the same
+    double operations in the same order), float32 to its 7 digits on torques of ~100 N·m
+    (1e-4 N·m)."""
     cfg = load_config(SMOKE)
     _, m = export.run(cfg, model=pipeline["model"], precision=precision, verify=True,
                       results=pipeline["evaluate"] / "results.h5", out=tmp_path / "exp")
