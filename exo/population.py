@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -31,6 +30,7 @@ from exo.controllers import make_controller
 from exo.kernels import load_kernels
 from exo.metrics import run_metrics
 from exo.parallel import imap_tasks
+from exo.progress import SILENT, Progress
 from exo.simulator import make_case, simulate
 
 
@@ -150,21 +150,19 @@ def _save(work: Path, task: int, data: dict) -> None:
 
 
 def run(cfg: ExoConfig, policy, input_set: str, work: Path, workers: int,
-        progress: Callable[[int, int], None] | None = None) -> dict:
+        progress: Progress = SILENT) -> dict:
     """Run (or resume) every task; return the population section of ``metrics.json``."""
     cells, tasks = plan(cfg)
     (work / "population").mkdir(parents=True, exist_ok=True)
     done = {t.task: d for t in tasks if (d := _load(work, t.task)) is not None}
     todo = [t for t in tasks if t.task not in done]
-    if progress:
-        progress(len(done), len(tasks))
+    progress.start("population", len(tasks), len(done))
     cfg_json = json.dumps(cfg.model_dump(mode="json"))
     for task, data in imap_tasks(run_task, todo, workers, init_worker,
                                  (cfg_json, policy, input_set)):
         _save(work, task.task, data)
         done[task.task] = data
-        if progress:
-            progress(len(done), len(tasks))
+        progress.advance(len(done))
     runs = [{**asdict(t), **done[t.task]} for t in tasks]
     return summarize(cfg, cells, runs)
 

@@ -20,7 +20,7 @@ import functools
 import json
 import os
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,11 +32,9 @@ from exo.dataset import SAMPLE_FIELDS, write_dataset
 from exo.errors import ExoError
 from exo.parallel import imap_tasks, resolve_workers
 from exo.plan import RunSpec, plan_hash
+from exo.progress import SILENT, Progress
 from exo.simulator import make_case, simulate
 from exo.stage import CachedStage
-
-ProgressFn = Callable[[int, int, int], None]  # (runs done, runs total, samples done)
-
 
 # -- the worker side --------------------------------------------------------------------
 
@@ -184,12 +182,11 @@ def build_dataset(stage: CachedStage, cfg: ExoConfig, specs: list[RunSpec], *, c
                   upstream: dict | None = None, learner: Learner | None = None,
                   workers: int | None = None, executor: str = "local",
                   scheduler: str | None = None, force: bool = False,
-                  progress: ProgressFn | None = None,
-                  on_start: Callable[[list[RunSpec], int], None] | None = None,
-                  ) -> tuple[Path, dict]:
+                  progress: Progress = SILENT) -> tuple[Path, dict]:
     """Roll ``specs`` out (the expert, or ``learner`` labelled by it), in parallel and
     resumable, into ``stage``'s ``dataset.h5``; the shared body of gen-data and of every
-    DAgger round.  ``config`` is what the manifest records of the config."""
+    DAgger round.  ``config`` is what the manifest records of the config; ``progress``
+    gets the phase ``rollouts`` (runs, the resumed ones done) with the ``samples`` so far."""
     if (cached := stage.cached(force)) is not None:
         return stage.folder, cached
     workers = resolve_workers(workers)
@@ -214,8 +211,7 @@ def build_dataset(stage: CachedStage, cfg: ExoConfig, specs: list[RunSpec], *, c
             todo.append(s)
         else:
             shards[s.run_id] = d
-    if on_start:
-        on_start(specs, len(shards))
+    progress.start("rollouts", len(specs), len(shards))
     t0 = time.perf_counter()
     done_samples = resumed_samples = sum(len(d["t"]) for d in shards.values())
     try:
@@ -228,8 +224,7 @@ def build_dataset(stage: CachedStage, cfg: ExoConfig, specs: list[RunSpec], *, c
             _save_shard(work, spec.run_id, data)
             shards[spec.run_id] = data
             done_samples += len(data["t"])
-            if progress:
-                progress(len(shards), len(specs), done_samples)
+            progress.advance(len(shards), samples=done_samples)
     finally:
         if client is not None:
             client.close()

@@ -21,7 +21,6 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +31,7 @@ from exo.errors import ExoError
 from exo.network import INPUT_SETS, OUTPUT_FIELDS, Scaler, build_mlp, column_names, read_meta, save_model
 from exo.pipeline import TRAIN, train_key
 from exo.policy import model_hash
+from exo.progress import SILENT, Progress
 
 
 def resolve_device(device: str) -> str:
@@ -76,9 +76,6 @@ def mse_full(model, X, Y, chunk: int, backward: bool) -> float:
             with torch.no_grad():
                 total += float(torch.sum((model(xb) - yb) ** 2)) / (n * Y.shape[1])
     return total
-
-
-ProgressFn = Callable[[int, int, float, float, float], None]  # epoch, total, train, val, s
 
 
 def input_envelope(Xs: np.ndarray, raw: Scaler, rows: int = 1 << 20, seed: int = 0) -> dict:
@@ -181,7 +178,7 @@ def _epoch(model, opt, tX, tY, d, epoch: int, g) -> float:
 
 
 def train(cfg: ExoConfig, *, dataset: Path | list[Path], device: str = "cpu",
-          force: bool = False, root: Path | None = None, progress: ProgressFn | None = None,
+          force: bool = False, root: Path | None = None, progress: Progress = SILENT,
           stop_after: int | None = None, init: Path | None = None) -> tuple[Path, dict]:
     """Train (or reuse) the network on ``dataset`` (one file, or several stacked); return
     the model folder and manifest.  ``init``: a model folder to warm-start from (its
@@ -213,6 +210,7 @@ def train(cfg: ExoConfig, *, dataset: Path | list[Path], device: str = "cpu",
         return stage.folder, cached
     work = stage.begin()
     torch.set_num_threads(d.threads or os.cpu_count() or 1)
+    progress.start("loading data", 1)
     t_load = time.perf_counter()
     scalers = None
     if init_meta is not None:
@@ -221,6 +219,7 @@ def train(cfg: ExoConfig, *, dataset: Path | list[Path], device: str = "cpu",
     Xtr, Ytr, Xva, Yva, sx, sy, raw = prepare(datasets, cfg, scalers)
     envelope = input_envelope(Xtr, raw, seed=d.seed)
     t_load = time.perf_counter() - t_load
+    progress.advance(1)
     # a checkpoint of this very key is valid whatever the flags (CachedStage.work)
     work.mkdir(parents=True, exist_ok=True)
 
@@ -235,6 +234,7 @@ def train(cfg: ExoConfig, *, dataset: Path | list[Path], device: str = "cpu",
     tX, tY = torch.from_numpy(Xtr).to(dev), torch.from_numpy(Ytr).to(dev)
     vX, vY = torch.from_numpy(Xva).to(dev), torch.from_numpy(Yva).to(dev)
     g = torch.Generator().manual_seed(d.seed)
+    progress.start("epochs", d.epochs, start)
     wall0 = time.perf_counter()
     for epoch in range(start, d.epochs):
         if stop_after is not None and epoch >= start + stop_after:
@@ -246,8 +246,8 @@ def train(cfg: ExoConfig, *, dataset: Path | list[Path], device: str = "cpu",
         dt = time.perf_counter() - t0
         history.append({"epoch": epoch + 1, "train_mse_pct": 100 * train_mse,
                         "val_mse_pct": 100 * val_mse, "seconds": dt})
-        if progress:
-            progress(epoch + 1, d.epochs, 100 * train_mse, 100 * val_mse, dt)
+        progress.advance(epoch + 1, train_mse_pct=100 * train_mse, val_mse_pct=100 * val_mse,
+                         epoch_s=dt)
         if (epoch + 1) % d.checkpoint_every == 0 or epoch + 1 == d.epochs:
             save_checkpoint(ckpt, model, opt, history, epoch + 1)
     # Rprop reports the loss before its step: evaluate the final weights once more

@@ -7,7 +7,6 @@ import (CasADi, SciPy, h5py), which ``exo -h`` and every other command should no
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 from typing import Annotated
 
@@ -18,7 +17,7 @@ from exo_cli import render
 from exo_cli.errors import user_errors
 from exo_cli.options import ConfigOpt, ForceOpt, ModelOpt, SetOpt, WorkersOpt
 from exo_cli.preflight import check_workers, check_writable, load, prepare_kernels
-from exo_cli.progress import interruptible, progress
+from exo_cli.progress import StageProgress, interruptible
 from exo_cli.render import console, say_replaced, warn
 
 
@@ -123,27 +122,15 @@ def gen_data(
     stage.check_plan(specs)
     check_writable("gen-data")
     render.print_plan(specs)
-    bar = progress("rollouts", "rate")
-    state: dict = {}
 
-    def on_start(all_specs, done):
+    def before_rollouts():  # after every input check and the cache lookup
         prepare_kernels(cfg)
-        warn(stage.preflight(cfg, all_specs))  # after every input check, before any rollout
-        state.update(t0=time.perf_counter(), done0=done, samples0=None)
-        state["task"] = bar.add_task("gen", total=len(all_specs), completed=done, rate="")
-        if done:
-            console.print(f"resuming: {done} of {len(all_specs)} rollouts already done")
+        warn(stage.preflight(cfg, specs))
 
-    def on_progress(done, total, samples):
-        if state["samples0"] is None:
-            state["samples0"] = samples - 1
-        dt = time.perf_counter() - state["t0"]
-        rate = (samples - state["samples0"]) / dt if dt > 0 else 0.0
-        bar.update(state["task"], completed=done, rate=f"{rate:,.0f} samples/s")
-
+    bar = StageProgress("rollouts", on_first_start=before_rollouts)
     folder, m = interruptible(bar, "finished rollouts are", lambda: stage.run(
         cfg, workers=workers, executor=executor, scheduler=scheduler, force=force,
-        progress=on_progress, on_start=on_start))
+        progress=bar))
     say_replaced(m)
     if m.get("cached"):
         console.print(f"cached: {folder} (same resolved config, files verified; --force rebuilds)")
@@ -161,23 +148,15 @@ def train(
     set_: SetOpt = None,
 ) -> None:
     """Train the NMPC-imitating network (Rprop full-batch by default, as the paper)."""
-    from exo.names import INPUT_SETS
     from exo.pipeline import dataset_path
     from stages import train as stage
 
     cfg = load(config, list(set_ or []))
     dataset = dataset or dataset_path(cfg)
-    stage.resolve_device(device)
-    stage.check_dataset(dataset, INPUT_SETS[cfg.dnn.inputs])  # before the progress bar
-    bar = progress("epoch", "info")
-    task = bar.add_task("train", total=cfg.dnn.epochs, info="loading data…")
-
-    def on_epoch(epoch, total, tr, va, dt):
-        bar.update(task, completed=epoch,
-                   info=f"train {tr:.4f} %  val {va:.4f} %  {dt:.1f} s/epoch")
-
+    stage.check_inputs(cfg, dataset, device)  # before the progress bar
+    bar = StageProgress("train")
     folder, m = interruptible(bar, "the last checkpoint is", lambda: stage.run(
-        cfg, dataset=dataset, device=device, force=force, progress=on_epoch))
+        cfg, dataset=dataset, device=device, force=force, progress=bar))
     say_replaced(m)
     if m.get("cached"):
         console.print(f"cached: {folder} (same config and dataset; --force retrains)")
@@ -206,26 +185,10 @@ def dagger(
     load_policy(model, cfg)  # input set and architecture checked before any work
     check_writable("dagger-round")
     prepare_kernels(cfg)
-    bar = progress("dagger", "info")
-    state: dict = {}
-
-    def task(total: int, completed: int, info: str = ""):
-        if state.get("total") != total or "id" not in state:
-            state["id"] = bar.add_task("dagger", total=total, completed=completed, info=info)
-            state["total"] = total
-        bar.update(state["id"], completed=completed, info=info)
-
-    def on_round(r, what):
-        state.clear()
-        console.print(f"round {r}: {what}")
-
+    bar = StageProgress("dagger")
     folder, m = interruptible(bar, "finished rollouts, checkpoints and population tasks are",
-                              lambda: stage.run(
-        cfg, dataset=dataset_path(cfg), model=model, workers=workers, force=force,
-        on_round=on_round,
-        rollout_progress=lambda done, total, samples: task(total, done, f"{samples:,} samples"),
-        train_progress=lambda e, total, tr, va, dt: task(total, e, f"train {tr:.4f} %  val {va:.4f} %"),
-        on_population=lambda done, total: task(total, done, "population")))
+                              lambda: stage.run(cfg, dataset=dataset_path(cfg), model=model,
+                                                workers=workers, force=force, progress=bar))
     say_replaced(m)
     if m.get("cached"):
         console.print(f"cached: {folder}")
@@ -253,19 +216,9 @@ def evaluate(
     load_policy(model, cfg)  # input set and architecture checked before any work
     prepare_kernels(cfg)
     warn(stage.preflight(cfg))
-    bar = progress("population")
-    state: dict = {}
-
-    def on_population(done, total):
-        if "task" not in state:
-            state["task"] = bar.add_task("population", total=total, completed=done)
-            if done:
-                console.print(f"resuming: {done} of {total} population tasks already done")
-        bar.update(state["task"], completed=done)
-
+    bar = StageProgress("evaluate")
     folder, manifest = interruptible(bar, "finished population tasks are", lambda: stage.run(
-        cfg, model=model, force=force, workers=workers, progress=lambda msg: None,
-        on_population=on_population))
+        cfg, model=model, force=force, workers=workers, progress=bar))
     say_replaced(manifest)
     if manifest.get("cached"):
         console.print(f"cached: {folder}")

@@ -1,4 +1,7 @@
-"""Progress display: a rich bar on a terminal, a line per 5 % in a log; Ctrl-C handling."""
+"""Progress display: a rich bar on a terminal, a line per 5 % in a log; Ctrl-C handling.
+
+:class:`StageProgress` is the CLI's side of :class:`exo.progress.Progress`, the one protocol
+every stage reports through: one bar per phase, the stage's figures rendered here."""
 
 from __future__ import annotations
 
@@ -31,10 +34,10 @@ class LogProgress:
     def __exit__(self, *exc):
         return False
 
-    def add_task(self, _name: str, total: int, completed: int = 0, **fields) -> int:
+    def add_task(self, name: str, total: int, completed: int = 0, **fields) -> int:
         tid = len(self.tasks)
         self.tasks[tid] = {"total": max(total, 1), "start": completed, "next": 0.0,
-                           "t0": time.perf_counter(), **fields}
+                           "t0": time.perf_counter(), "name": name, **fields}
         return tid
 
     def update(self, tid: int, completed: int, **fields) -> None:
@@ -48,7 +51,7 @@ class LogProgress:
         rate = (completed - t["start"]) / dt if dt > 0 else 0.0
         eta = (t["total"] - completed) / rate if rate > 0 else float("nan")
         info = " ".join(str(v) for k, v in fields.items() if v)
-        console.print(f"{self.label}: {100 * frac:3.0f} % ({completed:,}/{t['total']:,}) {info} "
+        console.print(f"{t['name']}: {100 * frac:3.0f} % ({completed:,}/{t['total']:,}) {info} "
                       f"elapsed {clock(dt)}, ETA {clock(eta)}", highlight=False, soft_wrap=True)
 
 
@@ -64,8 +67,61 @@ def progress(label: str, *fields: str):
     if not console.is_terminal:
         return LogProgress(label)
     columns = [TextColumn(f"{{task.fields[{f}]}}") for f in fields]
-    return Progress(TextColumn(f"[bold]{label}"), BarColumn(), MofNCompleteColumn(), *columns,
+    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), *columns,
                     TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=console)
+
+
+def figures_text(figures: dict, rate: float | None) -> str:
+    """A stage's figures as the bar shows them (names of :mod:`exo.progress`)."""
+    parts = []
+    if "samples" in figures:
+        parts.append(f"{figures['samples']:,} samples" + (f", {rate:,.0f}/s" if rate else ""))
+    if "train_mse_pct" in figures:
+        parts.append(f"train {figures['train_mse_pct']:.4f} %  val {figures['val_mse_pct']:.4f} %")
+    if "epoch_s" in figures:
+        parts.append(f"{figures['epoch_s']:.1f} s/epoch")
+    return "  ".join(parts)
+
+
+class StageProgress:
+    """:class:`exo.progress.Progress` on the terminal (a bar per phase) or in a log (a line
+    per 5 %).  ``on_first_start`` runs once, when the stage starts real work (after its
+    cache check: a cached artifact never triggers it)."""
+
+    def __init__(self, label: str, on_first_start=None):
+        self.bar = progress(label, "info")
+        self.on_first_start = on_first_start
+        self.task: int | None = None
+        self.t0 = 0.0
+        self.samples0: int | None = None
+
+    def __enter__(self):
+        self.bar.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        return self.bar.__exit__(*exc)
+
+    def start(self, phase: str, total: int, done: int = 0) -> None:
+        if self.on_first_start is not None:
+            first, self.on_first_start = self.on_first_start, None
+            first()
+        self.task = self.bar.add_task(phase, total=total, completed=done, info="")
+        self.t0, self.samples0 = time.perf_counter(), None
+        if done:
+            console.print(f"resuming {phase}: {done} of {total} already done")
+
+    def advance(self, done: int, **figures: float) -> None:
+        rate = None
+        if "samples" in figures:
+            if self.samples0 is None:  # the rate counts from the first finished unit
+                self.samples0, self.t0 = int(figures["samples"]), time.perf_counter()
+            dt = time.perf_counter() - self.t0
+            rate = (figures["samples"] - self.samples0) / dt if dt > 0 else None
+        self.bar.update(self.task, completed=done, info=figures_text(figures, rate))
+
+    def note(self, message: str) -> None:
+        console.print(message, highlight=False, soft_wrap=True)
 
 
 def interruptible(bar, what: str, fn):

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 from exo import population
@@ -42,7 +41,8 @@ from exo.parallel import resolve_workers
 from exo.pipeline import DAGGER, DAGGER_ROUND, round_key, round_train_config, summary_key
 from exo.plan import sample_plan
 from exo.policy import load_policy, model_hash
-from exo.rollouts import Learner, ProgressFn, build_dataset
+from exo.progress import SILENT, Prefixed, Progress
+from exo.rollouts import Learner, build_dataset
 from exo.training import train
 
 
@@ -53,15 +53,12 @@ def _learned_only(cfg: ExoConfig) -> ExoConfig:
     return cfg.model_copy(update={"evaluation": ev.model_copy(update={"population": pop})})
 
 
-RoundFn = Callable[[int, str], None]  # (round, what starts now)
-
-
 def run(cfg: ExoConfig, *, dataset: Path, model: Path, workers: int | None = None,
-        force: bool = False, root: Path | None = None, on_round: RoundFn | None = None,
-        rollout_progress: ProgressFn | None = None,
-        train_progress: Callable | None = None,
-        on_population: Callable[[int, int], None] | None = None) -> tuple[Path, dict]:
-    """Run (or reuse) every round; return the summary folder and its manifest."""
+        force: bool = False, root: Path | None = None,
+        progress: Progress = SILENT) -> tuple[Path, dict]:
+    """Run (or reuse) every round; return the summary folder and its manifest.  Each
+    round's phases reach ``progress`` as ``round r: rollouts``, ``… epochs`` and
+    ``… population``."""
     if cfg.dagger.rounds < 1:
         raise ExoError("dagger.rounds: 0 rounds configured; set dagger.rounds (e.g. "
                        "--set dagger.rounds=2) or use configs/population.yaml")
@@ -76,22 +73,19 @@ def run(cfg: ExoConfig, *, dataset: Path, model: Path, workers: int | None = Non
         learner = Learner(cfg.dagger.controller, policy, meta["input_set"], model_hash(models[-1]))
         specs = sample_plan(cfg, cfg.dagger.sampling, cfg.dagger.sampling.seed + r)
         key = round_key(cfg, r, learner.key, hashes)
-        if on_round:
-            on_round(r, "rollouts")
+        in_round = Prefixed(progress, f"round {r}: ")
         folder, man = build_dataset(
             DAGGER_ROUND.open(key, root), cfg, specs, learner=learner,
             config=DAGGER_ROUND.config(cfg),
             upstream={"model": learner.key, "datasets": "+".join(hashes)},
-            workers=workers, force=force, progress=rollout_progress)
-        if man.get("replaced_damaged_artifact") and on_round:
-            on_round(r, f"rebuilt the damaged {folder} "
-                        f"({'; '.join(man['replaced_damaged_artifact'])})")
+            workers=workers, force=force, progress=in_round)
+        if man.get("replaced_damaged_artifact"):
+            progress.note(f"round {r}: rebuilt the damaged {folder} "
+                          f"({'; '.join(man['replaced_damaged_artifact'])})")
         datasets.append(folder / "dataset.h5")
         hashes.append(man["content_hash"])
-        if on_round:
-            on_round(r, "training")
         mfolder, mman = train(tcfg, dataset=list(datasets), init=models[-1], force=force,
-                                  root=root, progress=train_progress)
+                              root=root, progress=in_round)
         models.append(mfolder)
         rounds.append({"round": r, "dataset": str(datasets[-1]), "samples": man["samples"],
                        "diverged_runs": man["diverged_runs"],
@@ -107,11 +101,9 @@ def run(cfg: ExoConfig, *, dataset: Path, model: Path, workers: int | None = Non
     if cfg.dagger.evaluate_rounds:
         lcfg = _learned_only(cfg)
         for entry, m in zip(rounds, models, strict=True):
-            if on_round:
-                on_round(entry["round"], "population")
             policy, meta = load_policy(m, cfg)
             pop = population.run(lcfg, policy, meta["input_set"], work / f"round-{entry['round']}",
-                                 resolve_workers(workers), on_population)
+                                 resolve_workers(workers), Prefixed(progress, f"round {entry['round']}: "))
             entry["envelope"] = pop["envelope"]
             entry["cells"] = [{"cell": c["cell"], "controllers": c["controllers"]}
                               for c in pop["cells"]]

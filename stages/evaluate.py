@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +36,7 @@ from exo.nmpc import ipopt_replay
 from exo.parallel import resolve_workers
 from exo.pipeline import EVALUATE, evaluate_key
 from exo.policy import load_policy, model_hash
+from exo.progress import SILENT, Progress
 from exo.simulator import make_case, simulate
 from exo.stability import loop_warnings
 
@@ -49,18 +49,18 @@ def preflight(cfg: ExoConfig) -> list[str]:
     return loop_warnings(cfg, conds)
 
 
-def _unseen_case(cfg: ExoConfig, policy, input_set: str, kernels,
-                 progress: Callable[[str], None] | None) -> dict:
+def _unseen_case(cfg: ExoConfig, policy, input_set: str, kernels, progress: Progress) -> dict:
     ev = cfg.evaluation
     case = make_case(cfg, mass=ev.body.mass, height=ev.body.height, cycle_time=ev.cycle_time,
                      trajectory=ev.trajectory, control_step=ev.control_step,
                      disturbance=ev.disturbance, n_cycles=ev.n_cycles)
+    progress.start("unseen case", len(CONTROLLERS) + 1)
     runs = {"none": simulate(case, None, kernels)}
+    progress.advance(1)
     for name in CONTROLLERS:
-        if progress:
-            progress(f"unseen case: {name}")
         runs[name] = simulate(case, make_controller(name, cfg, kernels, policy, input_set),
                               kernels)
+        progress.advance(len(runs))
     return runs
 
 
@@ -87,8 +87,7 @@ def _timing(cfg: ExoConfig, unseen: dict, c: dict) -> dict:
 
 
 def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None = None,
-        workers: int | None = None, progress: Callable[[str], None] | None = None,
-        on_population: Callable[[int, int], None] | None = None) -> tuple[Path, dict]:
+        workers: int | None = None, progress: Progress = SILENT) -> tuple[Path, dict]:
     """Evaluate the controllers on the unseen case and the population; return the artifact
     folder and its manifest (the figures are in ``metrics.json``, :func:`read_metrics`).
     An interrupted population resumes from its saved tasks."""
@@ -118,7 +117,7 @@ def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None =
     metrics.update(_timing(cfg, unseen, metrics["controllers"]))
     # finished tasks of this very key (config + model) stay valid even under --force
     metrics["population"] = population.run(cfg, policy, meta["input_set"], work, workers,
-                                           on_population)
+                                           progress)
     metrics["wall_time_s"] = time.perf_counter() - t0
 
     def build(tmp: Path) -> dict:

@@ -15,13 +15,13 @@ cluster and resume after an interrupt.  Layout::
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
 
 from exo.config import ExoConfig
 from exo.pipeline import GEN_DATA, data_key
 from exo.plan import RunSpec, check_plan, plan
-from exo.rollouts import ProgressFn, build_dataset
+from exo.progress import SILENT, Progress
+from exo.rollouts import build_dataset
 from exo.stability import loop_warnings
 
 
@@ -32,8 +32,7 @@ def preflight(cfg: ExoConfig, specs: list[RunSpec]) -> list[str]:
 
 def run(cfg: ExoConfig, *, workers: int | None = None, executor: str = "local",
         scheduler: str | None = None, force: bool = False, root: Path | None = None,
-        progress: ProgressFn | None = None,
-        on_start: Callable[[list[RunSpec], int], None] | None = None) -> tuple[Path, dict]:
+        progress: Progress = SILENT) -> tuple[Path, dict]:
     """Generate (or reuse) the dataset; return its folder and manifest.
 
     Raises :class:`ExoError` before any work for a zero-run plan, an unwritable output
@@ -43,5 +42,4 @@ def run(cfg: ExoConfig, *, workers: int | None = None, executor: str = "local",
     check_plan(specs)
     return build_dataset(GEN_DATA.open(data_key(cfg), root), cfg, specs,
                          config=GEN_DATA.config(cfg), workers=workers, executor=executor,
-                         scheduler=scheduler, force=force, progress=progress,
-                         on_start=on_start)
+                         scheduler=scheduler, force=force, progress=progress)

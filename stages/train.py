@@ -9,7 +9,8 @@ from pathlib import Path
 from exo.config import ExoConfig
 from exo.dataset import check_dataset
 from exo.network import INPUT_SETS
-from exo.training import ProgressFn, resolve_device, train
+from exo.progress import SILENT, Progress
+from exo.training import resolve_device, train
 
 
 def check_inputs(cfg: ExoConfig, dataset: Path, device: str) -> None:
@@ -20,7 +21,7 @@ def check_inputs(cfg: ExoConfig, dataset: Path, device: str) -> None:
 
 
 def run(cfg: ExoConfig, *, dataset: Path, device: str = "cpu", force: bool = False,
-        root: Path | None = None, progress: ProgressFn | None = None,
+        root: Path | None = None, progress: Progress = SILENT,
         stop_after: int | None = None) -> tuple[Path, dict]:
     """Train (or reuse) the model of ``cfg.dnn`` on ``dataset``; return its folder and
     manifest.  ``stop_after`` ends the run after that many epochs as if interrupted."""

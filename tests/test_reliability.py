@@ -131,16 +131,18 @@ def test_force_after_ctrl_c_keeps_the_finished_rollouts(root):
     then the same command with --force: the 4 finished rollouts are reused, not redone,
     and the result is the same dataset as an uninterrupted run."""
     from exo.config import load_config
+    from exo.progress import Silent
     from stages import gen_data
 
     cfg = load_config(SMOKE)
 
-    def stop_after_four(done, total, samples):
-        if done >= 4:
-            raise KeyboardInterrupt
+    class StopAfterFour(Silent):
+        def advance(self, done, **figures):
+            if done >= 4:
+                raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        gen_data.run(cfg, workers=1, root=root, progress=stop_after_four)
+        gen_data.run(cfg, workers=1, root=root, progress=StopAfterFour())
     _, m = gen_data.run(cfg, workers=1, root=root, force=True)
     assert m["resumed_runs"] == 4 and m["runs"] == 12
     _, fresh = gen_data.run(cfg, workers=1, root=fresh_root(root / "other"), force=True)
