@@ -34,7 +34,7 @@ import numpy as np
 
 from exo import __version__
 from exo.config import ExoConfig, resolved_dict
-from exo.errors import ExoError
+from exo.errors import ExoError, Hint
 from exo.network import INPUT_SETS, OUTPUT_FIELDS, input_width
 from exo.plan import RunSpec
 
@@ -127,8 +127,7 @@ def dataset_hash(path: Path) -> str:
 def check_dataset(path: Path, fields: tuple[str, ...]) -> None:
     """One-line errors for a missing file, a non-HDF5 file or a missing field."""
     if not path.is_file():
-        raise ExoError(f"{path}: dataset not found (run `exo gen-data --config CONFIG` first "
-                       f"or pass --dataset)")
+        raise ExoError(f"{path}: dataset not found", hint=Hint("gen-data", instead="dataset"))
     try:
         f = h5py.File(path, "r")
     except OSError:
@@ -150,9 +149,8 @@ def load_arrays(path: Path, cfg: ExoConfig):
         return _read_arrays(path, cfg)
     except (OSError, KeyError, ValueError) as exc:
         raise ExoError(f"{path}: cannot read the dataset ({type(exc).__name__}: "
-                       f"{str(exc).splitlines()[0][:80]}); the file is damaged: run "
-                       f"`exo gen-data --config CONFIG` again (it verifies and rebuilds its "
-                       f"artifact)") from None
+                       f"{str(exc).splitlines()[0][:80]}); the file is damaged (gen-data "
+                       f"verifies and rebuilds its artifact)", hint=Hint("gen-data")) from None
 
 
 def _read_arrays(path: Path, cfg: ExoConfig):

@@ -23,7 +23,7 @@ from pathlib import Path
 from exo.artifacts import check_cached
 from exo.config import SOLVER_MODE, ExoConfig
 from exo.dataset import dataset_hash
-from exo.errors import ExoError
+from exo.errors import ExoError, Hint
 from exo.policy import model_hash
 from exo.stage import StageSpec
 
@@ -110,8 +110,9 @@ def round_train_config(cfg: ExoConfig) -> ExoConfig:
 
 
 def require(path: Path, command: str) -> Path:
+    """``path``, or a one-line error naming the pipeline command that makes it."""
     if not path.exists():
-        raise ExoError(f"missing artifact {path}: run `{command}` first")
+        raise ExoError(f"missing artifact {path}", hint=Hint(command))
     return path
 
 
@@ -119,12 +120,11 @@ def dataset_path(cfg: ExoConfig, root: Path | None = None) -> Path:
     return GEN_DATA.folder(data_key(cfg), root) / "dataset.h5"
 
 
-def base_model_folder(cfg: ExoConfig, root: Path | None = None,
-                      config_path: str = "CONFIG") -> Path:
+def base_model_folder(cfg: ExoConfig, root: Path | None = None) -> Path:
     """``exo train``'s model (DAgger's round 0)."""
-    ds = require(dataset_path(cfg, root), f"exo gen-data --config {config_path}")
+    ds = require(dataset_path(cfg, root), "gen-data")
     folder = TRAIN.folder(train_key(cfg, dataset_hash(ds)), root)
-    require(folder / "manifest.json", f"exo train --config {config_path}")
+    require(folder / "manifest.json", "train")
     return folder
 
 
@@ -137,8 +137,7 @@ class Round:
     model: Path
 
 
-def chain(cfg: ExoConfig, dataset: Path, model: Path, root: Path | None = None,
-          config_path: str = "CONFIG") -> list[Round]:
+def chain(cfg: ExoConfig, dataset: Path, model: Path, root: Path | None = None) -> list[Round]:
     """Every DAgger round's artifacts, found from the config and round 0's; a missing or
     damaged one is a one-line error naming the command that makes it (``exo dagger``)."""
     rounds = [Round(0, dataset, model)]
@@ -146,52 +145,50 @@ def chain(cfg: ExoConfig, dataset: Path, model: Path, root: Path | None = None,
     tcfg = round_train_config(cfg)
     for r in range(1, cfg.dagger.rounds + 1):
         prev = rounds[-1].model
-        _require_intact(prev, config_path)
+        _require_intact(prev)
         ds = DAGGER_ROUND.folder(round_key(cfg, r, model_hash(prev), hashes), root)
-        _require_intact(ds, config_path)
+        _require_intact(ds)
         hashes.append(dataset_hash(ds / "dataset.h5"))
         m = TRAIN.folder(train_key(tcfg, hashes, model_hash(prev)), root)
         rounds.append(Round(r, ds / "dataset.h5", m))
-    _require_intact(rounds[-1].model, config_path)
+    _require_intact(rounds[-1].model)
     return rounds
 
 
-def _require_intact(folder: Path, config_path: str) -> None:
+def _require_intact(folder: Path) -> None:
     """A finished artifact with its files intact (checksums verified), else one line."""
     found = check_cached(folder)
     if found.manifest is None:
         what = "damaged" if found.damage else "missing"
-        raise ExoError(f"{what} artifact {folder}: run `exo dagger --config {config_path}` "
-                       "(it rebuilds what is missing or damaged)")
+        raise ExoError(f"{what} artifact {folder} (exo dagger rebuilds what is missing or "
+                       "damaged)", hint=Hint("dagger"))
 
 
-def model_folder(cfg: ExoConfig, root: Path | None = None, config_path: str = "CONFIG") -> Path:
+def model_folder(cfg: ExoConfig, root: Path | None = None) -> Path:
     """The model the later stages use: ``exo train``'s, or with ``dagger.rounds`` the last
     round's (``exo dagger``)."""
-    base = base_model_folder(cfg, root, config_path)
+    base = base_model_folder(cfg, root)
     if cfg.dagger.rounds == 0:
         return base
-    return chain(cfg, dataset_path(cfg, root), base, root, config_path)[-1].model
+    return chain(cfg, dataset_path(cfg, root), base, root)[-1].model
 
 
-def dagger_folder(cfg: ExoConfig, root: Path | None = None, config_path: str = "CONFIG") -> Path:
-    rounds = chain(cfg, dataset_path(cfg, root), base_model_folder(cfg, root, config_path), root,
-                   config_path)
+def dagger_folder(cfg: ExoConfig, root: Path | None = None) -> Path:
+    rounds = chain(cfg, dataset_path(cfg, root), base_model_folder(cfg, root), root)
     folder = DAGGER.folder(summary_key(cfg, [model_hash(r.model) for r in rounds]), root)
-    return require(folder / "summary.json", f"exo dagger --config {config_path}").parent
+    return require(folder / "summary.json", "dagger").parent
 
 
-def evaluate_folder(cfg: ExoConfig, model: Path, root: Path | None = None,
-                    config_path: str = "CONFIG") -> Path:
+def evaluate_folder(cfg: ExoConfig, model: Path, root: Path | None = None) -> Path:
     folder = EVALUATE.folder(evaluate_key(cfg, model), root)
-    require(folder / "metrics.json", f"exo evaluate --config {config_path}")
+    require(folder / "metrics.json", "evaluate")
     return folder
 
 
-def report_folder(cfg: ExoConfig, root: Path | None = None, config_path: str = "CONFIG") -> Path:
-    model = model_folder(cfg, root, config_path)
-    ev = evaluate_folder(cfg, model, root, config_path)
+def report_folder(cfg: ExoConfig, root: Path | None = None) -> Path:
+    model = model_folder(cfg, root)
+    ev = evaluate_folder(cfg, model, root)
     keys = [json.loads((f / "manifest.json").read_text())["key"] for f in (model, ev)]
     folder = REPORT.folder(report_key(*keys), root)
-    require(folder / "report.html", f"exo report --config {config_path}")
+    require(folder / "report.html", "report")
     return folder

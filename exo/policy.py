@@ -21,7 +21,7 @@ import casadi as ca
 import numpy as np
 
 from exo.config import ExoConfig
-from exo.errors import ExoError
+from exo.errors import ExoError, Hint
 from exo.kernels import CSRC, compile_functions
 from exo.layout import HYBRID_OUT, OBS, PI_PAR, c_header
 from exo.network import Scaler, load_model, read_meta
@@ -182,6 +182,7 @@ def load_policy(model: Path, cfg: ExoConfig) -> tuple[NumpyPolicy, dict]:
     meta = read_meta(model)
     if meta.get("input_set") != cfg.dnn.inputs:
         raise ExoError(f"{model}: model was trained on input set {meta.get('input_set')!r} but "
-                       f"dnn.inputs is {cfg.dnn.inputs!r}; retrain or --set dnn.inputs=...")
+                       f"dnn.inputs is {cfg.dnn.inputs!r} (set dnn.inputs to match, or retrain)",
+                       hint=Hint("train", instead="model"))
     net, _ = load_model(model)  # loads the weights once and checks them against model.json
     return NumpyPolicy({k: v.detach().numpy() for k, v in net.state_dict().items()}, meta), meta

@@ -239,7 +239,7 @@ def report(
 
     cfg = load(config, list(set_ or []))
     model = model or model_folder(cfg)
-    require(Path(model) / "history.json", "exo train --config CONFIG")
+    require(Path(model) / "history.json", "train")
     ev = evaluate_folder(cfg, Path(model))
     dagger = dagger_folder(cfg) if cfg.dagger.rounds > 0 else None
     folder, _ = stage.run(train_folder=Path(model), evaluate_folder=ev, dagger_folder=dagger,

@@ -18,10 +18,6 @@ from exo.errors import ExoError, Hint
 from exo_cli.options import OPTION_OF
 from exo_cli.render import err_console, error
 
-LEGACY_CONFIG = "--config CONFIG"
-"""The placeholder of messages still written with the CLI's words: replaced by the user's
-own ``--config`` and ``--set`` options (messages with a :class:`Hint` need none)."""
-
 
 def option_of(argument: str) -> str:
     return OPTION_OF.get(argument, "--" + argument.replace("_", "-"))
@@ -57,8 +53,7 @@ def error_lines(exc: ExoError, config: Path | str, overrides: list[str]) -> list
         lines = [option_of(exc.argument) + line[n:] for line in lines]
     if exc.hint is not None:
         lines[-1] = f"{lines[-1]}; {hint_text(exc.hint, config, overrides)}"
-    legacy = shlex.join(user_options(config, overrides))
-    return [line.replace(LEGACY_CONFIG, legacy) for line in lines]
+    return lines
 
 
 def user_errors(fn):

@@ -61,7 +61,7 @@ def run(cfg: ExoConfig, *, dataset: Path, model: Path, workers: int | None = Non
     ``… population``."""
     if cfg.dagger.rounds < 1:
         raise ExoError("dagger.rounds: 0 rounds configured; set dagger.rounds (e.g. "
-                       "--set dagger.rounds=2) or use configs/population.yaml")
+                       "to 2) or use configs/population.yaml")
     tcfg = round_train_config(cfg)
     datasets, models = [Path(dataset)], [Path(model)]
     hashes = [dataset_hash(datasets[0])]

@@ -125,8 +125,7 @@ def test_implausible_trajectory_limits_are_a_config_error():
 def test_errors_are_worded_by_the_cli_with_the_users_own_options():
     """The library names an argument and a next step in its own terms (exo.errors); the
     CLI shows the option and a command line with this command's --config and --set, quoted
-    for a shell; a message still written with the old `--config CONFIG` placeholder gets
-    the same options."""
+    for a shell."""
     from exo.errors import ExoError, Hint
     from exo_cli.errors import error_lines
 
@@ -140,9 +139,6 @@ def test_errors_are_worded_by_the_cli_with_the_users_own_options():
         "d.h5: missing; run `exo gen-data --config my.yaml` first"]
     exc = ExoError("workers: must be at least 1 (got 0)", argument="workers")
     assert error_lines(exc, "my.yaml", []) == ["--workers: must be at least 1 (got 0)"]
-    legacy = ExoError("missing artifact x: run `exo evaluate --config CONFIG` first")
-    assert error_lines(legacy, "my.yaml", sets) == [
-        f"missing artifact x: run `exo evaluate {user}` first"]
     with pytest.raises(ConfigError) as e:
         load_config(REPO / "configs/paper.yaml", ["nmpc.du_max"])
     assert e.value.lines() == ["override 'nmpc.du_max': expected KEY=VALUE, e.g. nmpc.du_max=4"]
@@ -165,3 +161,15 @@ def test_names_are_listed_once_and_the_schema_takes_them():
     assert typing.get_args(item) == names.CONTROLLERS
     assert typing.get_args(Dagger.model_fields["controller"].annotation) == names.LEARNED
     assert set(names.CONTROLLER_LABELS) == {*names.CONTROLLERS, "none"}
+
+
+def test_a_missing_upstream_hint_repeats_the_users_own_options(root):
+    """After a --set run, the command the error proposes carries the same --set, so pasting
+    it builds the artifact this very command looks for."""
+    from conftest import run_exo
+
+    p = run_exo("train", "--config", REPO / "configs" / "smoke.yaml", "--set", "dnn.epochs=3",
+                "--set", "dataset.cycles_per_run=2", root=root)
+    assert p.returncode == 2 and p.stderr.count("\n") == 1, p.stderr
+    assert "run `exo gen-data --config" in p.stderr
+    assert "--set dnn.epochs=3 --set dataset.cycles_per_run=2` first" in p.stderr
