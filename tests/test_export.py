@@ -13,6 +13,7 @@ import pytest
 import torch
 from conftest import SMOKE, run_exo
 
+from exo import c_export, export_check, onnx_export
 from exo.config import load_config
 from exo.controllers import HybridController
 from exo.errors import ExoError
@@ -49,14 +50,14 @@ def test_replay_matches_the_evaluated_controller(pipeline, tmp_path, precision, 
 def test_header_documents_inputs_and_envelope_from_model_json(pipeline):
     cfg = load_config(SMOKE)
     policy, meta = load_policy(pipeline["model"], cfg)
-    header, _, _ = export.render(policy, meta, cfg, "abc", "float32")
+    header, _, _ = c_export.render(policy, meta, cfg, "abc", "float32")
     rows = re.findall(r"x\[\s*(\d+)\]\s+(\S+)\s.*training range \[(\S+), (\S+)\]", header)
     assert [r[1] for r in rows] == meta["inputs"]  # order and names as in model.json
     lo, hi = meta["input_scaler"]["lo"], meta["input_scaler"]["hi"]
     for (_, _, a, b), x, y in zip(rows, lo, hi, strict=True):
         assert float(a) == pytest.approx(x, rel=1e-5) and float(b) == pytest.approx(y, rel=1e-5)
     assert "#define EXO_N_IN 12" in header and 'EXO_MODEL_HASH "abc"' in header
-    sizes = export.sizes(policy, "float32")
+    sizes = c_export.sizes(policy, "float32")
     assert sizes["multiply_adds_per_step"] == 12 * 50 + 50 * 50 * 2 + 50 * 3
     assert sizes["flash_bytes_weights"] == 4 * sizes["parameters"] <= 24 * 1024
 
@@ -89,14 +90,14 @@ def test_anti_windup_and_saturation_match_the_python_controller(pipeline, tmp_pa
     policy, meta = load_policy(pipeline["model"], cfg)
     folder, _ = export.run(cfg, model=pipeline["model"], precision="float64", out=tmp_path / "e")
     lib_path = tmp_path / "lib.so"
-    export._compile_shared(folder, lib_path)
+    export_check.compile_shared(folder, lib_path)
     lib = ctypes.CDLL(str(lib_path))
     lever = cfg.straps.lever_arm
     obs = Observation.make(0.0, np.radians([70, 60, -80]), np.zeros(3), np.array([30.0, 80, -60]),
                            np.array([0.0, 60, -90]), np.zeros(3), lever)
     ref = HybridController(policy, meta["input_set"], cfg.hybrid, lever)
     ref.reset(None)
-    state = (ctypes.c_double * export.STATE_WORDS)()
+    state = (ctypes.c_double * c_export.STATE_WORDS)()
     lib.exo_hybrid_init(state)
     x = np.ascontiguousarray(obs.vector[:12])
     y = np.zeros(3)
@@ -121,10 +122,10 @@ def test_the_onnx_step_in_torch_is_the_exported_c_step(pipeline, tmp_path):
                               "hybrid.output_limit=20", "hybrid.rate_limit=3"])
     policy, meta = load_policy(pipeline["model"], cfg)
     folder, _ = export.run(cfg, model=pipeline["model"], precision="float64", out=tmp_path / "e")
-    export._compile_shared(folder, tmp_path / "lib.so")
+    export_check.compile_shared(folder, tmp_path / "lib.so")
     lib = ctypes.CDLL(str(tmp_path / "lib.so"))
-    _, step, _ = export._torch_modules(policy, meta, cfg, "float64")
-    state = (ctypes.c_double * export.STATE_WORDS)()
+    _, step, _ = onnx_export.torch_modules(policy, meta, cfg, "float64")
+    state = (ctypes.c_double * c_export.STATE_WORDS)()
     lib.exo_hybrid_init(state)
     ts, tp = torch.zeros(1, 3, dtype=torch.float64), torch.zeros(1, 3, dtype=torch.float64)
     lo, hi = (np.asarray(meta["input_scaler"][k]) for k in ("lo", "hi"))
@@ -160,7 +161,7 @@ def test_onnx_graphs_run_in_onnxruntime_like_torch(pipeline, tmp_path, precision
                            results=pipeline["evaluate"] / "results.h5", out=tmp_path / "o",
                            fmt="onnx")
     assert (folder / "policy.onnx").is_file() and (folder / "hybrid_step.onnx").is_file()
-    assert m["onnx_opset"] == export.ONNX_OPSET
+    assert m["onnx_opset"] == onnx_export.ONNX_OPSET
     for name in ("nmpc-dnn", "hybrid"):
         r = m["verify"]["onnx"][name]
         assert r["max_abs_diff_vs_torch_Nm"] <= tol and r["max_abs_diff_vs_evaluated_Nm"] <= tol, r
