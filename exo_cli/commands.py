@@ -18,7 +18,7 @@ from exo_cli.errors import user_errors
 from exo_cli.options import ConfigOpt, ForceOpt, ModelOpt, SetOpt, WorkersOpt
 from exo_cli.preflight import check_workers, check_writable, load, prepare_kernels
 from exo_cli.progress import StageProgress, interruptible
-from exo_cli.render import console, say_replaced, warn
+from exo_cli.render import console, warn
 
 
 @user_errors
@@ -131,11 +131,8 @@ def gen_data(
     folder, m = interruptible(bar, "finished rollouts are", lambda: stage.run(
         cfg, workers=workers, executor=executor, scheduler=scheduler, force=force,
         progress=bar))
-    say_replaced(m)
-    if m.get("cached"):
-        console.print(f"cached: {folder} (same resolved config, files verified; --force rebuilds)")
-    render.print_gen_data(m)
-    console.print(f"artifacts: {folder}")
+    render.print_outcome(folder, m, lambda: render.print_gen_data(m),
+                         "same resolved config, files verified; --force rebuilds")
 
 
 @user_errors
@@ -157,11 +154,8 @@ def train(
     bar = StageProgress("train")
     folder, m = interruptible(bar, "the last checkpoint is", lambda: stage.run(
         cfg, dataset=dataset, device=device, force=force, progress=bar))
-    say_replaced(m)
-    if m.get("cached"):
-        console.print(f"cached: {folder} (same config and dataset; --force retrains)")
-    render.print_training(m)
-    console.print(f"artifacts: {folder}")
+    render.print_outcome(folder, m, lambda: render.print_training(m),
+                         "same config and dataset; --force retrains")
 
 
 @user_errors
@@ -189,12 +183,11 @@ def dagger(
     folder, m = interruptible(bar, "finished rollouts, checkpoints and population tasks are",
                               lambda: stage.run(cfg, dataset=dataset_path(cfg), model=model,
                                                 workers=workers, force=force, progress=bar))
-    say_replaced(m)
-    if m.get("cached"):
-        console.print(f"cached: {folder}")
-    render.print_dagger(stage.read_summary(folder))
-    console.print(f"final model: {m['final_model']}")
-    console.print(f"artifacts: {folder}")
+    def show():
+        render.print_dagger(stage.read_summary(folder))
+        console.print(f"final model: {m['final_model']}")
+
+    render.print_outcome(folder, m, show)
 
 
 @user_errors
@@ -219,11 +212,7 @@ def evaluate(
     bar = StageProgress("evaluate")
     folder, manifest = interruptible(bar, "finished population tasks are", lambda: stage.run(
         cfg, model=model, force=force, workers=workers, progress=bar))
-    say_replaced(manifest)
-    if manifest.get("cached"):
-        console.print(f"cached: {folder}")
-    render.print_evaluation(stage.read_metrics(folder))
-    console.print(f"artifacts: {folder}")
+    render.print_outcome(folder, manifest, lambda: render.print_evaluation(stage.read_metrics(folder)))
 
 
 @user_errors

@@ -47,6 +47,17 @@ def say_replaced(manifest: dict) -> None:
         warn([f"the cached artifact was damaged ({'; '.join(damage)}); rebuilt it"])
 
 
+def print_outcome(folder, manifest: dict, show, why_cached: str = "") -> None:
+    """What every stage command prints at its end: a rebuilt damaged artifact, whether the
+    result was cached (``why_cached`` says on what), the stage's own table (``show()``),
+    and where the artifact is."""
+    say_replaced(manifest)
+    if manifest.get("cached"):
+        console.print(f"cached: {folder}{f' ({why_cached})' if why_cached else ''}")
+    show()
+    console.print(f"artifacts: {folder}")
+
+
 def print_simulation(s: dict) -> None:
     t = Table(title=f"{s['controller']} — {s['outcome']} ({s['steps']} steps)")
     t.add_column("joint")
