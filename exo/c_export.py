@@ -16,7 +16,8 @@ from exo.config import ExoConfig
 from exo.controllers import pi_parameters
 from exo.errors import ExoError
 from exo.layout import HYBRID_OUT, PI_PAR, c_header
-from exo.network import INPUT_SETS, Scaler, column_names
+from exo.names import INPUT_SETS
+from exo.network import Scaler, column_names
 from exo.policy import NumpyPolicy, shared_c_source
 
 UNITS = {"theta_r": "rad", "dtheta_r": "rad/s", "T_int": "N·m", "T_intd": "N·m",

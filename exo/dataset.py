@@ -35,7 +35,8 @@ import numpy as np
 from exo import __version__
 from exo.config import ExoConfig, resolved_dict
 from exo.errors import ExoError, Hint
-from exo.network import INPUT_SETS, OUTPUT_FIELDS, input_width
+from exo.names import INPUT_SETS
+from exo.network import OUTPUT_FIELDS, input_width
 from exo.plan import RunSpec
 
 SAMPLE_FIELDS = {

@@ -15,7 +15,8 @@ from exo.c_export import STATE_WORDS
 from exo.errors import ExoError
 from exo.h5io import read_group
 from exo.kernels import find_compiler
-from exo.network import INPUT_SETS, input_matrix
+from exo.names import INPUT_SETS
+from exo.network import input_matrix
 
 CFLAGS = ["-O2", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
 """The export compiles warning-free, strictly C99, with these."""

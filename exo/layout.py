@@ -59,7 +59,7 @@ OBS = Layout("obs", (("theta", 3), ("dtheta", 3), ("tint", 3), ("tintd", 3), ("t
                     ("body", 2), ("step", 1)))
 """A controller's observation vector: the robot's state, the interaction torques, the last
 output, and the constants a fitted controller knows (subject mass and height, control
-step).  The networks' inputs are some of its fields (:data:`exo.network.INPUT_SETS`)."""
+step).  The networks' inputs are some of its fields (:data:`exo.names.INPUT_SETS`)."""
 
 NMPC_STAT = Layout("stat", (
     ("h", 1), ("pr", 12), ("w", 6), ("r2s", 1), ("c1", 3), ("c2", 3), ("lever", 3),

@@ -27,7 +27,6 @@ from exo.layout import OBS
 from exo.model import JOINTS
 from exo.names import INPUT_SETS
 
-__all__ = ["INPUT_SETS"]  # the input sets' one definition is exo.names'; re-exported here
 OUTPUT_FIELDS = ("T_R",)
 FIELD_OBS = {"theta_r": "theta", "dtheta_r": "dtheta", "T_int": "tint", "T_intd": "tintd",
              "T_R_prev": "tr_prev", "body": "body", "control_step": "step"}

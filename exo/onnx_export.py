@@ -14,7 +14,7 @@ from exo.controllers import pi_parameters
 from exo.errors import ExoError
 from exo.export_check import recorded_inputs
 from exo.layout import PI_PAR
-from exo.network import INPUT_SETS
+from exo.names import INPUT_SETS
 from exo.policy import NumpyPolicy
 
 ONNX_OPSET = 17

@@ -4,7 +4,7 @@
 returns its spectral radius (:class:`LoopCheck`); :func:`loop_warnings` runs it over a
 run's body and step conditions (the extremes of many: :func:`extreme_conditions`) and says
 which loops would grow.  How fast the plant itself is, and the RK4 step that follows from
-it, is :mod:`exo.plant_modes` (below the simulator); its names are re-exported here.
+it, is :mod:`exo.plant_modes` (below the simulator).
 """
 
 from __future__ import annotations
@@ -16,19 +16,7 @@ import numpy as np
 from exo.config import ExoConfig
 from exo.controllers import NmpcController
 from exo.kernels import Kernels
-from exo.plant_modes import (
-    PlantModes,
-    integration_substep,
-    plant_calls_for,
-    plant_modes,
-    rk4_amplification,
-    rk4_stable_step,
-)
 from exo.simulator import Controller, Observation, SimCase, load_case_constants, make_case
-
-__all__ = ["LoopCheck", "PlantModes", "closed_loop_check", "extreme_conditions",
-           "integration_substep", "loop_warnings", "plant_calls_for", "plant_modes",
-           "rk4_amplification", "rk4_stable_step"]
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,8 @@ import numpy as np
 from exo.config import ExoConfig
 from exo.dataset import check_dataset, dataset_hash, load_arrays
 from exo.errors import ExoError
-from exo.network import INPUT_SETS, OUTPUT_FIELDS, Scaler, build_mlp, column_names, read_meta, save_model
+from exo.names import INPUT_SETS
+from exo.network import OUTPUT_FIELDS, Scaler, build_mlp, column_names, read_meta, save_model
 from exo.pipeline import TRAIN, train_key
 from exo.policy import model_hash
 from exo.progress import SILENT, Progress

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from exo.config import ExoConfig
 from exo.dataset import check_dataset
-from exo.network import INPUT_SETS
+from exo.names import INPUT_SETS
 from exo.progress import SILENT, Progress
 from exo.training import resolve_device, train
 

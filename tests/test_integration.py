@@ -15,8 +15,8 @@ import pytest
 
 from exo.controllers import NmpcController
 from exo.dynamics import build_coupled_rhs
+from exo.plant_modes import rk4_amplification, rk4_stable_step
 from exo.simulator import make_case, simulate
-from exo.stability import rk4_amplification, rk4_stable_step
 
 # height (m), BMI: the corners and the centre of the population (SPEC §9)
 BODIES = [(1.45, 18.0), (1.45, 35.0), (2.00, 18.0), (2.00, 35.0), (1.75, 24.0)]
