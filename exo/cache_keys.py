@@ -1,7 +1,7 @@
 """Cache keys: the part of a resolved config a stage reads, and its content hash.
 
 A stage's key is made from the fields it reads alone (:func:`stage_config`), so changing a
-field another stage reads never invalidates its artifact (STYLE.md: cache by content).
+field another stage reads never invalidates its artifact (cache by content).
 """
 
 from __future__ import annotations

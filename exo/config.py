@@ -1,6 +1,6 @@
 """Configuration: loading, dotted overrides, validation; the one import for config users.
 
-The pipeline is deliberately split in steps (STYLE.md):
+The pipeline is deliberately split in steps:
 
 1. :func:`read_yaml` reads a file with ``yaml.safe_load``;
 2. :func:`apply_overrides` applies ``a.b.c=value`` overrides (values parsed as YAML);

@@ -1,4 +1,4 @@
-"""Relations between config fields, all checked in one place (STYLE.md).
+"""Relations between config fields, all checked in one place.
 
 Above both the schema and the squat family: a config is consistent only when its
 trajectory ranges can draw the family, so :func:`check_consistency` draws it once.

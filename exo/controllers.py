@@ -36,6 +36,7 @@ from exo.config import ExoConfig, Guard, Hybrid
 from exo.errors import ExoError
 from exo.kernels import InterpretedCall, Kernels, find_compiler, load_kernels
 from exo.layout import HYBRID_OUT, OBS, PI_PAR
+from exo.names import CONTROLLERS, LEARNED
 from exo.network import input_width, observation_index
 from exo.nmpc import GaussNewtonSolver, SolveResult
 from exo.nmpc_problem import NmpcProblem
@@ -465,8 +466,6 @@ class GuardedController:
     def run_meta(self) -> dict:
         return {"guard_fires": self.fired}
 
-
-from exo.names import CONTROLLERS, LEARNED  # noqa: E402  (the one list of names)
 
 
 def make_controller(name: str, cfg: ExoConfig, kernels: Kernels | None,

@@ -14,9 +14,11 @@
     /samples/solver_time                        (N,)   float32  s (wall time; not hashed)
     /runs/<column>                              one row per run: run_id, trajectory, mass,
                                                 height, cycle_time, control_step, seed,
+                                                disturbance_scale, disturbance_phase,
                                                 start, n_samples, solver_failures,
                                                 outcome ("ok"/"diverged"), reason
-    attrs: config (JSON), plan_hash, content_hash, version
+    attrs: config (JSON), plan_hash, content_hash, version, driver ("nmpc", or the
+           learner that drove a DAgger round's rollouts, labelled by the NMPC)
 
 The content hash covers every dataset except ``solver_time`` (wall-clock timing differs
 between runs of the same plan), so an interrupted-and-resumed run, an uninterrupted one and
@@ -39,12 +41,13 @@ from exo.names import INPUT_SETS
 from exo.network import OUTPUT_FIELDS, input_width
 from exo.plan import RunSpec
 
-SAMPLE_FIELDS = {
-    "theta_r": ("theta_r", np.float32), "dtheta_r": ("dtheta_r", np.float32),
-    "T_int": ("T_int", np.float32), "T_intd": ("T_intd", np.float32),
-    "T_R": ("T_R", np.float32),
+SAMPLE_COLUMNS = {
+    "theta_r": np.float32, "dtheta_r": np.float32, "T_int": np.float32, "T_intd": np.float32,
+    "T_R": np.float32, "T_R_prev": np.float32, "t": np.float32, "control_step": np.float32,
+    "run_id": np.int32, "solver_status": np.int8, "solver_iterations": np.int16,
+    "solver_time": np.float32,
 }
-"""The sample columns a rollout records from the simulator's series (name: (series, dtype))."""
+"""Every ``/samples`` column and its type, in the file's order."""
 UNHASHED = {"solver_time"}
 CHUNK_ROWS = 1 << 16
 
@@ -72,10 +75,30 @@ def dataset_content_hash(path: Path) -> str:
         return _hash_groups({g: {k: v[()] for k, v in f[g].items()} for g in ("samples", "runs")})
 
 
+def rollout_samples(series: dict, n: int, spec: RunSpec, outcome: str, reason: str,
+                    labels: np.ndarray | None = None) -> dict:
+    """One rollout's samples as the dataset stores them (a shard): the simulator's
+    ``series`` of ``n`` steps, ``T_R`` the applied torque (or the expert's ``labels`` when a
+    learner drove), ``T_R_prev`` the previous row's ``T_R`` within the run (zero at its
+    start), and the run's outcome."""
+    applied = series["T_R"]
+    src = {name: series[name] for name in ("theta_r", "dtheta_r", "T_int", "T_intd", "t",
+                                           "solver_status", "solver_iterations", "solver_time")}
+    src["T_R"] = applied if labels is None else labels[:n]
+    src["T_R_prev"] = np.vstack([np.zeros((1, 3)), applied[:-1]]) if n else np.zeros((0, 3))
+    src["control_step"] = np.full(n, spec.control_step)
+    src["run_id"] = np.full(n, spec.run_id)
+    out = {name: np.asarray(src[name]).astype(dt) for name, dt in SAMPLE_COLUMNS.items()}
+    out["_outcome"] = np.array(outcome)
+    out["_reason"] = np.array(reason)
+    return out
+
+
 def write_dataset(path: Path, specs: list[RunSpec], shards: dict[int, dict], cfg: ExoConfig,
                   p_hash: str, driver: str = "nmpc") -> dict:
-    fields = [*SAMPLE_FIELDS, "T_R_prev", "t", "control_step", "run_id", "solver_status",
-              "solver_iterations", "solver_time"]
+    """``dataset.h5`` from every planned run's shard (in plan order), with its content
+    hash; returns the counts the manifest records."""
+    fields = list(SAMPLE_COLUMNS)
     ordered = [shards[s.run_id] for s in specs]
     samples = {name: np.concatenate([d[name] for d in ordered]) for name in fields}
     n = np.array([len(d["t"]) for d in ordered], np.int64)

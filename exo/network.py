@@ -124,7 +124,7 @@ def read_meta(folder: Path) -> dict:
     long as the input and output lists (one line naming the file otherwise)."""
     path = Path(folder) / "model.json"
     if not path.is_file():
-        raise ExoError(f"{folder}: no model.json (not a model folder from `exo train`)")
+        raise ExoError(f"{folder}: no model.json (not a model folder of the train stage)")
     try:
         meta = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, ValueError):

@@ -26,7 +26,7 @@ def torch_modules(policy: NumpyPolicy, meta: dict, cfg: ExoConfig, precision: st
     ``Step`` writes Eq. 10 a second time, as tensor operations (ONNX takes a graph, not
     C); the tests hold it to the exported C, which is policy.c's."""
     import torch  # optional and heavy: only the ONNX export needs it
-    from torch import nn
+    from torch import nn  # (the same)
 
     dt = torch.float32 if precision == "float32" else torch.float64
     fields = INPUT_SETS[meta["input_set"]]
@@ -92,7 +92,8 @@ def export_onnx(folder: Path, policy: NumpyPolicy, meta: dict, cfg: ExoConfig,
         import onnx
         import torch
     except ImportError:
-        raise ExoError("--format onnx needs the onnx package: pip install 'exo[export]'") from None
+        raise ExoError("format: onnx needs the onnx package: pip install 'exo[export]'",
+                       argument="format") from None
     net, step, dt = torch_modules(policy, meta, cfg, precision)
     n_in = len(meta["inputs"])
     x = torch.zeros(1, n_in, dtype=dt)
@@ -121,7 +122,8 @@ def replay_onnx(folder: Path, results: Path, policy: NumpyPolicy, meta: dict, cf
         import onnxruntime as ort
         import torch
     except ImportError:
-        raise ExoError("--verify of the ONNX export needs onnxruntime: pip install 'exo[export]'") from None
+        raise ExoError("verify: the ONNX export's replay needs onnxruntime: pip install "
+                       "'exo[export]'", argument="verify") from None
     net, step, dt = torch_modules(policy, meta, cfg, precision)
     npdt = np.float32 if precision == "float32" else np.float64
     fields = INPUT_SETS[meta["input_set"]]

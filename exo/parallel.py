@@ -1,7 +1,7 @@
 """Fan independent tasks out over local worker processes (one per core by default).
 
 The expensive per-process setup (compiled kernels, a controller) runs once per worker in
-the pool's initializer, never once per task (STYLE.md); results come back as they finish,
+the pool's initializer, never once per task; results come back as they finish,
 so the caller can save each one at once and an interrupted run resumes from what is saved.
 """
 

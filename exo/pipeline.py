@@ -57,7 +57,7 @@ TRAIN = StageSpec("train", ("dnn",), TRAIN_IGNORES, config_field=None)
 DAGGER_ROUND = StageSpec("dagger-round", ROUND_READS, SOLVER_MODE)
 DAGGER = StageSpec("dagger", (*EVAL_READS, "dagger"), SOLVER_MODE)
 EVALUATE = StageSpec("evaluate", EVAL_READS, SOLVER_MODE)
-REPORT = StageSpec("report", config_field=None)
+REPORT = StageSpec("report", ("report",), config_field=None)
 SIMULATE = StageSpec("simulate", SIMULATE_READS, SOLVER_MODE)
 EXPORT = StageSpec("export", ("hybrid",), config_field=None)
 
@@ -70,13 +70,14 @@ STAGES: dict[str, StageSpec] = {s.name: s for s in (GEN_DATA, TRAIN, DAGGER_ROUN
 
 
 def data_key(cfg: ExoConfig) -> str:
+    """gen-data's key: the plant, the expert, the squats and the ``dataset`` section."""
     return GEN_DATA.key(cfg)
 
 
-def train_key(cfg: ExoConfig, dataset_hash: str | list[str], init: str | None = None) -> str:
+def train_key(cfg: ExoConfig, datasets: str | list[str], init: str | None = None) -> str:
     """The model's key: the ``dnn`` fields that change it, the content hash of every dataset
     it is fit to (joined by ``+``), the warm-start model's hash."""
-    data = dataset_hash if isinstance(dataset_hash, str) else "+".join(dataset_hash)
+    data = datasets if isinstance(datasets, str) else "+".join(datasets)
     return TRAIN.key(cfg, dataset=data, init=init)
 
 
@@ -87,15 +88,20 @@ def round_key(cfg: ExoConfig, r: int, model: str, datasets: list[str]) -> str:
 
 
 def summary_key(cfg: ExoConfig, models: list[str]) -> str:
+    """The DAgger summary's key: what the evaluation reads, ``dagger``, every round's model."""
     return DAGGER.key(cfg, models=models)
 
 
 def evaluate_key(cfg: ExoConfig, model: Path) -> str:
+    """The evaluation's key: what it reads (:data:`EVAL_READS`) and the model's hash."""
     return EVALUATE.key(cfg, model=model_hash(model))
 
 
-def report_key(train_key: str, evaluate_key: str, dagger_key: str | None = None) -> str:
-    return REPORT.key(None, train=train_key, evaluate=evaluate_key, dagger=dagger_key)
+def report_key(cfg: ExoConfig, train_key: str, evaluate_key: str,
+               dagger_key: str | None = None) -> str:
+    """The report's key: the upstream artifacts' keys and the ``report`` section (whether a
+    missed goal reads as a failure changes the report's text)."""
+    return REPORT.key(cfg, train=train_key, evaluate=evaluate_key, dagger=dagger_key)
 
 
 def round_train_config(cfg: ExoConfig) -> ExoConfig:
@@ -117,6 +123,7 @@ def require(path: Path, command: str) -> Path:
 
 
 def dataset_path(cfg: ExoConfig, root: Path | None = None) -> Path:
+    """Where gen-data puts this config's dataset (it may not be there yet)."""
     return GEN_DATA.folder(data_key(cfg), root) / "dataset.h5"
 
 
@@ -160,8 +167,8 @@ def _require_intact(folder: Path) -> None:
     found = check_cached(folder)
     if found.manifest is None:
         what = "damaged" if found.damage else "missing"
-        raise ExoError(f"{what} artifact {folder} (exo dagger rebuilds what is missing or "
-                       "damaged)", hint=Hint("dagger"))
+        raise ExoError(f"{what} artifact {folder} (the dagger stage rebuilds what is missing "
+                       "or damaged)", hint=Hint("dagger"))
 
 
 def model_folder(cfg: ExoConfig, root: Path | None = None) -> Path:
@@ -174,21 +181,24 @@ def model_folder(cfg: ExoConfig, root: Path | None = None) -> Path:
 
 
 def dagger_folder(cfg: ExoConfig, root: Path | None = None) -> Path:
+    """The DAgger summary of this config's rounds (every round found and intact)."""
     rounds = chain(cfg, dataset_path(cfg, root), base_model_folder(cfg, root), root)
     folder = DAGGER.folder(summary_key(cfg, [model_hash(r.model) for r in rounds]), root)
     return require(folder / "summary.json", "dagger").parent
 
 
 def evaluate_folder(cfg: ExoConfig, model: Path, root: Path | None = None) -> Path:
+    """The evaluation of ``model`` under this config."""
     folder = EVALUATE.folder(evaluate_key(cfg, model), root)
     require(folder / "metrics.json", "evaluate")
     return folder
 
 
 def report_folder(cfg: ExoConfig, root: Path | None = None) -> Path:
+    """The report of this config's model and evaluation."""
     model = model_folder(cfg, root)
     ev = evaluate_folder(cfg, model, root)
     keys = [json.loads((f / "manifest.json").read_text())["key"] for f in (model, ev)]
-    folder = REPORT.folder(report_key(*keys), root)
+    folder = REPORT.folder(report_key(cfg, *keys), root)
     require(folder / "report.html", "report")
     return folder

@@ -90,10 +90,12 @@ def sample_plan(cfg: ExoConfig, sa: Sampling, seed: int | None = None) -> list[R
 
 
 def check_plan(specs: list[RunSpec]) -> None:
+    """One line for a plan with no run (an empty grid dimension)."""
     if not specs:
         raise ExoError("dataset: the plan has zero runs (dataset.trajectories, bodies, "
                        "cycle_times and control_steps must all be non-empty)")
 
 
 def plan_hash(specs: list[RunSpec]) -> str:
+    """The plan's identity (recorded in the dataset and its work folder)."""
     return content_hash([asdict(s) for s in specs])

@@ -93,7 +93,8 @@ def shared_c_source() -> str:
     text = POLICY_C.read_text()
     begin, end = text.find(_SHARED_BEGIN), text.find(_SHARED_END)
     if begin < 0 or end < begin:
-        raise ExoError(f"{POLICY_C}: the exo:shared markers are missing or out of order")
+        # the package's own file is broken: a bug, not an input error
+        raise RuntimeError(f"{POLICY_C}: the exo:shared markers are missing or out of order")
     return text[begin + len(_SHARED_BEGIN):end].strip("\n") + "\n"
 
 

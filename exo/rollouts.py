@@ -28,10 +28,11 @@ import numpy as np
 
 from exo.config import ExoConfig, Guard, resolved_dict, validate
 from exo.controllers import ExpertLabels, NmpcController, make_controller
-from exo.dataset import SAMPLE_FIELDS, write_dataset
+from exo.dataset import rollout_samples, write_dataset
 from exo.errors import ExoError
 from exo.parallel import imap_tasks, resolve_workers
-from exo.plan import RunSpec, plan_hash
+from exo.pipeline import GEN_DATA, data_key
+from exo.plan import RunSpec, check_plan, plan, plan_hash
 from exo.progress import SILENT, Progress
 from exo.simulator import make_case, simulate
 from exo.stage import CachedStage
@@ -89,25 +90,8 @@ def rollout(spec: RunSpec, cfg_json: str, learner: Learner | None = None) -> dic
     With a learner, the learner drives and the targets are the expert's labels."""
     cfg, ctl = _worker_controller(cfg_json, learner)
     run = simulate(run_case(cfg, spec), ctl, ctl.kernels)
-    s = run.series
-    n = run.n_steps
-    T_R = s["T_R"]  # what was applied
-    T_R_prev = np.vstack([np.zeros((1, 3)), T_R[:-1]]) if n else np.zeros((0, 3))
-    out = {key: s[src].astype(dt) for key, (src, dt) in SAMPLE_FIELDS.items()}
-    if learner is not None:
-        out["T_R"] = ctl.labels[:n].astype(np.float32)
-    out.update(
-        T_R_prev=T_R_prev.astype(np.float32),
-        t=s["t"].astype(np.float32),
-        control_step=np.full(n, spec.control_step, np.float32),
-        run_id=np.full(n, spec.run_id, np.int32),
-        solver_status=s["solver_status"].astype(np.int8),
-        solver_iterations=s["solver_iterations"].astype(np.int16),
-        solver_time=s["solver_time"].astype(np.float32),
-    )
-    out["_outcome"] = np.array(run.outcome)
-    out["_reason"] = np.array(run.reason)
-    return out
+    labels = ctl.labels if learner is not None else None
+    return rollout_samples(run.series, run.n_steps, spec, run.outcome, run.reason, labels)
 
 
 # -- executors --------------------------------------------------------------------------
@@ -119,18 +103,30 @@ def _local_results(todo: list[RunSpec], cfg_json: str, workers: int,
                           workers, init_worker, (cfg_json, learner))
 
 
+EXECUTORS = ("local", "dask")
+
+
+def check_executor(executor: str, scheduler: str | None) -> None:
+    """One line for an unknown executor, or a scheduler without the Dask executor."""
+    if executor not in EXECUTORS:
+        raise ExoError(f"executor: must be local or dask (got {executor!r})", argument="executor")
+    if scheduler and executor != "dask":
+        raise ExoError("scheduler: only meaningful with the dask executor", argument="scheduler")
+
+
 def connect_dask(scheduler: str | None, workers: int):
     """A Dask client: the given scheduler, or a local cluster of ``workers`` processes."""
     try:
         from dask.distributed import Client, LocalCluster  # optional: the cluster extra
     except ImportError:
-        raise ExoError("--executor dask needs dask.distributed: pip install 'exo[cluster]'") from None
+        raise ExoError("executor: dask needs dask.distributed: pip install 'exo[cluster]'",
+                       argument="executor") from None
     if scheduler:
         try:
             return Client(scheduler, timeout="5s"), None
         except (OSError, TimeoutError) as exc:
-            raise ExoError(f"--scheduler {scheduler}: cannot reach the Dask scheduler "
-                           f"({type(exc).__name__})") from None
+            raise ExoError(f"scheduler: cannot reach the Dask scheduler at {scheduler} "
+                           f"({type(exc).__name__})", argument="scheduler") from None
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                            dashboard_address=None)
     return Client(cluster), cluster
@@ -178,20 +174,19 @@ def _load_shard(work: Path, run_id: int) -> dict | None:
         return None
 
 
-def build_dataset(stage: CachedStage, cfg: ExoConfig, specs: list[RunSpec], *, config: dict,
+def build_dataset(stage: CachedStage, cfg: ExoConfig, specs: list[RunSpec], *,
                   upstream: dict | None = None, learner: Learner | None = None,
                   workers: int | None = None, executor: str = "local",
                   scheduler: str | None = None, force: bool = False,
                   progress: Progress = SILENT) -> tuple[Path, dict]:
     """Roll ``specs`` out (the expert, or ``learner`` labelled by it), in parallel and
     resumable, into ``stage``'s ``dataset.h5``; the shared body of gen-data and of every
-    DAgger round.  ``config`` is what the manifest records of the config; ``progress``
+    DAgger round; ``progress``
     gets the phase ``rollouts`` (runs, the resumed ones done) with the ``samples`` so far."""
     if (cached := stage.cached(force)) is not None:
         return stage.folder, cached
     workers = resolve_workers(workers)
-    if executor not in ("local", "dask"):
-        raise ExoError(f"--executor: must be local or dask (got {executor!r})")
+    check_executor(executor, scheduler)
     work = stage.begin()
     # every check that can fail comes before anything on disk is touched
     client = cluster = None
@@ -241,4 +236,18 @@ def build_dataset(stage: CachedStage, cfg: ExoConfig, specs: list[RunSpec], *, c
                 "samples_per_s": ((done_samples - resumed_samples) / gen_wall) if todo else None,
                 **counts}
 
-    return stage.folder, stage.publish(build, config=config, upstream=upstream)
+    return stage.folder, stage.publish(build, cfg=cfg, upstream=upstream)
+
+
+def generate(cfg: ExoConfig, *, root: Path | None = None, workers: int | None = None,
+             executor: str = "local", scheduler: str | None = None, force: bool = False,
+             progress: Progress = SILENT) -> tuple[Path, dict]:
+    """gen-data's dataset: the config's plan rolled out by the expert (or the cached one).
+
+    Raises :class:`ExoError` before any work for a zero-run plan, a bad executor, an
+    unwritable output folder or an unreachable scheduler.
+    """
+    specs = plan(cfg)
+    check_plan(specs)
+    return build_dataset(GEN_DATA.open(data_key(cfg), root), cfg, specs, workers=workers,
+                         executor=executor, scheduler=scheduler, force=force, progress=progress)

@@ -36,15 +36,16 @@ from exo.progress import SILENT, Progress
 
 
 def resolve_device(device: str) -> str:
+    """``cpu``, ``cuda`` or ``auto`` (CUDA when available) → the torch device to use."""
     import torch  # optional: the train extra; inference never needs it
 
     if device == "auto":
         return "cuda" if torch.cuda.is_available() else "cpu"
     if device == "cuda" and not torch.cuda.is_available():
-        raise ExoError("--device cuda: CUDA is not available on this machine (torch "
-                       f"{torch.__version__}); use --device cpu or auto")
+        raise ExoError("device: cuda is not available on this machine (torch "
+                       f"{torch.__version__}); use cpu or auto", argument="device")
     if device not in ("cpu", "cuda"):
-        raise ExoError(f"--device: must be cpu, cuda or auto (got {device!r})")
+        raise ExoError(f"device: must be cpu, cuda or auto (got {device!r})", argument="device")
     return device
 
 

@@ -58,9 +58,9 @@ def simulate(
     prepare_kernels(cfg)
     warn(stage.preflight(cfg))
     with console.status("simulating (first use compiles the NMPC kernels, ~1 min)..."):
-        folder, _ = stage.run(cfg, force=force)
-    render.print_simulation(json.loads((folder / "summary.json").read_text()))
-    console.print(f"artifacts: {folder}")
+        folder, m = stage.run(cfg, force=force)
+    render.print_outcome(folder, m, lambda: render.print_simulation(
+        json.loads((folder / "summary.json").read_text())))
 
 
 @user_errors
@@ -110,16 +110,15 @@ def gen_data(
     set_: SetOpt = None,
 ) -> None:
     """Generate the NMPC closed-loop dataset (plan, parallel rollouts, resumable)."""
+    from exo.plan import check_plan, plan
+    from exo.rollouts import check_executor
     from stages import gen_data as stage
 
     check_workers(workers)
-    if executor not in ("local", "dask"):
-        raise ExoError(f"--executor: must be local or dask (got {executor!r})")
-    if scheduler and executor != "dask":
-        raise ExoError("--scheduler: only meaningful with --executor dask")
+    check_executor(executor, scheduler)
     cfg = load(config, list(set_ or []))
-    specs = stage.plan(cfg)
-    stage.check_plan(specs)
+    specs = plan(cfg)
+    check_plan(specs)
     check_writable("gen-data")
     render.print_plan(specs)
 
@@ -127,7 +126,7 @@ def gen_data(
         prepare_kernels(cfg)
         warn(stage.preflight(cfg, specs))
 
-    bar = StageProgress("rollouts", on_first_start=before_rollouts)
+    bar = StageProgress(on_first_start=before_rollouts)
     folder, m = interruptible(bar, "finished rollouts are", lambda: stage.run(
         cfg, workers=workers, executor=executor, scheduler=scheduler, force=force,
         progress=bar))
@@ -151,7 +150,7 @@ def train(
     cfg = load(config, list(set_ or []))
     dataset = dataset or dataset_path(cfg)
     stage.check_inputs(cfg, dataset, device)  # before the progress bar
-    bar = StageProgress("train")
+    bar = StageProgress()
     folder, m = interruptible(bar, "the last checkpoint is", lambda: stage.run(
         cfg, dataset=dataset, device=device, force=force, progress=bar))
     render.print_outcome(folder, m, lambda: render.print_training(m),
@@ -179,7 +178,7 @@ def dagger(
     load_policy(model, cfg)  # input set and architecture checked before any work
     check_writable("dagger-round")
     prepare_kernels(cfg)
-    bar = StageProgress("dagger")
+    bar = StageProgress()
     folder, m = interruptible(bar, "finished rollouts, checkpoints and population tasks are",
                               lambda: stage.run(cfg, dataset=dataset_path(cfg), model=model,
                                                 workers=workers, force=force, progress=bar))
@@ -209,7 +208,7 @@ def evaluate(
     load_policy(model, cfg)  # input set and architecture checked before any work
     prepare_kernels(cfg)
     warn(stage.preflight(cfg))
-    bar = StageProgress("evaluate")
+    bar = StageProgress()
     folder, manifest = interruptible(bar, "finished population tasks are", lambda: stage.run(
         cfg, model=model, force=force, workers=workers, progress=bar))
     render.print_outcome(folder, manifest, lambda: render.print_evaluation(stage.read_metrics(folder)))
@@ -231,10 +230,10 @@ def report(
     require(Path(model) / "history.json", "train")
     ev = evaluate_folder(cfg, Path(model))
     dagger = dagger_folder(cfg) if cfg.dagger.rounds > 0 else None
-    folder, _ = stage.run(train_folder=Path(model), evaluate_folder=ev, dagger_folder=dagger,
-                          goals_expected=cfg.report.goals_expected, force=force)
-    render.print_report(json.loads((folder / "table.json").read_text()))
-    console.print(f"report: {folder / 'report.md'} (and report.html)")
+    folder, m = stage.run(cfg, train_folder=Path(model), evaluate_folder=ev,
+                          dagger_folder=dagger, force=force)
+    render.print_outcome(folder, m, lambda: render.print_report(
+        json.loads((folder / "table.json").read_text())), files="report.md, report.html")
 
 
 @user_errors
@@ -259,11 +258,9 @@ def export(
     results = evaluate_folder(cfg, Path(model)) / "results.h5" if verify else None
     folder, m = stage.run(cfg, model=model, precision=precision, verify=verify, results=results,
                           out=out, force=force, fmt=fmt)
-    if m.get("cached"):
-        console.print(f"cached: {folder}")
-    render.print_export(m, precision)
     files = [p.name for p in sorted(folder.iterdir()) if p.suffix in (".h", ".c", ".onnx")]
-    console.print(f"artifacts: {folder} ({', '.join(files)})")
+    render.print_outcome(folder, m, lambda: render.print_export(m, precision),
+                         files=", ".join(files))
 
 
 COMMANDS = {"gen-data": gen_data, "train": train, "dagger": dagger, "evaluate": evaluate,

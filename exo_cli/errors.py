@@ -64,7 +64,7 @@ def user_errors(fn):
         try:
             return fn(*args, **kwargs)
         except ExoError as exc:
-            for line in error_lines(exc, kwargs.get("config", "CONFIG"), kwargs.get("set_") or []):
+            for line in error_lines(exc, kwargs["config"], kwargs.get("set_") or []):
                 error(line)
             raise typer.Exit(2) from None
         except KeyboardInterrupt:

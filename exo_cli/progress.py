@@ -24,8 +24,7 @@ class LogProgress:
     """Progress for a log (output not a terminal): one line each time another 5 % is done,
     with the counts, the fields (rate) and the elapsed time and ETA."""
 
-    def __init__(self, label: str):
-        self.label = label
+    def __init__(self):
         self.tasks: dict[int, dict] = {}
 
     def __enter__(self):
@@ -61,11 +60,11 @@ def clock(s: float) -> str:
     return f"{int(s // 60)}:{int(s % 60):02d}"
 
 
-def progress(label: str, *fields: str):
-    """A rich progress bar on a terminal, :class:`LogProgress` lines otherwise; ``fields``:
-    task fields shown after the counts (e.g. ``"rate"``)."""
+def progress(*fields: str):
+    """A rich progress bar on a terminal, :class:`LogProgress` lines otherwise, each task
+    named by its description; ``fields``: task fields shown after the counts."""
     if not console.is_terminal:
-        return LogProgress(label)
+        return LogProgress()
     columns = [TextColumn(f"{{task.fields[{f}]}}") for f in fields]
     return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), *columns,
                     TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=console)
@@ -88,8 +87,8 @@ class StageProgress:
     per 5 %).  ``on_first_start`` runs once, when the stage starts real work (after its
     cache check: a cached artifact never triggers it)."""
 
-    def __init__(self, label: str, on_first_start=None):
-        self.bar = progress(label, "info")
+    def __init__(self, on_first_start=None):
+        self.bar = progress("info")
         self.on_first_start = on_first_start
         self.task: int | None = None
         self.t0 = 0.0

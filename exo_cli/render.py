@@ -47,15 +47,15 @@ def say_replaced(manifest: dict) -> None:
         warn([f"the cached artifact was damaged ({'; '.join(damage)}); rebuilt it"])
 
 
-def print_outcome(folder, manifest: dict, show, why_cached: str = "") -> None:
+def print_outcome(folder, manifest: dict, show, why_cached: str = "", files: str = "") -> None:
     """What every stage command prints at its end: a rebuilt damaged artifact, whether the
     result was cached (``why_cached`` says on what), the stage's own table (``show()``),
-    and where the artifact is."""
+    and where the artifact is (with ``files``, which of its files matter)."""
     say_replaced(manifest)
     if manifest.get("cached"):
         console.print(f"cached: {folder}{f' ({why_cached})' if why_cached else ''}")
     show()
-    console.print(f"artifacts: {folder}")
+    console.print(f"artifacts: {folder}{f' ({files})' if files else ''}")
 
 
 def print_simulation(s: dict) -> None:

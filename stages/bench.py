@@ -22,10 +22,8 @@ from exo.kernels import load_kernels
 from exo.machine import cpu_model
 from exo.network import build_mlp, input_width
 from exo.nmpc import ipopt_replay
-from exo.pipeline import GEN_DATA, data_key
-from exo.plan import plan
 from exo.policy import CPolicy, NumpyPolicy
-from exo.rollouts import build_dataset
+from exo.rollouts import generate
 from exo.simulator import Observation, make_case, simulate
 from exo.training import mse_full
 
@@ -77,9 +75,7 @@ def gen_data_bench(cfg: ExoConfig, workers: int | None = None) -> dict:
         kernels = artifacts_root().resolve() / "kernels"
         if kernels.is_dir():
             (root / "kernels").symlink_to(kernels)
-        _, m = build_dataset(GEN_DATA.open(data_key(sliced), root), sliced, plan(sliced),
-                             config=GEN_DATA.config(sliced), workers=workers or os.cpu_count(),
-                             force=True)
+        _, m = generate(sliced, root=root, workers=workers or os.cpu_count(), force=True)
     return {"slice": GEN_SLICE, "runs": m["runs"], "samples": m["samples"],
             "workers": m["workers"], "generation_s": m["generation_wall_time_s"],
             "samples_per_s": m["samples_per_s"], "total_s": m["wall_time_s"]}

@@ -34,9 +34,9 @@ from pathlib import Path
 
 from exo import population
 from exo.config import ExoConfig
-from exo.controllers import LEARNED
 from exo.dataset import dataset_hash
 from exo.errors import ExoError
+from exo.names import LEARNED
 from exo.parallel import resolve_workers
 from exo.pipeline import DAGGER, DAGGER_ROUND, round_key, round_train_config, summary_key
 from exo.plan import sample_plan
@@ -76,7 +76,6 @@ def run(cfg: ExoConfig, *, dataset: Path, model: Path, workers: int | None = Non
         in_round = Prefixed(progress, f"round {r}: ")
         folder, man = build_dataset(
             DAGGER_ROUND.open(key, root), cfg, specs, learner=learner,
-            config=DAGGER_ROUND.config(cfg),
             upstream={"model": learner.key, "datasets": "+".join(hashes)},
             workers=workers, force=force, progress=in_round)
         if man.get("replaced_damaged_artifact"):

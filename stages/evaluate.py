@@ -26,12 +26,13 @@ import numpy as np
 
 from exo import __version__, population
 from exo.config import ExoConfig, resolved_dict
-from exo.controllers import CONTROLLERS, make_controller
+from exo.controllers import make_controller
 from exo.h5io import write_run
 from exo.kernels import load_kernels
 from exo.machine import cpu_model
 from exo.metrics import run_metrics
 from exo.model import JOINTS
+from exo.names import CONTROLLERS
 from exo.nmpc import ipopt_replay
 from exo.parallel import resolve_workers
 from exo.pipeline import EVALUATE, evaluate_key

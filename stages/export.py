@@ -2,7 +2,7 @@
 evaluated.
 
 Layout under ``<artifacts>/export/<key>/`` (``key`` covers the model's files, the
-``hybrid`` and ``straps`` sections, the precision and the package version)::
+``hybrid`` section, the strap lever arms, the precision, the format and the package version)::
 
     exo_hybrid.h    the API, every input (name, unit, order), the gains, the lever arms,
                     the training envelope (per-input min/max) and the model hash
@@ -25,7 +25,6 @@ replay: :mod:`exo.export_check`; ONNX: :mod:`exo.onnx_export`.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from exo.c_export import CTYPE, render, sizes
@@ -100,5 +99,3 @@ def run(cfg: ExoConfig, *, model: Path, precision: str = "float32", verify: bool
     return stage.folder, stage.publish(build, cfg=cfg, upstream={"model": mh})
 
 
-def manifest_json(folder: Path) -> dict:
-    return json.loads((folder / "manifest.json").read_text())

@@ -18,10 +18,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from exo.config import ExoConfig
-from exo.pipeline import GEN_DATA, data_key
-from exo.plan import RunSpec, check_plan, plan
+from exo.plan import RunSpec
 from exo.progress import SILENT, Progress
-from exo.rollouts import build_dataset
+from exo.rollouts import generate
 from exo.stability import loop_warnings
 
 
@@ -38,8 +37,5 @@ def run(cfg: ExoConfig, *, workers: int | None = None, executor: str = "local",
     Raises :class:`ExoError` before any work for a zero-run plan, an unwritable output
     folder or an unreachable scheduler.
     """
-    specs = plan(cfg)
-    check_plan(specs)
-    return build_dataset(GEN_DATA.open(data_key(cfg), root), cfg, specs,
-                         config=GEN_DATA.config(cfg), workers=workers, executor=executor,
-                         scheduler=scheduler, force=force, progress=progress)
+    return generate(cfg, root=root, workers=workers, executor=executor, scheduler=scheduler,
+                    force=force, progress=progress)

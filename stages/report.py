@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from exo import __version__
+from exo.config import ExoConfig
 from exo.figures import (
     case_title,
     fig_dagger,
@@ -37,7 +38,6 @@ from exo.figures import (
     fig_states,
     fig_tracking,
     fig_training,
-    map_grid,
 )
 from exo.goals import goals, population_goals, round_goals
 from exo.h5io import read_group
@@ -52,13 +52,6 @@ from exo.summaries import (
     paper_table,
     with_round_zero_training,
 )
-
-_map_grid = map_grid  # the names this module had before the figures moved to exo.figures
-
-
-def envelope_rows(pop: dict) -> list[list[str]]:
-    """The rows of :func:`exo.summaries.envelope_table` (the name this module had)."""
-    return envelope_table(pop)[1]
 
 
 def dagger_blocks(summary: dict, pop: dict, figure: bool = True) -> list[tuple]:
@@ -100,7 +93,7 @@ def _figures(tmp: Path, history: list[dict], runs: dict[str, dict], metrics: dic
 
 
 def _blocks(metrics: dict, tman: dict, dagger: dict | None, expected: bool,
-            dagger_figure: bool) -> list[tuple]:
+            dagger_figure: bool, pgoals: list[tuple[str, str, bool]]) -> list[tuple]:
     """The report's text, tables and figure references, in order (:mod:`exo.markup`)."""
     case = metrics["case"]
     cfg_name = metrics.get("config_name", "?")
@@ -145,7 +138,6 @@ def _blocks(metrics: dict, tman: dict, dagger: dict | None, expected: bool,
                         f"ankle / knee / hip. Error figures stand on the stable cells only; "
                         f"diverged runs are counted, never averaged."))
     blocks.append(("table", *envelope_table(pop)))
-    pgoals = population_goals(pop)
     if pgoals:
         blocks.append(("p", "Population goals (learned controllers that hold across the adult "
                             "population):"))
@@ -164,16 +156,16 @@ def _blocks(metrics: dict, tman: dict, dagger: dict | None, expected: bool,
     return blocks
 
 
-def run(*, train_folder: Path, evaluate_folder: Path, dagger_folder: Path | None = None,
-        goals_expected: bool = True, root: Path | None = None,
+def run(cfg: ExoConfig, *, train_folder: Path, evaluate_folder: Path,
+        dagger_folder: Path | None = None, root: Path | None = None,
         force: bool = False) -> tuple[Path, dict]:
     """Write the report of a trained model's evaluation (and DAgger rounds).
 
-    ``goals_expected`` (the config's ``report.goals_expected``): whether a missed goal is a
-    failure ("NO") or expected of a shrunken config ("no (not expected here)").  It is not
-    in the key (the key is the upstream artifacts'); a cached report made with the other
-    setting is rewritten.
+    Of ``cfg`` the report reads only ``report.goals_expected``: whether a missed goal is a
+    failure ("NO") or expected of a shrunken config ("no (not expected here)"); it is in the
+    key with the upstream artifacts' keys.
     """
+    goals_expected = cfg.report.goals_expected
     history = json.loads((train_folder / "history.json").read_text())
     tman = json.loads((train_folder / "manifest.json").read_text())
     metrics = json.loads((evaluate_folder / "metrics.json").read_text())
@@ -182,31 +174,30 @@ def run(*, train_folder: Path, evaluate_folder: Path, dagger_folder: Path | None
     if dagger_folder is not None:
         dagger = json.loads((dagger_folder / "summary.json").read_text())
         dagger["key"] = json.loads((dagger_folder / "manifest.json").read_text())["key"]
-    key = report_key(tman["key"], metrics["key"], dagger["key"] if dagger else None)
+    key = report_key(cfg, tman["key"], metrics["key"], dagger["key"] if dagger else None)
     stage = REPORT.open(key, root)
-    cached = stage.cached(force)
-    if cached is not None and cached.get("goals_expected", True) == goals_expected:
+    if (cached := stage.cached(force)) is not None:
         return stage.folder, cached
     stage.begin()
     runs = {k: read_group(results, f"unseen/{k}") for k in ("nmpc", "nmpc-dnn", "hybrid", "none")}
 
     def build(tmp: Path) -> dict:
         dagger_figure = _figures(tmp, history, runs, metrics, dagger)
-        blocks = _blocks(metrics, tman, dagger, goals_expected, dagger_figure)
+        pgoals = population_goals(metrics["population"])
+        blocks = _blocks(metrics, tman, dagger, goals_expected, dagger_figure, pgoals)
         md, ht = render(blocks, "exo report — Hybrid NMPC-DNN-PI, paper vs this run", tmp)
         (tmp / "report.md").write_text(md)
         (tmp / "report.html").write_text(ht)
         head, rows = paper_table(metrics, tman)
         (tmp / "table.json").write_text(json.dumps({"head": head, "rows": rows,
                                                     "goals": goals(metrics, tman),
-                                                    "population_goals": population_goals(
-                                                        metrics["population"]),
+                                                    "population_goals": pgoals,
                                                     "goals_expected": goals_expected,
                                                     "config_name": metrics.get("config_name", "?")},
                                                    indent=2))
-        return {"report": "report.md", "goals_expected": goals_expected}
+        return {"report": "report.md"}
 
-    return stage.folder, stage.publish(build, upstream={
+    return stage.folder, stage.publish(build, cfg=cfg, upstream={
         "train": tman["key"], "evaluate": metrics["key"],
         **({"dagger": dagger["key"]} if dagger else {}),
         "dataset": tman.get("dataset_hash"), "model": metrics.get("model_hash")})

@@ -41,7 +41,7 @@ def summarize(run: RunResult, alone: RunResult) -> dict:
 
 
 def plot_run(run: RunResult, alone: RunResult, path: Path) -> None:
-    import matplotlib
+    import matplotlib  # heavy: imported only when a figure is drawn
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

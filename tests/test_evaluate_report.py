@@ -192,8 +192,8 @@ def test_anti_windup_bounds_the_integral_under_saturation(pipeline):
 
 def test_goals_expected_comes_from_the_config(pipeline):
     """smoke.yaml sets report.goals_expected: false: its misses read "no (not expected
-    here)"; overriding it to true rewrites the same report (its key is the upstream
-    artifacts') with misses as "NO"; the default run afterwards restores it."""
+    here)"; overriding it to true makes another report (the setting is in the report's key)
+    with misses as "NO", and leaves the first one as it was."""
     env = pipeline["env"]
     rep = pipeline["report"]
     assert "paper vs this run" in pipeline["out"]["report"]
@@ -206,11 +206,12 @@ def test_goals_expected_comes_from_the_config(pipeline):
     assert md.count("no (not expected here)") == len(missed)
     p = run_exo("report", "--config", str(SMOKE), "--set", "report.goals_expected=true", env=env)
     assert p.returncode == 0, p.stderr
-    assert "shrunken run" not in p.stdout and rep.name in p.stdout.replace("\n", "")
-    assert json.loads((rep / "table.json").read_text())["goals_expected"] is True
-    md = (rep / "report.md").read_text()
+    assert "shrunken run" not in p.stdout and rep.name not in p.stdout.replace("\n", "")
+    other = next(f for f in rep.parent.iterdir() if not f.name.startswith(".") and f != rep)
+    assert json.loads((other / "table.json").read_text())["goals_expected"] is True
+    md = (other / "report.md").read_text()
     assert "not expected" not in md
     assert sum(ln.endswith("| NO |") for ln in md.splitlines()) >= len(missed)
-    p = run_exo("report", "--config", str(SMOKE), env=env)
-    assert p.returncode == 0 and "shrunken run" in p.stdout, p.stderr
     assert json.loads((rep / "table.json").read_text())["goals_expected"] is False
+    p = run_exo("report", "--config", str(SMOKE), env=env)  # the first one, as it was
+    assert p.returncode == 0 and "shrunken run" in p.stdout and rep.name in p.stdout.replace("\n", "")

@@ -123,7 +123,7 @@ def test_bad_input_one_line_and_nothing_lost(root, tmp_path):
     before = (folder / "dataset.h5").read_bytes()
     _one_line_error(exo("gen-data", "--config", str(SMOKE), "--executor", "dask",
                         "--scheduler", "tcp://127.0.0.1:1", "--force", root=root),
-                    "tcp://127.0.0.1:1: cannot reach the Dask scheduler")
+                    "--scheduler: cannot reach the Dask scheduler at tcp://127.0.0.1:1")
     _one_line_error(exo("gen-data", "--config", str(SMOKE), "--set", "dataset.trajectories=[]",
                         root=root), "zero runs")
     if os.geteuid() == 0:  # root ignores permission bits: use a folder no one can create

@@ -11,10 +11,11 @@ from conftest import REPO, SMOKE, run_exo
 from exo import population
 from exo.config import Hybrid, load_config
 from exo.controllers import NmpcController, PiOnBase
+from exo.figures import fig_population, map_grid
 from exo.metrics import rms
 from exo.simulator import make_case, simulate
 from exo.stability import loop_warnings
-from stages.report import _map_grid, envelope_rows, fig_population
+from exo.summaries import envelope_table
 
 CORNERS = [(1.45, 18.0), (1.45, 35.0), (2.00, 18.0), (2.00, 35.0)]
 
@@ -129,9 +130,9 @@ def test_a_diverged_run_is_named_counted_and_never_averaged(smoke_cfg, tmp_path)
     assert env["max_worst_relative_error"][2] == pytest.approx(0.08)
     assert pop["envelope"]["nmpc"]["stable_cells"] == 8
     # the report marks it: the envelope table counts it, the map draws it as diverged
-    rows = envelope_rows(pop)
+    rows = envelope_table(pop)[1]
     assert rows[1][1].startswith("7/8") and rows[1][3] == "1/8"
-    _, _, grid, diverged = _map_grid(pop, "hybrid", "cycle")
+    _, _, grid, diverged = map_grid(pop, "hybrid", "cycle")
     assert diverged.sum() == 1 and np.isnan(grid[diverged]).all()
     fig_population(pop, "cycle", tmp_path / "map.png")
     assert (tmp_path / "map.png").stat().st_size > 5000

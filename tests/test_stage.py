@@ -38,7 +38,10 @@ def test_every_registered_stage_reads_fields_the_config_has(spec, smoke_cfg):
     assert set(spec.config(smoke_cfg)) == {p.split(".")[0] for p in spec.reads}
 
 
-def test_publish_then_reopen_is_a_verified_cache_hit(spec, tmp_path):
+def test_publish_then_reopen_is_a_verified_cache_hit(tmp_path):
+    """The protocol is the same object for every stage (the registered specs differ only in
+    what they read, tested above), so one spec stands for all here and below."""
+    spec = StageSpec("any")
     stage = spec.open("k1", tmp_path)
     assert stage.cached() is None and stage.damage == []
     assert stage.begin() == stage.folder.with_name("k1.partial")

@@ -135,4 +135,4 @@ def test_bad_input_one_clear_line(root, tmp_path):
         p = run_exo("train", "--config", SMOKE, "--device", "cuda", root=root)
         assert p.returncode == 2
         lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
-        assert len(lines) == 1 and "CUDA is not available" in lines[0], p.stderr
+        assert len(lines) == 1 and "--device: cuda is not available" in lines[0], p.stderr

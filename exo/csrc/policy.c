@@ -3,7 +3,7 @@
  * torque, the Hybrid NMPC-DNN-PI step that joins them, and the runtime guard.
  *
  * The part between the "exo:shared" markers is also the body of the exported controller:
- * `exo export` (stages/export.py) copies it into exo_hybrid.c, so the network's layer and
+ * `exo export` (exo/c_export.py, through exo.policy.shared_c_source) copies it into exo_hybrid.c, so the network's layer and
  * Eq. 10 are written once (the export chains its layers in straight-line calls, which the
  * compiler specialises to each layer's sizes).  That part is written in exo_real (double
  * here, the export's precision there), with integer literals (exact in either type), the
