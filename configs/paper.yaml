@@ -1,6 +1,6 @@
 # The paper's experiment (Aliyari & Vossoughi, arXiv 2510.00188) with the defaults of
-# ../shared/SPEC.md for what the paper leaves out.  Units: SI, angles in degrees where the
-# key says _deg.  Every field is documented in exo/config.py.
+# docs/SPEC.md for what the paper leaves out.  Units: SI, angles in degrees where the
+# key says _deg.  Every field is documented in exo/schema.py.
 name: paper
 
 human:

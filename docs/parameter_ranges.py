@@ -1,4 +1,4 @@
-"""Where the defaults hold: the NMPC loop over the parameters a user changes (issue 8).
+"""Where the defaults hold: the NMPC loop over the parameters a user changes.
 
 Run: ``.venv/bin/python docs/parameter_ranges.py`` (about a minute).  One setting at a time
 is changed from ``configs/paper.yaml`` — the exoskeleton's link masses × 0.5–2, strap

@@ -222,7 +222,7 @@ def summarize(cfg: ExoConfig, cells: list[Cell], runs: list[dict]) -> dict:
 
 
 def goals(cells: list[dict], controllers) -> dict:
-    """Issue 9's population goals, measured: the learned controllers' stability on the
+    """The population goals, measured: the learned controllers' stability on the
     cells where the NMPC is stable, and the hybrid's mean RMS(T_int − T_intd) over NMPC +
     PI's on every cell both are stable on, per joint (the worst ratio and how many cells
     exceed 1.5)."""

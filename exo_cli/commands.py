@@ -182,6 +182,7 @@ def dagger(
     folder, m = interruptible(bar, "finished rollouts, checkpoints and population tasks are",
                               lambda: stage.run(cfg, dataset=dataset_path(cfg), model=model,
                                                 workers=workers, force=force, progress=bar))
+
     def show():
         render.print_dagger(stage.read_summary(folder))
         console.print(f"final model: {m['final_model']}")
