@@ -20,6 +20,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+from filelock import FileLock, Timeout
+
 from exo import __version__
 from exo.errors import ExoError
 from exo.machine import cpu_model
@@ -64,6 +66,67 @@ def atomic_dir(final: Path) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def lock_path(folder: Path) -> Path:
+    """``<parent>/.<name>.lock``: the lock of an artifact folder, held by the one process
+    that builds it (its ``.partial`` work and its publishing)."""
+    return folder.with_name(f".{folder.name}.lock")
+
+
+@contextmanager
+def artifact_lock(folder: Path, on_wait: Callable[[str], None] | None = None) -> Iterator[None]:
+    """Hold ``folder``'s lock for the block; if another process holds it, say so through
+    ``on_wait`` and wait.  An ``fcntl`` lock: the kernel drops it when its holder exits, so a
+    killed process never leaves a lock that blocks (on a network file system without
+    ``flock`` two machines are not kept apart)."""
+    ensure_writable(folder.parent)
+    lock = FileLock(lock_path(folder))
+    try:
+        lock.acquire(timeout=0)
+    except Timeout:
+        if on_wait is not None:
+            on_wait(f"{folder}: another process is building this artifact; waiting for it "
+                    "(Ctrl-C to stop waiting)")
+        lock.acquire()
+    try:
+        yield
+    finally:
+        lock.release()
+
+
+def is_locked(folder: Path) -> bool:
+    """Whether a process holds ``folder``'s lock now (this one included, through another
+    lock object)."""
+    path = lock_path(folder)
+    if not path.exists():
+        return False
+    lock = FileLock(path)
+    try:
+        lock.acquire(timeout=0)
+    except Timeout:
+        return True
+    lock.release()
+    return False
+
+
+def free_bytes(folder: Path) -> int:
+    """Free bytes on the file system that holds ``folder`` (or its nearest existing
+    ancestor)."""
+    path = Path(folder)
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    return shutil.disk_usage(path).free
+
+
+def require_space(folder: Path, needed: int, what: str) -> None:
+    """One line, before any work, when ``folder``'s file system has less than ``needed``
+    bytes free (``what``: what the bytes are for)."""
+    free = free_bytes(folder)
+    if free < needed:
+        raise ExoError(f"{folder}: {free / 1e6:,.0f} MB free, {what} needs about "
+                       f"{needed / 1e6:,.0f} MB; free some space or set EXO_ARTIFACTS to "
+                       "another disk")
 
 
 MANIFEST = "manifest.json"

@@ -4,20 +4,27 @@ A stage is declared by a :class:`StageSpec` (its folder name, the config fields 
 those it ignores) and run through a :class:`CachedStage`, which owns the protocol::
 
     spec.key(cfg, **inputs)        content hash of what the stage reads + upstream hashes
-    stage = spec.open(key, root)   <root>/<name>/<key>/: verified against its manifest
-    stage.cached(force)            the manifest when intact and not forced, else None
-    stage.begin()                  the output folder is writable (one-line error otherwise)
-    stage.work                     <key>.partial/: finished pieces of an interrupted run
-    stage.publish(build, ...)      build into a temporary folder, manifest, rename, cleanup
+    with spec.open(key, root) as stage:   <root>/<name>/<key>/, locked for this process
+        stage.cached(force)        the manifest when intact and not forced, else None
+        stage.begin()              the output folder is writable (one-line error otherwise)
+        stage.work                 <key>.partial/: finished pieces of an interrupted run
+        stage.require_space(n)     one line when the disk has less than n bytes free
+        stage.publish(build, ...)  build into a temporary folder, manifest, rename, cleanup
 
 so a stage implements only its computation and its ``build(tmp) -> manifest fields``.  A
 damaged artifact (a file whose size or checksum differs from the manifest) is rebuilt and
 the new manifest says what was wrong with the old one; the ``.partial`` folder survives
 ``--force`` and Ctrl-C, so a resumed run reuses what was finished for the same key.
+
+One process builds an artifact at a time: a second command for the same artifact waits for
+the first (saying so) and then finds its result cached; two commands for different
+artifacts run side by side.  A full disk ends the stage in one line, the finished pieces
+kept for the next run and every published artifact intact.
 """
 
 from __future__ import annotations
 
+import errno
 import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -25,8 +32,18 @@ from pathlib import Path
 from typing import Any
 
 from exo import __version__
-from exo.artifacts import check_cached, ensure_writable, publish, stage_dir
+from exo.artifacts import (
+    Cached,
+    artifact_lock,
+    check_cached,
+    ensure_writable,
+    publish,
+    require_space,
+    stage_dir,
+)
 from exo.config import ExoConfig, content_hash, stage_config
+from exo.errors import ExoError
+from exo.progress import SILENT, Progress
 
 
 @dataclass(frozen=True)
@@ -64,17 +81,46 @@ class StageSpec:
     def folder(self, key: str, root: Path | None = None) -> Path:
         return stage_dir(self.name, key, root)
 
-    def open(self, key: str, root: Path | None = None, folder: Path | None = None) -> CachedStage:
-        """The stage's artifact at ``key`` (or at an explicit ``folder``)."""
-        return CachedStage(self, key, folder or self.folder(key, root))
+    def open(self, key: str, root: Path | None = None, folder: Path | None = None,
+             progress: Progress = SILENT) -> CachedStage:
+        """The stage's artifact at ``key`` (or at an explicit ``folder``); use it as a
+        context manager (``with``), which holds the artifact's lock (a wait is noted on
+        ``progress``)."""
+        return CachedStage(self, key, folder or self.folder(key, root), progress)
 
 
 class CachedStage:
-    """One artifact of one stage: found and verified on creation, published once."""
+    """One artifact of one stage: locked, found and verified, published once."""
 
-    def __init__(self, spec: StageSpec, key: str, folder: Path):
-        self.spec, self.key, self.folder = spec, key, folder
-        self.found = check_cached(folder)
+    def __init__(self, spec: StageSpec, key: str, folder: Path, progress: Progress = SILENT):
+        self.spec, self.key, self.folder, self.progress = spec, key, folder, progress
+        self._found: Cached | None = None
+        self._lock = None
+
+    def __enter__(self) -> CachedStage:
+        self._lock = artifact_lock(self.folder, self.progress.note)
+        self._lock.__enter__()
+        self._found = None  # looked up under the lock: what another process published counts
+        return self
+
+    def __exit__(self, kind, exc, tb) -> bool:
+        lock, self._lock = self._lock, None
+        try:
+            if isinstance(exc, OSError) and exc.errno == errno.ENOSPC:
+                raise ExoError(f"{self.folder.parent}: no space left on the device; the finished "
+                               f"pieces are kept in {self.work} and every published artifact is "
+                               "intact: free some space, then run the same command again") from None
+        finally:
+            if lock is not None:
+                lock.__exit__(kind, exc, tb)
+        return False
+
+    @property
+    def found(self) -> Cached:
+        """What is at the artifact's place (looked up once, under the lock when held)."""
+        if self._found is None:
+            self._found = check_cached(self.folder)
+        return self._found
 
     @property
     def damage(self) -> list[str]:
@@ -98,6 +144,11 @@ class CachedStage:
         (not created: a stage that resumes makes it)."""
         ensure_writable(self.folder.parent)
         return self.work
+
+    def require_space(self, needed: int, what: str | None = None) -> None:
+        """One line, before any work, when the store's disk has less than ``needed`` bytes
+        free."""
+        require_space(self.folder.parent, needed, what or f"the {self.spec.name} stage")
 
     def publish(self, build: Callable[[Path], dict], *, cfg: ExoConfig | None = None,
                 config: dict | None = None, upstream: dict | None = None) -> dict:
