@@ -42,12 +42,15 @@ from exo.network import OUTPUT_FIELDS, input_width
 from exo.plan import RunSpec
 
 SAMPLE_COLUMNS = {
-    "theta_r": np.float32, "dtheta_r": np.float32, "T_int": np.float32, "T_intd": np.float32,
-    "T_R": np.float32, "T_R_prev": np.float32, "t": np.float32, "control_step": np.float32,
-    "run_id": np.int32, "solver_status": np.int8, "solver_iterations": np.int16,
-    "solver_time": np.float32,
+    "theta_r": (np.float32, 3), "dtheta_r": (np.float32, 3), "T_int": (np.float32, 3),
+    "T_intd": (np.float32, 3), "T_R": (np.float32, 3), "T_R_prev": (np.float32, 3),
+    "t": (np.float32, 1), "control_step": (np.float32, 1), "run_id": (np.int32, 1),
+    "solver_status": (np.int8, 1), "solver_iterations": (np.int16, 1),
+    "solver_time": (np.float32, 1),
 }
-"""Every ``/samples`` column and its type, in the file's order."""
+"""Every ``/samples`` column: its type and width per sample, in the file's order."""
+SAMPLE_BYTES = sum(np.dtype(dt).itemsize * width for dt, width in SAMPLE_COLUMNS.values())
+"""Bytes of one sample, uncompressed (the unit of the disk space estimates)."""
 UNHASHED = {"solver_time"}
 CHUNK_ROWS = 1 << 16
 
@@ -88,7 +91,7 @@ def rollout_samples(series: dict, n: int, spec: RunSpec, outcome: str, reason: s
     src["T_R_prev"] = np.vstack([np.zeros((1, 3)), applied[:-1]]) if n else np.zeros((0, 3))
     src["control_step"] = np.full(n, spec.control_step)
     src["run_id"] = np.full(n, spec.run_id)
-    out = {name: np.asarray(src[name]).astype(dt) for name, dt in SAMPLE_COLUMNS.items()}
+    out = {name: np.asarray(src[name]).astype(dt) for name, (dt, _) in SAMPLE_COLUMNS.items()}
     out["_outcome"] = np.array(outcome)
     out["_reason"] = np.array(reason)
     return out

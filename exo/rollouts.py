@@ -28,7 +28,7 @@ import numpy as np
 
 from exo.config import ExoConfig, Guard, resolved_dict, validate
 from exo.controllers import ExpertLabels, NmpcController, make_controller
-from exo.dataset import rollout_samples, write_dataset
+from exo.dataset import SAMPLE_BYTES, rollout_samples, write_dataset
 from exo.errors import ExoError
 from exo.parallel import imap_tasks, resolve_workers
 from exo.pipeline import GEN_DATA, data_key
@@ -181,62 +181,67 @@ def build_dataset(stage: CachedStage, cfg: ExoConfig, specs: list[RunSpec], *,
                   progress: Progress = SILENT) -> tuple[Path, dict]:
     """Roll ``specs`` out (the expert, or ``learner`` labelled by it), in parallel and
     resumable, into ``stage``'s ``dataset.h5``; the shared body of gen-data and of every
-    DAgger round; ``progress``
-    gets the phase ``rollouts`` (runs, the resumed ones done) with the ``samples`` so far."""
-    if (cached := stage.cached(force)) is not None:
-        return stage.folder, cached
-    workers = resolve_workers(workers)
-    check_executor(executor, scheduler)
-    work = stage.begin()
-    # every check that can fail comes before anything on disk is touched
-    client = cluster = None
-    if executor == "dask":
-        client, cluster = connect_dask(scheduler, workers)
-    # Finished rollouts of this very key are valid whatever the flags (CachedStage.work).
-    (work / "runs").mkdir(parents=True, exist_ok=True)
-    cfg_json = json.dumps(resolved_dict(cfg))
-    p_hash = plan_hash(specs)
-    (work / "plan.json").write_text(json.dumps({"plan_hash": p_hash, "runs": len(specs)}))
+    DAgger round; ``progress`` gets the phase ``rollouts`` (runs, the resumed ones done)
+    with the ``samples`` so far.  Before any rollout, the disk must hold the shards still
+    to come and the dataset file (uncompressed sizes: an upper bound)."""
+    with stage:  # one process builds this artifact at a time (exo.stage)
+        if (cached := stage.cached(force)) is not None:
+            return stage.folder, cached
+        workers = resolve_workers(workers)
+        check_executor(executor, scheduler)
+        work = stage.begin()
+        # every check that can fail comes before anything on disk is touched
+        client = cluster = None
+        if executor == "dask":
+            client, cluster = connect_dask(scheduler, workers)
+        # Finished rollouts of this very key are valid whatever the flags (CachedStage.work).
+        (work / "runs").mkdir(parents=True, exist_ok=True)
+        cfg_json = json.dumps(resolved_dict(cfg))
+        p_hash = plan_hash(specs)
+        (work / "plan.json").write_text(json.dumps({"plan_hash": p_hash, "runs": len(specs)}))
 
-    shards: dict[int, dict] = {}
-    todo = []
-    for s in specs:
-        d = _load_shard(work, s.run_id)
-        if d is None:
-            todo.append(s)
-        else:
-            shards[s.run_id] = d
-    progress.start("rollouts", len(specs), len(shards))
-    t0 = time.perf_counter()
-    done_samples = resumed_samples = sum(len(d["t"]) for d in shards.values())
-    try:
-        results: Iterable[tuple[RunSpec, dict]]
-        if client is not None:
-            results = _dask_results(todo, cfg_json, client, learner)
-        else:
-            results = _local_results(todo, cfg_json, min(workers, max(len(todo), 1)), learner)
-        for spec, data in results:
-            _save_shard(work, spec.run_id, data)
-            shards[spec.run_id] = data
-            done_samples += len(data["t"])
-            progress.advance(len(shards), samples=done_samples)
-    finally:
-        if client is not None:
-            client.close()
-        if cluster is not None:
-            cluster.close()
-    gen_wall = time.perf_counter() - t0
+        shards: dict[int, dict] = {}
+        todo = []
+        for s in specs:
+            d = _load_shard(work, s.run_id)
+            if d is None:
+                todo.append(s)
+            else:
+                shards[s.run_id] = d
+        to_come = sum(s.n_samples for s in todo) + sum(s.n_samples for s in specs)
+        stage.require_space(SAMPLE_BYTES * to_come,
+                            f"{len(todo)} rollouts and their dataset ({to_come:,} samples)")
+        progress.start("rollouts", len(specs), len(shards))
+        t0 = time.perf_counter()
+        done_samples = resumed_samples = sum(len(d["t"]) for d in shards.values())
+        try:
+            results: Iterable[tuple[RunSpec, dict]]
+            if client is not None:
+                results = _dask_results(todo, cfg_json, client, learner)
+            else:
+                results = _local_results(todo, cfg_json, min(workers, max(len(todo), 1)), learner)
+            for spec, data in results:
+                _save_shard(work, spec.run_id, data)
+                shards[spec.run_id] = data
+                done_samples += len(data["t"])
+                progress.advance(len(shards), samples=done_samples)
+        finally:
+            if client is not None:
+                client.close()
+            if cluster is not None:
+                cluster.close()
+        gen_wall = time.perf_counter() - t0
 
-    def build(tmp: Path) -> dict:
-        driver = "nmpc" if learner is None else f"{learner.controller} (labelled by nmpc)"
-        counts = write_dataset(tmp / "dataset.h5", specs, shards, cfg, p_hash, driver)
-        return {"plan_hash": p_hash, "executor": executor, "workers": workers,
-                "resumed_runs": len(specs) - len(todo),
-                "wall_time_s": time.perf_counter() - t0, "generation_wall_time_s": gen_wall,
-                "samples_per_s": ((done_samples - resumed_samples) / gen_wall) if todo else None,
-                **counts}
+        def build(tmp: Path) -> dict:
+            driver = "nmpc" if learner is None else f"{learner.controller} (labelled by nmpc)"
+            counts = write_dataset(tmp / "dataset.h5", specs, shards, cfg, p_hash, driver)
+            return {"plan_hash": p_hash, "executor": executor, "workers": workers,
+                    "resumed_runs": len(specs) - len(todo),
+                    "wall_time_s": time.perf_counter() - t0, "generation_wall_time_s": gen_wall,
+                    "samples_per_s": ((done_samples - resumed_samples) / gen_wall) if todo else None,
+                    **counts}
 
-    return stage.folder, stage.publish(build, cfg=cfg, upstream=upstream)
+        return stage.folder, stage.publish(build, cfg=cfg, upstream=upstream)
 
 
 def generate(cfg: ExoConfig, *, root: Path | None = None, workers: int | None = None,
@@ -249,5 +254,6 @@ def generate(cfg: ExoConfig, *, root: Path | None = None, workers: int | None = 
     """
     specs = plan(cfg)
     check_plan(specs)
-    return build_dataset(GEN_DATA.open(data_key(cfg), root), cfg, specs, workers=workers,
+    return build_dataset(GEN_DATA.open(data_key(cfg), root, progress=progress), cfg, specs,
+                         workers=workers,
                          executor=executor, scheduler=scheduler, force=force, progress=progress)

@@ -207,81 +207,81 @@ def train(cfg: ExoConfig, *, dataset: Path | list[Path], device: str = "cpu",
     init_hash = model_hash(Path(init)) if init is not None else None
     key = train_key(cfg, ds_hashes[0] if len(ds_hashes) == 1 else ds_hashes, init_hash)
     ds_hash = "+".join(ds_hashes)
-    stage = TRAIN.open(key, root)
-    if (cached := stage.cached(force)) is not None:
-        return stage.folder, cached
-    work = stage.begin()
-    torch.set_num_threads(d.threads or os.cpu_count() or 1)
-    progress.start("loading data", 1)
-    t_load = time.perf_counter()
-    scalers = None
-    if init_meta is not None:
-        scalers = (Scaler.from_json(init_meta["input_scaler"]),
-                   Scaler.from_json(init_meta["output_scaler"]))
-    Xtr, Ytr, Xva, Yva, sx, sy, raw = prepare(datasets, cfg, scalers)
-    envelope = input_envelope(Xtr, raw, seed=d.seed)
-    t_load = time.perf_counter() - t_load
-    progress.advance(1)
-    # a checkpoint of this very key is valid whatever the flags (CachedStage.work)
-    work.mkdir(parents=True, exist_ok=True)
+    with TRAIN.open(key, root, progress=progress) as stage:
+        if (cached := stage.cached(force)) is not None:
+            return stage.folder, cached
+        work = stage.begin()
+        torch.set_num_threads(d.threads or os.cpu_count() or 1)
+        progress.start("loading data", 1)
+        t_load = time.perf_counter()
+        scalers = None
+        if init_meta is not None:
+            scalers = (Scaler.from_json(init_meta["input_scaler"]),
+                       Scaler.from_json(init_meta["output_scaler"]))
+        Xtr, Ytr, Xva, Yva, sx, sy, raw = prepare(datasets, cfg, scalers)
+        envelope = input_envelope(Xtr, raw, seed=d.seed)
+        t_load = time.perf_counter() - t_load
+        progress.advance(1)
+        # a checkpoint of this very key is valid whatever the flags (CachedStage.work)
+        work.mkdir(parents=True, exist_ok=True)
 
-    torch.manual_seed(d.seed)
-    model = build_mlp(Xtr.shape[1], list(d.hidden), 3).to(dev)
-    opt = _optimizer(model, d)
-    ckpt = work / "checkpoint.pt"
-    if init is not None:
-        model.load_state_dict(torch.load(Path(init) / "model.pt", map_location=dev,
-                                         weights_only=True))
-    history, start = load_training_state(ckpt, model, opt, dev)
-    tX, tY = torch.from_numpy(Xtr).to(dev), torch.from_numpy(Ytr).to(dev)
-    vX, vY = torch.from_numpy(Xva).to(dev), torch.from_numpy(Yva).to(dev)
-    g = torch.Generator().manual_seed(d.seed)
-    progress.start("epochs", d.epochs, start)
-    wall0 = time.perf_counter()
-    for epoch in range(start, d.epochs):
-        if stop_after is not None and epoch >= start + stop_after:
-            raise KeyboardInterrupt
-        t0 = time.perf_counter()
-        train_mse = _epoch(model, opt, tX, tY, d, epoch, g)
-        model.eval()
-        val_mse = mse_full(model, vX, vY, d.chunk_rows, backward=False) if len(vX) else float("nan")
-        dt = time.perf_counter() - t0
-        history.append({"epoch": epoch + 1, "train_mse_pct": 100 * train_mse,
-                        "val_mse_pct": 100 * val_mse, "seconds": dt})
-        progress.advance(epoch + 1, train_mse_pct=100 * train_mse, val_mse_pct=100 * val_mse,
-                         epoch_s=dt)
-        if (epoch + 1) % d.checkpoint_every == 0 or epoch + 1 == d.epochs:
-            save_checkpoint(ckpt, model, opt, history, epoch + 1)
-    # Rprop reports the loss before its step: evaluate the final weights once more
-    final_train = mse_full(model, tX, tY, d.chunk_rows, backward=False)
-    final_val = mse_full(model, vX, vY, d.chunk_rows, backward=False) if len(vX) else float("nan")
-    meta = {
-        "format": "exo-mlp-1", "hidden": list(d.hidden), "activation": d.activation,
-        "input_set": d.inputs, "inputs": column_names(fields),
-        "outputs": column_names(OUTPUT_FIELDS),
-        "input_scaler": sx.to_json(), "output_scaler": sy.to_json(),
-        "dataset": ", ".join(str(p) for p in datasets), "dataset_hash": ds_hash,
-        "init": str(init) if init is not None else None, "input_envelope": envelope,
-        "training": d.model_dump(mode="json"),
-        "mse_definition": "100 * mean((y_hat - y)^2) on outputs scaled to [-1, 1]",
-    }
-    epoch_s = [h["seconds"] for h in history[start:]]
-    own = {
-        "device": dev, "dataset_hash": ds_hash, "train_samples": len(Xtr),
-        "val_samples": len(Xva), "epochs": d.epochs, "final_train_mse_pct": 100 * final_train,
-        "final_val_mse_pct": 100 * final_val, "load_seconds": t_load,
-        "epoch_seconds_median": float(np.median(epoch_s)) if epoch_s else None,
-        "epoch_seconds_per_million": (float(np.median(epoch_s)) / (len(Xtr) / 1e6)) if epoch_s else None,
-        "train_wall_s": time.perf_counter() - wall0, "resumed_from_epoch": start,
-        "threads": torch.get_num_threads(),
-    }
+        torch.manual_seed(d.seed)
+        model = build_mlp(Xtr.shape[1], list(d.hidden), 3).to(dev)
+        opt = _optimizer(model, d)
+        ckpt = work / "checkpoint.pt"
+        if init is not None:
+            model.load_state_dict(torch.load(Path(init) / "model.pt", map_location=dev,
+                                             weights_only=True))
+        history, start = load_training_state(ckpt, model, opt, dev)
+        tX, tY = torch.from_numpy(Xtr).to(dev), torch.from_numpy(Ytr).to(dev)
+        vX, vY = torch.from_numpy(Xva).to(dev), torch.from_numpy(Yva).to(dev)
+        g = torch.Generator().manual_seed(d.seed)
+        progress.start("epochs", d.epochs, start)
+        wall0 = time.perf_counter()
+        for epoch in range(start, d.epochs):
+            if stop_after is not None and epoch >= start + stop_after:
+                raise KeyboardInterrupt
+            t0 = time.perf_counter()
+            train_mse = _epoch(model, opt, tX, tY, d, epoch, g)
+            model.eval()
+            val_mse = mse_full(model, vX, vY, d.chunk_rows, backward=False) if len(vX) else float("nan")
+            dt = time.perf_counter() - t0
+            history.append({"epoch": epoch + 1, "train_mse_pct": 100 * train_mse,
+                            "val_mse_pct": 100 * val_mse, "seconds": dt})
+            progress.advance(epoch + 1, train_mse_pct=100 * train_mse, val_mse_pct=100 * val_mse,
+                             epoch_s=dt)
+            if (epoch + 1) % d.checkpoint_every == 0 or epoch + 1 == d.epochs:
+                save_checkpoint(ckpt, model, opt, history, epoch + 1)
+        # Rprop reports the loss before its step: evaluate the final weights once more
+        final_train = mse_full(model, tX, tY, d.chunk_rows, backward=False)
+        final_val = mse_full(model, vX, vY, d.chunk_rows, backward=False) if len(vX) else float("nan")
+        meta = {
+            "format": "exo-mlp-1", "hidden": list(d.hidden), "activation": d.activation,
+            "input_set": d.inputs, "inputs": column_names(fields),
+            "outputs": column_names(OUTPUT_FIELDS),
+            "input_scaler": sx.to_json(), "output_scaler": sy.to_json(),
+            "dataset": ", ".join(str(p) for p in datasets), "dataset_hash": ds_hash,
+            "init": str(init) if init is not None else None, "input_envelope": envelope,
+            "training": d.model_dump(mode="json"),
+            "mse_definition": "100 * mean((y_hat - y)^2) on outputs scaled to [-1, 1]",
+        }
+        epoch_s = [h["seconds"] for h in history[start:]]
+        own = {
+            "device": dev, "dataset_hash": ds_hash, "train_samples": len(Xtr),
+            "val_samples": len(Xva), "epochs": d.epochs, "final_train_mse_pct": 100 * final_train,
+            "final_val_mse_pct": 100 * final_val, "load_seconds": t_load,
+            "epoch_seconds_median": float(np.median(epoch_s)) if epoch_s else None,
+            "epoch_seconds_per_million": (float(np.median(epoch_s)) / (len(Xtr) / 1e6)) if epoch_s else None,
+            "train_wall_s": time.perf_counter() - wall0, "resumed_from_epoch": start,
+            "threads": torch.get_num_threads(),
+        }
 
-    def build(tmp: Path) -> dict:
-        save_model(tmp, model.cpu(), meta)
-        (tmp / "history.json").write_text(json.dumps(history, indent=1))
-        return own
+        def build(tmp: Path) -> dict:
+            save_model(tmp, model.cpu(), meta)
+            (tmp / "history.json").write_text(json.dumps(history, indent=1))
+            return own
 
-    upstream = {"dataset": ds_hash, **({"init": init_hash} if init_hash else {})}
-    # the manifest records every dnn field, those that stay out of the key included
-    return stage.folder, stage.publish(build, upstream=upstream,
-                                       config={"dnn": d.model_dump(mode="json")})
+        upstream = {"dataset": ds_hash, **({"init": init_hash} if init_hash else {})}
+        # the manifest records every dnn field, those that stay out of the key included
+        return stage.folder, stage.publish(build, upstream=upstream,
+                                           config={"dnn": d.model_dump(mode="json")})

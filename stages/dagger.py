@@ -75,7 +75,7 @@ def run(cfg: ExoConfig, *, dataset: Path, model: Path, workers: int | None = Non
         key = round_key(cfg, r, learner.key, hashes)
         in_round = Prefixed(progress, f"round {r}: ")
         folder, man = build_dataset(
-            DAGGER_ROUND.open(key, root), cfg, specs, learner=learner,
+            DAGGER_ROUND.open(key, root, progress=in_round), cfg, specs, learner=learner,
             upstream={"model": learner.key, "datasets": "+".join(hashes)},
             workers=workers, force=force, progress=in_round)
         if man.get("replaced_damaged_artifact"):
@@ -93,29 +93,30 @@ def run(cfg: ExoConfig, *, dataset: Path, model: Path, workers: int | None = Non
                        "final_train_mse_pct": mman["final_train_mse_pct"],
                        "final_val_mse_pct": mman["final_val_mse_pct"]})
     skey = summary_key(cfg, [r["model_hash"] for r in rounds])
-    stage = DAGGER.open(skey, root)
-    if (cached := stage.cached(force)) is not None:
-        return stage.folder, cached
-    work = stage.begin()
-    if cfg.dagger.evaluate_rounds:
-        lcfg = _learned_only(cfg)
-        for entry, m in zip(rounds, models, strict=True):
-            policy, meta = load_policy(m, cfg)
-            pop = population.run(lcfg, policy, meta["input_set"], work / f"round-{entry['round']}",
-                                 resolve_workers(workers), Prefixed(progress, f"round {entry['round']}: "))
-            entry["envelope"] = pop["envelope"]
-            entry["cells"] = [{"cell": c["cell"], "controllers": c["controllers"]}
-                              for c in pop["cells"]]
-    summary = {"rounds": rounds, "controller": cfg.dagger.controller,
-               "wall_time_s": time.perf_counter() - t0}
+    with DAGGER.open(skey, root, progress=progress) as stage:
+        if (cached := stage.cached(force)) is not None:
+            return stage.folder, cached
+        work = stage.begin()
+        if cfg.dagger.evaluate_rounds:
+            lcfg = _learned_only(cfg)
+            for entry, m in zip(rounds, models, strict=True):
+                r = entry["round"]
+                policy, meta = load_policy(m, cfg)
+                pop = population.run(lcfg, policy, meta["input_set"], work / f"round-{r}",
+                                     resolve_workers(workers), Prefixed(progress, f"round {r}: "))
+                entry["envelope"] = pop["envelope"]
+                entry["cells"] = [{"cell": c["cell"], "controllers": c["controllers"]}
+                                  for c in pop["cells"]]
+        summary = {"rounds": rounds, "controller": cfg.dagger.controller,
+                   "wall_time_s": time.perf_counter() - t0}
 
-    def build(tmp: Path) -> dict:
-        (tmp / "summary.json").write_text(json.dumps(summary, indent=2))
-        return {"rounds": len(rounds) - 1, "final_model": str(models[-1]),
-                "wall_time_s": summary["wall_time_s"]}
+        def build(tmp: Path) -> dict:
+            (tmp / "summary.json").write_text(json.dumps(summary, indent=2))
+            return {"rounds": len(rounds) - 1, "final_model": str(models[-1]),
+                    "wall_time_s": summary["wall_time_s"]}
 
-    return stage.folder, stage.publish(build, cfg=cfg,
-                                       upstream={"models": [r["model_hash"] for r in rounds]})
+        return stage.folder, stage.publish(build, cfg=cfg,
+                                           upstream={"models": [r["model_hash"] for r in rounds]})
 
 
 def read_summary(folder: Path) -> dict:

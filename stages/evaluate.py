@@ -95,40 +95,40 @@ def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None =
     model = Path(model)
     policy, meta = load_policy(model, cfg)
     key = evaluate_key(cfg, model)
-    stage = EVALUATE.open(key, root)
-    if (cached := stage.cached(force)) is not None:
-        return stage.folder, cached
-    workers = resolve_workers(workers)
-    work = stage.begin()
-    ev = cfg.evaluation
-    n = cfg.nmpc
-    kernels = load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon, n.solver)
-    t0 = time.perf_counter()
-    unseen = _unseen_case(cfg, policy, meta["input_set"], kernels, progress)
-    metrics: dict = {
-        "stage": "evaluate", "key": key, "version": __version__, "cpu": cpu_model(),
-        "config_name": cfg.name,
-        "kernels": kernels.mode, "model": str(model), "model_hash": model_hash(model),
-        "joints": list(JOINTS),
-        "case": {"mass": ev.body.mass, "height": ev.body.height, "cycle_time": ev.cycle_time,
-                 "n_cycles": ev.n_cycles, "trajectory": ev.trajectory,
-                 "control_step": ev.control_step, "disturbance": ev.disturbance},
-        "controllers": {name: run_metrics(r, unseen["none"]) for name, r in unseen.items()},
-    }
-    metrics.update(_timing(cfg, unseen, metrics["controllers"]))
-    # finished tasks of this very key (config + model) stay valid even under --force
-    metrics["population"] = population.run(cfg, policy, meta["input_set"], work, workers,
-                                           progress)
-    metrics["wall_time_s"] = time.perf_counter() - t0
+    with EVALUATE.open(key, root, progress=progress) as stage:
+        if (cached := stage.cached(force)) is not None:
+            return stage.folder, cached
+        workers = resolve_workers(workers)
+        work = stage.begin()
+        ev = cfg.evaluation
+        n = cfg.nmpc
+        kernels = load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon, n.solver)
+        t0 = time.perf_counter()
+        unseen = _unseen_case(cfg, policy, meta["input_set"], kernels, progress)
+        metrics: dict = {
+            "stage": "evaluate", "key": key, "version": __version__, "cpu": cpu_model(),
+            "config_name": cfg.name,
+            "kernels": kernels.mode, "model": str(model), "model_hash": model_hash(model),
+            "joints": list(JOINTS),
+            "case": {"mass": ev.body.mass, "height": ev.body.height, "cycle_time": ev.cycle_time,
+                     "n_cycles": ev.n_cycles, "trajectory": ev.trajectory,
+                     "control_step": ev.control_step, "disturbance": ev.disturbance},
+            "controllers": {name: run_metrics(r, unseen["none"]) for name, r in unseen.items()},
+        }
+        metrics.update(_timing(cfg, unseen, metrics["controllers"]))
+        # finished tasks of this very key (config + model) stay valid even under --force
+        metrics["population"] = population.run(cfg, policy, meta["input_set"], work, workers,
+                                               progress)
+        metrics["wall_time_s"] = time.perf_counter() - t0
 
-    def build(tmp: Path) -> dict:
-        attrs = {"config": json.dumps(resolved_dict(cfg)), "model": str(model)}
-        write_run(tmp / "results.h5", {f"unseen/{k}": v for k, v in unseen.items()}, attrs)
-        (tmp / "metrics.json").write_text(json.dumps(metrics, indent=2))
-        return {"model": str(model), "wall_time_s": metrics["wall_time_s"],
-                "population_tasks": metrics["population"]["tasks"]}
+        def build(tmp: Path) -> dict:
+            attrs = {"config": json.dumps(resolved_dict(cfg)), "model": str(model)}
+            write_run(tmp / "results.h5", {f"unseen/{k}": v for k, v in unseen.items()}, attrs)
+            (tmp / "metrics.json").write_text(json.dumps(metrics, indent=2))
+            return {"model": str(model), "wall_time_s": metrics["wall_time_s"],
+                    "population_tasks": metrics["population"]["tasks"]}
 
-    return stage.folder, stage.publish(build, cfg=cfg, upstream={"model": model_hash(model)})
+        return stage.folder, stage.publish(build, cfg=cfg, upstream={"model": model_hash(model)})
 
 
 def read_metrics(folder: Path) -> dict:

@@ -60,42 +60,42 @@ def run(cfg: ExoConfig, *, model: Path, precision: str = "float32", verify: bool
     policy, meta = load_policy(model, cfg)
     mh = model_hash(model)
     key = export_key(cfg, mh, precision, fmt)
-    stage = EXPORT.open(key, root, folder=Path(out) if out is not None else None)
-    if verify and want_c and find_compiler() is None:
-        raise ExoError("verify: no C compiler found (set CC or install gcc)", argument="verify")
-    if verify and (results is None or not Path(results).is_file()):
-        raise ExoError(f"verify: no evaluate results at {results}", argument="verify",
-                       hint=Hint("evaluate"))
-    cached = stage.cached(force)
-    if cached is not None and (not verify or "verify" in cached):
-        return stage.folder, cached
-    if want_onnx:
-        try:
-            import onnx  # noqa: F401  (optional: the [export] extra; checked before any work)
-        except ImportError:
-            raise ExoError("format: onnx needs the onnx package: pip install 'exo[export]'",
-                           argument="format") from None
-    stage.begin()
-    header, source, example = render(policy, meta, cfg, mh, precision)
-
-    def build(tmp: Path) -> dict:
-        own = {"precision": precision, "format": fmt, "model_hash": mh,
-               "input_set": meta["input_set"], "inputs": meta["inputs"], **sizes(policy, precision)}
-        if want_c:
-            (tmp / "exo_hybrid.h").write_text(header)
-            (tmp / "exo_hybrid.c").write_text(source)
-            (tmp / "example.c").write_text(example)
+    with EXPORT.open(key, root, folder=Path(out) if out is not None else None) as stage:
+        if verify and want_c and find_compiler() is None:
+            raise ExoError("verify: no C compiler found (set CC or install gcc)", argument="verify")
+        if verify and (results is None or not Path(results).is_file()):
+            raise ExoError(f"verify: no evaluate results at {results}", argument="verify",
+                           hint=Hint("evaluate"))
+        cached = stage.cached(force)
+        if cached is not None and (not verify or "verify" in cached):
+            return stage.folder, cached
         if want_onnx:
-            own.update(export_onnx(tmp, policy, meta, cfg, precision))
-        if verify:
-            own["verify"] = {}
-            if want_c:
-                own["verify"]["replay"] = replay(tmp, Path(results), precision, meta["input_set"])
-                own["verify"]["hybrid_step_ns"] = time_step(tmp)
-            if want_onnx:
-                own["verify"]["onnx"] = replay_onnx(tmp, Path(results), policy, meta, cfg, precision)
-        return own
+            try:
+                import onnx  # noqa: F401  (optional: the [export] extra; checked before any work)
+            except ImportError:
+                raise ExoError("format: onnx needs the onnx package: pip install 'exo[export]'",
+                               argument="format") from None
+        stage.begin()
+        header, source, example = render(policy, meta, cfg, mh, precision)
 
-    return stage.folder, stage.publish(build, cfg=cfg, upstream={"model": mh})
+        def build(tmp: Path) -> dict:
+            own = {"precision": precision, "format": fmt, "model_hash": mh,
+                   "input_set": meta["input_set"], "inputs": meta["inputs"], **sizes(policy, precision)}
+            if want_c:
+                (tmp / "exo_hybrid.h").write_text(header)
+                (tmp / "exo_hybrid.c").write_text(source)
+                (tmp / "example.c").write_text(example)
+            if want_onnx:
+                own.update(export_onnx(tmp, policy, meta, cfg, precision))
+            if verify:
+                own["verify"] = {}
+                if want_c:
+                    own["verify"]["replay"] = replay(tmp, Path(results), precision, meta["input_set"])
+                    own["verify"]["hybrid_step_ns"] = time_step(tmp)
+                if want_onnx:
+                    own["verify"]["onnx"] = replay_onnx(tmp, Path(results), policy, meta, cfg, precision)
+            return own
+
+        return stage.folder, stage.publish(build, cfg=cfg, upstream={"model": mh})
 
 

@@ -175,29 +175,29 @@ def run(cfg: ExoConfig, *, train_folder: Path, evaluate_folder: Path,
         dagger = json.loads((dagger_folder / "summary.json").read_text())
         dagger["key"] = json.loads((dagger_folder / "manifest.json").read_text())["key"]
     key = report_key(cfg, tman["key"], metrics["key"], dagger["key"] if dagger else None)
-    stage = REPORT.open(key, root)
-    if (cached := stage.cached(force)) is not None:
-        return stage.folder, cached
-    stage.begin()
-    runs = {k: read_group(results, f"unseen/{k}") for k in ("nmpc", "nmpc-dnn", "hybrid", "none")}
+    with REPORT.open(key, root) as stage:
+        if (cached := stage.cached(force)) is not None:
+            return stage.folder, cached
+        stage.begin()
+        runs = {k: read_group(results, f"unseen/{k}") for k in ("nmpc", "nmpc-dnn", "hybrid", "none")}
 
-    def build(tmp: Path) -> dict:
-        dagger_figure = _figures(tmp, history, runs, metrics, dagger)
-        pgoals = population_goals(metrics["population"])
-        blocks = _blocks(metrics, tman, dagger, goals_expected, dagger_figure, pgoals)
-        md, ht = render(blocks, "exo report — Hybrid NMPC-DNN-PI, paper vs this run", tmp)
-        (tmp / "report.md").write_text(md)
-        (tmp / "report.html").write_text(ht)
-        head, rows = paper_table(metrics, tman)
-        (tmp / "table.json").write_text(json.dumps({"head": head, "rows": rows,
-                                                    "goals": goals(metrics, tman),
-                                                    "population_goals": pgoals,
-                                                    "goals_expected": goals_expected,
-                                                    "config_name": metrics.get("config_name", "?")},
-                                                   indent=2))
-        return {"report": "report.md"}
+        def build(tmp: Path) -> dict:
+            dagger_figure = _figures(tmp, history, runs, metrics, dagger)
+            pgoals = population_goals(metrics["population"])
+            blocks = _blocks(metrics, tman, dagger, goals_expected, dagger_figure, pgoals)
+            md, ht = render(blocks, "exo report — Hybrid NMPC-DNN-PI, paper vs this run", tmp)
+            (tmp / "report.md").write_text(md)
+            (tmp / "report.html").write_text(ht)
+            head, rows = paper_table(metrics, tman)
+            (tmp / "table.json").write_text(json.dumps({"head": head, "rows": rows,
+                                                        "goals": goals(metrics, tman),
+                                                        "population_goals": pgoals,
+                                                        "goals_expected": goals_expected,
+                                                        "config_name": metrics.get("config_name", "?")},
+                                                       indent=2))
+            return {"report": "report.md"}
 
-    return stage.folder, stage.publish(build, cfg=cfg, upstream={
-        "train": tman["key"], "evaluate": metrics["key"],
-        **({"dagger": dagger["key"]} if dagger else {}),
-        "dataset": tman.get("dataset_hash"), "model": metrics.get("model_hash")})
+        return stage.folder, stage.publish(build, cfg=cfg, upstream={
+            "train": tman["key"], "evaluate": metrics["key"],
+            **({"dagger": dagger["key"]} if dagger else {}),
+            "dataset": tman.get("dataset_hash"), "model": metrics.get("model_hash")})

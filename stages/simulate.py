@@ -89,27 +89,27 @@ def run(cfg: ExoConfig, root: Path | None = None, force: bool = False) -> tuple[
     """Simulate ``cfg.simulate``; return the artifact folder and its manifest (reused when
     it exists); the figures of merit are in ``summary.json``."""
     c = cfg.simulate
-    stage = SIMULATE.open(SIMULATE.key(cfg, format=SUMMARY_FORMAT), root)
-    if (cached := stage.cached(force)) is not None:
-        return stage.folder, cached
-    stage.begin()
-    n = cfg.nmpc
-    case = make_case(cfg, mass=c.body.mass, height=c.body.height, cycle_time=c.cycle_time,
-                     trajectory=c.trajectory, control_step=c.control_step,
-                     disturbance=c.disturbance, n_cycles=c.n_cycles)
-    kernels = load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon,
-                           n.solver)
-    alone = simulate(case, None, kernels)
-    robot = alone if c.controller == "none" else simulate(case, NmpcController(cfg, kernels), kernels)
-    summary = summarize(robot, alone)
-    summary["kernels"] = kernels.mode
+    with SIMULATE.open(SIMULATE.key(cfg, format=SUMMARY_FORMAT), root) as stage:
+        if (cached := stage.cached(force)) is not None:
+            return stage.folder, cached
+        stage.begin()
+        n = cfg.nmpc
+        case = make_case(cfg, mass=c.body.mass, height=c.body.height, cycle_time=c.cycle_time,
+                         trajectory=c.trajectory, control_step=c.control_step,
+                         disturbance=c.disturbance, n_cycles=c.n_cycles)
+        kernels = load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon,
+                               n.solver)
+        alone = simulate(case, None, kernels)
+        robot = alone if c.controller == "none" else simulate(case, NmpcController(cfg, kernels), kernels)
+        summary = summarize(robot, alone)
+        summary["kernels"] = kernels.mode
 
-    def build(tmp: Path) -> dict:
-        attrs = {"config": json.dumps(resolved_dict(cfg)), "kernels": kernels.mode}
-        write_run(tmp / "run.h5", {"robot": robot, "alone": alone}, attrs)
-        plot_run(robot, alone, tmp / "figure.png")
-        (tmp / "summary.json").write_text(json.dumps(summary, indent=2))
-        return {"outcome": robot.outcome, "plant_calls": case.plant_calls,
-                "substep_s": case.substep}
+        def build(tmp: Path) -> dict:
+            attrs = {"config": json.dumps(resolved_dict(cfg)), "kernels": kernels.mode}
+            write_run(tmp / "run.h5", {"robot": robot, "alone": alone}, attrs)
+            plot_run(robot, alone, tmp / "figure.png")
+            (tmp / "summary.json").write_text(json.dumps(summary, indent=2))
+            return {"outcome": robot.outcome, "plant_calls": case.plant_calls,
+                    "substep_s": case.substep}
 
-    return stage.folder, stage.publish(build, cfg=cfg)
+        return stage.folder, stage.publish(build, cfg=cfg)

@@ -64,7 +64,7 @@ def test_simulate_end_to_end_through_the_cli(tmp_path):
     (tmp_path / "kernels").symlink_to(Path(os.environ["EXO_ARTIFACTS"]).resolve() / "kernels")
     p = exo("simulate", "--config", "configs/smoke.yaml", "--cycle-time", "1.0", env=env)
     assert p.returncode == 0, p.stderr
-    folder = next((tmp_path / "simulate").iterdir())
+    folder = next(tmp_path.glob("simulate/[!.]*"))
     summary = json.loads((folder / "summary.json").read_text())
     assert summary["outcome"] == "ok" and summary["solver_failures"] == 0
     assert (folder / "figure.png").stat().st_size > 10_000

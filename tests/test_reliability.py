@@ -71,7 +71,8 @@ def test_dataset_corrupted_in_the_middle(pipeline, tmp_path):
     root = fresh_root(tmp_path / "art")
     p = run_exo("train", "--config", SMOKE, "--dataset", ds, "--force", root=root)
     one_error_line(p, str(ds), "damaged", "exo gen-data")
-    assert not (root / "train").exists() or not any((root / "train").iterdir())
+    # no artifact, no work folder (the store's own dot files, a lock, may be there)
+    assert not any(p for p in (root / "train").glob("*") if not p.name.startswith("."))
 
 
 def test_cache_hit_verifies_the_files_and_rebuilds_damage(pipeline, tmp_path):
