@@ -13,14 +13,25 @@ once per structure (substeps, horizons), never per body or per process.  The bui
 writes into a temporary folder that is renamed into place, so a crash leaves no half
 library that looks finished.  Without a C compiler, interpreted mode calls the same
 CasADi functions directly (about 20–30 µs per call) after a warning.
+
+A library from the cache runs as this process's own code, so it is loaded only when it can
+be trusted (:func:`load_library`): its folder and every folder above it up to the
+artifacts root must be writable by no one else (group and others may not write, the owner
+is this user or root; an :class:`UnsafeFolder` error names the folder otherwise), and the
+library must match the build record written next to it when it was built
+(``build.json``: its BLAKE2b checksum and size, the compiler command, the sources' hashes).
+A library that does not match, or has no record (built by an older version), is never
+loaded: it is rebuilt in place, with a :class:`LibraryRebuilt` warning saying why.
 """
 
 from __future__ import annotations
 
 import ctypes
 import hashlib
+import json
 import os
 import shutil
+import stat
 import subprocess
 import tempfile
 import warnings
@@ -39,6 +50,10 @@ from exo.nmpc_problem import build_nmpc_residual, build_nmpc_target
 
 CSRC = Path(__file__).parent / "csrc"
 CFLAGS = ["-O2", "-fPIC", "-shared", "-std=c99"]
+LIBRARY = "libexo.so"
+RECORD = "build.json"
+"""The build record next to each cached library (see the module doc)."""
+_RECORD_FORMAT = 1
 
 
 def find_compiler() -> str | None:
@@ -48,6 +63,115 @@ def find_compiler() -> str | None:
 
 class CompilerMissing(ExoError):
     pass
+
+
+class UnsafeFolder(ExoError):
+    """A cached library's folder (or one above it, up to the artifacts root) can be written
+    by others, so nothing compiled in it is loaded."""
+
+
+class LibraryRebuilt(RuntimeWarning):
+    """A cached library did not match its build record (or had none) and was rebuilt; a
+    front end may show :attr:`path` and :attr:`reason` (the warning's text says both)."""
+
+    def __init__(self, path: Path, reason: str):
+        self.path = path
+        self.reason = reason
+        super().__init__(f"{path}: {reason}; rebuilt it (the mismatching file was not loaded)")
+
+
+def _checksum(data: bytes) -> str:
+    return hashlib.blake2b(data, digest_size=32).hexdigest()
+
+
+def _file_problem(path: Path) -> str | None:
+    """Why ``path`` (no link followed) is not a file only this user (or root) can write;
+    None when it is."""
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return "missing"
+    if not stat.S_ISREG(st.st_mode):
+        return "not a regular file"
+    if st.st_uid not in (os.getuid(), 0):
+        return f"owned by another user (uid {st.st_uid})"
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        return f"writable by others (mode {stat.S_IMODE(st.st_mode):04o})"
+    return None
+
+
+def _store_folders(folder: Path, store: Path) -> list[Path]:
+    """The folders whose writers could change what is loaded from ``folder``: it and each
+    folder above it up to the artifacts root ``store``, links resolved, and for a link on
+    the way (the test suite links ``kernels/`` to a shared cache) also its target's parent,
+    which could swap the target."""
+    try:
+        rel = folder.relative_to(store)
+    except ValueError:  # not under the root as given: judge its real path alone
+        return [folder.resolve(), folder.resolve().parent]
+    out: list[Path] = []
+    steps = [store, *(store / Path(*rel.parts[:i]) for i in range(1, len(rel.parts) + 1))]
+    for step in steps:
+        real = step.resolve()
+        out.append(real)
+        if step.is_symlink():
+            out.append(real.parent)
+    return list(dict.fromkeys(out))
+
+
+def check_folders(folder: Path, store: Path | None = None) -> None:
+    """Raise :class:`UnsafeFolder` (one line, naming the folder and its mode or owner) when
+    ``folder`` or a folder above it up to the artifacts root ``store`` is writable by
+    group or others or owned by another user than this one or root."""
+    me = os.getuid()
+    store = Path(os.path.abspath(store or artifacts_root()))
+    for f in _store_folders(Path(os.path.abspath(folder)), store):
+        try:
+            st = os.stat(f)
+        except FileNotFoundError:
+            continue
+        mode = stat.S_IMODE(st.st_mode)
+        if st.st_uid not in (me, 0):
+            why = f"is owned by another user (uid {st.st_uid}, mode {mode:04o})"
+        elif mode & (stat.S_IWGRP | stat.S_IWOTH):
+            why = f"has mode {mode:04o} (others can write it)"
+        else:
+            continue
+        raise UnsafeFolder(f"{f}: {why}, so compiled libraries are not loaded from it; "
+                           f"make it writable by you only (chmod go-w) or set EXO_ARTIFACTS "
+                           f"to a folder only you can write")
+
+
+def library_problem(lib: Path) -> str | None:
+    """Why the cached library ``lib`` may not be loaded (it or its build record is missing,
+    writable by others or owned by another user, or the library's checksum, size or key
+    does not match the record); None when it matches.  The folders are
+    :func:`check_folders`' business."""
+    folder = lib.parent
+    record = folder / RECORD
+    problem = _file_problem(record)
+    if problem == "missing":
+        return "no build record (built by an older version of exo, or removed)"
+    if problem:
+        return f"its build record is {problem}"
+    problem = _file_problem(lib)
+    if problem:
+        return f"the library is {problem}"
+    try:
+        rec = json.loads(record.read_text())
+        expected = (rec["format"], rec["key"], rec["library"], int(rec["size"]), rec["blake2b"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return "its build record is unreadable"
+    if expected[:3] != (_RECORD_FORMAT, folder.name, lib.name):
+        return "its build record belongs to another library"
+    try:
+        with open(lib, "rb") as fh:
+            data = fh.read()
+    except OSError as exc:
+        return f"the library cannot be read ({exc.strerror or type(exc).__name__})"
+    if len(data) != expected[3] or _checksum(data) != expected[4]:
+        return "its checksum does not match its build record (modified after it was built)"
+    return None
 
 
 class _Call:
@@ -133,16 +257,21 @@ def _nmpc_dims(funcs: list[ca.Function], P: int, M: int) -> str:
 def compile_functions(funcs: list[ca.Function], subdir: str, extra_sources: tuple[Path, ...] = (),
                       dims: str = "", root: Path | None = None, dry_run: bool = False) -> Path | None:
     """Generate C for ``funcs`` (none: hand-written sources only) plus ``extra_sources``,
-    compile one shared library and cache it under ``<root>/<subdir>/<hash>/libexo.so``;
-    return its path (``dry_run``: the path if cached, else None, compiling nothing).
+    compile one shared library and cache it under ``<root>/<subdir>/<hash>/libexo.so``
+    with its build record; return its path (``dry_run``: the path if cached and matching
+    its record, else None, compiling nothing).
 
     The hash covers the generated source, the extra sources, the compiler command and
-    CasADi's version.
+    CasADi's version.  A cached library that does not match its record (or has none) is
+    rebuilt with a :class:`LibraryRebuilt` warning; a cache folder others can write raises
+    :class:`UnsafeFolder`.  Load the library with :func:`load_library`, which checks it
+    once more just before loading.
     """
     cc = find_compiler()
     if cc is None:
         raise CompilerMissing("no C compiler found (set CC or install gcc)")
-    base = ((root or artifacts_root()) / subdir).resolve()
+    store = Path(os.path.abspath(root or artifacts_root()))
+    base = (store / subdir).resolve()
     # generate and hash in the system's temporary folder, so a cached library is found
     # without writing anything under the artifacts (which may be read-only)
     with tempfile.TemporaryDirectory(prefix="exo-build-") as tmp:
@@ -161,14 +290,21 @@ def compile_functions(funcs: list[ca.Function], subdir: str, extra_sources: tupl
             shutil.copy(src, tmpdir / src.name)
             names.append(src.name)
         h = hashlib.sha256()
+        sources = {}
         for name in names:
-            h.update((tmpdir / name).read_bytes())
+            data = (tmpdir / name).read_bytes()
+            h.update(data)
+            sources[name] = hashlib.sha256(data).hexdigest()
         h.update(" ".join([cc, *CFLAGS, ca.__version__]).encode())
         key = h.hexdigest()[:16]
         final = base / key
-        lib = final / "libexo.so"
-        if lib.is_file():
-            return lib
+        lib = final / LIBRARY
+        rebuild_reason = None
+        if final.exists():
+            check_folders(store / subdir / key, store)
+            rebuild_reason = library_problem(lib)
+            if rebuild_reason is None:
+                return lib
         if dry_run:
             return None
         try:
@@ -176,27 +312,77 @@ def compile_functions(funcs: list[ca.Function], subdir: str, extra_sources: tupl
         except OSError as exc:
             raise ExoError(f"{base}: cannot create the kernel cache "
                            f"({exc.strerror or type(exc).__name__})") from None
+        check_folders(store / subdir, store)
         c_files = [n for n in names if n.endswith(".c")]
-        cmd = [cc, *CFLAGS, "-o", str(tmpdir / "libexo.so"), *c_files, "-lm"]
-        proc = subprocess.run(cmd, cwd=tmpdir, capture_output=True, text=True)
+        cmd = [cc, *CFLAGS, "-o", LIBRARY, *c_files, "-lm"]
+        proc = _run_compiler(cmd, tmpdir)
         if proc.returncode != 0:
             raise ExoError(f"compiling {subdir} failed: {proc.stderr.strip()[:500]}")
-        staged = base / f".staged-{key}-{os.getpid()}"
-        try:
-            shutil.copytree(tmpdir, staged)
-        except OSError as exc:
-            raise ExoError(f"{base}: cannot write the kernel cache "
-                           f"({exc.strerror or type(exc).__name__})") from None
-        try:
-            os.rename(staged, final)
-        except OSError:  # another process finished first: theirs is identical
-            shutil.rmtree(staged, ignore_errors=True)
+        built = tmpdir / LIBRARY
+        os.chmod(built, 0o755)  # never group- or world-writable, whatever the umask
+        data = built.read_bytes()
+        record = {"format": _RECORD_FORMAT, "key": key, "library": LIBRARY, "size": len(data),
+                  "blake2b": _checksum(data), "command": cmd, "casadi": ca.__version__,
+                  "key_sha256": h.hexdigest(), "sources": sources}
+        (tmpdir / RECORD).write_text(json.dumps(record, indent=1) + "\n")
+        os.chmod(tmpdir / RECORD, 0o644)
+        _publish(tmpdir, base, key, subdir)
+        if rebuild_reason is not None:
+            warnings.warn(LibraryRebuilt(lib, rebuild_reason), stacklevel=2)
         return lib
 
 
+def _run_compiler(cmd: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
+
+
+def _publish(tmpdir: Path, base: Path, key: str, subdir: str) -> None:
+    """Copy the finished build (library and record together) next to ``base/key`` and
+    rename it into place, so no reader sees a half folder; a folder already there that
+    does not match its record is moved aside first (one that matches, from another
+    process that finished first, is kept: it is identical)."""
+    final = base / key
+    staged = base / f".staged-{key}-{os.getpid()}"
+    try:
+        shutil.copytree(tmpdir, staged)
+    except OSError as exc:
+        shutil.rmtree(staged, ignore_errors=True)
+        raise ExoError(f"{base}: cannot write the kernel cache "
+                       f"({exc.strerror or type(exc).__name__})") from None
+    stale = base / f".stale-{key}-{os.getpid()}"
+    if final.exists() and library_problem(final / LIBRARY) is not None:
+        try:
+            os.rename(final, stale)
+        except FileNotFoundError:  # another process moved it first
+            pass
+    try:
+        os.rename(staged, final)
+    except OSError:  # another process finished first: theirs is identical
+        shutil.rmtree(staged, ignore_errors=True)
+    shutil.rmtree(stale, ignore_errors=True)
+
+
+def load_library(funcs: list[ca.Function], subdir: str, extra_sources: tuple[Path, ...] = (),
+                 dims: str = "", root: Path | None = None) -> ctypes.CDLL:
+    """:func:`compile_functions`' library, checked against its build record (and its
+    folders against others' writes) right before ``ctypes.CDLL`` loads it; one that fails
+    the check is rebuilt, never loaded."""
+    store = root or artifacts_root()
+    for _ in range(2):  # a second try when another process replaced it in between
+        lib = compile_functions(funcs, subdir, extra_sources, dims, root)
+        check_folders(Path(store) / subdir / lib.parent.name, store)
+        problem = library_problem(lib)
+        if problem is None:
+            return ctypes.CDLL(str(lib))
+    raise ExoError(f"{lib}: {problem}, again just after it was rebuilt (is another process "
+                   f"writing the {subdir} cache?)")
+
+
 def library_cached(substeps: int, P: int, M: int, root: Path | None = None) -> bool:
-    """Whether the loop's library for this structure is already compiled (the check
-    generates the source to hash it, ~1 s, and writes nothing)."""
+    """Whether the loop's library for this structure is already compiled and matches its
+    build record (the check generates the source to hash it, ~1 s, and writes nothing; a
+    library that does not match is rebuilt by the next load; :class:`UnsafeFolder` when the
+    cache's folders can be written by others)."""
     if find_compiler() is None:
         return True  # nothing to compile: the interpreted kernels load at once
     funcs = _functions(substeps, P, M)
@@ -217,8 +403,7 @@ def load_kernels(substeps: int, P: int, M: int, mode: str = "auto") -> Kernels:
     lib = None
     if mode in ("auto", "compiled"):
         try:
-            path = build_library(substeps, P, M)
-            lib = ctypes.CDLL(str(path.resolve()))
+            lib = load_library(funcs, "kernels", (CSRC / "gnsqp.c",), _nmpc_dims(funcs, P, M))
         except CompilerMissing:
             if mode == "compiled":
                 raise

@@ -22,7 +22,7 @@ import numpy as np
 
 from exo.config import ExoConfig
 from exo.errors import ExoError, Hint
-from exo.kernels import CSRC, compile_functions
+from exo.kernels import CSRC, load_library
 from exo.layout import HYBRID_OUT, OBS, PI_PAR, c_header
 from exo.network import Scaler, load_model, read_meta
 
@@ -102,9 +102,10 @@ def shared_c_source() -> str:
 def policy_library() -> ctypes.CDLL:
     """``csrc/policy.c`` compiled (once per source, cached like the loop's kernels) and
     loaded, its functions' argument types set; needs a C compiler
-    (:class:`exo.kernels.CompilerMissing` otherwise)."""
-    lib = ctypes.CDLL(str(compile_functions([], "policies", (POLICY_C,),
-                                            c_header(OBS, PI_PAR, HYBRID_OUT))))
+    (:class:`exo.kernels.CompilerMissing` otherwise).  Loaded like the kernels
+    (:func:`exo.kernels.load_library`): only from folders no one else can write and only
+    when it matches its build record, rebuilt otherwise."""
+    lib = load_library([], "policies", (POLICY_C,), c_header(OBS, PI_PAR, HYBRID_OUT))
     vp, i, d = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
     lib.exo_mlp_eval.argtypes = [vp, i, vp, vp, vp, vp]
     lib.exo_hybrid_step.argtypes = [vp, i, vp, vp, vp, vp, vp, vp, vp]
