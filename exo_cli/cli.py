@@ -16,6 +16,7 @@ import typer
 from exo import __version__
 from exo_cli.commands import COMMANDS
 from exo_cli.render import console, err_console, error
+from exo_cli.store import store_app
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   context_settings={"help_option_names": ["-h", "--help"]},
@@ -51,6 +52,7 @@ EXAMPLES = {
 }
 for _name, _fn in COMMANDS.items():
     app.command(_name, epilog=f"Example: {EXAMPLES[_name]}")(_fn)
+app.add_typer(store_app, name="store")
 
 
 def _click_exceptions():
