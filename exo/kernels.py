@@ -74,6 +74,8 @@ class LibraryRebuilt(RuntimeWarning):
     """A cached library did not match its build record (or had none) and was rebuilt; a
     front end may show :attr:`path` and :attr:`reason` (the warning's text says both)."""
 
+    for_the_user = True  # the CLI shows it as one ``warning:`` line
+
     def __init__(self, path: Path, reason: str):
         self.path = path
         self.reason = reason

@@ -198,7 +198,8 @@ def report_folder(cfg: ExoConfig, root: Path | None = None) -> Path:
     """The report of this config's model and evaluation."""
     model = model_folder(cfg, root)
     ev = evaluate_folder(cfg, model, root)
-    keys = [json.loads((f / "manifest.json").read_text())["key"] for f in (model, ev)]
+    upstream = [model, ev] + ([dagger_folder(cfg, root)] if cfg.dagger.rounds > 0 else [])
+    keys = [json.loads((f / "manifest.json").read_text())["key"] for f in upstream]
     folder = REPORT.folder(report_key(cfg, *keys), root)
     require(folder / "report.html", "report")
     return folder

@@ -9,13 +9,14 @@ The CLI is the only part that talks to the terminal: the commands are
 from __future__ import annotations
 
 import sys
+import warnings
 from typing import Annotated
 
 import typer
 
 from exo import __version__
 from exo_cli.commands import COMMANDS
-from exo_cli.render import console, err_console, error
+from exo_cli.render import console, err_console, error, warn
 from exo_cli.store import store_app
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
@@ -64,11 +65,24 @@ def _click_exceptions():
     return exceptions
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    """Warnings the library raises for the user (a rebuilt library) as one ``warning:`` line;
+    any other warning as Python shows it."""
+    if getattr(category, "for_the_user", False):
+        warn([str(message)])
+    else:
+        _python_show_warning(message, category, filename, lineno, file, line)
+
+
+_python_show_warning = warnings.showwarning
+
+
 def main(argv: list[str] | None = None) -> int:
     """The ``exo`` entry point: the typer app, with click's usage errors (an unknown option
     or command, a missing value) turned into one ``error:`` line and exit code 2 like every
     other input error."""
     ce = _click_exceptions()
+    warnings.showwarning = _show_warning
     try:
         # without standalone mode click returns a command's typer.Exit code instead of exiting
         rv = app(args=argv, prog_name="exo", standalone_mode=False)

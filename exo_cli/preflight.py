@@ -48,5 +48,5 @@ def prepare_kernels(cfg: ExoConfig) -> None:
                                                    n.control_horizon):
         return
     check_writable("kernels")
-    console.print("compiling NMPC kernels (first run, ~1 min)...")
+    console.print("compiling NMPC kernels (first run or a rebuilt cache, ~1 min)...")
     load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon, n.solver)
