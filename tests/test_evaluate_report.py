@@ -1,6 +1,7 @@
 """`exo evaluate` and `exo report` on the smoke pipeline, through the real CLI."""
 
 import json
+import shutil
 
 import h5py
 import numpy as np
@@ -190,12 +191,15 @@ def test_anti_windup_bounds_the_integral_under_saturation(pipeline):
     assert np.all(np.abs(0.13 * aw.integral_sum) <= 15.0 + 1e-9)
 
 
-def test_goals_expected_comes_from_the_config(pipeline):
+def test_goals_expected_comes_from_the_config(pipeline, tmp_path):
     """smoke.yaml sets report.goals_expected: false: its misses read "no (not expected
     here)"; overriding it to true makes another report (the setting is in the report's key)
     with misses as "NO", and leaves the first one as it was."""
-    env = pipeline["env"]
-    rep = pipeline["report"]
+    # on a copy of the pipeline's store: the second report must not land in the shared one
+    root = tmp_path / "store"
+    shutil.copytree(pipeline["root"], root, symlinks=True)
+    env = {"EXO_ARTIFACTS": str(root)}
+    rep = root / "report" / pipeline["report"].name
     assert "paper vs this run" in pipeline["out"]["report"]
     assert "shrunken run" in pipeline["out"]["report"]
     table = json.loads((rep / "table.json").read_text())

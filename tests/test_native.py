@@ -90,9 +90,15 @@ def loads(monkeypatch):
 
 
 def flip_a_byte(lib) -> None:
+    """Replace the library by a copy with one byte flipped (same size).  A new file renamed
+    over the old one: rewriting the file in place would change the pages of the copy this
+    very process has mapped (the first build loaded it), and crash it at exit."""
     data = bytearray(lib.read_bytes())
     data[len(data) // 2] ^= 0xFF
-    lib.write_bytes(bytes(data))
+    tmp = lib.with_name(lib.name + ".tampered")
+    tmp.write_bytes(bytes(data))
+    tmp.chmod(lib.stat().st_mode)
+    os.replace(tmp, lib)
 
 
 @pytest.mark.parametrize("kind", KINDS)
