@@ -69,6 +69,9 @@ def check_consistency(cfg: ExoConfig) -> None:
     for where, sa in (("dataset.sampling", ds.sampling), ("dagger.sampling", cfg.dagger.sampling)):
         if sa is not None:
             problems += _sampling_problems(where, sa)
+    if cfg.dnn.data == "stream" and cfg.dnn.optimizer != "rprop":
+        problems.append("dnn.data: 'stream' needs the full-batch optimizer (dnn.optimizer: "
+                        f"rprop), not {cfg.dnn.optimizer!r}")
     hy = cfg.hybrid
     if hy.anti_windup and hy.integral_limit is None:
         problems.append("hybrid.integral_limit: required when hybrid.anti_windup is true")

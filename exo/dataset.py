@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from contextlib import contextmanager
 from pathlib import Path
 
 import h5py
@@ -172,47 +173,77 @@ def check_dataset(path: Path, fields: tuple[str, ...]) -> None:
 def load_arrays(path: Path, cfg: ExoConfig):
     """``(X, Y, run_id, runs)`` float32 / int32 after the explicit filters, read once into
     preallocated arrays (no intermediate copies of the columns)."""
+    with _readable(path):
+        runs = read_runs(path)
+        ((X, Y, run_id),) = _chunks(path, cfg, runs, None)
+        return X, Y, run_id, runs
+
+
+def iter_arrays(path: Path, cfg: ExoConfig, runs: dict, rows: int):
+    """:func:`load_arrays`' ``(X, Y, run_id)`` a block of ``rows`` samples at a time, in
+    file order (the same values, in bounded memory)."""
+    with _readable(path):
+        yield from _chunks(path, cfg, runs, rows)
+
+
+def read_runs(path: Path) -> dict:
+    """The runs table's ``run_id``, ``mass`` and ``height`` columns."""
+    with _readable(path), h5py.File(path, "r") as f:
+        return {k: f["runs"][k][()] for k in ("run_id", "mass", "height")}
+
+
+@contextmanager
+def _readable(path: Path):
     try:
-        return _read_arrays(path, cfg)
+        yield
     except (OSError, KeyError, ValueError) as exc:
         raise ExoError(f"{path}: cannot read the dataset ({type(exc).__name__}: "
                        f"{str(exc).splitlines()[0][:80]}); the file is damaged (gen-data "
                        f"verifies and rebuilds its artifact)", hint=Hint("gen-data")) from None
 
 
-def _read_arrays(path: Path, cfg: ExoConfig):
+def _chunks(path: Path, cfg: ExoConfig, runs: dict, rows: int | None):
+    """The filtered inputs and targets of ``path`` in blocks of ``rows`` samples (None: one
+    block of all of them)."""
     d = cfg.dnn
     fields = INPUT_SETS[d.inputs]
     with h5py.File(path, "r") as f:
         s = f["samples"]
         n = s["run_id"].shape[0]
-        keep = np.ones(n, bool)
-        run_id = s["run_id"][()]
-        if d.exclude_failed_solves:
-            keep &= s["solver_status"][()] == 0
         # a learner's rollout (DAgger) that diverged still visited states the expert
         # labelled; only an expert that diverged gives bad targets
         expert = f.attrs.get("driver", "nmpc") == "nmpc"
+        bad = None
         if d.exclude_diverged and expert:
             outcome = f["runs/outcome"].asstr()[()]
             bad = f["runs/run_id"][()][outcome != "ok"]
-            keep &= ~np.isin(run_id, bad)
-        runs = {k: f["runs"][k][()] for k in ("run_id", "mass", "height")}
-        X = np.empty((n, input_width(d.inputs)), np.float32)
-        col = 0
-        for name in fields:
-            if name == "body":  # the run's subject, per sample
-                row = np.searchsorted(runs["run_id"], run_id)
-                X[:, col], X[:, col + 1] = runs["mass"][row], runs["height"][row]
-                col += 2
-            elif name == "control_step":
-                s["control_step"].read_direct(X, np.s_[:], np.s_[:, col])
-                col += 1
-            else:
-                s[name].read_direct(X, np.s_[:, :], np.s_[:, col:col + 3])
-                col += 3
-        Y = np.empty((n, 3), np.float32)
-        s["T_R"].read_direct(Y)
-    if not keep.all():
-        X, Y, run_id = X[keep], Y[keep], run_id[keep]
-    return X, Y, run_id, runs
+        step = max(n, 1) if rows is None else rows
+        for a in range(0, max(n, 1), step):
+            b = min(a + step, n)
+            run_id = s["run_id"][a:b]
+            keep = np.ones(b - a, bool)
+            if d.exclude_failed_solves:
+                keep &= s["solver_status"][a:b] == 0
+            if bad is not None:
+                keep &= ~np.isin(run_id, bad)
+            X = np.empty((b - a, input_width(d.inputs)), np.float32)
+            col = 0
+            for name in fields:
+                if name == "body":  # the run's subject, per sample
+                    row = np.searchsorted(runs["run_id"], run_id)
+                    X[:, col], X[:, col + 1] = runs["mass"][row], runs["height"][row]
+                    col += 2
+                elif name == "control_step":
+                    if b > a:
+                        s["control_step"].read_direct(X, np.s_[a:b], np.s_[:, col])
+                    col += 1
+                else:
+                    if b > a:
+                        s[name].read_direct(X, np.s_[a:b, :], np.s_[:, col:col + 3])
+                    col += 3
+            Y = np.empty((b - a, 3), np.float32)
+            if b > a:
+                s["T_R"].read_direct(Y, np.s_[a:b, :])
+            if not keep.all():
+                X, Y, run_id = X[keep], Y[keep], run_id[keep]
+            yield X, Y, run_id

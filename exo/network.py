@@ -75,8 +75,13 @@ class Scaler:
         for i in range(0, len(x), chunk):
             lo = np.minimum(lo, x[i:i + chunk].min(axis=0))
             hi = np.maximum(hi, x[i:i + chunk].max(axis=0))
+        return cls.from_bounds(lo, hi)
+
+    @classmethod
+    def from_bounds(cls, lo: np.ndarray, hi: np.ndarray) -> Scaler:
+        """The scaler of columns whose min and max are ``lo`` and ``hi``."""
         span = np.where(hi - lo > 1e-12, hi - lo, 1.0)  # a constant column maps to −1
-        return cls(lo.astype(np.float64), (lo + span).astype(np.float64))
+        return cls(np.asarray(lo, np.float64), np.asarray(lo + span, np.float64))
 
     @property
     def a(self) -> np.ndarray:

@@ -33,7 +33,7 @@ PLANT_READS = ("human", "robot", "straps", "nmpc", "disturbance", "simulation", 
 DATA_READS = (*PLANT_READS, "dataset")
 """What gen-data's rollouts read (less :data:`~exo.config.SOLVER_MODE`)."""
 
-TRAIN_IGNORES = ("dnn.threads", "dnn.chunk_rows", "dnn.checkpoint_every")
+TRAIN_IGNORES = ("dnn.threads", "dnn.chunk_rows", "dnn.checkpoint_every", "dnn.data")
 """``dnn`` fields that change how training runs, not the model it gives."""
 
 EVAL_READS = ("human", "robot", "straps", "nmpc", "hybrid", "disturbance", "simulation",

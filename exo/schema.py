@@ -295,6 +295,12 @@ class Dnn(_Strict):
     """Bodies whose every run goes to validation (held-out bodies)."""
     checkpoint_every: Annotated[int, Field(ge=1)] = 25
     """Epochs between resumable checkpoints."""
+    data: Literal["memory", "stream"] = "memory"
+    """How the training rows reach the trainer: 'memory' reads every dataset into memory
+    once (fastest; memory grows with the data: about 1.6 GB for the paper's 7.1 M samples);
+    'stream' writes the scaled rows to the stage's work folder and reads them a chunk at a
+    time each epoch (memory flat in the data's size; full-batch Rprop only).  Both give the
+    same model bit for bit, so it is not in the model's key."""
     chunk_rows: Annotated[int, Field(ge=1024)] = 16384
     """Rows per forward/backward chunk of a full-batch epoch: bounds memory, and 16k rows
     keep the activations in cache (3× faster per epoch than 1M-row chunks, measured)."""

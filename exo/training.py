@@ -26,13 +26,22 @@ from pathlib import Path
 import numpy as np
 
 from exo.config import ExoConfig
-from exo.dataset import check_dataset, dataset_hash, load_arrays
+from exo.dataset import check_dataset, dataset_hash, iter_arrays, load_arrays, read_runs
 from exo.errors import ExoError
 from exo.names import INPUT_SETS
-from exo.network import OUTPUT_FIELDS, Scaler, build_mlp, column_names, read_meta, save_model
+from exo.network import (
+    OUTPUT_FIELDS,
+    Scaler,
+    build_mlp,
+    column_names,
+    input_width,
+    read_meta,
+    save_model,
+)
 from exo.pipeline import TRAIN, train_key
 from exo.policy import model_hash
 from exo.progress import SILENT, Progress
+from exo.stage import CachedStage
 
 
 def resolve_device(device: str) -> str:
@@ -49,8 +58,9 @@ def resolve_device(device: str) -> str:
     return device
 
 
-def split_runs(run_id: np.ndarray, runs: dict, cfg: ExoConfig) -> np.ndarray:
-    """Boolean mask of validation samples: whole runs only."""
+def validation_runs(runs: dict, cfg: ExoConfig) -> np.ndarray:
+    """The run ids held out for validation: every run of ``dnn.val_bodies`` and a seeded
+    ``val_fraction`` of the others (whole runs only)."""
     d = cfg.dnn
     held = np.zeros(len(runs["run_id"]), bool)
     for b in d.val_bodies:
@@ -58,26 +68,80 @@ def split_runs(run_id: np.ndarray, runs: dict, cfg: ExoConfig) -> np.ndarray:
     others = runs["run_id"][~held]
     rng = np.random.default_rng(d.seed)
     n_val = round(d.val_fraction * len(others))
-    val_runs = np.concatenate([runs["run_id"][held], rng.permutation(others)[:n_val]])
-    return np.isin(run_id, val_runs)
+    return np.concatenate([runs["run_id"][held], rng.permutation(others)[:n_val]])
 
 
-def mse_full(model, X, Y, chunk: int, backward: bool) -> float:
-    """Mean squared error over all rows (chunked); accumulates gradients if asked."""
+def split_runs(run_id: np.ndarray, runs: dict, cfg: ExoConfig) -> np.ndarray:
+    """Boolean mask of validation samples: whole runs only."""
+    return np.isin(run_id, validation_runs(runs, cfg))
+
+
+class TensorRows:
+    """Rows held in memory as two tensors (inputs, outputs)."""
+
+    def __init__(self, X, Y):
+        self.X, self.Y, self.n = X, Y, X.shape[0]
+
+    def chunks(self, rows: int):
+        for i in range(0, self.n, rows):
+            yield self.X[i:i + rows], self.Y[i:i + rows]
+
+
+class RowFiles:
+    """Rows in two raw float32 files (``<name>.x``, ``<name>.y``), read a chunk at a time
+    into one reused buffer each: memory stays that of a chunk whatever the rows' number."""
+
+    def __init__(self, base: Path, n_in: int, n_out: int, device: str = "cpu"):
+        self.px, self.py = base.with_suffix(".x"), base.with_suffix(".y")
+        self.n_in, self.n_out, self.device, self.n = n_in, n_out, device, 0
+
+    def create(self) -> RowFiles:
+        self.px.write_bytes(b"")
+        self.py.write_bytes(b"")
+        return self
+
+    def append(self, X: np.ndarray, Y: np.ndarray) -> None:
+        with open(self.px, "ab") as fx, open(self.py, "ab") as fy:
+            np.ascontiguousarray(X, np.float32).tofile(fx)
+            np.ascontiguousarray(Y, np.float32).tofile(fy)
+        self.n += len(X)
+
+    def chunks(self, rows: int):
+        import torch  # optional: the train extra; inference never needs it
+
+        bx, by = np.empty((rows, self.n_in), np.float32), np.empty((rows, self.n_out), np.float32)
+        with open(self.px, "rb") as fx, open(self.py, "rb") as fy:
+            for i in range(0, self.n, rows):
+                k = min(rows, self.n - i)
+                fx.readinto(memoryview(bx[:k]).cast("B"))
+                fy.readinto(memoryview(by[:k]).cast("B"))
+                yield (torch.from_numpy(bx[:k]).to(self.device),
+                       torch.from_numpy(by[:k]).to(self.device))
+
+
+def mse_full(model, data, chunk: int, backward: bool) -> float:
+    """Mean squared error over all rows of ``data`` (:class:`TensorRows` or
+    :class:`RowFiles`), chunk by chunk in row order; accumulates gradients if asked."""
     import torch  # optional: the train extra; inference never needs it
 
-    n = X.shape[0]
+    n = data.n
     total = 0.0
-    for i in range(0, n, chunk):
-        xb, yb = X[i:i + chunk], Y[i:i + chunk]
+    for xb, yb in data.chunks(chunk):
         if backward:
-            loss = torch.sum((model(xb) - yb) ** 2) / (n * Y.shape[1])
+            loss = torch.sum((model(xb) - yb) ** 2) / (n * yb.shape[1])
             loss.backward()
             total += loss.detach().item()
         else:
             with torch.no_grad():
-                total += float(torch.sum((model(xb) - yb) ** 2)) / (n * Y.shape[1])
+                total += float(torch.sum((model(xb) - yb) ** 2)) / (n * yb.shape[1])
     return total
+
+
+def _subsample(n: int, rows: int, seed: int) -> np.ndarray | None:
+    """The sorted rows the envelope is measured on (None: all of them)."""
+    if n <= rows:
+        return None
+    return np.sort(np.random.default_rng(seed).choice(n, rows, replace=False))
 
 
 def input_envelope(Xs: np.ndarray, raw: Scaler, rows: int = 1 << 20, seed: int = 0) -> dict:
@@ -85,8 +149,11 @@ def input_envelope(Xs: np.ndarray, raw: Scaler, rows: int = 1 << 20, seed: int =
     raw min and max (``raw``: after DAgger they exceed the warm start's scalers), their
     mean, a whitening matrix ``W`` with ``d² = |W (x_s − mean)|²`` the squared Mahalanobis
     distance, and d²'s largest value and 99.99th percentile over (up to ``rows``) rows."""
-    rng = np.random.default_rng(seed)
-    sub = Xs if len(Xs) <= rows else Xs[np.sort(rng.choice(len(Xs), rows, replace=False))]
+    idx = _subsample(len(Xs), rows, seed)
+    return _envelope(Xs if idx is None else Xs[idx], raw)
+
+
+def _envelope(sub: np.ndarray, raw: Scaler) -> dict:
     sub = sub.astype(np.float64)
     mean = sub.mean(axis=0)
     cov = np.cov(sub, rowvar=False) + 1e-9 * np.eye(sub.shape[1])  # constant columns
@@ -120,6 +187,66 @@ def prepare(datasets: list[Path], cfg: ExoConfig, scalers: tuple | None = None):
         arr *= sc.a.astype(np.float32)
         arr += sc.b.astype(np.float32)
     return Xtr, Ytr, Xva, Yva, sx, sy, raw
+
+
+def prepare_stream(datasets: list[Path], cfg: ExoConfig, scalers: tuple | None,
+                   stage: CachedStage, device: str, rows: int = 1 << 18):
+    """:func:`prepare`'s split, scalers and envelope without holding the dataset: the
+    datasets are read ``rows`` samples at a time, twice (the training split's min/max,
+    then the scaled rows into :class:`RowFiles` in the stage's work folder), and the
+    envelope's subsample is gathered in a third pass over the scaled inputs.  Every value
+    equals the in-memory path's (the same float32 operations in the same order)."""
+    n_in = input_width(cfg.dnn.inputs)
+    splits, ntr, total = [], 0, 0
+    lo_x, hi_x = np.full(n_in, np.inf), np.full(n_in, -np.inf)
+    lo_y, hi_y = np.full(3, np.inf), np.full(3, -np.inf)
+    for path in datasets:
+        runs = read_runs(path)
+        val_runs = validation_runs(runs, cfg)
+        splits.append((path, runs, val_runs))
+        for X, Y, run_id in iter_arrays(path, cfg, runs, rows):
+            keep = ~np.isin(run_id, val_runs)
+            total += len(X)
+            if keep.any():
+                Xt, Yt = X[keep], Y[keep]
+                lo_x, hi_x = np.minimum(lo_x, Xt.min(axis=0)), np.maximum(hi_x, Xt.max(axis=0))
+                lo_y, hi_y = np.minimum(lo_y, Yt.min(axis=0)), np.maximum(hi_y, Yt.max(axis=0))
+                ntr += len(Xt)
+    if ntr == 0:
+        raise ExoError(f"{datasets[0]}: no training samples left after the split and filters")
+    stage.require_space(4 * (n_in + 3) * total, "the streamed training rows")
+    raw = Scaler.from_bounds(lo_x, hi_x)
+    sx, sy = scalers if scalers is not None else (raw, Scaler.from_bounds(lo_y, hi_y))
+    ax, bx, ay, by = (v.astype(np.float32) for v in (sx.a, sx.b, sy.a, sy.b))
+    tr = RowFiles(stage.work / "train", n_in, 3, device).create()
+    va = RowFiles(stage.work / "val", n_in, 3, device).create()
+    for path, runs, val_runs in splits:
+        for X, Y, run_id in iter_arrays(path, cfg, runs, rows):
+            val = np.isin(run_id, val_runs)
+            for mask, dst in ((~val, tr), (val, va)):
+                x, y = X[mask], Y[mask]
+                x *= ax
+                x += bx
+                y *= ay
+                y += by
+                dst.append(x, y)
+    idx = _subsample(tr.n, 1 << 20, cfg.dnn.seed)
+    return tr, va, sx, sy, raw, _envelope(_gather(tr, idx, rows), raw)
+
+
+def _gather(data: RowFiles, idx: np.ndarray | None, rows: int) -> np.ndarray:
+    """The inputs of rows ``idx`` (sorted; None: all) of a :class:`RowFiles`, in one pass."""
+    parts = []
+    with open(data.px, "rb") as fx:
+        for i in range(0, data.n, rows):
+            k = min(rows, data.n - i)
+            block = np.fromfile(fx, np.float32, k * data.n_in).reshape(k, data.n_in)
+            if idx is None:
+                parts.append(block)
+            else:
+                a, b = np.searchsorted(idx, [i, i + k])
+                parts.append(block[idx[a:b] - i])
+    return np.concatenate(parts)
 
 
 def _optimizer(model, d):
@@ -156,16 +283,17 @@ def load_training_state(path: Path, model, opt, dev) -> tuple[list[dict], int]:
     return json.loads(state["history"]), int(state["epoch"])
 
 
-def _epoch(model, opt, tX, tY, d, epoch: int, g) -> float:
+def _epoch(model, opt, rows, d, epoch: int, g) -> float:
     """One epoch; returns the training MSE (full batch for Rprop: before its step)."""
     import torch  # optional: the train extra; inference never needs it
 
     model.train()
     if d.optimizer == "rprop":
         opt.zero_grad()
-        mse = mse_full(model, tX, tY, d.chunk_rows, backward=True)
+        mse = mse_full(model, rows, d.chunk_rows, backward=True)
         opt.step()
         return mse
+    tX, tY = rows.X, rows.Y  # mini-batches need the rows in memory (dnn.data: memory)
     g.manual_seed(d.seed + epoch)
     perm = torch.randperm(len(tX), generator=g)
     acc = 0.0
@@ -218,23 +346,26 @@ def train(cfg: ExoConfig, *, dataset: Path | list[Path], device: str = "cpu",
         if init_meta is not None:
             scalers = (Scaler.from_json(init_meta["input_scaler"]),
                        Scaler.from_json(init_meta["output_scaler"]))
-        Xtr, Ytr, Xva, Yva, sx, sy, raw = prepare(datasets, cfg, scalers)
-        envelope = input_envelope(Xtr, raw, seed=d.seed)
-        t_load = time.perf_counter() - t_load
-        progress.advance(1)
         # a checkpoint of this very key is valid whatever the flags (CachedStage.work)
         work.mkdir(parents=True, exist_ok=True)
+        if d.data == "stream":
+            tr, va, sx, sy, raw, envelope = prepare_stream(datasets, cfg, scalers, stage, dev)
+        else:
+            Xtr, Ytr, Xva, Yva, sx, sy, raw = prepare(datasets, cfg, scalers)
+            envelope = input_envelope(Xtr, raw, seed=d.seed)
+            tr = TensorRows(torch.from_numpy(Xtr).to(dev), torch.from_numpy(Ytr).to(dev))
+            va = TensorRows(torch.from_numpy(Xva).to(dev), torch.from_numpy(Yva).to(dev))
+        t_load = time.perf_counter() - t_load
+        progress.advance(1)
 
         torch.manual_seed(d.seed)
-        model = build_mlp(Xtr.shape[1], list(d.hidden), 3).to(dev)
+        model = build_mlp(input_width(d.inputs), list(d.hidden), 3).to(dev)
         opt = _optimizer(model, d)
         ckpt = work / "checkpoint.pt"
         if init is not None:
             model.load_state_dict(torch.load(Path(init) / "model.pt", map_location=dev,
                                              weights_only=True))
         history, start = load_training_state(ckpt, model, opt, dev)
-        tX, tY = torch.from_numpy(Xtr).to(dev), torch.from_numpy(Ytr).to(dev)
-        vX, vY = torch.from_numpy(Xva).to(dev), torch.from_numpy(Yva).to(dev)
         g = torch.Generator().manual_seed(d.seed)
         progress.start("epochs", d.epochs, start)
         wall0 = time.perf_counter()
@@ -242,9 +373,9 @@ def train(cfg: ExoConfig, *, dataset: Path | list[Path], device: str = "cpu",
             if stop_after is not None and epoch >= start + stop_after:
                 raise KeyboardInterrupt
             t0 = time.perf_counter()
-            train_mse = _epoch(model, opt, tX, tY, d, epoch, g)
+            train_mse = _epoch(model, opt, tr, d, epoch, g)
             model.eval()
-            val_mse = mse_full(model, vX, vY, d.chunk_rows, backward=False) if len(vX) else float("nan")
+            val_mse = mse_full(model, va, d.chunk_rows, backward=False) if va.n else float("nan")
             dt = time.perf_counter() - t0
             history.append({"epoch": epoch + 1, "train_mse_pct": 100 * train_mse,
                             "val_mse_pct": 100 * val_mse, "seconds": dt})
@@ -253,8 +384,8 @@ def train(cfg: ExoConfig, *, dataset: Path | list[Path], device: str = "cpu",
             if (epoch + 1) % d.checkpoint_every == 0 or epoch + 1 == d.epochs:
                 save_checkpoint(ckpt, model, opt, history, epoch + 1)
         # Rprop reports the loss before its step: evaluate the final weights once more
-        final_train = mse_full(model, tX, tY, d.chunk_rows, backward=False)
-        final_val = mse_full(model, vX, vY, d.chunk_rows, backward=False) if len(vX) else float("nan")
+        final_train = mse_full(model, tr, d.chunk_rows, backward=False)
+        final_val = mse_full(model, va, d.chunk_rows, backward=False) if va.n else float("nan")
         meta = {
             "format": "exo-mlp-1", "hidden": list(d.hidden), "activation": d.activation,
             "input_set": d.inputs, "inputs": column_names(fields),
@@ -262,16 +393,18 @@ def train(cfg: ExoConfig, *, dataset: Path | list[Path], device: str = "cpu",
             "input_scaler": sx.to_json(), "output_scaler": sy.to_json(),
             "dataset": ", ".join(str(p) for p in datasets), "dataset_hash": ds_hash,
             "init": str(init) if init is not None else None, "input_envelope": envelope,
-            "training": d.model_dump(mode="json"),
+            # how the rows reach the trainer changes nothing in the model (tested bit for
+            # bit), so it stays out of model.json and the model's hash
+            "training": d.model_dump(mode="json", exclude={"data"}),
             "mse_definition": "100 * mean((y_hat - y)^2) on outputs scaled to [-1, 1]",
         }
         epoch_s = [h["seconds"] for h in history[start:]]
         own = {
-            "device": dev, "dataset_hash": ds_hash, "train_samples": len(Xtr),
-            "val_samples": len(Xva), "epochs": d.epochs, "final_train_mse_pct": 100 * final_train,
+            "device": dev, "dataset_hash": ds_hash, "train_samples": tr.n,
+            "val_samples": va.n, "epochs": d.epochs, "data": d.data, "final_train_mse_pct": 100 * final_train,
             "final_val_mse_pct": 100 * final_val, "load_seconds": t_load,
             "epoch_seconds_median": float(np.median(epoch_s)) if epoch_s else None,
-            "epoch_seconds_per_million": (float(np.median(epoch_s)) / (len(Xtr) / 1e6)) if epoch_s else None,
+            "epoch_seconds_per_million": (float(np.median(epoch_s)) / (tr.n / 1e6)) if epoch_s else None,
             "train_wall_s": time.perf_counter() - wall0, "resumed_from_epoch": start,
             "threads": torch.get_num_threads(),
         }

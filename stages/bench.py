@@ -25,7 +25,7 @@ from exo.nmpc import ipopt_replay
 from exo.policy import CPolicy, NumpyPolicy
 from exo.rollouts import generate
 from exo.simulator import Observation, make_case, simulate
-from exo.training import mse_full
+from exo.training import TensorRows, mse_full
 
 
 def nmpc_bench(cfg: ExoConfig, min_steps: int = 1000, ipopt_samples: int = 200) -> dict:
@@ -97,7 +97,7 @@ def train_bench(cfg: ExoConfig, rows: int = 1_000_000, epochs: int = 3, calls: i
     for _ in range(epochs):
         t0 = time.perf_counter()
         model.zero_grad()
-        mse_full(model, X, Y, d.chunk_rows, backward=True)
+        mse_full(model, TensorRows(X, Y), d.chunk_rows, backward=True)
         times.append(time.perf_counter() - t0)
     epoch_per_m = float(np.median(times)) / (rows / 1e6)
 

@@ -136,3 +136,30 @@ def test_bad_input_one_clear_line(root, tmp_path):
         assert p.returncode == 2
         lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
         assert len(lines) == 1 and "--device: cuda is not available" in lines[0], p.stderr
+
+
+def test_streamed_training_equals_in_memory_training(pipeline, tmp_path):
+    """dnn.data: stream reads the scaled rows from files a chunk at a time; the same float32
+    operations in the same order must give the in-memory model bit for bit (weights,
+    scalers, envelope, every epoch's MSE), and the same train key."""
+    from exo.network import read_meta
+    from exo.pipeline import train_key
+
+    cfg = load_config(SMOKE, ["dnn.epochs=8", "dnn.chunk_rows=1024"])  # several chunks
+    streamed = load_config(SMOKE, ["dnn.epochs=8", "dnn.chunk_rows=1024", "dnn.data=stream"])
+    assert train_key(cfg, "h") == train_key(streamed, "h")
+    mem, m1 = train.run(cfg, dataset=pipeline["dataset"], root=tmp_path / "memory")
+    st, m2 = train.run(streamed, dataset=pipeline["dataset"], root=tmp_path / "stream")
+    assert m2["data"] == "stream" and m1["train_samples"] == m2["train_samples"]
+    assert (mem / "model.pt").read_bytes() == (st / "model.pt").read_bytes()
+    assert read_meta(mem) == read_meta(st) | {"dataset": read_meta(mem)["dataset"]}
+    h1 = json.loads((mem / "history.json").read_text())
+    h2 = json.loads((st / "history.json").read_text())
+    assert [(h["train_mse_pct"], h["val_mse_pct"]) for h in h1] == \
+        [(h["train_mse_pct"], h["val_mse_pct"]) for h in h2]
+    assert not (st.with_name(st.name + ".partial")).exists()  # the row files went with it
+
+
+def test_streaming_refuses_a_mini_batch_optimizer():
+    with pytest.raises(ExoError, match=r"dnn\.data"):
+        load_config(SMOKE, ["dnn.data=stream", "dnn.optimizer=adam"])
