@@ -215,6 +215,7 @@ def prepare_stream(datasets: list[Path], cfg: ExoConfig, scalers: tuple | None,
     if ntr == 0:
         raise ExoError(f"{datasets[0]}: no training samples left after the split and filters")
     stage.require_space(4 * (n_in + 3) * total, "the streamed training rows")
+    stage.work.mkdir(parents=True, exist_ok=True)
     raw = Scaler.from_bounds(lo_x, hi_x)
     sx, sy = scalers if scalers is not None else (raw, Scaler.from_bounds(lo_y, hi_y))
     ax, bx, ay, by = (v.astype(np.float32) for v in (sx.a, sx.b, sy.a, sy.b))
@@ -346,8 +347,6 @@ def train(cfg: ExoConfig, *, dataset: Path | list[Path], device: str = "cpu",
         if init_meta is not None:
             scalers = (Scaler.from_json(init_meta["input_scaler"]),
                        Scaler.from_json(init_meta["output_scaler"]))
-        # a checkpoint of this very key is valid whatever the flags (CachedStage.work)
-        work.mkdir(parents=True, exist_ok=True)
         if d.data == "stream":
             tr, va, sx, sy, raw, envelope = prepare_stream(datasets, cfg, scalers, stage, dev)
         else:
@@ -357,6 +356,9 @@ def train(cfg: ExoConfig, *, dataset: Path | list[Path], device: str = "cpu",
             va = TensorRows(torch.from_numpy(Xva).to(dev), torch.from_numpy(Yva).to(dev))
         t_load = time.perf_counter() - t_load
         progress.advance(1)
+        # (made once the data has been read: a damaged dataset leaves nothing behind)
+        # a checkpoint of this very key is valid whatever the flags (CachedStage.work)
+        work.mkdir(parents=True, exist_ok=True)
 
         torch.manual_seed(d.seed)
         model = build_mlp(input_width(d.inputs), list(d.hidden), 3).to(dev)
