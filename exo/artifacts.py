@@ -158,8 +158,13 @@ def verify(folder: Path, manifest: dict) -> list[str]:
     """What differs between an artifact folder and the checksums its manifest recorded
     (sizes first, so a truncated file costs no read); empty when intact.  A manifest
     without checksums (written before they were recorded) cannot be checked."""
+    files = manifest.get("files", {}) if isinstance(manifest, dict) else None
+    if not isinstance(files, dict) or not all(
+            isinstance(r, dict) and isinstance(r.get("size"), int) and isinstance(r.get(CHECKSUM), str)
+            for r in files.values()):
+        return [f"{MANIFEST}: not an exo manifest (its files table is missing or malformed)"]
     problems = []
-    for name, rec in manifest.get("files", {}).items():
+    for name, rec in files.items():
         path = folder / name
         if not path.is_file():
             problems.append(f"{name}: missing")

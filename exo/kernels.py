@@ -27,9 +27,11 @@ loaded: it is rebuilt in place, with a :class:`LibraryRebuilt` warning saying wh
 from __future__ import annotations
 
 import ctypes
+import grp
 import hashlib
 import json
 import os
+import pwd
 import shutil
 import stat
 import subprocess
@@ -97,9 +99,24 @@ def _file_problem(path: Path) -> str | None:
         return "not a regular file"
     if st.st_uid not in (os.getuid(), 0):
         return f"owned by another user (uid {st.st_uid})"
-    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+    if st.st_mode & stat.S_IWOTH or (st.st_mode & stat.S_IWGRP and not _private_group(st.st_gid)):
         return f"writable by others (mode {stat.S_IMODE(st.st_mode):04o})"
     return None
+
+
+def _private_group(gid: int) -> bool:
+    """Whether group ``gid`` is this user's own (a user-private group, as umask 002 setups
+    have: this user's primary group, with no other member): its write bit lets no one else
+    in."""
+    if gid != os.getgid():
+        return False
+    try:
+        me = pwd.getpwuid(os.getuid()).pw_name
+        members = set(grp.getgrgid(gid).gr_mem) - {me}
+        others = [p for p in pwd.getpwall() if p.pw_gid == gid and p.pw_uid != os.getuid()]
+    except KeyError:
+        return False
+    return not members and not others
 
 
 def _store_folders(folder: Path, store: Path) -> list[Path]:
@@ -133,9 +150,10 @@ def check_folders(folder: Path, store: Path | None = None) -> None:
         except FileNotFoundError:
             continue
         mode = stat.S_IMODE(st.st_mode)
+        shared_write = mode & stat.S_IWOTH or (mode & stat.S_IWGRP and not _private_group(st.st_gid))
         if st.st_uid not in (me, 0):
             why = f"is owned by another user (uid {st.st_uid}, mode {mode:04o})"
-        elif mode & (stat.S_IWGRP | stat.S_IWOTH):
+        elif shared_write and not mode & stat.S_ISVTX:  # sticky (/tmp): no one replaces our entries
             why = f"has mode {mode:04o} (others can write it)"
         else:
             continue

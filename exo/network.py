@@ -16,7 +16,9 @@ call, see ``exo bench``).
 
 from __future__ import annotations
 
+import errno
 import json
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -115,7 +117,12 @@ def save_model(folder: Path, model, meta: dict) -> None:
     import torch  # torch only where a model is saved: inference runs without it
 
     folder.mkdir(parents=True, exist_ok=True)
-    torch.save({k: v.detach().cpu() for k, v in model.state_dict().items()}, folder / "model.pt")
+    try:  # to a path, as always: the archive's bytes (and so the model's hash) depend on it
+        torch.save({k: v.detach().cpu() for k, v in model.state_dict().items()}, folder / "model.pt")
+    except RuntimeError as exc:  # torch's zip writer words a failed write so
+        if shutil.disk_usage(folder).free < 1 << 20:
+            raise OSError(errno.ENOSPC, f"{folder / 'model.pt'}: {exc}") from exc
+        raise
     (folder / "model.json").write_text(json.dumps(meta, indent=2))
 
 

@@ -106,8 +106,9 @@ class CachedStage:
     def __exit__(self, kind, exc, tb) -> bool:
         lock, self._lock = self._lock, None
         try:
-            if isinstance(exc, OSError) and exc.errno == errno.ENOSPC:
-                raise ExoError(f"{self.folder.parent}: no space left on the device; the finished "
+            if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
+                raise ExoError(f"{self.folder.parent}: no space left on the device (or the quota is used "
+                               f"up); the finished "
                                f"pieces are kept in {self.work} and every published artifact is "
                                "intact: free some space, then run the same command again") from None
         finally:

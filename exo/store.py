@@ -476,7 +476,7 @@ def collect(root: Path | str, configs: list[Path], dry_run: bool = False) -> Col
             continue
         if dry_run:
             (out.locked if is_locked(e.path.with_name(e.key)) else out.removed).append(e)
-        elif _with_lock(e.lock, lambda e=e: shutil.rmtree(e.path)):
+        elif _with_lock(e.lock, lambda e=e: _remove(e.path)):
             out.removed.append(e)
         else:
             out.locked.append(e)
@@ -493,6 +493,15 @@ def collect(root: Path | str, configs: list[Path], dry_run: bool = False) -> Col
         elif _with_lock(path, lambda path=path: path.unlink(missing_ok=True)):
             out.locks.append(path)
     return out
+
+
+def _remove(folder: Path) -> None:
+    """Remove a folder that a build may have removed itself since the scan (a published
+    build's work and temporary folders go with it)."""
+    try:
+        shutil.rmtree(folder)
+    except FileNotFoundError:
+        pass
 
 
 def _with_lock(lock: Path, action) -> bool:

@@ -214,8 +214,10 @@ def prepare_stream(datasets: list[Path], cfg: ExoConfig, scalers: tuple | None,
                 ntr += len(Xt)
     if ntr == 0:
         raise ExoError(f"{datasets[0]}: no training samples left after the split and filters")
-    stage.require_space(4 * (n_in + 3) * total, "the streamed training rows")
     stage.work.mkdir(parents=True, exist_ok=True)
+    for old in stage.work.glob("*.[xy]"):  # an interrupted pass's rows: rewritten below
+        old.unlink()
+    stage.require_space(4 * (n_in + 3) * total, "the streamed training rows")
     raw = Scaler.from_bounds(lo_x, hi_x)
     sx, sy = scalers if scalers is not None else (raw, Scaler.from_bounds(lo_y, hi_y))
     ax, bx, ay, by = (v.astype(np.float32) for v in (sx.a, sx.b, sy.a, sy.b))
@@ -265,9 +267,12 @@ def save_checkpoint(path: Path, model, opt, history: list[dict], epoch: int) -> 
     import torch  # optional: the train extra; inference never needs it
 
     tmp = path.with_name(path.name + ".tmp")
-    torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(),
-                "history": json.dumps(history), "epoch": epoch,
-                "rng": torch.get_rng_state()}, tmp)
+    # through a file object: a full disk is then an OSError (ENOSPC), which the stage turns
+    # into one line (torch.save to a path raises a RuntimeError of its zip writer instead)
+    with open(tmp, "wb") as fh:
+        torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(),
+                    "history": json.dumps(history), "epoch": epoch,
+                    "rng": torch.get_rng_state()}, fh)
     os.replace(tmp, path)
 
 

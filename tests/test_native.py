@@ -154,12 +154,13 @@ def test_the_cached_check_reports_a_mismatch_as_not_cached_and_changes_nothing(t
     assert compiles == [] and blake2b(lib) == tampered
 
 
-def test_a_group_writable_library_file_is_rebuilt(tmp_path, compiles):
-    """Anyone in the group could have changed a group-writable file after the check, so it
-    is not trusted even when it matches; the rebuilt file is the owner's alone."""
+def test_a_library_file_others_can_write_is_rebuilt(tmp_path, compiles):
+    """Anyone could have changed a file others can write after the check, so it is not
+    trusted even when it matches; the rebuilt file is the owner's alone.  (A group write bit
+    is trusted only for the user's own private group: see the umask 002 test.)"""
     build("policies", tmp_path)
     lib = built_lib("policies", tmp_path)
-    lib.chmod(0o775)
+    lib.chmod(0o757)
     compiles.clear()
     with pytest.warns(LibraryRebuilt, match="writable by others"):
         build("policies", tmp_path)
@@ -242,3 +243,18 @@ def test_a_second_process_loads_the_built_library_without_recompiling(tmp_path):
     assert p.returncode == 0, p.stderr
     assert "rebuilt" not in p.stderr
     assert [(q.stat().st_ino, q.stat().st_mtime_ns) for q in (lib, lib.parent / RECORD)] == before
+
+
+def test_a_group_writable_store_of_a_private_group_is_accepted(tmp_path):
+    """umask 002 (Ubuntu's default for users) makes the folders exo creates 0775; with the
+    user's own private group that lets no one else write, so they must not be refused."""
+    if not kernels_mod._private_group(os.getgid()):
+        pytest.skip("this user's primary group has other members")
+    root = tmp_path / "store"
+    root.mkdir()
+    script = ("from exo.policy import policy_library; policy_library(); print('loaded')")
+    p = subprocess.run(["bash", "-c", f"umask 002; {sys.executable} -c \"{script}\""],
+                       env={**os.environ, "EXO_ARTIFACTS": str(root)}, capture_output=True,
+                       text=True)
+    assert p.returncode == 0 and "loaded" in p.stdout, p.stderr[-500:]
+    assert stat.S_IMODE((root / "policies").stat().st_mode) & stat.S_IWGRP

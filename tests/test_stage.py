@@ -56,7 +56,7 @@ def test_publish_then_reopen_is_a_verified_cache_hit(tmp_path):
     assert sorted(p.name for p in stage.folder.parent.iterdir()) == ["k1"]
 
 
-@pytest.mark.parametrize("damage", ["truncate", "flip", "delete", "manifest"])
+@pytest.mark.parametrize("damage", ["truncate", "flip", "delete", "manifest", "shape"])
 def test_a_damaged_artifact_is_rebuilt_and_the_new_manifest_says_why(damage, tmp_path):
     spec = StageSpec("any")
     spec.open("k", tmp_path).publish(_write)
@@ -68,8 +68,10 @@ def test_a_damaged_artifact_is_rebuilt_and_the_new_manifest_says_why(damage, tmp
         target.write_text("PAYLOAD")  # same size: only the checksum sees it
     elif damage == "delete":
         target.unlink()
-    else:
+    elif damage == "manifest":
         (folder / "manifest.json").write_text("{not json")
+    else:  # JSON, but not a manifest: damage to report, not an exception
+        (folder / "manifest.json").write_text(json.dumps({"files": {"out.txt": {}}}))
     stage = spec.open("k", tmp_path)
     assert stage.cached() is None and len(stage.damage) == 1
     manifest = stage.publish(_write)
