@@ -98,8 +98,14 @@ class CachedStage:
         self._lock = None
 
     def __enter__(self) -> CachedStage:
-        self._lock = artifact_lock(self.folder, self.progress.note)
-        self._lock.__enter__()
+        lock = artifact_lock(self.folder, self.progress.note)
+        try:
+            lock.__enter__()
+            self._lock = lock
+        except ExoError:
+            # a store this process cannot write (a shared read-only one): a cached artifact
+            # is still served; a build fails at begin() in one line
+            self._lock = None
         self._found = None  # looked up under the lock: what another process published counts
         return self
 

@@ -182,3 +182,23 @@ def test_the_space_estimate_covers_what_gen_data_writes(root):
     manifest = json.loads((folder / "manifest.json").read_text())
     assert manifest["samples"] == samples
     assert used <= SAMPLE_BYTES * samples
+
+
+def test_a_read_only_store_still_serves_its_cached_artifacts(tmp_path, monkeypatch):
+    """A store this process cannot write (a cluster's shared read-only copy): a cached
+    artifact is found without the lock; a build is refused in one line at begin()."""
+    from exo import artifacts
+
+    spec = StageSpec("any")
+    with spec.open("k", tmp_path) as stage:
+        stage.publish(_write)
+
+    def read_only(folder):
+        raise ExoError(f"{folder}: cannot write the output folder (Read-only file system)")
+
+    monkeypatch.setattr(artifacts, "ensure_writable", read_only)
+    monkeypatch.setattr("exo.stage.ensure_writable", read_only)
+    with spec.open("k", tmp_path) as stage:
+        assert stage.cached() is not None
+    with spec.open("other", tmp_path) as stage, pytest.raises(ExoError, match="Read-only"):
+        stage.begin()
