@@ -38,6 +38,7 @@ import numpy as np
 from exo import __version__
 from exo.config import ExoConfig, resolved_dict
 from exo.errors import ExoError, Hint
+from exo.metrics import reversal_share
 from exo.names import INPUT_SETS
 from exo.network import OUTPUT_FIELDS, input_width
 from exo.plan import RunSpec
@@ -141,7 +142,27 @@ def write_dataset(path: Path, specs: list[RunSpec], shards: dict[int, dict], cfg
                 if runs["outcome"][i] != "ok"]
     return {"samples": total, "runs": len(specs), "content_hash": c_hash,
             "solver_failures": int(runs["solver_failures"].sum()),
-            "diverged_runs": len(diverged), "diverged": diverged[:50]}
+            "diverged_runs": len(diverged), "diverged": diverged[:50],
+            "smoothness_by_step": smoothness_by_step(specs, ordered)}
+
+
+def smoothness_by_step(specs: list[RunSpec], shards: list[dict]) -> dict[str, dict]:
+    """Per control step (ms, as text), how the applied torque moved over its runs: the
+    runs with more than 1 % reversing moves at some joint, and per joint the worst and
+    mean share of reversing moves (:func:`exo.metrics.reversal_share`; the applied torque
+    is ``T_R_prev`` one row on, whoever drove)."""
+    per: dict[float, list[np.ndarray]] = {}
+    for spec, d in zip(specs, shards, strict=True):
+        applied = np.asarray(d["T_R_prev"][1:], float)
+        per.setdefault(spec.control_step, []).append(reversal_share(applied))
+    out = {}
+    for h, shares in sorted(per.items()):
+        a = np.array(shares)
+        out[f"{h * 1e3:g}"] = {"runs": len(a),
+                               "runs_over_1pct": int(np.sum(np.any(a > 1.0, axis=1))),
+                               "worst_reversing_moves_pct": a.max(axis=0).tolist(),
+                               "mean_reversing_moves_pct": a.mean(axis=0).tolist()}
+    return out
 
 
 def dataset_hash(path: Path) -> str:

@@ -43,10 +43,31 @@ def goals(metrics: dict, train_manifest: dict) -> list[tuple[str, str, bool]]:
         out.append(("NMPC within the error bounds on every population cell",
                     f"{e['within_bounds_cells']}/{e['cells']}",
                     e["within_bounds_cells"] == e["cells"]))
+    out.extend(smoothness_goals({name: m for name, m in c.items()
+                                 if "reversing_moves_pct" in m}, "on the unseen case"))
     if "step_time_median_us" in h:
         lim = GOALS["hybrid_step_us"]
         out.append((f"hybrid controller step ≤ {lim:g} µs median",
                     f"{h['step_time_median_us']:.2f} µs", h["step_time_median_us"] <= lim))
+    return out
+
+
+def smoothness_goals(worst: dict[str, dict], where: str) -> list[tuple[str, str, bool]]:
+    """Per controller, T_R smooth: ``worst[name]`` holds the (worst) reversing-move and
+    above-5-Hz power shares per joint (%), judged against :data:`exo.paper.GOALS`."""
+    if not worst:
+        return []
+    rev_lim, hf_lim = GOALS["reversing_moves_pct"], GOALS["power_above_5hz_pct"]
+    out = []
+    for name, m in worst.items():
+        rev, hf = m.get("reversing_moves_pct"), m.get("power_above_5hz_pct")
+        if rev is None or hf is None:
+            continue
+        ok = bool(np.all(np.asarray(rev) <= rev_lim) and np.all(np.asarray(hf) <= hf_lim))
+        out.append((f"{name}: reversing moves ≤ {rev_lim:g} % and power above 5 Hz ≤ "
+                    f"{hf_lim:g} %, every joint, {where}",
+                    "reversing " + " / ".join(f"{x:.1f}" for x in rev) + " %; above 5 Hz "
+                    + " / ".join(f"{x:.1f}" for x in hf) + " %", ok))
     return out
 
 
@@ -75,6 +96,19 @@ def population_goals(pop: dict) -> list[tuple[str, str, bool]]:
                     f"{g['hybrid_over_nmpc_pi_cells_above_1_5']} of "
                     f"{g['hybrid_over_nmpc_pi_cells']} cells above 1.5",
                     g["hybrid_over_nmpc_pi_cells_above_1_5"] == 0))
+    if "hybrid_over_nmpc_worst" in g:
+        worst = g["hybrid_over_nmpc_worst"]
+        out.append(("hybrid RMS(T_int − T_intd) ≤ 1.5 × the expert's (NMPC) on every stable "
+                    "cell, every joint",
+                    f"worst ratio {' / '.join(f'{x:.2f}' for x in worst)}; "
+                    f"{g['hybrid_over_nmpc_cells_above_1_5']} of "
+                    f"{g['hybrid_over_nmpc_cells']} cells above 1.5",
+                    g["hybrid_over_nmpc_cells_above_1_5"] == 0))
+    env = pop.get("envelope", {})
+    out.extend(smoothness_goals(
+        {name: {"reversing_moves_pct": e.get("max_worst_reversing_moves_pct"),
+                "power_above_5hz_pct": e.get("max_worst_power_above_5hz_pct")}
+         for name, e in env.items()}, "on every stable population cell"))
     return out
 
 

@@ -12,6 +12,41 @@ def rms(x: np.ndarray, axis: int = 0) -> np.ndarray:
     return np.sqrt(np.mean(np.square(x), axis=axis))
 
 
+REVERSAL_MOVE = 1.0  # N·m: a move this large that reverses the previous one is chatter
+RINGING_HZ = 5.0  # squats live below 2 Hz: T_R's power above this is ringing
+
+
+def reversal_share(u: np.ndarray) -> np.ndarray:
+    """Per joint, the share (%) of the moves ``Δu_k = u_k − u_{k−1}`` that reverse the
+    previous move's sign with ``|Δu_k| > 1 N·m``: 0 for a smooth torque, → 100 in the
+    move-bound-sized limit cycle at the Nyquist frequency."""
+    du = np.diff(np.asarray(u, float), axis=0)
+    if len(du) < 2:
+        return np.zeros(np.shape(u)[1])
+    rev = (du[1:] * du[:-1] < 0) & (np.abs(du[1:]) > REVERSAL_MOVE)
+    return 100.0 * rev.mean(axis=0)
+
+
+def high_frequency_share(u: np.ndarray, step: float, above_hz: float = RINGING_HZ) -> np.ndarray:
+    """Per joint, the share (%) of ``u``'s power (its mean removed: a squat's torque is
+    mostly a slow offset) at frequencies above ``above_hz``, from the periodogram of the
+    run sampled every ``step`` seconds."""
+    x = np.asarray(u, float)
+    if len(x) < 4:
+        return np.zeros(x.shape[1])
+    spec = np.abs(np.fft.rfft(x - x.mean(axis=0), axis=0)) ** 2
+    f = np.fft.rfftfreq(len(x), step)
+    total = spec[f > 0].sum(axis=0)
+    high = spec[f > above_hz].sum(axis=0)
+    return 100.0 * np.divide(high, total, out=np.zeros_like(total), where=total > 0)
+
+
+def smoothness(u: np.ndarray, step: float) -> dict:
+    """The two smoothness figures of a run's ``T_R`` (per joint, %)."""
+    return {"reversing_moves_pct": reversal_share(u).tolist(),
+            "power_above_5hz_pct": high_frequency_share(u, step).tolist()}
+
+
 def run_metrics(run: RunResult, alone: RunResult) -> dict:
     """Per joint: RMS(T_int − T_intd), RMS T_intd, their ratio, the human's RMS torque with
     the robot and alone (over the same steps) and its reduction in %; the controller's
@@ -35,6 +70,8 @@ def run_metrics(run: RunResult, alone: RunResult) -> dict:
     out["relative_tracking_error"] = (err / rms(s["T_intd"])).tolist()
     out["human_rms_torque"] = rms(s["T_H"]).tolist()
     out["human_torque_reduction_pct"] = (100 * (1 - rms(s["T_H"]) / base)).tolist()
+    if n > 1 and "T_R" in s:
+        out.update(smoothness(s["T_R"], float(s["t"][1] - s["t"][0])))
     out["step_time_median_us"] = float(np.median(s["step_time"]) * 1e6)
     out["step_time_p95_us"] = float(np.percentile(s["step_time"], 95) * 1e6)
     if "O" in s:

@@ -97,15 +97,25 @@ def init_worker(cfg_json: str, policy, input_set: str) -> None:
     _WORKER.update(cfg=cfg, kernels=kernels, controllers=ctls)
 
 
+SMOOTHNESS = ("reversing_moves_pct", "power_above_5hz_pct")  # exo.metrics.smoothness
+
+
+def _worst(ok: list[dict], key: str) -> list[float] | None:
+    """Per joint, the largest ``key`` over the stable runs (None when none has it)."""
+    vals = [m[key] for m in ok if m.get(key) is not None]
+    return np.max(vals, axis=0).tolist() if vals else None
+
+
 def compact_metrics(run, alone) -> dict:
     """What the population keeps of a run: outcome, relative and absolute RMS tracking
     error and the human torque reduction per joint (null where diverged)."""
     m = run_metrics(run, alone)
     keep = ("outcome", "reason", "steps", "relative_tracking_error", "rms_tracking_error",
-            "human_torque_reduction_pct", "guard_fires")
+            "human_torque_reduction_pct", "guard_fires", *SMOOTHNESS)
     out = {k: m[k] for k in keep if k in m}
     if run.outcome != "ok":
-        for k in ("relative_tracking_error", "rms_tracking_error", "human_torque_reduction_pct"):
+        for k in ("relative_tracking_error", "rms_tracking_error", "human_torque_reduction_pct",
+                  *SMOOTHNESS):
             out[k] = None
     return out
 
@@ -197,6 +207,8 @@ def summarize(cfg: ExoConfig, cells: list[Cell], runs: list[dict]) -> dict:
                 "mean_rms_tracking_error": (absolute.mean(axis=0).tolist()
                                             if absolute is not None else None),
                 "guard_fires": sum(m.get("guard_fires", 0) for _, m in ms),
+                "worst_reversing_moves_pct": _worst(ok, "reversing_moves_pct"),
+                "worst_power_above_5hz_pct": _worst(ok, "power_above_5hz_pct"),
                 "mean_human_torque_reduction_pct": (
                     np.mean([m["human_torque_reduction_pct"] for m in ok], axis=0).tolist()
                     if ok else None),
@@ -215,6 +227,8 @@ def summarize(cfg: ExoConfig, cells: list[Cell], runs: list[dict]) -> dict:
                                             if worst is not None else None),
             "max_worst_relative_error": worst.max(axis=0).tolist() if worst is not None else None,
             "guard_fires": sum(c["guard_fires"] for c in cs),
+            **{f"max_{key}": _worst([c for c in stable if c.get(key) is not None], key)
+               for key in ("worst_reversing_moves_pct", "worst_power_above_5hz_pct")},
         }
     return {"cells": out_cells, "envelope": envelope, "error_bounds": bounds.tolist(),
             "controllers": list(pop.controllers), "tasks": len(runs),
@@ -236,18 +250,25 @@ def goals(cells: list[dict], controllers) -> dict:
                 k = sum(c["controllers"][name]["stable"] for c in base)
                 out[f"{name}_stable_where_nmpc_stable"] = k
                 out[f"{name}_stable_share_pct"] = 100.0 * k / len(base) if base else None
-    if {"hybrid", "nmpc+pi"} <= names:
-        ratios = []
-        for c in cells:
-            h, p = c["controllers"]["hybrid"], c["controllers"]["nmpc+pi"]
-            if (h["stable"] and p["stable"] and h.get("mean_rms_tracking_error") is not None
-                    and p.get("mean_rms_tracking_error") is not None):
-                ratios.append(np.asarray(h["mean_rms_tracking_error"])
-                              / np.maximum(np.asarray(p["mean_rms_tracking_error"]), 1e-12))
-        if ratios:
-            r = np.array(ratios)
-            out["hybrid_over_nmpc_pi_cells"] = len(r)
-            out["hybrid_over_nmpc_pi_worst"] = r.max(axis=0).tolist()
-            out["hybrid_over_nmpc_pi_median"] = np.median(r, axis=0).tolist()
-            out["hybrid_over_nmpc_pi_cells_above_1_5"] = int(np.sum(np.any(r > 1.5, axis=1)))
+    for ref, tag in (("nmpc+pi", "nmpc_pi"), ("nmpc", "nmpc")):
+        if {"hybrid", ref} <= names:
+            out.update(_ratio_goal(cells, ref, f"hybrid_over_{tag}"))
     return out
+
+
+def _ratio_goal(cells: list[dict], ref: str, tag: str) -> dict:
+    """The hybrid's mean RMS(T_int − T_intd) over ``ref``'s on every cell both are stable
+    on, per joint: the worst and median ratio and how many cells exceed 1.5."""
+    ratios = []
+    for c in cells:
+        h, p = c["controllers"]["hybrid"], c["controllers"][ref]
+        if (h["stable"] and p["stable"] and h.get("mean_rms_tracking_error") is not None
+                and p.get("mean_rms_tracking_error") is not None):
+            ratios.append(np.asarray(h["mean_rms_tracking_error"])
+                          / np.maximum(np.asarray(p["mean_rms_tracking_error"]), 1e-12))
+    if not ratios:
+        return {}
+    r = np.array(ratios)
+    return {f"{tag}_cells": len(r), f"{tag}_worst": r.max(axis=0).tolist(),
+            f"{tag}_median": np.median(r, axis=0).tolist(),
+            f"{tag}_cells_above_1_5": int(np.sum(np.any(r > 1.5, axis=1)))}

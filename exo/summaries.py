@@ -68,10 +68,13 @@ def controllers_table(metrics: dict) -> Table:
         rows.append([LABELS[name], m["outcome"] if m["outcome"] == "ok" else f"diverged: {m['reason']}",
                      _triple(m, "rms_tracking_error", ".2f"),
                      _triple(m, "human_torque_reduction_pct", ".1f"),
+                     _triple(m, "reversing_moves_pct", ".1f"),
+                     _triple(m, "power_above_5hz_pct", ".1f"),
                      f"{m.get('step_time_median_us', float('nan')):.2f}",
                      f"{m.get('step_time_p95_us', float('nan')):.2f}"])
     return ["controller", "outcome", "RMS(T_int−T_intd) N·m a/k/h",
-            "human torque reduction % a/k/h", "step µs median", "step µs p95"], rows
+            "human torque reduction % a/k/h", "reversing moves % a/k/h",
+            "T_R power above 5 Hz % a/k/h", "step µs median", "step µs p95"], rows
 
 
 def population_caption(pop: dict) -> str:
@@ -92,10 +95,18 @@ def envelope_table(pop: dict) -> Table:
                      f"({100 * e['within_bounds_cells'] / e['cells']:.0f} %)",
                      f"{e['diverged_runs']}/{e['runs']}",
                      joints(med, ".1f", 100) if med else "—",
-                     joints(mx, ".1f", 100) if mx else "—"])
+                     joints(mx, ".1f", 100) if mx else "—",
+                     _worst_share(e, "max_worst_reversing_moves_pct"),
+                     _worst_share(e, "max_worst_power_above_5hz_pct")])
     return ["controller", "stable cells", "cells within bounds", "diverged runs",
             "median over stable cells of the worst error % a/k/h",
-            "max over stable cells % a/k/h"], rows
+            "max over stable cells % a/k/h", "worst reversing moves % a/k/h",
+            "worst T_R power above 5 Hz % a/k/h"], rows
+
+
+def _worst_share(envelope: dict, key: str) -> str:
+    v = envelope.get(key)
+    return joints(v, ".1f") if v else "—"
 
 
 def with_round_zero_training(rounds: list[dict]) -> list[dict]:

@@ -90,6 +90,9 @@ def print_nmpc_bench(r: dict) -> None:
               fmt(r["gn_p95_us"], 1), str(r["steps"]))
     t.add_row("IPOPT (same problem)", fmt(r["ipopt_median_us"], 1), fmt(r["ipopt_p95_us"], 1),
               str(r["ipopt_samples"]))
+    t.add_row("disturbance observer update" + ("" if r["observer"] else " (off in this config)"),
+              fmt(r["observer_update_median_us"], 2), fmt(r["observer_update_p95_us"], 2),
+              str(r["steps"] - 1))
     console.print(t)
     console.print(f"IPOPT / GN median ratio: {r['speedup_median']:.0f}×;  max |Δ first move| "
                   f"{r['max_first_move_diff_Nm']:.2e} N·m;  GN mean iterations "
@@ -144,6 +147,12 @@ def print_gen_data(m: dict) -> None:
                  ("content hash", m["content_hash"])):
         t.add_row(k, v)
     console.print(t)
+    for step, sm in m.get("smoothness_by_step", {}).items():
+        worst = " / ".join(f"{x:.1f}" for x in sm["worst_reversing_moves_pct"])
+        colour = "red" if sm["runs_over_1pct"] else "green"
+        console.print(f"  {step} ms: [{colour}]{sm['runs_over_1pct']} of {sm['runs']} runs"
+                      f"[/{colour}] with > 1 % reversing moves (|Δu| > 1 N·m); worst "
+                      f"{worst} % (ankle / knee / hip)")
     for run_id, reason in m.get("diverged", [])[:10]:
         console.print(f"  run {run_id} diverged: {reason}")
 
