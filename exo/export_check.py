@@ -79,9 +79,26 @@ def recorded_inputs(results: Path, name: str, fields: tuple[str, ...], dtype) ->
     return input_matrix(fields, src, n, dtype), g
 
 
-def replay(folder: Path, results: Path, precision: str, input_set: str) -> dict:
+def move_bounded(y: np.ndarray, rate: float | None) -> np.ndarray:
+    """The network's outputs ``y`` (one row per step) through the move bound ``|T_R(k) −
+    T_R(k−1)| ≤ rate`` from ``T_R(−1) = 0``, as the evaluated NMPC-DNN applies it
+    (``exo_move_bound`` in policy.c: the same two comparisons, so the same doubles); the
+    export's ``exo_dnn_step`` is the network alone and leaves the bound to the caller."""
+    if rate is None or not np.isfinite(rate):
+        return y
+    out = np.empty_like(y)
+    prev = np.zeros(y.shape[1], y.dtype)
+    for k in range(len(y)):
+        t = np.minimum(y[k], prev + rate)
+        prev = out[k] = np.maximum(t, prev - rate)
+    return out
+
+
+def replay(folder: Path, results: Path, precision: str, input_set: str,
+           rate: float | None = None) -> dict:
     """Feed the exported C the observations ``exo evaluate`` recorded on the unseen case;
-    max |ΔT_R| against the evaluated hybrid and NMPC-DNN, step by step."""
+    max |ΔT_R| against the evaluated hybrid and NMPC-DNN, step by step (the network alone
+    through the move bound ``rate``, ``hybrid.rate_limit``, as it was evaluated)."""
     ct = ctypes.c_float if precision == "float32" else ctypes.c_double
     dt = np.float32 if precision == "float32" else np.float64
     fields = INPUT_SETS[input_set]
@@ -104,6 +121,8 @@ def replay(folder: Path, results: Path, precision: str, input_set: str) -> dict:
                 else:
                     fn(xp, yp)
                 got[k] = y
+            if name == "nmpc-dnn":
+                got = move_bounded(got, rate)
             out[name] = {"steps": len(X),
                          "max_abs_diff_Nm": float(np.max(np.abs(got - g["T_R"])))}
     return out

@@ -12,7 +12,7 @@ import numpy as np
 from exo.config import ExoConfig
 from exo.controllers import pi_parameters
 from exo.errors import ExoError
-from exo.export_check import recorded_inputs
+from exo.export_check import move_bounded, recorded_inputs
 from exo.layout import PI_PAR
 from exo.names import INPUT_SETS
 from exo.policy import NumpyPolicy
@@ -147,6 +147,7 @@ def replay_onnx(folder: Path, results: Path, policy: NumpyPolicy, meta: dict, cf
                     got[k] = T[0]
                     Tt, ts, tp = step(torch.as_tensor(X[k:k + 1]), ts, tp)
                     ref[k] = Tt.numpy()[0]
+        evaluated = move_bounded(got, cfg.hybrid.rate_limit) if name == "nmpc-dnn" else got
         out[name] = {"steps": len(X), "max_abs_diff_vs_torch_Nm": float(np.max(np.abs(got - ref))),
-                     "max_abs_diff_vs_evaluated_Nm": float(np.max(np.abs(got - g["T_R"])))}
+                     "max_abs_diff_vs_evaluated_Nm": float(np.max(np.abs(evaluated - g["T_R"])))}
     return out

@@ -90,7 +90,8 @@ def run(cfg: ExoConfig, *, model: Path, precision: str = "float32", verify: bool
             if verify:
                 own["verify"] = {}
                 if want_c:
-                    own["verify"]["replay"] = replay(tmp, Path(results), precision, meta["input_set"])
+                    own["verify"]["replay"] = replay(tmp, Path(results), precision, meta["input_set"],
+                                                       cfg.hybrid.rate_limit)
                     own["verify"]["hybrid_step_ns"] = time_step(tmp)
                 if want_onnx:
                     own["verify"]["onnx"] = replay_onnx(tmp, Path(results), policy, meta, cfg, precision)
