@@ -23,13 +23,19 @@ nmpc:                       # SPEC §5, Eqs. 2–3, 8–9
   prediction_horizon: 3
   control_horizon: 3
   r1_diag: [1.0, 1.0, 1.0, 0.05, 0.05, 0.05]
-  r2: 1.0e-5
+  r2: 1.0e-5                # at reference_step; × h / reference_step at a step h
+  reference_step: 0.002     # s (null: r2 at every step, the paper literally: 4 and 8 ms chatter)
   du_max: 5.0               # N·m per step
-  c1: [0.05, 0.05, 0.1]
-  c2: [0.01, 0.01, 0.03]
+  c1: [0.04, 0.04, 0.08]    # 0.8 × the paper's C1, C2: theirs chatter at 2 ms on 60 kg bodies
+  c2: [0.008, 0.008, 0.024] # (docs/SPEC.md, "One expert at every control step")
   cost_scale: 1.0e5
   max_iter: 20
   tol: 1.0e-10              # N·m
+  disturbance_observer:     # offset-free NMPC (docs/SPEC.md); null: the paper's NMPC
+    bandwidth_hz: 5.0       # d̂'s time constant 32 ms at every control step
+    joints: [ankle, knee, hip]
+    outputs: [ankle_velocity, knee_velocity, hip_velocity]
+    limit: 50.0             # N·m
   solver: auto
 
 hybrid:                     # Eq. 10

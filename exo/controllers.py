@@ -40,8 +40,9 @@ from exo.names import CONTROLLERS, LEARNED
 from exo.network import input_width, observation_index
 from exo.nmpc import GaussNewtonSolver, SolveResult
 from exo.nmpc_problem import NmpcProblem
+from exo.observer import check_detectable
 from exo.policy import CPiLaw, CPolicy, NumpyPolicy, policy_expression, policy_function
-from exo.simulator import Controller, Observation, SimCase
+from exo.simulator import Controller, Observation, SimCase, make_case
 
 _TR_PREV = OBS.slice("tr_prev")
 
@@ -115,6 +116,14 @@ class NmpcController:
                                                n.control_horizon, n.solver)
         self.solver: GaussNewtonSolver | None = None
         self.last_solve: SolveResult | None = None
+        self._t_last: float | None = None  # when the last solve ran (the observer's step)
+        if n.disturbance_observer is not None:  # refused before any run when undetectable
+            c = cfg.simulate
+            case = make_case(cfg, mass=c.body.mass, height=c.body.height, cycle_time=1.0,
+                             trajectory=0, control_step=c.control_step)
+            th0, _, _ = case.trajectory.evaluate(np.array([0.0]))
+            check_detectable(n.disturbance_observer, self.kernels, case.robot, th0[0],
+                             case.control_step)
 
     def reset(self, case: SimCase) -> None:
         problem = NmpcProblem.from_config(self.cfg, case.robot, case.control_step)
@@ -122,6 +131,7 @@ class NmpcController:
             self.solver = GaussNewtonSolver(problem, self.kernels)
         self.solver.reset()
         self.last_solve = None
+        self._t_last = None
 
     def cold_start(self) -> None:
         """Forget the warm start: the next solve starts from zero moves, as after
@@ -129,7 +139,13 @@ class NmpcController:
         self.solver.reset()
 
     def step(self, obs: Observation) -> np.ndarray:
-        self.last_solve = self.solver.solve(obs.vector[0:6], obs.tr_prev, obs.tint, obs.tintd)
+        # the offset-free NMPC learns from the last step only if it ran it (not after a
+        # fallback took over in between, not at a run's first step)
+        h = self.solver.problem.control_step
+        follows = self._t_last is not None and abs(obs.t - self._t_last - h) < 1e-6 * h
+        self._t_last = obs.t
+        self.last_solve = self.solver.solve(obs.vector[0:6], obs.tr_prev, obs.tint, obs.tintd,
+                                            follows)
         return self.last_solve.u
 
     def set_applied(self, u: np.ndarray) -> None:

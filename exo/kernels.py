@@ -47,8 +47,8 @@ import numpy as np
 from exo.artifacts import artifacts_root
 from exo.dynamics import build_human_step, build_observe, build_plant_step
 from exo.errors import ExoError
-from exo.layout import LINE_SEARCH, NMPC_OUT, NMPC_STAT, NMPC_STEP, c_header
-from exo.nmpc_problem import build_nmpc_residual, build_nmpc_target
+from exo.layout import LINE_SEARCH, NMPC_OBSERVER, NMPC_OUT, NMPC_STAT, NMPC_STEP, c_header
+from exo.nmpc_problem import build_nmpc_observer, build_nmpc_residual, build_nmpc_target
 
 CSRC = Path(__file__).parent / "csrc"
 CFLAGS = ["-O2", "-fPIC", "-shared", "-std=c99"]
@@ -257,21 +257,23 @@ class Kernels:
     observe: _Call
     nmpc_rj: _Call
     nmpc_target: _Call
+    nmpc_observer: _Call
     lib: ctypes.CDLL | None = None
 
 
 def _functions(substeps: int, P: int, M: int) -> list[ca.Function]:
     return [build_plant_step(substeps), build_human_step(substeps), build_observe(),
-            build_nmpc_residual(P, M), build_nmpc_target()]
+            build_nmpc_residual(P, M), build_nmpc_target(), build_nmpc_observer()]
 
 
 def _nmpc_dims(funcs: list[ca.Function], P: int, M: int) -> str:
-    rj, tg = funcs[3], funcs[4]
+    rj, tg, ob = funcs[3], funcs[4], funcs[5]
     dims = [f"#define EXO_NZ {3 * M}", f"#define EXO_NR {6 * P + 3 * M}"]
-    for tag, f in (("RJ", rj), ("TG", tg)):
+    for tag, f in (("RJ", rj), ("TG", tg), ("OB", ob)):
         dims += [f"#define EXO_{tag}_SZ_ARG {f.sz_arg()}", f"#define EXO_{tag}_SZ_RES {f.sz_res()}",
                  f"#define EXO_{tag}_SZ_IW {f.sz_iw()}", f"#define EXO_{tag}_SZ_W {f.sz_w()}"]
-    return "\n".join(dims) + "\n" + c_header(NMPC_STAT, NMPC_STEP, NMPC_OUT, constants=LINE_SEARCH)
+    return "\n".join(dims) + "\n" + c_header(NMPC_STAT, NMPC_STEP, NMPC_OUT, NMPC_OBSERVER,
+                                                constants=LINE_SEARCH)
 
 
 def compile_functions(funcs: list[ca.Function], subdir: str, extra_sources: tuple[Path, ...] = (),

@@ -67,8 +67,17 @@ NMPC_STAT = Layout("stat", (
 """The NMPC problem's constants: control step, robot parameters, √weights, C1, C2, lever
 arms, the move bound, the SQP tolerance and iteration cap."""
 
-NMPC_STEP = Layout("step", (("x0", 6), ("uprev", 3), ("tint", 3), ("tintd", 3)))
-"""What changes every control step: robot state, previous T_R, measured and desired T_int."""
+NMPC_STEP = Layout("step", (("x0", 6), ("uprev", 3), ("tint", 3), ("tintd", 3), ("tpred", 3)))
+"""What changes every control step: robot state, previous T_R, measured and desired T_int,
+and the torque the prediction adds to T_R (T_int, plus the disturbance estimate of an
+offset-free NMPC)."""
+
+NMPC_OBSERVER = Layout("observer", (
+    ("xp", 6), ("tp", 3), ("dh", 3), ("gain", 1), ("wout", 6), ("jmask", 3), ("limit", 1),
+    ("follows", 1)))
+"""The offset-free NMPC's estimator (exo/observer.py): the last state and T_int, the
+estimate d̂, its constants (step gain, observed outputs, estimated joints, bound) and
+whether this solve follows the last one (0: only record the state)."""
 
 NMPC_OUT = Layout("out", (("u0", 3), ("iterations", 1), ("cost", 1), ("status", 1)))
 """The solve's result: the first input T_R(k), iterations, final cost, status."""

@@ -22,6 +22,7 @@ from exo.config import Simulation
 from exo.kernels import Kernels, load_kernels
 from exo.layout import LINE_SEARCH, NMPC_OUT, NMPC_STAT, NMPC_STEP
 from exo.nmpc_problem import NmpcProblem, nmpc_syms, residual_expr
+from exo.observer import DisturbanceEstimator, replay
 
 SOLVED, MAX_ITER, QP_FAILED, NONFINITE, LINESEARCH = range(5)
 LS = LINE_SEARCH  # the same constants as csrc/gnsqp.c (exo/layout.py)
@@ -80,12 +81,21 @@ class GaussNewtonSolver:
         self._z = np.zeros(problem.n_z)
         self._out = NMPC_OUT.zeros()
         self._res = NMPC_OUT.views(self._out)
+        self.observer = problem.observer
+        self._est: DisturbanceEstimator | None = None
+        if self.observer is not None:
+            self._est = DisturbanceEstimator(self.observer, self.kernels, problem.robot,
+                                             problem.control_step)
         if self.compiled:
-            fn = self.kernels.lib.exo_nmpc_solve
-            fn.argtypes = [ctypes.c_void_p] * 4
+            bufs = (self._stat, self._step, self._z, self._out)
+            name = "exo_nmpc_solve"
+            if self._est is not None:  # the estimator's buffer, updated in C before the solve
+                bufs, name = (*bufs, self._est.buffer), "exo_nmpc_solve_offset_free"
+            fn = getattr(self.kernels.lib, name)
+            fn.argtypes = [ctypes.c_void_p] * len(bufs)
             fn.restype = ctypes.c_int
             self._fn = fn
-            self._ptrs = tuple(a.ctypes.data for a in (self._stat, self._step, self._z, self._out))
+            self._ptrs = tuple(a.ctypes.data for a in bufs)
         else:
             self._rj = self.kernels.nmpc_rj
             self._tg = self.kernels.nmpc_target
@@ -94,12 +104,31 @@ class GaussNewtonSolver:
 
     def reset(self) -> None:
         self._z[:] = 0.0
+        if self._est is not None:
+            self._est.reset()
 
-    def solve(self, x0, uprev, tint, tintd) -> SolveResult:
+    @property
+    def dhat(self) -> np.ndarray | None:
+        """The offset-free NMPC's disturbance estimate after the last solve, N·m."""
+        return None if self._est is None else self._est.dhat.copy()
+
+    def solve(self, x0, uprev, tint, tintd, follows: bool = True) -> SolveResult:
         """Solve at robot state ``x0 = (θ_R, θ̇_R)`` with previous input ``uprev`` and the
-        measured ``T_int`` and desired ``T_intd``; warm-started from the last solution."""
+        measured ``T_int`` and desired ``T_intd``; warm-started from the last solution.
+        With the observer on, the disturbance estimate is first updated from the step
+        since the last solve (``follows``; False: only record the state) and added to
+        ``T_int`` in the prediction; the target of Eqs. 8–9 stays the measured one's."""
         s = self._in
         s["x0"][:], s["uprev"][:], s["tint"][:], s["tintd"][:] = x0, uprev, tint, tintd
+        est = self._est
+        if est is None:
+            s["tpred"][:] = s["tint"]
+        elif self.compiled:  # the C solve updates the estimate, then records the state
+            est.view["follows"][0] = float(follows and est.recorded)
+            est.recorded = True
+        else:
+            est.update(follows, s["x0"], s["tint"], s["uprev"])
+            np.add(s["tint"], est.dhat, out=s["tpred"])
         z = self._z
         z[:-3] = z[3:].copy()  # shift the last solution one step
         z[-3:] = 0.0
@@ -129,7 +158,7 @@ class GaussNewtonSolver:
         tg["c1"][:], tg["c2"][:], tg["lever"][:] = p.c1, p.c2, p.lever_arm
         self._tg()
         rj = self._rj.arg
-        rj["x0"][:], rj["uprev"][:], rj["tint"][:] = s["x0"], s["uprev"], s["tint"]
+        rj["x0"][:], rj["uprev"][:], rj["tint"][:] = s["x0"], s["uprev"], s["tpred"]
         rj["yd"][:] = self._tg.res["yd"]
         np.clip(z, -p.du_max, p.du_max, out=z)
         r, J = self._eval(z)
@@ -199,10 +228,11 @@ class IpoptSolver:
     def reset(self) -> None:
         pass
 
-    def solve(self, x0, uprev, tint, tintd) -> SolveResult:
+    def solve(self, x0, uprev, tint, tintd, dhat=None) -> SolveResult:
         p = self.problem
         yd = p.target(np.asarray(x0)[0:3], np.asarray(x0)[3:6], tint, tintd)
-        par = np.concatenate([x0, uprev, tint, yd])
+        tpred = np.asarray(tint, float) + (0.0 if dhat is None else np.asarray(dhat, float))
+        par = np.concatenate([x0, uprev, tpred, yd])
         t0 = time.perf_counter()
         sol = self._solver(x0=np.zeros(p.n_z), p=par, lbx=self._lb, ubx=self._ub)
         dt = time.perf_counter() - t0
@@ -213,16 +243,25 @@ class IpoptSolver:
                            cost=float(sol["f"]), z=z)
 
 
-def ipopt_replay(cfg, case, series: dict, samples: int) -> tuple[np.ndarray, np.ndarray]:
-    """Re-solve the NMPC problem with IPOPT at ``samples`` states an NMPC run visited:
-    solve times (s) and the largest first-move difference to the run's T_R (N·m)."""
-    ip = IpoptSolver(NmpcProblem.from_config(cfg, case.robot, case.control_step))
+def ipopt_replay(cfg, case, series: dict, samples: int, kernels=None
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Re-solve the NMPC problem with IPOPT at ``samples`` states an NMPC run visited (with
+    the disturbance estimate it used, replayed: :func:`exo.observer.replay`): solve times
+    (s) and the largest first-move difference to the run's T_R (N·m)."""
+    problem = NmpcProblem.from_config(cfg, case.robot, case.control_step)
+    ip = IpoptSolver(problem)
+    dhat = None
+    if problem.observer is not None:
+        kernels = kernels or load_kernels(Simulation().substeps, problem.prediction_horizon,
+                                          problem.control_horizon)
+        dhat = replay(problem.observer, kernels, case.robot, case.control_step, series)
     n = len(series["t"])
     idx = np.linspace(1, n - 1, min(samples, n - 1)).astype(int)
     times, diff = [], []
     for k in idx:
         x0 = np.concatenate([series["theta_r"][k], series["dtheta_r"][k]])
-        res = ip.solve(x0, series["T_R"][k - 1], series["T_int"][k], series["T_intd"][k])
+        res = ip.solve(x0, series["T_R"][k - 1], series["T_int"][k], series["T_intd"][k],
+                       None if dhat is None else dhat[k])
         times.append(res.solve_time)
         diff.append(np.max(np.abs(res.u - series["T_R"][k])))
     return np.asarray(times), np.asarray(diff)

@@ -24,6 +24,7 @@ import numpy as np
 
 from exo.config import ExoConfig
 from exo.model import ChainParams, chain_functions
+from exo.schema import DisturbanceObserver
 
 
 @dataclass(frozen=True)
@@ -44,15 +45,17 @@ class NmpcProblem:
     cost_scale: float
     tol: float
     max_iter: int
+    observer: DisturbanceObserver | None = None  # offset-free NMPC (exo.observer); None: off
 
     @classmethod
     def from_config(cls, cfg: ExoConfig, robot: ChainParams, control_step: float) -> NmpcProblem:
         n = cfg.nmpc
         return cls(robot=robot, control_step=control_step,
                    prediction_horizon=n.prediction_horizon, control_horizon=n.control_horizon,
-                   r1_diag=tuple(n.r1_diag), r2=n.r2, du_max=n.du_max, c1=tuple(n.c1),
-                   c2=tuple(n.c2), lever_arm=tuple(cfg.straps.lever_arm),
-                   cost_scale=n.cost_scale, tol=n.tol, max_iter=n.max_iter)
+                   r1_diag=tuple(n.r1_diag), r2=step_r2(n.r2, n.reference_step, control_step),
+                   du_max=n.du_max, c1=tuple(n.c1), c2=tuple(n.c2), lever_arm=tuple(cfg.straps.lever_arm),
+                   cost_scale=n.cost_scale, tol=n.tol, max_iter=n.max_iter,
+                   observer=n.disturbance_observer)
 
     @property
     def n_z(self) -> int:
@@ -67,6 +70,14 @@ class NmpcProblem:
         """``y_d`` of Eqs. 8–9 (numpy; the compiled path evaluates the same expression)."""
         dF = (np.asarray(tint) - np.asarray(tintd)) / np.asarray(self.lever_arm)
         return np.concatenate([theta + np.asarray(self.c1) * dF, dtheta + np.asarray(self.c2) * dF])
+
+
+def step_r2(r2: float, reference_step: float | None, control_step: float) -> float:
+    """The move weight at ``control_step``: ``r2 · h / reference_step`` (``r2`` itself when
+    ``reference_step`` is None or equals the step, bit for bit)."""
+    if reference_step is None or control_step == reference_step:
+        return r2
+    return r2 * control_step / reference_step
 
 
 def _inputs(z, uprev, M: int, P: int):
@@ -129,3 +140,37 @@ def build_nmpc_target() -> ca.Function:
     yd = ca.vertcat(x0[0:3] + c1 * dF, x0[3:6] + c2 * dF)
     return ca.Function("nmpc_target", [x0, tint, tintd, c1, c2, lever], [yd],
                        ["x0", "tint", "tintd", "c1", "c2", "lever"], ["yd"])
+
+
+@cache
+def build_nmpc_observer() -> ca.Function:
+    """``nmpc_observer(xp, up, tp, dh, x, h, pr, gain, wout, jmask) -> (d_next, xpred, G)``:
+    one update of the offset-free NMPC's input-disturbance estimate (Pannocchia & Rawlings
+    2003): the robot model of the prediction (one RK4 step of ``h`` from the previous state
+    ``xp`` under the previous ``T_R`` ``up``, ``T_int`` ``tp`` and the estimate ``dh``)
+    predicts ``xpred``; the prediction error on the observed outputs (``wout``: 0/1 per
+    state) moves ``dh`` by ``gain`` times its least-squares explanation through
+    ``G = ∂xpred/∂d`` on the estimated joints (``jmask``: 0/1 per joint).  For a constant
+    disturbance the linearised estimation error shrinks by ``1 − gain`` per step."""
+    xp, x, wout = ca.SX.sym("xp", 6), ca.SX.sym("x", 6), ca.SX.sym("wout", 6)
+    up, tp, dh, jmask = (ca.SX.sym(n, 3) for n in ("up", "tp", "dh", "jmask"))
+    h, pr, gain = ca.SX.sym("h"), ca.SX.sym("pr", 12), ca.SX.sym("gain")
+    fwd = chain_functions().forward
+    u = up + tp + dh
+
+    def f(s):
+        return ca.vertcat(s[3:6], fwd(s[0:3], s[3:6], u, pr))
+
+    k1 = f(xp)
+    k2 = f(xp + h / 2 * k1)
+    k3 = f(xp + h / 2 * k2)
+    k4 = f(xp + h * k3)
+    xpred = xp + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    G = ca.jacobian(xpred, dh)
+    Gw = ca.diag(wout) @ G
+    A = Gw.T @ Gw + ca.diag(1 - jmask)
+    delta = ca.solve(A, Gw.T @ (wout * (x - xpred))) * jmask
+    return ca.Function("nmpc_observer", [xp, up, tp, dh, x, h, pr, gain, wout, jmask],
+                       ca.cse([dh + gain * delta, xpred, ca.densify(G)]),
+                       ["xp", "up", "tp", "dh", "x", "h", "pr", "gain", "wout", "jmask"],
+                       ["d_next", "xpred", "G"])

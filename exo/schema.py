@@ -79,6 +79,29 @@ class Straps(_Strict):
     """Torque arm r per joint converting torque to strap force F = T / r, m."""
 
 
+JointName = Literal["ankle", "knee", "hip"]
+ObservedSignal = Literal["ankle_angle", "knee_angle", "hip_angle",
+                         "ankle_velocity", "knee_velocity", "hip_velocity"]
+
+
+class DisturbanceObserver(_Strict):
+    """Offset-free NMPC (Pannocchia & Rawlings 2003): an input-disturbance estimate d̂ on
+    the robot's joints, from the one-step prediction error of the NMPC's own robot model,
+    added to T_int in the prediction (exo.nmpc_problem.build_nmpc_observer)."""
+
+    bandwidth_hz: PosFloat = 5.0
+    """The estimate's bandwidth: per control step h it moves by ℓ = 1 − exp(−2π f h) of
+    the error its model explains (the same time constant, 1/(2π f), at every step), Hz."""
+    joints: tuple[JointName, ...] = ("ankle", "knee", "hip")
+    """The joints that carry a disturbance state (the others' d̂ stays 0)."""
+    outputs: tuple[ObservedSignal, ...] = ("ankle_velocity", "knee_velocity", "hip_velocity")
+    """The measured signals whose one-step prediction error updates d̂; they must see
+    every estimated joint's disturbance (the detectability check, before any run)."""
+    limit: PosFloat | None = 50.0
+    """|d̂| bound per joint, N·m (null: none): a fall or a collision is not a disturbance
+    the prediction should trust."""
+
+
 class Nmpc(_Strict):
     """The NMPC expert (SPEC §5)."""
 
@@ -91,12 +114,18 @@ class Nmpc(_Strict):
     )
     """diag of one block of R1 = I_P ⊗ diag(r1_diag) on (θ, θ̇) errors."""
     r2: NonNegFloat = 1e-5
-    """R2 = r2 · I on Δu, 1/(N·m)²."""
+    """R2 = r2 · I on Δu, 1/(N·m)², at the control step ``reference_step``."""
+    reference_step: PosFloat | None = 0.002
+    """The control step at which ``r2`` holds, s: at a step h the NMPC uses
+    r2 · h / reference_step, which keeps the loop's per-step gain, and with it the margin
+    to the move-reversing limit cycle at the Nyquist frequency, the same at 2, 4 and 8 ms
+    (docs/SPEC.md, "One expert at every control step").  null: r2 as given at every step
+    (the paper read literally: the loop chatters at 4 and 8 ms)."""
     du_max: PosFloat = 5.0
     """Bound on |Δu| per step and joint, N·m."""
-    c1: NonNegVec3 = (0.05, 0.05, 0.1)
-    """C1 diagonal of Eq. 8, rad/N."""
-    c2: NonNegVec3 = (0.01, 0.01, 0.03)
+    c1: NonNegVec3 = (0.04, 0.04, 0.08)
+    """C1 diagonal of Eq. 8, rad/N (0.8 × the paper's: docs/SPEC.md)."""
+    c2: NonNegVec3 = (0.008, 0.008, 0.024)
     """C2 diagonal of Eq. 9, rad/(s·N)."""
     cost_scale: PosFloat = 1e5
     """Factor on the whole cost (optimum unchanged; keeps solver tolerances meaningful)."""
@@ -104,6 +133,8 @@ class Nmpc(_Strict):
     """SQP iteration cap; reaching it is flagged per solve."""
     tol: PosFloat = 1e-10
     """SQP stops when the step's largest |Δu| change is below this, N·m."""
+    disturbance_observer: DisturbanceObserver | None = None
+    """Offset-free NMPC; null: off (the NMPC of the paper, bit for bit)."""
     solver: Literal["auto", "compiled", "interpreted"] = "auto"
     """'compiled': generated C (needs a C compiler); 'interpreted': CasADi + SciPy;
     'auto': compiled when a compiler is found, else interpreted with a warning."""
@@ -406,6 +437,9 @@ class Checks(_Strict):
     max_loop_growth_rate: NonNegFloat = 2.0
     """Warn when the NMPC closed loop linearised at standing has a mode growing faster
     than this, 1/s (2: e-fold in 0.5 s, visible within one squat), exo.stability."""
+    max_reversing_moves_pct: NonNegFloat | None = 1.0
+    """Warn when the NMPC's probe squats (exo.stability.chatter_probe) reverse more than
+    this share of their moves with |Δu| > 1 N·m at some joint, %; null: no probe."""
 
 
 class Report(_Strict):

@@ -16,7 +16,11 @@ import numpy as np
 from exo.config import ExoConfig
 from exo.controllers import NmpcController
 from exo.kernels import Kernels
-from exo.simulator import Controller, Observation, SimCase, load_case_constants, make_case
+from exo.metrics import REVERSAL_MOVE, reversal_share
+from exo.simulator import Controller, Observation, SimCase, load_case_constants, make_case, simulate
+
+PROBE_TRAJECTORIES = 3  # squats of the config's family the chatter probe runs, per condition
+PROBE_CYCLE_TIME = 2.0  # s
 
 
 @dataclass(frozen=True)
@@ -101,6 +105,23 @@ def closed_loop_check(case: SimCase, controller: Controller, kernels: Kernels,
     return LoopCheck(float(np.abs(ev[k])), complex(ev[k]), case.control_step)
 
 
+def chatter_probe(cfg: ExoConfig, controller: NmpcController, mass: float, height: float,
+                  control_step: float) -> np.ndarray:
+    """Per joint, the largest share (%) of moves that reverse sign with |Δu| > 1 N·m over
+    a few probe squats (the family's first :data:`PROBE_TRAJECTORIES`, one
+    :data:`PROBE_CYCLE_TIME` cycle, no disturbance): the move-bound-sized limit cycle at
+    the Nyquist frequency that a loop linearised at standing can miss (it lives in the
+    deeper postures).  About 0.1 s per squat at 2 ms."""
+    worst = np.zeros(3)
+    n = min(PROBE_TRAJECTORIES, cfg.trajectories.n_train)
+    for tid in range(n):
+        case = make_case(cfg, mass=mass, height=height, cycle_time=PROBE_CYCLE_TIME,
+                         trajectory=tid, control_step=control_step)
+        run = simulate(case, controller, controller.kernels)
+        worst = np.maximum(worst, reversal_share(run.series["T_R"]))
+    return worst
+
+
 def extreme_conditions(conditions, limit: int) -> list[tuple[float, float, float]]:
     """At most ``limit`` of the distinct ``(mass, height, control_step)`` conditions: all of
     them when few, else per control step the lightest, heaviest, shortest, tallest, and
@@ -124,27 +145,40 @@ def loop_warnings(cfg: ExoConfig, conditions, kernels: Kernels | None = None,
     """Pre-run check of the NMPC loop for every ``(mass, height, control_step)`` in
     ``conditions`` (for more than ``limit`` distinct ones, such as a sampled population,
     the extremes: :func:`extreme_conditions`): one line per condition whose linearised loop
-    at standing grows faster than ``checks.max_loop_growth_rate`` (at most five lines,
-    then a count).  The check does not depend on the trajectory or the cycle time (every
-    squat starts standing); it takes about 0.3 s per condition."""
+    at standing grows faster than ``checks.max_loop_growth_rate``, or, where it does not,
+    whose probe squats chatter (:func:`chatter_probe`, more than
+    ``checks.max_reversing_moves_pct`` reversing moves at some joint); at most five lines,
+    then a count.  About 0.6 s per condition."""
     ctl = NmpcController(cfg, kernels)
     limit_rate = cfg.checks.max_loop_growth_rate
+    chatter_limit = cfg.checks.max_reversing_moves_pct
     checked = extreme_conditions(conditions, limit)
-    flagged = []
+    flagged, chattering = [], []
     for mass, height, h in checked:
         case = make_case(cfg, mass=mass, height=height, cycle_time=1.0, trajectory=0,
                          control_step=h)
         chk = closed_loop_check(case, ctl, ctl.kernels)
         if chk.growth_rate > limit_rate:
             flagged.append((chk.growth_rate, mass, height, h, chk))
+        elif chatter_limit is not None:
+            rev = chatter_probe(cfg, ctl, mass, height, h)
+            if rev.max() > chatter_limit:
+                chattering.append((float(rev.max()), mass, height, h, rev))
     lines = []
     for rate, mass, height, h, chk in sorted(flagged, reverse=True)[:5]:
         lines.append(f"NMPC loop at {mass:g} kg / {height:g} m, {h * 1e3:g} ms step is unstable "
                      f"when linearised at standing: a {chk.frequency_hz:.1f} Hz mode grows "
                      f"e-fold every {1 / rate:.2g} s (ρ = {chk.spectral_radius:.4f}); expect "
                      f"ringing limited by nmpc.du_max, large tracking errors or divergence")
-    if len(flagged) > 5:
-        lines.append(f"... and {len(flagged) - 5} more of {len(checked)} conditions checked")
+    for _, mass, height, h, rev in sorted(chattering, reverse=True)[:max(0, 5 - len(lines))]:
+        lines.append(f"NMPC at {mass:g} kg / {height:g} m, {h * 1e3:g} ms step chatters: "
+                     + " / ".join(f"{x:.0f}" for x in rev) + " % of its moves (ankle / knee / "
+                     f"hip) reverse sign with |Δu| > {REVERSAL_MOVE:g} N·m on probe squats (a "
+                     "limit cycle at the Nyquist frequency); lower nmpc.c1 and nmpc.c2 or raise "
+                     "nmpc.r2")
+    extra = len(flagged) + len(chattering) - len(lines)
+    if extra > 0:
+        lines.append(f"... and {extra} more of {len(checked)} conditions checked")
     if lines and len(checked) < len(set(conditions)):
         lines.append(f"(checked the {len(checked)} extreme of {len(set(conditions))} distinct "
                      "body and step conditions)")

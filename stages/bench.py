@@ -7,6 +7,8 @@ at a sample of the states that run visited, with the largest first-move differen
 
 from __future__ import annotations
 
+import ctypes
+import dataclasses
 import json
 import os
 import tempfile
@@ -21,9 +23,11 @@ from exo.controllers import GuardedController, HybridController, InputGuard, Nmp
 from exo.kernels import load_kernels
 from exo.machine import cpu_model
 from exo.network import build_mlp, input_width
-from exo.nmpc import ipopt_replay
+from exo.nmpc import GaussNewtonSolver, ipopt_replay
+from exo.nmpc_problem import NmpcProblem
 from exo.policy import CPolicy, NumpyPolicy
 from exo.rollouts import generate
+from exo.schema import DisturbanceObserver
 from exo.simulator import Observation, make_case, simulate
 from exo.training import TensorRows, mse_full
 
@@ -42,7 +46,8 @@ def nmpc_bench(cfg: ExoConfig, min_steps: int = 1000, ipopt_samples: int = 200) 
     s = run.series
     gn_t = s["solver_time"]
     step_t = s["step_time"]
-    ip_t, diff = ipopt_replay(cfg, case, s, ipopt_samples)
+    ip_t, diff = ipopt_replay(cfg, case, s, ipopt_samples, kernels)
+    obs_t = observer_replay(cfg, case, s, kernels)
     return {
         "cpu": cpu_model(),
         "kernels": kernels.mode,
@@ -59,7 +64,44 @@ def nmpc_bench(cfg: ExoConfig, min_steps: int = 1000, ipopt_samples: int = 200) 
         "speedup_median": float(np.median(ip_t) / np.median(gn_t)),
         "max_first_move_diff_Nm": float(np.max(diff)),
         "loop_step_median_us": float(run.wall_time / run.n_steps * 1e6),
+        "observer": cfg.nmpc.disturbance_observer is not None,
+        "observer_update_median_us": float(np.median(obs_t) * 1e6),
+        "observer_update_p95_us": float(np.percentile(obs_t, 95) * 1e6),
     }
+
+
+def observer_replay(cfg: ExoConfig, case, series: dict, kernels) -> np.ndarray:
+    """What the offset-free NMPC's estimate update (``nmpc.disturbance_observer``, its
+    defaults when the config has none) adds to a step: the compiled update
+    (``exo_observer_update``, the very call the offset-free solve makes first) timed at
+    every state the run visited, through ctypes, s."""
+    problem = NmpcProblem.from_config(cfg, case.robot, case.control_step)
+    if problem.observer is None:
+        problem = dataclasses.replace(problem, observer=DisturbanceObserver())
+    solver = GaussNewtonSolver(problem, kernels)
+    x = np.concatenate([series["theta_r"], series["dtheta_r"]], axis=1)
+    tint, applied = series["T_int"], series["T_R"]
+    out = np.empty(len(x) - 1)
+    if not solver.compiled:
+        est = solver._est
+        for k in range(1, len(x)):
+            t0 = time.perf_counter()
+            est.update(True, x[k], tint[k], applied[k - 1])
+            out[k - 1] = time.perf_counter() - t0
+        return out
+    fn = kernels.lib.exo_observer_update
+    fn.argtypes = [ctypes.c_void_p] * 3
+    fn.restype = ctypes.c_int
+    stat, step, ob = solver._stat, solver._step, solver._est.buffer
+    ptrs = (stat.ctypes.data, step.ctypes.data, ob.ctypes.data)
+    st = solver._in
+    solver._est.view["follows"][0] = 1.0
+    for k in range(1, len(x)):
+        st["x0"][:], st["tint"][:], st["uprev"][:] = x[k], tint[k], applied[k - 1]
+        t0 = time.perf_counter()
+        fn(*ptrs)
+        out[k - 1] = time.perf_counter() - t0
+    return out
 
 
 GEN_SLICE = ["dataset.trajectories=[0, 1]", "dataset.cycle_times=[1.5, 3.0]"]

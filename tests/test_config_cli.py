@@ -5,6 +5,7 @@ import os
 from pathlib import Path
 
 import h5py
+import numpy as np
 import pytest
 from conftest import REPO
 from conftest import run_exo as exo
@@ -17,7 +18,10 @@ def test_paper_config_holds_the_spec_numbers(paper_cfg):
     c = paper_cfg
     assert (c.nmpc.prediction_horizon, c.nmpc.control_horizon, c.nmpc.du_max) == (3, 3, 5.0)
     assert c.nmpc.r1_diag == (1, 1, 1, 0.05, 0.05, 0.05) and c.nmpc.r2 == 1e-5
-    assert c.nmpc.c1 == (0.05, 0.05, 0.1) and c.nmpc.c2 == (0.01, 0.01, 0.03)
+    # C1, C2: 0.8 × the paper's, r2 the paper's at 2 ms (docs/SPEC.md, one expert at every step)
+    assert np.allclose(c.nmpc.c1, 0.8 * np.array([0.05, 0.05, 0.1]))
+    assert np.allclose(c.nmpc.c2, 0.8 * np.array([0.01, 0.01, 0.03]))
+    assert c.nmpc.reference_step == 0.002 and c.nmpc.disturbance_observer is not None
     assert (c.hybrid.kp, c.hybrid.ki) == (0.2, 0.13)
     assert len(c.dataset.bodies) == 9 and c.dataset.cycle_times == [1.5, 2, 2.5, 3, 4, 5]
     assert (c.evaluation.body.mass, c.evaluation.body.height, c.evaluation.cycle_time) == (80, 1.9, 1.75)

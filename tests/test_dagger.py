@@ -115,17 +115,21 @@ def test_a_dagger_round_adds_exactly_the_visited_states_labelled_by_the_expert(d
         np.testing.assert_array_equal(s["T_R_prev"][rows][1:], applied[:-1].astype(np.float32))
         # the labels are the expert's answers there, not what was applied
         assert np.abs(s["T_R"][rows] - applied).max() > 1e-3
+        # the expert's solver walked along the learner's states, as the labeller ran it: its
+        # warm start and (offset-free NMPC) its disturbance estimate learn from the torque
+        # the learner applied
         problem = NmpcProblem.from_config(cfg, case.robot, case.control_step)
-        for k in np.linspace(1, count - 1, 4).astype(int):
-            solver = GaussNewtonSolver(problem, kernels)  # a cold, direct solve at state k
-            sr = run.series
+        solver = GaussNewtonSolver(problem, kernels)
+        sr = run.series
+        labels = np.zeros((count, 3))
+        for k in range(count):
             x = np.concatenate([sr["theta_r"][k], sr["dtheta_r"][k]])
-            sol = solver.solve(x, applied[k - 1], sr["T_int"][k], sr["T_intd"][k])
-            # float32 storage of ~10–100 N·m labels: 1e-5 relative; the SQP's own tolerance
-            # (1e-10 N·m) and its warm start do not show at this level
-            np.testing.assert_allclose(s["T_R"][start + k], sol.u, rtol=1e-5, atol=1e-4)
-            checked += 1
-    assert checked == 8
+            prev = applied[k - 1] if k else np.zeros(3)
+            labels[k] = solver.solve(x, prev, sr["T_int"][k], sr["T_intd"][k], k > 0).u
+        # float32 storage of ~10–100 N·m labels: 1e-5 relative
+        np.testing.assert_allclose(s["T_R"][rows], labels, rtol=1e-5, atol=1e-4)
+        checked += 1
+    assert checked == 2
 
 
 def test_a_dagger_rerun_is_a_cache_hit_and_trains_on_all_the_data(dagger_round):

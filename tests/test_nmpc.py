@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 import exo.kernels as kernels_mod
+from exo.config import load_config
 from exo.controllers import NmpcController
 from exo.kernels import load_kernels
 from exo.model import slender_robot, winter_human
@@ -61,9 +62,14 @@ def test_compiled_and_interpreted_agree(problem, kernels):
 
 def test_rate_bound_holds_in_closed_loop_including_active_steps(paper_cfg, kernels):
     """|T_R(k) − T_R(k−1)| ≤ du_max on every step (the solver clips iterates to the box,
-    so only rounding, 1e-9 N·m, is allowed), in a fast squat where the bound is active."""
-    case = make_case(paper_cfg, mass=60, height=1.55, cycle_time=1.5, trajectory=4)
-    run = simulate(case, NmpcController(paper_cfg, kernels), kernels)
+    so only rounding, 1e-9 N·m, is allowed), in a fast squat where the bound is active: the
+    paper's gains read per step, whose 2 ms loop rings on this light body (the project's
+    expert never reaches the bound here)."""
+    literal = load_config("configs/paper.yaml", [
+        "nmpc.reference_step=null", "nmpc.c1=[0.05, 0.05, 0.1]", "nmpc.c2=[0.01, 0.01, 0.03]",
+        "nmpc.disturbance_observer=null"])
+    case = make_case(literal, mass=60, height=1.55, cycle_time=1.5, trajectory=4)
+    run = simulate(case, NmpcController(literal, kernels), kernels)
     assert run.outcome == "ok"
     T_R = np.vstack([np.zeros(3), run.series["T_R"]])
     du = np.abs(np.diff(T_R, axis=0))

@@ -1,0 +1,157 @@
+"""The expert at every control step, offset-free NMPC and the smoothness figures."""
+
+from __future__ import annotations
+
+import hashlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from exo.config import load_config
+from exo.controllers import NmpcController
+from exo.errors import ExoError
+from exo.metrics import high_frequency_share, reversal_share
+from exo.simulator import load_case_constants, make_case, simulate
+from exo.stability import loop_warnings
+
+# the paper's gains read literally: the same C1, C2 and r2 at every control step
+PAPER_PER_STEP = ["nmpc.reference_step=null", "nmpc.c1=[0.05, 0.05, 0.1]",
+                  "nmpc.c2=[0.01, 0.01, 0.03]", "nmpc.disturbance_observer=null"]
+
+
+def test_smoothness_figures_of_closed_form_signals():
+    t = np.arange(0, 2.0, 0.002)[:, None]
+    # ±2 N·m alternating: every move reverses and is 4 N·m
+    alt = np.where(np.arange(len(t)) % 2 == 0, 2.0, -2.0)[:, None] * np.ones((1, 3))
+    assert reversal_share(alt) == pytest.approx([100.0] * 3)
+    # a 1 Hz squat-like torque of 50 N·m: moves are 0.63 N·m at most, none reverses > 1
+    slow = 50 * np.sin(2 * np.pi * t) * np.ones((1, 3))
+    assert np.all(reversal_share(slow) == 0)
+    # whole periods (2 s), so no leakage: a pure 1 Hz sine has no power above 5 Hz, a
+    # 10 Hz one all of it, and 1 Hz + 10 Hz of equal amplitude half of it
+    assert np.allclose(high_frequency_share(slow, 0.002), 0.0, atol=1e-9)
+    fast = np.sin(2 * np.pi * 10 * t) * np.ones((1, 3))
+    assert np.allclose(high_frequency_share(fast, 0.002), 100.0)
+    assert np.allclose(high_frequency_share(slow / 50 + fast, 0.002), 50.0)
+
+
+def _squat(cfg, h, **kw):
+    case = make_case(cfg, mass=kw.get("mass", 75.0), height=kw.get("height", 1.70),
+                     cycle_time=kw.get("cycle_time", 3.0), trajectory=kw.get("trajectory", 0),
+                     control_step=h)
+    run = simulate(case, NmpcController(cfg))
+    s = run.series
+    rel = np.sqrt(np.mean((s["T_int"] - s["T_intd"]) ** 2, 0)) / np.sqrt(np.mean(s["T_intd"] ** 2, 0))
+    return run.outcome, rel, reversal_share(s["T_R"])
+
+
+@pytest.mark.parametrize("h", [0.002, 0.004, 0.008])
+def test_the_expert_neither_chatters_nor_leaves_its_bounds_at_any_step(paper_cfg, h):
+    """The paper config's squat at 2, 4 and 8 ms: within the population's error bounds and
+    at most 1 % reversing moves at every joint."""
+    outcome, rel, rev = _squat(paper_cfg, h)
+    assert outcome == "ok"
+    assert np.all(rel <= np.asarray(paper_cfg.evaluation.population.error_bounds)), rel
+    assert np.all(rev <= 1.0), rev
+
+
+def test_the_paper_gains_per_step_chatter_at_4_ms_and_the_check_says_so(paper_cfg):
+    """The same squat with the paper's gains read per step is in the Nyquist limit cycle
+    at 4 ms (the failure the step-scaled law removes), and the pre-run check flags it
+    while it stays silent on the defaults."""
+    literal = load_config("configs/paper.yaml", PAPER_PER_STEP)
+    _, _, rev = _squat(literal, 0.004)
+    assert rev.max() > 10.0, rev
+    lines = loop_warnings(literal, [(75.0, 1.70, 0.004)])
+    assert len(lines) == 1 and "chatters" in lines[0] and "4 ms" in lines[0], lines
+    assert loop_warnings(paper_cfg, [(75.0, 1.70, h) for h in (0.002, 0.004, 0.008)]
+                         + [(60.0, 1.55, h) for h in (0.002, 0.004, 0.008)]) == []
+
+
+def test_observer_off_is_the_paper_nmpc_bit_for_bit():
+    """With the observer off and the paper's per-step gains the solver's T_R is the one
+    this code produced before the observer and the step law existed (fingerprint recorded
+    from that version on this case: 75 kg / 1.70 m, 1.5 s squat, trajectory 3, 4 ms,
+    disturbance on; x86-64, gcc -O2, no FMA contraction, so any machine reproduces it)."""
+    cfg = load_config("configs/paper.yaml", PAPER_PER_STEP)
+    case = make_case(cfg, mass=75.0, height=1.7, cycle_time=1.5, trajectory=3,
+                     control_step=0.004, disturbance=True)
+    ctl = NmpcController(cfg)
+    if ctl.kernels.mode != "compiled":
+        pytest.skip("the fingerprint is the compiled solver's")
+    u = np.ascontiguousarray(simulate(case, ctl).series["T_R"])
+    assert u.shape == (375, 3)
+    assert u[100].tolist() == [4.0133126571302125, -48.85148970084357, 79.47584557385443]
+    assert hashlib.sha256(u.tobytes()).hexdigest()[:16] == "aab5b26153333e6c"
+
+
+def _standing_under_constant_disturbance(cfg, seconds: float) -> np.ndarray:
+    """T_int − T_intd per step of the NMPC loop holding the standing posture while a
+    constant torque (the config's disturbance) acts on every robot joint."""
+    h = 0.002
+    case = make_case(cfg, mass=75.0, height=1.70, cycle_time=1.0, trajectory=0,
+                     control_step=h, disturbance=True)
+    ctl = NmpcController(cfg)
+    k = ctl.kernels
+    th0, _, _ = case.trajectory.evaluate(np.array([0.0]))
+    q0 = th0[0]
+    ps, ob = k.plant_step, k.observe
+    load_case_constants(k, case, disturbance=True)
+    a, res = ps.arg, ps.res
+    a["ref"][:] = np.tile(np.concatenate([q0, np.zeros(6)]), len(a["ref"]) // 9)
+    a["xh"][:] = a["xr"][:] = np.concatenate([q0, np.zeros(3)])
+    a["tfelt"][:] = 0.0
+    ctl.reset(case)
+    from exo.simulator import Observation
+
+    u = np.zeros(3)
+    errs = []
+    for i in range(round(seconds / h)):
+        ob.arg["xh"][:], ob.arg["xr"][:] = a["xh"], a["xr"]
+        ob()
+        tint, tintd = ob.res["T_int"].copy(), ob.res["T_intd"].copy()
+        errs.append(tint - tintd)
+        obs = Observation.make(i * h, a["xr"][0:3], a["xr"][3:6], tint, tintd, u, case.lever_arm)
+        u = np.array(ctl.step(obs), float)
+        a["u"][:] = u
+        for c in range(case.plant_calls):
+            a["t0"][:] = i * h + c * h / case.plant_calls
+            ps()
+            a["xh"][:], a["xr"][:], a["tfelt"][:] = res["xh_next"], res["xr_next"], res["tfelt_next"]
+    return np.array(errs)
+
+
+def test_offset_free_nmpc_removes_the_steady_error_of_a_constant_disturbance():
+    """A constant 10 N·m on every robot joint while standing: the plain NMPC settles with
+    an offset in T_int − T_intd, the offset-free one drives it to zero.  Bound: the
+    loop's slowest mode at standing decays at ≈ 2.4 /s (exo.stability, this body), so
+    after 4 s what is left of the initial error is e^(−9.6) ≈ 7e-5 of it; 1 % of the plain
+    offset leaves room for the observer's own 32 ms time constant and the settling."""
+    dist = ["disturbance.terms=[{amplitude: 10.0, frequency: 0.0, phase: 1.5707963267948966}]"]
+    plain = load_config("configs/paper.yaml", [*dist, "nmpc.disturbance_observer=null"])
+    free = load_config("configs/paper.yaml", [*dist, "nmpc.disturbance_observer={bandwidth_hz: 5}"])
+    e_plain = _standing_under_constant_disturbance(plain, 4.0)
+    e_free = _standing_under_constant_disturbance(free, 4.0)
+    offset = np.abs(e_plain[-50:].mean(axis=0))
+    assert offset.max() > 0.5, offset  # the plain NMPC has an offset worth removing
+    assert np.all(np.abs(e_plain[-50:] - e_plain[-1]) < 0.05 * offset.max())  # settled
+    assert np.all(np.abs(e_free[-1]) <= 0.01 * offset.max()), (e_free[-1], offset)
+
+
+def test_an_undetectable_observer_is_refused_in_one_line(tmp_path):
+    bad = "nmpc.disturbance_observer={outputs: [ankle_velocity, knee_velocity]}"
+    cfg = load_config("configs/paper.yaml", [bad])
+    with pytest.raises(ExoError, match="not detectable") as err:
+        NmpcController(cfg)
+    assert "hip" in str(err.value) and "\n" not in str(err.value)
+    # the hip seen through its angle alone is enough: detectable
+    NmpcController(load_config("configs/paper.yaml", [
+        "nmpc.disturbance_observer={outputs: [ankle_velocity, knee_velocity, hip_angle]}"]))
+    p = subprocess.run([sys.executable, "-m", "exo_cli", "simulate", "--set", bad],
+                       capture_output=True, text=True, env={"EXO_ARTIFACTS": str(tmp_path),
+                                                             "PATH": "/usr/bin:/bin"})
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert p.returncode != 0 and len(lines) == 1 and "not detectable" in lines[0], p.stderr
+    assert not any(tmp_path.glob("simulate/*"))  # refused before any work
