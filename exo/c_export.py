@@ -74,7 +74,7 @@ def render(policy: NumpyPolicy, meta: dict, cfg: ExoConfig, model_hash: str,
         raise ExoError(f"model.pt: first layer takes {policy.layers[0][0].shape[1]} inputs, "
                        f"model.json lists {n_in}; the model's files disagree")
     env = Scaler.from_json(meta["input_scaler"])
-    par = pi_parameters(cfg.hybrid, tuple(cfg.straps.lever_arm))
+    par = pi_parameters(cfg.hybrid, tuple(cfg.straps.lever_arm), cfg.evaluation.control_step)
     v = PI_PAR.views(par)
     rate = cfg.hybrid.rate_limit if cfg.hybrid.rate_limit is not None else float("inf")
     widths = [n_in] + [W.shape[0] for W, _ in policy.layers]

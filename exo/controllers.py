@@ -91,11 +91,22 @@ def pi_function() -> ca.Function:
                        ["O", "tint", "tintd", "s", "par"], ["T_R", "P", "I", "s_next"])
 
 
-def pi_parameters(gains: Hybrid, lever_arm) -> np.ndarray:
-    """``par`` of :data:`PI_PAR` from the config's ``hybrid`` section."""
+def step_ki(gains: Hybrid, control_step: float | None) -> float:
+    """K_I per control step: ``ki · h / reference_step`` (``ki`` itself at the reference
+    step, without one, or when the step is not known yet), so the integral gains the same
+    per second at every step."""
+    ref = gains.reference_step
+    if control_step is None or ref is None or control_step == ref:
+        return gains.ki
+    return gains.ki * control_step / ref
+
+
+def pi_parameters(gains: Hybrid, lever_arm, control_step: float | None = None) -> np.ndarray:
+    """``par`` of :data:`PI_PAR` from the config's ``hybrid`` section, at ``control_step``
+    (:func:`step_ki`)."""
     par = PI_PAR.zeros()
     v = PI_PAR.views(par)
-    v["kp"][:], v["ki"][:] = gains.kp, gains.ki
+    v["kp"][:], v["ki"][:] = gains.kp, step_ki(gains, control_step)
     v["integral_limit"][:] = gains.integral_limit if gains.anti_windup else np.inf
     v["output_limit"][:] = gains.output_limit if gains.output_limit is not None else np.inf
     v["anti_windup"][:], v["lever"][:] = float(gains.anti_windup), lever_arm
@@ -194,6 +205,7 @@ class PiOnBase:
         self.name = name or (f"{base.name}+pi" if base is not None else "pi")
         self.kernels = base.kernels if base is not None else None
         par = pi_parameters(gains, lever_arm)
+        self.gains = gains
         self.compiled = compiled and find_compiler() is not None
         if self.compiled:
             self._c = CPiLaw(par)
@@ -207,6 +219,8 @@ class PiOnBase:
         self.move_bound = RateLimit(gains.rate_limit)
 
     def reset(self, case: SimCase) -> None:
+        par = self._c.par if self.compiled else self._call.arg["par"]
+        PI_PAR.view(par, "ki")[:] = step_ki(self.gains, getattr(case, "control_step", None))
         self._sum[:] = 0.0
         self._O[:] = 0.0
         self.move_bound.reset()
@@ -307,6 +321,7 @@ class HybridController(_LearnedController):
                  lever_arm: tuple[float, float, float], compiled: bool = True):
         super().__init__(policy, input_set, compiled)
         self.par = pi_parameters(gains, lever_arm)
+        self.gains = gains
         self.sum = np.zeros(3)
         self.out = HYBRID_OUT.zeros()
         parts = HYBRID_OUT.views(self.out)
@@ -323,6 +338,9 @@ class HybridController(_LearnedController):
             self._call.arg["par"][:] = self.par
 
     def reset(self, case: SimCase) -> None:
+        PI_PAR.view(self.par, "ki")[:] = step_ki(self.gains, getattr(case, "control_step", None))
+        if self.cpolicy is None:
+            self._call.arg["par"][:] = self.par
         self.sum[:] = 0.0
         self.move_bound.reset()
 

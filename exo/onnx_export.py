@@ -31,7 +31,7 @@ def torch_modules(policy: NumpyPolicy, meta: dict, cfg: ExoConfig, precision: st
     dt = torch.float32 if precision == "float32" else torch.float64
     fields = INPUT_SETS[meta["input_set"]]
     i_tint, i_tintd = 3 * fields.index("T_int"), 3 * fields.index("T_intd")
-    par = PI_PAR.views(pi_parameters(cfg.hybrid, tuple(cfg.straps.lever_arm)))
+    par = PI_PAR.views(pi_parameters(cfg.hybrid, tuple(cfg.straps.lever_arm), cfg.evaluation.control_step))
     rate = cfg.hybrid.rate_limit if cfg.hybrid.rate_limit is not None else float("inf")
     big = 1e30  # stands for inf in the graph (ONNX Clip takes finite bounds)
 

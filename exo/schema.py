@@ -146,7 +146,13 @@ class Hybrid(_Strict):
     kp: NonNegFloat = 0.2
     """K_P on F_int − F_intd, N·m/N."""
     ki: NonNegFloat = 0.13
-    """K_I on the running sum of F_int − F_intd over control steps, N·m/N."""
+    """K_I on the running sum of F_int − F_intd over control steps, N·m/N, at the control
+    step ``reference_step``."""
+    reference_step: PosFloat | None = 0.002
+    """The step at which ``ki`` holds, s: at a step h the sum is weighted by
+    ki · h / reference_step, the same integral gain per second at every step (DAgger's
+    rollouts run the hybrid at 2, 4 and 8 ms).  null: ki per step at every step (Eq. 10
+    as written)."""
     anti_windup: bool = False
     """Clamp the integral sum (off reproduces Eq. 10 exactly)."""
     integral_limit: PosFloat | None = None

@@ -18,8 +18,8 @@ from exo.controllers import NmpcController
 from exo.kernels import Kernels
 from exo.metrics import REVERSAL_MOVE, reversal_share
 from exo.simulator import Controller, Observation, SimCase, load_case_constants, make_case, simulate
+from exo.trajectories import squat_family
 
-PROBE_TRAJECTORIES = 3  # squats of the config's family the chatter probe runs, per condition
 PROBE_CYCLE_TIME = 2.0  # s
 
 
@@ -108,18 +108,29 @@ def closed_loop_check(case: SimCase, controller: Controller, kernels: Kernels,
 def chatter_probe(cfg: ExoConfig, controller: NmpcController, mass: float, height: float,
                   control_step: float) -> np.ndarray:
     """Per joint, the largest share (%) of moves that reverse sign with |Δu| > 1 N·m over
-    a few probe squats (the family's first :data:`PROBE_TRAJECTORIES`, one
-    :data:`PROBE_CYCLE_TIME` cycle, no disturbance): the move-bound-sized limit cycle at
-    the Nyquist frequency that a loop linearised at standing can miss (it lives in the
-    deeper postures).  About 0.1 s per squat at 2 ms."""
+    the probe squats (:func:`probe_trajectories`, one :data:`PROBE_CYCLE_TIME` cycle, no
+    disturbance): the move-bound-sized limit cycle at the Nyquist frequency that a loop
+    linearised at standing can miss (it lives in bent postures).  About 0.1 s per squat
+    at 2 ms."""
     worst = np.zeros(3)
-    n = min(PROBE_TRAJECTORIES, cfg.trajectories.n_train)
-    for tid in range(n):
+    for tid in probe_trajectories(cfg):
         case = make_case(cfg, mass=mass, height=height, cycle_time=PROBE_CYCLE_TIME,
                          trajectory=tid, control_step=control_step)
         run = simulate(case, controller, controller.kernels)
         worst = np.maximum(worst, reversal_share(run.series["T_R"]))
     return worst
+
+
+def probe_trajectories(cfg: ExoConfig) -> list[int]:
+    """The training squats at the extremes of the family's shape: the deepest, and the
+    largest and smallest ankle-to-knee ratio (the ankle's dorsiflexion: on the paper's
+    gains read per step, the eight squats of ratio ≥ 0.37 were the ones in the limit cycle
+    at 2 ms on every body and cycle time)."""
+    fam = list(enumerate(squat_family(cfg.trajectories)[:cfg.trajectories.n_train]))
+    picks = [max(fam, key=lambda f: f[1].knee_flexion_deg)[0],
+             max(fam, key=lambda f: f[1].ankle_knee_ratio)[0],
+             min(fam, key=lambda f: f[1].ankle_knee_ratio)[0]]
+    return list(dict.fromkeys(picks))
 
 
 def extreme_conditions(conditions, limit: int) -> list[tuple[float, float, float]]:

@@ -66,6 +66,10 @@ def test_the_paper_gains_per_step_chatter_at_4_ms_and_the_check_says_so(paper_cf
     assert rev.max() > 10.0, rev
     lines = loop_warnings(literal, [(75.0, 1.70, 0.004)])
     assert len(lines) == 1 and "chatters" in lines[0] and "4 ms" in lines[0], lines
+    # at 2 ms too (a third to two thirds of the paper dataset's runs per body chattered), where
+    # the loop linearised at standing is stable: only the probe squats see it
+    lines = loop_warnings(literal, [(75.0, 1.70, 0.002)])
+    assert len(lines) == 1 and "chatters" in lines[0] and "2 ms" in lines[0], lines
     assert loop_warnings(paper_cfg, [(75.0, 1.70, h) for h in (0.002, 0.004, 0.008)]
                          + [(60.0, 1.55, h) for h in (0.002, 0.004, 0.008)]) == []
 
@@ -155,3 +159,18 @@ def test_an_undetectable_observer_is_refused_in_one_line(tmp_path):
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert p.returncode != 0 and len(lines) == 1 and "not detectable" in lines[0], p.stderr
     assert not any(tmp_path.glob("simulate/*"))  # refused before any work
+
+
+def test_the_pi_integral_has_one_gain_per_second_at_every_step():
+    """K_I weights the sum of F_int − F_intd per step: at 4 and 8 ms the weight is 2 and 4 ×
+    the 2 ms one (the same integral per second); hybrid.reference_step = null is Eq. 10 as
+    written, K_I per step at every step."""
+    from exo.controllers import pi_parameters
+    from exo.layout import PI_PAR
+    from exo.schema import Hybrid
+
+    g = Hybrid(kp=0.2, ki=0.13)
+    ki = [PI_PAR.view(pi_parameters(g, (0.5, 0.4, 0.4), h), "ki")[0] for h in (0.002, 0.004, 0.008)]
+    assert ki == [0.13, 0.26, 0.52]
+    literal = Hybrid(kp=0.2, ki=0.13, reference_step=None)
+    assert PI_PAR.view(pi_parameters(literal, (0.5, 0.4, 0.4), 0.008), "ki")[0] == 0.13
