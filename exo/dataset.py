@@ -147,21 +147,45 @@ def write_dataset(path: Path, specs: list[RunSpec], shards: dict[int, dict], cfg
 
 
 def smoothness_by_step(specs: list[RunSpec], shards: list[dict]) -> dict[str, dict]:
-    """Per control step (ms, as text), how the applied torque moved over its runs: the
-    runs with more than 1 % reversing moves at some joint, and per joint the worst and
-    mean share of reversing moves (:func:`exo.metrics.reversal_share`; the applied torque
-    is ``T_R_prev`` one row on, whoever drove)."""
-    per: dict[float, list[np.ndarray]] = {}
-    for spec, d in zip(specs, shards, strict=True):
-        applied = np.asarray(d["T_R_prev"][1:], float)
-        per.setdefault(spec.control_step, []).append(reversal_share(applied))
+    """:func:`quality_by_step` of the runs just rolled out (gen-data's summary)."""
+    return quality_by_step([s.control_step for s in specs],
+                           ((d["T_int"], d["T_intd"], d["T_R_prev"]) for d in shards))
+
+
+def expert_by_step(path: Path) -> dict[str, dict]:
+    """:func:`quality_by_step` of a dataset file's runs (the report's table of the expert
+    per control step)."""
+    with _readable(path), h5py.File(path, "r") as f:
+        steps, start, n = (f["runs"][k][()] for k in ("control_step", "start", "n_samples"))
+        cols = [f["samples"][k][()] for k in ("T_int", "T_intd", "T_R_prev")]
+    return quality_by_step(steps.tolist(), ((c[a:a + k] for c in cols)
+                                             for a, k in zip(start, n, strict=True)))
+
+
+def quality_by_step(steps: list[float], runs) -> dict[str, dict]:
+    """Per control step (ms, as text), how the expert did over its runs (``runs`` yields
+    each run's ``(T_int, T_intd, T_R_prev)``): the runs with more than 1 % reversing moves
+    at some joint, per joint the worst and mean share of reversing moves
+    (:func:`exo.metrics.reversal_share`; the applied torque is ``T_R_prev`` one row on,
+    whoever drove), and the median and 95th percentile of RMS(T_int − T_intd) / RMS T_intd
+    (%)."""
+    per: dict[float, list[tuple[np.ndarray, np.ndarray]]] = {}
+    for h, (tint, tintd, prev) in zip(steps, runs, strict=True):
+        tint, tintd = np.asarray(tint, float), np.asarray(tintd, float)
+        denom = np.sqrt(np.mean(tintd ** 2, axis=0)) if len(tint) else np.ones(3)
+        err = np.sqrt(np.mean((tint - tintd) ** 2, axis=0)) if len(tint) else np.zeros(3)
+        rel = 100.0 * np.divide(err, denom, out=np.zeros(3), where=denom > 0)
+        per.setdefault(h, []).append((reversal_share(np.asarray(prev[1:], float)), rel))
     out = {}
-    for h, shares in sorted(per.items()):
-        a = np.array(shares)
-        out[f"{h * 1e3:g}"] = {"runs": len(a),
-                               "runs_over_1pct": int(np.sum(np.any(a > 1.0, axis=1))),
-                               "worst_reversing_moves_pct": a.max(axis=0).tolist(),
-                               "mean_reversing_moves_pct": a.mean(axis=0).tolist()}
+    for h, rows in sorted(per.items()):
+        rev = np.array([r for r, _ in rows])
+        rel = np.array([e for _, e in rows])
+        out[f"{h * 1e3:g}"] = {"runs": len(rows),
+                               "runs_over_1pct": int(np.sum(np.any(rev > 1.0, axis=1))),
+                               "worst_reversing_moves_pct": rev.max(axis=0).tolist(),
+                               "mean_reversing_moves_pct": rev.mean(axis=0).tolist(),
+                               "median_relative_error_pct": np.median(rel, axis=0).tolist(),
+                               "p95_relative_error_pct": np.percentile(rel, 95, axis=0).tolist()}
     return out
 
 

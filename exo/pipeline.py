@@ -97,11 +97,15 @@ def evaluate_key(cfg: ExoConfig, model: Path) -> str:
     return EVALUATE.key(cfg, model=model_hash(model))
 
 
+REPORT_FORMAT = 2  # bump when the report's content changes (2: the expert per control step)
+
+
 def report_key(cfg: ExoConfig, train_key: str, evaluate_key: str,
                dagger_key: str | None = None) -> str:
     """The report's key: the upstream artifacts' keys and the ``report`` section (whether a
     missed goal reads as a failure changes the report's text)."""
-    return REPORT.key(cfg, train=train_key, evaluate=evaluate_key, dagger=dagger_key)
+    return REPORT.key(cfg, train=train_key, evaluate=evaluate_key, dagger=dagger_key,
+                      format=REPORT_FORMAT)
 
 
 def round_train_config(cfg: ExoConfig) -> ExoConfig:

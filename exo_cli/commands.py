@@ -223,7 +223,7 @@ def report(
     set_: SetOpt = None,
 ) -> None:
     """Write report.md/.html and the paper's figures from the artifacts (no simulation)."""
-    from exo.pipeline import dagger_folder, evaluate_folder, model_folder, require
+    from exo.pipeline import dagger_folder, dataset_path, evaluate_folder, model_folder, require
     from stages import report as stage
 
     cfg = load(config, list(set_ or []))
@@ -232,7 +232,7 @@ def report(
     ev = evaluate_folder(cfg, Path(model))
     dagger = dagger_folder(cfg) if cfg.dagger.rounds > 0 else None
     folder, m = stage.run(cfg, train_folder=Path(model), evaluate_folder=ev,
-                          dagger_folder=dagger, force=force)
+                          dagger_folder=dagger, dataset=dataset_path(cfg), force=force)
     render.print_outcome(folder, m, lambda: render.print_report(
         json.loads((folder / "table.json").read_text())), files="report.md, report.html")
 

@@ -29,6 +29,7 @@ import numpy as np
 
 from exo import __version__
 from exo.config import ExoConfig
+from exo.dataset import dataset_hash, expert_by_step
 from exo.figures import (
     case_title,
     fig_dagger,
@@ -90,6 +91,22 @@ def _figures(tmp: Path, history: list[dict], runs: dict[str, dict], metrics: dic
     if evaluated:
         fig_dagger(dagger["rounds"], round_goals(dagger, pop), tmp / "dagger_rounds.png")
     return evaluated
+
+
+def expert_blocks(by_step: dict[str, dict]) -> list[tuple]:
+    """The expert's tracking and chatter per control step over the training data."""
+    rows = [[f"{step} ms", f"{q['runs']:,}", f"{q['runs_over_1pct']:,}",
+             joints(q["worst_reversing_moves_pct"], ".1f"),
+             joints(q["median_relative_error_pct"], ".1f"),
+             joints(q["p95_relative_error_pct"], ".1f")] for step, q in by_step.items()]
+    return [("h2", "The expert per control step (training data)"),
+            ("p", "Every run of the dataset, per control step: how many reverse more than 1 % "
+                  "of their moves with |Δu| > 1 N·m at some joint (the limit cycle at the "
+                  "Nyquist frequency), and RMS(T_int − T_intd) as % of RMS T_intd, ankle / "
+                  "knee / hip."),
+            ("table", ["control step", "runs", "runs with > 1 % reversing moves",
+                       "worst reversing moves %", "median error %", "95th percentile error %"],
+             rows)]
 
 
 def _blocks(metrics: dict, tman: dict, dagger: dict | None, expected: bool,
@@ -157,8 +174,8 @@ def _blocks(metrics: dict, tman: dict, dagger: dict | None, expected: bool,
 
 
 def run(cfg: ExoConfig, *, train_folder: Path, evaluate_folder: Path,
-        dagger_folder: Path | None = None, root: Path | None = None,
-        force: bool = False) -> tuple[Path, dict]:
+        dagger_folder: Path | None = None, dataset: Path | None = None,
+        root: Path | None = None, force: bool = False) -> tuple[Path, dict]:
     """Write the report of a trained model's evaluation (and DAgger rounds).
 
     Of ``cfg`` the report reads only ``report.goals_expected``: whether a missed goal is a
@@ -175,6 +192,10 @@ def run(cfg: ExoConfig, *, train_folder: Path, evaluate_folder: Path,
         dagger = json.loads((dagger_folder / "summary.json").read_text())
         dagger["key"] = json.loads((dagger_folder / "manifest.json").read_text())["key"]
     key = report_key(cfg, tman["key"], metrics["key"], dagger["key"] if dagger else None)
+    # the expert per control step, from the model's training data (only when the dataset
+    # given is that one: its hash is the train manifest's, which the key holds)
+    by_step = (expert_by_step(dataset) if dataset is not None and dataset.is_file()
+               and dataset_hash(dataset) == tman.get("dataset_hash") else None)
     with REPORT.open(key, root) as stage:
         if (cached := stage.cached(force)) is not None:
             return stage.folder, cached
@@ -185,6 +206,9 @@ def run(cfg: ExoConfig, *, train_folder: Path, evaluate_folder: Path,
             dagger_figure = _figures(tmp, history, runs, metrics, dagger)
             pgoals = population_goals(metrics["population"])
             blocks = _blocks(metrics, tman, dagger, goals_expected, dagger_figure, pgoals)
+            if by_step:
+                at = next(i for i, b in enumerate(blocks) if b[:2] == ("h2", "Per controller (unseen case)"))
+                blocks[at:at] = expert_blocks(by_step)
             md, ht = render(blocks, "exo report — Hybrid NMPC-DNN-PI, paper vs this run", tmp)
             (tmp / "report.md").write_text(md)
             (tmp / "report.html").write_text(ht)

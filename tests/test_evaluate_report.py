@@ -12,7 +12,7 @@ from matplotlib.image import imread
 
 from exo.config import Hybrid, load_config
 from exo.controllers import DnnController, HybridController
-from exo.metrics import run_metrics
+from exo.metrics import high_frequency_share, reversal_share, run_metrics
 from exo.model import JOINTS
 from exo.names import CONTROLLER_LABELS as LABELS
 from exo.names import CONTROLLERS
@@ -95,7 +95,7 @@ def test_stored_metrics_are_the_stored_series_rms(pipeline):
 
     with h5py.File(pipeline["evaluate"] / "results.h5") as f:
         alone = f["unseen/none/T_H"][()]
-        series = {name: {k: f[f"unseen/{name}/{k}"][()] for k in ("T_int", "T_intd", "T_H")}
+        series = {name: {k: f[f"unseen/{name}/{k}"][()] for k in ("T_int", "T_intd", "T_H", "T_R")}
                   for name in ("nmpc", "nmpc-dnn", "hybrid")}
     md = (pipeline["report"] / "report.md").read_text().splitlines()
     for name, s in series.items():
@@ -113,7 +113,20 @@ def test_stored_metrics_are_the_stored_series_rms(pipeline):
         shown_red = np.array([float(x) for x in row[3].split(" / ")])
         assert np.all(np.abs(shown_err - err) <= 0.005 + 1e-9), (name, row)
         assert np.all(np.abs(shown_red - 100 * (1 - th / th0)) <= 0.05 + 1e-9), (name, row)
+        # smoothness, recomputed from the recorded T_R with the closed-form-tested functions
+        h = m["case"]["control_step"]
+        for col, value in ((4, reversal_share(s["T_R"])), (5, high_frequency_share(s["T_R"], h))):
+            shown = np.array([float(x) for x in row[col].split(" / ")])
+            assert np.all(np.abs(shown - value) <= 0.05 + 1e-9), (name, col, row)
     assert "30.9 / 41.8 / 29.7" in "\n".join(md)  # the paper's reductions, beside this run's
+    # the expert per control step, from the dataset: every run counted once
+    at = md.index("## The expert per control step (training data)")
+    rows = [r for r in md[at:at + 12] if r.startswith("| ") and " ms |" in r]
+    from exo.pipeline import dataset_path
+
+    with h5py.File(dataset_path(load_config(SMOKE), pipeline["root"])) as f:
+        n_runs = len(f["runs/run_id"])
+    assert sum(int(r.split(" | ")[1].replace(",", "")) for r in rows) == n_runs
 
 
 def test_run_metrics_of_a_closed_form_series():
