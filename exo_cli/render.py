@@ -76,6 +76,11 @@ def print_simulation(s: dict) -> None:
     console.print(t)
     if s.get("reason"):
         console.print(f"[red]diverged:[/red] {s['reason']}")
+    if "reversing_moves_pct" in s:
+        rev, hf = s["reversing_moves_pct"], s["power_above_5hz_pct"]
+        console.print("T_R smoothness (ankle / knee / hip): moves reversing with |Δu| > 1 N·m "
+                      + " / ".join(f"{x:.1f}" for x in rev) + " %, power above 5 Hz "
+                      + " / ".join(f"{x:.1f}" for x in hf) + " %")
     if "solve_time_median_us" in s:
         console.print(f"NMPC solve ({s.get('kernels')}): median {s['solve_time_median_us']:.1f} µs, "
                       f"p95 {s['solve_time_p95_us']:.1f} µs, mean iterations "

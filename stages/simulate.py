@@ -32,7 +32,7 @@ from exo.pipeline import SIMULATE
 from exo.simulator import RunResult, make_case, simulate
 from exo.stability import loop_warnings
 
-SUMMARY_FORMAT = 2  # bump when summary.json's fields change
+SUMMARY_FORMAT = 3  # bump when summary.json's fields change (3: smoothness)
 
 
 def summarize(run: RunResult, alone: RunResult) -> dict:
