@@ -149,14 +149,17 @@ class NmpcController:
         :meth:`reset` (for a fallback whose last solve dates from long ago)."""
         self.solver.reset()
 
-    def step(self, obs: Observation) -> np.ndarray:
+    def step(self, obs: Observation, applied: np.ndarray | None = None) -> np.ndarray:
+        """``T_R(k)``; ``applied``: the torque the robot got over the last step when it is
+        not ``obs.tr_prev`` (NMPC + PI: the base sees its own output there, the robot got
+        the PI's torque too; the offset-free NMPC's estimate must learn from the latter)."""
         # the offset-free NMPC learns from the last step only if it ran it (not after a
         # fallback took over in between, not at a run's first step)
         h = self.solver.problem.control_step
         follows = self._t_last is not None and abs(obs.t - self._t_last - h) < 1e-6 * h
         self._t_last = obs.t
         self.last_solve = self.solver.solve(obs.vector[0:6], obs.tr_prev, obs.tint, obs.tintd,
-                                            follows)
+                                            follows, applied)
         return self.last_solve.u
 
     def set_applied(self, u: np.ndarray) -> None:
@@ -232,7 +235,10 @@ class PiOnBase:
         if self.base is not None:
             own = Observation(obs.t, obs.vector.copy(), obs.fint, obs.fintd)
             own.vector[_TR_PREV] = self._O  # the base's own previous output
-            self._O[:] = self.base.step(own)
+            if isinstance(self.base, NmpcController):  # its estimate learns from the real one
+                self._O[:] = self.base.step(own, applied=obs.tr_prev)
+            else:
+                self._O[:] = self.base.step(own)
             self.last_solve = self.base.last_solve
         if self.compiled:
             c = self._c

@@ -156,6 +156,8 @@ def expert_by_step(path: Path) -> dict[str, dict]:
     """:func:`quality_by_step` of a dataset file's runs (the report's table of the expert
     per control step)."""
     with _readable(path), h5py.File(path, "r") as f:
+        if f.attrs.get("driver", "nmpc") != "nmpc":  # a DAgger round's: the learner drove
+            return {}
         steps, start, n = (f["runs"][k][()] for k in ("control_step", "start", "n_samples"))
         cols = [f["samples"][k][()] for k in ("T_int", "T_intd", "T_R_prev")]
     return quality_by_step(steps.tolist(), ((c[a:a + k] for c in cols)

@@ -67,10 +67,13 @@ NMPC_STAT = Layout("stat", (
 """The NMPC problem's constants: control step, robot parameters, √weights, C1, C2, lever
 arms, the move bound, the SQP tolerance and iteration cap."""
 
-NMPC_STEP = Layout("step", (("x0", 6), ("uprev", 3), ("tint", 3), ("tintd", 3), ("tpred", 3)))
-"""What changes every control step: robot state, previous T_R, measured and desired T_int,
-and the torque the prediction adds to T_R (T_int, plus the disturbance estimate of an
-offset-free NMPC)."""
+NMPC_STEP = Layout("step", (("x0", 6), ("uprev", 3), ("tint", 3), ("tintd", 3), ("tpred", 3),
+                            ("applied", 3)))
+"""What changes every control step: robot state, previous T_R (the NMPC's own: its move
+bound and cost are relative to it), measured and desired T_int, the torque the prediction
+adds to T_R (T_int, plus the disturbance estimate of an offset-free NMPC) and the torque
+the robot really got over the last step (the estimate's input: = the previous T_R unless a
+wrapper, NMPC + PI, added to it)."""
 
 NMPC_OBSERVER = Layout("observer", (
     ("xp", 6), ("tp", 3), ("dh", 3), ("gain", 1), ("wout", 6), ("jmask", 3), ("limit", 1),

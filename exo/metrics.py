@@ -29,13 +29,18 @@ def reversal_share(u: np.ndarray) -> np.ndarray:
 
 def high_frequency_share(u: np.ndarray, step: float, above_hz: float = RINGING_HZ) -> np.ndarray:
     """Per joint, the share (%) of ``u``'s power (its mean removed: a squat's torque is
-    mostly a slow offset) at frequencies above ``above_hz``, from the periodogram of the
-    run sampled every ``step`` seconds."""
+    mostly a slow offset) at frequencies above ``above_hz``, from the Hann-windowed
+    one-sided periodogram of the run sampled every ``step`` seconds (the window keeps a
+    run that ends at another torque than it began from leaking into high frequencies;
+    interior bins count twice, DC and the Nyquist bin once)."""
     x = np.asarray(u, float)
-    if len(x) < 4:
+    n = len(x)
+    if n < 4:
         return np.zeros(x.shape[1])
-    spec = np.abs(np.fft.rfft(x - x.mean(axis=0), axis=0)) ** 2
-    f = np.fft.rfftfreq(len(x), step)
+    w = np.hanning(n)[:, None]
+    spec = np.abs(np.fft.rfft((x - x.mean(axis=0)) * w, axis=0)) ** 2
+    spec[1:(n + 1) // 2] *= 2.0  # one-sided: every bin but DC and (n even) Nyquist twice
+    f = np.fft.rfftfreq(n, step)
     total = spec[f > 0].sum(axis=0)
     high = spec[f > above_hz].sum(axis=0)
     return 100.0 * np.divide(high, total, out=np.zeros_like(total), where=total > 0)

@@ -112,22 +112,25 @@ class GaussNewtonSolver:
         """The offset-free NMPC's disturbance estimate after the last solve, N·m."""
         return None if self._est is None else self._est.dhat.copy()
 
-    def solve(self, x0, uprev, tint, tintd, follows: bool = True) -> SolveResult:
+    def solve(self, x0, uprev, tint, tintd, follows: bool = True, applied=None) -> SolveResult:
         """Solve at robot state ``x0 = (θ_R, θ̇_R)`` with previous input ``uprev`` and the
         measured ``T_int`` and desired ``T_intd``; warm-started from the last solution.
         With the observer on, the disturbance estimate is first updated from the step
-        since the last solve (``follows``; False: only record the state) and added to
-        ``T_int`` in the prediction; the target of Eqs. 8–9 stays the measured one's."""
+        since the last solve (``follows``; False: only record the state), from the torque
+        ``applied`` over it (default ``uprev``), and added to ``T_int`` in the prediction;
+        the target of Eqs. 8–9 stays the measured one's."""
         s = self._in
         s["x0"][:], s["uprev"][:], s["tint"][:], s["tintd"][:] = x0, uprev, tint, tintd
         est = self._est
+        if est is not None:
+            s["applied"][:] = uprev if applied is None else applied
         if est is None:
             s["tpred"][:] = s["tint"]
         elif self.compiled:  # the C solve updates the estimate, then records the state
             est.view["follows"][0] = float(follows and est.recorded)
             est.recorded = True
         else:
-            est.update(follows, s["x0"], s["tint"], s["uprev"])
+            est.update(follows, s["x0"], s["tint"], s["applied"])
             np.add(s["tint"], est.dhat, out=s["tpred"])
         z = self._z
         z[:-3] = z[3:].copy()  # shift the last solution one step

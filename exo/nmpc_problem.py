@@ -167,9 +167,9 @@ def build_nmpc_observer() -> ca.Function:
     k4 = f(xp + h * k3)
     xpred = xp + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     G = ca.jacobian(xpred, dh)
-    Gw = ca.diag(wout) @ G
-    A = Gw.T @ Gw + ca.diag(1 - jmask)
-    delta = ca.solve(A, Gw.T @ (wout * (x - xpred))) * jmask
+    Gs = ca.diag(wout) @ G @ ca.diag(jmask)  # the estimated joints' columns only
+    A = Gs.T @ Gs + ca.diag(1 - jmask)  # block-diagonal: the fit on those joints exactly
+    delta = ca.solve(A, Gs.T @ (wout * (x - xpred)))
     return ca.Function("nmpc_observer", [xp, up, tp, dh, x, h, pr, gain, wout, jmask],
                        ca.cse([dh + gain * delta, xpred, ca.densify(G)]),
                        ["xp", "up", "tp", "dh", "x", "h", "pr", "gain", "wout", "jmask"],

@@ -59,7 +59,7 @@ DAGGER = StageSpec("dagger", (*EVAL_READS, "dagger"), SOLVER_MODE)
 EVALUATE = StageSpec("evaluate", EVAL_READS, SOLVER_MODE)
 REPORT = StageSpec("report", ("report",), config_field=None)
 SIMULATE = StageSpec("simulate", SIMULATE_READS, SOLVER_MODE)
-EXPORT = StageSpec("export", ("hybrid",), config_field=None)
+EXPORT = StageSpec("export", ("hybrid", "evaluation.control_step"), config_field=None)
 
 STAGES: dict[str, StageSpec] = {s.name: s for s in (GEN_DATA, TRAIN, DAGGER_ROUND, DAGGER,
                                                     EVALUATE, REPORT, SIMULATE, EXPORT)}
@@ -87,14 +87,19 @@ def round_key(cfg: ExoConfig, r: int, model: str, datasets: list[str]) -> str:
     return DAGGER_ROUND.key(cfg, round=r, model=model, datasets=datasets)
 
 
+EVALUATE_FORMAT = 2
+"""Bump when what an evaluation measures changes for the same config and model (2: T_R's
+smoothness figures; NMPC + PI's disturbance estimate learns from the applied torque)."""
+
+
 def summary_key(cfg: ExoConfig, models: list[str]) -> str:
     """The DAgger summary's key: what the evaluation reads, ``dagger``, every round's model."""
-    return DAGGER.key(cfg, models=models)
+    return DAGGER.key(cfg, models=models, format=EVALUATE_FORMAT)
 
 
 def evaluate_key(cfg: ExoConfig, model: Path) -> str:
     """The evaluation's key: what it reads (:data:`EVAL_READS`) and the model's hash."""
-    return EVALUATE.key(cfg, model=model_hash(model))
+    return EVALUATE.key(cfg, model=model_hash(model), format=EVALUATE_FORMAT)
 
 
 REPORT_FORMAT = 2  # bump when the report's content changes (2: the expert per control step)

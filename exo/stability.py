@@ -66,7 +66,9 @@ def closed_loop_check(case: SimCase, controller: Controller, kernels: Kernels,
     offsets is an equilibrium; ``ρ(∂Φ/∂z) ≥ 1`` means the loop cannot hold it, and a
     ``ρ`` close to 1 with a fast oscillation means it will ring under any excitation.
     The controller must be memoryless apart from ``T_R(k−1)`` (the NMPC); it is reset
-    first.
+    first.  An offset-free NMPC's disturbance estimate is not among the states (every call
+    is the first after a reset, so d̂ stays 0): this is the plain NMPC's loop, and the
+    chatter probe (:func:`chatter_probe`) is what runs the offset-free one.
     """
     th0, _, _ = case.trajectory.evaluate(np.array([0.0]))
     q0 = th0[0]

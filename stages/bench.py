@@ -95,12 +95,14 @@ def observer_replay(cfg: ExoConfig, case, series: dict, kernels) -> np.ndarray:
     stat, step, ob = solver._stat, solver._step, solver._est.buffer
     ptrs = (stat.ctypes.data, step.ctypes.data, ob.ctypes.data)
     st = solver._in
-    solver._est.view["follows"][0] = 1.0
+    solver._est.view["follows"][0] = 0.0  # the first call only records the state
     for k in range(1, len(x)):
-        st["x0"][:], st["tint"][:], st["uprev"][:] = x[k], tint[k], applied[k - 1]
+        st["x0"][:], st["tint"][:] = x[k], tint[k]
+        st["uprev"][:] = st["applied"][:] = applied[k - 1]
         t0 = time.perf_counter()
         fn(*ptrs)
         out[k - 1] = time.perf_counter() - t0
+        solver._est.view["follows"][0] = 1.0
     return out
 
 

@@ -29,12 +29,19 @@ def test_smoothness_figures_of_closed_form_signals():
     # a 1 Hz squat-like torque of 50 N·m: moves are 0.63 N·m at most, none reverses > 1
     slow = 50 * np.sin(2 * np.pi * t) * np.ones((1, 3))
     assert np.all(reversal_share(slow) == 0)
-    # whole periods (2 s), so no leakage: a pure 1 Hz sine has no power above 5 Hz, a
-    # 10 Hz one all of it, and 1 Hz + 10 Hz of equal amplitude half of it
-    assert np.allclose(high_frequency_share(slow, 0.002), 0.0, atol=1e-9)
+    # a pure 1 Hz sine has no power above 5 Hz, a 10 Hz one all of it, and 1 Hz + 10 Hz of
+    # equal amplitude half of it (the Hann window's leakage between the two: < 1e-5 %)
+    assert np.allclose(high_frequency_share(slow, 0.002), 0.0, atol=1e-6)
     fast = np.sin(2 * np.pi * 10 * t) * np.ones((1, 3))
-    assert np.allclose(high_frequency_share(fast, 0.002), 100.0)
-    assert np.allclose(high_frequency_share(slow / 50 + fast, 0.002), 50.0)
+    assert np.allclose(high_frequency_share(fast, 0.002), 100.0, atol=1e-6)
+    assert np.allclose(high_frequency_share(slow / 50 + fast, 0.002), 50.0, atol=1e-3)
+    # a ramp (a run ending at another torque than it began) is slow, not ringing: the
+    # window keeps its end-to-end jump out of the high bins (unwindowed: 5.8 %)
+    assert np.all(high_frequency_share(t * np.ones((1, 3)), 0.002) < 1e-2)
+    # the Nyquist bin counts once: 1 Hz of amplitude 1 plus ±0.3 alternating is
+    # 0.09 / (0.5 + 0.09) = 15.3 % of the power above 5 Hz (to the window's 0.1 %)
+    mixed = np.sin(2 * np.pi * t) + np.where(np.arange(len(t)) % 2 == 0, 0.3, -0.3)[:, None]
+    assert abs(high_frequency_share(mixed, 0.002)[0] - 100 * 0.09 / 0.59) < 0.1
 
 
 def _squat(cfg, h, **kw):

@@ -242,7 +242,7 @@ int exo_observer_update(const double *stat, double *step, double *ob) {
         const double *arg[EXO_OB_SZ_ARG + 1];
         double *res[EXO_OB_SZ_RES + 1];
         double dn[3], xpred[6], g[18];
-        arg[0] = ob + EXO_OBSERVER_XP; arg[1] = step + EXO_STEP_UPREV;
+        arg[0] = ob + EXO_OBSERVER_XP; arg[1] = step + EXO_STEP_APPLIED;
         arg[2] = ob + EXO_OBSERVER_TP; arg[3] = ob + EXO_OBSERVER_DH;
         arg[4] = step + EXO_STEP_X0; arg[5] = stat + EXO_STAT_H; arg[6] = stat + EXO_STAT_PR;
         arg[7] = ob + EXO_OBSERVER_GAIN; arg[8] = ob + EXO_OBSERVER_WOUT;
