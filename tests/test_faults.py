@@ -110,9 +110,15 @@ def test_kill_9_at_seeded_points_then_the_same_command_gives_the_uninterrupted_c
     expected = _content(reference, stage)
     rng = np.random.default_rng([SEED, list(STAGES).index(stage)])
     for point, frac in enumerate(rng.uniform(0.2, 0.85, POINTS)):
-        root = fresh_root(tmp_path / f"point-{point}")
-        _prepare(root, pipeline, stage)
-        killed = _run(root, stage, kill_after=frac * wall)
+        # on a loaded machine the reference's wall time can overstate this run's: when the
+        # command had published (or even exited) before the kill landed, the point missed
+        # the work; try again earlier (the point stays random)
+        for attempt in range(4):
+            root = fresh_root(tmp_path / f"point-{point}-{attempt}")
+            _prepare(root, pipeline, stage)
+            killed = _run(root, stage, kill_after=frac * wall / 2 ** attempt)
+            if killed.returncode != 0 and _published(root, stage) is None:
+                break
         assert killed.returncode == -signal.SIGKILL, (stage, frac, killed.stdout[-500:])
         assert _published(root, stage) is None  # nothing looks finished
         resumed = _run(root, stage)
