@@ -98,13 +98,19 @@ def predict_expr(z, x0, uprev, tint, h, pr, M: int, P: int):
 
     xs, x = [], x0
     for u in _inputs(z, uprev, M, P):
-        k1 = f(x, u)
-        k2 = f(x + h / 2 * k1, u)
-        k3 = f(x + h / 2 * k2, u)
-        k4 = f(x + h * k3, u)
-        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        x = rk4(lambda s, u=u: f(s, u), x, h)
         xs.append(x)
     return xs
+
+
+def rk4(f, x, h):
+    """One classical Runge–Kutta step of ``ẋ = f(x)`` (the prediction's and the
+    observer's model: the same operations in the same order)."""
+    k1 = f(x)
+    k2 = f(x + h / 2 * k1)
+    k3 = f(x + h / 2 * k2)
+    k4 = f(x + h * k3)
+    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
 def residual_expr(z, x0, uprev, tint, yd, h, pr, w, r2s, M: int, P: int):
@@ -158,14 +164,7 @@ def build_nmpc_observer() -> ca.Function:
     fwd = chain_functions().forward
     u = up + tp + dh
 
-    def f(s):
-        return ca.vertcat(s[3:6], fwd(s[0:3], s[3:6], u, pr))
-
-    k1 = f(xp)
-    k2 = f(xp + h / 2 * k1)
-    k3 = f(xp + h / 2 * k2)
-    k4 = f(xp + h * k3)
-    xpred = xp + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    xpred = rk4(lambda s: ca.vertcat(s[3:6], fwd(s[0:3], s[3:6], u, pr)), xp, h)
     G = ca.jacobian(xpred, dh)
     Gs = ca.diag(wout) @ G @ ca.diag(jmask)  # the estimated joints' columns only
     A = Gs.T @ Gs + ca.diag(1 - jmask)  # block-diagonal: the fit on those joints exactly
