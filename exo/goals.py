@@ -10,6 +10,7 @@ import numpy as np
 
 from exo.paper import GOALS, PAPER
 from exo.population import goals as measure
+from exo.summaries import joints
 
 
 def goals(metrics: dict, train_manifest: dict) -> list[tuple[str, str, bool]]:
@@ -66,8 +67,7 @@ def smoothness_goals(worst: dict[str, dict], where: str) -> list[tuple[str, str,
         ok = bool(np.all(np.asarray(rev) <= rev_lim) and np.all(np.asarray(hf) <= hf_lim))
         out.append((f"{name}: reversing moves ≤ {rev_lim:g} % and power above 5 Hz ≤ "
                     f"{hf_lim:g} %, every joint, {where}",
-                    "reversing " + " / ".join(f"{x:.1f}" for x in rev) + " %; above 5 Hz "
-                    + " / ".join(f"{x:.1f}" for x in hf) + " %", ok))
+                    f"reversing {joints(rev, '.1f')} %; above 5 Hz {joints(hf, '.1f')} %", ok))
     return out
 
 
@@ -87,23 +87,14 @@ def population_goals(pop: dict) -> list[tuple[str, str, bool]]:
         out.append(("NMPC-DNN stable on ≥ 95 % of the cells where NMPC is stable",
                     f"{g['nmpc-dnn_stable_where_nmpc_stable']}/{g['nmpc_stable_cells']} "
                     f"({g['nmpc-dnn_stable_share_pct']:.1f} %)", g["nmpc-dnn_stable_share_pct"] >= 95))
-    if "hybrid_over_nmpc_pi_worst" in g:
-        worst = g["hybrid_over_nmpc_pi_worst"]
-        out.append(("hybrid RMS(T_int − T_intd) ≤ 1.5 × NMPC + PI's on every stable cell, "
-                    "every joint",
-                    f"worst ratio {' / '.join(f'{x:.2f}' for x in worst)} (median "
-                    f"{' / '.join(f'{x:.2f}' for x in g['hybrid_over_nmpc_pi_median'])}); "
-                    f"{g['hybrid_over_nmpc_pi_cells_above_1_5']} of "
-                    f"{g['hybrid_over_nmpc_pi_cells']} cells above 1.5",
-                    g["hybrid_over_nmpc_pi_cells_above_1_5"] == 0))
-    if "hybrid_over_nmpc_worst" in g:
-        worst = g["hybrid_over_nmpc_worst"]
-        out.append(("hybrid RMS(T_int − T_intd) ≤ 1.5 × the expert's (NMPC) on every stable "
-                    "cell, every joint",
-                    f"worst ratio {' / '.join(f'{x:.2f}' for x in worst)}; "
-                    f"{g['hybrid_over_nmpc_cells_above_1_5']} of "
-                    f"{g['hybrid_over_nmpc_cells']} cells above 1.5",
-                    g["hybrid_over_nmpc_cells_above_1_5"] == 0))
+    for tag, than in (("nmpc_pi", "NMPC + PI's"), ("nmpc", "the expert's (NMPC)")):
+        if f"hybrid_over_{tag}_worst" in g:
+            worst, median = (joints(g[f"hybrid_over_{tag}_{k}"]) for k in ("worst", "median"))
+            above = g[f"hybrid_over_{tag}_cells_above_1_5"]
+            out.append((f"hybrid RMS(T_int − T_intd) ≤ 1.5 × {than} on every stable cell, "
+                        "every joint",
+                        f"worst ratio {worst} (median {median}); {above} of "
+                        f"{g[f'hybrid_over_{tag}_cells']} cells above 1.5", above == 0))
     env = pop.get("envelope", {})
     out.extend(smoothness_goals(
         {name: {"reversing_moves_pct": e.get("max_worst_reversing_moves_pct"),

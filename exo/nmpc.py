@@ -122,15 +122,14 @@ class GaussNewtonSolver:
         s = self._in
         s["x0"][:], s["uprev"][:], s["tint"][:], s["tintd"][:] = x0, uprev, tint, tintd
         est = self._est
-        if est is not None:
-            s["applied"][:] = uprev if applied is None else applied
         if est is None:
             s["tpred"][:] = s["tint"]
         elif self.compiled:  # the C solve updates the estimate, then records the state
+            s["applied"][:] = uprev if applied is None else applied
             est.view["follows"][0] = float(follows and est.recorded)
             est.recorded = True
         else:
-            est.update(follows, s["x0"], s["tint"], s["applied"])
+            est.update(follows, s["x0"], s["tint"], uprev if applied is None else applied)
             np.add(s["tint"], est.dhat, out=s["tpred"])
         z = self._z
         z[:-3] = z[3:].copy()  # shift the last solution one step
