@@ -23,6 +23,11 @@ SOLVER_MODE = ("nmpc.solver",)
 same solutions (tests/test_nmpc.py), so they stay out of every cache key."""
 
 
+OFF_WHEN_NULL = ("world",)
+"""Sections that are left out of a key while they are null (off): adding one to what a
+stage reads keeps every artifact made before it had the section."""
+
+
 def stage_config(cfg: ExoConfig, reads: tuple[str, ...],
                  ignores: tuple[str, ...] = ()) -> dict[str, Any]:
     """The part of the resolved config a stage reads: the sections or fields named in
@@ -32,6 +37,8 @@ def stage_config(cfg: ExoConfig, reads: tuple[str, ...],
     full = resolved_dict(cfg)
     out: dict[str, Any] = {}
     for path in reads:
+        if path in OFF_WHEN_NULL and full.get(path) is None:
+            continue
         parts = path.split(".")
         src, dst = full, out
         for p in parts[:-1]:

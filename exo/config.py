@@ -169,6 +169,9 @@ def _format_error(err: dict[str, Any], tree: dict[str, Any] | None = None) -> st
         msg = "required"
     elif err["type"] == "finite_number":
         msg = "must be a finite number"
+    elif err["type"] == "value_error":  # our own validators' words (exo.schema)
+        msg = str(err.get("ctx", {}).get("error", msg))
+        return f"{loc or '<root>'}: {msg}"
     if err["type"] in ("missing", "too_long") and err["loc"]:
         # a short or long fixed-size list: name the list and the count, not item 2
         parent = err["loc"][:-1] if err["type"] == "missing" else err["loc"]

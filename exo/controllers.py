@@ -43,6 +43,7 @@ from exo.nmpc_problem import NmpcProblem
 from exo.observer import check_detectable
 from exo.policy import CPiLaw, CPolicy, NumpyPolicy, policy_expression, policy_function
 from exo.simulator import Controller, Observation, SimCase, make_case
+from exo.world import ActuatorModel
 
 _TR_PREV = OBS.slice("tr_prev")
 
@@ -128,6 +129,7 @@ class NmpcController:
         self.solver: GaussNewtonSolver | None = None
         self.last_solve: SolveResult | None = None
         self._t_last: float | None = None  # when the last solve ran (the observer's step)
+        self.actuator: ActuatorModel | None = None
         if n.disturbance_observer is not None:  # refused before any run when undetectable
             c = cfg.simulate
             case = make_case(cfg, mass=c.body.mass, height=c.body.height, cycle_time=1.0,
@@ -143,6 +145,10 @@ class NmpcController:
         self.solver.reset()
         self.last_solve = None
         self._t_last = None
+        self.actuator = None  # what it knows of a lag and a delay (nmpc.actuator_model)
+        if problem.delay_steps > 0 or any(problem.lag):
+            self.actuator = ActuatorModel(problem.lag[0:3], problem.lag[3:6],
+                                          problem.delay_steps, problem.torque_limit)
 
     def cold_start(self) -> None:
         """Forget the warm start: the next solve starts from zero moves, as after
@@ -157,9 +163,19 @@ class NmpcController:
         # fallback took over in between, not at a run's first step)
         h = self.solver.problem.control_step
         follows = self._t_last is not None and abs(obs.t - self._t_last - h) < 1e-6 * h
+        first = self._t_last is None
         self._t_last = obs.t
+        ahead = None
+        if self.actuator is not None:  # the torque the joints got, and will get, from what it sent
+            sent = obs.tr_prev if applied is None else applied
+            if follows:
+                applied = self.actuator.advance(sent)
+            else:  # a run's start, or after steps another controller sent
+                self.actuator.reset(None if first else sent)
+                applied = sent
+            ahead = self.actuator.through_delay()
         self.last_solve = self.solver.solve(obs.vector[0:6], obs.tr_prev, obs.tint, obs.tintd,
-                                            follows, applied)
+                                            follows, applied, ahead)
         return self.last_solve.u
 
     def set_applied(self, u: np.ndarray) -> None:

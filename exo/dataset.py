@@ -83,12 +83,16 @@ def dataset_content_hash(path: Path) -> str:
 def rollout_samples(series: dict, n: int, spec: RunSpec, outcome: str, reason: str,
                     labels: np.ndarray | None = None) -> dict:
     """One rollout's samples as the dataset stores them (a shard): the simulator's
-    ``series`` of ``n`` steps, ``T_R`` the applied torque (or the expert's ``labels`` when a
+    ``series`` of ``n`` steps (in a world, the sensed θ_R, θ̇_R, T_int and the expert's own
+    T_intd: what a controller reads), ``T_R`` the applied torque (or the expert's ``labels`` when a
     learner drove), ``T_R_prev`` the previous row's ``T_R`` within the run (zero at its
     start), and the run's outcome."""
     applied = series["T_R"]
     src = {name: series[name] for name in ("theta_r", "dtheta_r", "T_int", "T_intd", "t",
                                            "solver_status", "solver_iterations", "solver_time")}
+    if "theta_r_s" in series:  # in a world the network learns from what the sensors give
+        src.update(theta_r=series["theta_r_s"], dtheta_r=series["dtheta_r_s"],
+                   T_int=series["T_int_s"])
     src["T_R"] = applied if labels is None else labels[:n]
     src["T_R_prev"] = np.vstack([np.zeros((1, 3)), applied[:-1]]) if n else np.zeros((0, 3))
     src["control_step"] = np.full(n, spec.control_step)

@@ -159,6 +159,51 @@ def build_plant_step(substeps: int) -> ca.Function:
                                       tau_s, dist], outs, list(PLANT_INPUTS), list(PLANT_OUTPUTS))
 
 
+WORLD_INPUTS = ("xh", "xr", "tfelt", "t0", "h", "ref", "u", "ta0", "rate", "fric", "ph", "pr",
+                "strap", "brain", "tau_s", "dist")
+
+
+def friction_torque(dtheta, fric):
+    """Joint friction on the robot, ``b θ̇ + F_c tanh(θ̇ / v_s)`` with ``fric = (b, F_c,
+    v_s)`` (7): it opposes the velocity, smoothly through zero."""
+    return fric[0:3] * dtheta + fric[3:6] * ca.tanh(dtheta / fric[6])
+
+
+@cache
+def build_world_step(substeps: int) -> ca.Function:
+    """One plant call of the world as it is (:mod:`exo.world`): :func:`build_plant_step`
+    with the robot driven by the *applied* torque, which follows the held command ``u``
+    through a first-order lag from ``ta0`` at ``t0``, in closed form at every RK4 stage
+    time, ``T(t) = u + (ta0 − u) exp(−rate (t − t0))`` (``rate`` = 1/τ per joint; 0 with
+    ``ta0 = u``: no lag), less the joint friction ``fric`` (:func:`friction_torque`).
+    Outputs as :func:`build_plant_step`'s, ``T_intd⁺`` the true person's ``−G_e(θ_R)``.
+    """
+    xh, xr, tfelt = _sym("xh", 6), _sym("xr", 6), _sym("tfelt", 3)
+    t0, h = _sym("t0", 1), _sym("h", 1)
+    ref = _sym("ref", 9 * ref_points(substeps))
+    u, ta0, rate, fric = _sym("u", 3), _sym("ta0", 3), _sym("rate", 3), _sym("fric", 7)
+    ph, pr = _sym("ph", 12), _sym("pr", 12)
+    strap, brain, tau_s = _sym("strap", 6), _sym("brain", 6), _sym("tau_s", 1)
+    dist = _sym("dist", N_DIST_PARAMS)
+    dt = h / substeps
+
+    def f(xx, tt, rr):
+        applied = u + (ta0 - u) * ca.exp(-rate * (tt - t0))
+        return coupled_rhs_expr(xx, tt, applied - friction_torque(xx[9:12], fric), rr, ph, pr,
+                                strap, brain, tau_s, dist)
+
+    x = ca.vertcat(xh, xr, tfelt)
+    for i in range(substeps):
+        r0, rm, r1 = (ref[9 * j:9 * j + 9] for j in (2 * i, 2 * i + 1, 2 * i + 2))
+        x = _rk4_stages(f, x, t0 + i * dt, dt, r0, rm, r1)
+    xh1, xr1, felt1 = x[0:6], x[6:12], x[12:15]
+    T_H0 = brain_torque(xh, ref[0:9], tfelt, ph, brain)
+    outs = ca.cse([xh1, xr1, felt1, T_H0, disturbance_expr(t0, dist) * ca.DM.ones(3),
+                   interaction_torque(xh1, xr1, strap), desired_interaction_torque(xr1[0:3], ph)])
+    args = [xh, xr, tfelt, t0, h, ref, u, ta0, rate, fric, ph, pr, strap, brain, tau_s, dist]
+    return ca.Function("world_step", args, outs, list(WORLD_INPUTS), list(PLANT_OUTPUTS))
+
+
 HUMAN_INPUTS = ("xh", "t0", "h", "ref", "ph", "brain")
 HUMAN_OUTPUTS = ("xh_next", "T_H")
 

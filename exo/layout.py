@@ -63,17 +63,20 @@ step).  The networks' inputs are some of its fields (:data:`exo.names.INPUT_SETS
 
 NMPC_STAT = Layout("stat", (
     ("h", 1), ("pr", 12), ("w", 6), ("r2s", 1), ("c1", 3), ("c2", 3), ("lever", 3),
-    ("du_max", 1), ("tol", 1), ("max_iter", 1)))
+    ("du_max", 1), ("tol", 1), ("max_iter", 1), ("lag", 6)))
 """The NMPC problem's constants: control step, robot parameters, √weights, C1, C2, lever
-arms, the move bound, the SQP tolerance and iteration cap."""
+arms, the move bound, the SQP tolerance and iteration cap, and the torque lag's
+coefficients (e, β) per joint (zeros: none; exo.world.lag_coefficients)."""
 
 NMPC_STEP = Layout("step", (("x0", 6), ("uprev", 3), ("tint", 3), ("tintd", 3), ("tpred", 3),
-                            ("applied", 3)))
+                            ("applied", 3), ("ta", 3)))
 """What changes every control step: robot state, previous T_R (the NMPC's own: its move
 bound and cost are relative to it), measured and desired T_int, the torque the prediction
 adds to T_R (T_int, plus the disturbance estimate of an offset-free NMPC) and the torque
 the robot really got over the last step (the estimate's input: = the previous T_R unless a
-wrapper, NMPC + PI, added to it)."""
+wrapper, NMPC + PI, added to it, or a lag and a delay are between), and the torque on the
+joints when the first move takes over (the lagged prediction's start; unused without a
+lag)."""
 
 NMPC_OBSERVER = Layout("observer", (
     ("xp", 6), ("tp", 3), ("dh", 3), ("gain", 1), ("wout", 6), ("jmask", 3), ("limit", 1),

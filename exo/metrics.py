@@ -53,7 +53,9 @@ def smoothness(u: np.ndarray, step: float) -> dict:
 
 
 def run_metrics(run: RunResult, alone: RunResult) -> dict:
-    """Per joint: RMS(T_int − T_intd), RMS T_intd, their ratio, the human's RMS torque with
+    """Per joint: RMS(T_int − T_intd), RMS T_intd, their ratio (in a world: against the
+    T_intd the controller was asked for, its own human model at the sensed angles; the
+    assistance error against the true person's T_intd apart), the human's RMS torque with
     the robot and alone (over the same steps) and its reduction in %; the controller's
     step time (median, p95, µs); a hybrid's DNN/P/I RMS parts; the NMPC's solver figures."""
     s = run.series
@@ -73,6 +75,10 @@ def run_metrics(run: RunResult, alone: RunResult) -> dict:
     out["rms_tracking_error"] = err.tolist()
     out["rms_T_intd"] = rms(s["T_intd"]).tolist()
     out["relative_tracking_error"] = (err / rms(s["T_intd"])).tolist()
+    if "T_intd_true" in s:  # in a world: what the controller's human model costs, apart
+        aerr = rms(s["T_int"] - s["T_intd_true"])
+        out["rms_assistance_error"] = aerr.tolist()
+        out["relative_assistance_error"] = (aerr / rms(s["T_intd_true"])).tolist()
     out["human_rms_torque"] = rms(s["T_H"]).tolist()
     out["human_torque_reduction_pct"] = (100 * (1 - rms(s["T_H"]) / base)).tolist()
     if n > 1 and "T_R" in s:

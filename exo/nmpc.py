@@ -76,6 +76,7 @@ class GaussNewtonSolver:
         st["c1"][:], st["c2"][:], st["lever"][:] = problem.c1, problem.c2, problem.lever_arm
         st["du_max"][:], st["tol"][:], st["max_iter"][:] = (problem.du_max, problem.tol,
                                                             problem.max_iter)
+        st["lag"][:] = problem.lag
         self._step = NMPC_STEP.zeros()
         self._in = NMPC_STEP.views(self._step)
         self._z = np.zeros(problem.n_z)
@@ -101,6 +102,14 @@ class GaussNewtonSolver:
             self._tg = self.kernels.nmpc_target
             rj = self._rj.arg
             rj["h"][:], rj["pr"][:], rj["w"][:], rj["r2s"][:] = problem.control_step, pr, w, r2s
+            rj["lag"][:] = problem.lag
+        self._update = getattr(self.kernels.lib, "exo_observer_update", None)
+        if self._update is not None:
+            self._update.argtypes = [ctypes.c_void_p] * 3
+            self._update.restype = ctypes.c_int
+            self._solve_only = self.kernels.lib.exo_nmpc_solve
+            self._solve_only.argtypes = [ctypes.c_void_p] * 4
+            self._solve_only.restype = ctypes.c_int
 
     def reset(self) -> None:
         self._z[:] = 0.0
@@ -112,17 +121,27 @@ class GaussNewtonSolver:
         """The offset-free NMPC's disturbance estimate after the last solve, N·m."""
         return None if self._est is None else self._est.dhat.copy()
 
-    def solve(self, x0, uprev, tint, tintd, follows: bool = True, applied=None) -> SolveResult:
+    def solve(self, x0, uprev, tint, tintd, follows: bool = True, applied=None,
+              ahead: tuple[list[np.ndarray], np.ndarray] | None = None) -> SolveResult:
         """Solve at robot state ``x0 = (θ_R, θ̇_R)`` with previous input ``uprev`` and the
         measured ``T_int`` and desired ``T_intd``; warm-started from the last solution.
         With the observer on, the disturbance estimate is first updated from the step
         since the last solve (``follows``; False: only record the state), from the torque
         ``applied`` over it (default ``uprev``), and added to ``T_int`` in the prediction;
-        the target of Eqs. 8–9 stays the measured one's."""
+        the target of Eqs. 8–9 stays the measured one's.
+
+        ``ahead`` (an actuator model's :meth:`~exo.world.ActuatorModel.through_delay`): the
+        mean torques the joints get over the steps before this solve's first move takes
+        effect, and the torque on them then; the solve starts from the state the model
+        predicts there (the delay compensation of embedded MPC) and its lagged prediction
+        from that torque."""
         s = self._in
         s["x0"][:], s["uprev"][:], s["tint"][:], s["tintd"][:] = x0, uprev, tint, tintd
         est = self._est
-        if est is None:
+        if ahead is not None:
+            self._update_estimate(follows, uprev if applied is None else applied)
+            self._carry(ahead)
+        elif est is None:
             s["tpred"][:] = s["tint"]
         elif self.compiled:  # the C solve updates the estimate, then records the state
             s["applied"][:] = uprev if applied is None else applied
@@ -136,7 +155,8 @@ class GaussNewtonSolver:
         z[-3:] = 0.0
         t0 = time.perf_counter()
         if self.compiled:
-            self._fn(*self._ptrs)
+            (self._solve_only if ahead is not None else self._fn)(*self._ptrs[:4] if ahead
+                                                                  is not None else self._ptrs)
         else:
             self._solve_python()
         dt = time.perf_counter() - t0
@@ -144,6 +164,41 @@ class GaussNewtonSolver:
         return SolveResult(u=res["u0"].copy(), status=int(res["status"][0]),
                            iterations=int(res["iterations"][0]), solve_time=dt,
                            cost=float(res["cost"][0]), z=z.copy())
+
+    def _update_estimate(self, follows: bool, applied) -> None:
+        """The disturbance estimate's update from the measured state (as the solve would
+        do it), and ``tpred`` = T_int + d̂; T_int alone without an observer."""
+        s, est = self._in, self._est
+        if est is None:
+            s["tpred"][:] = s["tint"]
+            return
+        s["applied"][:] = applied
+        if self.compiled:
+            est.view["follows"][0] = float(follows and est.recorded)
+            est.recorded = True
+            self._update(self._ptrs[0], self._ptrs[1], est.buffer.ctypes.data)
+        else:
+            est.update(follows, s["x0"], s["tint"], applied)
+            np.add(s["tint"], est.dhat, out=s["tpred"])
+
+    def _carry(self, ahead: tuple[list[np.ndarray], np.ndarray]) -> None:
+        """``x0`` carried over the delay by the NMPC's own model (one RK4 step of the
+        observer's kernel per pending command: the prediction's model, T_int held, the
+        estimate added) and ``ta`` set to the torque on the joints then."""
+        s = self._in
+        means, ta = ahead
+        if means:
+            ob = self.kernels.nmpc_observer
+            a = ob.arg
+            a["h"][:], a["pr"][:] = self.problem.control_step, self.problem.robot.vector()
+            a["tp"][:], a["dh"][:] = s["tint"], s["tpred"] - s["tint"]
+            x = s["x0"].copy()
+            for m in means:
+                a["xp"][:], a["up"][:], a["x"][:] = x, m, x
+                ob()
+                x = ob.res["xpred"].copy()
+            s["x0"][:] = x
+        s["ta"][:] = ta
 
     # -- interpreted path: the same iteration as csrc/gnsqp.c ---------------------------
     def _eval(self, z):
@@ -161,6 +216,7 @@ class GaussNewtonSolver:
         self._tg()
         rj = self._rj.arg
         rj["x0"][:], rj["uprev"][:], rj["tint"][:] = s["x0"], s["uprev"], s["tpred"]
+        rj["ta"][:] = s["ta"]
         rj["yd"][:] = self._tg.res["yd"]
         np.clip(z, -p.du_max, p.du_max, out=z)
         r, J = self._eval(z)
@@ -214,12 +270,13 @@ class IpoptSolver:
     def __init__(self, problem: NmpcProblem, tol: float = 1e-12):
         self.problem = problem
         P, M = problem.prediction_horizon, problem.control_horizon
-        z, x0, uprev, tint, yd, h, pr, w, r2s = nmpc_syms(M)
-        r = residual_expr(z, x0, uprev, tint, yd, h, pr, w, r2s, M=M, P=P)
-        par = ca.vertcat(x0, uprev, tint, yd)
+        z, x0, uprev, tint, yd, h, pr, w, r2s, ta, lag = nmpc_syms(M)
+        r = residual_expr(z, x0, uprev, tint, yd, h, pr, w, r2s, ta, lag, M=M, P=P)
+        par = ca.vertcat(x0, uprev, tint, yd, ta)
         wv, r2v = problem.sqrt_weights()
-        r = ca.substitute(r, ca.vertcat(h, pr, w, r2s),
-                          ca.vertcat(problem.control_step, problem.robot.vector(), wv, r2v))
+        r = ca.substitute(r, ca.vertcat(h, pr, w, r2s, lag),
+                          ca.vertcat(problem.control_step, problem.robot.vector(), wv, r2v,
+                                     problem.lag))
         nlp = {"x": z, "p": par, "f": ca.sumsqr(r)}
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": tol,
                 "ipopt.sb": "yes", "ipopt.mu_strategy": "adaptive"}
@@ -230,11 +287,12 @@ class IpoptSolver:
     def reset(self) -> None:
         pass
 
-    def solve(self, x0, uprev, tint, tintd, dhat=None) -> SolveResult:
+    def solve(self, x0, uprev, tint, tintd, dhat=None, ta=None) -> SolveResult:
+        """``ta``: the applied torque at the start of a lagged prediction (default 0)."""
         p = self.problem
         yd = p.target(np.asarray(x0)[0:3], np.asarray(x0)[3:6], tint, tintd)
         tpred = np.asarray(tint, float) + (0.0 if dhat is None else np.asarray(dhat, float))
-        par = np.concatenate([x0, uprev, tpred, yd])
+        par = np.concatenate([x0, uprev, tpred, yd, np.zeros(3) if ta is None else ta])
         t0 = time.perf_counter()
         sol = self._solver(x0=np.zeros(p.n_z), p=par, lbx=self._lb, ubx=self._ub)
         dt = time.perf_counter() - t0

@@ -25,6 +25,7 @@ import numpy as np
 from exo.config import ExoConfig
 from exo.model import ChainParams, chain_functions
 from exo.schema import DisturbanceObserver
+from exo.world import lag_coefficients, nominal_value
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,9 @@ class NmpcProblem:
     tol: float
     max_iter: int
     observer: DisturbanceObserver | None = None  # offset-free NMPC (exo.observer); None: off
+    lag: tuple[float, ...] = (0.0,) * 6  # the torque lag's (e, β) per joint; zeros: none
+    delay_steps: int = 0  # control steps between a command and its taking effect
+    torque_limit: tuple[float, float, float] | None = None  # the actuator's, N·m
 
     @classmethod
     def from_config(cls, cfg: ExoConfig, robot: ChainParams, control_step: float) -> NmpcProblem:
@@ -55,7 +59,7 @@ class NmpcProblem:
                    r1_diag=tuple(n.r1_diag), r2=step_r2(n.r2, n.reference_step, control_step),
                    du_max=n.du_max, c1=tuple(n.c1), c2=tuple(n.c2), lever_arm=tuple(cfg.straps.lever_arm),
                    cost_scale=n.cost_scale, tol=n.tol, max_iter=n.max_iter,
-                   observer=n.disturbance_observer)
+                   observer=n.disturbance_observer, **actuator_knowledge(cfg, control_step))
 
     @property
     def n_z(self) -> int:
@@ -70,6 +74,19 @@ class NmpcProblem:
         """``y_d`` of Eqs. 8–9 (numpy; the compiled path evaluates the same expression)."""
         dF = (np.asarray(tint) - np.asarray(tintd)) / np.asarray(self.lever_arm)
         return np.concatenate([theta + np.asarray(self.c1) * dF, dtheta + np.asarray(self.c2) * dF])
+
+
+def actuator_knowledge(cfg: ExoConfig, control_step: float) -> dict:
+    """What the NMPC knows of the actuation (``nmpc.actuator_model``): the world's nominal
+    lag as ``(e, β)`` at this step, its delay and torque limit; nothing in the ideal world
+    or with the model off."""
+    w = cfg.world
+    if w is None or not cfg.nmpc.actuator_model:
+        return {}
+    e, beta = lag_coefficients(nominal_value(w.actuation.lag), control_step)
+    lim = w.actuation.torque_limit
+    return {"lag": tuple(float(v) for v in (*e, *beta)), "delay_steps": w.actuation.delay_steps,
+            "torque_limit": None if lim is None else tuple(lim)}
 
 
 def step_r2(r2: float, reference_step: float | None, control_step: float) -> float:
@@ -89,8 +106,13 @@ def _inputs(z, uprev, M: int, P: int):
     return us
 
 
-def predict_expr(z, x0, uprev, tint, h, pr, M: int, P: int):
-    """Predicted robot states ``x(k+1..k+P)`` (6 each) under the moves ``z``."""
+def predict_expr(z, x0, uprev, tint, h, pr, M: int, P: int, ta=None, lag=None):
+    """Predicted robot states ``x(k+1..k+P)`` (6 each) under the moves ``z``.
+
+    With a torque lag (``lag = (e, β)`` per joint, :func:`exo.world.lag_coefficients`;
+    ``ta`` the applied torque at the start), step ``j`` applies the mean of the lagged
+    torque, ``u_j + (ta_j − u_j) β``, and ends at ``ta_{j+1} = u_j + (ta_j − u_j) e``;
+    ``e = β = 0`` is the unlagged prediction to the last bit (``u + 0``)."""
     fwd = chain_functions().forward
 
     def f(x, u):
@@ -98,7 +120,11 @@ def predict_expr(z, x0, uprev, tint, h, pr, M: int, P: int):
 
     xs, x = [], x0
     for u in _inputs(z, uprev, M, P):
-        x = rk4(lambda s, u=u: f(s, u), x, h)
+        applied = u
+        if lag is not None:
+            applied = u + (ta - u) * lag[3:6]
+            ta = u + (ta - u) * lag[0:3]
+        x = rk4(lambda s, a=applied: f(s, a), x, h)
         xs.append(x)
     return xs
 
@@ -113,8 +139,8 @@ def rk4(f, x, h):
     return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
-def residual_expr(z, x0, uprev, tint, yd, h, pr, w, r2s, M: int, P: int):
-    xs = predict_expr(z, x0, uprev, tint, h, pr, M, P)
+def residual_expr(z, x0, uprev, tint, yd, h, pr, w, r2s, ta, lag, M: int, P: int):
+    xs = predict_expr(z, x0, uprev, tint, h, pr, M, P, ta, lag)
     rows = [w * (yd - x) for x in xs]
     return ca.vertcat(*rows, r2s * z)
 
@@ -124,17 +150,21 @@ def nmpc_syms(M: int):
     x0, uprev, tint, yd = (ca.SX.sym(n, k) for n, k in
                            (("x0", 6), ("uprev", 3), ("tint", 3), ("yd", 6)))
     h, pr, w, r2s = ca.SX.sym("h"), ca.SX.sym("pr", 12), ca.SX.sym("w", 6), ca.SX.sym("r2s")
-    return z, x0, uprev, tint, yd, h, pr, w, r2s
+    ta, lag = ca.SX.sym("ta", 3), ca.SX.sym("lag", 6)
+    return z, x0, uprev, tint, yd, h, pr, w, r2s, ta, lag
 
 
 @cache
 def build_nmpc_residual(P: int, M: int) -> ca.Function:
-    """``nmpc_rj(z, x0, uprev, tint, yd, h, pr, w, r2s) -> (r, ∂r/∂z)`` (dense)."""
+    """``nmpc_rj(z, x0, uprev, tint, yd, h, pr, w, r2s, ta, lag) -> (r, ∂r/∂z)`` (dense);
+    ``ta``, ``lag``: the applied torque now and the torque lag's ``(e, β)``
+    (:func:`predict_expr`; zeros: no lag)."""
     args = nmpc_syms(M)
     r = residual_expr(*args, M=M, P=P)
     J = ca.densify(ca.jacobian(r, args[0]))
     return ca.Function("nmpc_rj", list(args), ca.cse([r, J]),
-                       ["z", "x0", "uprev", "tint", "yd", "h", "pr", "w", "r2s"], ["r", "J"])
+                       ["z", "x0", "uprev", "tint", "yd", "h", "pr", "w", "r2s", "ta", "lag"],
+                       ["r", "J"])
 
 
 @cache

@@ -27,7 +27,8 @@ from exo.errors import ExoError, Hint
 from exo.policy import model_hash
 from exo.stage import StageSpec
 
-PLANT_READS = ("human", "robot", "straps", "nmpc", "disturbance", "simulation", "trajectories")
+PLANT_READS = ("human", "robot", "straps", "nmpc", "disturbance", "simulation", "trajectories",
+               "world")
 """The plant, the expert and the squats: what every closed-loop stage reads."""
 
 DATA_READS = (*PLANT_READS, "dataset")
@@ -37,7 +38,7 @@ TRAIN_IGNORES = ("dnn.threads", "dnn.chunk_rows", "dnn.checkpoint_every", "dnn.d
 """``dnn`` fields that change how training runs, not the model it gives."""
 
 EVAL_READS = ("human", "robot", "straps", "nmpc", "hybrid", "disturbance", "simulation",
-              "trajectories", "evaluation", "guard")
+              "trajectories", "evaluation", "guard", "world")
 """What the evaluation reads besides the model (``nmpc.solver``: how, not what)."""
 
 ROUND_READS = (*PLANT_READS, "dataset.trajectories", "dataset.control_steps",

@@ -98,6 +98,7 @@ def init_worker(cfg_json: str, policy, input_set: str) -> None:
 
 
 SMOOTHNESS = ("reversing_moves_pct", "power_above_5hz_pct")  # exo.metrics.smoothness
+IN_WORLD = ("relative_assistance_error",)  # a run in a world: against the true person
 
 
 def _worst(ok: list[dict], key: str) -> list[float] | None:
@@ -106,16 +107,22 @@ def _worst(ok: list[dict], key: str) -> list[float] | None:
     return np.max(vals, axis=0).tolist() if vals else None
 
 
+def _mean_assistance(ok: list[dict]) -> dict:
+    """In a world: the mean relative assistance error over the stable runs (none else)."""
+    vals = [m["relative_assistance_error"] for m in ok if m.get("relative_assistance_error")]
+    return {"mean_relative_assistance_error": np.mean(vals, axis=0).tolist()} if vals else {}
+
+
 def compact_metrics(run, alone) -> dict:
     """What the population keeps of a run: outcome, relative and absolute RMS tracking
     error and the human torque reduction per joint (null where diverged)."""
     m = run_metrics(run, alone)
     keep = ("outcome", "reason", "steps", "relative_tracking_error", "rms_tracking_error",
-            "human_torque_reduction_pct", "guard_fires", *SMOOTHNESS)
+            "human_torque_reduction_pct", "guard_fires", *SMOOTHNESS, *IN_WORLD)
     out = {k: m[k] for k in keep if k in m}
     if run.outcome != "ok":
         for k in ("relative_tracking_error", "rms_tracking_error", "human_torque_reduction_pct",
-                  *SMOOTHNESS):
+                  *SMOOTHNESS, *(k for k in IN_WORLD if k in out)):
             out[k] = None
     return out
 
@@ -209,6 +216,7 @@ def summarize(cfg: ExoConfig, cells: list[Cell], runs: list[dict]) -> dict:
                 "guard_fires": sum(m.get("guard_fires", 0) for _, m in ms),
                 "worst_reversing_moves_pct": _worst(ok, "reversing_moves_pct"),
                 "worst_power_above_5hz_pct": _worst(ok, "power_above_5hz_pct"),
+                **_mean_assistance(ok),
                 "mean_human_torque_reduction_pct": (
                     np.mean([m["human_torque_reduction_pct"] for m in ok], axis=0).tolist()
                     if ok else None),
@@ -227,6 +235,9 @@ def summarize(cfg: ExoConfig, cells: list[Cell], runs: list[dict]) -> dict:
                                             if worst is not None else None),
             "max_worst_relative_error": worst.max(axis=0).tolist() if worst is not None else None,
             "guard_fires": sum(c["guard_fires"] for c in cs),
+            **({"median_assistance_error": np.median(
+                [c["mean_relative_assistance_error"] for c in stable], axis=0).tolist()}
+               if stable and all("mean_relative_assistance_error" in c for c in stable) else {}),
             **{f"max_{key}": _worst([c for c in stable if c.get(key) is not None], key)
                for key in ("worst_reversing_moves_pct", "worst_power_above_5hz_pct")},
         }

@@ -8,9 +8,9 @@ relations between fields :mod:`exo.consistency`'s, cache keys :mod:`exo.cache_ke
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 
 from exo.names import CONTROLLERS, INPUT_SETS, LEARNED
 
@@ -135,6 +135,10 @@ class Nmpc(_Strict):
     """SQP stops when the step's largest |Δu| change is below this, N·m."""
     disturbance_observer: DisturbanceObserver | None = None
     """Offset-free NMPC; null: off (the NMPC of the paper, bit for bit)."""
+    actuator_model: bool = True
+    """In a world with a torque lag or a loop delay (world.actuation), predict with both at
+    their nominal values: the applied torque as a state, and the state carried over the
+    delay with the torques already sent; false: predict as if neither were there."""
     solver: Literal["auto", "compiled", "interpreted"] = "auto"
     """'compiled': generated C (needs a C compiler); 'interpreted': CasADi + SciPy;
     'auto': compiled when a compiler is found, else interpreted with a warning."""
@@ -457,6 +461,158 @@ class Report(_Strict):
     misses are shown as expected ("no", in yellow)."""
 
 
+# -- the world: how the plant may differ from what the controllers know (exo.world) ------
+
+def _draw_parser(*, above: float | None = None, at_least: float | None = None):
+    """A value a world draws per run, per joint: a number (every joint), three entries (one
+    per joint, each a number or a distribution), or one distribution for every joint:
+    ``{uniform: [lo, hi]}`` or ``{normal: [mean, sd]}`` (each joint drawn on its own; a
+    normal draw is cut at mean ± 3 sd).  Canonical form: three entries ``("fixed", v)``,
+    ``("uniform", lo, hi)`` or ``("normal", mean, sd)``; every value a draw can take must
+    satisfy the bound (``above``: > it, ``at_least``: ≥ it)."""
+    bound = (f"> {above:g}" if above is not None else f"≥ {at_least:g}" if at_least is not None
+             else "")
+
+    def ok(x: float) -> bool:
+        return (above is None or x > above) and (at_least is None or x >= at_least)
+
+    def num(x: Any) -> float:
+        if isinstance(x, bool) or not isinstance(x, int | float):
+            raise ValueError(f"expected a number (got {x!r})")
+        if x != x or x in (float("inf"), float("-inf")):
+            raise ValueError(f"must be a finite number (got {x!r})")
+        return float(x)
+
+    def one(v: Any) -> tuple:
+        if isinstance(v, list | tuple) and v and v[0] in ("fixed", "uniform", "normal"):
+            # the canonical form (a dumped config read back): checked like the written one
+            v = v[1] if v[0] == "fixed" else {v[0]: list(v[1:])}
+        if isinstance(v, dict):
+            if len(v) != 1 or next(iter(v)) not in ("uniform", "normal"):
+                raise ValueError(f"a distribution is {{uniform: [lo, hi]}} or "
+                                 f"{{normal: [mean, sd]}} (got {v!r})")
+            kind, pair = next(iter(v.items()))
+            if not isinstance(pair, list | tuple) or len(pair) != 2:
+                raise ValueError(f"{kind}: expected two numbers (got {pair!r})")
+            a, b = num(pair[0]), num(pair[1])
+            if kind == "uniform" and a > b:
+                raise ValueError(f"uniform: lower bound {a:g} above upper bound {b:g}")
+            if kind == "normal" and b < 0:
+                raise ValueError(f"normal: sd must be ≥ 0 (got {b:g})")
+            lo, hi = (a, b) if kind == "uniform" else (a - 3 * b, a + 3 * b)
+            if bound and not (ok(lo) and ok(hi)):
+                reach = f", which reaches {lo:g}…{hi:g}" if kind == "normal" else ""
+                raise ValueError(f"must be {bound} for every draw (got {kind} {[a, b]}{reach})")
+            return (kind, a, b)
+        x = num(v)
+        if not ok(x):
+            raise ValueError(f"must be {bound} (got {x:g})")
+        return ("fixed", x)
+
+    def parse(v: Any):
+        if isinstance(v, list | tuple) and not (v and v[0] in ("fixed", "uniform", "normal")):
+            if len(v) != 3:
+                raise ValueError(f"expected one value or three, one per joint (got {v!r})")
+            return tuple(one(x) for x in v)
+        e = one(v)
+        return (e, e, e)
+
+    return BeforeValidator(parse)
+
+
+Draw = tuple
+Factor = Annotated[Draw, _draw_parser(above=0.0)]
+"""A multiplicative factor on a nominal value: > 0 for every draw."""
+NonNegDraw = Annotated[Draw, _draw_parser(at_least=0.0)]
+AnyDraw = Annotated[Draw, _draw_parser()]
+ONE = (("fixed", 1.0),) * 3
+ZERO = (("fixed", 0.0),) * 3
+
+
+class WorldRobot(_Strict):
+    """The exoskeleton as built, against the model every controller uses (robot:)."""
+
+    mass_factor: Factor = ONE
+    """Link masses (shank, thigh, upper body) × this."""
+    com_factor: Factor = ONE
+    """COM distances from the lower joint × this."""
+    inertia_factor: Factor = ONE
+    """Moments of inertia about the COM × this."""
+    viscous_friction: NonNegDraw = ZERO
+    """Joint friction b θ̇_R, N·m·s/rad (the controllers model none)."""
+    coulomb_friction: NonNegDraw = ZERO
+    """Coulomb friction F_c tanh(θ̇_R / friction_velocity), N·m."""
+    friction_velocity: PosFloat = 0.02
+    """Smoothing velocity of the Coulomb term, rad/s (below it friction grows linearly)."""
+
+
+class WorldHuman(_Strict):
+    """The person as they are, against Winter's table from their mass and height, which
+    every controller's T_intd = −G_e(θ) uses."""
+
+    mass_factor: Factor = ONE
+    """Segment masses (shank, thigh, head-arms-trunk) × this."""
+    com_factor: Factor = ONE
+    """Segment COM distances from the lower joint × this."""
+    keep_total_mass: bool = True
+    """Rescale the drawn segment masses to the entered total (a scale weighs a person
+    right; the table's split between segments is what is wrong)."""
+
+
+class WorldStraps(_Strict):
+    """The straps as worn, against the nominal values of straps:."""
+
+    stiffness_factor: Factor = ONE
+    damping_factor: Factor = ONE
+    lever_arm_factor: Factor = ONE
+    """The true lever arm × this: the cuff force sensor reads F = T / r_true, which the
+    controllers turn into T with the nominal r, so they read T_int / factor."""
+
+
+class Sensing(_Strict):
+    """What the controllers read instead of the true state (the metrics use the true)."""
+
+    encoder_bits: Annotated[int, Field(ge=8, le=32)] | None = None
+    """θ_R quantised to 2π / 2^bits (null: exact angles)."""
+    velocity: Literal["exact", "difference"] = "exact"
+    """θ̇_R as the embedded controller gets it: exact, or the backward difference of the
+    (quantised) angle over one control step, then the first-order filter below."""
+    velocity_cutoff_hz: PosFloat | None = None
+    """Cutoff of the velocity's first-order filter, Hz (null: the raw difference)."""
+    torque_noise: NonNegDraw = ZERO
+    """σ of white noise on each T_int sample, N·m."""
+    torque_bias: AnyDraw = ZERO
+    """Constant offset of the T_int sensor, N·m."""
+    torque_bandwidth_hz: PosFloat | None = None
+    """First-order bandwidth of the T_int sensor, Hz (null: instantaneous)."""
+
+
+class Actuation(_Strict):
+    """Between the controller's command and the torque on the joint."""
+
+    torque_limit: PosVec3 | None = None
+    """|T_applied| ≤ this per joint, N·m (null: none)."""
+    lag: NonNegDraw = ZERO
+    """Time constant τ of the torque loop, s: dT/dt = (T_cmd − T) / τ (0: none)."""
+    delay_steps: Annotated[int, Field(ge=0, le=10)] = 0
+    """The torque computed at step k is applied from step k + this (≤ the NMPC's
+    prediction horizon)."""
+
+
+class World(_Strict):
+    """A plant that differs from the controllers' model (exo.world).  Every draw is per
+    run, seeded by ``seed`` and the run's identity, so a run is reproducible and two runs
+    differ; what the controllers know is the nominal config (robot:, human: Winter,
+    straps:) and, with ``nmpc.actuator_model``, the actuation's nominal lag and delay."""
+
+    seed: Annotated[int, Field(ge=0)] = 0
+    robot: WorldRobot = WorldRobot()
+    human: WorldHuman = WorldHuman()
+    straps: WorldStraps = WorldStraps()
+    sensing: Sensing = Sensing()
+    actuation: Actuation = Actuation()
+
+
 class ExoConfig(_Strict):
     """The whole configuration."""
 
@@ -477,3 +633,6 @@ class ExoConfig(_Strict):
     guard: Guard = Guard()
     checks: Checks = Checks()
     report: Report = Report()
+    world: World | None = None
+    """The plant as it is (sensing, actuation, model error); null: the ideal world, in
+    which the plant is exactly the controllers' model (every paper figure)."""

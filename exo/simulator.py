@@ -29,6 +29,7 @@ from exo.model import JOINTS, ChainParams, slender_robot, winter_human
 from exo.nmpc import SolveResult
 from exo.plant_modes import PlantModes, integration_substep, plant_calls_for, plant_modes
 from exo.trajectories import SquatTrajectory, reference
+from exo.world import Actuator, Sensors, WorldDraw, draw_world, world_key
 
 _THETA, _DTHETA, _TINT, _TINTD, _TR_PREV = (OBS.slice(f) for f, _ in OBS.fields[:5])
 
@@ -135,6 +136,7 @@ class SimCase:
     robot_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))  # rad at t = 0
     fastest_mode: float = float("nan")  # max |λ| of the linearised plant, 1/s
     body: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))  # (mass kg, height m)
+    world: WorldDraw | None = None  # the plant as it is (exo.world); None: the ideal world
 
     @property
     def n_steps(self) -> int:
@@ -159,9 +161,14 @@ def case_plant_modes(cfg: ExoConfig, human: ChainParams, robot: ChainParams,
 def make_case(cfg: ExoConfig, *, mass: float, height: float, cycle_time: float,
               trajectory: int, control_step: float | None = None, disturbance: bool = False,
               n_cycles: int = 1, disturbance_scale: float = 1.0,
-              disturbance_phase: float = 0.0) -> SimCase:
+              disturbance_phase: float = 0.0, world_tag: str = "") -> SimCase:
     """Resolve a case from the config and the case's own parameters
     (``disturbance_phase``, rad, is added to every term's phase).
+
+    With a ``world:`` in the config, the case draws its world (:func:`exo.world.draw_world`)
+    from the case's parameters and ``world_tag`` (what else tells two runs apart: a
+    rollout's seed), so the same run always meets the same world.  ``human``, ``robot``
+    and ``strap`` stay the nominal ones every controller uses.
 
     The integration step comes from the plant itself: ``simulation.stability_margin``
     times the largest stable RK4 step of its fastest mode, at most
@@ -180,6 +187,23 @@ def make_case(cfg: ExoConfig, *, mass: float, height: float, cycle_time: float,
     ref = reference(cfg.trajectories, trajectory, cycle_time)
     modes = case_plant_modes(cfg, human, robot, ref)
     substep = integration_substep(modes, sim.stability_margin, sim.max_substep)
+    strap = np.array([*s.stiffness, *s.damping], float)
+    world = None
+    if cfg.world is not None:
+        key = world_key(mass=float(mass), height=float(height), cycle_time=float(cycle_time),
+                        trajectory=int(trajectory), control_step=float(h),
+                        disturbance=bool(disturbance), n_cycles=int(n_cycles),
+                        disturbance_scale=float(disturbance_scale),
+                        disturbance_phase=float(disturbance_phase), tag=world_tag)
+        world = draw_world(cfg.world, key, human, robot, strap)
+        # the true plant's own modes set the integration step (a stiffer strap, a lighter link)
+        true_modes = plant_modes(world.human.vector(), world.robot.vector(), world.strap,
+                                 np.array([*cfg.human.brain.kp, *cfg.human.brain.kd]),
+                                 cfg.human.sensing_delay,
+                                 ref.joint_path(np.array([0.0, 0.5, 1.0]))[0])
+        if true_modes.fastest > modes.fastest:
+            modes = true_modes
+            substep = integration_substep(modes, sim.stability_margin, sim.max_substep)
     return SimCase(
         human=human, robot=robot,
         trajectory=ref,
@@ -187,7 +211,7 @@ def make_case(cfg: ExoConfig, *, mass: float, height: float, cycle_time: float,
         control_step=h,
         substeps=sim.substeps,
         plant_calls=plant_calls_for(h, sim.substeps, substep),
-        strap=np.array([*s.stiffness, *s.damping], float),
+        strap=strap,
         lever_arm=np.array(s.lever_arm, float),
         brain=np.array([*cfg.human.brain.kp, *cfg.human.brain.kd], float),
         sensing_delay=cfg.human.sensing_delay,
@@ -196,6 +220,7 @@ def make_case(cfg: ExoConfig, *, mass: float, height: float, cycle_time: float,
         upper=np.radians(sim.joint_upper_deg),
         fastest_mode=modes.fastest,
         body=np.array([mass, height], float),
+        world=world,
     )
 
 
@@ -257,10 +282,15 @@ _SERIES = ("theta_h", "dtheta_h", "theta_r", "dtheta_r", "T_int", "T_intd", "F_i
 controller that splits its output)."""
 
 
-def _recorder(n: int, with_parts: bool) -> dict[str, np.ndarray]:
+_WORLD_SERIES = ("theta_r_s", "dtheta_r_s", "T_int_s", "T_applied", "T_intd_true")
+"""The series a run in a world adds (:func:`simulate`)."""
+
+
+def _recorder(n: int, with_parts: bool, in_world: bool = False) -> dict[str, np.ndarray]:
     """Empty series of a run of ``n`` steps: the (n, 3) ones, NaN until written, and the
     solver's status (−1: no solve), iterations and times."""
-    rec = {k: np.full((n, 3), np.nan) for k in (*_SERIES, *(("O", "P", "I") if with_parts else ()))}
+    names = (*_SERIES, *(("O", "P", "I") if with_parts else ()), *(_WORLD_SERIES if in_world else ()))
+    rec = {k: np.full((n, 3), np.nan) for k in names}
     rec.update(solver_status=np.full(n, -1, np.int8), solver_iterations=np.zeros(n, np.int16),
                solver_time=np.full(n, np.nan), step_time=np.full(n, np.nan))
     return rec
@@ -282,9 +312,59 @@ def _start(case: SimCase, kernels: Kernels, ref: np.ndarray) -> tuple[np.ndarray
     return tint, tintd
 
 
+class _WorldLoop:
+    """The world's side of one run (:mod:`exo.world`): the true plant's kernel and
+    constants, the sensors and the actuator, and the nominal human the controllers' T_intd
+    comes from.  The ideal world (``case.world`` None) has none of it."""
+
+    def __init__(self, case: SimCase, kernels: Kernels):
+        w = case.world
+        self.w = w
+        self.step_fn = kernels.world_step
+        a = self.step_fn.arg
+        a["h"][:] = case.control_step / case.plant_calls
+        a["ph"][:], a["pr"][:], a["strap"][:] = w.human.vector(), w.robot.vector(), w.strap
+        a["brain"][:], a["tau_s"][:], a["dist"][:] = case.brain, case.sensing_delay, case.dist
+        a["fric"][:] = w.friction
+        self.sensors = Sensors(w, case.control_step)
+        self.actuator = Actuator(w)
+        a["rate"][:] = self.actuator.rate
+        self.observe = kernels.observe
+        self.nominal_ph = case.human.vector()
+        self.dt_call = case.control_step / case.plant_calls
+
+    def start(self, xh, xr) -> tuple[np.ndarray, np.ndarray]:
+        """The true T_int and the true person's T_intd at t = 0 (straps as worn)."""
+        ob = self.observe
+        ob.arg["xh"][:], ob.arg["xr"][:] = xh, xr
+        ob.arg["ph"][:], ob.arg["strap"][:] = self.w.human.vector(), self.w.strap
+        ob()
+        tint, tintd = ob.res["T_int"].copy(), ob.res["T_intd"].copy()
+        self.sensors.reset(xr[0:3], tint)
+        self.actuator.reset()
+        ob.arg["ph"][:] = self.nominal_ph  # from here on: the controllers' T_intd
+        return tint, tintd
+
+    def sense(self, xr, tint) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """What the controller reads: sensed θ_R, θ̇_R, T_int, and the T_intd of the
+        nominal human at the sensed angles."""
+        th, vel, t_s = self.sensors.read(xr[0:3], xr[3:6], tint)
+        ob = self.observe
+        ob.arg["xr"][0:3] = th
+        ob()
+        return th, vel, t_s, ob.res["T_intd"].copy()
+
+
 def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | None = None
              ) -> RunResult:
-    """Run one case; ``controller=None`` simulates the human alone (no robot, no straps)."""
+    """Run one case; ``controller=None`` simulates the human alone (no robot, no straps).
+
+    In a world (``case.world``), the controller reads the sensors and its own human
+    model's T_intd, its commands reach the joints through the actuator, and the run
+    records besides the true series the sensed ones (``theta_r_s``, ``dtheta_r_s``,
+    ``T_int_s``), the torque on the joints at each step's start (``T_applied``) and the
+    true person's T_intd (``T_intd_true``); ``T_intd`` is then the controller's target.
+    """
     # the plant does not depend on the NMPC's horizons: any bundle with these substeps will do
     kernels = (kernels or (controller.kernels if controller is not None else None)
                or load_kernels(case.substeps, 3, 3))
@@ -298,17 +378,26 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
     ps = kernels.plant_step
     a, res = ps.arg, ps.res
     xh, xr, felt = a["xh"], a["xr"], a["tfelt"]
+    tint, tintd = _start(case, kernels, ref)
+    world = None if case.world is None else _WorldLoop(case, kernels)
+    if world is not None:  # the true plant: its own kernel, from the same initial state
+        ws = world.step_fn
+        ws.arg["xh"][:], ws.arg["xr"][:] = xh, xr
+        a, res = ws.arg, ws.res
+        xh, xr, felt = a["xh"], a["xr"], a["tfelt"]
+        tint, tintd_true = world.start(xh, xr)
+        felt[:] = tint
+        ps = ws
     a_t0, a_ref, a_u = a["t0"], a["ref"], a["u"]
     xh_next, xr_next, felt_next = res["xh_next"], res["xr_next"], res["tfelt_next"]
     nc = case.plant_calls
     dt_call = h / nc
-    tint, tintd = _start(case, kernels, ref)
     tr_prev = np.zeros(3)
     lever = case.lever_arm
     consts = np.array([*case.body, h])  # the observation's (mass, height, control step)
     controller.reset(case)
     has_parts = controller.last_parts is not None  # PI controllers: base, P, I
-    rec = _recorder(n, has_parts)
+    rec = _recorder(n, has_parts, world is not None)
     status, iters = rec["solver_status"], rec["solver_iterations"]
     solve_time, step_time = rec["solver_time"], rec["step_time"]
     outcome, reason = "ok", ""
@@ -325,7 +414,11 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
                       or _divergence(xr[0:3], case, "robot", t))
             outcome = "diverged"
             break
-        vec = np.concatenate((xr, tint, tintd, tr_prev, consts))
+        if world is None:
+            vec = np.concatenate((xr, tint, tintd, tr_prev, consts))
+        else:
+            th_s, vel_s, tint_s, tintd = world.sense(xr, tint)
+            vec = np.concatenate((th_s, vel_s, tint_s, tintd, tr_prev, consts))
         obs = Observation(t, vec, vec[6:9] / lever, vec[9:12] / lever)
         c0 = time.perf_counter()
         u = controller.step(obs)
@@ -339,25 +432,42 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
         r["theta_h"][k], r["dtheta_h"][k] = xh[0:3], xh[3:6]
         r["theta_r"][k], r["dtheta_r"][k] = xr[0:3], xr[3:6]
         r["T_int"][k], r["T_intd"][k] = tint, tintd
-        r["F_int"][k], r["F_intd"][k] = obs.fint, obs.fintd
+        r["F_int"][k], r["F_intd"][k] = tint / lever, obs.fintd
         r["T_R"][k] = u
         r["theta_ref"][k] = ref[k, 0, 0:3]
-        a_u[:] = u
-        for c in range(nc):
-            a_t0[:] = t + c * dt_call
-            a_ref[:] = ref[k, c]
+        if world is None:
+            a_u[:] = u
+        else:
+            r["theta_r_s"][k], r["dtheta_r_s"][k], r["T_int_s"][k] = th_s, vel_s, tint_s
+            r["T_intd_true"][k] = tintd_true
+            act = world.actuator
+            c = act.command(u)
+            r["T_applied"][k] = act.applied
+            a_u[:] = c
+        for c_i in range(nc):
+            a_t0[:] = t + c_i * dt_call
+            a_ref[:] = ref[k, c_i]
+            if world is not None:
+                a["ta0"][:] = act.applied
             ps()
-            if c == 0:
+            if c_i == 0:
                 r["T_H"][k], r["d"][k] = res["T_H"], res["d"]
             xh[:], xr[:], felt[:] = xh_next, xr_next, felt_next
+            if world is not None:
+                act.advance(c, dt_call)
         tint, tintd = res["T_int"].copy(), res["T_intd"].copy()
+        if world is not None:
+            tintd_true = tintd
         tr_prev = np.array(u, float)
     else:
         k = n
     wall = time.perf_counter() - wall0
     series = {key: val[:k] for key, val in rec.items()}
     series["t"] = t_arr[:k]
-    return RunResult(series, outcome, reason, wall, controller.name, controller.run_meta())
+    meta = controller.run_meta()
+    if world is not None:
+        meta = {**meta, "world": case.world.summary()}
+    return RunResult(series, outcome, reason, wall, controller.name, meta)
 
 
 def _simulate_human_alone(case: SimCase, kernels: Kernels) -> RunResult:

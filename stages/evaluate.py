@@ -77,11 +77,18 @@ def _timing(cfg: ExoConfig, unseen: dict, c: dict) -> dict:
         case = make_case(cfg, mass=ev.body.mass, height=ev.body.height,
                          cycle_time=ev.cycle_time, trajectory=ev.trajectory,
                          control_step=ev.control_step)
-        times, diff = ipopt_replay(cfg, case, unseen["nmpc"].series, ev.ipopt_samples)
+        series = unseen["nmpc"].series
+        if cfg.world is not None:  # the NMPC solved at what it sensed
+            series = {**series, "theta_r": series["theta_r_s"], "dtheta_r": series["dtheta_r_s"],
+                      "T_int": series["T_int_s"]}
+        times, diff = ipopt_replay(cfg, case, series, ev.ipopt_samples)
         ip = float(np.median(times) * 1e6)
         out["nmpc_ipopt"] = {"samples": len(times), "step_time_median_us": ip,
                              "step_time_p95_us": float(np.percentile(times, 95) * 1e6),
-                             "max_first_move_diff_Nm": float(np.max(diff))}
+                             # in a world with a delay the NMPC solved at a carried state
+                             # the replay does not rebuild: its timing only
+                             "max_first_move_diff_Nm": (float(np.max(diff)) if cfg.world is None
+                                                        else None)}
         out["compute_reduction_vs_ipopt_pct"] = 100 * (
             1 - c["hybrid"]["step_time_median_us"] / ip)
     return out

@@ -15,9 +15,11 @@
  *
  * Buffers (doubles), laid out by the tables of exo/layout.py, whose offsets reach this
  * file as EXO_STAT_*, EXO_STEP_*, EXO_OUT_* in the generated exo_dims.h:
- *   stat = the problem's constants (h, pr, w, r2s, c1, c2, lever, du_max, tol, max_iter)
+ *   stat = the problem's constants (h, pr, w, r2s, c1, c2, lever, du_max, tol, max_iter,
+ *          lag: the torque lag's coefficients, zeros for none)
  *   step = what changes every control step (x0, uprev, tint, tintd, tpred: the torque the
- *          prediction adds to T_R, = tint unless a disturbance estimate is added)
+ *          prediction adds to T_R, = tint unless a disturbance estimate is added; applied;
+ *          ta: the torque on the joints where the first move takes over)
  *   z    = NZ input moves: in the warm start, out the solution
  *   out  = the result (u0, iterations, cost, status)
  * The line-search constants LS_* come from the same header.
@@ -50,7 +52,7 @@ static int eval_rj(const double *z, const double *stat, const double *step, doub
     arg[0] = z; arg[1] = step + EXO_STEP_X0; arg[2] = step + EXO_STEP_UPREV;
     arg[3] = step + EXO_STEP_TPRED; arg[4] = YD;
     arg[5] = stat + EXO_STAT_H; arg[6] = stat + EXO_STAT_PR; arg[7] = stat + EXO_STAT_W;
-    arg[8] = stat + EXO_STAT_R2S;
+    arg[8] = stat + EXO_STAT_R2S; arg[9] = step + EXO_STEP_TA; arg[10] = stat + EXO_STAT_LAG;
     res[0] = r; res[1] = jac;
     return nmpc_rj(arg, res, iw_rj, w_rj, 0);
 }

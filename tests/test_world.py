@@ -1,0 +1,331 @@
+"""The world as it is (exo.world): a plant that differs from the controllers' model.
+
+Each model is checked against something independent: the sensors against their closed
+forms, the world kernel's lagged torque against CVODES with the lag as an ODE state, the
+delay against the commands it was given, the default against the runs recorded before the
+world existed (tests/data/ideal_runs.npz, tests/make_ideal_fixture.py)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import casadi as ca
+import numpy as np
+import pytest
+from conftest import REPO, run_exo
+
+from exo.cache_keys import stage_config
+from exo.config import load_config, validate
+from exo.controllers import make_controller
+from exo.dynamics import build_world_step, coupled_rhs_expr, friction_torque, ref_points
+from exo.metrics import rms
+from exo.pipeline import EVAL_READS, GEN_DATA, PLANT_READS
+from exo.simulator import make_case, simulate
+from exo.world import (
+    EFFECTS,
+    Actuator,
+    ActuatorModel,
+    Sensors,
+    active_effects,
+    draw_world,
+    effect_alone,
+    lag_coefficients,
+)
+
+FIXTURE = REPO / "tests" / "data" / "ideal_runs.npz"
+
+
+def _with_world(cfg, world: dict | None):
+    d = cfg.model_dump(mode="json")
+    d["world"] = world
+    return validate(d)
+
+
+# -- the default is today's world -------------------------------------------------------
+
+
+def test_no_world_gives_the_recorded_runs_bit_for_bit(paper_cfg):
+    """NMPC, NMPC + PI and a hybrid on one case, as computed before the world model was
+    written: every series equal to the last bit."""
+    from make_ideal_fixture import fixture_runs
+
+    got = fixture_runs(paper_cfg)
+    want = np.load(FIXTURE)
+    for key in want.files:
+        assert np.array_equal(got[key], want[key], equal_nan=True), key
+
+
+def test_an_empty_world_is_the_ideal_one_to_rounding(paper_cfg):
+    """``world: {}`` runs the world kernel (lag, friction, sensors all off): the same
+    plant in other operations.  The tolerance: rounding (1e-16) amplified by the closed
+    loop; NMPC + PI's PI integrates it, measured 1e-7 N·m on T_R."""
+    from make_ideal_fixture import fixture_runs
+
+    ideal = np.load(FIXTURE)
+    world = fixture_runs(_with_world(paper_cfg, {}))
+    for key in ideal.files:
+        assert np.allclose(world[key], ideal[key], atol=1e-5, rtol=0), key
+
+
+def test_a_null_world_is_left_out_of_every_key(paper_cfg):
+    """Adding ``world`` to what the stages read keeps every earlier artifact's key."""
+    without = tuple(r for r in PLANT_READS if r != "world")
+    assert stage_config(paper_cfg, PLANT_READS) == stage_config(paper_cfg, without)
+    assert "world" in EVAL_READS
+    real = _with_world(paper_cfg, {"sensing": {"torque_noise": 0.5}})
+    assert GEN_DATA.key(real) != GEN_DATA.key(paper_cfg)
+
+
+# -- sensors against their closed forms -------------------------------------------------
+
+
+def _draw(paper_cfg, world: dict, key: str = "k"):
+    cfg = _with_world(paper_cfg, world)
+    case = make_case(cfg, mass=75.0, height=1.75, cycle_time=2.0, trajectory=0)
+    return case, draw_world(cfg.world, key, case.human, case.robot, case.strap)
+
+
+def test_encoder_quantization_step(paper_cfg):
+    _, w = _draw(paper_cfg, {"sensing": {"encoder_bits": 12}})
+    s = Sensors(w, 0.002)
+    q = 2 * np.pi / 4096
+    theta = np.random.default_rng(0).uniform(-2, 2, (1000, 3))
+    out = np.array([s.quantize(t) for t in theta])
+    assert np.allclose(out / q, np.round(out / q), atol=1e-9)  # on the grid
+    assert np.max(np.abs(out - theta)) <= q / 2 + 1e-12  # the nearest grid point
+
+
+def test_velocity_filter_gain_at_one_frequency(paper_cfg):
+    """Backward difference through y += a (x − y): |H(e^{jωh})| = |(1 − z⁻¹)/h · a / (1 −
+    (1 − a) z⁻¹)| at z = e^{jωh}; measured on a long sine after the transient."""
+    h, fc, f = 0.002, 50.0, 20.0
+    _, w = _draw(paper_cfg, {"sensing": {"velocity": "difference", "velocity_cutoff_hz": fc}})
+    s = Sensors(w, h)
+    s.reset(np.zeros(3), np.zeros(3))
+    n = 5000
+    t = np.arange(n) * h
+    theta = np.sin(2 * np.pi * f * t)
+    vel = np.array([s.read(np.full(3, th), np.zeros(3), np.zeros(3))[1][0] for th in theta])
+    a = 1 - np.exp(-2 * np.pi * fc * h)
+    z = np.exp(1j * 2 * np.pi * f * h)
+    H = (1 - 1 / z) / h * a / (1 - (1 - a) / z)
+    tail = slice(n // 2, n)
+    # amplitude of the steady response by least squares on sin and cos
+    A = np.column_stack([np.sin(2 * np.pi * f * t[tail]), np.cos(2 * np.pi * f * t[tail])])
+    amp = np.hypot(*np.linalg.lstsq(A, vel[tail], rcond=None)[0])
+    assert amp == pytest.approx(abs(H), rel=1e-6)
+
+
+def test_torque_noise_sigma_and_bias(paper_cfg):
+    """σ over 10⁵ samples within three standard errors of the set value (the SE of a
+    sample σ is σ/√(2n)); the mean is the bias within three SE (σ/√n)."""
+    sigma, bias, n = 0.5, 0.3, 100_000
+    _, w = _draw(paper_cfg, {"sensing": {"torque_noise": sigma, "torque_bias": bias}})
+    s = Sensors(w, 0.002)
+    s.reset(np.zeros(3), np.full(3, 10.0))
+    x = np.array([s.read(np.zeros(3), np.zeros(3), np.full(3, 10.0))[2] for _ in range(n)]) - 10.0
+    assert np.all(np.abs(x.std(axis=0) - sigma) < 3 * sigma / np.sqrt(2 * n))
+    assert np.all(np.abs(x.mean(axis=0) - bias) < 3 * sigma / np.sqrt(n))
+
+
+def test_lever_arm_error_scales_the_read_torque(paper_cfg):
+    _, w = _draw(paper_cfg, {"straps": {"lever_arm_factor": 1.25}})
+    s = Sensors(w, 0.002)
+    s.reset(np.zeros(3), np.full(3, 10.0))
+    assert np.allclose(s.read(np.zeros(3), np.zeros(3), np.full(3, 10.0))[2], 8.0)
+
+
+# -- actuation ---------------------------------------------------------------------------
+
+
+def test_lagged_torque_after_a_step_is_one_minus_exp(paper_cfg):
+    """The actuator's applied torque after plant calls of dt under a unit step command is
+    1 − e^(−t/τ) (closed form, so to rounding)."""
+    tau, dt = 0.005, 0.0005
+    _, w = _draw(paper_cfg, {"actuation": {"lag": tau}})
+    act = Actuator(w)
+    c = act.command(np.ones(3))
+    got = []
+    for _ in range(40):
+        act.advance(c, dt)
+        got.append(act.applied[0])
+    t = dt * np.arange(1, 41)
+    assert np.allclose(got, 1 - np.exp(-t / tau), atol=1e-14)
+
+
+def test_world_kernel_integrates_the_lag_like_cvodes(paper_cfg):
+    """One world plant call against CVODES on the same coupled ODE with the applied torque
+    as a state, dT/dt = (u − T)/τ, plus joint friction: RK4 at the kernel's substep agrees
+    to its own truncation error.  The call is 0.1 ms (25 µs substeps): the straps' fast
+    mode (B_s / I_R ~ 6000 1/s) then costs RK4 8e-8 rad/s (measured); at the loop's own
+    0.5 ms calls RK4's truncation on that mode alone is 5e-5 rad/s, lag or no lag."""
+    cfg = paper_cfg
+    substeps = cfg.simulation.substeps
+    case = make_case(cfg, mass=75.0, height=1.75, cycle_time=2.0, trajectory=0, disturbance=True)
+    ws = build_world_step(substeps)
+    h = 0.0001
+    t_ref = np.arange(ref_points(substeps)) * h / (2 * substeps)
+    th, thd, thdd = case.trajectory.evaluate(t_ref)
+    ref = np.concatenate([th, thd, thdd], axis=1).ravel()
+    xh = np.concatenate([th[0], thd[0]])
+    xr = xh + np.array([0.01, -0.01, 0.02, 0.1, -0.2, 0.1])
+    felt = np.zeros(3)
+    u, ta0, tau = np.array([20.0, -10.0, 5.0]), np.array([0.0, 2.0, -1.0]), 0.004
+    fric = np.array([0.3, 0.3, 0.3, 1.5, 1.5, 1.5, 0.02])
+    out = ws(xh, xr, felt, 0.0, h, ref, u, ta0, np.full(3, 1 / tau), fric, case.human.vector(),
+             case.robot.vector(), case.strap, case.brain, case.sensing_delay, case.dist)
+    x_kernel = np.concatenate([np.array(out[0]).ravel(), np.array(out[1]).ravel()])
+
+    # the reference (θ, θ̇, θ̈) as a function of time: the polynomial through the samples
+    # the kernel saw (so both see the same reference at every RK4 stage time)
+    tt = ca.SX.sym("t")
+    X = ca.SX.sym("x", 18)  # (x_h, x_R, T̂_int, T_applied)
+    samples = np.concatenate([th, thd, thdd], axis=1)
+    coeffs = [np.polyfit(t_ref / h, samples[:, i], len(t_ref) - 1) for i in range(9)]
+    r_expr = ca.vertcat(*[ca.polyval(ca.DM(c), tt / h) for c in coeffs])
+    Ta = X[15:18]
+    fx = coupled_rhs_expr(X[0:15], tt, Ta - friction_torque(X[9:12], fric), r_expr,
+                          case.human.vector(), case.robot.vector(), case.strap, case.brain,
+                          case.sensing_delay, case.dist)
+    ode = {"x": X, "t": tt, "ode": ca.vertcat(fx, (u - Ta) / tau)}
+    integ = ca.integrator("ref", "cvodes", ode, 0.0, h, {"abstol": 1e-12, "reltol": 1e-12})
+    x_ref = np.array(integ(x0=np.concatenate([xh, xr, felt, ta0]))["xf"]).ravel()
+    assert np.max(np.abs(x_kernel - x_ref[0:12])) < 1e-6
+
+
+def test_a_delay_of_k_steps_shifts_the_applied_torque_by_k(paper_cfg):
+    class Script:
+        """Sends a known sequence of commands, whatever it sees."""
+
+        name, kernels, last_solve, last_parts = "script", None, None, None
+
+        def __init__(self, seq):
+            self.seq, self.k = seq, 0
+
+        def reset(self, case):
+            self.k = 0
+
+        def step(self, obs):
+            u = self.seq[self.k]
+            self.k += 1
+            return u
+
+        def set_applied(self, u):
+            pass
+
+        def run_meta(self):
+            return {}
+
+    seq = np.random.default_rng(3).uniform(-3, 3, (400, 3))
+    for k in (0, 1, 2):
+        cfg = _with_world(paper_cfg, {"actuation": {"delay_steps": k}})
+        case = dataclasses.replace(make_case(cfg, mass=75.0, height=1.75, cycle_time=2.0,
+                                             trajectory=0), duration=0.2)
+        run = simulate(case, Script(seq))
+        applied, sent = run.series["T_applied"], run.series["T_R"]
+        assert np.array_equal(applied[k:], sent[:len(sent) - k])
+        assert not np.any(applied[:k])
+
+
+def test_friction_opposes_the_velocity():
+    v = ca.SX.sym("v", 3)
+    fric = np.array([0.2, 0.3, 0.4, 1.0, 2.0, 0.5, 0.02])
+    f = ca.Function("f", [v], [friction_torque(v, fric)])
+    for vel in np.random.default_rng(1).normal(0, 0.5, (200, 3)):
+        ft = np.array(f(vel)).ravel()
+        assert np.all(ft * vel > 0)
+        assert np.allclose(np.abs(ft), fric[0:3] * np.abs(vel)
+                           + fric[3:6] * np.tanh(np.abs(vel) / fric[6]))
+
+
+def test_actuator_model_matches_the_plants_actuator():
+    """What the NMPC's model predicts of the delay line and the lag equals what the
+    plant's actuator does with the same commands (lag coefficients in closed form)."""
+    h, tau, d = 0.002, np.array([0.004, 0.006, 0.0]), 2
+    e, beta = lag_coefficients(tau, h)
+    model = ActuatorModel(e, beta, d)
+    seq = np.random.default_rng(5).uniform(-5, 5, (30, 3))
+    plant_applied = np.zeros(3)
+    line = [np.zeros(3)] * d
+    for k in range(1, 30):
+        model.advance(seq[k - 1])
+        line = [*line, seq[k - 1]]
+        c = line.pop(0)
+        plant_applied = c + (plant_applied - c) * np.where(tau > 0, np.exp(-h / np.where(tau > 0, tau, 1)), 0)
+        assert np.allclose(model.applied, plant_applied, atol=1e-12)
+        assert np.allclose(model.pending(), line, atol=0)
+
+
+def test_the_nmpc_that_models_lag_and_delay_tracks_better(paper_cfg):
+    """In a world with a 8 ms torque lag and one step of delay, the NMPC that predicts
+    with both tracks better than the one that predicts as if there were neither (measured:
+    ankle 100 % → 30 % of RMS T_intd on the tall heavy body, the paper's r2)."""
+    world = {"actuation": {"lag": 0.008, "delay_steps": 1}}
+    err = {}
+    for aware in (True, False):
+        cfg = _with_world(load_config(REPO / "configs" / "paper.yaml",
+                                      [f"nmpc.actuator_model={str(aware).lower()}"]), world)
+        case = make_case(cfg, mass=140.0, height=2.0, cycle_time=1.75, trajectory=25,
+                         control_step=0.002, disturbance=True)
+        run = simulate(case, make_controller("nmpc", cfg, None))
+        assert run.outcome == "ok"
+        s = run.series
+        err[aware] = rms(s["T_int"] - s["T_intd"]) / rms(s["T_intd"])
+    assert err[True][0] < 0.7 * err[False][0], err
+
+
+# -- draws -------------------------------------------------------------------------------
+
+
+def test_world_draws_are_seeded(paper_cfg):
+    world = {"seed": 4, "robot": {"mass_factor": {"uniform": [0.8, 1.2]}},
+             "sensing": {"torque_noise": 0.5}}
+    _, a = _draw(paper_cfg, world, "run 1")
+    _, b = _draw(paper_cfg, world, "run 1")
+    _, c = _draw(paper_cfg, world, "run 2")
+    _, d = _draw(paper_cfg, {**world, "seed": 5}, "run 1")
+    assert a.robot == b.robot and a.noise_seed == b.noise_seed
+    assert a.robot != c.robot and a.robot != d.robot
+    cfg = _with_world(paper_cfg, world)
+    runs = []
+    for seed in (4, 4, 5):
+        cfg = _with_world(paper_cfg, {**world, "seed": seed})
+        case = dataclasses.replace(make_case(cfg, mass=75.0, height=1.75, cycle_time=2.0,
+                                             trajectory=0), duration=0.1)
+        runs.append(simulate(case, make_controller("pi", cfg, None)).series["T_int_s"])
+    assert np.array_equal(runs[0], runs[1]) and not np.array_equal(runs[0], runs[2])
+
+
+def test_keep_total_mass_rescales_the_drawn_segments(paper_cfg):
+    case, w = _draw(paper_cfg, {"human": {"mass_factor": [1.0, 1.4, 0.9]}})
+    assert sum(w.human.mass) == pytest.approx(sum(case.human.mass), rel=1e-12)
+    assert w.human.mass[1] / w.human.mass[0] == pytest.approx(
+        1.4 * case.human.mass[1] / case.human.mass[0])
+
+
+def test_effects_alone_and_the_realistic_config():
+    cfg = load_config(REPO / "configs" / "realistic.yaml")
+    assert set(active_effects(cfg.world)) == set(EFFECTS) - {"torque limit"}
+    for name in active_effects(cfg.world):
+        assert active_effects(effect_alone(cfg.world, name)) == [name]
+
+
+# -- bad input ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("override, needle", [
+    ("world.sensing.torque_noise=-0.1", "world.sensing.torque_noise: must be ≥ 0"),
+    ("world.sensing.encoder_bits=7", "world.sensing.encoder_bits"),
+    ("world.actuation.lag=-0.001", "world.actuation.lag: must be ≥ 0"),
+    ("world.actuation.delay_steps=4", "world.actuation.delay_steps: a delay of 4 steps"),
+    ("world.robot.mass_factor=0", "world.robot.mass_factor: must be > 0"),
+    ("world.human.com_factor={normal: [1.0, 0.4]}", "world.human.com_factor: must be > 0 for "
+                                                    "every draw"),
+])
+def test_bad_world_gives_one_line_and_writes_nothing(root, override, needle):
+    p = run_exo("gen-data", "--config", REPO / "configs" / "realistic.yaml", "--set", override,
+                root=root)
+    assert p.returncode == 2, p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:") and needle in lines[0], p.stderr
+    assert sorted(x.name for x in root.iterdir()) == ["kernels"]
