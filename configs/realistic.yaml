@@ -7,10 +7,13 @@
 extends: paper.yaml
 name: realistic
 
-nmpc:
-  r2: 4.0e-5                # 4 × paper: with one step of loop delay the paper's move weight
-                            # makes the force loop ring (docs/world.md, "The expert")
-  actuator_model: true      # predict with the nominal lag and delay below
+nmpc:                       # the expert for this world (docs/world.md, "The expert"):
+  r2: 4.0e-5                # 4 × paper: with one step of loop delay the paper's move
+                            # weight rings the force loop (ankle 43 % on a 2.0 m body)
+  actuator_model: delay     # carry the state over the delay; the lag-aware prediction
+                            # (lag+delay) tracks worse here: 41 % against 19 %
+hybrid:
+  ki: 0.06                  # ½ paper: its integral rings with the lag and the delay
 
 world:
   seed: 0

@@ -199,9 +199,37 @@ def build_world_step(substeps: int) -> ca.Function:
     xh1, xr1, felt1 = x[0:6], x[6:12], x[12:15]
     T_H0 = brain_torque(xh, ref[0:9], tfelt, ph, brain)
     outs = ca.cse([xh1, xr1, felt1, T_H0, disturbance_expr(t0, dist) * ca.DM.ones(3),
-                   interaction_torque(xh1, xr1, strap), desired_interaction_torque(xr1[0:3], ph)])
+                   interaction_torque(xh1, xr1, strap), desired_interaction_torque(xr1[0:3], ph),
+                   u + (ta0 - u) * ca.exp(-rate * h)])
     args = [xh, xr, tfelt, t0, h, ref, u, ta0, rate, fric, ph, pr, strap, brain, tau_s, dist]
-    return ca.Function("world_step", args, outs, list(WORLD_INPUTS), list(PLANT_OUTPUTS))
+    return ca.Function("world_step", args, outs, list(WORLD_INPUTS),
+                       [*PLANT_OUTPUTS, "ta_next"])
+
+
+SENSE_INPUTS = ("xr", "tint", "state", "noise", "quantum", "a_vel", "difference", "a_torque",
+                "lever", "bias", "h", "ph")
+
+
+@cache
+def build_world_sense() -> ca.Function:
+    """The sensors of :class:`exo.world.Sensors` in one call (its compiled twin, tested
+    against it): ``world_sense(xr, tint, state, noise, quantum, a_vel, difference, a_torque,
+    lever, bias, h, ph) -> (sensed, tintd, state⁺)`` with ``state = (θ_s(k−1), v̂, T̂)``
+    (9), ``sensed = (θ_s, θ̇_s, T_int,s)`` (9) and ``tintd`` the T_intd of the human ``ph``
+    at the sensed angles.  ``quantum`` 0: exact angles; ``difference`` 0: exact velocity."""
+    xr, tint, state, noise = _sym("xr", 6), _sym("tint", 3), _sym("state", 9), _sym("noise", 3)
+    q, a_vel, diff, a_t = _sym("quantum", 1), _sym("a_vel", 1), _sym("difference", 1), _sym("a_torque", 1)
+    lever, bias, h, ph = _sym("lever", 3), _sym("bias", 3), _sym("h", 1), _sym("ph", 12)
+    th = ca.if_else(q > 0, q * ca.floor(xr[0:3] / ca.fmax(q, 1e-300) + 0.5), xr[0:3])
+    v_filt = state[3:6] + a_vel * ((th - state[0:3]) / h - state[3:6])
+    vel = ca.if_else(diff > 0, v_filt, xr[3:6])
+    t_filt = state[6:9] + a_t * (tint / lever - state[6:9])
+    sensed = ca.vertcat(th, vel, t_filt + bias + noise)
+    nxt = ca.vertcat(th, ca.if_else(diff > 0, v_filt, state[3:6]), t_filt)
+    args = [xr, tint, state, noise, q, a_vel, diff, a_t, lever, bias, h, ph]
+    return ca.Function("world_sense", args,
+                       ca.cse([sensed, desired_interaction_torque(th, ph), nxt]),
+                       list(SENSE_INPUTS), ["sensed", "tintd", "state_next"])
 
 
 HUMAN_INPUTS = ("xh", "t0", "h", "ref", "ph", "brain")

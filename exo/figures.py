@@ -217,3 +217,27 @@ def fig_dagger(rounds: list[dict], per_round: list[dict], path: Path) -> None:
     fig.suptitle("Robustness envelope per DAgger round", fontsize=10, y=1.03)
     fig.savefig(path, dpi=DPI, bbox_inches="tight")
     plt.close(fig)
+
+
+def fig_sensitivity(sens: dict, path: Path) -> None:
+    """Cells within bounds per controller for each effect of the world alone (and the
+    ideal world, and all effects together), as grouped bars."""
+    plt = _plt()
+    labels = list(sens["rows"])
+    names = list(next(iter(sens["rows"].values())))
+    fig, ax = plt.subplots(figsize=(max(7.0, 0.9 * len(labels) + 2), 4.2))
+    width = 0.8 / len(names)
+    x = np.arange(len(labels))
+    for i, name in enumerate(names):
+        vals = [sens["rows"][lab][name]["within_bounds_cells"] for lab in labels]
+        ax.bar(x + (i - (len(names) - 1) / 2) * width, vals, width, label=LABELS[name])
+    ax.set_xticks(x)
+    ax.set_xticklabels(labels, rotation=30, ha="right")
+    ax.set_ylim(0, sens["cells"] + 0.5)
+    ax.set_ylabel(f"cells within bounds (of {sens['cells']})")
+    ax.set_title(f"Each effect alone — {sens['cells']} bodies, {sens['cycle_time']:g} s squat, "
+                 f"disturbance × {sens['disturbance_scale']:g}")
+    ax.legend(fontsize=8, ncol=min(len(names), 5), loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)

@@ -45,7 +45,13 @@ import casadi as ca
 import numpy as np
 
 from exo.artifacts import artifacts_root
-from exo.dynamics import build_human_step, build_observe, build_plant_step, build_world_step
+from exo.dynamics import (
+    build_human_step,
+    build_observe,
+    build_plant_step,
+    build_world_sense,
+    build_world_step,
+)
 from exo.errors import ExoError
 from exo.layout import LINE_SEARCH, NMPC_OBSERVER, NMPC_OUT, NMPC_STAT, NMPC_STEP, c_header
 from exo.nmpc_problem import build_nmpc_observer, build_nmpc_residual, build_nmpc_target
@@ -259,13 +265,14 @@ class Kernels:
     nmpc_target: _Call
     nmpc_observer: _Call
     world_step: _Call
+    world_sense: _Call
     lib: ctypes.CDLL | None = None
 
 
 def _functions(substeps: int, P: int, M: int) -> list[ca.Function]:
     return [build_plant_step(substeps), build_human_step(substeps), build_observe(),
             build_nmpc_residual(P, M), build_nmpc_target(), build_nmpc_observer(),
-            build_world_step(substeps)]
+            build_world_step(substeps), build_world_sense()]
 
 
 def _nmpc_dims(funcs: list[ca.Function], P: int, M: int) -> str:

@@ -77,16 +77,19 @@ class NmpcProblem:
 
 
 def actuator_knowledge(cfg: ExoConfig, control_step: float) -> dict:
-    """What the NMPC knows of the actuation (``nmpc.actuator_model``): the world's nominal
-    lag as ``(e, β)`` at this step, its delay and torque limit; nothing in the ideal world
-    or with the model off."""
-    w = cfg.world
-    if w is None or not cfg.nmpc.actuator_model:
+    """What the NMPC knows of the actuation (``nmpc.actuator_model``): the world's delay
+    and torque limit, and with ``lag+delay`` its nominal lag as ``(e, β)`` at this step;
+    nothing in the ideal world or with ``none``."""
+    w, known = cfg.world, cfg.nmpc.actuator_model
+    if w is None or known == "none":
         return {}
-    e, beta = lag_coefficients(nominal_value(w.actuation.lag), control_step)
     lim = w.actuation.torque_limit
-    return {"lag": tuple(float(v) for v in (*e, *beta)), "delay_steps": w.actuation.delay_steps,
-            "torque_limit": None if lim is None else tuple(lim)}
+    out = {"delay_steps": w.actuation.delay_steps,
+           "torque_limit": None if lim is None else tuple(lim)}
+    if known == "lag+delay":
+        e, beta = lag_coefficients(nominal_value(w.actuation.lag), control_step)
+        out["lag"] = tuple(float(v) for v in (*e, *beta))
+    return out
 
 
 def step_r2(r2: float, reference_step: float | None, control_step: float) -> float:

@@ -53,13 +53,16 @@ is after)."""
 
 SIMULATE_READS = (*PLANT_READS, "simulate")
 
-GEN_DATA = StageSpec("gen-data", DATA_READS, SOLVER_MODE)
+ROLLOUT_IGNORES = (*SOLVER_MODE, "world.study")
+"""What no rollout stage's key holds: how the solver runs, and the world study (evaluate's)."""
+
+GEN_DATA = StageSpec("gen-data", DATA_READS, ROLLOUT_IGNORES)
 TRAIN = StageSpec("train", ("dnn",), TRAIN_IGNORES, config_field=None)
-DAGGER_ROUND = StageSpec("dagger-round", ROUND_READS, SOLVER_MODE)
+DAGGER_ROUND = StageSpec("dagger-round", ROUND_READS, ROLLOUT_IGNORES)
 DAGGER = StageSpec("dagger", (*EVAL_READS, "dagger"), SOLVER_MODE)
 EVALUATE = StageSpec("evaluate", EVAL_READS, SOLVER_MODE)
 REPORT = StageSpec("report", ("report",), config_field=None)
-SIMULATE = StageSpec("simulate", SIMULATE_READS, SOLVER_MODE)
+SIMULATE = StageSpec("simulate", SIMULATE_READS, ROLLOUT_IGNORES)
 EXPORT = StageSpec("export", ("hybrid", "evaluation.control_step"), config_field=None)
 
 STAGES: dict[str, StageSpec] = {s.name: s for s in (GEN_DATA, TRAIN, DAGGER_ROUND, DAGGER,

@@ -167,13 +167,14 @@ def _save(work: Path, task: int, data: dict) -> None:
 
 
 def run(cfg: ExoConfig, policy, input_set: str, work: Path, workers: int,
-        progress: Progress = SILENT) -> dict:
-    """Run (or resume) every task; return the population section of ``metrics.json``."""
+        progress: Progress = SILENT, phase: str = "population") -> dict:
+    """Run (or resume) every task; return the population section of ``metrics.json``
+    (``phase``: what the progress display calls it)."""
     cells, tasks = plan(cfg)
     (work / "population").mkdir(parents=True, exist_ok=True)
     done = {t.task: d for t in tasks if (d := _load(work, t.task)) is not None}
     todo = [t for t in tasks if t.task not in done]
-    progress.start("population", len(tasks), len(done))
+    progress.start(phase, len(tasks), len(done))
     cfg_json = json.dumps(cfg.model_dump(mode="json"))
     for task, data in imap_tasks(run_task, todo, workers, init_worker,
                                  (cfg_json, policy, input_set)):
@@ -283,3 +284,48 @@ def _ratio_goal(cells: list[dict], ref: str, tag: str) -> dict:
     return {f"{tag}_cells": len(r), f"{tag}_worst": r.max(axis=0).tolist(),
             f"{tag}_median": np.median(r, axis=0).tolist(),
             f"{tag}_cells_above_1_5": int(np.sum(np.any(r > 1.5, axis=1)))}
+
+
+# -- in a world: the ideal population and each effect alone (world.study) ----------------
+
+
+def study_config(cfg: ExoConfig, world) -> ExoConfig:
+    """``cfg`` in ``world`` (None: the ideal one) on the study's cells: every height × BMI
+    of ``world.study`` at its one cycle time and disturbance scale."""
+    st = cfg.world.study
+    pop = cfg.evaluation.population.model_copy(update={
+        "heights": list(st.heights), "bmi": list(st.bmi), "cycle_times": [st.cycle_time],
+        "disturbance_scales": [st.disturbance_scale], "base_cycle_time": st.cycle_time,
+        "base_disturbance_scale": st.disturbance_scale})
+    ev = cfg.evaluation.model_copy(update={"population": pop})
+    return cfg.model_copy(update={"world": world, "evaluation": ev})
+
+
+def world_study(cfg: ExoConfig, policy, input_set: str, work: Path, workers: int,
+                progress: Progress = SILENT) -> dict:
+    """What ``exo evaluate`` adds in a world (``world.study``): the whole population in
+    the ideal world (``ideal``), and on the study's cells the ideal world, every effect of
+    the world alone (:func:`exo.world.effect_alone`) and all of them (``sensitivity``:
+    per row and controller, the cells stable and within bounds and the worst error).  Each
+    part resumes from its own saved tasks."""
+    from exo.world import active_effects, effect_alone
+
+    st = cfg.world.study
+    out: dict = {"effects": active_effects(cfg.world)}
+    if st.ideal_population:
+        out["ideal"] = run(cfg.model_copy(update={"world": None}), policy, input_set,
+                           work / "ideal", workers, progress, "population, ideal world")
+    if st.sensitivity:
+        rows = {"ideal world": None, **{e: effect_alone(cfg.world, e) for e in out["effects"]},
+                "all together": cfg.world}
+        table = {}
+        for i, (label, world) in enumerate(rows.items()):
+            res = run(study_config(cfg, world), policy, input_set, work / f"sensitivity-{i}",
+                      workers, progress, f"sensitivity: {label}")
+            table[label] = {name: {k: e[k] for k in ("cells", "stable_cells", "within_bounds_cells",
+                                                     "max_worst_relative_error")}
+                            for name, e in res["envelope"].items()}
+        out["sensitivity"] = {"cells": len(st.heights) * len(st.bmi),
+                              "cycle_time": st.cycle_time,
+                              "disturbance_scale": st.disturbance_scale, "rows": table}
+    return out

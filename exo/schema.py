@@ -135,10 +135,11 @@ class Nmpc(_Strict):
     """SQP stops when the step's largest |Δu| change is below this, N·m."""
     disturbance_observer: DisturbanceObserver | None = None
     """Offset-free NMPC; null: off (the NMPC of the paper, bit for bit)."""
-    actuator_model: bool = True
-    """In a world with a torque lag or a loop delay (world.actuation), predict with both at
-    their nominal values: the applied torque as a state, and the state carried over the
-    delay with the torques already sent; false: predict as if neither were there."""
+    actuator_model: Literal["none", "delay", "lag+delay"] = "lag+delay"
+    """What the NMPC predicts of world.actuation, at its nominal values: ``lag+delay``: the
+    applied torque as a lagged state, and the state carried over the delay with the
+    torques already sent; ``delay``: the carry alone; ``none``: as if neither were there.
+    Nothing changes in the ideal world."""
     solver: Literal["auto", "compiled", "interpreted"] = "auto"
     """'compiled': generated C (needs a C compiler); 'interpreted': CasADi + SciPy;
     'auto': compiled when a compiler is found, else interpreted with a warning."""
@@ -599,6 +600,24 @@ class Actuation(_Strict):
     prediction horizon)."""
 
 
+class WorldStudy(_Strict):
+    """What ``exo evaluate`` adds in a world: the population once more in the ideal world
+    (the same model; the report sets the two side by side) and each of the world's effects
+    alone at its size here, on a few cells (the sensitivity chart)."""
+
+    ideal_population: bool = True
+    heights: Annotated[list[Annotated[float, Field(gt=1.0, le=2.5)]], Field(min_length=1)] = [
+        1.45, 1.67, 2.00]
+    """The sensitivity cells' heights, m (every one with every BMI)."""
+    bmi: Annotated[list[Annotated[float, Field(gt=10, le=60)]], Field(min_length=1)] = [
+        18.0, 35.0]
+    cycle_time: Annotated[float, Field(gt=0.2, le=20)] = 1.75
+    disturbance_scale: NonNegFloat = 1.0
+    sensitivity: bool = True
+    """false: no sensitivity study (only the world and, with ``ideal_population``, the
+    ideal population)."""
+
+
 class World(_Strict):
     """A plant that differs from the controllers' model (exo.world).  Every draw is per
     run, seeded by ``seed`` and the run's identity, so a run is reproducible and two runs
@@ -611,6 +630,8 @@ class World(_Strict):
     straps: WorldStraps = WorldStraps()
     sensing: Sensing = Sensing()
     actuation: Actuation = Actuation()
+    study: WorldStudy = WorldStudy()
+    """Read by ``exo evaluate`` only (no rollout's key holds it)."""
 
 
 class ExoConfig(_Strict):

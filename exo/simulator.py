@@ -314,8 +314,9 @@ def _start(case: SimCase, kernels: Kernels, ref: np.ndarray) -> tuple[np.ndarray
 
 class _WorldLoop:
     """The world's side of one run (:mod:`exo.world`): the true plant's kernel and
-    constants, the sensors and the actuator, and the nominal human the controllers' T_intd
-    comes from.  The ideal world (``case.world`` None) has none of it."""
+    constants, the sensors (compiled: ``world_sense``, the twin of
+    :class:`~exo.world.Sensors`) and the actuator, and the nominal human the controllers'
+    T_intd comes from.  The ideal world (``case.world`` None) has none of it."""
 
     def __init__(self, case: SimCase, kernels: Kernels):
         w = case.world
@@ -326,33 +327,43 @@ class _WorldLoop:
         a["ph"][:], a["pr"][:], a["strap"][:] = w.human.vector(), w.robot.vector(), w.strap
         a["brain"][:], a["tau_s"][:], a["dist"][:] = case.brain, case.sensing_delay, case.dist
         a["fric"][:] = w.friction
-        self.sensors = Sensors(w, case.control_step)
+        ref = Sensors(w, case.control_step)  # the Python sensors: their constants and noise
+        self.quantize = ref.quantize
+        self.sense_fn = kernels.world_sense
+        sa = self.sense_fn.arg
+        sa["quantum"][:] = ref.quantum or 0.0
+        sa["a_vel"][:], sa["difference"][:] = ref.a_vel, float(w.velocity == "difference")
+        sa["a_torque"][:], sa["lever"][:], sa["bias"][:] = ref.a_torque, w.lever_factor, w.torque_bias
+        sa["h"][:], sa["ph"][:] = case.control_step, case.human.vector()
+        self.noise = ref.noise(case.n_steps)
         self.actuator = Actuator(w)
         a["rate"][:] = self.actuator.rate
         self.observe = kernels.observe
-        self.nominal_ph = case.human.vector()
-        self.dt_call = case.control_step / case.plant_calls
 
     def start(self, xh, xr) -> tuple[np.ndarray, np.ndarray]:
-        """The true T_int and the true person's T_intd at t = 0 (straps as worn)."""
+        """The true T_int and the true person's T_intd at t = 0 (straps as worn), with the
+        sensors at rest there and the actuator at zero."""
         ob = self.observe
         ob.arg["xh"][:], ob.arg["xr"][:] = xh, xr
         ob.arg["ph"][:], ob.arg["strap"][:] = self.w.human.vector(), self.w.strap
         ob()
         tint, tintd = ob.res["T_int"].copy(), ob.res["T_intd"].copy()
-        self.sensors.reset(xr[0:3], tint)
+        st = self.sense_fn.arg["state"]
+        st[0:3], st[3:6], st[6:9] = self.quantize(xr[0:3]), 0.0, tint / self.w.lever_factor
         self.actuator.reset()
-        ob.arg["ph"][:] = self.nominal_ph  # from here on: the controllers' T_intd
         return tint, tintd
 
-    def sense(self, xr, tint) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """What the controller reads: sensed θ_R, θ̇_R, T_int, and the T_intd of the
-        nominal human at the sensed angles."""
-        th, vel, t_s = self.sensors.read(xr[0:3], xr[3:6], tint)
-        ob = self.observe
-        ob.arg["xr"][0:3] = th
-        ob()
-        return th, vel, t_s, ob.res["T_intd"].copy()
+    def sense(self, k: int, xr, tint) -> tuple[np.ndarray, np.ndarray]:
+        """What the controller reads at step ``k``: the sensed ``(θ_R, θ̇_R, T_int)`` (9)
+        and the T_intd of the nominal human at the sensed angles."""
+        fn = self.sense_fn
+        a = fn.arg
+        a["xr"][:], a["tint"][:] = xr, tint
+        if self.noise is not None:
+            a["noise"][:] = self.noise[k]
+        fn()
+        a["state"][:] = fn.res["state_next"]
+        return fn.res["sensed"], fn.res["tintd"]
 
 
 def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | None = None
@@ -417,8 +428,9 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
         if world is None:
             vec = np.concatenate((xr, tint, tintd, tr_prev, consts))
         else:
-            th_s, vel_s, tint_s, tintd = world.sense(xr, tint)
-            vec = np.concatenate((th_s, vel_s, tint_s, tintd, tr_prev, consts))
+            sensed, tintd = world.sense(k, xr, tint)
+            vec = np.concatenate((sensed, tintd, tr_prev, consts))
+            tintd = vec[9:12]
         obs = Observation(t, vec, vec[6:9] / lever, vec[9:12] / lever)
         c0 = time.perf_counter()
         u = controller.step(obs)
@@ -438,7 +450,7 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
         if world is None:
             a_u[:] = u
         else:
-            r["theta_r_s"][k], r["dtheta_r_s"][k], r["T_int_s"][k] = th_s, vel_s, tint_s
+            r["theta_r_s"][k], r["dtheta_r_s"][k], r["T_int_s"][k] = vec[0:3], vec[3:6], vec[6:9]
             r["T_intd_true"][k] = tintd_true
             act = world.actuator
             c = act.command(u)
@@ -454,7 +466,7 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
                 r["T_H"][k], r["d"][k] = res["T_H"], res["d"]
             xh[:], xr[:], felt[:] = xh_next, xr_next, felt_next
             if world is not None:
-                act.advance(c, dt_call)
+                act.applied = res["ta_next"].copy()
         tint, tintd = res["T_int"].copy(), res["T_intd"].copy()
         if world is not None:
             tintd_true = tintd

@@ -149,3 +149,46 @@ def dagger_table(rounds: list[dict], per_round: list[dict] | None = None) -> Tab
     if per_round is not None:
         head.append("hybrid ÷ NMPC + PI, worst cell a / k / h")
     return head, rows
+
+
+def world_table(metrics: dict) -> Table:
+    """In a world: the population envelope per controller in the ideal world and in this
+    one side by side, and the assistance error the controllers' human model costs
+    (RMS(T_int − the true person's T_intd) over its RMS, median over stable cells)."""
+    real, ideal = metrics["population"]["envelope"], metrics["world"].get("ideal", {}).get(
+        "envelope", {})
+    rows = []
+    for name, e in real.items():
+        i = ideal.get(name)
+
+        def cells(env):
+            return (f"{env['stable_cells']} / {env['within_bounds_cells']} of {env['cells']}"
+                    if env else "—")
+
+        def med(env):
+            v = env.get("median_worst_relative_error") if env else None
+            return joints(v, ".1f", 100) if v else "—"
+
+        a = e.get("median_assistance_error")
+        rows.append([LABELS[name], cells(i), med(i), cells(e), med(e),
+                     joints(a, ".1f", 100) if a else "—"])
+    return ["controller", "ideal world: stable / within bounds", "ideal: median worst error %",
+            "this world: stable / within bounds", "this world: median worst error %",
+            "assistance error % (true person), median"], rows
+
+
+def sensitivity_table(metrics: dict) -> Table:
+    """Each effect of the world alone on the study's cells: cells within bounds per
+    controller (of the cells), and the worst error of the stable ones."""
+    sens = metrics["world"]["sensitivity"]
+    names = list(next(iter(sens["rows"].values())))
+    rows = []
+    for label, per in sens["rows"].items():
+        row = [label]
+        for name in names:
+            e = per[name]
+            worst = e.get("max_worst_relative_error")
+            row.append(f"{e['within_bounds_cells']}/{e['cells']}"
+                       + (f" (worst {joints(worst, '.0f', 100)})" if worst else ""))
+        rows.append(row)
+    return ["effect (alone)", *(f"{LABELS[n]}: within bounds (worst % a/k/h)" for n in names)], rows

@@ -171,8 +171,16 @@ class Sensors:
         self.reset(np.zeros(3), np.zeros(3))
 
     def quantize(self, theta: np.ndarray) -> np.ndarray:
+        """The nearest encoder count (``floor(θ/q + ½) q``, as the compiled sensors)."""
         q = self.quantum
-        return np.array(theta, float) if q is None else q * np.round(np.asarray(theta) / q)
+        return np.array(theta, float) if q is None else q * np.floor(np.asarray(theta) / q + 0.5)
+
+    def noise(self, n: int) -> np.ndarray | None:
+        """The noise of ``n`` samples from a fresh stream, (n, 3), as :meth:`read` draws it
+        sample by sample (None: no noise)."""
+        if not self.noisy:
+            return None
+        return self.w.torque_noise * np.random.default_rng(self.w.noise_seed).standard_normal((n, 3))
 
     def reset(self, theta: np.ndarray, tint: np.ndarray) -> None:
         """At rest at ``theta`` with ``tint`` felt for long (the filters settled)."""

@@ -13,7 +13,9 @@ processes.  Layout under ``<artifacts>/evaluate/<key>/``::
                     RMS parts, compute time per control step (median, p95) measured around
                     each controller's step in this run, the CPU; ``population``: every
                     cell per controller (stable, within bounds, worst and mean relative
-                    error, diverged runs by name) and the envelope per controller
+                    error, diverged runs by name) and the envelope per controller;
+                    ``world`` (in a world, exo.population.world_study): the population in
+                    the ideal world, and each effect alone on a few cells
 """
 
 from __future__ import annotations
@@ -126,6 +128,9 @@ def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None =
         # finished tasks of this very key (config + model) stay valid even under --force
         metrics["population"] = population.run(cfg, policy, meta["input_set"], work, workers,
                                                progress)
+        if cfg.world is not None:  # the ideal world beside it, and each effect alone
+            metrics["world"] = population.world_study(cfg, policy, meta["input_set"], work,
+                                                      workers, progress)
         metrics["wall_time_s"] = time.perf_counter() - t0
 
         def build(tmp: Path) -> dict:

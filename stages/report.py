@@ -35,6 +35,7 @@ from exo.figures import (
     fig_dagger,
     fig_human,
     fig_population,
+    fig_sensitivity,
     fig_split,
     fig_states,
     fig_tracking,
@@ -51,7 +52,9 @@ from exo.summaries import (
     envelope_table,
     joints,
     paper_table,
+    sensitivity_table,
     with_round_zero_training,
+    world_table,
 )
 
 
@@ -87,10 +90,34 @@ def _figures(tmp: Path, history: list[dict], runs: dict[str, dict], metrics: dic
               tmp / "fig8_human_torque.png", title)
     fig_population(pop, "cycle", tmp / "population_cycle_time.png")
     fig_population(pop, "disturbance", tmp / "population_disturbance.png")
+    if "sensitivity" in metrics.get("world", {}):
+        fig_sensitivity(metrics["world"]["sensitivity"], tmp / "world_sensitivity.png")
     evaluated = dagger is not None and all("envelope" in r for r in dagger["rounds"])
     if evaluated:
         fig_dagger(dagger["rounds"], round_goals(dagger, pop), tmp / "dagger_rounds.png")
     return evaluated
+
+
+def world_blocks(metrics: dict) -> list[tuple]:
+    """In a world: the envelope beside the ideal world's, the assistance error, and each
+    effect alone (docs/world.md)."""
+    w = metrics["world"]
+    out: list[tuple] = [
+        ("h2", "The world as it is"),
+        ("p", "Every run drew its own world (seeded): " + ", ".join(w["effects"]) + ". The "
+              "controllers read the sensors and their own human model's T_intd (Winter from "
+              "the entered mass and height) at the sensed angles; tracking is against that "
+              "T_intd. The assistance error is against the true person's T_intd: what the "
+              "human model costs, which no controller can remove."),
+    ]
+    if "ideal" in w:
+        out.append(("table", *world_table(metrics)))
+    if "sensitivity" in w:
+        out += [("p", "Each effect alone, at its size in this world, on "
+                      f"{w['sensitivity']['cells']} bodies (the study cells of world.study):"),
+                ("table", *sensitivity_table(metrics)),
+                ("img", "world_sensitivity.png", "cells within bounds, each effect alone")]
+    return out
 
 
 def expert_blocks(by_step: dict[str, dict]) -> list[tuple]:
@@ -160,6 +187,8 @@ def _blocks(metrics: dict, tman: dict, dagger: dict | None, expected: bool,
                             "population):"))
         blocks.append(("table", ["goal", "measured", "met"],
                        [[g, m, "yes" if ok else "NO"] for g, m, ok in pgoals]))
+    if "world" in metrics:
+        blocks.extend(world_blocks(metrics))
     if dagger is not None:
         blocks.extend(dagger_blocks(dagger, pop, dagger_figure))
     blocks.append(("img", "population_cycle_time.png", "robustness map, bodies × cycle time"))

@@ -19,6 +19,7 @@ from exo.config import load_config, validate
 from exo.controllers import make_controller
 from exo.dynamics import build_world_step, coupled_rhs_expr, friction_torque, ref_points
 from exo.metrics import rms
+from exo.model import chain_functions
 from exo.pipeline import EVAL_READS, GEN_DATA, PLANT_READS
 from exo.simulator import make_case, simulate
 from exo.world import (
@@ -263,8 +264,9 @@ def test_the_nmpc_that_models_lag_and_delay_tracks_better(paper_cfg):
     world = {"actuation": {"lag": 0.008, "delay_steps": 1}}
     err = {}
     for aware in (True, False):
+        known = "lag+delay" if aware else "none"
         cfg = _with_world(load_config(REPO / "configs" / "paper.yaml",
-                                      [f"nmpc.actuator_model={str(aware).lower()}"]), world)
+                                      [f"nmpc.actuator_model={known}"]), world)
         case = make_case(cfg, mass=140.0, height=2.0, cycle_time=1.75, trajectory=25,
                          control_step=0.002, disturbance=True)
         run = simulate(case, make_controller("nmpc", cfg, None))
@@ -329,3 +331,32 @@ def test_bad_world_gives_one_line_and_writes_nothing(root, override, needle):
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("error:") and needle in lines[0], p.stderr
     assert sorted(x.name for x in root.iterdir()) == ["kernels"]
+
+
+def test_compiled_sensors_equal_the_python_ones(paper_cfg, kernels):
+    """The loop's compiled sensors (world_sense) against exo.world.Sensors on a random
+    path, noise, bias, quantisation, both filters on: the same numbers to rounding."""
+    world = {"sensing": {"encoder_bits": 12, "velocity": "difference", "velocity_cutoff_hz": 40.0,
+                         "torque_noise": 0.5, "torque_bias": [0.1, -0.2, 0.3],
+                         "torque_bandwidth_hz": 150.0},
+             "straps": {"lever_arm_factor": 1.1}}
+    cfg = _with_world(paper_cfg, world)
+    case = dataclasses.replace(make_case(cfg, mass=75.0, height=1.75, cycle_time=2.0,
+                                         trajectory=0, disturbance=True), duration=0.4)
+    rng = np.random.default_rng(9)
+    th = np.cumsum(rng.normal(0, 0.003, (case.n_steps, 3)), axis=0) + 1.0
+    tint = rng.normal(0, 20, (case.n_steps, 3))
+    from exo.simulator import _WorldLoop
+
+    loop = _WorldLoop(case, kernels)
+    loop.start(np.concatenate([th[0], np.zeros(3)]), np.concatenate([th[0], np.zeros(3)]))
+    py = Sensors(case.world, case.control_step)
+    py.reset(th[0], loop.observe.res["T_int"])
+    for k in range(case.n_steps):
+        xr = np.concatenate([th[k], np.zeros(3)])
+        sensed, tintd = loop.sense(k, xr, tint[k])
+        want = np.concatenate(py.read(th[k], np.zeros(3), tint[k]))
+        assert np.allclose(sensed, want, rtol=0, atol=1e-9), k
+        # and T_intd = −G_e of the nominal (Winter) human at the sensed angles (Eqs. 4–7)
+        g = np.array(chain_functions().G(want[0:3], case.human.vector())).ravel()
+        assert np.allclose(tintd, -g, rtol=0, atol=1e-9), k
