@@ -5,7 +5,7 @@ PY      = $(VENV)/bin/python
 EXO     = $(VENV)/bin/exo
 STAMP   = $(VENV)/.installed
 
-.PHONY: setup test reproduce population smoke pipeline bench lint clean report-check
+.PHONY: setup test reproduce population realistic smoke pipeline bench lint clean report-check
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -35,6 +35,11 @@ population: $(STAMP)
 	$(EXO) dagger --config configs/population.yaml
 	$(EXO) evaluate --config configs/population.yaml
 	$(EXO) report --config configs/population.yaml
+
+# the paper's experiment in the world as it is (sensors, actuator lag, loop delay, model
+# error): configs/realistic.yaml, docs/world.md
+realistic: $(STAMP)
+	$(MAKE) --no-print-directory pipeline CONFIG=configs/realistic.yaml
 
 smoke: $(STAMP)
 	$(MAKE) --no-print-directory pipeline CONFIG=configs/smoke.yaml
