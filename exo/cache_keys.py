@@ -27,6 +27,14 @@ OFF_WHEN_NULL = ("world",)
 """Sections that are left out of a key while they are null (off): adding one to what a
 stage reads keeps every artifact made before it had the section."""
 
+WITH_WORLD = ("nmpc.actuator_model",)
+"""Fields that mean nothing without a world, so they are left out of a key while the
+world is null."""
+
+WORLD_DRAWS = 2
+"""How a world is drawn from its seed (exo.world.draw_world); in the key of every stage
+that reads a world, so a change of the scheme never reuses rollouts drawn by another."""
+
 
 def stage_config(cfg: ExoConfig, reads: tuple[str, ...],
                  ignores: tuple[str, ...] = ()) -> dict[str, Any]:
@@ -39,12 +47,16 @@ def stage_config(cfg: ExoConfig, reads: tuple[str, ...],
     for path in reads:
         if path in OFF_WHEN_NULL and full.get(path) is None:
             continue
+        if path == "world":
+            out["world_draws"] = WORLD_DRAWS
         parts = path.split(".")
         src, dst = full, out
         for p in parts[:-1]:
             src = src[p]
             dst = dst.setdefault(p, {})
         dst[parts[-1]] = src[parts[-1]]
+    if full.get("world") is None:
+        ignores = (*ignores, *WITH_WORLD)
     for path in ignores:
         *head, last = path.split(".")
         node = out

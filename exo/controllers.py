@@ -146,7 +146,7 @@ class NmpcController:
         self.last_solve = None
         self._t_last = None
         self.actuator = None  # what it knows of a lag and a delay (nmpc.actuator_model)
-        if problem.delay_steps > 0 or any(problem.lag):
+        if problem.delay_steps > 0 or any(problem.lag) or problem.torque_limit is not None:
             self.actuator = ActuatorModel(problem.lag[0:3], problem.lag[3:6],
                                           problem.delay_steps, problem.torque_limit)
 
@@ -163,15 +163,15 @@ class NmpcController:
         # fallback took over in between, not at a run's first step)
         h = self.solver.problem.control_step
         follows = self._t_last is not None and abs(obs.t - self._t_last - h) < 1e-6 * h
-        first = self._t_last is None
         self._t_last = obs.t
         ahead = None
         if self.actuator is not None:  # the torque the joints got, and will get, from what it sent
             sent = obs.tr_prev if applied is None else applied
             if follows:
                 applied = self.actuator.advance(sent)
-            else:  # a run's start, or after steps another controller sent
-                self.actuator.reset(None if first else sent)
+            else:  # a run's start (nothing sent: 0), or steps another controller sent (a
+                # fallback's first call): the line and the joints taken at the last command
+                self.actuator.reset(sent)
                 applied = sent
             ahead = self.actuator.through_delay()
         self.last_solve = self.solver.solve(obs.vector[0:6], obs.tr_prev, obs.tint, obs.tintd,

@@ -154,9 +154,10 @@ class GaussNewtonSolver:
         z[:-3] = z[3:].copy()  # shift the last solution one step
         z[-3:] = 0.0
         t0 = time.perf_counter()
-        if self.compiled:
-            (self._solve_only if ahead is not None else self._fn)(*self._ptrs[:4] if ahead
-                                                                  is not None else self._ptrs)
+        if self.compiled and ahead is not None:  # the estimate is updated: the solve alone
+            self._solve_only(*self._ptrs[:4])
+        elif self.compiled:
+            self._fn(*self._ptrs)
         else:
             self._solve_python()
         dt = time.perf_counter() - t0
@@ -210,6 +211,10 @@ class GaussNewtonSolver:
 
     def _solve_python(self) -> None:
         p, s, z = self.problem, self._in, self._z
+        rj = self._rj.arg  # the kernels' buffers are shared: this problem's constants, each solve
+        w, r2s = p.sqrt_weights()
+        rj["h"][:], rj["pr"][:], rj["w"][:], rj["r2s"][:] = p.control_step, p.robot.vector(), w, r2s
+        rj["lag"][:] = p.lag
         tg = self._tg.arg
         tg["x0"][:], tg["tint"][:], tg["tintd"][:] = s["x0"], s["tint"], s["tintd"]
         tg["c1"][:], tg["c2"][:], tg["lever"][:] = p.c1, p.c2, p.lever_arm

@@ -54,12 +54,12 @@ is after)."""
 SIMULATE_READS = (*PLANT_READS, "simulate")
 
 ROLLOUT_IGNORES = (*SOLVER_MODE, "world.study")
-"""What no rollout stage's key holds: how the solver runs, and the world study (evaluate's)."""
+"""What no stage but evaluate's key holds: how the solver runs, and the world study."""
 
 GEN_DATA = StageSpec("gen-data", DATA_READS, ROLLOUT_IGNORES)
 TRAIN = StageSpec("train", ("dnn",), TRAIN_IGNORES, config_field=None)
 DAGGER_ROUND = StageSpec("dagger-round", ROUND_READS, ROLLOUT_IGNORES)
-DAGGER = StageSpec("dagger", (*EVAL_READS, "dagger"), SOLVER_MODE)
+DAGGER = StageSpec("dagger", (*EVAL_READS, "dagger"), ROLLOUT_IGNORES)
 EVALUATE = StageSpec("evaluate", EVAL_READS, SOLVER_MODE)
 REPORT = StageSpec("report", ("report",), config_field=None)
 SIMULATE = StageSpec("simulate", SIMULATE_READS, ROLLOUT_IGNORES)

@@ -487,6 +487,8 @@ def _draw_parser(*, above: float | None = None, at_least: float | None = None):
     def one(v: Any) -> tuple:
         if isinstance(v, list | tuple) and v and v[0] in ("fixed", "uniform", "normal"):
             # the canonical form (a dumped config read back): checked like the written one
+            if len(v) != (2 if v[0] == "fixed" else 3):
+                raise ValueError(f"expected a number or a distribution (got {list(v)!r})")
             v = v[1] if v[0] == "fixed" else {v[0]: list(v[1:])}
         if isinstance(v, dict):
             if len(v) != 1 or next(iter(v)) not in ("uniform", "normal"):
@@ -543,8 +545,9 @@ class WorldRobot(_Strict):
     """Joint friction b θ̇_R, N·m·s/rad (the controllers model none)."""
     coulomb_friction: NonNegDraw = ZERO
     """Coulomb friction F_c tanh(θ̇_R / friction_velocity), N·m."""
-    friction_velocity: PosFloat = 0.02
-    """Smoothing velocity of the Coulomb term, rad/s (below it friction grows linearly)."""
+    friction_velocity: Annotated[float, Field(ge=0.002)] = 0.02
+    """Smoothing velocity of the Coulomb term, rad/s (below it friction grows linearly, as
+    a damping of F_c / v_s that the integration step then has to resolve)."""
 
 
 class WorldHuman(_Strict):

@@ -197,7 +197,11 @@ def make_case(cfg: ExoConfig, *, mass: float, height: float, cycle_time: float,
                         disturbance_phase=float(disturbance_phase), tag=world_tag)
         world = draw_world(cfg.world, key, human, robot, strap)
         # the true plant's own modes set the integration step (a stiffer strap, a lighter link)
-        true_modes = plant_modes(world.human.vector(), world.robot.vector(), world.strap,
+        # joint friction linearised at rest (b + F_c / v_s) damps the robot like a strap
+        # damper to the ground: counted with the straps' damping, an upper bound on its mode
+        f = world.friction
+        damped = world.strap + np.concatenate([np.zeros(3), f[0:3] + f[3:6] / f[6]])
+        true_modes = plant_modes(world.human.vector(), world.robot.vector(), damped,
                                  np.array([*cfg.human.brain.kp, *cfg.human.brain.kd]),
                                  cfg.human.sensing_delay,
                                  ref.joint_path(np.array([0.0, 0.5, 1.0]))[0])
@@ -336,6 +340,8 @@ class _WorldLoop:
         sa["a_torque"][:], sa["lever"][:], sa["bias"][:] = ref.a_torque, w.lever_factor, w.torque_bias
         sa["h"][:], sa["ph"][:] = case.control_step, case.human.vector()
         self.noise = ref.noise(case.n_steps)
+        if self.noise is None:  # the buffer is shared by every run of this process
+            sa["noise"][:] = 0.0
         self.actuator = Actuator(w)
         a["rate"][:] = self.actuator.rate
         self.observe = kernels.observe
@@ -491,7 +497,8 @@ def _simulate_human_alone(case: SimCase, kernels: Kernels) -> RunResult:
     xh[:] = ref[0, 0, 0:6]
     nc = case.plant_calls
     a["h"][:] = h / nc
-    a["ph"][:], a["brain"][:] = case.human.vector(), case.brain
+    person = case.human if case.world is None else case.world.human  # the person as they are
+    a["ph"][:], a["brain"][:] = person.vector(), case.brain
     th = np.full((n, 3), np.nan)
     dth = np.full((n, 3), np.nan)
     T_H = np.full((n, 3), np.nan)

@@ -43,8 +43,7 @@ def _rng(seed: int, key: str) -> np.random.Generator:
 
 def draw_value(d: Draw, rng: np.random.Generator) -> np.ndarray:
     """Three numbers from one canonical per-joint draw (exo.schema), joint by joint: fixed,
-    U(lo, hi) or N(mean, sd) cut at ± 3 sd.  A fixed entry uses no random number, so
-    fixing one value does not change what the others draw."""
+    U(lo, hi) or N(mean, sd) cut at ± 3 sd (a fixed entry uses no random number)."""
     out = np.empty(3)
     for j, (kind, *p) in enumerate(d):
         if kind == "fixed":
@@ -103,35 +102,38 @@ def draw_world(spec: World, key: str, human: ChainParams, robot: ChainParams,
     """The world of the run named ``key`` (any string that identifies it: its body, cycle,
     trajectory, condition), from the nominal ``human`` (Winter), ``robot`` and ``strap``.
 
-    Every field draws in a fixed order, so a run's world depends only on ``spec.seed``,
-    ``key`` and the distributions.  A person's segment inertias follow their masses (the
-    same radius of gyration); with ``keep_total_mass`` the segment masses are rescaled to
-    the nominal total."""
-    rng = _rng(spec.seed, key)
-    r, hu, st, se, ac = spec.robot, spec.human, spec.straps, spec.sensing, spec.actuation
-    t_robot = _scaled_chain(robot, draw_value(r.mass_factor, rng), draw_value(r.com_factor, rng),
-                            draw_value(r.inertia_factor, rng))
-    fm = draw_value(hu.mass_factor, rng)
-    if hu.keep_total_mass:
+    Every field draws from its own stream, seeded by ``spec.seed``, ``key`` and the field's
+    name: a run's world depends only on them and the distributions, and a field drawn alone
+    (the sensitivity study: :func:`effect_alone`) takes the very values it takes with every
+    other effect on.  A person's segment inertias follow their masses (the same radius of
+    gyration); with ``keep_total_mass`` the segment masses are rescaled to the nominal
+    total."""
+
+    def draw(field: str) -> np.ndarray:
+        section, name = field.split(".")
+        return draw_value(getattr(getattr(spec, section), name), _rng(spec.seed, f"{key}|{field}"))
+
+    t_robot = _scaled_chain(robot, draw("robot.mass_factor"), draw("robot.com_factor"),
+                            draw("robot.inertia_factor"))
+    fm = draw("human.mass_factor")
+    if spec.human.keep_total_mass:
         m = np.asarray(human.mass)
         fm = fm * m.sum() / float(np.dot(fm, m))
-    t_human = _scaled_chain(human, fm, draw_value(hu.com_factor, rng), fm)
-    k = draw_value(st.stiffness_factor, rng)
-    b = draw_value(st.damping_factor, rng)
-    lever = draw_value(st.lever_arm_factor, rng)
-    fric = np.concatenate([draw_value(r.viscous_friction, rng), draw_value(r.coulomb_friction, rng),
-                           [r.friction_velocity]])
-    noise = draw_value(se.torque_noise, rng)
-    bias = draw_value(se.torque_bias, rng)
-    lag = draw_value(ac.lag, rng)
+    t_human = _scaled_chain(human, fm, draw("human.com_factor"), fm)
+    k, b = draw("straps.stiffness_factor"), draw("straps.damping_factor")
+    fric = np.concatenate([draw("robot.viscous_friction"), draw("robot.coulomb_friction"),
+                           [spec.robot.friction_velocity]])
+    se, ac = spec.sensing, spec.actuation
     return WorldDraw(
         human=t_human, robot=t_robot,
-        strap=np.asarray(strap, float) * np.concatenate([k, b]), lever_factor=lever,
+        strap=np.asarray(strap, float) * np.concatenate([k, b]),
+        lever_factor=draw("straps.lever_arm_factor"),
         friction=fric, encoder_bits=se.encoder_bits, velocity=se.velocity,
-        velocity_cutoff_hz=se.velocity_cutoff_hz, torque_noise=noise, torque_bias=bias,
-        torque_bandwidth_hz=se.torque_bandwidth_hz,
+        velocity_cutoff_hz=se.velocity_cutoff_hz, torque_noise=draw("sensing.torque_noise"),
+        torque_bias=draw("sensing.torque_bias"), torque_bandwidth_hz=se.torque_bandwidth_hz,
         torque_limit=None if ac.torque_limit is None else np.asarray(ac.torque_limit, float),
-        lag=lag, delay_steps=ac.delay_steps, noise_seed=int(rng.integers(2**62)))
+        lag=draw("actuation.lag"), delay_steps=ac.delay_steps,
+        noise_seed=int(_rng(spec.seed, f"{key}|noise").integers(2**62)))
 
 
 def world_key(**identity) -> str:
@@ -298,6 +300,12 @@ class ActuatorModel:
 
 
 
+SETTINGS: dict[str, tuple[str, ...]] = {
+    "joint friction": ("robot.friction_velocity",),
+    "human model": ("human.keep_total_mass",),
+}
+"""Fields that shape an effect without being one (kept with it when it is drawn alone)."""
+
 EFFECTS: dict[str, tuple[str, ...]] = {
     "robot model": ("robot.mass_factor", "robot.com_factor", "robot.inertia_factor"),
     "joint friction": ("robot.viscous_friction", "robot.coulomb_friction"),
@@ -315,8 +323,8 @@ study: each effect alone at its size in a config's world)."""
 
 def effect_alone(world: World, effect: str) -> World:
     """``world`` with every field outside ``effect`` (:data:`EFFECTS`) at its ideal default."""
-    ideal = World(seed=world.seed)
-    fields = EFFECTS[effect]
+    ideal = World(seed=world.seed, study=world.study)
+    fields = (*EFFECTS[effect], *SETTINGS.get(effect, ()))
     parts = {}
     for section in ("robot", "human", "straps", "sensing", "actuation"):
         keep = {f.split(".")[1] for f in fields if f.startswith(section + ".")}

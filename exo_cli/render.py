@@ -99,11 +99,23 @@ def print_nmpc_bench(r: dict) -> None:
               fmt(r["observer_update_median_us"], 2), fmt(r["observer_update_p95_us"], 2),
               str(r["steps"] - 1))
     console.print(t)
+    diff = r["max_first_move_diff_Nm"]
     console.print(f"IPOPT / GN median ratio: {r['speedup_median']:.0f}×;  max |Δ first move| "
-                  f"{r['max_first_move_diff_Nm']:.2e} N·m;  GN mean iterations "
+                  f"{'n/a in a world' if diff is None else f'{diff:.2e} N·m'};  GN mean iterations "
                   f"{r['gn_iterations_mean']:.2f}, failures {r['gn_failures']};  controller step "
                   f"median {r['controller_step_median_us']:.1f} µs;  whole loop "
                   f"{r['loop_step_median_us']:.1f} µs/step")
+
+
+def print_world_bench(w: dict) -> None:
+    lp = w["loop_us"]
+    console.print(f"world ({', '.join(w['effects'])}), {w['steps']} steps × {w['repeats']}, "
+                  f"medians:")
+    console.print(f"  NMPC step: plain {w['nmpc_step_plain_us']:.1f} µs, predicting the lag and "
+                  f"the delay {w['nmpc_step_aware_us']:.1f} µs ({w['aware_over_plain']:.2f}×)")
+    console.print(f"  closed loop per step: PI {lp['ideal_pi']:.1f} µs ideal, {lp['plain_pi']:.1f} "
+                  f"µs in the world ({w['world_over_ideal_pi']:.2f}×); NMPC {lp['ideal_nmpc']:.1f} "
+                  f"→ {lp['plain_nmpc']:.1f} µs ({w['world_over_ideal_nmpc']:.2f}×)")
 
 
 def print_gen_bench(g: dict) -> None:

@@ -3,6 +3,7 @@
 NMPC: the compiled Gauss–Newton SQP's time per control step over a closed-loop run of the
 config's ``simulate`` case (at least ``min_steps`` steps), then IPOPT on the same problem
 at a sample of the states that run visited, with the largest first-move difference.
+World: what the world as it is adds per step (:func:`world_bench`).
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from exo.rollouts import generate
 from exo.schema import DisturbanceObserver
 from exo.simulator import Observation, make_case, simulate
 from exo.training import TensorRows, mse_full
+from exo.world import active_effects
 
 
 def nmpc_bench(cfg: ExoConfig, min_steps: int = 1000, ipopt_samples: int = 200) -> dict:
@@ -46,6 +48,8 @@ def nmpc_bench(cfg: ExoConfig, min_steps: int = 1000, ipopt_samples: int = 200) 
     s = run.series
     gn_t = s["solver_time"]
     step_t = s["step_time"]
+    if cfg.world is not None:  # the NMPC solved at what it sensed (and, delayed, carried)
+        s = {**s, "theta_r": s["theta_r_s"], "dtheta_r": s["dtheta_r_s"], "T_int": s["T_int_s"]}
     ip_t, diff = ipopt_replay(cfg, case, s, ipopt_samples, kernels)
     obs_t = observer_replay(cfg, case, s, kernels)
     return {
@@ -62,7 +66,8 @@ def nmpc_bench(cfg: ExoConfig, min_steps: int = 1000, ipopt_samples: int = 200) 
         "ipopt_median_us": float(np.median(ip_t) * 1e6),
         "ipopt_p95_us": float(np.percentile(ip_t, 95) * 1e6),
         "speedup_median": float(np.median(ip_t) / np.median(gn_t)),
-        "max_first_move_diff_Nm": float(np.max(diff)),
+        # in a world the replay does not rebuild the carried state: its timing only
+        "max_first_move_diff_Nm": float(np.max(diff)) if cfg.world is None else None,
         "loop_step_median_us": float(run.wall_time / run.n_steps * 1e6),
         "observer": cfg.nmpc.disturbance_observer is not None,
         "observer_update_median_us": float(np.median(obs_t) * 1e6),
@@ -188,3 +193,58 @@ def train_bench(cfg: ExoConfig, rows: int = 1_000_000, epochs: int = 3, calls: i
             "hybrid_step_us": hybrid_us,
             "hybrid_guard_range_us": guard_us["range"],
             "hybrid_guard_mahalanobis_us": guard_us["mahalanobis"]}
+
+
+REALISTIC = Path(__file__).resolve().parents[1] / "configs" / "realistic.yaml"
+
+
+def world_bench(cfg: ExoConfig, repeats: int = 5) -> dict:
+    """What the world costs per control step, measured side by side (interleaved, medians
+    over ``repeats`` runs of the ``simulate`` case): the NMPC's step that predicts with
+    the actuator's lag and the delay (``lag+delay``) against the plain one's (``none``),
+    both in the same world; and the whole closed loop's time per step in the ideal world
+    and in the world (PI alone, the cheapest controller, so the world's own sensing and
+    actuation are the largest share, and the NMPC).  The world is the config's, or
+    configs/realistic.yaml's when the config has none."""
+    from exo.config import load_config  # the realistic world when the config has none
+    from exo.controllers import make_controller
+
+    world = cfg.world or load_config(REALISTIC).world
+    n = cfg.nmpc
+    kernels = load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon,
+                           n.solver)
+    c = cfg.simulate
+    variants = {}
+    for label, known, w in (("plain", "none", world), ("actuator-aware", "lag+delay", world),
+                            ("ideal", "none", None)):
+        d = cfg.model_dump(mode="json")
+        d["world"] = None if w is None else w.model_dump(mode="json")
+        d["nmpc"]["actuator_model"] = known
+        variants[label] = validate(d)
+
+    def case_of(vc):
+        return make_case(vc, mass=c.body.mass, height=c.body.height, cycle_time=c.cycle_time,
+                         trajectory=c.trajectory, control_step=c.control_step,
+                         disturbance=c.disturbance, n_cycles=max(c.n_cycles, 2))
+
+    cases = {k: case_of(v) for k, v in variants.items()}
+    ctl = {(k, name): make_controller(name, v, kernels)
+           for k, v in variants.items() for name in ("nmpc", "pi")}
+    step_us: dict = {k: [] for k in ("plain", "actuator-aware")}
+    loop_us: dict = {(w, name): [] for w in ("ideal", "plain") for name in ("nmpc", "pi")}
+    for _ in range(repeats):
+        for k in ("plain", "actuator-aware"):
+            r = simulate(cases[k], ctl[(k, "nmpc")], kernels)
+            step_us[k].append(float(np.median(r.series["step_time"]) * 1e6))
+        for (w, name) in loop_us:
+            r = simulate(cases[w], ctl[(w, name)], kernels)
+            loop_us[(w, name)].append(r.wall_time / r.n_steps * 1e6)
+    med = {k: float(np.median(v)) for k, v in step_us.items()}
+    loop = {f"{w}_{name}": float(np.median(v)) for (w, name), v in loop_us.items()}
+    return {"cpu": cpu_model(), "repeats": repeats, "steps": cases["plain"].n_steps,
+            "effects": active_effects(world),
+            "nmpc_step_plain_us": med["plain"], "nmpc_step_aware_us": med["actuator-aware"],
+            "aware_over_plain": med["actuator-aware"] / med["plain"],
+            "loop_us": loop,
+            "world_over_ideal_pi": loop["plain_pi"] / loop["ideal_pi"],
+            "world_over_ideal_nmpc": loop["plain_nmpc"] / loop["ideal_nmpc"]}

@@ -8,6 +8,7 @@ import pytest
 from conftest import SMOKE
 
 from exo import __version__
+from exo.cache_keys import OFF_WHEN_NULL
 from exo.config import apply_overrides, content_hash, load_config, resolved_dict, validate
 from exo.errors import ExoError
 from exo.pipeline import STAGES
@@ -35,7 +36,8 @@ def test_every_registered_stage_reads_fields_the_config_has(spec, smoke_cfg):
         for part in path.split("."):
             assert part in node, (spec.name, path)
             node = node[part]
-    assert set(spec.config(smoke_cfg)) == {p.split(".")[0] for p in spec.reads}
+    off = {p for p in OFF_WHEN_NULL if tree.get(p) is None}  # left out while null
+    assert set(spec.config(smoke_cfg)) == {p.split(".")[0] for p in spec.reads} - off
 
 
 def test_publish_then_reopen_is_a_verified_cache_hit(tmp_path):
@@ -128,8 +130,9 @@ def test_the_key_covers_what_the_stage_reads_and_nothing_else(smoke_cfg):
         return validate(apply_overrides(resolved_dict(smoke_cfg), list(o)))
 
     base = cfg()
+    # nmpc.actuator_model means nothing without a world (exo.cache_keys.WITH_WORLD)
     expect = {"config": {"nmpc": {k: v for k, v in resolved_dict(base)["nmpc"].items()
-                                  if k != "solver"},
+                                  if k not in ("solver", "actuator_model")},
                          "dnn": {"epochs": base.dnn.epochs}},
               "model": "abc", "version": __version__}
     assert spec.key(base, model="abc") == content_hash(expect)

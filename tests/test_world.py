@@ -68,13 +68,27 @@ def test_an_empty_world_is_the_ideal_one_to_rounding(paper_cfg):
         assert np.allclose(world[key], ideal[key], atol=1e-5, rtol=0), key
 
 
+PAPER_GEN_DATA_KEY = "73cce2136268b806"
+"""configs/paper.yaml's gen-data key before the world existed (its cached dataset's); a
+change to paper.yaml itself moves it, and then this value with it, on purpose."""
+
+
 def test_a_null_world_is_left_out_of_every_key(paper_cfg):
-    """Adding ``world`` to what the stages read keeps every earlier artifact's key."""
-    without = tuple(r for r in PLANT_READS if r != "world")
-    assert stage_config(paper_cfg, PLANT_READS) == stage_config(paper_cfg, without)
-    assert "world" in EVAL_READS
+    """Adding ``world`` (and the fields that mean nothing without one) to what the stages
+    read keeps every earlier artifact's key; a world, or the NMPC's actuator model in one,
+    moves it."""
+    assert GEN_DATA.key(paper_cfg) == PAPER_GEN_DATA_KEY
+    none = load_config(REPO / "configs" / "paper.yaml", ["nmpc.actuator_model=none"])
+    assert GEN_DATA.key(none) == PAPER_GEN_DATA_KEY  # no world: the model is moot
+    assert "world" in EVAL_READS and "world" in PLANT_READS
     real = _with_world(paper_cfg, {"sensing": {"torque_noise": 0.5}})
     assert GEN_DATA.key(real) != GEN_DATA.key(paper_cfg)
+    real_none = _with_world(none, {"sensing": {"torque_noise": 0.5}})
+    assert GEN_DATA.key(real_none) != GEN_DATA.key(real)
+    studied = _with_world(paper_cfg, {"sensing": {"torque_noise": 0.5},
+                                      "study": {"sensitivity": False}})
+    assert GEN_DATA.key(studied) == GEN_DATA.key(real)  # evaluate's alone
+    assert stage_config(real, ("world",))["world_draws"] >= 1
 
 
 # -- sensors against their closed forms -------------------------------------------------
@@ -239,22 +253,51 @@ def test_friction_opposes_the_velocity():
                            + fric[3:6] * np.tanh(np.abs(vel) / fric[6]))
 
 
-def test_actuator_model_matches_the_plants_actuator():
-    """What the NMPC's model predicts of the delay line and the lag equals what the
-    plant's actuator does with the same commands (lag coefficients in closed form)."""
-    h, tau, d = 0.002, np.array([0.004, 0.006, 0.0]), 2
+def test_actuator_model_matches_the_plants_actuator(paper_cfg):
+    """What the NMPC's model says of the actuation equals what the plant's actuator does
+    with the same commands, step by step from a run's start: the torque on the joints, the
+    mean over the last step (against the closed form of the lag over a step), and, through
+    the delay, the torque the joints will have when the next command takes over."""
+    h, d = 0.002, 2
+    tau, limit = np.array([0.004, 0.006, 0.0]), np.array([4.0, 50.0, 50.0])
+    _, w = _draw(paper_cfg, {"actuation": {"lag": tau.tolist(), "delay_steps": d,
+                                           "torque_limit": limit.tolist()}})
+    plant = Actuator(w)
     e, beta = lag_coefficients(tau, h)
-    model = ActuatorModel(e, beta, d)
-    seq = np.random.default_rng(5).uniform(-5, 5, (30, 3))
-    plant_applied = np.zeros(3)
-    line = [np.zeros(3)] * d
-    for k in range(1, 30):
-        model.advance(seq[k - 1])
-        line = [*line, seq[k - 1]]
-        c = line.pop(0)
-        plant_applied = c + (plant_applied - c) * np.where(tau > 0, np.exp(-h / np.where(tau > 0, tau, 1)), 0)
-        assert np.allclose(model.applied, plant_applied, atol=1e-12)
-        assert np.allclose(model.pending(), line, atol=0)
+    model = ActuatorModel(e, beta, d, limit)
+    seq = np.random.default_rng(5).uniform(-6, 6, (40, 3))
+    at_step = []  # the plant's torque at each step's start (before and after its command
+    for k in range(40):  # takes over: they differ on a joint without a lag), its mean, c
+        before = plant.applied.copy()
+        c = plant.command(seq[k])
+        start = plant.applied.copy()
+        plant.advance(c, h)
+        at_step.append((start, c + (start - c) * beta, c, before))
+    for k in range(1, 40):
+        mean = model.advance(seq[k - 1])
+        assert np.allclose(mean, at_step[k - 1][1], atol=1e-12), k
+        assert np.allclose(model.applied, at_step[k][3], atol=1e-12), k
+        _, ta = model.through_delay()
+        if k + d < 40:
+            assert np.allclose(ta, at_step[k + d][3], atol=1e-12), k
+    assert np.all(np.abs([c for _, _, c, _ in at_step]) <= limit)
+
+
+def test_a_fallback_nmpc_starts_from_the_torque_already_sent(paper_cfg):
+    """An NMPC first called mid-run (the guard's fallback) takes the delay line and the
+    joints at the last command sent, not at zero."""
+    from exo.simulator import Observation
+
+    cfg = _with_world(paper_cfg, {"actuation": {"lag": 0.005, "delay_steps": 1}})
+    case = make_case(cfg, mass=75.0, height=1.75, cycle_time=2.0, trajectory=0)
+    ctl = make_controller("nmpc", cfg, None)
+    ctl.reset(case)
+    sent = np.array([30.0, -20.0, 10.0])
+    obs = Observation.make(1.0, np.array([1.5, 0.2, -0.3]), np.zeros(3), np.zeros(3),
+                           np.zeros(3), sent, case.lever_arm, case.body, case.control_step)
+    ctl.step(obs)
+    assert np.allclose(ctl.actuator.applied, sent)
+    assert all(np.allclose(c, sent) for c in ctl.actuator.line)
 
 
 def test_the_nmpc_that_models_lag_and_delay_tracks_better(paper_cfg):
@@ -360,3 +403,36 @@ def test_compiled_sensors_equal_the_python_ones(paper_cfg, kernels):
         # and T_intd = −G_e of the nominal (Winter) human at the sensed angles (Eqs. 4–7)
         g = np.array(chain_functions().G(want[0:3], case.human.vector())).ravel()
         assert np.allclose(tintd, -g, rtol=0, atol=1e-9), k
+
+
+def test_noise_of_one_run_does_not_leak_into_the_next(paper_cfg, kernels):
+    """The kernels' buffers are shared by the runs of a process: a noiseless world after a
+    noisy one reads T_int without noise (and without the last sample as a bias)."""
+    from exo.simulator import _WorldLoop
+
+    noisy = _with_world(paper_cfg, {"sensing": {"torque_noise": 2.0}})
+    quiet = _with_world(paper_cfg, {"robot": {"mass_factor": 1.1}})
+    for cfg in (noisy, quiet):
+        case = make_case(cfg, mass=75.0, height=1.75, cycle_time=2.0, trajectory=0)
+        loop = _WorldLoop(case, kernels)
+        x = np.concatenate([np.ones(3), np.zeros(3)])
+        loop.start(x, x)
+        sensed, _ = loop.sense(0, x, np.full(3, 5.0))
+    assert np.allclose(sensed[6:9], 5.0, atol=1e-12)
+
+
+def test_effects_alone_keep_their_settings_and_draws():
+    """An effect drawn alone keeps the settings that shape it, and takes the very values
+    it takes with every other effect on (each field has its own stream)."""
+    cfg = load_config(REPO / "configs" / "realistic.yaml")
+    w = cfg.world.model_copy(update={"robot": cfg.world.robot.model_copy(
+        update={"friction_velocity": 0.05})})
+    alone = effect_alone(w, "joint friction")
+    assert alone.robot.friction_velocity == 0.05
+    case = make_case(cfg, mass=75.0, height=1.75, cycle_time=2.0, trajectory=0)
+    a = draw_world(w, "run", case.human, case.robot, case.strap)
+    b = draw_world(alone, "run", case.human, case.robot, case.strap)
+    assert np.array_equal(a.friction, b.friction)
+    lag_alone = draw_world(effect_alone(w, "actuator lag"), "run", case.human, case.robot,
+                           case.strap)
+    assert np.array_equal(lag_alone.lag, a.lag)
