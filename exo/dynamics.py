@@ -117,6 +117,21 @@ def _rk4_stages(f, x, t, dt, r0, rm, r1):
     return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
+def _plant_call(f, xh, xr, tfelt, t0, h, ref, ph, strap, brain, dist, substeps: int) -> list:
+    """A plant call's outputs (:data:`PLANT_OUTPUTS`): ``substeps`` RK4 steps of ``ẋ = f(x,
+    t, ref)`` over ``[t0, t0 + h]`` from ``(xh, xr, tfelt)``, the human torque and the
+    disturbance at ``t0``, the interaction torques at the end."""
+    dt = h / substeps
+    x = ca.vertcat(xh, xr, tfelt)
+    for i in range(substeps):
+        r0, rm, r1 = (ref[9 * j:9 * j + 9] for j in (2 * i, 2 * i + 1, 2 * i + 2))
+        x = _rk4_stages(f, x, t0 + i * dt, dt, r0, rm, r1)
+    xh1, xr1, felt1 = x[0:6], x[6:12], x[12:15]
+    T_H0 = brain_torque(xh, ref[0:9], tfelt, ph, brain)
+    return [xh1, xr1, felt1, T_H0, disturbance_expr(t0, dist) * ca.DM.ones(3),
+            interaction_torque(xh1, xr1, strap), desired_interaction_torque(xr1[0:3], ph)]
+
+
 PLANT_INPUTS = ("xh", "xr", "tfelt", "t0", "h", "ref", "u", "ph", "pr", "strap", "brain",
                 "tau_s", "dist")
 PLANT_OUTPUTS = ("xh_next", "xr_next", "tfelt_next", "T_H", "d", "T_int", "T_intd")
@@ -142,19 +157,11 @@ def build_plant_step(substeps: int) -> ca.Function:
     ph, pr = _sym("ph", 12), _sym("pr", 12)
     strap, brain, tau_s = _sym("strap", 6), _sym("brain", 6), _sym("tau_s", 1)
     dist = _sym("dist", N_DIST_PARAMS)
-    dt = h / substeps
 
     def f(xx, tt, rr):
         return coupled_rhs_expr(xx, tt, u, rr, ph, pr, strap, brain, tau_s, dist)
 
-    x = ca.vertcat(xh, xr, tfelt)
-    for i in range(substeps):
-        r0, rm, r1 = (ref[9 * j:9 * j + 9] for j in (2 * i, 2 * i + 1, 2 * i + 2))
-        x = _rk4_stages(f, x, t0 + i * dt, dt, r0, rm, r1)
-    xh1, xr1, felt1 = x[0:6], x[6:12], x[12:15]
-    T_H0 = brain_torque(xh, ref[0:9], tfelt, ph, brain)
-    outs = ca.cse([xh1, xr1, felt1, T_H0, disturbance_expr(t0, dist) * ca.DM.ones(3),
-                   interaction_torque(xh1, xr1, strap), desired_interaction_torque(xr1[0:3], ph)])
+    outs = ca.cse(_plant_call(f, xh, xr, tfelt, t0, h, ref, ph, strap, brain, dist, substeps))
     return ca.Function("plant_step", [xh, xr, tfelt, t0, h, ref, u, ph, pr, strap, brain,
                                       tau_s, dist], outs, list(PLANT_INPUTS), list(PLANT_OUTPUTS))
 
@@ -185,21 +192,13 @@ def build_world_step(substeps: int) -> ca.Function:
     ph, pr = _sym("ph", 12), _sym("pr", 12)
     strap, brain, tau_s = _sym("strap", 6), _sym("brain", 6), _sym("tau_s", 1)
     dist = _sym("dist", N_DIST_PARAMS)
-    dt = h / substeps
 
     def f(xx, tt, rr):
         applied = u + (ta0 - u) * ca.exp(-rate * (tt - t0))
         return coupled_rhs_expr(xx, tt, applied - friction_torque(xx[9:12], fric), rr, ph, pr,
                                 strap, brain, tau_s, dist)
 
-    x = ca.vertcat(xh, xr, tfelt)
-    for i in range(substeps):
-        r0, rm, r1 = (ref[9 * j:9 * j + 9] for j in (2 * i, 2 * i + 1, 2 * i + 2))
-        x = _rk4_stages(f, x, t0 + i * dt, dt, r0, rm, r1)
-    xh1, xr1, felt1 = x[0:6], x[6:12], x[12:15]
-    T_H0 = brain_torque(xh, ref[0:9], tfelt, ph, brain)
-    outs = ca.cse([xh1, xr1, felt1, T_H0, disturbance_expr(t0, dist) * ca.DM.ones(3),
-                   interaction_torque(xh1, xr1, strap), desired_interaction_torque(xr1[0:3], ph),
+    outs = ca.cse([*_plant_call(f, xh, xr, tfelt, t0, h, ref, ph, strap, brain, dist, substeps),
                    u + (ta0 - u) * ca.exp(-rate * h)])
     args = [xh, xr, tfelt, t0, h, ref, u, ta0, rate, fric, ph, pr, strap, brain, tau_s, dist]
     return ca.Function("world_step", args, outs, list(WORLD_INPUTS),
