@@ -32,6 +32,7 @@ from exo.metrics import run_metrics
 from exo.parallel import imap_tasks
 from exo.progress import SILENT, Progress
 from exo.simulator import make_case, simulate
+from exo.world import active_effects, effect_alone
 
 
 @dataclass(frozen=True)
@@ -308,8 +309,6 @@ def world_study(cfg: ExoConfig, policy, input_set: str, work: Path, workers: int
     the world alone (:func:`exo.world.effect_alone`) and all of them (``sensitivity``:
     per row and controller, the cells stable and within bounds and the worst error).  Each
     part resumes from its own saved tasks."""
-    from exo.world import active_effects, effect_alone
-
     st = cfg.world.study
     out: dict = {"effects": active_effects(cfg.world)}
     if st.ideal_population:

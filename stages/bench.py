@@ -19,8 +19,14 @@ from pathlib import Path
 import numpy as np
 
 from exo.artifacts import artifacts_root
-from exo.config import ExoConfig, Guard, Hybrid, apply_overrides, validate
-from exo.controllers import GuardedController, HybridController, InputGuard, NmpcController
+from exo.config import ExoConfig, Guard, Hybrid, apply_overrides, load_config, validate
+from exo.controllers import (
+    GuardedController,
+    HybridController,
+    InputGuard,
+    NmpcController,
+    make_controller,
+)
 from exo.kernels import load_kernels
 from exo.machine import cpu_model
 from exo.network import build_mlp, input_width
@@ -206,9 +212,6 @@ def world_bench(cfg: ExoConfig, repeats: int = 5) -> dict:
     and in the world (PI alone, the cheapest controller, so the world's own sensing and
     actuation are the largest share, and the NMPC).  The world is the config's, or
     configs/realistic.yaml's when the config has none."""
-    from exo.config import load_config  # the realistic world when the config has none
-    from exo.controllers import make_controller
-
     world = cfg.world or load_config(REALISTIC).world
     n = cfg.nmpc
     kernels = load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon,

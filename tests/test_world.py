@@ -436,3 +436,35 @@ def test_effects_alone_keep_their_settings_and_draws():
     lag_alone = draw_world(effect_alone(w, "actuator lag"), "run", case.human, case.robot,
                            case.strap)
     assert np.array_equal(lag_alone.lag, a.lag)
+
+
+def test_evaluate_and_report_in_a_world(pipeline):
+    """The smoke model evaluated and reported in a small world through the CLI: the
+    population in the world and in the ideal world, each effect alone on one cell, the
+    assistance error, and the report's world section with its chart."""
+    import json
+
+    root = pipeline["root"]
+    world = ["--set", "world.actuation.lag=0.005", "--set", "world.actuation.delay_steps=1",
+             "--set", "world.sensing.torque_noise=0.3", "--set", "world.study.heights=[1.45]",
+             "--set", "world.study.bmi=[18.0]", "--set", "world.study.cycle_time=1.25"]
+    p = run_exo("evaluate", "--config", REPO / "configs" / "smoke.yaml", *world, root=root)
+    assert p.returncode == 0, p.stderr
+    folder = max((root / "evaluate").iterdir(), key=lambda f: f.stat().st_mtime)
+    m = json.loads((folder / "metrics.json").read_text())
+    w = m["world"]
+    assert w["effects"] == ["torque sensor", "actuator lag", "loop delay"]
+    assert set(w["sensitivity"]["rows"]) == {"ideal world", *w["effects"], "all together"}
+    assert w["sensitivity"]["cells"] == 1
+    assert len(w["ideal"]["cells"]) == len(m["population"]["cells"])
+    # the ideal population is the one the ideal evaluation measured: same numbers
+    ideal = json.loads((pipeline["evaluate"] / "metrics.json").read_text())["population"]
+    assert w["ideal"]["envelope"] == ideal["envelope"]
+    cell = m["population"]["cells"][0]["controllers"]["nmpc"]
+    assert cell["mean_relative_assistance_error"] is not None
+    p = run_exo("report", "--config", REPO / "configs" / "smoke.yaml", *world, root=root)
+    assert p.returncode == 0, p.stderr
+    rep = max((root / "report").iterdir(), key=lambda f: f.stat().st_mtime)
+    text = (rep / "report.md").read_text()
+    assert "## The world as it is" in text and "all together" in text
+    assert (rep / "world_sensitivity.png").stat().st_size > 10_000
