@@ -448,7 +448,9 @@ def test_evaluate_and_report_in_a_world(pipeline):
     world = ["--set", "world.actuation.lag=0.005", "--set", "world.actuation.delay_steps=1",
              "--set", "world.sensing.torque_noise=0.3", "--set", "world.study.heights=[1.45]",
              "--set", "world.study.bmi=[18.0]", "--set", "world.study.cycle_time=1.25"]
-    p = run_exo("evaluate", "--config", REPO / "configs" / "smoke.yaml", *world, root=root)
+    model = ["--model", pipeline["model"]]  # the ideal world's model, evaluated in this one
+    p = run_exo("evaluate", "--config", REPO / "configs" / "smoke.yaml", *world, *model,
+                root=root)
     assert p.returncode == 0, p.stderr
     folder = max((root / "evaluate").iterdir(), key=lambda f: f.stat().st_mtime)
     m = json.loads((folder / "metrics.json").read_text())
@@ -462,7 +464,7 @@ def test_evaluate_and_report_in_a_world(pipeline):
     assert w["ideal"]["envelope"] == ideal["envelope"]
     cell = m["population"]["cells"][0]["controllers"]["nmpc"]
     assert cell["mean_relative_assistance_error"] is not None
-    p = run_exo("report", "--config", REPO / "configs" / "smoke.yaml", *world, root=root)
+    p = run_exo("report", "--config", REPO / "configs" / "smoke.yaml", *world, *model, root=root)
     assert p.returncode == 0, p.stderr
     rep = max((root / "report").iterdir(), key=lambda f: f.stat().st_mtime)
     text = (rep / "report.md").read_text()
