@@ -230,14 +230,15 @@ def fig_sensitivity(sens: dict, path: Path) -> None:
     x = np.arange(len(labels))
     for i, name in enumerate(names):
         vals = [sens["rows"][lab][name]["within_bounds_cells"] for lab in labels]
-        ax.bar(x + (i - (len(names) - 1) / 2) * width, vals, width, label=LABELS[name])
+        bars = ax.bar(x + (i - (len(names) - 1) / 2) * width, vals, width, label=LABELS[name])
+        ax.bar_label(bars, fontsize=7, padding=1)  # a zero is a number too, not a gap
     ax.set_xticks(x)
     ax.set_xticklabels(labels, rotation=30, ha="right")
-    ax.set_ylim(0, sens["cells"] + 0.5)
+    ax.set_ylim(0, 1.35 * sens["cells"] + 0.5)  # headroom for the legend
     ax.set_ylabel(f"cells within bounds (of {sens['cells']})")
     ax.set_title(f"Each effect alone — {sens['cells']} bodies, {sens['cycle_time']:g} s squat, "
                  f"disturbance × {sens['disturbance_scale']:g}")
-    ax.legend(fontsize=8, ncol=min(len(names), 5), loc="lower left")
+    ax.legend(fontsize=8, ncol=min(len(names), 5), loc="upper center")
     fig.tight_layout()
     fig.savefig(path, dpi=DPI)
     plt.close(fig)
