@@ -342,7 +342,7 @@ class _WorldLoop:
         self.noise = ref.noise(case.n_steps)
         if self.noise is None:  # the buffer is shared by every run of this process
             sa["noise"][:] = 0.0
-        self.actuator = Actuator(w)
+        self.actuator = Actuator(w, applied=a["ta0"])  # the kernel's own buffer holds it
         a["rate"][:] = self.actuator.rate
         self.observe = kernels.observe
 
@@ -465,14 +465,12 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
         for c_i in range(nc):
             a_t0[:] = t + c_i * dt_call
             a_ref[:] = ref[k, c_i]
-            if world is not None:
-                a["ta0"][:] = act.applied
             ps()
             if c_i == 0:
                 r["T_H"][k], r["d"][k] = res["T_H"], res["d"]
             xh[:], xr[:], felt[:] = xh_next, xr_next, felt_next
             if world is not None:
-                act.applied = res["ta_next"].copy()
+                a["ta0"][:] = res["ta_next"]  # = act.applied (the same buffer)
         tint, tintd = res["T_int"].copy(), res["T_intd"].copy()
         if world is not None:
             tintd_true = tintd

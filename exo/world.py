@@ -224,30 +224,38 @@ class Actuator:
     limit, then followed by the applied torque through the lag, which the world kernel
     integrates in closed form within each plant call."""
 
-    def __init__(self, w: WorldDraw):
+    def __init__(self, w: WorldDraw, applied: np.ndarray | None = None):
+        """``applied``: the buffer that holds the torque on the joints (the world kernel's
+        ``ta0``, which the loop updates in place from its ``ta_next``); its own else."""
         self.w = w
         lag = np.asarray(w.lag, float)
         self.lagged = lag > 0
+        self.free = ~self.lagged if not self.lagged.all() else None  # joints with no lag
         self.rate = np.where(self.lagged, 1.0 / np.where(self.lagged, lag, 1.0), 0.0)
+        self.applied = np.zeros(3) if applied is None else applied
         self.reset()
 
     def reset(self) -> None:
         self.queue = deque(np.zeros(3) for _ in range(self.w.delay_steps))
-        self.applied = np.zeros(3)  # the torque on the joints now
+        self.applied[:] = 0.0  # the torque on the joints now
 
     def command(self, u: np.ndarray) -> np.ndarray:
         """The command the torque loop follows over this step, for ``u`` sent now."""
-        self.queue.append(np.array(u, float))
-        c = self.queue.popleft()
+        if self.queue:
+            self.queue.append(np.array(u, float))
+            c = self.queue.popleft()
+        else:
+            c = np.array(u, float)
         if self.w.torque_limit is not None:
             c = np.clip(c, -self.w.torque_limit, self.w.torque_limit)
-        # joints without a lag follow at once
-        self.applied = np.where(self.lagged, self.applied, c)
+        if self.free is not None:  # joints without a lag follow at once
+            self.applied[self.free] = c[self.free]
         return c
 
     def advance(self, c: np.ndarray, dt: float) -> None:
-        """The applied torque after ``dt`` under the command ``c``."""
-        self.applied = c + (self.applied - c) * np.exp(-self.rate * dt)
+        """The applied torque after ``dt`` under the command ``c`` (the closed form the
+        world kernel's ``ta_next`` evaluates)."""
+        self.applied[:] = c + (self.applied - c) * np.exp(-self.rate * dt)
 
 
 class ActuatorModel:
