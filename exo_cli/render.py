@@ -113,9 +113,13 @@ def print_world_bench(w: dict) -> None:
                   f"medians:")
     console.print(f"  NMPC step: plain {w['nmpc_step_plain_us']:.1f} µs, predicting the lag and "
                   f"the delay {w['nmpc_step_aware_us']:.1f} µs ({w['aware_over_plain']:.2f}×)")
-    console.print(f"  closed loop per step: PI {lp['ideal_pi']:.1f} µs ideal, {lp['plain_pi']:.1f} "
-                  f"µs in the world ({w['world_over_ideal_pi']:.2f}×); NMPC {lp['ideal_nmpc']:.1f} "
-                  f"→ {lp['plain_nmpc']:.1f} µs ({w['world_over_ideal_nmpc']:.2f}×)")
+    pc = w["plant_calls"]
+    console.print(f"  closed loop per step, sensors and actuator alone: PI {lp['ideal_pi']:.1f} → "
+                  f"{lp['io_pi']:.1f} µs ({w['io_over_ideal_pi']:.2f}×), NMPC {lp['ideal_nmpc']:.1f} "
+                  f"→ {lp['io_nmpc']:.1f} µs ({w['io_over_ideal_nmpc']:.2f}×)")
+    console.print(f"  the whole world (its true plant takes {pc['plain']} plant calls a step, the "
+                  f"ideal {pc['ideal']}): PI {lp['plain_pi']:.1f} µs ({w['world_over_ideal_pi']:.2f}×), "
+                  f"NMPC {lp['plain_nmpc']:.1f} µs ({w['world_over_ideal_nmpc']:.2f}×)")
 
 
 def print_gen_bench(g: dict) -> None:

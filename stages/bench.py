@@ -34,7 +34,7 @@ from exo.nmpc import GaussNewtonSolver, ipopt_replay
 from exo.nmpc_problem import NmpcProblem
 from exo.policy import CPolicy, NumpyPolicy
 from exo.rollouts import generate
-from exo.schema import DisturbanceObserver
+from exo.schema import DisturbanceObserver, World
 from exo.simulator import Observation, make_case, simulate
 from exo.training import TensorRows, mse_full
 from exo.world import active_effects
@@ -208,18 +208,21 @@ def world_bench(cfg: ExoConfig, repeats: int = 5) -> dict:
     """What the world costs per control step, measured side by side (interleaved, medians
     over ``repeats`` runs of the ``simulate`` case): the NMPC's step that predicts with
     the actuator's lag and the delay (``lag+delay``) against the plain one's (``none``),
-    both in the same world; and the whole closed loop's time per step in the ideal world
-    and in the world (PI alone, the cheapest controller, so the world's own sensing and
-    actuation are the largest share, and the NMPC).  The world is the config's, or
-    configs/realistic.yaml's when the config has none."""
+    both in the same world; and the whole closed loop's time per step in the ideal world,
+    in the world with its sensors and actuator alone, and in the whole world (PI alone, the
+    cheapest controller, so the world's own cost is the largest share, and the NMPC).  The
+    world is the config's, or configs/realistic.yaml's when the config has none."""
     world = cfg.world or load_config(REALISTIC).world
     n = cfg.nmpc
     kernels = load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon,
                            n.solver)
     c = cfg.simulate
+    # the sensors and the actuator alone: no model error, whose stiffer true plant (a
+    # smoothed Coulomb friction) takes more integration steps, a cost of the plant itself
+    io_only = World(seed=world.seed, sensing=world.sensing, actuation=world.actuation)
     variants = {}
     for label, known, w in (("plain", "none", world), ("actuator-aware", "lag+delay", world),
-                            ("ideal", "none", None)):
+                            ("ideal", "none", None), ("io", "none", io_only)):
         d = cfg.model_dump(mode="json")
         d["world"] = None if w is None else w.model_dump(mode="json")
         d["nmpc"]["actuator_model"] = known
@@ -234,7 +237,7 @@ def world_bench(cfg: ExoConfig, repeats: int = 5) -> dict:
     ctl = {(k, name): make_controller(name, v, kernels)
            for k, v in variants.items() for name in ("nmpc", "pi")}
     step_us: dict = {k: [] for k in ("plain", "actuator-aware")}
-    loop_us: dict = {(w, name): [] for w in ("ideal", "plain") for name in ("nmpc", "pi")}
+    loop_us: dict = {(w, name): [] for w in ("ideal", "plain", "io") for name in ("nmpc", "pi")}
     for _ in range(repeats):
         for k in ("plain", "actuator-aware"):
             r = simulate(cases[k], ctl[(k, "nmpc")], kernels)
@@ -249,5 +252,8 @@ def world_bench(cfg: ExoConfig, repeats: int = 5) -> dict:
             "nmpc_step_plain_us": med["plain"], "nmpc_step_aware_us": med["actuator-aware"],
             "aware_over_plain": med["actuator-aware"] / med["plain"],
             "loop_us": loop,
+            "plant_calls": {k: cases[k].plant_calls for k in ("ideal", "plain", "io")},
             "world_over_ideal_pi": loop["plain_pi"] / loop["ideal_pi"],
-            "world_over_ideal_nmpc": loop["plain_nmpc"] / loop["ideal_nmpc"]}
+            "world_over_ideal_nmpc": loop["plain_nmpc"] / loop["ideal_nmpc"],
+            "io_over_ideal_pi": loop["io_pi"] / loop["ideal_pi"],
+            "io_over_ideal_nmpc": loop["io_nmpc"] / loop["ideal_nmpc"]}
