@@ -450,7 +450,9 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
         r["theta_h"][k], r["dtheta_h"][k] = xh[0:3], xh[3:6]
         r["theta_r"][k], r["dtheta_r"][k] = xr[0:3], xr[3:6]
         r["T_int"][k], r["T_intd"][k] = tint, tintd
-        r["F_int"][k], r["F_intd"][k] = tint / lever, obs.fintd
+        # the true strap force (the observation's is the sensed one in a world)
+        r["F_int"][k] = obs.fint if world is None else tint / lever
+        r["F_intd"][k] = obs.fintd
         r["T_R"][k] = u
         r["theta_ref"][k] = ref[k, 0, 0:3]
         if world is None:

@@ -81,6 +81,12 @@ def print_simulation(s: dict) -> None:
         console.print("T_R smoothness (ankle / knee / hip): moves reversing with |Δu| > 1 N·m "
                       + " / ".join(f"{x:.1f}" for x in rev) + " %, power above 5 Hz "
                       + " / ".join(f"{x:.1f}" for x in hf) + " %")
+    if "rms_assistance_error" in s:  # in a world: against the true person's T_intd
+        console.print("in this world T_intd is the controllers' Winter model at the sensed angles;"
+                      " against the true person's, RMS(T_int − T_intd) is "
+                      + " / ".join(f"{x:.2f}" for x in s["rms_assistance_error"]) + " N·m ("
+                      + " / ".join(f"{100 * x:.1f}" for x in s["relative_assistance_error"])
+                      + " % of its RMS)")
     if "solve_time_median_us" in s:
         console.print(f"NMPC solve ({s.get('kernels')}): median {s['solve_time_median_us']:.1f} µs, "
                       f"p95 {s['solve_time_p95_us']:.1f} µs, mean iterations "
