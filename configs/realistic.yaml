@@ -9,9 +9,10 @@ name: realistic
 
 nmpc:                       # the expert for this world (docs/world.md, "The expert"):
   r2: 4.0e-5                # 4 × paper: with one step of loop delay the paper's move
-                            # weight rings the force loop (ankle 43 % on a 2.0 m body)
+                            # weight rings the force loop (7 of 20 probe runs within bounds
+                            # against 15: docs/world_expert.py)
   actuator_model: delay     # carry the state over the delay; the lag-aware prediction
-                            # (lag+delay) tracks worse here: 41 % against 19 %
+                            # (lag+delay) tracks worse here: 3 of 20 against 15
 hybrid:
   ki: 0.06                  # ½ paper: its integral rings with the lag and the delay
 

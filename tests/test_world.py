@@ -301,9 +301,9 @@ def test_a_fallback_nmpc_starts_from_the_torque_already_sent(paper_cfg):
 
 
 def test_the_nmpc_that_models_lag_and_delay_tracks_better(paper_cfg):
-    """In a world with a 8 ms torque lag and one step of delay, the NMPC that predicts
+    """In a world with an 8 ms torque lag and one step of delay, the NMPC that predicts
     with both tracks better than the one that predicts as if there were neither (measured:
-    ankle 100 % → 30 % of RMS T_intd on the tall heavy body, the paper's r2)."""
+    ankle 150 % → 18 % of RMS T_intd on the tall heavy body, the paper's r2)."""
     world = {"actuation": {"lag": 0.008, "delay_steps": 1}}
     err = {}
     for aware in (True, False):
