@@ -100,9 +100,8 @@ class GaussNewtonSolver:
         else:
             self._rj = self.kernels.nmpc_rj
             self._tg = self.kernels.nmpc_target
-            rj = self._rj.arg
-            rj["h"][:], rj["pr"][:], rj["w"][:], rj["r2s"][:] = problem.control_step, pr, w, r2s
-            rj["lag"][:] = problem.lag
+            # written before each solve: the kernels' buffers are shared by every solver
+            self._rj_consts = (problem.control_step, pr, w, r2s, np.asarray(problem.lag))
         self._update = getattr(self.kernels.lib, "exo_observer_update", None)
         if self._update is not None:
             self._update.argtypes = [ctypes.c_void_p] * 3
@@ -211,10 +210,8 @@ class GaussNewtonSolver:
 
     def _solve_python(self) -> None:
         p, s, z = self.problem, self._in, self._z
-        rj = self._rj.arg  # the kernels' buffers are shared: this problem's constants, each solve
-        w, r2s = p.sqrt_weights()
-        rj["h"][:], rj["pr"][:], rj["w"][:], rj["r2s"][:] = p.control_step, p.robot.vector(), w, r2s
-        rj["lag"][:] = p.lag
+        rj = self._rj.arg
+        rj["h"][:], rj["pr"][:], rj["w"][:], rj["r2s"][:], rj["lag"][:] = self._rj_consts
         tg = self._tg.arg
         tg["x0"][:], tg["tint"][:], tg["tintd"][:] = s["x0"], s["tint"], s["tintd"]
         tg["c1"][:], tg["c2"][:], tg["lever"][:] = p.c1, p.c2, p.lever_arm
