@@ -53,10 +53,23 @@ from exo.dynamics import (
     build_world_step,
 )
 from exo.errors import ExoError
-from exo.layout import LINE_SEARCH, NMPC_OBSERVER, NMPC_OUT, NMPC_STAT, NMPC_STEP, c_header
+from exo.layout import (
+    HYBRID_OUT,
+    LINE_SEARCH,
+    NMPC_OBSERVER,
+    NMPC_OUT,
+    NMPC_STAT,
+    NMPC_STEP,
+    OBS,
+    PI_PAR,
+    c_header,
+)
 from exo.nmpc_problem import build_nmpc_observer, build_nmpc_residual, build_nmpc_target
 
 CSRC = Path(__file__).parent / "csrc"
+LOOP_SOURCES = (CSRC / "gnsqp.c", CSRC / "policy.c", CSRC / "loop.c")
+"""The hand-written C of the loop's library: the NMPC's solver, the learned controllers
+and the closed loop that drives them (with the generated functions)."""
 CFLAGS = ["-O2", "-fPIC", "-shared", "-std=c99"]
 LIBRARY = "libexo.so"
 RECORD = "build.json"
@@ -275,14 +288,30 @@ def _functions(substeps: int, P: int, M: int) -> list[ca.Function]:
             build_world_step(substeps), build_world_sense()]
 
 
+def _io_indices(tag: str, f: ca.Function) -> list[str]:
+    """``#define EXO_<tag>_<NAME> i`` for each input and output of ``f`` (the loop writes
+    and reads them through the function's argument and result arrays), and the size of
+    each input as ``EXO_<tag>_<NAME>_SIZE``."""
+    out = [f"#define EXO_{tag}_{n.upper()} {i}" for i, n in enumerate(f.name_in())]
+    out += [f"#define EXO_{tag}_{n.upper()}_SIZE {f.nnz_in(i)}" for i, n in enumerate(f.name_in())]
+    return out + [f"#define EXO_{tag}_{n.upper()} {i}" for i, n in enumerate(f.name_out())]
+
+
 def _nmpc_dims(funcs: list[ca.Function], P: int, M: int) -> str:
     rj, tg, ob = funcs[3], funcs[4], funcs[5]
     dims = [f"#define EXO_NZ {3 * M}", f"#define EXO_NR {6 * P + 3 * M}"]
     for tag, f in (("RJ", rj), ("TG", tg), ("OB", ob)):
         dims += [f"#define EXO_{tag}_SZ_ARG {f.sz_arg()}", f"#define EXO_{tag}_SZ_RES {f.sz_res()}",
                  f"#define EXO_{tag}_SZ_IW {f.sz_iw()}", f"#define EXO_{tag}_SZ_W {f.sz_w()}"]
+    plant, world = funcs[0], funcs[6]
+    # the loop (csrc/loop.c) drives plant_step and world_step through the same indices:
+    # their leading inputs (xh, xr, tfelt, t0, h, ref, u) and the plant's outputs
+    if (world.name_in()[:7] != plant.name_in()[:7]
+            or world.name_out()[:len(plant.name_out())] != plant.name_out()):
+        raise RuntimeError("plant_step and world_step no longer share their leading inputs")
+    dims += _io_indices("PS", world) + _io_indices("WS", funcs[7])
     return "\n".join(dims) + "\n" + c_header(NMPC_STAT, NMPC_STEP, NMPC_OUT, NMPC_OBSERVER,
-                                                constants=LINE_SEARCH)
+                                                OBS, PI_PAR, HYBRID_OUT, constants=LINE_SEARCH)
 
 
 def compile_functions(funcs: list[ca.Function], subdir: str, extra_sources: tuple[Path, ...] = (),
@@ -417,14 +446,14 @@ def library_cached(substeps: int, P: int, M: int, root: Path | None = None) -> b
     if find_compiler() is None:
         return True  # nothing to compile: the interpreted kernels load at once
     funcs = _functions(substeps, P, M)
-    return compile_functions(funcs, "kernels", (CSRC / "gnsqp.c",), _nmpc_dims(funcs, P, M),
+    return compile_functions(funcs, "kernels", LOOP_SOURCES, _nmpc_dims(funcs, P, M),
                              root, dry_run=True) is not None
 
 
 def build_library(substeps: int, P: int, M: int, root: Path | None = None) -> Path:
     """Generate, compile and cache the loop's shared library; return its path."""
     funcs = _functions(substeps, P, M)
-    return compile_functions(funcs, "kernels", (CSRC / "gnsqp.c",), _nmpc_dims(funcs, P, M), root)
+    return compile_functions(funcs, "kernels", LOOP_SOURCES, _nmpc_dims(funcs, P, M), root)
 
 
 @lru_cache(maxsize=8)
@@ -434,7 +463,7 @@ def load_kernels(substeps: int, P: int, M: int, mode: str = "auto") -> Kernels:
     lib = None
     if mode in ("auto", "compiled"):
         try:
-            lib = load_library(funcs, "kernels", (CSRC / "gnsqp.c",), _nmpc_dims(funcs, P, M))
+            lib = load_library(funcs, "kernels", LOOP_SOURCES, _nmpc_dims(funcs, P, M))
         except CompilerMissing:
             if mode == "compiled":
                 raise

@@ -372,8 +372,54 @@ class _WorldLoop:
         return fn.res["sensed"], fn.res["tintd"]
 
 
-def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | None = None
-             ) -> RunResult:
+ENGINES = ("auto", "compiled", "python")
+"""How :func:`simulate` runs the loop: ``compiled`` (one C call per run, ``csrc/loop.c``),
+``python`` (the reference, step by step here) or ``auto`` (compiled when the kernels are
+compiled and the controller has a C twin, else Python)."""
+
+
+@dataclass
+class LoopState:
+    """One run, set up (the plant at t = 0, the world, the controller reset, the series
+    allocated) for either engine: what the loop reads and writes."""
+
+    case: SimCase
+    kernels: Kernels
+    controller: Controller
+    ref: np.ndarray  # _reference_table
+    plant: object  # the plant call in use: plant_step, or world_step in a world
+    world: _WorldLoop | None
+    tint: np.ndarray  # T_int and T_intd at the step about to run
+    tintd: np.ndarray
+    tintd_true: np.ndarray | None  # the true person's T_intd (a world's)
+    rec: dict[str, np.ndarray]
+    has_parts: bool
+    consts: np.ndarray  # the observation's (mass, height, control step)
+
+
+def setup_run(case: SimCase, controller: Controller, kernels: Kernels) -> LoopState:
+    """Put the plant at t = 0 and reset ``controller`` for a run of ``case``."""
+    ref = _reference_table(case)
+    ps = kernels.plant_step
+    tint, tintd = _start(case, kernels, ref)
+    world = None if case.world is None else _WorldLoop(case, kernels)
+    tintd_true = None
+    if world is not None:  # the true plant: its own kernel, from the same initial state
+        a = ps.arg
+        ws = world.step_fn
+        ws.arg["xh"][:], ws.arg["xr"][:] = a["xh"], a["xr"]
+        tint, tintd_true = world.start(ws.arg["xh"], ws.arg["xr"])
+        ws.arg["tfelt"][:] = tint
+        ps = ws
+    controller.reset(case)
+    has_parts = controller.last_parts is not None  # PI controllers: base, P, I
+    rec = _recorder(case.n_steps, has_parts, world is not None)
+    return LoopState(case, kernels, controller, ref, ps, world, tint, tintd, tintd_true, rec,
+                     has_parts, np.array([*case.body, case.control_step]))
+
+
+def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | None = None,
+             engine: str = "auto") -> RunResult:
     """Run one case; ``controller=None`` simulates the human alone (no robot, no straps).
 
     In a world (``case.world``), the controller reads the sensors and its own human
@@ -381,7 +427,12 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
     records besides the true series the sensed ones (``theta_r_s``, ``dtheta_r_s``,
     ``T_int_s``), the torque on the joints at each step's start (``T_applied``) and the
     true person's T_intd (``T_intd_true``); ``T_intd`` is then the controller's target.
+
+    ``engine`` (:data:`ENGINES`): the compiled loop and the Python one give the same
+    series bit for bit (the tests hold them to it); only the timings differ.
     """
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {', '.join(ENGINES)} (got {engine!r})")
     # the plant does not depend on the NMPC's horizons: any bundle with these substeps will do
     kernels = (kernels or (controller.kernels if controller is not None else None)
                or load_kernels(case.substeps, 3, 3))
@@ -389,48 +440,62 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
         raise ValueError("kernels were built for another number of substeps")
     if controller is None:
         return _simulate_human_alone(case, kernels)
+    from exo import compiled_loop  # the C twins of the controllers (imports exo.controllers)
+
+    state = setup_run(case, controller, kernels)
+    wall0 = time.perf_counter()
+    native = None
+    if engine != "python" and kernels.mode == "compiled":
+        native = compiled_loop.prepare(state)
+    if native is None and engine == "compiled":
+        raise ValueError(f"no compiled loop for controller {controller.name!r} "
+                         f"(kernels {kernels.mode}); use engine='python'")
+    k = native.run() if native is not None else _python_steps(state)
+    wall = time.perf_counter() - wall0
+    outcome, reason = "ok", ""
+    if k < case.n_steps:
+        a = state.plant.arg
+        t = k * case.control_step
+        reason = (_divergence(a["xh"][0:3], case, "human", t)
+                  or _divergence(a["xr"][0:3], case, "robot", t))
+        outcome = "diverged"
+    series = {key: val[:k] for key, val in state.rec.items()}
+    series["t"] = np.arange(case.n_steps)[:k] * case.control_step
+    meta = controller.run_meta()
+    if state.world is not None:
+        meta = {**meta, "world": case.world.summary()}
+    return RunResult(series, outcome, reason, wall, controller.name, meta)
+
+
+def _python_steps(state: LoopState) -> int:
+    """The loop in Python (the reference of ``csrc/loop.c``); returns the number of steps
+    run (fewer than the case's when a state left the joint limits or turned non-finite)."""
+    case, controller, rec, world, ref = (state.case, state.controller, state.rec, state.world,
+                                         state.ref)
     n, h = case.n_steps, case.control_step
-    ref = _reference_table(case)
     t_arr = np.arange(n) * h
-    ps = kernels.plant_step
+    ps = state.plant
     a, res = ps.arg, ps.res
     xh, xr, felt = a["xh"], a["xr"], a["tfelt"]
-    tint, tintd = _start(case, kernels, ref)
-    world = None if case.world is None else _WorldLoop(case, kernels)
-    if world is not None:  # the true plant: its own kernel, from the same initial state
-        ws = world.step_fn
-        ws.arg["xh"][:], ws.arg["xr"][:] = xh, xr
-        a, res = ws.arg, ws.res
-        xh, xr, felt = a["xh"], a["xr"], a["tfelt"]
-        tint, tintd_true = world.start(xh, xr)
-        felt[:] = tint
-        ps = ws
+    tint, tintd, tintd_true = state.tint, state.tintd, state.tintd_true
     a_t0, a_ref, a_u = a["t0"], a["ref"], a["u"]
     xh_next, xr_next, felt_next = res["xh_next"], res["xr_next"], res["tfelt_next"]
     nc = case.plant_calls
     dt_call = h / nc
     tr_prev = np.zeros(3)
     lever = case.lever_arm
-    consts = np.array([*case.body, h])  # the observation's (mass, height, control step)
-    controller.reset(case)
-    has_parts = controller.last_parts is not None  # PI controllers: base, P, I
-    rec = _recorder(n, has_parts, world is not None)
+    consts = state.consts
+    has_parts = state.has_parts
     status, iters = rec["solver_status"], rec["solver_iterations"]
     solve_time, step_time = rec["solver_time"], rec["step_time"]
-    outcome, reason = "ok", ""
     lo6, hi6 = np.tile(case.lower, 2), np.tile(case.upper, 2)
     both = np.zeros(6)
-    wall0 = time.perf_counter()
-    k = 0
     for k in range(n):
         t = t_arr[k]
-        # one vectorised test per step (NaN fails it too); the reason only when it fails
+        # one vectorised test per step (NaN fails it too); the reason comes after
         both[0:3], both[3:6] = xh[0:3], xr[0:3]
         if not np.logical_and(lo6 <= both, both <= hi6).all():
-            reason = (_divergence(xh[0:3], case, "human", t)
-                      or _divergence(xr[0:3], case, "robot", t))
-            outcome = "diverged"
-            break
+            return k
         if world is None:
             vec = np.concatenate((xr, tint, tintd, tr_prev, consts))
         else:
@@ -477,15 +542,7 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
         if world is not None:
             tintd_true = tintd
         tr_prev = np.array(u, float)
-    else:
-        k = n
-    wall = time.perf_counter() - wall0
-    series = {key: val[:k] for key, val in rec.items()}
-    series["t"] = t_arr[:k]
-    meta = controller.run_meta()
-    if world is not None:
-        meta = {**meta, "world": case.world.summary()}
-    return RunResult(series, outcome, reason, wall, controller.name, meta)
+    return n
 
 
 def _simulate_human_alone(case: SimCase, kernels: Kernels) -> RunResult:

@@ -1,0 +1,402 @@
+/*
+ * The closed loop in C: one call runs a whole rollout (exo/simulator.py's Python loop,
+ * which stays as the reference, step for step and operation for operation, so the two
+ * give the same series bit for bit).
+ *
+ * Each control step k: the divergence test on the joint angles; the observation (the
+ * robot's state and T_int, or in a world what the sensors read, with the nominal human's
+ * T_intd); the controller's step, timed; the recording; the command through the world's
+ * actuator (delay line, torque limit, joints without a lag following at once); the
+ * plant's calls (the generated plant_step or world_step), each with its reference row.
+ *
+ * The controllers are those of exo/controllers.py, as a tree of exo_ctl nodes: the NMPC
+ * (gnsqp.c's solve, offset-free or not), Eq. 10's PI on an NMPC or on nothing, the
+ * network alone and the hybrid (policy.c), the guard around a learned one with its NMPC
+ * fallback or the held torque, and DAgger's labeller (the learner drives, the NMPC
+ * labels).  Python fills every buffer (its controllers' own: their reset has run) and
+ * reads them back; this file allocates nothing.  Not thread-safe (gnsqp.c's statics).
+ */
+#define _POSIX_C_SOURCE 199309L
+#include <math.h>
+#include <string.h>
+#include <time.h>
+#include "exo_dims.h"
+#include "exo_generated.h"
+
+int exo_nmpc_solve(const double *stat, const double *step, double *z, double *out);
+int exo_nmpc_solve_offset_free(const double *stat, double *step, double *z, double *out,
+                               double *ob);
+int exo_pi_step(const double *O, const double *tint, const double *tintd, const double *par,
+                double *s, double *prev, double *out);
+int exo_mlp_limited(const int *sizes, int n_layers, const double *params, const double *x,
+                    double *y, double *work, double rate, double *prev);
+int exo_hybrid_step(const int *sizes, int n_layers, const double *params, const double *x,
+                    const double *par, double *s, double *prev, double *out, double *work);
+int exo_guard(int kind, int n, const double *x, const double *p, double limit);
+
+enum { CTL_NMPC = 0, CTL_PI = 1, CTL_DNN = 2, CTL_HYBRID = 3, CTL_GUARD = 4, CTL_LABELS = 5 };
+
+/* One generated function with its argument and result pointers (set up by Python:
+ * exo.kernels.CompiledCall), so the loop writes its inputs in place. */
+typedef struct {
+    const double **arg;
+    double **res;
+    casadi_int *iw;
+    double *w;
+} exo_fn;
+
+typedef struct exo_ctl exo_ctl;
+struct exo_ctl {
+    int kind;
+    /* the NMPC: its solver's buffers; ob NULL without the disturbance observer */
+    double *stat, *step, *z, *nout, *ob;
+    int recorded; /* the observer holds a state to learn from */
+    int last_k;   /* the last step this NMPC ran (-2: none yet) */
+    /* PI (base NULL: PI alone), the network, the hybrid */
+    exo_ctl *base;
+    double *par, *s, *O, *hout; /* PI parameters, sum, base output, (T, O, P, I) */
+    double *prev;               /* the move bound's last output */
+    double rate;                /* the move bound, N·m per step */
+    int has_rate;               /* PI: the bound is on (numpy's prev + clip(T - prev)) */
+    const int *sizes;
+    int n_layers;
+    const double *params;
+    double *x, *y, *work;
+    const long long *index; /* the network's inputs in the observation */
+    int n_in;
+    /* the guard */
+    exo_ctl *inner, *fallback;
+    int guard_kind;
+    const double *gpar;
+    double glimit;
+    int fired, firing;
+    /* the labeller */
+    exo_ctl *expert;
+    double *labels; /* n x 3 */
+    /* the last step's diagnostics */
+    int solved, status, iterations;
+    double solve_time;
+    int has_parts;
+    double parts[9]; /* O, P, I */
+};
+
+typedef struct {
+    double *theta_h, *dtheta_h, *theta_r, *dtheta_r, *T_int, *T_intd, *F_int, *F_intd, *T_R,
+        *T_H, *d, *theta_ref;
+    double *O, *P, *I;                                              /* NULL: no split */
+    double *theta_r_s, *dtheta_r_s, *T_int_s, *T_applied, *T_intd_true; /* NULL: ideal */
+    signed char *status;
+    short *iterations;
+    double *solve_time, *step_time;
+} exo_rec;
+
+typedef struct {
+    int n, nc, nref;
+    const double *ref; /* n x nc x nref */
+    double h;
+    double lo[6], hi[6]; /* human then robot joint limits */
+    double lever[3];
+    double consts[3]; /* the observation's (mass, height, control step) */
+    double *tint, *tintd, *tintd_true; /* at t = 0 in; the last step's out */
+    exo_fn plant;
+    /* the world (world 0: ideal) */
+    int world;
+    exo_fn sense;
+    const double *noise; /* n x 9, NULL: none */
+    int delay;
+    double *queue; /* 3 x delay, the commands in the delay line (oldest at head) */
+    int has_limit;
+    double tlim[3];
+    int free_joint[3];
+    double *applied; /* the torque on the joints: world_step's ta0 */
+} exo_loop;
+
+static double now(void) {
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
+
+static void copy3(double *dst, const double *src) { memcpy(dst, src, 3 * sizeof(double)); }
+
+static void no_solve(exo_ctl *c) { c->solved = 0; }
+
+/* NmpcController.step with GaussNewtonSolver.solve (applied NULL: the observation's
+ * previous T_R). */
+static void nmpc_step(exo_ctl *c, int k, const double *obs, const double *applied, double *u) {
+    double *st = c->step;
+    int follows = c->last_k == k - 1;
+    c->last_k = k;
+    memcpy(st + EXO_STEP_X0, obs + EXO_OBS_THETA, 6 * sizeof(double));
+    copy3(st + EXO_STEP_UPREV, obs + EXO_OBS_TR_PREV);
+    copy3(st + EXO_STEP_TINT, obs + EXO_OBS_TINT);
+    copy3(st + EXO_STEP_TINTD, obs + EXO_OBS_TINTD);
+    if (c->ob == NULL) {
+        copy3(st + EXO_STEP_TPRED, st + EXO_STEP_TINT);
+    } else {
+        copy3(st + EXO_STEP_APPLIED, applied ? applied : st + EXO_STEP_UPREV);
+        c->ob[EXO_OBSERVER_FOLLOWS] = (follows && c->recorded) ? 1.0 : 0.0;
+        c->recorded = 1;
+    }
+    for (int i = 0; i < EXO_NZ - 3; ++i) c->z[i] = c->z[i + 3];
+    for (int i = EXO_NZ - 3; i < EXO_NZ; ++i) c->z[i] = 0.0;
+    double t0 = now();
+    if (c->ob == NULL)
+        exo_nmpc_solve(c->stat, st, c->z, c->nout);
+    else
+        exo_nmpc_solve_offset_free(c->stat, st, c->z, c->nout, c->ob);
+    c->solve_time = now() - t0;
+    c->solved = 1;
+    c->status = (int)c->nout[EXO_OUT_STATUS];
+    c->iterations = (int)c->nout[EXO_OUT_ITERATIONS];
+    copy3(u, c->nout + EXO_OUT_U0);
+}
+
+/* NmpcController.cold_start: zero moves, the estimator as after its reset. */
+static void nmpc_cold_start(exo_ctl *c) {
+    for (int i = 0; i < EXO_NZ; ++i) c->z[i] = 0.0;
+    if (c->ob != NULL) {
+        for (int i = 0; i < 6; ++i) c->ob[EXO_OBSERVER_XP + i] = 0.0;
+        for (int i = 0; i < 3; ++i) c->ob[EXO_OBSERVER_TP + i] = c->ob[EXO_OBSERVER_DH + i] = 0.0;
+        c->ob[EXO_OBSERVER_FOLLOWS] = 0.0;
+        c->recorded = 0;
+    }
+}
+
+static void gather(exo_ctl *c, const double *obs) {
+    for (int i = 0; i < c->n_in; ++i) c->x[i] = obs[c->index[i]];
+}
+
+static void ctl_step(exo_ctl *c, int k, const double *obs, double *u);
+
+/* PiOnBase.step: the base sees its own last output as the previous T_R; its estimate
+ * learns from the torque really applied. */
+static void pi_step(exo_ctl *c, int k, const double *obs, double *u) {
+    if (c->base != NULL) {
+        double own[EXO_OBS_SIZE];
+        memcpy(own, obs, sizeof own);
+        copy3(own + EXO_OBS_TR_PREV, c->O);
+        nmpc_step(c->base, k, own, obs + EXO_OBS_TR_PREV, c->O);
+        c->solved = 1;
+        c->status = c->base->status;
+        c->iterations = c->base->iterations;
+        c->solve_time = c->base->solve_time;
+    } else {
+        no_solve(c);
+    }
+    exo_pi_step(c->O, obs + EXO_OBS_TINT, obs + EXO_OBS_TINTD, c->par, c->s, NULL, c->hout);
+    copy3(c->parts, c->O);
+    copy3(c->parts + 3, c->hout + EXO_HYB_P);
+    copy3(c->parts + 6, c->hout + EXO_HYB_I);
+    for (int j = 0; j < 3; ++j) {
+        double T = c->hout[EXO_HYB_T_R + j];
+        if (c->has_rate) { /* numpy's prev + clip(T - prev, -rate, rate) */
+            double d = T - c->prev[j];
+            if (d < -c->rate) d = -c->rate;
+            if (d > c->rate) d = c->rate;
+            T = c->prev[j] + d;
+        }
+        c->prev[j] = T;
+        u[j] = T;
+    }
+}
+
+static void guard_step(exo_ctl *c, int k, const double *obs, double *u) {
+    exo_ctl *in = c->inner;
+    gather(in, obs);
+    if (!exo_guard(c->guard_kind, in->n_in, in->x, c->gpar, c->glimit)) {
+        c->firing = 0;
+        ctl_step(in, k, obs, u);
+        no_solve(c);
+        if (c->has_parts) memcpy(c->parts, in->parts, sizeof c->parts);
+        return;
+    }
+    c->fired += 1;
+    if (c->fallback != NULL) {
+        if (!c->firing) nmpc_cold_start(c->fallback);
+        nmpc_step(c->fallback, k, obs, NULL, u);
+        c->solved = 1;
+        c->status = c->fallback->status;
+        c->iterations = c->fallback->iterations;
+        c->solve_time = c->fallback->solve_time;
+    } else {
+        copy3(u, obs + EXO_OBS_TR_PREV);
+        no_solve(c);
+    }
+    c->firing = 1;
+    copy3(in->prev, u); /* the learner's move bound starts from what was applied */
+    if (c->has_parts) {
+        copy3(c->parts, u);
+        for (int i = 3; i < 9; ++i) c->parts[i] = 0.0;
+    }
+}
+
+static void ctl_step(exo_ctl *c, int k, const double *obs, double *u) {
+    switch (c->kind) {
+    case CTL_NMPC:
+        nmpc_step(c, k, obs, NULL, u);
+        break;
+    case CTL_PI:
+        pi_step(c, k, obs, u);
+        break;
+    case CTL_DNN:
+        gather(c, obs);
+        exo_mlp_limited(c->sizes, c->n_layers, c->params, c->x, c->y, c->work, c->rate, c->prev);
+        copy3(u, c->y);
+        no_solve(c);
+        break;
+    case CTL_HYBRID:
+        gather(c, obs);
+        exo_hybrid_step(c->sizes, c->n_layers, c->params, c->x, c->par, c->s, c->prev, c->hout,
+                        c->work);
+        copy3(u, c->hout + EXO_HYB_T_R);
+        copy3(c->parts, c->hout + EXO_HYB_O);
+        copy3(c->parts + 3, c->hout + EXO_HYB_P);
+        copy3(c->parts + 6, c->hout + EXO_HYB_I);
+        no_solve(c);
+        break;
+    case CTL_GUARD:
+        guard_step(c, k, obs, u);
+        break;
+    case CTL_LABELS:
+        nmpc_step(c->expert, k, obs, NULL, c->labels + 3 * k);
+        ctl_step(c->inner, k, obs, u);
+        c->solved = 1;
+        c->status = c->expert->status;
+        c->iterations = c->expert->iterations;
+        c->solve_time = c->expert->solve_time;
+        if (c->has_parts) memcpy(c->parts, c->inner->parts, sizeof c->parts);
+        break;
+    }
+}
+
+/* The world's sensors (the generated world_sense): the sensed (θ_R, θ̇_R, T_int) and
+ * the nominal human's T_intd at the sensed angles into obs. */
+static void sense(exo_loop *L, int k, const double *xr, const double *tint, double *obs) {
+    exo_fn *f = &L->sense;
+    double *a_xr = (double *)f->arg[EXO_WS_XR], *a_tint = (double *)f->arg[EXO_WS_TINT];
+    memcpy(a_xr, xr, 6 * sizeof(double));
+    copy3(a_tint, tint);
+    if (L->noise != NULL) memcpy((double *)f->arg[EXO_WS_NOISE], L->noise + 9 * k, 9 * sizeof(double));
+    world_sense(f->arg, f->res, f->iw, f->w, 0);
+    memcpy((double *)f->arg[EXO_WS_STATE], f->res[EXO_WS_STATE_NEXT], EXO_WS_STATE_SIZE * sizeof(double));
+    memcpy(obs, f->res[EXO_WS_SENSED], 9 * sizeof(double));
+    copy3(obs + EXO_OBS_TINTD, f->res[EXO_WS_TINTD]);
+}
+
+/* Actuator.command: the command the torque loop follows over this step. */
+static void command(exo_loop *L, const double *u, double *c) {
+    if (L->delay > 0) { /* the queue holds delay commands, oldest first */
+        copy3(c, L->queue);
+        memmove(L->queue, L->queue + 3, 3 * (size_t)(L->delay - 1) * sizeof(double));
+        copy3(L->queue + 3 * (L->delay - 1), u);
+    } else {
+        copy3(c, u);
+    }
+    for (int j = 0; j < 3; ++j) {
+        if (L->has_limit) {
+            if (c[j] < -L->tlim[j]) c[j] = -L->tlim[j];
+            if (c[j] > L->tlim[j]) c[j] = L->tlim[j];
+        }
+        if (L->free_joint[j]) L->applied[j] = c[j];
+    }
+}
+
+static void put3(double *series, int k, const double *v) {
+    if (series != NULL) copy3(series + 3 * k, v);
+}
+
+/* Run the loop from the state in the plant function's buffers; returns the number of
+ * steps completed (n, or the step at which a joint left its limits or a state turned
+ * non-finite: the caller names which). */
+int exo_loop_run(exo_loop *L, exo_ctl *c, exo_rec *r) {
+    exo_fn *p = &L->plant;
+    double *xh = (double *)p->arg[EXO_PS_XH], *xr = (double *)p->arg[EXO_PS_XR];
+    double *felt = (double *)p->arg[EXO_PS_TFELT], *a_t0 = (double *)p->arg[EXO_PS_T0];
+    double *a_ref = (double *)p->arg[EXO_PS_REF], *a_u = (double *)p->arg[EXO_PS_U];
+    const double *xh_next = p->res[EXO_PS_XH_NEXT], *xr_next = p->res[EXO_PS_XR_NEXT];
+    const double *felt_next = p->res[EXO_PS_TFELT_NEXT];
+    const double dt_call = L->h / L->nc;
+    double obs[EXO_OBS_SIZE], u[3], cmd[3];
+    double *tint = L->tint, *tintd = L->tintd;
+    memset(obs, 0, sizeof obs);
+    memcpy(obs + EXO_OBS_BODY, L->consts, 3 * sizeof(double));
+    for (int k = 0; k < L->n; ++k) {
+        const double t = (double)k * L->h;
+        for (int j = 0; j < 3; ++j)
+            if (!(L->lo[j] <= xh[j] && xh[j] <= L->hi[j]) ||
+                !(L->lo[3 + j] <= xr[j] && xr[j] <= L->hi[3 + j]))
+                return k;
+        if (L->world) {
+            sense(L, k, xr, tint, obs);
+            tintd = obs + EXO_OBS_TINTD;
+        } else {
+            memcpy(obs, xr, 6 * sizeof(double));
+            copy3(obs + EXO_OBS_TINT, tint);
+            copy3(obs + EXO_OBS_TINTD, tintd);
+        }
+        double c0 = now();
+        ctl_step(c, k, obs, u);
+        r->step_time[k] = now() - c0;
+        if (c->solved) {
+            r->status[k] = (signed char)c->status;
+            r->iterations[k] = (short)c->iterations;
+            r->solve_time[k] = c->solve_time;
+        }
+        if (r->O != NULL) {
+            put3(r->O, k, c->parts);
+            put3(r->P, k, c->parts + 3);
+            put3(r->I, k, c->parts + 6);
+        }
+        put3(r->theta_h, k, xh);
+        put3(r->dtheta_h, k, xh + 3);
+        put3(r->theta_r, k, xr);
+        put3(r->dtheta_r, k, xr + 3);
+        put3(r->T_int, k, tint);
+        put3(r->T_intd, k, tintd);
+        for (int j = 0; j < 3; ++j) {
+            /* the true strap force (the observation's is the sensed one in a world) */
+            r->F_int[3 * k + j] = (L->world ? tint[j] : obs[EXO_OBS_TINT + j]) / L->lever[j];
+            r->F_intd[3 * k + j] = obs[EXO_OBS_TINTD + j] / L->lever[j];
+        }
+        put3(r->T_R, k, u);
+        put3(r->theta_ref, k, L->ref + (size_t)k * L->nc * L->nref);
+        if (L->world) {
+            put3(r->theta_r_s, k, obs);
+            put3(r->dtheta_r_s, k, obs + 3);
+            put3(r->T_int_s, k, obs + EXO_OBS_TINT);
+            put3(r->T_intd_true, k, L->tintd_true);
+            command(L, u, cmd);
+            put3(r->T_applied, k, L->applied);
+            copy3(a_u, cmd);
+        } else {
+            copy3(a_u, u);
+        }
+        for (int ci = 0; ci < L->nc; ++ci) {
+            a_t0[0] = t + ci * dt_call;
+            memcpy(a_ref, L->ref + ((size_t)k * L->nc + ci) * L->nref, L->nref * sizeof(double));
+            if (L->world)
+                world_step(p->arg, p->res, p->iw, p->w, 0);
+            else
+                plant_step(p->arg, p->res, p->iw, p->w, 0);
+            if (ci == 0) {
+                put3(r->T_H, k, p->res[EXO_PS_T_H]);
+                put3(r->d, k, p->res[EXO_PS_D]);
+            }
+            memcpy(xh, xh_next, 6 * sizeof(double));
+            memcpy(xr, xr_next, 6 * sizeof(double));
+            copy3(felt, felt_next);
+            if (L->world) copy3(L->applied, p->res[EXO_PS_TA_NEXT]);
+        }
+        copy3(L->tint, p->res[EXO_PS_T_INT]);
+        tint = L->tint;
+        if (L->world) {
+            copy3(L->tintd_true, p->res[EXO_PS_T_INTD]);
+        } else {
+            copy3(L->tintd, p->res[EXO_PS_T_INTD]);
+            tintd = L->tintd;
+        }
+        copy3(obs + EXO_OBS_TR_PREV, u);
+    }
+    return L->n;
+}
