@@ -226,6 +226,10 @@ class NativeRun:
             L.world = 1
             L.sense = _fn(w.sense_fn)
             if w.noise is not None:
+                # the C loop reads one row of the sensor's noise input per step
+                if w.noise.shape != (case.n_steps, w.sense_fn.arg["noise"].size):
+                    raise RuntimeError(f"sensor noise of shape {w.noise.shape} for "
+                                       f"{case.n_steps} steps")
                 keep.append(np.ascontiguousarray(w.noise, float))
                 L.noise = _ptr(keep[-1])
             act = w.actuator

@@ -102,7 +102,7 @@ typedef struct {
     /* the world (world 0: ideal) */
     int world;
     exo_fn sense;
-    const double *noise; /* n x 9, NULL: none */
+    const double *noise; /* n x EXO_WS_NOISE_SIZE (the torque sensor's), NULL: none */
     int delay;
     double *queue; /* 3 x delay, the commands in the delay line (oldest at head) */
     int has_limit;
@@ -277,7 +277,9 @@ static void sense(exo_loop *L, int k, const double *xr, const double *tint, doub
     double *a_xr = (double *)f->arg[EXO_WS_XR], *a_tint = (double *)f->arg[EXO_WS_TINT];
     memcpy(a_xr, xr, 6 * sizeof(double));
     copy3(a_tint, tint);
-    if (L->noise != NULL) memcpy((double *)f->arg[EXO_WS_NOISE], L->noise + 9 * k, 9 * sizeof(double));
+    if (L->noise != NULL)
+        memcpy((double *)f->arg[EXO_WS_NOISE], L->noise + EXO_WS_NOISE_SIZE * k,
+               EXO_WS_NOISE_SIZE * sizeof(double));
     world_sense(f->arg, f->res, f->iw, f->w, 0);
     memcpy((double *)f->arg[EXO_WS_STATE], f->res[EXO_WS_STATE_NEXT], EXO_WS_STATE_SIZE * sizeof(double));
     memcpy(obs, f->res[EXO_WS_SENSED], 9 * sizeof(double));

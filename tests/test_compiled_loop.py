@@ -1,0 +1,160 @@
+"""The closed loop in C (csrc/loop.c) against the Python loop it replaces (the reference,
+exo.simulator._python_steps): the same series bit for bit for every controller, the same
+divergence, the same world.
+
+Only exact equality is a real check: both engines do the same double operations in the
+same order, and the closed loop amplifies a last-bit difference into visible torque within
+a second (a move bound rounded differently moved NMPC + PI's T_R by 4.5 N·m once), so any
+tolerance would hide the very bug these tests look for."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from exo.config import Guard, load_config
+from exo.controllers import (
+    ExpertLabels,
+    GuardedController,
+    InputGuard,
+    NmpcController,
+    make_controller,
+)
+from exo.kernels import load_kernels
+from exo.network import build_mlp
+from exo.policy import NumpyPolicy
+from exo.simulator import make_case, simulate
+from tests.conftest import REPO
+
+TIMES = ("solver_time", "step_time")
+
+
+def _case(cfg, **kw):
+    case = make_case(cfg, mass=80, height=1.90, cycle_time=1.5, trajectory=25, disturbance=True,
+                     **kw)
+    # an initial offset (the robot starts away from the human) and one second of squat
+    return dataclasses.replace(case, duration=1.0, robot_offset=np.radians([3.0, -2.0, 1.5]))
+
+
+def _policy(cfg, kernels, out_range: float) -> NumpyPolicy:
+    """A random tanh network whose input scaler spans the middle of an NMPC run's inputs
+    (so a range guard fires on part of the run) and whose outputs span ±out_range N·m."""
+    run = simulate(_case(cfg), NmpcController(cfg, kernels), kernels, engine="python")
+    s = run.series
+    x = np.hstack([s["theta_r"], s["dtheta_r"], s["T_int"], s["T_intd"]])
+    lo, hi = np.percentile(x, 5, axis=0), np.percentile(x, 95, axis=0)
+    torch.manual_seed(3)
+    net = build_mlp(12, [16, 16], 3)
+    state = {k: v.detach().numpy() for k, v in net.state_dict().items()}
+    meta = {"input_scaler": {"lo": lo.tolist(), "hi": hi.tolist()},
+            "output_scaler": {"lo": [-out_range] * 3, "hi": [out_range] * 3},
+            "input_set": "paper",
+            "input_envelope": {"lo": lo.tolist(), "hi": hi.tolist()}}
+    return NumpyPolicy(state, meta)
+
+
+def _assert_same(fast, ref):
+    assert (fast.outcome, fast.reason, fast.n_steps) == (ref.outcome, ref.reason, ref.n_steps)
+    assert fast.series.keys() == ref.series.keys()
+    for key, val in ref.series.items():
+        if key not in TIMES:
+            np.testing.assert_array_equal(fast.series[key], val, err_msg=key)
+    assert fast.meta == ref.meta
+
+
+def _both(case, make, kernels):
+    """The compiled and the Python run of ``case``, each with a fresh controller."""
+    c1, c2 = make(), make()
+    return simulate(case, c1, kernels, engine="compiled"), simulate(case, c2, kernels,
+                                                                     engine="python"), c1, c2
+
+
+def _guarded(cfg, kernels, policy, name, fallback: str):
+    inner = make_controller(name, cfg.model_copy(update={"guard": Guard()}), kernels, policy)
+    guard = InputGuard(Guard(enabled=True, kind="range", margin=0.0), policy, inner.cpolicy)
+    fb = NmpcController(cfg, kernels) if fallback == "nmpc" else None
+    return GuardedController(inner, guard, fb)
+
+
+CONTROLLERS = ["nmpc", "nmpc+pi", "pi", "nmpc-dnn", "hybrid", "guarded hybrid, nmpc fallback",
+               "guarded nmpc-dnn, held", "labels"]
+
+
+@pytest.mark.parametrize("which", CONTROLLERS)
+def test_every_controller_gives_the_python_loops_run(paper_cfg, kernels, which):
+    """One case with the paper's disturbance and an initial offset: every series (state,
+    torques, T_R's split, solver status and iterations, labels) to the last bit."""
+    policy = _policy(paper_cfg, kernels, out_range=3.0)
+    if which.startswith("guarded"):
+        name = which.split()[1].rstrip(",")
+        fallback = "nmpc" if which.endswith("nmpc fallback") else "hold"
+
+        def make():
+            return _guarded(paper_cfg, kernels, policy, name, fallback)
+    elif which == "labels":
+        def make():
+            learner = make_controller("hybrid", paper_cfg, kernels, policy)
+            return ExpertLabels(learner, NmpcController(paper_cfg, kernels))
+    else:
+        def make():
+            return make_controller(which, paper_cfg, kernels, policy)
+    case = _case(paper_cfg)
+    fast, ref, c_fast, c_ref = _both(case, make, kernels)
+    assert ref.outcome == "ok" and ref.n_steps == case.n_steps
+    _assert_same(fast, ref)
+    if which == "labels":
+        np.testing.assert_array_equal(c_fast.labels, c_ref.labels)
+        assert np.isfinite(c_ref.labels).all()
+    if which.startswith("guarded"):
+        # the guard fired on part of the run only, so both branches were taken
+        assert 0 < c_ref.fired < case.n_steps and c_fast.fired == c_ref.fired, c_ref.fired
+
+
+def test_a_diverging_run_stops_at_the_same_step_for_the_same_reason(paper_cfg, kernels):
+    """A network with outputs of ±3000 N·m walks the robot out of its joint limits (at
+    its move bound of 5 N·m per step): both loops stop at the same step, same reason."""
+    policy = _policy(paper_cfg, kernels, out_range=3000.0)
+    case = _case(paper_cfg)
+    fast, ref, _, _ = _both(case, lambda: make_controller("nmpc-dnn", paper_cfg, kernels, policy),
+                            kernels)
+    assert ref.outcome == "diverged" and ref.n_steps < case.n_steps
+    assert "outside" in ref.reason
+    _assert_same(fast, ref)
+
+
+@pytest.fixture(scope="module")
+def world_cfg():
+    """configs/realistic.yaml with an NMPC that does not model the actuator (the one kind
+    whose delay line stays in Python)."""
+    cfg = load_config(REPO / "configs" / "realistic.yaml")
+    return cfg.model_copy(update={"nmpc": cfg.nmpc.model_copy(update={"actuator_model": "none"})})
+
+
+@pytest.mark.parametrize("name", ["nmpc", "nmpc+pi", "pi", "hybrid"])
+def test_the_world_gives_the_python_loops_run(world_cfg, name):
+    """The realistic world (sensor noise, quantised encoders, filtered velocity, a lagged
+    and delayed actuator with a torque limit, model error): the same run to the last bit."""
+    n = world_cfg.nmpc
+    kernels = load_kernels(world_cfg.simulation.substeps, n.prediction_horizon, n.control_horizon,
+                           "compiled")
+    policy = _policy(world_cfg, kernels, out_range=3.0)
+    case = _case(world_cfg)
+    assert case.world is not None and case.world.delay_steps > 0
+    fast, ref, _, _ = _both(case, lambda: make_controller(name, world_cfg, kernels, policy),
+                            kernels)
+    assert ref.outcome == "ok"
+    _assert_same(fast, ref)
+
+
+def test_an_actuator_aware_nmpc_runs_in_python(kernels):
+    """``nmpc.actuator_model: delay`` keeps its delay line in Python: ``auto`` runs it
+    there, ``compiled`` says so."""
+    cfg = load_config(REPO / "configs" / "realistic.yaml")
+    assert cfg.nmpc.actuator_model != "none"
+    case = _case(cfg)
+    ctl = NmpcController(cfg, kernels)
+    with pytest.raises(ValueError, match="no compiled loop"):
+        simulate(case, ctl, kernels, engine="compiled")
+    short = dataclasses.replace(case, duration=0.1)
+    _assert_same(simulate(short, ctl, kernels), simulate(short, ctl, kernels, engine="python"))
