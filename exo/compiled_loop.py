@@ -9,14 +9,13 @@ to the loop's library, and :meth:`NativeRun.run` runs it.  The controllers' Pyth
 controller can go on in either.
 
 What has no C twin returns None from :func:`prepare` and runs in Python: a controller
-class the loop does not know, an interpreted piece (no compiler, ``compiled=False``),
-and an NMPC that models the actuator (``nmpc.actuator_model`` other than ``none`` in a
-world: its delay line and carried state are Python's, :class:`exo.world.ActuatorModel`).
+class the loop does not know, or an interpreted piece (no compiler, ``compiled=False``).
 """
 
 from __future__ import annotations
 
 import ctypes
+from collections import deque
 from ctypes import POINTER, Structure, c_double, c_int, c_void_p
 
 import numpy as np
@@ -46,6 +45,7 @@ _Ctl._fields_ = [
     ("kind", c_int),
     ("stat", c_void_p), ("step", c_void_p), ("z", c_void_p), ("nout", c_void_p), ("ob", c_void_p),
     ("recorded", c_int), ("last_k", c_int),
+    ("am", c_void_p), ("am_delay", c_int), ("am_has_limit", c_int),
     ("base", POINTER(_Ctl)),
     ("par", c_void_p), ("s", c_void_p), ("O", c_void_p), ("hout", c_void_p), ("prev", c_void_p),
     ("rate", c_double), ("has_rate", c_int),
@@ -98,6 +98,7 @@ class _Builder:
     def __init__(self):
         self.keep: list = []
         self.nmpcs: list[tuple[_Ctl, NmpcController]] = []
+        self.models: list = []  # (the C buffer, the ActuatorModel) of each NMPC that has one
 
     def node(self, ctl) -> _Ctl | None:
         if isinstance(ctl, NmpcController):
@@ -120,9 +121,17 @@ class _Builder:
 
     def _nmpc(self, ctl: NmpcController) -> _Ctl | None:
         sol = ctl.solver
-        if sol is None or not sol.compiled or ctl.actuator is not None:
+        if sol is None or not sol.compiled:
             return None
         c = self._new(NMPC)
+        am = ctl.actuator
+        if am is not None:  # e, β, limit, applied, the delay line (csrc/loop.c)
+            lim = np.zeros(3) if am.limit is None else np.broadcast_to(am.limit, 3)
+            buf = np.concatenate([am.e, am.beta, lim, am.applied, *am.line]).astype(float)
+            assert len(am.line) == am.delay + 1
+            self.keep.append(buf)
+            c.am, c.am_delay, c.am_has_limit = _ptr(buf), am.delay, int(am.limit is not None)
+            self.models.append((buf, am))
         c.stat, c.step, c.z, c.nout = (_ptr(b) for b in (sol._stat, sol._step, sol._z, sol._out))
         est = sol._est
         c.ob = None if est is None else _ptr(est.buffer)
@@ -262,6 +271,10 @@ class NativeRun:
         for c, ctl in self.builder.nmpcs:  # what the Python controllers keep besides buffers
             if ctl.solver._est is not None:
                 ctl.solver._est.recorded = bool(c.recorded)
+        for buf, am in self.builder.models:
+            am.applied = buf[9:12].copy()
+            am.line = deque((buf[12 + 3 * i:15 + 3 * i].copy() for i in range(am.delay + 1)),
+                            maxlen=am.delay + 1)
         guard = getattr(self.builder, "guard", None)
         if guard is not None:
             c, ctl = guard

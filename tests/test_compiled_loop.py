@@ -147,14 +147,40 @@ def test_the_world_gives_the_python_loops_run(world_cfg, name):
     _assert_same(fast, ref)
 
 
-def test_an_actuator_aware_nmpc_runs_in_python(kernels):
-    """``nmpc.actuator_model: delay`` keeps its delay line in Python: ``auto`` runs it
-    there, ``compiled`` says so."""
+@pytest.mark.parametrize("known", ["delay", "lag+delay"])
+@pytest.mark.parametrize("name", ["nmpc", "nmpc+pi"])
+def test_an_actuator_aware_nmpc_gives_the_python_loops_run(kernels, known, name):
+    """The NMPC that models the actuator (``nmpc.actuator_model``: its delay line, the
+    lag, the state carried over the delay) in the realistic world: the same run."""
     cfg = load_config(REPO / "configs" / "realistic.yaml")
-    assert cfg.nmpc.actuator_model != "none"
+    cfg = cfg.model_copy(update={"nmpc": cfg.nmpc.model_copy(update={"actuator_model": known})})
     case = _case(cfg)
-    ctl = NmpcController(cfg, kernels)
+    fast, ref, c_fast, _ = _both(case, lambda: make_controller(name, cfg, kernels), kernels)
+    assert ref.outcome == "ok"
+    _assert_same(fast, ref)
+    nmpc = c_fast if name == "nmpc" else c_fast.base
+    assert nmpc.actuator is not None and nmpc.actuator.delay == case.world.delay_steps > 0
+
+
+def test_a_controller_without_a_c_twin_runs_in_python(paper_cfg, kernels):
+    """``auto`` runs a controller the C loop does not know in Python; ``compiled`` says so."""
+
+    class Zero:
+        name, kernels, last_solve, last_parts = "zero", None, None, None
+
+        def reset(self, case):
+            pass
+
+        def step(self, obs):
+            return np.zeros(3)
+
+        def set_applied(self, u):
+            pass
+
+        def run_meta(self):
+            return {}
+
+    case = dataclasses.replace(_case(paper_cfg), duration=0.1)
     with pytest.raises(ValueError, match="no compiled loop"):
-        simulate(case, ctl, kernels, engine="compiled")
-    short = dataclasses.replace(case, duration=0.1)
-    _assert_same(simulate(short, ctl, kernels), simulate(short, ctl, kernels, engine="python"))
+        simulate(case, Zero(), kernels, engine="compiled")
+    _assert_same(simulate(case, Zero(), kernels), simulate(case, Zero(), kernels, engine="python"))

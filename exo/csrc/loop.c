@@ -26,6 +26,7 @@
 int exo_nmpc_solve(const double *stat, const double *step, double *z, double *out);
 int exo_nmpc_solve_offset_free(const double *stat, double *step, double *z, double *out,
                                double *ob);
+int exo_observer_update(const double *stat, double *step, double *ob);
 int exo_pi_step(const double *O, const double *tint, const double *tintd, const double *par,
                 double *s, double *prev, double *out);
 int exo_mlp_limited(const int *sizes, int n_layers, const double *params, const double *x,
@@ -52,6 +53,10 @@ struct exo_ctl {
     double *stat, *step, *z, *nout, *ob;
     int recorded; /* the observer holds a state to learn from */
     int last_k;   /* the last step this NMPC ran (-2: none yet) */
+    /* what it knows of the actuator (exo.world.ActuatorModel), am NULL: nothing:
+     * e[3], beta[3], limit[3], applied[3], then the delay line, delay + 1 commands */
+    double *am;
+    int am_delay, am_has_limit;
     /* PI (base NULL: PI alone), the network, the hybrid */
     exo_ctl *base;
     double *par, *s, *O, *hout; /* PI parameters, sum, base output, (T, O, P, I) */
@@ -121,31 +126,117 @@ static void copy3(double *dst, const double *src) { memcpy(dst, src, 3 * sizeof(
 
 static void no_solve(exo_ctl *c) { c->solved = 0; }
 
+/* ActuatorModel: the delay line, the lag (e, beta) and the torque limit. */
+enum { AM_E = 0, AM_BETA = 3, AM_LIMIT = 6, AM_APPLIED = 9, AM_LINE = 12 };
+
+static void am_clip(const exo_ctl *c, const double *in, double *out) {
+    for (int j = 0; j < 3; ++j) {
+        double v = in[j];
+        if (c->am_has_limit) { /* np.clip */
+            if (v < -c->am[AM_LIMIT + j]) v = -c->am[AM_LIMIT + j];
+            if (v > c->am[AM_LIMIT + j]) v = c->am[AM_LIMIT + j];
+        }
+        out[j] = v;
+    }
+}
+
+/* the torque over one step through the lag from ta under the command cc: its mean (into
+ * mean) and its end value (into ta) */
+static void am_lag(const exo_ctl *c, const double *cc, double *ta, double *mean) {
+    for (int j = 0; j < 3; ++j) {
+        mean[j] = cc[j] + (ta[j] - cc[j]) * c->am[AM_BETA + j];
+        ta[j] = cc[j] + (ta[j] - cc[j]) * c->am[AM_E + j];
+    }
+}
+
+static void am_reset(exo_ctl *c, const double *v) {
+    for (int i = 0; i <= c->am_delay; ++i) copy3(c->am + AM_LINE + 3 * i, v);
+    copy3(c->am + AM_APPLIED, v);
+}
+
+static void am_advance(exo_ctl *c, const double *sent, double *mean) {
+    double *line = c->am + AM_LINE, cc[3];
+    memmove(line, line + 3, 3 * (size_t)c->am_delay * sizeof(double));
+    copy3(line + 3 * c->am_delay, sent);
+    am_clip(c, line, cc);
+    am_lag(c, cc, c->am + AM_APPLIED, mean);
+}
+
+/* GaussNewtonSolver._carry with ActuatorModel.through_delay: x0 carried over the pending
+ * commands by the prediction's model (one RK4 step of nmpc_observer each), ta the torque
+ * on the joints when this solve's first move takes over. */
+static casadi_int iw_carry[EXO_OB_SZ_IW + 1];
+static casadi_real w_carry[EXO_OB_SZ_W + 1];
+
+static void am_carry(exo_ctl *c) {
+    double *st = c->step, ta[3], cc[3], mean[3], dh[3], x[6], xpred[6], dn[3], g[18];
+    double zeros[6] = {0, 0, 0, 0, 0, 0};
+    copy3(ta, c->am + AM_APPLIED);
+    for (int j = 0; j < 3; ++j) dh[j] = st[EXO_STEP_TPRED + j] - st[EXO_STEP_TINT + j];
+    memcpy(x, st + EXO_STEP_X0, sizeof x);
+    for (int i = 1; i <= c->am_delay; ++i) {
+        am_clip(c, c->am + AM_LINE + 3 * i, cc);
+        am_lag(c, cc, ta, mean);
+        const double *arg[EXO_OB_SZ_ARG + 1];
+        double *res[EXO_OB_SZ_RES + 1];
+        arg[0] = x; arg[1] = mean; arg[2] = st + EXO_STEP_TINT; arg[3] = dh; arg[4] = x;
+        arg[5] = c->stat + EXO_STAT_H; arg[6] = c->stat + EXO_STAT_PR;
+        arg[7] = zeros; arg[8] = zeros; arg[9] = zeros; /* gain, wout, jmask: not in xpred */
+        res[0] = dn; res[1] = xpred; res[2] = g;
+        nmpc_observer(arg, res, iw_carry, w_carry, 0);
+        memcpy(x, xpred, sizeof x);
+    }
+    if (c->am_delay > 0) memcpy(st + EXO_STEP_X0, x, sizeof x);
+    copy3(st + EXO_STEP_TA, ta);
+}
+
+/* The warm start shifted one step, then the solve (offset_free: gnsqp.c updates the
+ * estimate first), timed. */
+static void solve(exo_ctl *c, int offset_free) {
+    for (int i = 0; i < EXO_NZ - 3; ++i) c->z[i] = c->z[i + 3];
+    for (int i = EXO_NZ - 3; i < EXO_NZ; ++i) c->z[i] = 0.0;
+    double t0 = now();
+    if (offset_free)
+        exo_nmpc_solve_offset_free(c->stat, c->step, c->z, c->nout, c->ob);
+    else
+        exo_nmpc_solve(c->stat, c->step, c->z, c->nout);
+    c->solve_time = now() - t0;
+}
+
 /* NmpcController.step with GaussNewtonSolver.solve (applied NULL: the observation's
  * previous T_R). */
 static void nmpc_step(exo_ctl *c, int k, const double *obs, const double *applied, double *u) {
-    double *st = c->step;
+    double *st = c->step, mean[3];
     int follows = c->last_k == k - 1;
     c->last_k = k;
     memcpy(st + EXO_STEP_X0, obs + EXO_OBS_THETA, 6 * sizeof(double));
     copy3(st + EXO_STEP_UPREV, obs + EXO_OBS_TR_PREV);
     copy3(st + EXO_STEP_TINT, obs + EXO_OBS_TINT);
     copy3(st + EXO_STEP_TINTD, obs + EXO_OBS_TINTD);
+    if (applied == NULL) applied = obs + EXO_OBS_TR_PREV;
+    if (c->am != NULL) { /* the torque the joints got, and will get, from what it sent */
+        if (follows) {
+            am_advance(c, applied, mean);
+        } else { /* a run's start, or after steps another controller sent */
+            am_reset(c, applied);
+            copy3(mean, applied);
+        }
+        applied = mean;
+    }
     if (c->ob == NULL) {
         copy3(st + EXO_STEP_TPRED, st + EXO_STEP_TINT);
     } else {
-        copy3(st + EXO_STEP_APPLIED, applied ? applied : st + EXO_STEP_UPREV);
+        copy3(st + EXO_STEP_APPLIED, applied);
         c->ob[EXO_OBSERVER_FOLLOWS] = (follows && c->recorded) ? 1.0 : 0.0;
         c->recorded = 1;
     }
-    for (int i = 0; i < EXO_NZ - 3; ++i) c->z[i] = c->z[i + 3];
-    for (int i = EXO_NZ - 3; i < EXO_NZ; ++i) c->z[i] = 0.0;
-    double t0 = now();
-    if (c->ob == NULL)
-        exo_nmpc_solve(c->stat, st, c->z, c->nout);
-    else
-        exo_nmpc_solve_offset_free(c->stat, st, c->z, c->nout, c->ob);
-    c->solve_time = now() - t0;
+    if (c->am != NULL) { /* the estimate's update, the carried state, the solve alone */
+        if (c->ob != NULL) exo_observer_update(c->stat, st, c->ob);
+        am_carry(c);
+        solve(c, 0);
+    } else {
+        solve(c, c->ob != NULL);
+    }
     c->solved = 1;
     c->status = (int)c->nout[EXO_OUT_STATUS];
     c->iterations = (int)c->nout[EXO_OUT_ITERATIONS];
