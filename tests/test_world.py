@@ -45,15 +45,21 @@ def _with_world(cfg, world: dict | None):
 # -- the default is today's world -------------------------------------------------------
 
 
-def test_no_world_gives_the_recorded_runs_bit_for_bit(paper_cfg):
+def test_no_world_gives_the_recorded_runs(paper_cfg):
     """NMPC, NMPC + PI and a hybrid on one case, as computed before the world model was
-    written: every series equal to the last bit."""
+    written (on another machine): every series within 1e-6 of its largest value.  On the
+    recording machine they were equal to the last bit; on an AVX2-only one (numpy's SIMD
+    target X86_V3, no AVX-512) they differ by up to 4e-9 N·m in the NMPC's T_R and
+    8e-5 N·m of 139 in NMPC + PI's (whose move bound and saturation amplify last bits), so
+    1e-6 relative holds on both and still catches any change of the model or the loop
+    (those move the series by far more: a different strap, 1e-2)."""
     from make_ideal_fixture import fixture_runs
 
     got = fixture_runs(paper_cfg)
     want = np.load(FIXTURE)
     for key in want.files:
-        assert np.array_equal(got[key], want[key], equal_nan=True), key
+        scale = float(np.nanmax(np.abs(want[key])))
+        np.testing.assert_allclose(got[key], want[key], rtol=0, atol=1e-6 * scale, err_msg=key)
 
 
 def test_an_empty_world_is_the_ideal_one_to_rounding(paper_cfg):
