@@ -4,8 +4,11 @@
 plant's buffers, the world's sensors and actuator, the series to fill — and the
 controller's tree (each node a C twin of a class of :mod:`exo.controllers`, pointing at
 that controller's own buffers: its solver's, its network's, its PI sum and move bound)
-to the loop's library, and :meth:`NativeRun.run` runs it.  The controllers' Python
-``step`` is never called; their state lives in the buffers both engines share, so a
+to the loop's library, and :meth:`NativeRun.run` runs it.  A controller class says which
+node it is by its ``native_kind`` (``nmpc``, ``pi``, ``dnn``, ``hybrid``, ``guard``,
+``labels``; a subclass runs in Python unless it says so itself, since it may step
+otherwise); this module reads those classes' buffers and imports none of them.  The
+controllers' Python ``step`` is never called; their state lives in the buffers both engines share, so a
 controller can go on in either.
 
 What has no C twin returns None from :func:`prepare` and runs in Python: a controller
@@ -19,16 +22,6 @@ from collections import deque
 from ctypes import POINTER, Structure, c_double, c_int, c_void_p
 
 import numpy as np
-
-from exo.controllers import (
-    DnnController,
-    ExpertLabels,
-    GuardedController,
-    HybridController,
-    NmpcController,
-    PiOnBase,
-)
-from exo.simulator import LoopState
 
 NMPC, PI, DNN, HYBRID, GUARD, LABELS = range(6)
 
@@ -84,6 +77,11 @@ class _Loop(Structure):
     ]
 
 
+def _kind(ctl) -> str | None:
+    """The class's own ``native_kind`` (not an inherited one: module doc)."""
+    return type(ctl).__dict__.get("native_kind")
+
+
 def _ptr(a: np.ndarray | None) -> int | None:
     return None if a is None else a.ctypes.data
 
@@ -97,21 +95,15 @@ class _Builder:
 
     def __init__(self):
         self.keep: list = []
-        self.nmpcs: list[tuple[_Ctl, NmpcController]] = []
+        self.nmpcs: list = []  # (node, NmpcController)
         self.models: list = []  # (the C buffer, the ActuatorModel) of each NMPC that has one
 
     def node(self, ctl) -> _Ctl | None:
-        if isinstance(ctl, NmpcController):
-            return self._nmpc(ctl)
-        if isinstance(ctl, PiOnBase):
-            return self._pi(ctl)
-        if isinstance(ctl, (DnnController, HybridController)):
-            return self._learned(ctl)
-        if isinstance(ctl, GuardedController):
-            return self._guard(ctl)
-        if isinstance(ctl, ExpertLabels):
-            return self._labels(ctl)
-        return None
+        """The node of ``ctl`` by its class's ``native_kind`` (None: no C twin)."""
+        kind = _kind(ctl)
+        build = {"nmpc": self._nmpc, "pi": self._pi, "dnn": self._learned,
+                 "hybrid": self._learned, "guard": self._guard, "labels": self._labels}.get(kind)
+        return None if build is None else build(ctl)
 
     def _new(self, kind: int) -> _Ctl:
         c = _Ctl()
@@ -119,7 +111,7 @@ class _Builder:
         self.keep.append(c)
         return c
 
-    def _nmpc(self, ctl: NmpcController) -> _Ctl | None:
+    def _nmpc(self, ctl) -> _Ctl | None:
         sol = ctl.solver
         if sol is None or not sol.compiled:
             return None
@@ -140,12 +132,12 @@ class _Builder:
         self.nmpcs.append((c, ctl))
         return c
 
-    def _pi(self, ctl: PiOnBase) -> _Ctl | None:
+    def _pi(self, ctl) -> _Ctl | None:
         if not ctl.compiled:
             return None
         c = self._new(PI)
         if ctl.base is not None:
-            base = self._nmpc(ctl.base) if isinstance(ctl.base, NmpcController) else None
+            base = self._nmpc(ctl.base) if _kind(ctl.base) == "nmpc" else None
             if base is None:
                 return None
             c.base = ctypes.pointer(base)
@@ -171,7 +163,7 @@ class _Builder:
     def _learned(self, ctl) -> _Ctl | None:
         if ctl.cpolicy is None:
             return None
-        if isinstance(ctl, HybridController):
+        if _kind(ctl) == "hybrid":
             c = self._new(HYBRID)
             c.par, c.s, c.hout = _ptr(ctl.par), _ptr(ctl.sum), _ptr(ctl.out)
             c.has_parts = 1
@@ -181,9 +173,9 @@ class _Builder:
         self._network(c, ctl)
         return c
 
-    def _guard(self, ctl: GuardedController) -> _Ctl | None:
+    def _guard(self, ctl) -> _Ctl | None:
         g = ctl.guard
-        inner = self._learned(ctl.inner)
+        inner = self._learned(ctl.inner) if _kind(ctl.inner) in ("dnn", "hybrid") else None
         if inner is None or g._c is None:
             return None
         c = self._new(GUARD)
@@ -199,7 +191,7 @@ class _Builder:
         self.guard = (c, ctl)
         return c
 
-    def _labels(self, ctl: ExpertLabels) -> _Ctl | None:
+    def _labels(self, ctl) -> _Ctl | None:
         inner = self.node(ctl.learner)
         expert = self._nmpc(ctl.expert)
         if inner is None or expert is None:
@@ -214,7 +206,7 @@ class _Builder:
 class NativeRun:
     """A prepared run (:func:`prepare`)."""
 
-    def __init__(self, state: LoopState, root: _Ctl, builder: _Builder):
+    def __init__(self, state, root: _Ctl, builder: _Builder):
         self.state, self.root, self.builder = state, root, builder
         case, rec = state.case, state.rec
         L = _Loop()
@@ -282,9 +274,9 @@ class NativeRun:
         return k
 
 
-def prepare(state: LoopState) -> NativeRun | None:
-    """The compiled run of ``state``, or None when its controller (or a part of it) has
-    no C twin (module doc)."""
+def prepare(state) -> NativeRun | None:
+    """The compiled run of ``state`` (:class:`exo.simulator.LoopState`), or None when its
+    controller (or a part of it) has no C twin (module doc)."""
     if getattr(state.kernels.lib, "exo_loop_run", None) is None:
         return None
     builder = _Builder()

@@ -118,6 +118,8 @@ def pi_parameters(gains: Hybrid, lever_arm, control_step: float | None = None) -
 class NmpcController:
     """The NMPC expert behind the controller interface."""
 
+    native_kind = "nmpc"  # its twin in the compiled loop (exo.compiled_loop)
+
     name = "nmpc"
     last_parts = None  # no split of T_R
 
@@ -218,6 +220,8 @@ class PiOnBase:
     on NMPC + PI's T_R in one measured run), so the baselines would no longer give the
     runs they were evaluated with."""
 
+    native_kind = "pi"  # its twin in the compiled loop (exo.compiled_loop)
+
     def __init__(self, base: Controller | None, gains: Hybrid, lever_arm,
                  name: str | None = None, compiled: bool = True):
         self.base = base
@@ -307,6 +311,8 @@ class _LearnedController:
 class DnnController(_LearnedController):
     """NMPC-DNN: the network's output applied as is."""
 
+    native_kind = "dnn"  # its twin in the compiled loop (exo.compiled_loop)
+
     name = "nmpc-dnn"
     last_parts = None
 
@@ -336,6 +342,8 @@ class DnnController(_LearnedController):
 class HybridController(_LearnedController):
     """Hybrid NMPC-DNN-PI (Eq. 10); ``last_parts`` holds ``(O, K_P e, K_I Σe)`` of the
     last step (views, valid until the next step): the split of Fig. 6."""
+
+    native_kind = "hybrid"  # its twin in the compiled loop (exo.compiled_loop)
 
     name = "hybrid"
 
@@ -390,6 +398,8 @@ class ExpertLabels:
     too, seeing the learner's last output as the previously applied torque, and its
     answer is kept in :attr:`labels` (row ``k`` for control step ``k``) but not applied.
     ``last_solve`` is the expert's, so the run records the label's solver status."""
+
+    native_kind = "labels"  # its twin in the compiled loop (exo.compiled_loop)
 
     def __init__(self, learner: Controller, expert: NmpcController):
         self.learner, self.expert = learner, expert
@@ -473,6 +483,8 @@ class GuardedController:
     torque).  The NMPC fallback starts cold each time the guard starts firing (its warm
     start would date from its last use).  :attr:`fired` counts the steps it fired in the
     last run."""
+
+    native_kind = "guard"  # its twin in the compiled loop (exo.compiled_loop)
 
     def __init__(self, inner: DnnController | HybridController, guard: InputGuard,
                  fallback: NmpcController | None):

@@ -266,10 +266,13 @@ class IpoptSolver:
     """The same problem by IPOPT (exact Hessian), the independent reference.
 
     ``tol`` is IPOPT's own (scaled) tolerance; the default is tight enough that the first
-    move agrees with the Gauss–Newton solution to well under 1e-6 N·m.
+    move agrees with the Gauss–Newton solution to well under 1e-6 N·m.  ``warm``: IPOPT's
+    warm-start options (the initial point and bound multipliers passed to :meth:`solve`
+    are used as given, pushed off the bounds by 1e-9, with the barrier started at 1e-6),
+    as a solver running in the loop would use its last solution.
     """
 
-    def __init__(self, problem: NmpcProblem, tol: float = 1e-12):
+    def __init__(self, problem: NmpcProblem, tol: float = 1e-12, warm: bool = False):
         self.problem = problem
         P, M = problem.prediction_horizon, problem.control_horizon
         z, x0, uprev, tint, yd, h, pr, w, r2s, ta, lag = nmpc_syms(M)
@@ -282,6 +285,10 @@ class IpoptSolver:
         nlp = {"x": z, "p": par, "f": ca.sumsqr(r)}
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": tol,
                 "ipopt.sb": "yes", "ipopt.mu_strategy": "adaptive"}
+        if warm:
+            opts.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-6,
+                         "ipopt.warm_start_bound_push": 1e-9,
+                         "ipopt.warm_start_mult_bound_push": 1e-9})
         self._solver = ca.nlpsol("nmpc_ipopt", "ipopt", nlp, opts)
         self._lb = -problem.du_max * np.ones(problem.n_z)
         self._ub = problem.du_max * np.ones(problem.n_z)
@@ -289,41 +296,75 @@ class IpoptSolver:
     def reset(self) -> None:
         pass
 
-    def solve(self, x0, uprev, tint, tintd, dhat=None, ta=None) -> SolveResult:
-        """``ta``: the applied torque at the start of a lagged prediction (default 0)."""
+    def solve(self, x0, uprev, tint, tintd, dhat=None, ta=None, z0=None, lam0=None
+              ) -> SolveResult:
+        """``ta``: the applied torque at the start of a lagged prediction (default 0);
+        ``z0``, ``lam0``: the initial point and bound multipliers (default zeros; the
+        result's :attr:`lam_x` holds this solve's)."""
         p = self.problem
         yd = p.target(np.asarray(x0)[0:3], np.asarray(x0)[3:6], tint, tintd)
         tpred = np.asarray(tint, float) + (0.0 if dhat is None else np.asarray(dhat, float))
         par = np.concatenate([x0, uprev, tpred, yd, np.zeros(3) if ta is None else ta])
         t0 = time.perf_counter()
-        sol = self._solver(x0=np.zeros(p.n_z), p=par, lbx=self._lb, ubx=self._ub)
+        sol = self._solver(x0=np.zeros(p.n_z) if z0 is None else z0, p=par, lbx=self._lb,
+                           ubx=self._ub, lam_x0=np.zeros(p.n_z) if lam0 is None else lam0)
         dt = time.perf_counter() - t0
         stats = self._solver.stats()
         z = np.array(sol["x"]).ravel()
+        self.lam_x = np.array(sol["lam_x"]).ravel()
         return SolveResult(u=np.asarray(uprev) + z[0:3], status=SOLVED if stats["success"] else MAX_ITER,
                            iterations=int(stats.get("iter_count", -1)), solve_time=dt,
                            cost=float(sol["f"]), z=z)
 
 
-def ipopt_replay(cfg, case, series: dict, samples: int, kernels=None
-                 ) -> tuple[np.ndarray, np.ndarray]:
+def ipopt_replay(cfg, case, series: dict, samples: int, kernels=None, tol: float = 1e-12,
+                 warm: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Re-solve the NMPC problem with IPOPT at ``samples`` states an NMPC run visited (with
     the disturbance estimate it used, replayed: :func:`exo.observer.replay`): solve times
-    (s) and the largest first-move difference to the run's T_R (N·m)."""
+    (s) and the largest first-move difference to the run's T_R (N·m).
+
+    Cold (the default), each solve starts from zero moves.  ``warm``: as IPOPT would run in
+    the loop, from its own solution at the step before (solved first, untimed), shifted one
+    step like the Gauss–Newton warm start, with its bound multipliers."""
     problem = NmpcProblem.from_config(cfg, case.robot, case.control_step)
-    ip = IpoptSolver(problem)
+    ip = IpoptSolver(problem, tol=tol, warm=warm)
     dhat = None
     if problem.observer is not None:
         kernels = kernels or load_kernels(Simulation().substeps, problem.prediction_horizon,
                                           problem.control_horizon)
         dhat = replay(problem.observer, kernels, case.robot, case.control_step, series)
     n = len(series["t"])
-    idx = np.linspace(1, n - 1, min(samples, n - 1)).astype(int)
+    idx = np.linspace(2, n - 1, min(samples, n - 2)).astype(int)
     times, diff = [], []
-    for k in idx:
+
+    def at(k, **kw):
         x0 = np.concatenate([series["theta_r"][k], series["dtheta_r"][k]])
-        res = ip.solve(x0, series["T_R"][k - 1], series["T_int"][k], series["T_intd"][k],
-                       None if dhat is None else dhat[k])
+        return ip.solve(x0, series["T_R"][k - 1], series["T_int"][k], series["T_intd"][k],
+                        None if dhat is None else dhat[k], **kw)
+
+    for k in idx:
+        start = {}
+        if warm:
+            before = at(k - 1)
+            z, lam = before.z.copy(), ip.lam_x.copy()
+            start = {"z0": np.concatenate([z[3:], np.zeros(3)]),
+                     "lam0": np.concatenate([lam[3:], np.zeros(3)])}
+        res = at(k, **start)
         times.append(res.solve_time)
         diff.append(np.max(np.abs(res.u - series["T_R"][k])))
     return np.asarray(times), np.asarray(diff)
+
+
+IPOPT_TOLERANCES = (1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-12)
+"""IPOPT's tolerances tried for the warm-started reference, loosest first."""
+
+
+def loosest_ipopt_tol(cfg, case, series: dict, samples: int, kernels=None,
+                      agree: float = 1e-6) -> tuple[float, float]:
+    """The loosest of :data:`IPOPT_TOLERANCES` at which warm-started IPOPT's first move
+    agrees with the run's to ``agree`` N·m at ``samples`` states, and that agreement."""
+    for tol in IPOPT_TOLERANCES:
+        _, diff = ipopt_replay(cfg, case, series, samples, kernels, tol=tol, warm=True)
+        if float(np.max(diff)) <= agree:
+            return tol, float(np.max(diff))
+    return tol, float(np.max(diff))

@@ -21,6 +21,7 @@ from typing import Protocol
 
 import numpy as np
 
+from exo import compiled_loop
 from exo.config import ExoConfig
 from exo.dynamics import N_DIST, ref_points
 from exo.kernels import Kernels, load_kernels
@@ -440,8 +441,6 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
         raise ValueError("kernels were built for another number of substeps")
     if controller is None:
         return _simulate_human_alone(case, kernels)
-    from exo import compiled_loop  # the C twins of the controllers (imports exo.controllers)
-
     state = setup_run(case, controller, kernels)
     wall0 = time.perf_counter()
     native = None

@@ -52,11 +52,20 @@ def paper_table(metrics: dict, train_manifest: dict) -> Table:
     ]
     if "nmpc_ipopt" in metrics:
         ip = metrics["nmpc_ipopt"]
-        rows.insert(3, ["NMPC per control step, IPOPT on the same problem (ms)",
+        rows.insert(3, ["NMPC per control step, IPOPT cold-started at tol 1e-12 (ms)",
                         f"{PAPER['nmpc_ms']:g} (SNOPT)",
                         f"{ip['step_time_median_us'] / 1e3:.3f}"])
-        rows.append(["compute reduction hybrid vs IPOPT-NMPC (%)", f"{PAPER['compute_reduction_pct']:g}",
+        rows.append(["compute reduction hybrid vs IPOPT-NMPC, cold-started at tol 1e-12 (%)",
+                     f"{PAPER['compute_reduction_pct']:g}",
                      f"{metrics['compute_reduction_vs_ipopt_pct']:.3f}"])
+    if "nmpc_ipopt_warm" in metrics:
+        ip = metrics["nmpc_ipopt_warm"]
+        rows.insert(4, [f"NMPC per control step, IPOPT warm-started at tol {ip['tol']:g} (ms)",
+                        f"{PAPER['nmpc_ms']:g} (SNOPT)",
+                        f"{ip['step_time_median_us'] / 1e3:.3f}"])
+        rows.append(["compute reduction hybrid vs warm-started IPOPT-NMPC (%)",
+                     f"{PAPER['compute_reduction_pct']:g}",
+                     f"{metrics['compute_reduction_vs_ipopt_warm_pct']:.3f}"])
     return ["quantity", "paper", "this run"], rows
 
 

@@ -71,23 +71,28 @@ def bench(
     json_out: Annotated[Path | None, typer.Option(
         "--json", metavar="FILE", help="Also write figures here.")] = None,
     only: Annotated[str | None, typer.Option(
-        metavar="PART", help="nmpc | world | gen-data | train (default: all).")] = None,
+        metavar="PART", help="nmpc | loop | world | gen-data | train (default: all).")] = None,
     set_: SetOpt = None,
 ) -> None:
-    """Print speed figures: NMPC µs per step beside IPOPT, what the world costs a step,
-    gen-data samples/s, training and inference."""
-    if only not in (None, "nmpc", "world", "gen-data", "train"):
-        raise ExoError(f"--only: must be nmpc, world, gen-data or train (got {only!r})")
+    """Print speed figures: NMPC µs per step beside IPOPT, every controller's step and the
+    loop's cost in the compiled and the Python loop, what the world costs a step, gen-data
+    samples/s (one worker and all), training and inference."""
+    if only not in (None, "nmpc", "loop", "world", "gen-data", "train"):
+        raise ExoError(f"--only: must be nmpc, loop, world, gen-data or train (got {only!r})")
     if steps < 1 or ipopt_samples < 1:
         raise ExoError(f"--steps and --ipopt-samples: must be at least 1 (got {steps}, {ipopt_samples})")
     cfg = load(config, list(set_ or []))
-    from stages.bench import gen_data_bench, nmpc_bench, train_bench, world_bench
+    from stages.bench import gen_data_bench, loop_bench, nmpc_bench, train_bench, world_bench
 
     figures: dict = {}
     if only in (None, "nmpc"):
         with console.status("benchmarking the NMPC..."):
             figures["nmpc"] = nmpc_bench(cfg, steps, ipopt_samples)
         render.print_nmpc_bench(figures["nmpc"])
+    if only in (None, "loop"):
+        with console.status("benchmarking every controller in the compiled and the Python loop..."):
+            figures["loop"] = loop_bench(cfg)
+        render.print_loop_bench(figures["loop"])
     if only in (None, "world"):
         with console.status("benchmarking the world's sensing, actuation and aware NMPC..."):
             figures["world"] = world_bench(cfg)

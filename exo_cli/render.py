@@ -99,8 +99,11 @@ def print_nmpc_bench(r: dict) -> None:
         t.add_column(col, justify="right")
     t.add_row(f"Gauss–Newton SQP ({r['kernels']})", fmt(r["gn_median_us"], 1),
               fmt(r["gn_p95_us"], 1), str(r["steps"]))
-    t.add_row("IPOPT (same problem)", fmt(r["ipopt_median_us"], 1), fmt(r["ipopt_p95_us"], 1),
-              str(r["ipopt_samples"]))
+    t.add_row("IPOPT, cold-started, tol 1e-12", fmt(r["ipopt_median_us"], 1),
+              fmt(r["ipopt_p95_us"], 1), str(r["ipopt_samples"]))
+    if "ipopt_warm_median_us" in r:
+        t.add_row(f"IPOPT, warm-started, tol {r['ipopt_warm_tol']:g}", fmt(r["ipopt_warm_median_us"], 1),
+                  fmt(r["ipopt_warm_p95_us"], 1), str(r["ipopt_samples"]))
     t.add_row("disturbance observer update" + ("" if r["observer"] else " (off in this config)"),
               fmt(r["observer_update_median_us"], 2), fmt(r["observer_update_p95_us"], 2),
               str(r["steps"] - 1))
@@ -111,6 +114,18 @@ def print_nmpc_bench(r: dict) -> None:
                   f"{r['gn_iterations_mean']:.2f}, failures {r['gn_failures']};  controller step "
                   f"median {r['controller_step_median_us']:.1f} µs;  whole loop "
                   f"{r['loop_step_median_us']:.1f} µs/step")
+    if "ipopt_warm_median_us" in r:
+        dw = r["ipopt_warm_max_first_move_diff_Nm"]
+        console.print(f"warm-started IPOPT / GN median ratio: {r['speedup_warm_median']:.0f}× "
+                      f"(tol {r['ipopt_warm_tol']:g}, the loosest whose first move agrees to "
+                      f"1e-6 N·m: max |Δ| {'n/a in a world' if dw is None else f'{dw:.1e} N·m'})")
+    p = r.get("profile")
+    if p:
+        console.print(f"GN profile: {p['per_iteration_us']:.1f} µs per iteration + "
+                      f"{p['fixed_us']:.1f} µs fixed, {p['iterations_mean']:.2f} iterations mean; "
+                      f"one residual + Jacobian evaluation ({p['residual_jacobian_ops']:,} "
+                      f"operations) {p['residual_jacobian_us']:.1f} µs = "
+                      f"{100 * p['residual_jacobian_share']:.0f} % of an iteration")
 
 
 def print_world_bench(w: dict) -> None:
@@ -129,9 +144,40 @@ def print_world_bench(w: dict) -> None:
 
 
 def print_gen_bench(g: dict) -> None:
-    console.print(f"gen-data: {g['samples']:,} samples in {g['runs']} rollouts, "
-                  f"{g['workers']} workers: {g['samples_per_s']:,.0f} samples/s "
-                  f"({g['generation_s']:.1f} s rollouts, {g['total_s']:.1f} s with writing)")
+    for label in ("one_worker", "all_workers"):
+        r = g[label]
+        console.print(f"gen-data: {r['samples']:,} samples in {r['runs']} rollouts, "
+                      f"{r['workers']} worker{'s' if r['workers'] > 1 else ''}: "
+                      f"{r['samples_per_s']:,.0f} samples/s ({r['generation_s']:.1f} s rollouts, "
+                      f"{r['total_s']:.1f} s with writing)")
+    console.print(f"gen-data scaling: {g['scaling']:.2f}× with {g['all_workers']['workers']} "
+                  f"workers over one")
+
+
+def print_loop_bench(b: dict) -> None:
+    t = Table(title=f"closed loop, µs per control step: unseen case, {b['steps']} steps of "
+                    f"{b['plant_calls']} plant calls, medians of {b['repeats']} — {b['cpu']}")
+    engines = list(next(iter(b["controllers"].values())))
+    tag = {"compiled": "C", "python": "Py"}
+    cols = ["controller", *(f"{tag[g]} step" for g in engines), *(f"{tag[g]} loop" for g in engines),
+            *(f"{tag[g]} loop−step" for g in engines)]
+    if len(engines) > 1:
+        cols.append("speed-up")
+    for col in cols:
+        t.add_column(col, justify="right")
+    for name, per in b["controllers"].items():
+        row = [name, *(fmt(per[g]["step_us"], 1) for g in engines),
+               *(fmt(per[g]["loop_us"], 1) for g in engines),
+               *(fmt(per[g]["loop_without_controller_us"], 1) for g in engines)]
+        if len(engines) > 1:
+            row.append(f"{per['python']['loop_us'] / per['compiled']['loop_us']:.1f}×")
+        t.add_row(*row)
+    console.print(t)
+    console.print(f"C: the compiled loop (csrc/loop.c), Py: the Python loop (the reference); "
+                  f"step: the controller's, loop−step: the loop's own cost (plant, sensing, "
+                  f"recording). Human alone (plant only, Python loop): "
+                  f"{b['human_alone_loop_us']:.1f} µs/step. Outcomes: "
+                  f"{', '.join(f'{k} {v}' for k, v in b['outcomes'].items())}")
 
 
 def print_train_bench(t: dict) -> None:

@@ -28,10 +28,11 @@ from exo.controllers import (
     make_controller,
 )
 from exo.kernels import load_kernels
+from exo.layout import OBS
 from exo.machine import cpu_model
-from exo.network import build_mlp, input_width
-from exo.nmpc import GaussNewtonSolver, ipopt_replay
-from exo.nmpc_problem import NmpcProblem
+from exo.network import build_mlp, input_width, observation_index
+from exo.nmpc import GaussNewtonSolver, ipopt_replay, loosest_ipopt_tol
+from exo.nmpc_problem import NmpcProblem, build_nmpc_residual
 from exo.policy import CPolicy, NumpyPolicy
 from exo.rollouts import generate
 from exo.schema import DisturbanceObserver, World
@@ -57,7 +58,10 @@ def nmpc_bench(cfg: ExoConfig, min_steps: int = 1000, ipopt_samples: int = 200) 
     if cfg.world is not None:  # the NMPC solved at what it sensed (and, delayed, carried)
         s = {**s, "theta_r": s["theta_r_s"], "dtheta_r": s["dtheta_r_s"], "T_int": s["T_int_s"]}
     ip_t, diff = ipopt_replay(cfg, case, s, ipopt_samples, kernels)
+    warm_tol, _ = loosest_ipopt_tol(cfg, case, s, min(30, ipopt_samples), kernels)
+    ipw_t, diff_w = ipopt_replay(cfg, case, s, ipopt_samples, kernels, tol=warm_tol, warm=True)
     obs_t = observer_replay(cfg, case, s, kernels)
+    prof = solve_profile(kernels, s["solver_iterations"], gn_t)
     return {
         "cpu": cpu_model(),
         "kernels": kernels.mode,
@@ -72,6 +76,12 @@ def nmpc_bench(cfg: ExoConfig, min_steps: int = 1000, ipopt_samples: int = 200) 
         "ipopt_median_us": float(np.median(ip_t) * 1e6),
         "ipopt_p95_us": float(np.percentile(ip_t, 95) * 1e6),
         "speedup_median": float(np.median(ip_t) / np.median(gn_t)),
+        "ipopt_warm_tol": warm_tol,
+        "ipopt_warm_median_us": float(np.median(ipw_t) * 1e6),
+        "ipopt_warm_p95_us": float(np.percentile(ipw_t, 95) * 1e6),
+        "ipopt_warm_max_first_move_diff_Nm": float(np.max(diff_w)) if cfg.world is None else None,
+        "speedup_warm_median": float(np.median(ipw_t) / np.median(gn_t)),
+        "profile": prof,
         # in a world the replay does not rebuild the carried state: its timing only
         "max_first_move_diff_Nm": float(np.max(diff)) if cfg.world is None else None,
         "loop_step_median_us": float(run.wall_time / run.n_steps * 1e6),
@@ -79,6 +89,39 @@ def nmpc_bench(cfg: ExoConfig, min_steps: int = 1000, ipopt_samples: int = 200) 
         "observer_update_median_us": float(np.median(obs_t) * 1e6),
         "observer_update_p95_us": float(np.percentile(obs_t, 95) * 1e6),
     }
+
+
+def solve_profile(kernels, iterations: np.ndarray, solve_time: np.ndarray,
+                  calls: int = 3000) -> dict:
+    """Where a solve's time goes: the time per Gauss–Newton iteration and the fixed part
+    (a least-squares line through the run's solve times against their iterations), and
+    one evaluation of the residual and its Jacobian (the generated ``nmpc_rj``, timed
+    alone, less the cost of a foreign call measured on the tiny ``nmpc_target``), which
+    every iteration makes at least once."""
+    it = np.asarray(iterations, float)
+    t = np.asarray(solve_time, float) * 1e6
+    ok = np.isfinite(t) & (it > 0)
+    per_it, fixed = (np.polyfit(it[ok], t[ok], 1) if len(np.unique(it[ok])) > 1
+                     else (float(np.median(t[ok] / it[ok])), 0.0))
+
+    def per_call(fn) -> float:
+        best = []
+        for _ in range(calls // 100):
+            t0 = time.perf_counter()
+            for _ in range(100):
+                fn()
+            best.append((time.perf_counter() - t0) / 100)
+        return float(np.median(best) * 1e6)
+
+    rj_us = per_call(kernels.nmpc_rj) - per_call(kernels.nmpc_target)
+    return {"iterations_mean": float(np.mean(it[ok])), "per_iteration_us": float(per_it),
+            "fixed_us": float(fixed), "residual_jacobian_us": rj_us,
+            "residual_jacobian_share": rj_us / float(per_it) if per_it > 0 else float("nan"),
+            "residual_jacobian_ops": int(_rj_ops(kernels))}
+
+
+def _rj_ops(kernels) -> int:
+    return build_nmpc_residual(kernels.prediction_horizon, kernels.control_horizon).n_instructions()
 
 
 def observer_replay(cfg: ExoConfig, case, series: dict, kernels) -> np.ndarray:
@@ -117,23 +160,94 @@ def observer_replay(cfg: ExoConfig, case, series: dict, kernels) -> np.ndarray:
     return out
 
 
+def _bench_policy(cfg: ExoConfig, kernels, case) -> NumpyPolicy:
+    """A random network of the config's shape whose input scaler spans an NMPC run's
+    inputs and whose outputs span ±1 N·m (the hybrid then runs the whole case)."""
+    run = simulate(case, NmpcController(cfg, kernels), kernels)
+    s = run.series
+    cols = {"theta": s["theta_r"], "dtheta": s["dtheta_r"], "tint": s["T_int"],
+            "tintd": s["T_intd"], "tr_prev": s["T_R"],
+            "body": np.tile(case.body, (run.n_steps, 1)),
+            "step": np.full((run.n_steps, 1), case.control_step)}
+    x = np.hstack([cols[f] for f, _ in OBS.fields])[:, observation_index(cfg.dnn.inputs)]
+    lo, hi = x.min(axis=0), x.max(axis=0)
+    hi = np.where(hi > lo, hi, lo + 1.0)
+    net = build_mlp(x.shape[1], list(cfg.dnn.hidden), 3)
+    state = {k: v.detach().numpy() for k, v in net.state_dict().items()}
+    meta = {"input_scaler": {"lo": lo.tolist(), "hi": hi.tolist()},
+            "output_scaler": {"lo": [-1.0] * 3, "hi": [1.0] * 3}, "input_set": cfg.dnn.inputs}
+    return NumpyPolicy(state, meta)
+
+
+def loop_bench(cfg: ExoConfig, repeats: int = 5) -> dict:
+    """Every controller on the unseen case (``evaluation``), in the compiled loop and in
+    the Python loop, interleaved (medians over ``repeats`` runs): the controller's step
+    (the run's recorded step times, median) and the whole loop's time per step, with and
+    without the controller (the loop's own cost: the wall time less the steps' total).
+    The learned controllers use a random network of the config's shape (no trained model
+    needed: their cost does not depend on the weights)."""
+    import torch  # the network's shape comes from torch's MLP builder
+
+    torch.manual_seed(0)
+    n = cfg.nmpc
+    kernels = load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon,
+                           n.solver)
+    e = cfg.evaluation
+    case = make_case(cfg, mass=e.body.mass, height=e.body.height, cycle_time=e.cycle_time,
+                     trajectory=e.trajectory, control_step=e.control_step,
+                     disturbance=e.disturbance, n_cycles=e.n_cycles)
+    policy = _bench_policy(cfg, kernels, case)
+    bare = cfg.model_copy(update={"guard": Guard()})
+    names = ("nmpc", "nmpc+pi", "pi", "nmpc-dnn", "hybrid")
+    ctls = {name: make_controller(name, bare, kernels, policy) for name in names}
+    engines = ("compiled", "python") if kernels.mode == "compiled" else ("python",)
+    step: dict = {(c, g): [] for c in names for g in engines}
+    loop: dict = {(c, g): [] for c in names for g in engines}
+    bare_loop: dict = {(c, g): [] for c in names for g in engines}
+    outcome = {}
+    alone = []
+    for _ in range(repeats):
+        r = simulate(case, None, kernels)
+        alone.append(r.wall_time / r.n_steps * 1e6)
+        for name in names:
+            for g in engines:
+                r = simulate(case, ctls[name], kernels, engine=g)
+                st = r.series["step_time"]
+                step[(name, g)].append(float(np.median(st) * 1e6))
+                loop[(name, g)].append(r.wall_time / r.n_steps * 1e6)
+                bare_loop[(name, g)].append((r.wall_time - float(np.sum(st))) / r.n_steps * 1e6)
+                outcome[name] = r.outcome
+    med = lambda v: float(np.median(v))  # noqa: E731
+    out = {name: {g: {"step_us": med(step[(name, g)]), "loop_us": med(loop[(name, g)]),
+                      "loop_without_controller_us": med(bare_loop[(name, g)])}
+                  for g in engines} for name in names}
+    return {"cpu": cpu_model(), "kernels": kernels.mode, "repeats": repeats,
+            "steps": case.n_steps, "plant_calls": case.plant_calls, "controllers": out,
+            "outcomes": outcome, "human_alone_loop_us": med(alone)}
+
+
 GEN_SLICE = ["dataset.trajectories=[0, 1]", "dataset.cycle_times=[1.5, 3.0]"]
 
 
 def gen_data_bench(cfg: ExoConfig, workers: int | None = None) -> dict:
     """gen-data throughput on a fixed slice of the grid (trajectories 0–1, every body,
-    1.5 s and 3 s cycles, every control step), all cores, in a throw-away artifacts root
-    that shares the compiled kernels."""
+    1.5 s and 3 s cycles, every control step) with one worker and with ``workers`` (all
+    cores), each in a throw-away artifacts root that shares the compiled kernels."""
     sliced = validate(apply_overrides(json.loads(json.dumps(cfg.model_dump(mode="json"))), GEN_SLICE))
-    with tempfile.TemporaryDirectory() as tmp:
-        root = Path(tmp)
-        kernels = artifacts_root().resolve() / "kernels"
-        if kernels.is_dir():
-            (root / "kernels").symlink_to(kernels)
-        _, m = generate(sliced, root=root, workers=workers or os.cpu_count(), force=True)
-    return {"slice": GEN_SLICE, "runs": m["runs"], "samples": m["samples"],
-            "workers": m["workers"], "generation_s": m["generation_wall_time_s"],
-            "samples_per_s": m["samples_per_s"], "total_s": m["wall_time_s"]}
+    many = workers or os.cpu_count() or 1
+    out: dict = {"slice": GEN_SLICE}
+    for label, n in (("one_worker", 1), ("all_workers", many)):
+        with tempfile.TemporaryDirectory() as tmp:
+            root = Path(tmp)
+            kernels = artifacts_root().resolve() / "kernels"
+            if kernels.is_dir():
+                (root / "kernels").symlink_to(kernels)
+            _, m = generate(sliced, root=root, workers=n, force=True)
+        out[label] = {"runs": m["runs"], "samples": m["samples"], "workers": m["workers"],
+                      "generation_s": m["generation_wall_time_s"],
+                      "samples_per_s": m["samples_per_s"], "total_s": m["wall_time_s"]}
+    out["scaling"] = out["all_workers"]["samples_per_s"] / out["one_worker"]["samples_per_s"]
+    return out
 
 
 def train_bench(cfg: ExoConfig, rows: int = 1_000_000, epochs: int = 3, calls: int = 20000) -> dict:

@@ -35,7 +35,7 @@ from exo.machine import cpu_model
 from exo.metrics import run_metrics
 from exo.model import JOINTS
 from exo.names import CONTROLLERS
-from exo.nmpc import ipopt_replay
+from exo.nmpc import ipopt_replay, loosest_ipopt_tol
 from exo.parallel import resolve_workers
 from exo.pipeline import EVALUATE, evaluate_key
 from exo.policy import load_policy, model_hash
@@ -93,6 +93,16 @@ def _timing(cfg: ExoConfig, unseen: dict, c: dict) -> dict:
                                                         else None)}
         out["compute_reduction_vs_ipopt_pct"] = 100 * (
             1 - c["hybrid"]["step_time_median_us"] / ip)
+        if cfg.world is None:  # a fair reference: warm-started, at the loosest tolerance
+            # whose first move agrees with the NMPC's to 1e-6 N·m (found on 30 states)
+            tol, _ = loosest_ipopt_tol(cfg, case, series, min(30, ev.ipopt_samples))
+            times, diff = ipopt_replay(cfg, case, series, ev.ipopt_samples, tol=tol, warm=True)
+            ipw = float(np.median(times) * 1e6)
+            out["nmpc_ipopt_warm"] = {"samples": len(times), "tol": tol, "step_time_median_us": ipw,
+                                      "step_time_p95_us": float(np.percentile(times, 95) * 1e6),
+                                      "max_first_move_diff_Nm": float(np.max(diff))}
+            out["compute_reduction_vs_ipopt_warm_pct"] = 100 * (
+                1 - c["hybrid"]["step_time_median_us"] / ipw)
     return out
 
 

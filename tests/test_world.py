@@ -65,12 +65,13 @@ def test_no_world_gives_the_recorded_runs(paper_cfg):
 def test_an_empty_world_is_the_ideal_one_to_rounding(paper_cfg):
     """``world: {}`` runs the world kernel (lag, friction, sensors all off): the same
     plant in other operations.  The tolerance: rounding (1e-16) amplified by the closed
-    loop; NMPC + PI's PI integrates it, measured 1e-7 N·m on T_R."""
+    loop; NMPC + PI's PI integrates it, measured 1e-7 N·m on T_R.  Both on this machine
+    (the recorded fixture comes from another, whose last bits differ: see above)."""
     from make_ideal_fixture import fixture_runs
 
-    ideal = np.load(FIXTURE)
+    ideal = fixture_runs(paper_cfg)
     world = fixture_runs(_with_world(paper_cfg, {}))
-    for key in ideal.files:
+    for key in ideal:
         assert np.allclose(world[key], ideal[key], atol=1e-5, rtol=0), key
 
 
