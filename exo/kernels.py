@@ -70,7 +70,50 @@ CSRC = Path(__file__).parent / "csrc"
 LOOP_SOURCES = (CSRC / "gnsqp.c", CSRC / "policy.c", CSRC / "loop.c")
 """The hand-written C of the loop's library: the NMPC's solver, the learned controllers
 and the closed loop that drives them (with the generated functions)."""
-CFLAGS = ["-O2", "-fPIC", "-shared", "-std=c99"]
+CFLAGS = ["-O2", "-fPIC", "-shared", "-std=c99", "-ffp-contract=off"]
+"""No FMA contraction and (without -ffast-math) no reassociation: the library computes what
+the C says in IEEE double, whatever instructions the target has."""
+NATIVE_FLAG = "-march=native"
+"""Added when the compiler takes it (``EXO_NATIVE=0``: never): this machine's vector
+instructions, measured 1.4x on the NMPC's residual and Jacobian and 1.14x on the plant step
+(docs/loop.md), the same results to the last bit (the flags above).  The library's cache key
+then holds the target the compiler resolved, so machines of other kinds sharing an
+artifacts folder each build their own."""
+
+
+@lru_cache(maxsize=4)
+def native_target(cc: str) -> str | None:
+    """What ``-march=native`` means to ``cc`` here (gcc's resolved ``-march=`` and
+    ``-mtune=``, else the CPU's flags from /proc/cpuinfo), or None when it is off or the
+    compiler refuses it."""
+    if os.environ.get("EXO_NATIVE", "1") == "0":
+        return None
+    try:
+        ok = subprocess.run([cc, NATIVE_FLAG, "-x", "c", "-E", "-"], input="", capture_output=True,
+                            text=True, timeout=30).returncode == 0
+        if not ok:
+            return None
+        q = subprocess.run([cc, NATIVE_FLAG, "-Q", "--help=target"], capture_output=True, text=True,
+                           timeout=30)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    lines = [ln.split() for ln in q.stdout.splitlines() if ln.strip().startswith(("-march=", "-mtune="))]
+    target = " ".join("".join(parts) for parts in lines if parts)
+    if not target:  # not gcc (clang): the CPU's own description
+        try:
+            info = Path("/proc/cpuinfo").read_text()
+            target = next((ln for ln in info.splitlines() if ln.startswith("flags")), "")
+        except OSError:
+            target = ""
+    return "native " + hashlib.sha256(target.encode()).hexdigest()[:16]
+
+
+def compile_flags(cc: str) -> tuple[list[str], str]:
+    """The flags of a library build and what goes into its cache key besides them."""
+    target = native_target(cc)
+    if target is None:
+        return CFLAGS, ""
+    return [*CFLAGS, NATIVE_FLAG], target
 LIBRARY = "libexo.so"
 RECORD = "build.json"
 """The build record next to each cached library (see the module doc)."""
@@ -355,7 +398,8 @@ def compile_functions(funcs: list[ca.Function], subdir: str, extra_sources: tupl
             data = (tmpdir / name).read_bytes()
             h.update(data)
             sources[name] = hashlib.sha256(data).hexdigest()
-        h.update(" ".join([cc, *CFLAGS, ca.__version__]).encode())
+        flags, target = compile_flags(cc)
+        h.update(" ".join([cc, *flags, ca.__version__]).encode() + target.encode())
         key = h.hexdigest()[:16]
         final = base / key
         lib = final / LIBRARY
@@ -374,7 +418,7 @@ def compile_functions(funcs: list[ca.Function], subdir: str, extra_sources: tupl
                            f"({exc.strerror or type(exc).__name__})") from None
         check_folders(store / subdir, store)
         c_files = [n for n in names if n.endswith(".c")]
-        cmd = [cc, *CFLAGS, "-o", LIBRARY, *c_files, "-lm"]
+        cmd = [cc, *flags, "-o", LIBRARY, *c_files, "-lm"]
         proc = _run_compiler(cmd, tmpdir)
         if proc.returncode != 0:
             raise ExoError(f"compiling {subdir} failed: {proc.stderr.strip()[:500]}")
@@ -383,7 +427,7 @@ def compile_functions(funcs: list[ca.Function], subdir: str, extra_sources: tupl
         data = built.read_bytes()
         record = {"format": _RECORD_FORMAT, "key": key, "library": LIBRARY, "size": len(data),
                   "blake2b": _checksum(data), "command": cmd, "casadi": ca.__version__,
-                  "key_sha256": h.hexdigest(), "sources": sources}
+                  "key_sha256": h.hexdigest(), "sources": sources, "target": target}
         (tmpdir / RECORD).write_text(json.dumps(record, indent=1) + "\n")
         os.chmod(tmpdir / RECORD, 0o644)
         _publish(tmpdir, base, key, subdir)

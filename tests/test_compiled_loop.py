@@ -184,3 +184,29 @@ def test_a_controller_without_a_c_twin_runs_in_python(paper_cfg, kernels):
     with pytest.raises(ValueError, match="no compiled loop"):
         simulate(case, Zero(), kernels, engine="compiled")
     _assert_same(simulate(case, Zero(), kernels), simulate(case, Zero(), kernels, engine="python"))
+
+
+def test_this_machines_vector_instructions_change_no_bit(paper_cfg, kernels, monkeypatch):
+    """The loop's library is built with ``-march=native`` (when the compiler takes it)
+    beside ``-std=c99 -ffp-contract=off``: no FMA contraction, no reassociation, so the
+    runs are those of the plain build to the last bit (NMPC, whose residual and Jacobian
+    the vector instructions speed up most, and NMPC + PI)."""
+    from exo import kernels as K
+
+    if K.native_target(K.find_compiler()) is None:
+        pytest.skip("the compiler takes no -march=native here")
+    case = _case(paper_cfg)
+    native = {name: simulate(case, make_controller(name, paper_cfg, kernels), kernels)
+              for name in ("nmpc", "nmpc+pi")}
+    monkeypatch.setenv("EXO_NATIVE", "0")
+    K.native_target.cache_clear()
+    try:
+        n = paper_cfg.nmpc
+        plain_k = K.load_kernels.__wrapped__(paper_cfg.simulation.substeps, n.prediction_horizon,
+                                             n.control_horizon, "compiled")
+        assert plain_k.lib._name != kernels.lib._name  # another library, built without it
+        for name, run in native.items():
+            _assert_same(simulate(case, make_controller(name, paper_cfg, plain_k), plain_k), run)
+    finally:
+        monkeypatch.delenv("EXO_NATIVE")
+        K.native_target.cache_clear()
