@@ -6,10 +6,13 @@ buffers are allocated once, so the hot loop makes one foreign call per function 
 allocation.
 
 Compiled mode generates C for every function with CasADi's ``CodeGenerator``, adds the
-hand-written Gauss–Newton SQP driver (``csrc/gnsqp.c``) and builds one shared library.
-The library is cached under ``<artifacts>/kernels/<hash>/`` where the hash covers the
-generated source, the driver, the compiler command and CasADi's version, so it is built
-once per structure (substeps, horizons), never per body or per process.  The build
+hand-written C (:data:`LOOP_SOURCES`: the Gauss–Newton SQP driver ``csrc/gnsqp.c``, the
+learned controllers ``csrc/policy.c`` and the closed loop ``csrc/loop.c``) and builds one
+shared library, for this machine's vector instructions when the compiler takes
+``-march=native`` (:data:`NATIVE_FLAG`).  The library is cached under
+``<artifacts>/kernels/<hash>/`` where the hash covers the generated source, the
+hand-written one, the compiler command and target and CasADi's version, so it is built once
+per structure (substeps, horizons) and machine kind, never per body or per process.  The build
 writes into a temporary folder that is renamed into place, so a crash leaves no half
 library that looks finished.  Without a C compiler, interpreted mode calls the same
 CasADi functions directly (about 20–30 µs per call) after a warning.
@@ -32,6 +35,7 @@ import hashlib
 import json
 import os
 import pwd
+import re
 import shutil
 import stat
 import subprocess
@@ -73,28 +77,31 @@ and the closed loop that drives them (with the generated functions)."""
 CFLAGS = ["-O2", "-fPIC", "-shared", "-std=c99", "-ffp-contract=off"]
 """No FMA contraction and (without -ffast-math) no reassociation: the library computes what
 the C says in IEEE double, whatever instructions the target has."""
-NATIVE_FLAG = "-march=native"
-"""Added when the compiler takes it (``EXO_NATIVE=0``: never): this machine's vector
-instructions, measured 1.4x on the NMPC's residual and Jacobian and 1.14x on the plant step
-(docs/loop.md), the same results to the last bit (the flags above).  The library's cache key
-then holds the target the compiler resolved, so machines of other kinds sharing an
-artifacts folder each build their own."""
+NATIVE_FLAGS = ("-march=native", "-mno-fma", "-mno-fma4")
+"""Added when the compiler takes them (``EXO_NATIVE=0``: never): this machine's vector
+instructions, measured 1.5x on the NMPC's residual and Jacobian (docs/loop.md), without
+the fused multiply-add instructions, which GCC's vectoriser emits even under
+``-ffp-contract=off`` (an ``addsub`` pattern became ``vfmsubadd``: one rounding instead of
+two, a last-bit change); a library that holds one all the same (:func:`fused_ops`) is
+rebuilt without these flags.  The cache key holds the target the compiler resolved, so
+machines of other kinds sharing an artifacts folder each build their own."""
 
 
 @lru_cache(maxsize=4)
 def native_target(cc: str) -> str | None:
     """What ``-march=native`` means to ``cc`` here (gcc's resolved ``-march=`` and
     ``-mtune=``, else the CPU's flags from /proc/cpuinfo), or None when it is off or the
-    compiler refuses it."""
+    compiler refuses the flags (not x86, not gcc or clang)."""
     if os.environ.get("EXO_NATIVE", "1") == "0":
         return None
     try:
-        ok = subprocess.run([cc, NATIVE_FLAG, "-x", "c", "-E", "-"], input="", capture_output=True,
-                            text=True, timeout=30).returncode == 0
+        ok = subprocess.run([cc, *NATIVE_FLAGS, "-x", "c", "-c", "-o", os.devnull, "-"],
+                            input="int x;\n", capture_output=True, text=True,
+                            timeout=30).returncode == 0
         if not ok:
             return None
-        q = subprocess.run([cc, NATIVE_FLAG, "-Q", "--help=target"], capture_output=True, text=True,
-                           timeout=30)
+        q = subprocess.run([cc, *NATIVE_FLAGS, "-Q", "--help=target"], capture_output=True,
+                           text=True, timeout=30)
     except (OSError, subprocess.SubprocessError):
         return None
     lines = [ln.split() for ln in q.stdout.splitlines() if ln.strip().startswith(("-march=", "-mtune="))]
@@ -108,12 +115,27 @@ def native_target(cc: str) -> str | None:
     return "native " + hashlib.sha256(target.encode()).hexdigest()[:16]
 
 
-def compile_flags(cc: str) -> tuple[list[str], str]:
+_FUSED = re.compile(r"\bv?f(n)?m(add|sub|addsub|subadd)[0-9]*[sp][sd]\b")
+
+
+def fused_ops(lib: Path) -> int | None:
+    """How many fused multiply-add instructions ``objdump -d`` finds in ``lib`` (None:
+    no objdump to look with)."""
+    tool = shutil.which("objdump")
+    if tool is None:
+        return None
+    proc = subprocess.run([tool, "-d", str(lib)], capture_output=True, text=True)
+    if proc.returncode != 0:
+        return None
+    return len(_FUSED.findall(proc.stdout))
+
+
+def compile_flags(cc: str, native: bool = True) -> tuple[list[str], str]:
     """The flags of a library build and what goes into its cache key besides them."""
-    target = native_target(cc)
+    target = native_target(cc) if native else None
     if target is None:
         return CFLAGS, ""
-    return [*CFLAGS, NATIVE_FLAG], target
+    return [*CFLAGS, *NATIVE_FLAGS], target
 LIBRARY = "libexo.so"
 RECORD = "build.json"
 """The build record next to each cached library (see the module doc)."""
@@ -423,6 +445,12 @@ def compile_functions(funcs: list[ca.Function], subdir: str, extra_sources: tupl
         if proc.returncode != 0:
             raise ExoError(f"compiling {subdir} failed: {proc.stderr.strip()[:500]}")
         built = tmpdir / LIBRARY
+        if target and fused_ops(built):  # the vectoriser fused anyway: build it plain
+            cmd = [cc, *CFLAGS, "-o", LIBRARY, *c_files, "-lm"]
+            proc = _run_compiler(cmd, tmpdir)
+            if proc.returncode != 0:
+                raise ExoError(f"compiling {subdir} failed: {proc.stderr.strip()[:500]}")
+            target = f"{target} (fused multiply-adds found: built without the native flags)"
         os.chmod(built, 0o755)  # never group- or world-writable, whatever the umask
         data = built.read_bytes()
         record = {"format": _RECORD_FORMAT, "key": key, "library": LIBRARY, "size": len(data),

@@ -15,6 +15,7 @@ state turns non-finite or leaves the joint limits.
 
 from __future__ import annotations
 
+import ctypes
 import time
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -29,7 +30,7 @@ from exo.layout import OBS
 from exo.model import JOINTS, ChainParams, slender_robot, winter_human
 from exo.nmpc import SolveResult
 from exo.plant_modes import PlantModes, integration_substep, plant_calls_for, plant_modes
-from exo.trajectories import SquatTrajectory, reference
+from exo.trajectories import SquatTrajectory, path_table, reference
 from exo.world import Actuator, Sensors, WorldDraw, draw_world, world_key
 
 _THETA, _DTHETA, _TINT, _TINTD, _TR_PREV = (OBS.slice(f) for f, _ in OBS.fields[:5])
@@ -245,15 +246,32 @@ class RunResult:
         return len(self.series["t"])
 
 
-def _reference_table(case: SimCase) -> np.ndarray:
+def _reference_table(case: SimCase, kernels: Kernels | None = None) -> np.ndarray:
     """``(θ_ref, θ̇_ref, θ̈_ref)`` at every RK4 stage time of every plant call, shape
-    (N, calls, 9 · (2 · substeps + 1)): the start, midpoint and end of each substep."""
+    (N, calls, 9 · (2 · substeps + 1)): the start, midpoint and end of each substep.
+
+    With compiled kernels and a squat reference, the loop's library fills it
+    (``exo_reference_table``, the same operations as this numpy code, which is its
+    reference: equal to the last bit, tested)."""
     n, nc, ns = case.n_steps, case.plant_calls, case.substeps
     npts = ref_points(ns)
     call = case.control_step / nc
+    traj = case.trajectory
+    if kernels is not None and kernels.mode == "compiled" and type(traj) is SquatTrajectory:
+        table = path_table(traj.shape)
+        out = np.empty((n, nc, 9 * npts))
+        fn = kernels.lib.exo_reference_table
+        fn.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_double, ctypes.c_double,
+                       ctypes.c_double, ctypes.c_void_p, ctypes.c_int, ctypes.c_void_p,
+                       ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+        bounds = np.array(traj.phase_bounds(), float)
+        p, m, a = (np.ascontiguousarray(v, float) for v in (table.p, table.m, table.a))
+        fn(n * nc, npts, call, case.substep / 2, traj.cycle_time, bounds.ctypes.data, table.n,
+           p.ctypes.data, m.ctypes.data, a.ctypes.data, out.ctypes.data)
+        return out
     starts = np.arange(n * nc) * call
     t = (starts[:, None] + np.arange(npts)[None, :] * (case.substep / 2)).ravel()
-    th, thd, thdd = case.trajectory.evaluate(t)
+    th, thd, thdd = traj.evaluate(t)
     return np.concatenate([th, thd, thdd], axis=1).reshape(n, nc, 9 * npts)
 
 
@@ -398,9 +416,11 @@ class LoopState:
     consts: np.ndarray  # the observation's (mass, height, control step)
 
 
-def setup_run(case: SimCase, controller: Controller, kernels: Kernels) -> LoopState:
-    """Put the plant at t = 0 and reset ``controller`` for a run of ``case``."""
-    ref = _reference_table(case)
+def setup_run(case: SimCase, controller: Controller, kernels: Kernels,
+              compiled_reference: bool = True) -> LoopState:
+    """Put the plant at t = 0 and reset ``controller`` for a run of ``case``
+    (``compiled_reference``: the reference table from the loop's library when it can)."""
+    ref = _reference_table(case, kernels if compiled_reference else None)
     ps = kernels.plant_step
     tint, tintd = _start(case, kernels, ref)
     world = None if case.world is None else _WorldLoop(case, kernels)
@@ -441,7 +461,8 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
         raise ValueError("kernels were built for another number of substeps")
     if controller is None:
         return _simulate_human_alone(case, kernels)
-    state = setup_run(case, controller, kernels)
+    # the Python engine is the reference throughout: its reference table is numpy's too
+    state = setup_run(case, controller, kernels, compiled_reference=engine != "python")
     wall0 = time.perf_counter()
     native = None
     if engine != "python" and kernels.mode == "compiled":
@@ -546,7 +567,7 @@ def _python_steps(state: LoopState) -> int:
 
 def _simulate_human_alone(case: SimCase, kernels: Kernels) -> RunResult:
     n, h = case.n_steps, case.control_step
-    ref = _reference_table(case)
+    ref = _reference_table(case, kernels)
     hs = kernels.human_step
     a, res = hs.arg, hs.res
     xh, a_t0, a_ref = a["xh"], a["t0"], a["ref"]

@@ -92,7 +92,7 @@ class SquatTrajectory:
         f = _path_function()
         self._path = f
 
-    def _bounds(self) -> tuple[float, float, float, float, float]:
+    def phase_bounds(self) -> tuple[float, float, float, float, float]:
         """Cycle fractions where the descent starts (a), ends (b), the ascent starts (c),
         and the descent and ascent durations."""
         sh = self.shape
@@ -106,7 +106,7 @@ class SquatTrajectory:
         """Phase ``s(t)`` and its time derivatives ``ṡ, s̈``."""
         T = self.cycle_time
         tau = np.mod(np.asarray(t, float), T) / T
-        a, b, c, t_down, t_up = self._bounds()
+        a, b, c, t_down, t_up = self.phase_bounds()
         s = np.zeros_like(tau)
         sd = np.zeros_like(tau)
         sdd = np.zeros_like(tau)
@@ -135,12 +135,12 @@ class SquatTrajectory:
     def evaluate(self, t: np.ndarray):
         """Reference ``θ, θ̇, θ̈`` at times ``t``, each of shape (N, 3), radians.
 
-        The path ``θ(s)`` and its ``s``-derivatives come from :func:`_path_table`, a
+        The path ``θ(s)`` and its ``s``-derivatives come from :func:`path_table`, a
         quintic Hermite interpolant of the exact CasADi path (error below 1e-12 rad,
         ``tests/test_trajectories.py``), so a long run's reference at every RK4 stage
         costs a fraction of a µs per point instead of a CasADi evaluation each."""
         s, sd, sdd = self.phase(t)
-        th, d1, d2 = _path_table(self.shape).evaluate(s)
+        th, d1, d2 = path_table(self.shape).evaluate(s)
         return th, d1 * sd[:, None], d2 * (sd**2)[:, None] + d1 * sdd[:, None]
 
     def symbolic(self, t: ca.SX) -> ca.SX:
@@ -148,7 +148,7 @@ class SquatTrajectory:
         :meth:`evaluate`, for a variable-step integrator that samples it where it likes."""
         sh, T = self.shape, self.cycle_time
         tau = ca.fmod(t, T) / T
-        a, b, c, t_down, t_up = self._bounds()
+        a, b, c, t_down, t_up = self.phase_bounds()
         xd = (tau - a) / t_down
         xu = (tau - c) / t_up
         pd, dpd, ddpd = _quintic(xd)
@@ -204,7 +204,8 @@ class _PathTable:
 
 
 @lru_cache(maxsize=64)
-def _path_table(shape: SquatShape) -> _PathTable:
+def path_table(shape: SquatShape) -> _PathTable:
+    """The path's interpolation table of ``shape`` (built once per process)."""
     return _PathTable(SquatTrajectory(shape, 1.0))
 
 

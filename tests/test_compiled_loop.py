@@ -8,6 +8,7 @@ a second (a move bound rounded differently moved NMPC + PI's T_R by 4.5 N·m onc
 tolerance would hide the very bug these tests look for."""
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -187,10 +188,12 @@ def test_a_controller_without_a_c_twin_runs_in_python(paper_cfg, kernels):
 
 
 def test_this_machines_vector_instructions_change_no_bit(paper_cfg, kernels, monkeypatch):
-    """The loop's library is built with ``-march=native`` (when the compiler takes it)
-    beside ``-std=c99 -ffp-contract=off``: no FMA contraction, no reassociation, so the
-    runs are those of the plain build to the last bit (NMPC, whose residual and Jacobian
-    the vector instructions speed up most, and NMPC + PI)."""
+    """The loop's library is built with ``-march=native -mno-fma`` (when the compiler
+    takes them) beside ``-std=c99 -ffp-contract=off``: no fused multiply-add, no
+    reassociation, so the runs are those of the plain build to the last bit (NMPC, whose
+    residual and Jacobian the vector instructions speed up most, and NMPC + PI), and the
+    library holds no fused instruction (GCC's vectoriser emitted one under -march=native
+    alone, in the reference table's code: a last-bit change the table test caught)."""
     from exo import kernels as K
 
     if K.native_target(K.find_compiler()) is None:
@@ -205,8 +208,25 @@ def test_this_machines_vector_instructions_change_no_bit(paper_cfg, kernels, mon
         plain_k = K.load_kernels.__wrapped__(paper_cfg.simulation.substeps, n.prediction_horizon,
                                              n.control_horizon, "compiled")
         assert plain_k.lib._name != kernels.lib._name  # another library, built without it
+        assert K.fused_ops(Path(kernels.lib._name)) in (0, None)
         for name, run in native.items():
             _assert_same(simulate(case, make_controller(name, paper_cfg, plain_k), plain_k), run)
     finally:
         monkeypatch.delenv("EXO_NATIVE")
         K.native_target.cache_clear()
+
+
+@pytest.mark.parametrize("control_step, cycle_time, trajectory", [
+    (0.002, 1.75, 25), (0.004, 1.25, 3), (0.008, 6.0, 26), (0.002, 3.0, 0)])
+def test_the_reference_table_in_c_is_numpys(paper_cfg, kernels, control_step, cycle_time,
+                                            trajectory):
+    """The loop library's reference table (every RK4 stage time of every plant call, over
+    two cycles: standing, descent, hold and ascent) equals exo.trajectories' numpy code,
+    its reference, to the last bit."""
+    from exo.simulator import _reference_table
+
+    case = make_case(paper_cfg, mass=70, height=1.75, cycle_time=cycle_time,
+                     trajectory=trajectory, control_step=control_step, n_cycles=2)
+    fast, ref = _reference_table(case, kernels), _reference_table(case)
+    assert fast.shape == ref.shape == (case.n_steps, case.plant_calls, 9 * (2 * case.substeps + 1))
+    np.testing.assert_array_equal(fast, ref)

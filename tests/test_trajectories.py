@@ -60,12 +60,12 @@ def test_path_table_matches_the_exact_path(paper_cfg):
     interpolant's errors scale as h⁶, h⁵, h⁴ with h = 1/2048)."""
     import numpy as np
 
-    from exo.trajectories import _path_table, reference
+    from exo.trajectories import path_table, reference
 
     traj = reference(paper_cfg.trajectories, 7, 2.0)
     s = np.random.default_rng(0).uniform(0, 1, 2000)
     th, d1, d2, _ = traj.joint_path(s)
-    ti, d1i, d2i = _path_table(traj.shape).evaluate(s)
+    ti, d1i, d2i = path_table(traj.shape).evaluate(s)
     assert np.abs(ti - th).max() < 1e-12
     assert np.abs(d1i - d1).max() < 1e-9
     assert np.abs(d2i - d2).max() < 1e-6

@@ -493,3 +493,86 @@ int exo_loop_run(exo_loop *L, exo_ctl *c, exo_rec *r) {
     }
     return L->n;
 }
+
+/*
+ * The reference at every RK4 stage time of every plant call (exo.simulator's
+ * _reference_table with exo.trajectories' SquatTrajectory.phase and _PathTable.evaluate,
+ * the reference, in its operations and their order, so the two agree to the last bit):
+ * rows of (θ, θ̇, θ̈) at t = i·call + j·half for plant call i < n_calls and point j < npts.
+ * bounds = (a, b, c, t_down, t_up), the cycle fractions of the phase; the table holds θ,
+ * dθ/ds and d²θ/ds² at `nodes` equally spaced s (row-major, nodes x 3 each).
+ */
+static void quintic(double x, double *p, double *dp, double *ddp) {
+    *p = pow(x, 3.0) * (10 - 15 * x + 6 * (x * x));
+    *dp = 30 * (x * x) * ((1 - x) * (1 - x));
+    *ddp = 60 * x * (1 - x) * (1 - 2 * x);
+}
+
+static void phase(double t, double T, const double *bd, double *s, double *sd, double *sdd) {
+    const double a = bd[0], b = bd[1], c = bd[2], t_down = bd[3], t_up = bd[4];
+    double tau = fmod(t, T), p, dp, ddp;
+    if (tau != 0 && (T < 0) != (tau < 0)) tau += T; /* numpy's mod */
+    tau = tau / T;
+    *s = *sd = *sdd = 0.0;
+    if (tau >= a && tau < b) {
+        quintic((tau - a) / t_down, &p, &dp, &ddp);
+        *s = p;
+        *sd = dp / (t_down * T);
+        *sdd = ddp / pow(t_down * T, 2.0);
+    } else if (tau >= b && tau < c) {
+        *s = 1.0;
+    } else if (tau >= c) {
+        quintic((tau - c) / t_up, &p, &dp, &ddp);
+        *s = 1 - p;
+        *sd = -dp / (t_up * T);
+        *sdd = -ddp / pow(t_up * T, 2.0);
+    }
+}
+
+int exo_reference_table(int n_calls, int npts, double call, double half, double T,
+                        const double *bounds, int nodes, const double *P, const double *M,
+                        const double *A, double *out) {
+    const double h = 1.0 / (nodes - 1);
+    for (int i = 0; i < n_calls; ++i) {
+        for (int j = 0; j < npts; ++j) {
+            const double t = (double)i * call + (double)j * half;
+            double s, sd, sdd;
+            phase(t, T, bounds, &s, &sd, &sdd);
+            double sc = s < 0.0 ? 0.0 : s; /* np.clip(s, 0, 1) */
+            if (sc > 1.0) sc = 1.0;
+            long k = (long)(sc / h);
+            if (k > nodes - 2) k = nodes - 2;
+            const double u = (sc - (double)k * h) / h;
+            const double u2 = u * u, u3 = u * u * u;
+            const double u4 = u3 * u, u5 = u3 * u2;
+            const double H[6] = {1 - 10 * u3 + 15 * u4 - 6 * u5, u - 6 * u3 + 8 * u4 - 3 * u5,
+                                 0.5 * u2 - 1.5 * u3 + 1.5 * u4 - 0.5 * u5,
+                                 0.5 * u3 - u4 + 0.5 * u5, -4 * u3 + 7 * u4 - 3 * u5,
+                                 10 * u3 - 15 * u4 + 6 * u5};
+            const double dH[6] = {-30 * u2 + 60 * u3 - 30 * u4, 1 - 18 * u2 + 32 * u3 - 15 * u4,
+                                  u - 4.5 * u2 + 6 * u3 - 2.5 * u4, 1.5 * u2 - 4 * u3 + 2.5 * u4,
+                                  -12 * u2 + 28 * u3 - 15 * u4, 30 * u2 - 60 * u3 + 30 * u4};
+            const double ddH[6] = {-60 * u + 180 * u2 - 120 * u3, -36 * u + 96 * u2 - 60 * u3,
+                                   1 - 9 * u + 18 * u2 - 10 * u3, 3 * u - 12 * u2 + 10 * u3,
+                                   -24 * u + 84 * u2 - 60 * u3, 60 * u - 180 * u2 + 120 * u3};
+            double *row = out + ((size_t)i * npts + j) * 9;
+            for (int q = 0; q < 3; ++q) {
+                const double coef[6] = {P[3 * k + q], M[3 * k + q] * h, A[3 * k + q] * h * h,
+                                        A[3 * (k + 1) + q] * h * h, M[3 * (k + 1) + q] * h,
+                                        P[3 * (k + 1) + q]};
+                double th = 0.0, d1 = 0.0, d2 = 0.0; /* Python's sum starts at 0 */
+                for (int m = 0; m < 6; ++m) {
+                    th = th + H[m] * coef[m];
+                    d1 = d1 + dH[m] * coef[m];
+                    d2 = d2 + ddH[m] * coef[m];
+                }
+                d1 = d1 / h;
+                d2 = d2 / (h * h);
+                row[q] = th;
+                row[3 + q] = d1 * sd;
+                row[6 + q] = d2 * (sd * sd) + d1 * sdd;
+            }
+        }
+    }
+    return 0;
+}
