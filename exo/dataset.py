@@ -60,18 +60,23 @@ CHUNK_ROWS = 1 << 16
 def _hash_groups(groups: dict[str, dict[str, np.ndarray]]) -> str:
     h = hashlib.sha256()
     for group in ("samples", "runs"):
-        for name in sorted(groups[group]):
-            if name in UNHASHED:
-                continue
-            arr = np.asarray(groups[group][name])
-            if arr.dtype.kind in "OUS":
-                arr = np.array([str(x.decode() if isinstance(x, bytes) else x) for x in arr])
-                blob = "\x00".join(arr.tolist()).encode()
-                h.update(f"{group}/{name}:str:{arr.shape}".encode() + blob)
-                continue
-            h.update(f"{group}/{name}:{arr.dtype.str}:{arr.shape}".encode())
-            h.update(np.ascontiguousarray(arr).tobytes())
+        _hash_group(h, group, groups[group])
     return h.hexdigest()[:16]
+
+
+def _hash_group(h, group: str, columns: dict[str, np.ndarray]) -> None:
+    """Feed ``h`` one group's columns, sorted by name, the timing ones left out."""
+    for name in sorted(columns):
+        if name in UNHASHED:
+            continue
+        arr = np.asarray(columns[name])
+        if arr.dtype.kind in "OUS":
+            arr = np.array([str(x.decode() if isinstance(x, bytes) else x) for x in arr])
+            blob = "\x00".join(arr.tolist()).encode()
+            h.update(f"{group}/{name}:str:{arr.shape}".encode() + blob)
+            continue
+        h.update(f"{group}/{name}:{arr.dtype.str}:{arr.shape}".encode())
+        h.update(np.ascontiguousarray(arr).tobytes())
 
 
 def dataset_content_hash(path: Path) -> str:
@@ -103,14 +108,32 @@ def rollout_samples(series: dict, n: int, spec: RunSpec, outcome: str, reason: s
     return out
 
 
-def write_dataset(path: Path, specs: list[RunSpec], shards: dict[int, dict], cfg: ExoConfig,
+class ShardFile:
+    """One rollout's saved shard (``np.savez``), read a column at a time: ``shard[name]``
+    loads that array alone, so a dataset is written from its shards with one column of
+    one run in memory (:func:`write_dataset`)."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        with np.load(self.path) as z:
+            return z[name]
+
+
+def write_dataset(path: Path, specs: list[RunSpec], shards, cfg: ExoConfig,
                   p_hash: str, driver: str = "nmpc") -> dict:
     """``dataset.h5`` from every planned run's shard (in plan order), with its content
-    hash; returns the counts the manifest records."""
+    hash; returns the counts the manifest records.
+
+    ``shards[run_id]`` is the run's columns by name: a dict, or a :class:`ShardFile` on
+    disk.  The samples are written and hashed a column of a run at a time (the hash the
+    same as over the whole columns, :func:`_hash_groups`), so memory holds the per-run
+    table and one column of one run, however many runs there are."""
     fields = list(SAMPLE_COLUMNS)
     ordered = [shards[s.run_id] for s in specs]
-    samples = {name: np.concatenate([d[name] for d in ordered]) for name in fields}
     n = np.array([len(d["t"]) for d in ordered], np.int64)
+    start = np.concatenate([[0], np.cumsum(n)[:-1]]).astype(np.int64)
     runs = {
         "run_id": np.array([s.run_id for s in specs], np.int32),
         "trajectory": np.array([s.trajectory for s in specs], np.int32),
@@ -121,22 +144,40 @@ def write_dataset(path: Path, specs: list[RunSpec], shards: dict[int, dict], cfg
         "seed": np.array([s.seed for s in specs], np.int64),
         "disturbance_scale": np.array([s.disturbance_scale for s in specs]),
         "disturbance_phase": np.array([s.disturbance_phase for s in specs]),
-        "start": np.concatenate([[0], np.cumsum(n)[:-1]]).astype(np.int64),
+        "start": start,
         "n_samples": n,
         "solver_failures": np.array([int(np.sum(d["solver_status"] != 0)) for d in ordered]),
         "outcome": np.array([str(d["_outcome"]) for d in ordered], dtype=object),
         "reason": np.array([str(d["_reason"]) for d in ordered], dtype=object),
     }
-    c_hash = _hash_groups({"samples": samples, "runs": runs})
     total = int(n.sum())
+    h = hashlib.sha256()
     with h5py.File(path, "w") as f:
         g = f.create_group("samples")
-        for name, arr in samples.items():
-            g.create_dataset(name, data=arr, chunks=(min(CHUNK_ROWS, max(total, 1)), *arr.shape[1:]),
+        for name in fields:  # the file's column order
+            dtype, width = SAMPLE_COLUMNS[name]
+            shape = (total,) if width == 1 else (total, width)
+            g.create_dataset(name, shape=shape, dtype=dtype,
+                             chunks=(min(CHUNK_ROWS, max(total, 1)), *shape[1:]),
                              compression="gzip", compression_opts=1, shuffle=True)
+        for name in sorted(fields):  # the hash's order (_hash_groups)
+            dtype, width = SAMPLE_COLUMNS[name]
+            shape = (total,) if width == 1 else (total, width)
+            hashed = name not in UNHASHED
+            if hashed:
+                h.update(f"samples/{name}:{np.dtype(dtype).str}:{shape}".encode())
+            for i, d in enumerate(ordered):
+                if n[i] == 0:
+                    continue
+                col = np.ascontiguousarray(d[name], dtype)
+                g[name][start[i]:start[i] + n[i]] = col
+                if hashed:
+                    h.update(col.tobytes())
         r = f.create_group("runs")
         for k, v in runs.items():
             r.create_dataset(k, data=v.astype(h5py.string_dtype()) if v.dtype == object else v)
+        _hash_group(h, "runs", runs)
+        c_hash = h.hexdigest()[:16]
         f.attrs["config"] = json.dumps(resolved_dict(cfg))
         f.attrs["plan_hash"] = p_hash
         f.attrs["content_hash"] = c_hash

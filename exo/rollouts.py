@@ -28,7 +28,7 @@ import numpy as np
 
 from exo.config import ExoConfig, Guard, resolved_dict, validate
 from exo.controllers import ExpertLabels, NmpcController, make_controller
-from exo.dataset import SAMPLE_BYTES, rollout_samples, write_dataset
+from exo.dataset import SAMPLE_BYTES, ShardFile, rollout_samples, write_dataset
 from exo.errors import ExoError
 from exo.parallel import imap_tasks, resolve_workers
 from exo.pipeline import GEN_DATA, data_key
@@ -200,20 +200,24 @@ def build_dataset(stage: CachedStage, cfg: ExoConfig, specs: list[RunSpec], *,
         p_hash = plan_hash(specs)
         (work / "plan.json").write_text(json.dumps({"plan_hash": p_hash, "runs": len(specs)}))
 
-        shards: dict[int, dict] = {}
+        # the finished shards stay on disk (ShardFile): memory does not grow with the runs
+        shards: dict[int, ShardFile] = {}
         todo = []
+        done_samples = 0
         for s in specs:
-            d = _load_shard(work, s.run_id)
+            d = _load_shard(work, s.run_id)  # read whole once: a damaged one is redone
             if d is None:
                 todo.append(s)
             else:
-                shards[s.run_id] = d
+                shards[s.run_id] = ShardFile(_shard_path(work, s.run_id))
+                done_samples += len(d["t"])
+            del d
         to_come = sum(s.n_samples for s in todo) + sum(s.n_samples for s in specs)
         stage.require_space(SAMPLE_BYTES * to_come,
                             f"{len(todo)} rollouts and their dataset ({to_come:,} samples)")
         progress.start("rollouts", len(specs), len(shards))
         t0 = time.perf_counter()
-        done_samples = resumed_samples = sum(len(d["t"]) for d in shards.values())
+        resumed_samples = done_samples
         try:
             results: Iterable[tuple[RunSpec, dict]]
             if client is not None:
@@ -222,8 +226,9 @@ def build_dataset(stage: CachedStage, cfg: ExoConfig, specs: list[RunSpec], *,
                 results = _local_results(todo, cfg_json, min(workers, max(len(todo), 1)), learner)
             for spec, data in results:
                 _save_shard(work, spec.run_id, data)
-                shards[spec.run_id] = data
+                shards[spec.run_id] = ShardFile(_shard_path(work, spec.run_id))
                 done_samples += len(data["t"])
+                del data
                 progress.advance(len(shards), samples=done_samples)
         finally:
             if client is not None:
