@@ -93,10 +93,13 @@ def _fn(call) -> _Fn:
 class _Builder:
     """The C tree of a controller; keeps every array it points at alive."""
 
-    def __init__(self):
+    def __init__(self, lib):
+        self.lib = lib  # the loop's library: an NMPC must solve with this one
         self.keep: list = []
         self.nmpcs: list = []  # (node, NmpcController)
         self.models: list = []  # (the C buffer, the ActuatorModel) of each NMPC that has one
+        self.guard: tuple | None = None  # (node, GuardedController) when there is a guard
+        self.labellers: list = []  # the ExpertLabels
 
     def node(self, ctl) -> _Ctl | None:
         """The node of ``ctl`` by its class's ``native_kind`` (None: no C twin)."""
@@ -113,7 +116,9 @@ class _Builder:
 
     def _nmpc(self, ctl) -> _Ctl | None:
         sol = ctl.solver
-        if sol is None or not sol.compiled:
+        # the loop calls its own library's solver, built for its horizons (EXO_NZ): the
+        # NMPC's buffers are laid out for its own kernels', so they must be the same library
+        if sol is None or not sol.compiled or sol.kernels.lib._name != self.lib._name:
             return None
         c = self._new(NMPC)
         am = ctl.actuator
@@ -199,6 +204,7 @@ class _Builder:
         c = self._new(LABELS)
         c.inner, c.expert = ctypes.pointer(inner), ctypes.pointer(expert)
         c.labels = _ptr(ctl.labels)
+        self.labellers.append(ctl)
         c.has_parts = inner.has_parts
         return c
 
@@ -260,14 +266,19 @@ class NativeRun:
     def run(self) -> int:
         """Run the loop; returns the steps it ran (see :func:`exo.simulator.simulate`)."""
         k = int(self._fn(ctypes.byref(self.loop), ctypes.byref(self.root), ctypes.byref(self.rec)))
+        h = self.state.case.control_step
         for c, ctl in self.builder.nmpcs:  # what the Python controllers keep besides buffers
             if ctl.solver._est is not None:
                 ctl.solver._est.recorded = bool(c.recorded)
+            if c.last_k >= 0:  # the time of its last step, as its Python step records it
+                ctl._t_last = float(c.last_k) * h
+        for ctl in self.builder.labellers:
+            ctl._k = k
         for buf, am in self.builder.models:
             am.applied = buf[9:12].copy()
             am.line = deque((buf[12 + 3 * i:15 + 3 * i].copy() for i in range(am.delay + 1)),
                             maxlen=am.delay + 1)
-        guard = getattr(self.builder, "guard", None)
+        guard = self.builder.guard
         if guard is not None:
             c, ctl = guard
             ctl.fired, ctl._firing = int(c.fired), bool(c.firing)
@@ -279,7 +290,7 @@ def prepare(state) -> NativeRun | None:
     controller (or a part of it) has no C twin (module doc)."""
     if getattr(state.kernels.lib, "exo_loop_run", None) is None:
         return None
-    builder = _Builder()
+    builder = _Builder(state.kernels.lib)
     root = builder.node(state.controller)
     if root is None:
         return None

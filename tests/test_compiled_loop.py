@@ -187,6 +187,20 @@ def test_a_controller_without_a_c_twin_runs_in_python(paper_cfg, kernels):
     _assert_same(simulate(case, Zero(), kernels), simulate(case, Zero(), kernels, engine="python"))
 
 
+def test_an_nmpc_of_other_horizons_than_the_loops_library_runs_in_python(paper_cfg, kernels):
+    """The loop calls its own library's solver (built for its horizons); an NMPC whose
+    kernels are another library (here P = M = 3 in a loop built for P = M = 2) runs in
+    Python under ``auto`` and is refused under ``compiled`` (a review found the C loop
+    solving it with the wrong horizons: 2 N·m off and a write past its moves)."""
+    n = paper_cfg.simulation
+    other = load_kernels(n.substeps, 2, 2, "compiled")
+    case = dataclasses.replace(_case(paper_cfg), duration=0.1)
+    with pytest.raises(ValueError, match="no compiled loop"):
+        simulate(case, NmpcController(paper_cfg, kernels), other, engine="compiled")
+    _assert_same(simulate(case, NmpcController(paper_cfg, kernels), other),
+                 simulate(case, NmpcController(paper_cfg, kernels), kernels, engine="python"))
+
+
 def test_this_machines_vector_instructions_change_no_bit(paper_cfg, kernels, monkeypatch):
     """The loop's library is built with ``-march=native -mno-fma`` (when the compiler
     takes them) beside ``-std=c99 -ffp-contract=off``: no fused multiply-add, no
