@@ -89,8 +89,8 @@ machines of other kinds sharing an artifacts folder each build their own."""
 
 @lru_cache(maxsize=4)
 def native_target(cc: str) -> str | None:
-    """What ``-march=native`` means to ``cc`` here (gcc's resolved ``-march=`` and
-    ``-mtune=``, else the CPU's flags from /proc/cpuinfo), or None when it is off or the
+    """What ``-march=native`` means to ``cc`` here (every target option gcc resolved,
+    else the CPU's flags from /proc/cpuinfo), or None when it is off or the
     compiler refuses the flags (not x86, not gcc or clang)."""
     if os.environ.get("EXO_NATIVE", "1") == "0":
         return None
@@ -104,7 +104,9 @@ def native_target(cc: str) -> str | None:
                            text=True, timeout=30)
     except (OSError, subprocess.SubprocessError):
         return None
-    lines = [ln.split() for ln in q.stdout.splitlines() if ln.strip().startswith(("-march=", "-mtune="))]
+    # every target option gcc resolved (-march, -mtune and each instruction set on or off:
+    # two VMs of one -march may differ in the sets their host lets through)
+    lines = [ln.split() for ln in q.stdout.splitlines() if ln.strip().startswith("-m")]
     target = " ".join("".join(parts) for parts in lines if parts)
     if not target:  # not gcc (clang): the CPU's own description
         try:
