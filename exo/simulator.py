@@ -261,13 +261,13 @@ def _reference_table(case: SimCase, kernels: Kernels | None = None) -> np.ndarra
         table = path_table(traj.shape)
         out = np.empty((n, nc, 9 * npts))
         fn = kernels.lib.exo_reference_table
-        fn.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_double, ctypes.c_double,
-                       ctypes.c_double, ctypes.c_void_p, ctypes.c_int, ctypes.c_void_p,
-                       ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+        if fn.argtypes is None:  # set once per library
+            fn.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_double, ctypes.c_double,
+                           ctypes.c_double, ctypes.c_void_p, ctypes.c_int, ctypes.c_void_p,
+                           ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
         bounds = np.array(traj.phase_bounds(), float)
-        p, m, a = (np.ascontiguousarray(v, float) for v in (table.p, table.m, table.a))
         fn(n * nc, npts, call, case.substep / 2, traj.cycle_time, bounds.ctypes.data, table.n,
-           p.ctypes.data, m.ctypes.data, a.ctypes.data, out.ctypes.data)
+           table.p.ctypes.data, table.m.ctypes.data, table.a.ctypes.data, out.ctypes.data)
         return out
     starts = np.arange(n * nc) * call
     t = (starts[:, None] + np.arange(npts)[None, :] * (case.substep / 2)).ravel()

@@ -174,7 +174,8 @@ class _PathTable:
         self.n = n
         self.h = 1.0 / (n - 1)
         nodes = np.linspace(0.0, 1.0, n)
-        self.p, self.m, self.a, _ = traj.joint_path(nodes)
+        # C-contiguous (the loop's library reads them as rows of 3)
+        self.p, self.m, self.a = (np.ascontiguousarray(v, float) for v in traj.joint_path(nodes)[:3])
 
     def evaluate(self, s: np.ndarray):
         s = np.clip(np.asarray(s, float), 0.0, 1.0)
