@@ -32,3 +32,10 @@ evaluation:
 
 report:
   goals_expected: false     # shrunken: its goal misses are expected, not failures
+
+certify:                    # a loose claim, so that N is small: ε = 0.3, δ = 0.1 → 7 runs
+  epsilon: 0.3
+  confidence: 0.9
+  controllers: [nmpc, hybrid]
+  cycle_times: [1.25, 1.5]
+  max_runs: 40

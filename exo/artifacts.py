@@ -133,6 +133,26 @@ MANIFEST = "manifest.json"
 CHECKSUM = "blake2b-128"
 
 
+def save_json(path: Path, data) -> None:
+    """Write ``data`` as JSON atomically (a temporary file renamed into place): a work
+    file is either whole or absent, whenever the process is stopped."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data))
+    os.replace(tmp, path)
+
+
+def load_json(path: Path):
+    """A work file written by :func:`save_json`, or None when it is missing; a damaged
+    one is deleted (and so recomputed)."""
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError):
+        path.unlink(missing_ok=True)
+        return None
+
+
 def file_checksum(path: Path) -> str:
     """BLAKE2b (128-bit) of a file, read in 4 MiB blocks (0.5 s for the 324 MB paper
     dataset here)."""

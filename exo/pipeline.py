@@ -5,7 +5,7 @@ Stages talk only through files; each finds its inputs from the resolved config a
     gen-data/<data_key>/dataset.h5 ─ content hash ─▶ train/<train_key>/  (DAgger's round 0)
         ─▶ dagger-round/<round_key>/dataset.h5 ─▶ train/<train_key>/ …   (dagger.rounds)
         ─▶ evaluate/<evaluate_key>/ ─▶ report/<report_key>/
-    simulate/<key>/ and export/<key>/ stand beside them.
+    simulate/<key>/, export/<key>/ and certify/<key>/ stand beside them.
 
 Adding a stage means a :class:`~exo.stage.StageSpec` here (its name, the config it reads,
 what it ignores) and a module under ``stages/`` that builds it through
@@ -51,7 +51,7 @@ previous model's hash covers how it was trained).  Not ``guard``: the learner al
 unguarded in DAgger (with an NMPC fallback the expert would drive the very states DAgger
 is after)."""
 
-SIMULATE_READS = (*PLANT_READS, "simulate")
+SIMULATE_READS = (*PLANT_READS, "simulate", "hybrid", "guard")
 
 ROLLOUT_IGNORES = (*SOLVER_MODE, "world.study")
 """What no stage but evaluate's key holds: how the solver runs, and the world study."""
@@ -63,10 +63,12 @@ DAGGER = StageSpec("dagger", (*EVAL_READS, "dagger"), ROLLOUT_IGNORES)
 EVALUATE = StageSpec("evaluate", EVAL_READS, SOLVER_MODE)
 REPORT = StageSpec("report", ("report",), config_field=None)
 SIMULATE = StageSpec("simulate", SIMULATE_READS, ROLLOUT_IGNORES)
+CERTIFY = StageSpec("certify", (*EVAL_READS, "certify"), (*SOLVER_MODE, "world.study"))
 EXPORT = StageSpec("export", ("hybrid", "evaluation.control_step"), config_field=None)
 
 STAGES: dict[str, StageSpec] = {s.name: s for s in (GEN_DATA, TRAIN, DAGGER_ROUND, DAGGER,
-                                                    EVALUATE, REPORT, SIMULATE, EXPORT)}
+                                                    EVALUATE, REPORT, SIMULATE, EXPORT,
+                                                    CERTIFY)}
 """Every cached stage by its artifact folder's name."""
 
 
@@ -104,6 +106,16 @@ def summary_key(cfg: ExoConfig, models: list[str]) -> str:
 def evaluate_key(cfg: ExoConfig, model: Path) -> str:
     """The evaluation's key: what it reads (:data:`EVAL_READS`) and the model's hash."""
     return EVALUATE.key(cfg, model=model_hash(model), format=EVALUATE_FORMAT)
+
+
+CERTIFY_FORMAT = 1
+"""Bump when what a certificate holds changes for the same config and model."""
+
+
+def certify_key(cfg: ExoConfig, model: str | None, design: str) -> str:
+    """A certificate's key: what the evaluation reads, ``certify``, the model's hash (only
+    when a learned controller is certified) and the design (fixed or sequential)."""
+    return CERTIFY.key(cfg, model=model, design=design, format=CERTIFY_FORMAT)
 
 
 REPORT_FORMAT = 2  # bump when the report's content changes (2: the expert per control step)

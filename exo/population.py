@@ -5,7 +5,7 @@ maps, bodies × cycle time (at ``base_disturbance_scale``) and bodies × disturb
 (at ``base_cycle_time``); the cell both maps share is run once.  Every cell is run on
 every held-out trajectory (a *task*), and every task runs the human alone and every
 controller of ``population.controllers`` on the same case.  Tasks fan out over worker
-processes (:func:`exo.parallel.imap_tasks`); each finished task is saved as one JSON file
+processes or a Dask cluster (:class:`exo.parallel.Executor`); each finished task is saved as one JSON file
 under the stage's ``.partial`` folder, so Ctrl-C keeps it and the same command resumes.
 
 A run is *diverged* when the simulator stopped it (a state left the joint limits or turned
@@ -19,17 +19,17 @@ bounds* when, besides, every run's RMS(T_int − T_intd) / RMS(T_intd) is within
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+from exo.artifacts import load_json, save_json
 from exo.config import ExoConfig, validate
 from exo.controllers import make_controller
 from exo.kernels import load_kernels
 from exo.metrics import run_metrics
-from exo.parallel import imap_tasks
+from exo.parallel import Executor, as_executor
 from exo.progress import SILENT, Progress
 from exo.simulator import make_case, simulate
 from exo.world import active_effects, effect_alone
@@ -149,37 +149,21 @@ def _shard(work: Path, task: int) -> Path:
     return work / "population" / f"{task:05d}.json"
 
 
-def _load(work: Path, task: int) -> dict | None:
-    path = _shard(work, task)
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        return None
-    except (OSError, ValueError):
-        path.unlink(missing_ok=True)  # a damaged shard is simply recomputed
-        return None
-
-
-def _save(work: Path, task: int, data: dict) -> None:
-    final = _shard(work, task)
-    tmp = final.with_name(final.name + ".tmp")
-    tmp.write_text(json.dumps(data))
-    os.replace(tmp, final)
-
-
-def run(cfg: ExoConfig, policy, input_set: str, work: Path, workers: int,
-        progress: Progress = SILENT, phase: str = "population") -> dict:
-    """Run (or resume) every task; return the population section of ``metrics.json``
-    (``phase``: what the progress display calls it)."""
+def run(cfg: ExoConfig, policy, input_set: str, work: Path,
+        executor: Executor | int | None = None, progress: Progress = SILENT,
+        phase: str = "population") -> dict:
+    """Run (or resume) every task on ``executor`` (a worker count: local processes);
+    return the population section of ``metrics.json`` (``phase``: what the progress
+    display calls it)."""
     cells, tasks = plan(cfg)
     (work / "population").mkdir(parents=True, exist_ok=True)
-    done = {t.task: d for t in tasks if (d := _load(work, t.task)) is not None}
+    done = {t.task: d for t in tasks if (d := load_json(_shard(work, t.task))) is not None}
     todo = [t for t in tasks if t.task not in done]
     progress.start(phase, len(tasks), len(done))
     cfg_json = json.dumps(cfg.model_dump(mode="json"))
-    for task, data in imap_tasks(run_task, todo, workers, init_worker,
-                                 (cfg_json, policy, input_set)):
-        _save(work, task.task, data)
+    for task, data in as_executor(executor).imap(run_task, todo, init_worker,
+                                                 (cfg_json, policy, input_set)):
+        save_json(_shard(work, task.task), data)
         done[task.task] = data
         progress.advance(len(done))
     runs = [{**asdict(t), **done[t.task]} for t in tasks]
@@ -302,8 +286,8 @@ def study_config(cfg: ExoConfig, world) -> ExoConfig:
     return cfg.model_copy(update={"world": world, "evaluation": ev})
 
 
-def world_study(cfg: ExoConfig, policy, input_set: str, work: Path, workers: int,
-                progress: Progress = SILENT) -> dict:
+def world_study(cfg: ExoConfig, policy, input_set: str, work: Path,
+                executor: Executor | int | None = None, progress: Progress = SILENT) -> dict:
     """What ``exo evaluate`` adds in a world (``world.study``): the whole population in
     the ideal world (``ideal``), and on the study's cells the ideal world, every effect of
     the world alone (:func:`exo.world.effect_alone`) and all of them (``sensitivity``:
@@ -313,14 +297,14 @@ def world_study(cfg: ExoConfig, policy, input_set: str, work: Path, workers: int
     out: dict = {"effects": active_effects(cfg.world)}
     if st.ideal_population:
         out["ideal"] = run(cfg.model_copy(update={"world": None}), policy, input_set,
-                           work / "ideal", workers, progress, "population, ideal world")
+                           work / "ideal", executor, progress, "population, ideal world")
     if st.sensitivity:
         rows = {"ideal world": None, **{e: effect_alone(cfg.world, e) for e in out["effects"]},
                 "all together": cfg.world}
         table = {}
         for i, (label, world) in enumerate(rows.items()):
             res = run(study_config(cfg, world), policy, input_set, work / f"sensitivity-{i}",
-                      workers, progress, f"sensitivity: {label}")
+                      executor, progress, f"sensitivity: {label}")
             table[label] = {name: {k: e[k] for k in ("cells", "stable_cells", "within_bounds_cells",
                                                      "max_worst_relative_error")}
                             for name, e in res["envelope"].items()}

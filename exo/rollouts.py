@@ -16,11 +16,9 @@ it.  Only the main process writes files: one shard per finished rollout in the a
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import os
 import time
-from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,8 +27,7 @@ import numpy as np
 from exo.config import ExoConfig, Guard, resolved_dict, validate
 from exo.controllers import ExpertLabels, NmpcController, make_controller
 from exo.dataset import SAMPLE_BYTES, ShardFile, rollout_samples, write_dataset
-from exo.errors import ExoError
-from exo.parallel import imap_tasks, resolve_workers
+from exo.parallel import Executor, as_executor
 from exo.pipeline import GEN_DATA, data_key
 from exo.plan import RunSpec, check_plan, plan, plan_hash
 from exo.progress import SILENT, Progress
@@ -67,8 +64,10 @@ def _worker_controller(cfg_json: str, learner: Learner | None = None):
 
 
 def init_worker(cfg_json: str, learner: Learner | None = None) -> None:
-    """Pool initializer: build (or load) the compiled solver before the first task."""
+    """Per-worker setup: build (or load) the compiled solver before the first task and
+    keep what the rollouts of this call share."""
     _worker_controller(cfg_json, learner)
+    _WORKER["call"] = (cfg_json, learner)
 
 
 def run_case(cfg: ExoConfig, spec: RunSpec):
@@ -85,64 +84,15 @@ def run_case(cfg: ExoConfig, spec: RunSpec):
     return case
 
 
-def rollout(spec: RunSpec, cfg_json: str, learner: Learner | None = None) -> dict:
-    """Run one planned rollout and return its samples and outcome (no files written).
-    With a learner, the learner drives and the targets are the expert's labels."""
+def rollout(spec: RunSpec) -> dict:
+    """Run one planned rollout of this worker's call (:func:`init_worker`) and return its
+    samples and outcome (no files written).  With a learner, the learner drives and the
+    targets are the expert's labels."""
+    cfg_json, learner = _WORKER["call"]
     cfg, ctl = _worker_controller(cfg_json, learner)
     run = simulate(run_case(cfg, spec), ctl, ctl.kernels)
     labels = ctl.labels if learner is not None else None
     return rollout_samples(run.series, run.n_steps, spec, run.outcome, run.reason, labels)
-
-
-# -- executors --------------------------------------------------------------------------
-
-
-def _local_results(todo: list[RunSpec], cfg_json: str, workers: int,
-                   learner: Learner | None = None) -> Iterator[tuple[RunSpec, dict]]:
-    yield from imap_tasks(functools.partial(rollout, cfg_json=cfg_json, learner=learner), todo,
-                          workers, init_worker, (cfg_json, learner))
-
-
-EXECUTORS = ("local", "dask")
-
-
-def check_executor(executor: str, scheduler: str | None) -> None:
-    """One line for an unknown executor, or a scheduler without the Dask executor."""
-    if executor not in EXECUTORS:
-        raise ExoError(f"executor: must be local or dask (got {executor!r})", argument="executor")
-    if scheduler and executor != "dask":
-        raise ExoError("scheduler: only meaningful with the dask executor", argument="scheduler")
-
-
-def connect_dask(scheduler: str | None, workers: int):
-    """A Dask client: the given scheduler, or a local cluster of ``workers`` processes."""
-    try:
-        from dask.distributed import Client, LocalCluster  # optional: the cluster extra
-    except ImportError:
-        raise ExoError("executor: dask needs dask.distributed: pip install 'exo[cluster]'",
-                       argument="executor") from None
-    if scheduler:
-        try:
-            return Client(scheduler, timeout="5s"), None
-        except (OSError, TimeoutError) as exc:
-            raise ExoError(f"scheduler: cannot reach the Dask scheduler at {scheduler} "
-                           f"({type(exc).__name__})", argument="scheduler") from None
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           dashboard_address=None)
-    return Client(cluster), cluster
-
-
-def _dask_results(todo, cfg_json, client, learner=None) -> Iterator[tuple[RunSpec, dict]]:
-    from dask.distributed import as_completed  # optional: the cluster extra
-
-    futures = client.map(rollout, todo, cfg_json=cfg_json, learner=learner, pure=False)
-    by_key = {f.key: spec for f, spec in zip(futures, todo, strict=True)}
-    try:
-        for fut in as_completed(futures):
-            yield by_key[fut.key], fut.result()
-    except BaseException:
-        client.cancel(futures)
-        raise
 
 
 # -- the main process -------------------------------------------------------------------
@@ -176,8 +126,7 @@ def _load_shard(work: Path, run_id: int) -> dict | None:
 
 def build_dataset(stage: CachedStage, cfg: ExoConfig, specs: list[RunSpec], *,
                   upstream: dict | None = None, learner: Learner | None = None,
-                  workers: int | None = None, executor: str = "local",
-                  scheduler: str | None = None, force: bool = False,
+                  executor: Executor | int | None = None, force: bool = False,
                   progress: Progress = SILENT) -> tuple[Path, dict]:
     """Roll ``specs`` out (the expert, or ``learner`` labelled by it), in parallel and
     resumable, into ``stage``'s ``dataset.h5``; the shared body of gen-data and of every
@@ -187,13 +136,10 @@ def build_dataset(stage: CachedStage, cfg: ExoConfig, specs: list[RunSpec], *,
     with stage:  # one process builds this artifact at a time (exo.stage)
         if (cached := stage.cached(force)) is not None:
             return stage.folder, cached
-        workers = resolve_workers(workers)
-        check_executor(executor, scheduler)
-        work = stage.begin()
+        ex = as_executor(executor)
         # every check that can fail comes before anything on disk is touched
-        client = cluster = None
-        if executor == "dask":
-            client, cluster = connect_dask(scheduler, workers)
+        ex.connect()
+        work = stage.begin()
         # Finished rollouts of this very key are valid whatever the flags (CachedStage.work).
         (work / "runs").mkdir(parents=True, exist_ok=True)
         cfg_json = json.dumps(resolved_dict(cfg))
@@ -218,29 +164,18 @@ def build_dataset(stage: CachedStage, cfg: ExoConfig, specs: list[RunSpec], *,
         progress.start("rollouts", len(specs), len(shards))
         t0 = time.perf_counter()
         resumed_samples = done_samples
-        try:
-            results: Iterable[tuple[RunSpec, dict]]
-            if client is not None:
-                results = _dask_results(todo, cfg_json, client, learner)
-            else:
-                results = _local_results(todo, cfg_json, min(workers, max(len(todo), 1)), learner)
-            for spec, data in results:
-                _save_shard(work, spec.run_id, data)
-                shards[spec.run_id] = ShardFile(_shard_path(work, spec.run_id))
-                done_samples += len(data["t"])
-                del data
-                progress.advance(len(shards), samples=done_samples)
-        finally:
-            if client is not None:
-                client.close()
-            if cluster is not None:
-                cluster.close()
+        for spec, data in ex.imap(rollout, todo, init_worker, (cfg_json, learner)):
+            _save_shard(work, spec.run_id, data)
+            shards[spec.run_id] = ShardFile(_shard_path(work, spec.run_id))
+            done_samples += len(data["t"])
+            del data
+            progress.advance(len(shards), samples=done_samples)
         gen_wall = time.perf_counter() - t0
 
         def build(tmp: Path) -> dict:
             driver = "nmpc" if learner is None else f"{learner.controller} (labelled by nmpc)"
             counts = write_dataset(tmp / "dataset.h5", specs, shards, cfg, p_hash, driver)
-            return {"plan_hash": p_hash, "executor": executor, "workers": workers,
+            return {"plan_hash": p_hash, **ex.describe(),
                     "resumed_runs": len(specs) - len(todo),
                     "wall_time_s": time.perf_counter() - t0, "generation_wall_time_s": gen_wall,
                     "samples_per_s": ((done_samples - resumed_samples) / gen_wall) if todo else None,
@@ -249,8 +184,8 @@ def build_dataset(stage: CachedStage, cfg: ExoConfig, specs: list[RunSpec], *,
         return stage.folder, stage.publish(build, cfg=cfg, upstream=upstream)
 
 
-def generate(cfg: ExoConfig, *, root: Path | None = None, workers: int | None = None,
-             executor: str = "local", scheduler: str | None = None, force: bool = False,
+def generate(cfg: ExoConfig, *, root: Path | None = None,
+             executor: Executor | int | None = None, force: bool = False,
              progress: Progress = SILENT) -> tuple[Path, dict]:
     """gen-data's dataset: the config's plan rolled out by the expert (or the cached one).
 
@@ -260,5 +195,4 @@ def generate(cfg: ExoConfig, *, root: Path | None = None, workers: int | None = 
     specs = plan(cfg)
     check_plan(specs)
     return build_dataset(GEN_DATA.open(data_key(cfg), root, progress=progress), cfg, specs,
-                         workers=workers,
-                         executor=executor, scheduler=scheduler, force=force, progress=progress)
+                         executor=executor, force=force, progress=progress)

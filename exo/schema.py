@@ -254,7 +254,18 @@ class Case(_Strict):
     control_step: Annotated[float, Field(gt=0, le=0.05)] = 0.002
     """Zero-order-hold control step, s (``exo simulate`` and ``exo bench``)."""
     disturbance: bool = False
-    controller: Literal["nmpc", "none"] = "nmpc"
+    disturbance_scale: NonNegFloat = 1.0
+    """Factor on every disturbance amplitude (when ``disturbance`` is on)."""
+    disturbance_phase: float = 0.0
+    """Added to every disturbance term's phase, rad."""
+    initial_offset_deg: Vec3 = (0.0, 0.0, 0.0)
+    """The exoskeleton's joint angles at t = 0 minus the human's, degrees."""
+    world_tag: str = ""
+    """With a ``world:``, what tells this run's draw of the world apart from another case
+    with the same parameters (a rollout's ``seed N``, a certificate run's tag)."""
+    controller: Literal[("none", *CONTROLLERS)] = "nmpc"
+    """A controller by name, or ``none``: the human alone.  The learned ones use this
+    config's trained model (or ``exo simulate --model``)."""
 
 
 class Sampling(_Strict):
@@ -400,6 +411,49 @@ class Evaluation(_Strict):
     ipopt_samples: Annotated[int, Field(ge=0)] = 100
     """States of the NMPC run re-solved by IPOPT for the paper-comparable NMPC timing."""
     population: Population = Population()
+
+
+class Certify(_Strict):
+    """``exo certify``: the distribution of cases a certificate is about, and what it
+    claims.  Every run draws its body, squat, disturbance and initial offset
+    independently from the ranges below (uniform unless said otherwise), seeded by
+    (``seed``, the run's index), so the i-th run is the same case whatever N, the worker
+    count or the executor; in a world (``world:``) each run meets its own draw of it."""
+
+    seed: int = 0
+    epsilon: Annotated[float, Field(gt=0, lt=1)] = 0.01
+    """ε: the certificate claims P(a run stays within bounds) ≥ 1 − ε."""
+    confidence: Annotated[float, Field(gt=0, lt=1)] = 0.999
+    """1 − δ: the confidence of that claim."""
+    controllers: Annotated[list[ControllerName], Field(min_length=1)] = ["nmpc", "nmpc+pi",
+                                                                          "hybrid"]
+    """Certified on the same draws."""
+    heights: Range = (1.45, 2.00)
+    """Body heights, m."""
+    bmi: Range = (18.0, 35.0)
+    """Body mass indices, kg/m² (mass = BMI · height²)."""
+    bodies: list[Body] | None = None
+    """Instead of the two ranges: a table of bodies, one drawn uniformly per run."""
+    cycle_times: Range = (1.25, 6.0)
+    """Squat cycle times, s."""
+    cycle_time_scale: Literal["linear", "log"] = "linear"
+    """'log': density ∝ 1/T over the range."""
+    disturbance_scales: Range = (1.0, 1.0)
+    """Factor on every disturbance amplitude (1: the paper's disturbance)."""
+    disturbance_phase: Range = (0.0, 6.283185307179586)
+    """Added to every disturbance term's phase, rad."""
+    trajectories: list[Annotated[int, Field(ge=0)]] | None = None
+    """Trajectory ids drawn from; null = every held-out one (n_train..n_train+n_eval−1)."""
+    initial_offset_deg: NonNegFloat = 0.0
+    """The exoskeleton starts this far (uniform in ±, degrees, per joint) from the human."""
+    n_cycles: Annotated[int, Field(ge=1, le=20)] = 1
+    control_step: Annotated[float, Field(gt=0, le=0.05)] | None = None
+    """Control step, s; null = ``evaluation.control_step``."""
+    error_bounds: tuple[PosFloat, PosFloat, PosFloat] | None = None
+    """A run passes when it is stable and RMS(T_int − T_intd) ≤ this × RMS(T_intd) at
+    every joint; null = ``evaluation.population.error_bounds`` (the same as exo evaluate)."""
+    max_runs: Annotated[int, Field(ge=1)] = 5000
+    """``--until-certified``: the most runs drawn (it fixes the schedule of looks)."""
 
 
 class Dagger(_Strict):
@@ -654,6 +708,7 @@ class ExoConfig(_Strict):
     dnn: Dnn = Dnn()
     evaluation: Evaluation = Evaluation()
     dagger: Dagger = Dagger()
+    certify: Certify = Certify()
     guard: Guard = Guard()
     checks: Checks = Checks()
     report: Report = Report()

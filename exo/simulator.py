@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import ctypes
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
@@ -30,6 +30,7 @@ from exo.layout import OBS
 from exo.model import JOINTS, ChainParams, slender_robot, winter_human
 from exo.nmpc import SolveResult
 from exo.plant_modes import PlantModes, integration_substep, plant_calls_for, plant_modes
+from exo.schema import Case
 from exo.trajectories import SquatTrajectory, path_table, reference
 from exo.world import Actuator, Sensors, WorldDraw, draw_world, world_key
 
@@ -228,6 +229,19 @@ def make_case(cfg: ExoConfig, *, mass: float, height: float, cycle_time: float,
         body=np.array([mass, height], float),
         world=world,
     )
+
+
+def configured_case(cfg: ExoConfig, c: Case) -> SimCase:
+    """The simulator case of a ``simulate:``-style case (``exo simulate`` and every
+    certificate run, so that a run's reproduce command is the very same case)."""
+    case = make_case(cfg, mass=c.body.mass, height=c.body.height, cycle_time=c.cycle_time,
+                     trajectory=c.trajectory, control_step=c.control_step,
+                     disturbance=c.disturbance, n_cycles=c.n_cycles,
+                     disturbance_scale=c.disturbance_scale,
+                     disturbance_phase=c.disturbance_phase, world_tag=c.world_tag)
+    if any(c.initial_offset_deg):
+        case = replace(case, robot_offset=np.radians(np.asarray(c.initial_offset_deg, float)))
+    return case
 
 
 @dataclass

@@ -53,7 +53,9 @@ from exo.artifacts import MANIFEST, is_locked, lock_path, verify
 from exo.config import ExoConfig, load_config
 from exo.dataset import dataset_hash
 from exo.errors import ConfigError, ExoError
+from exo.names import LEARNED
 from exo.pipeline import (
+    CERTIFY,
     DAGGER,
     DAGGER_ROUND,
     EVALUATE,
@@ -62,6 +64,7 @@ from exo.pipeline import (
     SIMULATE,
     STAGES,
     TRAIN,
+    certify_key,
     data_key,
     evaluate_key,
     report_key,
@@ -351,6 +354,9 @@ def config_reach(cfg: ExoConfig, root: Path) -> Reach:
         dagger_key = summary_key(cfg, models)
         add(DAGGER.folder(dagger_key, root))
     reach.model_hash = mhash
+    learned = bool(set(cfg.certify.controllers) & set(LEARNED))
+    for design in ("fixed", "sequential"):  # exo certify of this very config
+        add(CERTIFY.folder(certify_key(cfg, mhash if learned else None, design), root))
     ev_key = evaluate_key(cfg, model)
     add(EVALUATE.folder(ev_key, root))
     add(REPORT.folder(report_key(cfg, model.name, ev_key, dagger_key), root))

@@ -201,3 +201,47 @@ def sensitivity_table(metrics: dict) -> Table:
                        + (f" (worst {joints(worst, '.0f', 100)})" if worst else ""))
         rows.append(row)
     return ["effect (alone)", *(f"{LABELS[n]}: within bounds (worst % a/k/h)" for n in names)], rows
+
+
+def certificate_caption(cert: dict) -> str:
+    """What a certificate is about, in one line."""
+    d, dist = cert["design"], cert["distribution"]
+    design = (f"fixed N = {d['looks'][0]}" if d["kind"] == "fixed"
+              else f"sequential, {len(d['looks'])} looks up to {d['looks'][-1]} runs")
+    return (f"certificate: P(within bounds) ≥ {1 - d['epsilon']:.4g} at confidence "
+            f"{100 * d['confidence']:.4g} % ({design}; seed {cert['seed']}, {cert['runs']} runs, "
+            f"bounds {joints(dist['error_bounds'], 'g')})")
+
+
+def certificate_table(cert: dict) -> Table:
+    """Per certified controller: the verdict, failures, the Clopper–Pearson bound, the
+    worst and mean relative error and the torque reduction over the stable runs."""
+    head = ["controller", "verdict", "failed / runs", "diverged", "P(within) ≥",
+            "worst rel. error a / k / h", "mean rel. error a / k / h", "torque reduction %"]
+    rows = []
+    for name, c in cert["controllers"].items():
+        rows.append([
+            LABELS.get(name, name), c["state"], f"{c['failures']} / {c['runs']}",
+            str(c["diverged"]), f"{c['lower_bound']:.4f}",
+            joints(c["worst_relative_error"], ".3f") if c["worst_relative_error"] else "—",
+            joints(c["mean_relative_error"], ".3f") if c["mean_relative_error"] else "—",
+            (joints(c["mean_human_torque_reduction_pct"], ".1f")
+             if c["mean_human_torque_reduction_pct"] else "—")])
+    return head, rows
+
+
+def certificate_failures(cert: dict, limit: int = 10) -> list[str]:
+    """The first ``limit`` failures of each controller: the case, why, and the command
+    that runs it again."""
+    out = []
+    for name, c in cert["controllers"].items():
+        for f in c["failure_list"][:limit]:
+            case = f["case"]
+            out.append(f"{LABELS.get(name, name)}, run {f['index']} "
+                       f"({case['body']['mass']:.1f} kg / {case['body']['height']:.2f} m, "
+                       f"T = {case['cycle_time']:.2f} s, trajectory {case['trajectory']}): "
+                       f"{f['reason']} — {f['command']}")
+        more = c["failures"] - min(limit, len(c["failure_list"]))
+        if more > 0:
+            out.append(f"{LABELS.get(name, name)}: {more} more failures in runs.json")
+    return out

@@ -46,6 +46,7 @@ EXAMPLES = {
     "train": "exo train --config configs/smoke.yaml",
     "dagger": "exo dagger --config configs/population.yaml --set dagger.rounds=1",
     "evaluate": "exo evaluate --config configs/smoke.yaml --set evaluation.population.bmi=[18,35]",
+    "certify": "exo certify --config configs/paper.yaml --controller hybrid --epsilon 0.01",
     "report": "exo report --config configs/smoke.yaml",
     "simulate": "exo simulate --mass 55 --height 1.5 --cycle-time 1.75 --disturbance",
     "bench": "exo bench --config configs/paper.yaml",

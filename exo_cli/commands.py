@@ -13,9 +13,10 @@ from typing import Annotated
 import typer
 
 from exo.errors import ExoError
+from exo.parallel import check_executor
 from exo_cli import render
 from exo_cli.errors import user_errors
-from exo_cli.options import ConfigOpt, ForceOpt, ModelOpt, SetOpt, WorkersOpt
+from exo_cli.options import ConfigOpt, ExecutorOpt, ForceOpt, ModelOpt, SchedulerOpt, SetOpt, WorkersOpt
 from exo_cli.preflight import check_workers, check_writable, load, prepare_kernels
 from exo_cli.progress import StageProgress, interruptible
 from exo_cli.render import console, warn
@@ -24,8 +25,10 @@ from exo_cli.render import console, warn
 @user_errors
 def simulate(
     config: ConfigOpt = Path("configs/paper.yaml"),
-    controller: Annotated[str | None, typer.Option(
-        metavar="NAME", help="nmpc | none (the human alone); default: simulate.controller.")] = None,
+    controller: Annotated[str | None, typer.Option(metavar="NAME", help=(
+        "nmpc | nmpc+pi | pi | nmpc-dnn | hybrid | none (the human alone); default: "
+        "simulate.controller."))] = None,
+    model: ModelOpt = None,
     mass: Annotated[float | None, typer.Option(
         metavar="KG", help="Body mass, kg (default: simulate.body.mass).")] = None,
     height: Annotated[float | None, typer.Option(
@@ -40,6 +43,14 @@ def simulate(
         metavar="S", help="Control step, s (default: simulate.control_step).")] = None,
     disturbance: Annotated[bool | None, typer.Option(
         "--disturbance/--no-disturbance", metavar="", help="Apply the config's disturbance.")] = None,
+    disturbance_scale: Annotated[float | None, typer.Option(
+        metavar="X", help="Factor on the disturbance amplitudes (default 1).")] = None,
+    disturbance_phase: Annotated[float | None, typer.Option(
+        metavar="RAD", help="Added to every disturbance phase, rad (default 0).")] = None,
+    offset: Annotated[str | None, typer.Option(metavar="A,K,H", help=(
+        "The exoskeleton's initial angles minus the human's, degrees (ankle,knee,hip)."))] = None,
+    world_tag: Annotated[str | None, typer.Option(
+        metavar="TAG", help="With a world: which draw of it this run meets.")] = None,
     force: ForceOpt = False,
     set_: SetOpt = None,
 ) -> None:
@@ -47,18 +58,26 @@ def simulate(
     overrides = list(set_ or [])
     for key, val in (("controller", controller), ("body.mass", mass), ("body.height", height),
                      ("cycle_time", cycle_time), ("n_cycles", cycles),
-                     ("trajectory", trajectory), ("disturbance", disturbance)):
+                     ("trajectory", trajectory), ("disturbance", disturbance),
+                     ("disturbance_scale", disturbance_scale),
+                     ("disturbance_phase", disturbance_phase), ("world_tag", world_tag)):
         if val is not None:
             overrides.append(f"simulate.{key}={json.dumps(val)}")
+    if offset is not None:
+        overrides.append(f"simulate.initial_offset_deg=[{offset}]")
     if control_step is not None:
         overrides.append(f"simulate.control_step={control_step}")
     cfg = load(config, overrides)
+    from exo.names import LEARNED
+    from exo.pipeline import model_folder
     from stages import simulate as stage
 
+    if cfg.simulate.controller in LEARNED:
+        model = model or model_folder(cfg)
     prepare_kernels(cfg)
     warn(stage.preflight(cfg))
     with console.status("simulating (first use compiles the NMPC kernels, ~1 min)..."):
-        folder, m = stage.run(cfg, force=force)
+        folder, m = stage.run(cfg, force=force, model=model)
     render.print_outcome(folder, m, lambda: render.print_simulation(
         json.loads((folder / "summary.json").read_text())))
 
@@ -113,15 +132,13 @@ def bench(
 def gen_data(
     config: ConfigOpt = Path("configs/paper.yaml"),
     workers: WorkersOpt = None,
-    executor: Annotated[str, typer.Option(metavar="NAME", help="local | dask.")] = "local",
-    scheduler: Annotated[str | None, typer.Option(metavar="ADDRESS",
-        help="Dask scheduler address, e.g. tcp://host:8786 (default: a local cluster).")] = None,
+    executor: ExecutorOpt = "local",
+    scheduler: SchedulerOpt = None,
     force: ForceOpt = False,
     set_: SetOpt = None,
 ) -> None:
     """Generate the NMPC closed-loop dataset (plan, parallel rollouts, resumable)."""
     from exo.plan import check_plan, plan
-    from exo.rollouts import check_executor
     from stages import gen_data as stage
 
     check_workers(workers)
@@ -171,6 +188,8 @@ def train(
 def dagger(
     config: ConfigOpt = Path("configs/population.yaml"),
     workers: WorkersOpt = None,
+    executor: ExecutorOpt = "local",
+    scheduler: SchedulerOpt = None,
     force: ForceOpt = False,
     set_: SetOpt = None,
 ) -> None:
@@ -179,8 +198,9 @@ def dagger(
     from exo.policy import load_policy
     from stages import dagger as stage
 
-    cfg = load(config, list(set_ or []))
     check_workers(workers)
+    check_executor(executor, scheduler)
+    cfg = load(config, list(set_ or []))
     if cfg.dagger.rounds < 1:
         raise ExoError(f"dagger.rounds: 0 in {config}; set it (e.g. --set dagger.rounds=2) or "
                        "use configs/population.yaml")
@@ -191,7 +211,8 @@ def dagger(
     bar = StageProgress()
     folder, m = interruptible(bar, "finished rollouts, checkpoints and population tasks are",
                               lambda: stage.run(cfg, dataset=dataset_path(cfg), model=model,
-                                                workers=workers, force=force, progress=bar))
+                                                workers=workers, executor=executor,
+                                                scheduler=scheduler, force=force, progress=bar))
 
     def show():
         render.print_dagger(stage.read_summary(folder))
@@ -205,6 +226,8 @@ def evaluate(
     config: ConfigOpt = Path("configs/paper.yaml"),
     model: ModelOpt = None,
     workers: WorkersOpt = None,
+    executor: ExecutorOpt = "local",
+    scheduler: SchedulerOpt = None,
     force: ForceOpt = False,
     set_: SetOpt = None,
 ) -> None:
@@ -213,16 +236,79 @@ def evaluate(
     from exo.policy import load_policy
     from stages import evaluate as stage
 
-    cfg = load(config, list(set_ or []))
     check_workers(workers)
+    check_executor(executor, scheduler)
+    cfg = load(config, list(set_ or []))
     model = model or model_folder(cfg)
     load_policy(model, cfg)  # input set and architecture checked before any work
     prepare_kernels(cfg)
     warn(stage.preflight(cfg))
     bar = StageProgress()
     folder, manifest = interruptible(bar, "finished population tasks are", lambda: stage.run(
-        cfg, model=model, force=force, workers=workers, progress=bar))
+        cfg, model=model, force=force, workers=workers, executor=executor, scheduler=scheduler,
+        progress=bar))
     render.print_outcome(folder, manifest, lambda: render.print_evaluation(stage.read_metrics(folder)))
+
+
+@user_errors
+def certify(
+    config: ConfigOpt = Path("configs/paper.yaml"),
+    controller: Annotated[list[str] | None, typer.Option(metavar="NAME", help=(
+        "Certify this controller (repeatable; all on the same draws); default: "
+        "certify.controllers."))] = None,
+    model: ModelOpt = None,
+    epsilon: Annotated[float | None, typer.Option(
+        metavar="EPS", help="Claim P(within bounds) ≥ 1 − EPS (default: certify.epsilon).")] = None,
+    confidence: Annotated[float | None, typer.Option(
+        metavar="C", help="At confidence C = 1 − δ (default: certify.confidence).")] = None,
+    until_certified: Annotated[bool, typer.Option(
+        "--until-certified", metavar="",
+        help="Draw more runs after failures, up to certify.max_runs (a sequential design).")] = False,
+    max_runs: Annotated[int | None, typer.Option(
+        metavar="N", help="The most runs --until-certified draws (default: certify.max_runs).")] = None,
+    seed: Annotated[int | None, typer.Option(
+        metavar="N", help="Draws' seed (default: certify.seed).")] = None,
+    workers: WorkersOpt = None,
+    executor: ExecutorOpt = "local",
+    scheduler: SchedulerOpt = None,
+    force: ForceOpt = False,
+    set_: SetOpt = None,
+) -> None:
+    """Certify controllers on i.i.d. draws: P(within bounds) ≥ 1 − ε at confidence 1 − δ."""
+    from exo.names import LEARNED
+    from exo.pipeline import model_folder
+    from exo.policy import load_policy
+    from stages import certify as stage
+
+    check_workers(workers)
+    check_executor(executor, scheduler)
+    user_sets = list(set_ or [])
+    overrides = list(user_sets)
+    for key, val in (("controllers", controller), ("epsilon", epsilon),
+                     ("confidence", confidence), ("max_runs", max_runs), ("seed", seed)):
+        if val is not None:
+            overrides.append(f"certify.{key}={json.dumps(val)}")
+    cfg = load(config, overrides)
+    design = stage.design_of(cfg, until_certified)  # ε, δ, the cap: before any work
+    if set(cfg.certify.controllers) & set(LEARNED):
+        model = model or model_folder(cfg)
+        load_policy(model, cfg)  # input set and architecture checked before any work
+    else:
+        model = None
+    check_writable("certify")
+    prepare_kernels(cfg)
+    console.print(f"certify: {', '.join(cfg.certify.controllers)} on "
+                  f"{'up to ' if design.kind == 'sequential' else ''}{design.looks[-1]} draws "
+                  f"(ε = {cfg.certify.epsilon:g}, δ = {1 - cfg.certify.confidence:g})")
+    config_args = ["--config", str(config)] + [a for s in user_sets
+                                               if not s.startswith("certify.")
+                                               for a in ("--set", s)]
+    bar = StageProgress()
+    folder, m = interruptible(bar, "finished runs are", lambda: stage.run(
+        cfg, model=model, until_certified=until_certified, config_args=config_args,
+        workers=workers, executor=executor, scheduler=scheduler, force=force, progress=bar))
+    render.print_outcome(folder, m, lambda: render.print_certificate(
+        stage.read_certificate(folder)), files="certificate.json, runs.json")
 
 
 @user_errors
@@ -275,5 +361,5 @@ def export(
 
 
 COMMANDS = {"gen-data": gen_data, "train": train, "dagger": dagger, "evaluate": evaluate,
-            "report": report, "export": export, "simulate": simulate, "bench": bench}
+            "certify": certify, "report": report, "export": export, "simulate": simulate, "bench": bench}
 """Every command by its name on the command line, in the order ``exo -h`` lists them."""

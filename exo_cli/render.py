@@ -62,6 +62,7 @@ def print_simulation(s: dict) -> None:
     t = Table(title=f"{s['controller']} — {s['outcome']} ({s['steps']} steps)")
     t.add_column("joint")
     cols = [("rms_tracking_error", "RMS(T_int−T_intd) N·m"), ("rms_T_intd", "RMS T_intd N·m"),
+            ("relative_tracking_error", "relative error"),
             ("human_rms_torque", "human RMS N·m"), ("human_rms_torque_alone", "alone RMS N·m"),
             ("human_torque_reduction_pct", "reduction %")]
     cols = [c for c in cols if c[0] in s]
@@ -71,7 +72,8 @@ def print_simulation(s: dict) -> None:
         row = []
         for key, _ in cols:
             v = s[key][j]
-            row.append(fmt(v, 1) if key == "human_torque_reduction_pct" else fmt(v))
+            row.append(fmt(v, 1) if key == "human_torque_reduction_pct"
+                       else fmt(v, 4) if key == "relative_tracking_error" else fmt(v))
         t.add_row(name, *row)
     console.print(t)
     if s.get("reason"):
@@ -251,6 +253,18 @@ def print_evaluation(m: dict) -> None:
                       f"({m['compute_reduction_pct']:.2f} % less) on {m['cpu']}")
     console.print(table(*summaries.envelope_table(m["population"]),
                         title=summaries.population_caption(m["population"])))
+
+
+def print_certificate(cert: dict) -> None:
+    console.print(table(*summaries.certificate_table(cert),
+                        title=summaries.certificate_caption(cert)))
+    for name, c in cert["controllers"].items():
+        console.print(f"{name}: {c['claim']}")
+    failures = summaries.certificate_failures(cert)
+    if failures:
+        console.print("failures (each with the command that runs it again):")
+        for line in failures:
+            console.print(f"  {line}", soft_wrap=True)
 
 
 def print_goals(title: str, rows: list, expected: bool) -> None:

@@ -242,7 +242,7 @@ def gen_data_bench(cfg: ExoConfig, workers: int | None = None) -> dict:
             kernels = artifacts_root().resolve() / "kernels"
             if kernels.is_dir():
                 (root / "kernels").symlink_to(kernels)
-            _, m = generate(sliced, root=root, workers=n, force=True)
+            _, m = generate(sliced, root=root, executor=n, force=True)
         out[label] = {"runs": m["runs"], "samples": m["samples"], "workers": m["workers"],
                       "generation_s": m["generation_wall_time_s"],
                       "samples_per_s": m["samples_per_s"], "total_s": m["wall_time_s"]}

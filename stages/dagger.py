@@ -37,7 +37,7 @@ from exo.config import ExoConfig
 from exo.dataset import dataset_hash
 from exo.errors import ExoError
 from exo.names import LEARNED
-from exo.parallel import resolve_workers
+from exo.parallel import Executor
 from exo.pipeline import DAGGER, DAGGER_ROUND, round_key, round_train_config, summary_key
 from exo.plan import sample_plan
 from exo.policy import load_policy, model_hash
@@ -54,11 +54,19 @@ def _learned_only(cfg: ExoConfig) -> ExoConfig:
 
 
 def run(cfg: ExoConfig, *, dataset: Path, model: Path, workers: int | None = None,
-        force: bool = False, root: Path | None = None,
-        progress: Progress = SILENT) -> tuple[Path, dict]:
-    """Run (or reuse) every round; return the summary folder and its manifest.  Each
-    round's phases reach ``progress`` as ``round r: rollouts``, ``… epochs`` and
-    ``… population``."""
+        executor: str = "local", scheduler: str | None = None, force: bool = False,
+        root: Path | None = None, progress: Progress = SILENT) -> tuple[Path, dict]:
+    """Run (or reuse) every round; return the summary folder and its manifest.  Rollouts
+    and population tasks run on ``executor`` (local processes or a Dask cluster, one
+    connection for every round).  Each round's phases reach ``progress`` as ``round r:
+    rollouts``, ``… epochs`` and ``… population``."""
+    ex = Executor(executor, workers, scheduler)
+    with ex:
+        return _run(cfg, dataset, model, ex, force, root, progress)
+
+
+def _run(cfg: ExoConfig, dataset: Path, model: Path, ex: Executor, force: bool,
+         root: Path | None, progress: Progress) -> tuple[Path, dict]:
     if cfg.dagger.rounds < 1:
         raise ExoError("dagger.rounds: 0 rounds configured; set dagger.rounds (e.g. "
                        "to 2) or use configs/population.yaml")
@@ -77,7 +85,7 @@ def run(cfg: ExoConfig, *, dataset: Path, model: Path, workers: int | None = Non
         folder, man = build_dataset(
             DAGGER_ROUND.open(key, root, progress=in_round), cfg, specs, learner=learner,
             upstream={"model": learner.key, "datasets": "+".join(hashes)},
-            workers=workers, force=force, progress=in_round)
+            executor=ex, force=force, progress=in_round)
         if man.get("replaced_damaged_artifact"):
             progress.note(f"round {r}: rebuilt the damaged {folder} "
                           f"({'; '.join(man['replaced_damaged_artifact'])})")
@@ -103,7 +111,7 @@ def run(cfg: ExoConfig, *, dataset: Path, model: Path, workers: int | None = Non
                 r = entry["round"]
                 policy, meta = load_policy(m, cfg)
                 pop = population.run(lcfg, policy, meta["input_set"], work / f"round-{r}",
-                                     resolve_workers(workers), Prefixed(progress, f"round {r}: "))
+                                     ex, Prefixed(progress, f"round {r}: "))
                 entry["envelope"] = pop["envelope"]
                 entry["cells"] = [{"cell": c["cell"], "controllers": c["controllers"]}
                                   for c in pop["cells"]]

@@ -36,7 +36,7 @@ from exo.metrics import run_metrics
 from exo.model import JOINTS
 from exo.names import CONTROLLERS
 from exo.nmpc import ipopt_replay, loosest_ipopt_tol
-from exo.parallel import resolve_workers
+from exo.parallel import Executor
 from exo.pipeline import EVALUATE, evaluate_key
 from exo.policy import load_policy, model_hash
 from exo.progress import SILENT, Progress
@@ -107,17 +107,20 @@ def _timing(cfg: ExoConfig, unseen: dict, c: dict) -> dict:
 
 
 def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None = None,
-        workers: int | None = None, progress: Progress = SILENT) -> tuple[Path, dict]:
-    """Evaluate the controllers on the unseen case and the population; return the artifact
-    folder and its manifest (the figures are in ``metrics.json``, :func:`read_metrics`).
-    An interrupted population resumes from its saved tasks."""
+        workers: int | None = None, executor: str = "local", scheduler: str | None = None,
+        progress: Progress = SILENT) -> tuple[Path, dict]:
+    """Evaluate the controllers on the unseen case and the population (its tasks on
+    ``executor``: local processes or a Dask cluster); return the artifact folder and its
+    manifest (the figures are in ``metrics.json``, :func:`read_metrics`).  An interrupted
+    population resumes from its saved tasks."""
     model = Path(model)
     policy, meta = load_policy(model, cfg)
     key = evaluate_key(cfg, model)
-    with EVALUATE.open(key, root, progress=progress) as stage:
+    ex = Executor(executor, workers, scheduler)
+    with EVALUATE.open(key, root, progress=progress) as stage, ex:
         if (cached := stage.cached(force)) is not None:
             return stage.folder, cached
-        workers = resolve_workers(workers)
+        ex.connect()  # an unreachable scheduler before any work
         work = stage.begin()
         ev = cfg.evaluation
         n = cfg.nmpc
@@ -136,11 +139,11 @@ def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None =
         }
         metrics.update(_timing(cfg, unseen, metrics["controllers"]))
         # finished tasks of this very key (config + model) stay valid even under --force
-        metrics["population"] = population.run(cfg, policy, meta["input_set"], work, workers,
+        metrics["population"] = population.run(cfg, policy, meta["input_set"], work, ex,
                                                progress)
         if cfg.world is not None:  # the ideal world beside it, and each effect alone
             metrics["world"] = population.world_study(cfg, policy, meta["input_set"], work,
-                                                      workers, progress)
+                                                      ex, progress)
         metrics["wall_time_s"] = time.perf_counter() - t0
 
         def build(tmp: Path) -> dict:

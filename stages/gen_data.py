@@ -18,6 +18,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from exo.config import ExoConfig
+from exo.parallel import Executor
 from exo.plan import RunSpec
 from exo.progress import SILENT, Progress
 from exo.rollouts import generate
@@ -37,5 +38,5 @@ def run(cfg: ExoConfig, *, workers: int | None = None, executor: str = "local",
     Raises :class:`ExoError` before any work for a zero-run plan, an unwritable output
     folder or an unreachable scheduler.
     """
-    return generate(cfg, root=root, workers=workers, executor=executor, scheduler=scheduler,
-                    force=force, progress=progress)
+    with Executor(executor, workers, scheduler) as ex:
+        return generate(cfg, root=root, executor=ex, force=force, progress=progress)

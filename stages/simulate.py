@@ -1,7 +1,8 @@
 """``exo simulate``: one closed-loop case to an HDF5 file, a figure and a summary.
 
-Layout under ``<artifacts>/simulate/<hash>/`` (``hash`` covers the resolved config and the
-package version)::
+Any controller by name (``simulate.controller``; the learned ones with a trained model), or
+the human alone.  Layout under ``<artifacts>/simulate/<hash>/`` (``hash`` covers the
+resolved config, a learned controller's model hash and the package version)::
 
     run.h5        /robot/<series>   closed loop, one row per control step (see below)
                   /alone/<series>   the human alone on the same reference
@@ -23,16 +24,21 @@ from pathlib import Path
 import numpy as np
 
 from exo.config import ExoConfig, resolved_dict
-from exo.controllers import NmpcController
+from exo.controllers import make_controller
+from exo.errors import ExoError
 from exo.h5io import write_run
 from exo.kernels import load_kernels
 from exo.metrics import run_metrics
 from exo.model import JOINTS
+from exo.names import LEARNED
 from exo.pipeline import SIMULATE
-from exo.simulator import RunResult, make_case, simulate
+from exo.policy import load_policy, model_hash
+from exo.simulator import RunResult, configured_case, simulate
 from exo.stability import loop_warnings
 
-SUMMARY_FORMAT = 3  # bump when summary.json's fields change (3: smoothness)
+SUMMARY_FORMAT = 4  # bump when summary.json's fields change (3: smoothness, 4: any controller)
+NMPC_BASED = ("nmpc", "nmpc+pi")
+"""The controllers whose loop the pre-run NMPC check is about."""
 
 
 def summarize(run: RunResult, alone: RunResult) -> dict:
@@ -78,38 +84,63 @@ def plot_run(run: RunResult, alone: RunResult, path: Path) -> None:
 
 
 def preflight(cfg: ExoConfig) -> list[str]:
-    """Warnings of the pre-run NMPC loop check for this case (none for the human alone)."""
+    """Warnings of the pre-run NMPC loop check for this case (only for a controller that
+    runs the NMPC)."""
     c = cfg.simulate
-    if c.controller == "none":
+    if c.controller not in NMPC_BASED:
         return []
     return loop_warnings(cfg, [(c.body.mass, c.body.height, c.control_step)])
 
 
-def run(cfg: ExoConfig, root: Path | None = None, force: bool = False) -> tuple[Path, dict]:
-    """Simulate ``cfg.simulate``; return the artifact folder and its manifest (reused when
-    it exists); the figures of merit are in ``summary.json``."""
+def controller_of(cfg: ExoConfig, kernels, model: Path | None):
+    """``simulate.controller`` built for this config (None: the human alone); a learned
+    one with the policy of ``model``."""
+    name = cfg.simulate.controller
+    if name == "none":
+        return None
+    if name not in LEARNED:
+        return make_controller(name, cfg, kernels)
+    if model is None:
+        raise ExoError(f"simulate.controller: {name} needs a trained model (--model FOLDER, or "
+                       "run exo train on this config first)", argument="model")
+    policy, meta = load_policy(model, cfg)
+    return make_controller(name, cfg, kernels, policy, meta["input_set"])
+
+
+def run(cfg: ExoConfig, root: Path | None = None, force: bool = False,
+        model: Path | None = None) -> tuple[Path, dict]:
+    """Simulate ``cfg.simulate`` (a learned controller: ``model``'s); return the artifact
+    folder and its manifest (reused when it exists); the figures of merit are in
+    ``summary.json``."""
     c = cfg.simulate
-    with SIMULATE.open(SIMULATE.key(cfg, format=SUMMARY_FORMAT), root) as stage:
+    learned = c.controller in LEARNED
+    if learned and model is not None:
+        load_policy(model, cfg)  # architecture and input set checked before any work
+    m_hash = model_hash(model) if learned and model is not None else None
+    with SIMULATE.open(SIMULATE.key(cfg, format=SUMMARY_FORMAT, model=m_hash), root) as stage:
         if (cached := stage.cached(force)) is not None:
             return stage.folder, cached
-        stage.begin()
         n = cfg.nmpc
-        case = make_case(cfg, mass=c.body.mass, height=c.body.height, cycle_time=c.cycle_time,
-                         trajectory=c.trajectory, control_step=c.control_step,
-                         disturbance=c.disturbance, n_cycles=c.n_cycles)
         kernels = load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon,
                                n.solver)
+        ctl = controller_of(cfg, kernels, model if learned else None)
+        stage.begin()
+        case = configured_case(cfg, c)
         alone = simulate(case, None, kernels)
-        robot = alone if c.controller == "none" else simulate(case, NmpcController(cfg, kernels), kernels)
+        robot = alone if ctl is None else simulate(case, ctl, kernels)
         summary = summarize(robot, alone)
         summary["kernels"] = kernels.mode
 
         def build(tmp: Path) -> dict:
             attrs = {"config": json.dumps(resolved_dict(cfg)), "kernels": kernels.mode}
+            if m_hash:
+                attrs["model"] = str(model)
             write_run(tmp / "run.h5", {"robot": robot, "alone": alone}, attrs)
             plot_run(robot, alone, tmp / "figure.png")
             (tmp / "summary.json").write_text(json.dumps(summary, indent=2))
             return {"outcome": robot.outcome, "plant_calls": case.plant_calls,
-                    "substep_s": case.substep}
+                    "substep_s": case.substep, "controller": c.controller,
+                    **({"model_hash": m_hash} if m_hash else {})}
 
-        return stage.folder, stage.publish(build, cfg=cfg)
+        return stage.folder, stage.publish(build, cfg=cfg,
+                                           upstream={"model": m_hash} if m_hash else None)
