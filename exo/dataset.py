@@ -166,13 +166,26 @@ def write_dataset(path: Path, specs: list[RunSpec], shards, cfg: ExoConfig,
             hashed = name not in UNHASHED
             if hashed:
                 h.update(f"samples/{name}:{np.dtype(dtype).str}:{shape}".encode())
+            # written in whole chunks (a run's slice straddles chunks: writing it alone would
+            # re-compress each gzip chunk once per run that touches it)
+            pending: list[np.ndarray] = []
+            held = at = 0
             for i, d in enumerate(ordered):
                 if n[i] == 0:
                     continue
                 col = np.ascontiguousarray(d[name], dtype)
-                g[name][start[i]:start[i] + n[i]] = col
                 if hashed:
                     h.update(col.tobytes())
+                pending.append(col)
+                held += len(col)
+                if held >= CHUNK_ROWS:
+                    block = np.concatenate(pending)
+                    whole = held - held % CHUNK_ROWS
+                    g[name][at:at + whole] = block[:whole]
+                    at += whole
+                    pending, held = [block[whole:]], held - whole
+            if held:
+                g[name][at:at + held] = np.concatenate(pending)
         r = f.create_group("runs")
         for k, v in runs.items():
             r.create_dataset(k, data=v.astype(h5py.string_dtype()) if v.dtype == object else v)

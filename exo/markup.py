@@ -1,8 +1,9 @@
 """A document as a list of blocks, written as Markdown and as self-contained HTML.
 
 Blocks: ``("h2", text)``, ``("p", text)``, ``("table", head, rows)`` (rows of text, as
-the builders of :mod:`exo.summaries` return them) and ``("img", file name, alt text)``
-for a PNG in the document's folder.
+the builders of :mod:`exo.summaries` return them), ``("list", items)`` (lines of text,
+shown verbatim: commands stay copyable) and ``("img", file name, alt text)`` for a PNG in
+the document's folder.
 """
 
 from __future__ import annotations
@@ -40,6 +41,10 @@ def render(blocks: list[tuple], title: str, folder: Path) -> tuple[str, str]:
             ht.append("<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in head) + "</tr>")
             ht += ["<tr>" + "".join(f"<td>{html.escape(x)}</td>" for x in r) + "</tr>" for r in rows]
             ht.append("</table>")
+        elif kind == "list":
+            md += [f"- `{x}`" if x.count("`") == 0 else f"- {x}" for x in rest[0]] + [""]
+            ht.append("<ul>" + "".join(f"<li><code>{html.escape(x)}</code></li>"
+                                       for x in rest[0]) + "</ul>")
         elif kind == "img":
             md += [f"![{rest[1]}]({rest[0]})", ""]
             ht.append(f"<p><img src='{_data_uri(folder / rest[0])}' alt='{html.escape(rest[1])}' "

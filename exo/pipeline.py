@@ -24,6 +24,7 @@ from exo.artifacts import check_cached
 from exo.config import SOLVER_MODE, ExoConfig
 from exo.dataset import dataset_hash
 from exo.errors import ExoError, Hint
+from exo.names import LEARNED
 from exo.policy import model_hash
 from exo.stage import StageSpec
 
@@ -122,11 +123,11 @@ REPORT_FORMAT = 2  # bump when the report's content changes (2: the expert per c
 
 
 def report_key(cfg: ExoConfig, train_key: str, evaluate_key: str,
-               dagger_key: str | None = None) -> str:
+               dagger_key: str | None = None, certify_key: str | None = None) -> str:
     """The report's key: the upstream artifacts' keys and the ``report`` section (whether a
     missed goal reads as a failure changes the report's text)."""
     return REPORT.key(cfg, train=train_key, evaluate=evaluate_key, dagger=dagger_key,
-                      format=REPORT_FORMAT)
+                      certify=certify_key, format=REPORT_FORMAT)
 
 
 def round_train_config(cfg: ExoConfig) -> ExoConfig:
@@ -219,12 +220,25 @@ def evaluate_folder(cfg: ExoConfig, model: Path, root: Path | None = None) -> Pa
     return folder
 
 
+def certify_folder(cfg: ExoConfig, model: Path, root: Path | None = None) -> Path | None:
+    """This config's certificate (``exo certify`` with no flags but ``--config``), when
+    one is there: the sequential design's if both are."""
+    learned = bool(set(cfg.certify.controllers) & set(LEARNED))
+    m = model_hash(model) if learned else None
+    for design in ("sequential", "fixed"):
+        folder = CERTIFY.folder(certify_key(cfg, m, design), root)
+        if check_cached(folder).manifest is not None:
+            return folder
+    return None
+
+
 def report_folder(cfg: ExoConfig, root: Path | None = None) -> Path:
     """The report of this config's model and evaluation."""
     model = model_folder(cfg, root)
     ev = evaluate_folder(cfg, model, root)
-    upstream = [model, ev] + ([dagger_folder(cfg, root)] if cfg.dagger.rounds > 0 else [])
-    keys = [json.loads((f / "manifest.json").read_text())["key"] for f in upstream]
+    upstream = [model, ev] + ([dagger_folder(cfg, root)] if cfg.dagger.rounds > 0 else [None])
+    upstream.append(certify_folder(cfg, model, root))
+    keys = [json.loads((f / "manifest.json").read_text())["key"] if f else None for f in upstream]
     folder = REPORT.folder(report_key(cfg, *keys), root)
     require(folder / "report.html", "report")
     return folder

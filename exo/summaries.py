@@ -32,6 +32,19 @@ def _triple(m: dict, key: str, fmt: str) -> str:
     return joints(m[key], fmt)
 
 
+def case_line(c: dict) -> str:
+    """The case of a ``summary.json``, in one line (printed and the figure's title)."""
+    dist = (f"disturbance ×{c['disturbance_scale']:g}"
+            + (f" phase {c['disturbance_phase']:.3g} rad" if c["disturbance_phase"] else "")
+            if c["disturbance"] else "no disturbance")
+    off = (", offset " + "/".join(f"{v:g}" for v in c["initial_offset_deg"]) + " deg"
+           if any(c["initial_offset_deg"]) else "")
+    return (f"{c['mass']:g} kg / {c['height']:g} m, {c['cycle_time']:g} s cycle × "
+            f"{c['n_cycles']}, trajectory {c['trajectory']}, control step "
+            f"{c['control_step'] * 1e3:g} ms, {dist}{off}"
+            + (f", world draw '{c['world_tag']}'" if c.get("world_tag") else ""))
+
+
 def paper_table(metrics: dict, train_manifest: dict) -> Table:
     """The paper's numbers beside this run's."""
     c = metrics["controllers"]

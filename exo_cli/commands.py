@@ -319,7 +319,14 @@ def report(
     set_: SetOpt = None,
 ) -> None:
     """Write report.md/.html and the paper's figures from the artifacts (no simulation)."""
-    from exo.pipeline import dagger_folder, dataset_path, evaluate_folder, model_folder, require
+    from exo.pipeline import (
+        certify_folder,
+        dagger_folder,
+        dataset_path,
+        evaluate_folder,
+        model_folder,
+        require,
+    )
     from stages import report as stage
 
     cfg = load(config, list(set_ or []))
@@ -328,7 +335,8 @@ def report(
     ev = evaluate_folder(cfg, Path(model))
     dagger = dagger_folder(cfg) if cfg.dagger.rounds > 0 else None
     folder, m = stage.run(cfg, train_folder=Path(model), evaluate_folder=ev,
-                          dagger_folder=dagger, dataset=dataset_path(cfg), force=force)
+                          dagger_folder=dagger, dataset=dataset_path(cfg),
+                          certify_folder=certify_folder(cfg, Path(model)), force=force)
     render.print_outcome(folder, m, lambda: render.print_report(
         json.loads((folder / "table.json").read_text())), files="report.md, report.html")
 

@@ -59,11 +59,14 @@ def print_outcome(folder, manifest: dict, show, why_cached: str = "", files: str
 
 
 def print_simulation(s: dict) -> None:
+    if "case" in s:
+        console.print(f"case: {summaries.case_line(s['case'])}")
     t = Table(title=f"{s['controller']} — {s['outcome']} ({s['steps']} steps)")
     t.add_column("joint")
-    cols = [("rms_tracking_error", "RMS(T_int−T_intd) N·m"), ("rms_T_intd", "RMS T_intd N·m"),
-            ("relative_tracking_error", "relative error"),
-            ("human_rms_torque", "human RMS N·m"), ("human_rms_torque_alone", "alone RMS N·m"),
+    # short headers: the table fits an 80-column terminal
+    cols = [("rms_tracking_error", "RMS error N·m"), ("rms_T_intd", "RMS T_intd"),
+            ("relative_tracking_error", "relative"),
+            ("human_rms_torque", "human N·m"), ("human_rms_torque_alone", "alone N·m"),
             ("human_torque_reduction_pct", "reduction %")]
     cols = [c for c in cols if c[0] in s]
     for _, title in cols:

@@ -13,6 +13,7 @@ Reads ``train/<key>/history.json`` and ``evaluate/<key>/{results.h5, metrics.jso
     population_cycle_time.png  robustness map per controller, bodies × cycle time
     population_disturbance.png robustness map per controller, bodies × disturbance scale
     dagger_rounds.png         the envelope per DAgger round (with dagger.rounds, evaluated)
+    (a section)               the certificate of ``exo certify`` on this config, when there
     table.json                the paper table and the goals, for ``exo report``'s terminal
 
 The figures are :mod:`exo.figures`', the goal judgements :mod:`exo.goals`', the tables
@@ -47,6 +48,9 @@ from exo.markup import render
 from exo.names import CONTROLLER_LABELS as LABELS
 from exo.pipeline import REPORT, report_key
 from exo.summaries import (
+    certificate_caption,
+    certificate_failures,
+    certificate_table,
     controllers_table,
     dagger_table,
     envelope_table,
@@ -202,8 +206,37 @@ def _blocks(metrics: dict, tman: dict, dagger: dict | None, expected: bool,
     return blocks
 
 
+def certificate_blocks(cert: dict) -> list[tuple]:
+    """``exo certify``'s certificate: the claim per controller, what it is about, and the
+    first failures with the command that runs each again."""
+    d = cert["distribution"]
+    body = ("a table of " + str(len(d["bodies"])) + " bodies" if d.get("bodies")
+            else f"height {d['heights'][0]:g}–{d['heights'][1]:g} m, BMI "
+                 f"{d['bmi'][0]:g}–{d['bmi'][1]:g}")
+    out: list[tuple] = [
+        ("h2", "Certificate"),
+        ("p", certificate_caption(cert) + ". Runs drawn independently: " + body
+              + f", cycle time {d['cycle_times'][0]:g}–{d['cycle_times'][1]:g} s, disturbance "
+              f"×{d['disturbance_scales'][0]:g}–{d['disturbance_scales'][1]:g} at a random "
+              f"phase, held-out trajectories {', '.join(map(str, d['trajectories']))}, control "
+              f"step {d['control_step'] * 1e3:g} ms"
+              + (", each in its own draw of the world" if d.get("world") else "")
+              + ". A claim is about this distribution and this simulated world, not about a "
+                "person outside them."),
+        ("table", *certificate_table(cert)),
+        ("p", " ".join(f"{LABELS.get(n, n)}: {c['claim']}." for n, c in
+                       cert["controllers"].items())),
+    ]
+    failures = certificate_failures(cert, limit=5)
+    if failures:
+        out += [("p", "Failures (the first of each controller, with the command that runs it "
+                      "again):"), ("list", failures)]
+    return out
+
+
 def run(cfg: ExoConfig, *, train_folder: Path, evaluate_folder: Path,
         dagger_folder: Path | None = None, dataset: Path | None = None,
+        certify_folder: Path | None = None,
         root: Path | None = None, force: bool = False) -> tuple[Path, dict]:
     """Write the report of a trained model's evaluation (and DAgger rounds).
 
@@ -220,7 +253,12 @@ def run(cfg: ExoConfig, *, train_folder: Path, evaluate_folder: Path,
     if dagger_folder is not None:
         dagger = json.loads((dagger_folder / "summary.json").read_text())
         dagger["key"] = json.loads((dagger_folder / "manifest.json").read_text())["key"]
-    key = report_key(cfg, tman["key"], metrics["key"], dagger["key"] if dagger else None)
+    cert = None
+    if certify_folder is not None:
+        cert = json.loads((certify_folder / "certificate.json").read_text())
+        cert["key"] = json.loads((certify_folder / "manifest.json").read_text())["key"]
+    key = report_key(cfg, tman["key"], metrics["key"], dagger["key"] if dagger else None,
+                     cert["key"] if cert else None)
     # the expert per control step, from the model's training data (only when the dataset
     # given is that one: its hash is the train manifest's, which the key holds)
     by_step = (expert_by_step(dataset) if dataset is not None and dataset.is_file()
@@ -238,6 +276,8 @@ def run(cfg: ExoConfig, *, train_folder: Path, evaluate_folder: Path,
             if by_step:
                 at = next(i for i, b in enumerate(blocks) if b[:2] == ("h2", "Per controller (unseen case)"))
                 blocks[at:at] = expert_blocks(by_step)
+            if cert is not None:
+                blocks.extend(certificate_blocks(cert))
             md, ht = render(blocks, "exo report — Hybrid NMPC-DNN-PI, paper vs this run", tmp)
             (tmp / "report.md").write_text(md)
             (tmp / "report.html").write_text(ht)
@@ -253,4 +293,5 @@ def run(cfg: ExoConfig, *, train_folder: Path, evaluate_folder: Path,
         return stage.folder, stage.publish(build, cfg=cfg, upstream={
             "train": tman["key"], "evaluate": metrics["key"],
             **({"dagger": dagger["key"]} if dagger else {}),
+            **({"certify": cert["key"]} if cert else {}),
             "dataset": tman.get("dataset_hash"), "model": metrics.get("model_hash")})

@@ -30,23 +30,31 @@ from exo.h5io import write_run
 from exo.kernels import load_kernels
 from exo.metrics import run_metrics
 from exo.model import JOINTS
+from exo.names import CONTROLLER_LABELS as LABELS
 from exo.names import LEARNED
 from exo.pipeline import SIMULATE
 from exo.policy import load_policy, model_hash
 from exo.simulator import RunResult, configured_case, simulate
 from exo.stability import loop_warnings
+from exo.summaries import case_line
 
 SUMMARY_FORMAT = 4  # bump when summary.json's fields change (3: smoothness, 4: any controller)
 NMPC_BASED = ("nmpc", "nmpc+pi")
 """The controllers whose loop the pre-run NMPC check is about."""
 
 
-def summarize(run: RunResult, alone: RunResult) -> dict:
-    """The run's figures of merit (:func:`exo.metrics.run_metrics`) and the joint names."""
-    return {**run_metrics(run, alone), "joints": list(JOINTS)}
+def summarize(run: RunResult, alone: RunResult, case=None) -> dict:
+    """The run's figures of merit (:func:`exo.metrics.run_metrics`), the joint names and
+    the case it ran (``case``: a ``simulate:`` section)."""
+    out = {**run_metrics(run, alone), "joints": list(JOINTS)}
+    if case is not None:
+        d = case.model_dump(mode="json")
+        out["case"] = {"mass": d["body"]["mass"], "height": d["body"]["height"],
+                       **{k: v for k, v in d.items() if k not in ("body", "controller")}}
+    return out
 
 
-def plot_run(run: RunResult, alone: RunResult, path: Path) -> None:
+def plot_run(run: RunResult, alone: RunResult, path: Path, title: str = "") -> None:
     import matplotlib  # heavy: imported only when a figure is drawn
 
     matplotlib.use("Agg")
@@ -78,6 +86,8 @@ def plot_run(run: RunResult, alone: RunResult, path: Path) -> None:
         ax[r, j].set_xlabel("t (s)")
     for row in ax:
         row[0].legend(fontsize=8, loc="best")
+    if title:
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -128,7 +138,7 @@ def run(cfg: ExoConfig, root: Path | None = None, force: bool = False,
         case = configured_case(cfg, c)
         alone = simulate(case, None, kernels)
         robot = alone if ctl is None else simulate(case, ctl, kernels)
-        summary = summarize(robot, alone)
+        summary = summarize(robot, alone, c)
         summary["kernels"] = kernels.mode
 
         def build(tmp: Path) -> dict:
@@ -136,7 +146,8 @@ def run(cfg: ExoConfig, root: Path | None = None, force: bool = False,
             if m_hash:
                 attrs["model"] = str(model)
             write_run(tmp / "run.h5", {"robot": robot, "alone": alone}, attrs)
-            plot_run(robot, alone, tmp / "figure.png")
+            plot_run(robot, alone, tmp / "figure.png",
+                     f"{LABELS[c.controller]}: {case_line(summary['case'])}")
             (tmp / "summary.json").write_text(json.dumps(summary, indent=2))
             return {"outcome": robot.outcome, "plant_calls": case.plant_calls,
                     "substep_s": case.substep, "controller": c.controller,

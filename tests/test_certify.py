@@ -241,3 +241,27 @@ def test_bad_input_is_one_line(root, args, needle):
     _one_line(p, needle)
     assert not (root / "certify").exists() or not any(
         d for d in (root / "certify").iterdir() if not d.name.startswith("."))
+
+
+def test_report_shows_the_configs_certificate(pipeline, tmp_path):
+    import shutil
+
+    from conftest import fresh_root
+
+    root = fresh_root(tmp_path / "copy")  # the session's pipeline stays as other tests expect
+    for stage in ("gen-data", "train", "evaluate"):
+        shutil.copytree(pipeline["root"] / stage, root / stage)
+    p = run_exo("certify", "--config", SMOKE, root=root)
+    assert p.returncode == 0, p.stderr
+    assert "certify:" in p.stdout and "nmpc" in p.stdout
+    p = run_exo("report", "--config", SMOKE, root=root)
+    assert p.returncode == 0, p.stderr
+    report = next(d for d in (root / "report").iterdir() if not d.name.startswith("."))
+    md = (report / "report.md").read_text()
+    cert = certify.read_certificate(next(d for d in (root / "certify").iterdir()
+                                         if not d.name.startswith(".")))
+    assert "## Certificate" in md
+    for c in cert["controllers"].values():
+        assert c["claim"] in md
+    manifest = json.loads((report / "manifest.json").read_text())
+    assert manifest["upstream"]["certify"] in {d.name for d in (root / "certify").iterdir()}

@@ -88,7 +88,7 @@ def test_each_stage_key_moves_only_with_the_fields_it_reads(tmp_path, paper_cfg)
     control step of ``exo simulate`` or the network's epochs must not invalidate a
     dataset, and every field a stage does read must."""
     from exo.config import apply_overrides, resolved_dict, validate
-    from exo.pipeline import SIMULATE, data_key, evaluate_key, train_key
+    from exo.pipeline import SIMULATE, certify_key, data_key, evaluate_key, train_key
 
     model = tmp_path / "model"
     model.mkdir()
@@ -99,9 +99,10 @@ def test_each_stage_key_moves_only_with_the_fields_it_reads(tmp_path, paper_cfg)
         cfg = validate(apply_overrides(resolved_dict(paper_cfg), list(overrides)))
         return {"data": data_key(cfg), "train": train_key(cfg, "h"),
                 "evaluate": evaluate_key(cfg, model),
-                "simulate": SIMULATE.key(cfg)}
+                "simulate": SIMULATE.key(cfg), "certify": certify_key(cfg, "m", "fixed")}
 
     base = keys()
+    everywhere = {"data", "evaluate", "simulate", "certify"}
     for override, moved in [
         ("simulate.control_step=0.004", {"simulate"}),
         ("dnn.epochs=10", {"train"}),
@@ -109,11 +110,12 @@ def test_each_stage_key_moves_only_with_the_fields_it_reads(tmp_path, paper_cfg)
         ("nmpc.solver=interpreted", set()),
         ("checks.max_loop_growth_rate=5", set()),
         ("report.goals_expected=false", set()),
-        ("evaluation.control_step=0.004", {"evaluate"}),
-        ("hybrid.kp=0.3", {"evaluate"}),
+        ("evaluation.control_step=0.004", {"evaluate", "certify"}),
+        ("hybrid.kp=0.3", {"evaluate", "simulate", "certify"}),  # simulate runs the hybrid too
+        ("certify.epsilon=0.02", {"certify"}),
         ("dataset.seed=3", {"data"}),
-        ("straps.damping=[150,100,100]", {"data", "evaluate", "simulate"}),
-        ("trajectories.plausibility.hip_min_deg=-170", {"data", "evaluate", "simulate"}),
+        ("straps.damping=[150,100,100]", everywhere),
+        ("trajectories.plausibility.hip_min_deg=-170", everywhere),
     ]:
         got = keys(override)
         changed = {k for k in base if got[k] != base[k]}
