@@ -163,3 +163,23 @@ def test_streamed_training_equals_in_memory_training(pipeline, tmp_path):
 def test_streaming_refuses_a_mini_batch_optimizer():
     with pytest.raises(ExoError, match=r"dnn\.data"):
         load_config(SMOKE, ["dnn.data=stream", "dnn.optimizer=adam"])
+
+
+@pytest.mark.parametrize("chunk", [7, 2500, 4096, 1 << 16])
+def test_dataset_written_in_chunks_reads_back_whole(tmp_path, monkeypatch, chunk):
+    """The writer buffers each column into whole chunks (runs straddle chunk boundaries
+    at 7 and 4096 rows, align with them at 2500, fit in one at 65536): every layout reads
+    back as the runs' columns concatenated in plan order, under one content hash."""
+    import exo.dataset as dataset
+
+    monkeypatch.setattr(dataset, "CHUNK_ROWS", chunk)
+    path = tmp_path / f"d{chunk}.h5"
+    synthetic_dataset(path, n_runs=5, n=2500)
+    ref = tmp_path / "ref.h5"
+    monkeypatch.setattr(dataset, "CHUNK_ROWS", 1 << 20)  # one chunk: written in one go
+    synthetic_dataset(ref, n_runs=5, n=2500)
+    with h5py.File(path) as a, h5py.File(ref) as b:
+        assert a.attrs["content_hash"] == b.attrs["content_hash"]
+        for name in b["samples"]:
+            np.testing.assert_array_equal(a["samples"][name][()], b["samples"][name][()])
+        assert a["samples/T_R"].chunks[0] == min(chunk, 5 * 2500)
