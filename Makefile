@@ -7,12 +7,17 @@ STAMP   = $(VENV)/.installed
 
 .PHONY: setup test reproduce population realistic smoke pipeline bench lint clean report-check
 
+# extra pip options for every install, empty by default; where pip's index would give the CUDA
+# build of torch, point it at the CPU wheels:
+#   make setup PIP_OPTIONS="--extra-index-url https://download.pytorch.org/whl/cpu"
+PIP_OPTIONS ?=
+
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip
-	# torch is pinned so pip takes the CPU build (an unpinned torch pulls CUDA, several GB)
-	$(PY) -m pip install --quiet "torch==2.13.0"
-	$(PY) -m pip install --quiet -e ".[dev]"
+	$(PY) -m pip install --quiet $(PIP_OPTIONS) --upgrade pip
+	# torch is pinned to one version; which build pip takes (CPU or CUDA) is up to the index
+	$(PY) -m pip install --quiet $(PIP_OPTIONS) "torch==2.13.0"
+	$(PY) -m pip install --quiet $(PIP_OPTIONS) -e ".[dev]"
 	touch $(STAMP)
 
 setup: $(STAMP)

@@ -140,5 +140,22 @@ evaluation:                 # Section 4, SPEC §8: conditions the network never 
     controllers: [nmpc, nmpc+pi, pi, nmpc-dnn, hybrid]
     error_bounds: [0.2, 0.1, 0.1]                   # × RMS T_intd, ankle / knee / hip
 
+certify:                    # exo certify (docs/certify.md): i.i.d. draws over SPEC §9's adults
+  seed: 0
+  epsilon: 0.01             # claim P(stable and within error_bounds) ≥ 1 − ε ...
+  confidence: 0.999         # ... at confidence 1 − δ: N = ⌈ln δ / ln(1 − ε)⌉ = 688 runs
+  controllers: [nmpc, nmpc+pi, hybrid]   # certified on the same draws
+  heights: [1.45, 2.00]     # m, uniform
+  bmi: [18.0, 35.0]         # kg/m², uniform; mass = BMI · height²
+  cycle_times: [1.25, 6.0]  # s, uniform
+  disturbance_scales: [1.0, 1.0]         # the paper's disturbance ...
+  disturbance_phase: [0.0, 6.283185307179586]   # ... at a uniform phase, rad
+  trajectories: null        # every held-out trajectory
+  initial_offset_deg: 0.0
+  n_cycles: 1
+  control_step: null        # evaluation.control_step
+  error_bounds: null        # evaluation.population.error_bounds
+  max_runs: 5000            # --until-certified: the most runs, which fixes its looks
+
 checks:                     # pre-run checks: they warn, they do not stop a run
   max_loop_growth_rate: 2.0 # 1/s; NMPC loop linearised at standing (exo.stability)

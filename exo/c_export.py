@@ -73,7 +73,11 @@ def render(policy: NumpyPolicy, meta: dict, cfg: ExoConfig, model_hash: str,
     if policy.layers[0][0].shape[1] != n_in:
         raise ExoError(f"model.pt: first layer takes {policy.layers[0][0].shape[1]} inputs, "
                        f"model.json lists {n_in}; the model's files disagree")
-    env = Scaler.from_json(meta["input_scaler"])
+    # the training inputs' own min/max (after DAgger wider than the warm-started scalers);
+    # a model from before the envelope was recorded falls back to its scaler's range
+    sx = Scaler.from_json(meta["input_scaler"])
+    rec = meta.get("input_envelope") or {}
+    env = Scaler(np.asarray(rec.get("lo", sx.lo), float), np.asarray(rec.get("hi", sx.hi), float))
     par = pi_parameters(cfg.hybrid, tuple(cfg.straps.lever_arm), cfg.evaluation.control_step)
     v = PI_PAR.views(par)
     rate = cfg.hybrid.rate_limit if cfg.hybrid.rate_limit is not None else float("inf")

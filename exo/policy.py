@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import warnings
 from functools import cache
 from pathlib import Path
 
@@ -177,11 +178,60 @@ class CPiLaw:
         self._f(*self._args)
 
 
+PLANT_SECTIONS = ("human", "robot", "straps", "nmpc")
+"""What a network's mapping is learned for: the body model, the exoskeleton, the straps and
+the expert it imitates (``model.json``'s ``plant``)."""
+
+
+def plant_of(resolved: dict) -> dict:
+    """The :data:`PLANT_SECTIONS` of a resolved config (less how the NMPC is solved)."""
+    out = {k: resolved.get(k) for k in PLANT_SECTIONS}
+    if isinstance(out.get("nmpc"), dict):
+        out["nmpc"] = {k: v for k, v in out["nmpc"].items() if k != "solver"}
+    return out
+
+
+def _flat(d, prefix: str = "") -> dict:
+    if not isinstance(d, dict):
+        return {prefix: d}
+    out = {}
+    for k, v in d.items():
+        out.update(_flat(v, f"{prefix}.{k}" if prefix else k))
+    return out
+
+
+def plant_differences(trained: dict, now: dict) -> list[str]:
+    """``key: trained → now`` for every plant field that differs."""
+    a, b = _flat(trained), _flat(now)
+    return [f"{k}: {a.get(k)} → {b.get(k)}" for k in sorted(set(a) | set(b))
+            if a.get(k) != b.get(k)]
+
+
+_WARNED: set[tuple[str, tuple[str, ...]]] = set()
+
+
+class PlantMismatch(UserWarning):
+    """A model is used for another plant than the one it was trained for."""
+
+    for_the_user = True  # the CLI shows it as one ``warning:`` line
+
+
 def load_policy(model: Path, cfg: ExoConfig) -> tuple[NumpyPolicy, dict]:
     """The model folder's network as a :class:`NumpyPolicy` and its ``model.json``, checked
-    against the config's input set (one line naming the folder otherwise)."""
+    against the config's input set (one line naming the folder otherwise).  A model
+    trained for another plant (``model.json``'s ``plant``: body model, exoskeleton, straps,
+    expert) is used with a :class:`PlantMismatch` warning naming what differs."""
     model = Path(model)
     meta = read_meta(model)
+    if meta.get("plant") is not None:
+        diff = plant_differences(meta["plant"], plant_of(cfg.model_dump(mode="json")))
+        if diff and (str(model), tuple(diff)) not in _WARNED:
+            _WARNED.add((str(model), tuple(diff)))  # once per process (the registry resets)
+            warnings.warn(PlantMismatch(
+                f"{model}: trained for another plant ({'; '.join(diff[:3])}"
+                f"{f'; {len(diff) - 3} more' if len(diff) > 3 else ''}): its torques were learned "
+                "for that one; retrain on this config (exo gen-data, exo train) to trust them"),
+                stacklevel=2)
     if meta.get("input_set") != cfg.dnn.inputs:
         raise ExoError(f"{model}: model was trained on input set {meta.get('input_set')!r} but "
                        f"dnn.inputs is {cfg.dnn.inputs!r} (set dnn.inputs to match, or retrain)",

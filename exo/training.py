@@ -39,7 +39,7 @@ from exo.network import (
     save_model,
 )
 from exo.pipeline import TRAIN, train_key
-from exo.policy import model_hash
+from exo.policy import model_hash, plant_of
 from exo.progress import SILENT, Progress
 from exo.stage import CachedStage
 
@@ -313,6 +313,19 @@ def _epoch(model, opt, rows, d, epoch: int, g) -> float:
     return acc / len(tX)
 
 
+def dataset_plant(path: Path) -> dict | None:
+    """The plant a dataset's rollouts were made with (its config attribute), or None for
+    a file without one (synthetic data)."""
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        raw = f.attrs.get("config")
+    try:
+        return plant_of(json.loads(raw)) if raw else None
+    except ValueError:
+        return None
+
+
 def train(cfg: ExoConfig, *, dataset: Path | list[Path], device: str = "cpu",
           force: bool = False, root: Path | None = None, progress: Progress = SILENT,
           stop_after: int | None = None, init: Path | None = None) -> tuple[Path, dict]:
@@ -341,6 +354,7 @@ def train(cfg: ExoConfig, *, dataset: Path | list[Path], device: str = "cpu",
     init_hash = model_hash(Path(init)) if init is not None else None
     key = train_key(cfg, ds_hashes[0] if len(ds_hashes) == 1 else ds_hashes, init_hash)
     ds_hash = "+".join(ds_hashes)
+    plant = dataset_plant(datasets[0])
     with TRAIN.open(key, root, progress=progress) as stage:
         if (cached := stage.cached(force)) is not None:
             return stage.folder, cached
@@ -400,6 +414,7 @@ def train(cfg: ExoConfig, *, dataset: Path | list[Path], device: str = "cpu",
             "input_scaler": sx.to_json(), "output_scaler": sy.to_json(),
             "dataset": ", ".join(str(p) for p in datasets), "dataset_hash": ds_hash,
             "init": str(init) if init is not None else None, "input_envelope": envelope,
+            "plant": plant,  # what the data's rollouts were made with (exo.policy.load_policy)
             # how the rows reach the trainer changes nothing in the model (tested bit for
             # bit), so it stays out of model.json and the model's hash
             "training": d.model_dump(mode="json", exclude={"data"}),

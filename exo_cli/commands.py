@@ -42,7 +42,8 @@ def simulate(
     control_step: Annotated[float | None, typer.Option(
         metavar="S", help="Control step, s (default: simulate.control_step).")] = None,
     disturbance: Annotated[bool | None, typer.Option(
-        "--disturbance/--no-disturbance", metavar="", help="Apply the config's disturbance.")] = None,
+        "--disturbance/--no-disturbance", metavar="",
+        help="Apply the config's disturbance (default: simulate.disturbance).")] = None,
     disturbance_scale: Annotated[float | None, typer.Option(
         metavar="X", help="Factor on the disturbance amplitudes (default 1).")] = None,
     disturbance_phase: Annotated[float | None, typer.Option(

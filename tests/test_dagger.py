@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -402,3 +403,27 @@ def test_export_documents_body_inputs(pipeline, root, tmp_path):
     assert "#define EXO_N_IN 14" in header
     assert "x[12]  mass  the subject's body mass, kg" in header
     assert "x[13]  height  the subject's height, m" in header
+
+
+def test_the_exported_envelope_is_the_dagger_models_own(dagger_round, tmp_path):
+    """After a round the training inputs exceed the warm-started scalers; the exported
+    EXO_X_MIN/MAX must be the model's recorded input_envelope, not its scaler's range."""
+    import re
+
+    from stages import export
+
+    model = Path(dagger_round["summary"]["rounds"][1]["model"])
+    meta = json.loads((model / "model.json").read_text())
+    env, sx = meta["input_envelope"], meta["input_scaler"]
+    assert env["lo"] != sx["lo"] or env["hi"] != sx["hi"]  # the case the export must get right
+    folder, _ = export.run(dagger_round["cfg"], model=model, precision="float64",
+                           out=tmp_path / "c", fmt="c")
+    src = (folder / "exo_hybrid.c").read_text()
+
+    def array(name):
+        body = re.search(rf"{name}\[EXO_N_IN\] = \{{([^}}]*)\}}", src).group(1)
+        return [float(x) for x in body.split(",")]
+
+    # float64 literals are printed as repr: they read back exactly
+    assert array("EXO_X_MIN") == env["lo"]
+    assert array("EXO_X_MAX") == env["hi"]
