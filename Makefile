@@ -5,7 +5,7 @@ PY      = $(VENV)/bin/python
 EXO     = $(VENV)/bin/exo
 STAMP   = $(VENV)/.installed
 
-.PHONY: setup test reproduce population realistic smoke pipeline bench lint clean report-check
+.PHONY: setup test reproduce population realistic smoke pipeline bench lint clean report-check docs
 
 # extra pip options for every install, empty by default; where pip's index would give the CUDA
 # build of torch, point it at the CPU wheels:
@@ -57,6 +57,11 @@ pipeline:
 
 bench: $(STAMP)
 	$(EXO) bench --config configs/paper.yaml
+
+# the README's results block and docs/results.md, from the artifacts of reproduce,
+# population and realistic (a config without a report is left as it was)
+docs: $(STAMP)
+	$(PY) docs/make_results.py
 
 # render the latest report.html of CONFIG in headless Chromium (Debian's `chromium`) to a
 # PNG beside it, to look at the page as a reader would; installs chromium when missing

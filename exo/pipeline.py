@@ -104,9 +104,10 @@ def summary_key(cfg: ExoConfig, models: list[str]) -> str:
     return DAGGER.key(cfg, models=models, format=EVALUATE_FORMAT)
 
 
-def evaluate_key(cfg: ExoConfig, model: Path) -> str:
-    """The evaluation's key: what it reads (:data:`EVAL_READS`) and the model's hash."""
-    return EVALUATE.key(cfg, model=model_hash(model), format=EVALUATE_FORMAT)
+def evaluate_key(cfg: ExoConfig, model: Path, only: str | None = None) -> str:
+    """The evaluation's key: what it reads (:data:`EVAL_READS`), the model's hash and, for
+    one part alone (``exo evaluate --only``), which."""
+    return EVALUATE.key(cfg, model=model_hash(model), format=EVALUATE_FORMAT, only=only)
 
 
 CERTIFY_FORMAT = 1

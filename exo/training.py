@@ -407,6 +407,11 @@ def train(cfg: ExoConfig, *, dataset: Path | list[Path], device: str = "cpu",
         # Rprop reports the loss before its step: evaluate the final weights once more
         final_train = mse_full(model, tr, d.chunk_rows, backward=False)
         final_val = mse_full(model, va, d.chunk_rows, backward=False) if va.n else float("nan")
+        # the last progress line is the final model's, as the summary (not the loss Rprop
+        # saw before its last step)
+        progress.note(f"final model: train {100 * final_train:.4f} %, validation "
+                      f"{100 * final_val:.4f} % (the loss of epoch {d.epochs} above is the "
+                      "one before its step)")
         meta = {
             "format": "exo-mlp-1", "hidden": list(d.hidden), "activation": d.activation,
             "input_set": d.inputs, "inputs": column_names(fields),

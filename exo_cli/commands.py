@@ -229,6 +229,8 @@ def evaluate(
     workers: WorkersOpt = None,
     executor: ExecutorOpt = "local",
     scheduler: SchedulerOpt = None,
+    only: Annotated[str | None, typer.Option(metavar="PART", help=(
+        "unseen | population: run that part alone (the report needs both; default: both)."))] = None,
     force: ForceOpt = False,
     set_: SetOpt = None,
 ) -> None:
@@ -239,6 +241,8 @@ def evaluate(
 
     check_workers(workers)
     check_executor(executor, scheduler)
+    if only not in stage.ONLY:
+        raise ExoError(f"--only: must be unseen or population (got {only!r})")
     cfg = load(config, list(set_ or []))
     model = model or model_folder(cfg)
     load_policy(model, cfg)  # input set and architecture checked before any work
@@ -247,7 +251,7 @@ def evaluate(
     bar = StageProgress()
     folder, manifest = interruptible(bar, "finished population tasks are", lambda: stage.run(
         cfg, model=model, force=force, workers=workers, executor=executor, scheduler=scheduler,
-        progress=bar))
+        only=only, progress=bar))
     render.print_outcome(folder, manifest, lambda: render.print_evaluation(stage.read_metrics(folder)))
 
 

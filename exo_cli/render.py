@@ -249,13 +249,15 @@ def print_dagger(s: dict) -> None:
 
 
 def print_evaluation(m: dict) -> None:
-    console.print(table(*summaries.controllers_table(m),
-                        title="unseen case: " + ", ".join(f"{k}={v}" for k, v in m["case"].items())))
+    if "controllers" in m:  # not with --only population
+        console.print(table(*summaries.controllers_table(m), title="unseen case: " + ", ".join(
+            f"{k}={v}" for k, v in m["case"].items())))
     if "compute_reduction_pct" in m:
         console.print(f"compute: hybrid {m['compute_ratio']:.0f}× faster than NMPC per step "
                       f"({m['compute_reduction_pct']:.2f} % less) on {m['cpu']}")
-    console.print(table(*summaries.envelope_table(m["population"]),
-                        title=summaries.population_caption(m["population"])))
+    if "population" in m:  # not with --only unseen
+        console.print(table(*summaries.envelope_table(m["population"]),
+                            title=summaries.population_caption(m["population"])))
 
 
 def print_certificate(cert: dict) -> None:

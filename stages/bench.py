@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from exo.artifacts import artifacts_root
-from exo.config import ExoConfig, Guard, Hybrid, apply_overrides, load_config, validate
+from exo.config import ExoConfig, Guard, apply_overrides, load_config, validate
 from exo.controllers import (
     GuardedController,
     HybridController,
@@ -296,7 +296,8 @@ def train_bench(cfg: ExoConfig, rows: int = 1_000_000, epochs: int = 3, calls: i
 
     with torch.no_grad():
         torch_us = per_call(lambda: model(xt))
-    hyb = HybridController(pol, d.inputs, Hybrid(), tuple(cfg.straps.lever_arm))
+    # the hybrid the config defines (its move bound and anti-windup included)
+    hyb = HybridController(pol, d.inputs, cfg.hybrid, tuple(cfg.straps.lever_arm))
     hyb.reset(None)
     obs = Observation.make(0.0, x[0:3], x[3:6], x[6:9] * 50, x[9:12] * 50, np.zeros(3),
                            cfg.straps.lever_arm, (75.0, 1.7), 0.002)

@@ -29,6 +29,7 @@ import numpy as np
 from exo import __version__, population
 from exo.config import ExoConfig, resolved_dict
 from exo.controllers import make_controller
+from exo.errors import ExoError
 from exo.h5io import write_run
 from exo.kernels import load_kernels
 from exo.machine import cpu_model
@@ -42,6 +43,9 @@ from exo.policy import load_policy, model_hash
 from exo.progress import SILENT, Progress
 from exo.simulator import make_case, simulate
 from exo.stability import loop_warnings
+
+ONLY = (None, "unseen", "population")
+"""What ``exo evaluate --only`` may run alone (None: both)."""
 
 
 def preflight(cfg: ExoConfig) -> list[str]:
@@ -108,14 +112,17 @@ def _timing(cfg: ExoConfig, unseen: dict, c: dict) -> dict:
 
 def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None = None,
         workers: int | None = None, executor: str = "local", scheduler: str | None = None,
-        progress: Progress = SILENT) -> tuple[Path, dict]:
+        only: str | None = None, progress: Progress = SILENT) -> tuple[Path, dict]:
     """Evaluate the controllers on the unseen case and the population (its tasks on
     ``executor``: local processes or a Dask cluster); return the artifact folder and its
-    manifest (the figures are in ``metrics.json``, :func:`read_metrics`).  An interrupted
-    population resumes from its saved tasks."""
+    manifest (the figures are in ``metrics.json``, :func:`read_metrics`).  ``only``:
+    ``"unseen"`` or ``"population"`` runs that part alone (an artifact of its own, which
+    the report does not read).  An interrupted population resumes from its saved tasks."""
+    if only not in ONLY:
+        raise ExoError(f"only: must be unseen or population (got {only!r})", argument="only")
     model = Path(model)
     policy, meta = load_policy(model, cfg)
-    key = evaluate_key(cfg, model)
+    key = evaluate_key(cfg, model, only)
     ex = Executor(executor, workers, scheduler)
     with EVALUATE.open(key, root, progress=progress) as stage, ex:
         if (cached := stage.cached(force)) is not None:
@@ -126,7 +133,8 @@ def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None =
         n = cfg.nmpc
         kernels = load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon, n.solver)
         t0 = time.perf_counter()
-        unseen = _unseen_case(cfg, policy, meta["input_set"], kernels, progress)
+        unseen = (_unseen_case(cfg, policy, meta["input_set"], kernels, progress)
+                  if only != "population" else {})
         metrics: dict = {
             "stage": "evaluate", "key": key, "version": __version__, "cpu": cpu_model(),
             "config_name": cfg.name,
@@ -135,23 +143,28 @@ def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None =
             "case": {"mass": ev.body.mass, "height": ev.body.height, "cycle_time": ev.cycle_time,
                      "n_cycles": ev.n_cycles, "trajectory": ev.trajectory,
                      "control_step": ev.control_step, "disturbance": ev.disturbance},
-            "controllers": {name: run_metrics(r, unseen["none"]) for name, r in unseen.items()},
+            "only": only,
         }
-        metrics.update(_timing(cfg, unseen, metrics["controllers"]))
-        # finished tasks of this very key (config + model) stay valid even under --force
-        metrics["population"] = population.run(cfg, policy, meta["input_set"], work, ex,
-                                               progress)
-        if cfg.world is not None:  # the ideal world beside it, and each effect alone
+        if unseen:
+            metrics["controllers"] = {name: run_metrics(r, unseen["none"])
+                                      for name, r in unseen.items()}
+            metrics.update(_timing(cfg, unseen, metrics["controllers"]))
+        if only != "unseen":  # finished tasks of this very key stay valid under --force
+            metrics["population"] = population.run(cfg, policy, meta["input_set"], work, ex,
+                                                   progress)
+        if cfg.world is not None and only is None:  # the ideal world, each effect alone
             metrics["world"] = population.world_study(cfg, policy, meta["input_set"], work,
                                                       ex, progress)
         metrics["wall_time_s"] = time.perf_counter() - t0
 
         def build(tmp: Path) -> dict:
             attrs = {"config": json.dumps(resolved_dict(cfg)), "model": str(model)}
-            write_run(tmp / "results.h5", {f"unseen/{k}": v for k, v in unseen.items()}, attrs)
+            if unseen:
+                write_run(tmp / "results.h5", {f"unseen/{k}": v for k, v in unseen.items()},
+                          attrs)
             (tmp / "metrics.json").write_text(json.dumps(metrics, indent=2))
-            return {"model": str(model), "wall_time_s": metrics["wall_time_s"],
-                    "population_tasks": metrics["population"]["tasks"]}
+            return {"model": str(model), "wall_time_s": metrics["wall_time_s"], "only": only,
+                    "population_tasks": metrics.get("population", {}).get("tasks", 0)}
 
         return stage.folder, stage.publish(build, cfg=cfg, upstream={"model": model_hash(model)})
 

@@ -47,3 +47,25 @@ def test_the_parser_check_is_the_real_cli():
     assert key_exists("evaluation.population.error_bounds")
     assert key_exists("disturbance.terms")
     assert not key_exists("evaluation.population.error_bound")
+
+
+def test_make_docs_writes_the_results_from_the_artifacts(pipeline, tmp_path, monkeypatch):
+    import importlib.util
+    import json
+
+    spec = importlib.util.spec_from_file_location("make_results", REPO / "docs" / "make_results.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    monkeypatch.setenv("EXO_ARTIFACTS", str(pipeline["root"]))
+    results, readme = tmp_path / "results.md", tmp_path / "README.md"
+    results.write_text("a\n<!-- results:smoke:start -->\nold\n<!-- results:smoke:end -->\nb\n")
+    readme.write_text("x\n<!-- results:start -->\nold\n<!-- results:end -->\ny\n")
+    assert mod.main([str(REPO / "configs" / "smoke.yaml")], results, readme) == 0
+    text, rtext = results.read_text(), readme.read_text()
+    assert "old" not in text and "old" not in rtext and text.startswith("a\n") and rtext.endswith("y\n")
+    metrics = json.loads((pipeline["evaluate"] / "metrics.json").read_text())
+    red = metrics["controllers"]["hybrid"]["human_torque_reduction_pct"]
+    # the numbers are the artifacts', with the command that made them and where
+    assert " / ".join(f"{x:.1f}" for x in red) in rtext
+    assert "written by `make docs` at commit" in rtext and metrics["cpu"] in rtext
+    assert "| goal | measured | met |" in rtext

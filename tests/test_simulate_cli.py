@@ -79,3 +79,20 @@ def test_a_learned_controller_without_a_model_names_the_command(root):
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "exo gen-data --config" in lines[0], p.stderr
     assert "--set 'robot.masses=[2,3,4]'" in lines[0] or "--set robot.masses=[2,3,4]" in lines[0]
+
+
+def test_evaluate_runs_the_unseen_case_alone(pipeline):
+    p = run_exo("evaluate", "--config", SMOKE, "--only", "unseen", root=pipeline["root"],
+                env={"COLUMNS": "200"})
+    assert p.returncode == 0, p.stderr
+    assert "unseen case" in p.stdout and "population:" not in p.stdout
+    folder = _artifact(p.stdout)
+    assert folder != pipeline["evaluate"]  # its own artifact: the report's stays as it is
+    metrics = json.loads((folder / "metrics.json").read_text())
+    full = json.loads((pipeline["evaluate"] / "metrics.json").read_text())
+    assert "population" not in metrics
+    # the same unseen case as the full evaluation's, to the last bit (but timings)
+    for name, m in full["controllers"].items():
+        assert metrics["controllers"][name]["rms_tracking_error"] == m.get("rms_tracking_error")
+    p = run_exo("evaluate", "--config", SMOKE, "--only", "everything", root=pipeline["root"])
+    assert p.returncode == 2 and "--only: must be unseen or population" in p.stderr

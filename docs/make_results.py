@@ -1,0 +1,145 @@
+"""Write the README's results block and docs/results.md from the artifacts (``make docs``).
+
+    python docs/make_results.py [CONFIG ...]   (default: paper, population, realistic)
+
+For each config whose report is in the store (``exo report`` has run on it), its section of
+docs/results.md — between ``<!-- results:NAME:start -->`` and ``<!-- results:NAME:end -->``
+— is rewritten from the evaluation's ``metrics.json``, the model's manifest and, when there,
+the config's certificate, with the same table builders as ``exo report`` (exo.summaries,
+exo.goals), so the two cannot disagree; the paper config also rewrites the README's block
+between ``<!-- results:start -->`` and ``<!-- results:end -->``.  A config without a report is
+left as it was and said so.  Every section states the commit it was written at, the version
+and the machine the artifacts came from.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from exo.config import load_config  # noqa: E402
+from exo.errors import ExoError  # noqa: E402
+from exo.goals import goals, population_goals  # noqa: E402
+from exo.pipeline import certify_folder, evaluate_folder, model_folder, report_folder  # noqa: E402
+from exo.summaries import (  # noqa: E402
+    certificate_caption,
+    certificate_table,
+    controllers_table,
+    envelope_table,
+    paper_table,
+    population_caption,
+)
+
+COMMANDS = {"paper": "make reproduce", "population": "make population",
+            "realistic": "make realistic"}
+
+
+def _table(head: list[str], rows: list[list[str]]) -> str:
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    out += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def _goals(rows, expected: bool = True) -> str:
+    return _table(["goal", "measured", "met"],
+                  [[g, m, "yes" if ok else ("**NO**" if expected else "no")] for g, m, ok in rows])
+
+
+def _commit() -> str:
+    def git(*args):
+        return subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True).stdout
+    sha = git("rev-parse", "--short", "HEAD").strip() or "unknown"
+    return sha + (" (with uncommitted changes)" if git("status", "--porcelain").strip() else "")
+
+
+def gather(config: Path) -> dict:
+    """What a section is made of, or ExoError when an artifact is missing."""
+    cfg = load_config(config)
+    model = model_folder(cfg)
+    ev = evaluate_folder(cfg, model)
+    report_folder(cfg)  # the report must exist: the section is what it reported
+    metrics = json.loads((ev / "metrics.json").read_text())
+    tman = json.loads((model / "manifest.json").read_text())
+    eman = json.loads((ev / "manifest.json").read_text())
+    cert = certify_folder(cfg, model)
+    return {"cfg": cfg, "metrics": metrics, "tman": tman, "eman": eman,
+            "cert": json.loads((cert / "certificate.json").read_text()) if cert else None}
+
+
+def provenance(g: dict, config: Path) -> str:
+    m = g["eman"]
+    return (f"From the artifacts of `{COMMANDS.get(g['cfg'].name, 'exo report')}` "
+            f"(`{config.relative_to(REPO)}`: exo {m.get('version')}, evaluated "
+            f"{m.get('machine', {}).get('created', '?')[:10]} on "
+            f"{g['metrics'].get('cpu', '?')}); written by `make docs` at commit {_commit()}.")
+
+
+def readme_block(g: dict, config: Path) -> str:
+    metrics, tman = g["metrics"], g["tman"]
+    pop = metrics["population"]
+    return "\n\n".join([
+        provenance(g, config),
+        _table(*paper_table(metrics, tman)),
+        "Goals (each with what was measured; a NO is a miss, reported as it is):",
+        _goals(goals(metrics, tman)),
+        f"The population ({population_caption(pop)}):",
+        _table(*envelope_table(pop)),
+    ])
+
+
+def section(g: dict, config: Path) -> str:
+    metrics, tman = g["metrics"], g["tman"]
+    pop = metrics["population"]
+    parts = [f"## Results of `{COMMANDS.get(g['cfg'].name, 'exo report')}` "
+             f"({config.relative_to(REPO)})", provenance(g, config),
+             _table(*paper_table(metrics, tman)), _goals(goals(metrics, tman)),
+             "Every controller on the unseen case:", _table(*controllers_table(metrics)),
+             f"The population ({population_caption(pop)}):", _table(*envelope_table(pop))]
+    pgoals = population_goals(pop)
+    if pgoals:
+        parts += ["Population goals:", _goals(pgoals)]
+    if g["cert"] is not None:
+        parts += [certificate_caption(g["cert"]) + " (`exo certify`):",
+                  _table(*certificate_table(g["cert"])),
+                  " ".join(f"{n}: {c['claim']}." for n, c in g["cert"]["controllers"].items())]
+    return "\n\n".join(parts)
+
+
+def replace_between(text: str, start: str, end: str, body: str) -> str:
+    pat = re.compile(re.escape(start) + r".*?" + re.escape(end), re.S)
+    if not pat.search(text):
+        raise SystemExit(f"error: markers {start} … {end} not found")
+    return pat.sub(lambda _: f"{start}\n{body}\n{end}", text)
+
+
+def main(argv: list[str], results: Path = REPO / "docs" / "results.md",
+         readme: Path = REPO / "README.md") -> int:
+    configs = [Path(a).resolve() for a in argv] or [REPO / "configs" / f"{n}.yaml"
+                                                    for n in COMMANDS]
+    text, rtext = results.read_text(), readme.read_text()
+    for config in configs:
+        name = config.stem
+        try:
+            g = gather(config)
+        except ExoError as exc:
+            print(f"{name}: left as it was ({exc.lines()[0]})")
+            continue
+        text = replace_between(text, f"<!-- results:{name}:start -->",
+                               f"<!-- results:{name}:end -->", section(g, config))
+        if name in ("paper", "smoke") and "<!-- results:start -->" in rtext:
+            rtext = replace_between(rtext, "<!-- results:start -->", "<!-- results:end -->",
+                                    readme_block(g, config))
+        print(f"{name}: written from {g['eman'].get('key', '?')}")
+    results.write_text(text)
+    readme.write_text(rtext)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
