@@ -32,7 +32,7 @@ lint: $(STAMP)
 reproduce: $(STAMP)
 	$(MAKE) --no-print-directory pipeline CONFIG=configs/paper.yaml
 
-# learned controllers for the whole adult population (issue 9): sampled training data,
+# learned controllers for the whole adult population: sampled training data,
 # DAgger rounds, then the same evaluation and report; configs/population.yaml
 population: $(STAMP)
 	$(EXO) gen-data --config configs/population.yaml

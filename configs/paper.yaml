@@ -14,7 +14,7 @@ robot:                      # SPEC §3: slender rods, joints aligned with the hu
   com_fraction: [0.5, 0.5, 0.5]
   lengths: null             # null = the human's link lengths
 
-straps:                     # SPEC §4; see README "Strap model" for the choice
+straps:                     # SPEC §4; docs/model.md, "Strap model", has the choice
   stiffness: [1000.0, 1000.0, 1000.0]  # N·m/rad     (4.0 / 6.25 / 6.25 kN/m cuffs: K = k r²)
   damping: [200.0, 100.0, 100.0]      # N·m·s/rad   (800 / 625 / 625 N·s/m: B = c r²)
   lever_arm: [0.5, 0.4, 0.4]          # m, F = T / r (effective torque arm)
@@ -42,10 +42,10 @@ hybrid:                     # Eq. 10
   kp: 0.2
   ki: 0.13
   anti_windup: true         # with the move bound on, the sum would wind up to 1e5 N·m on
-  integral_limit: 20.0      # 6 s squats and tip tall bodies over (README): |K_I Σ| ≤ 20 N·m
+  integral_limit: 20.0      # 6 s squats and tip tall bodies over (docs/results.md): |K_I Σ| ≤ 20 N·m
   output_limit: null
   rate_limit: 5.0           # N·m per step, = nmpc.du_max: the expert's own move bound, which
-                            # the static network cannot learn (null: Eq. 10 exactly; README)
+                            # the static network cannot learn (null: Eq. 10 exactly; docs/results.md)
 
 disturbance:                # d(t) = 5 sin t + 0.2 sin(1000 t + π/2), N·m on every robot joint
   terms:

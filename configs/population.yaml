@@ -21,7 +21,7 @@ dataset:
 
 dnn:
   inputs: paper+step               # + the control step (the data mixes 2, 4 and 8 ms):
-                                   # measured best here (README: at round 0, 163 cells within
+                                   # measured best here (docs/results.md: at round 0, 163 cells within
                                    # bounds against 160 with the body, 147 with the paper's)
   epochs: 250
   val_bodies: []                   # every body is drawn once: validation = 10 % of the runs
@@ -34,7 +34,7 @@ dagger:
     runs: 800
     seed: 1000
     cycle_time_scale: log          # fast squats, where the hybrid trails NMPC + PI most,
-                                   # get as many samples as slow ones (README)
+                                   # get as many samples as slow ones (docs/results.md)
   epochs: 75
   rprop_lr: 0.001
   evaluate_rounds: true

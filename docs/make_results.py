@@ -26,7 +26,7 @@ sys.path.insert(0, str(REPO))
 from exo.config import load_config  # noqa: E402
 from exo.errors import ExoError  # noqa: E402
 from exo.goals import goals, population_goals  # noqa: E402
-from exo.pipeline import certify_folder, evaluate_folder, model_folder, report_folder  # noqa: E402
+from exo.pipeline import certify_folders, evaluate_folder, model_folder, report_folder  # noqa: E402
 from exo.summaries import (  # noqa: E402
     certificate_caption,
     certificate_table,
@@ -67,9 +67,8 @@ def gather(config: Path) -> dict:
     metrics = json.loads((ev / "metrics.json").read_text())
     tman = json.loads((model / "manifest.json").read_text())
     eman = json.loads((ev / "manifest.json").read_text())
-    cert = certify_folder(cfg, model)
-    return {"cfg": cfg, "metrics": metrics, "tman": tman, "eman": eman,
-            "cert": json.loads((cert / "certificate.json").read_text()) if cert else None}
+    certs = [json.loads((f / "certificate.json").read_text()) for f in certify_folders(cfg, model)]
+    return {"cfg": cfg, "metrics": metrics, "tman": tman, "eman": eman, "certs": certs}
 
 
 def provenance(g: dict, config: Path) -> str:
@@ -104,10 +103,10 @@ def section(g: dict, config: Path) -> str:
     pgoals = population_goals(pop)
     if pgoals:
         parts += ["Population goals:", _goals(pgoals)]
-    if g["cert"] is not None:
-        parts += [certificate_caption(g["cert"]) + " (`exo certify`):",
-                  _table(*certificate_table(g["cert"])),
-                  " ".join(f"{n}: {c['claim']}." for n, c in g["cert"]["controllers"].items())]
+    for cert in g["certs"]:
+        parts += [certificate_caption(cert) + " (`exo certify`):",
+                  _table(*certificate_table(cert)),
+                  " ".join(f"{n}: {c['claim']}." for n, c in cert["controllers"].items())]
     return "\n\n".join(parts)
 
 

@@ -33,6 +33,7 @@ import numpy as np
 from scipy.stats import beta
 
 from exo.config import ExoConfig, validate
+from exo.consistency import rounded
 from exo.controllers import make_controller
 from exo.errors import ExoError
 from exo.kernels import load_kernels
@@ -162,20 +163,19 @@ def draw_case(cfg: ExoConfig, index: int) -> Case:
 
     def pick(lo_hi, x):
         lo, hi = lo_hi
-        return float(f"{lo + (hi - lo) * x:.12g}")
+        return rounded(lo + (hi - lo) * x)
 
     if ce.bodies is not None:
         body = ce.bodies[min(int(u[0] * len(ce.bodies)), len(ce.bodies) - 1)]
     else:
         h = pick(ce.heights, u[0])
-        body = Body(mass=float(f"{pick(ce.bmi, u[1]) * h * h:.12g}"), height=h)
+        body = Body(mass=rounded(pick(ce.bmi, u[1]) * h * h), height=h)
     lo, hi = ce.cycle_times
-    tc = (float(f"{lo * (hi / lo) ** u[2]:.12g}") if ce.cycle_time_scale == "log"
-          else pick(ce.cycle_times, u[2]))
+    tc = rounded(lo * (hi / lo) ** u[2]) if ce.cycle_time_scale == "log" else pick(ce.cycle_times, u[2])
     tids = held_out(cfg)
     tid = tids[min(int(u[3] * len(tids)), len(tids) - 1)]
     a = ce.initial_offset_deg
-    offset = tuple(float(f"{v:.12g}") for v in rng.uniform(-a, a, 3)) if a > 0 else (0.0,) * 3
+    offset = tuple(rounded(v) for v in rng.uniform(-a, a, 3)) if a > 0 else (0.0,) * 3
     return Case(body=body, cycle_time=tc, n_cycles=ce.n_cycles, trajectory=tid,
                 control_step=ce.control_step or cfg.evaluation.control_step, disturbance=True,
                 disturbance_scale=pick(ce.disturbance_scales, u[4]),
@@ -205,11 +205,10 @@ def reproduce_command(config_args: list[str], case: Case, controller: str,
             "--trajectory", str(case.trajectory), "--control-step", repr(case.control_step),
             "--disturbance" if case.disturbance else "--no-disturbance",
             "--disturbance-scale", repr(case.disturbance_scale),
-            "--disturbance-phase", repr(case.disturbance_phase)]
-    if any(case.initial_offset_deg):
-        args += ["--offset", ",".join(repr(v) for v in case.initial_offset_deg)]
-    if case.world_tag:
-        args += ["--world-tag", case.world_tag]
+            "--disturbance-phase", repr(case.disturbance_phase),
+            # always given: the config (or a --set) may hold other defaults for exo simulate
+            "--offset", ",".join(repr(v) for v in case.initial_offset_deg),
+            "--world-tag", case.world_tag]
     if model is not None and controller in ("nmpc-dnn", "hybrid"):
         args += ["--model", model]
     return shlex.join(args)

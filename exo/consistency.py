@@ -28,25 +28,32 @@ def _sampling_problems(where: str, sa: Sampling) -> list[str]:
     return out
 
 
+def rounded(x: float) -> float:
+    """A drawn value as a certificate run keeps it: 12 significant digits, so that its
+    ``exo simulate`` command, printed in decimal, is exactly the same case."""
+    return float(f"{x:.12g}")
+
+
 def _certify_problems(cfg: ExoConfig) -> list[str]:
-    """A certificate's distribution must be one that can be sampled."""
+    """A certificate's distribution must be one that can be sampled: its corners, rounded
+    as the draws are, inside the model's bounds."""
     ce, out = cfg.certify, []
     for name in ("heights", "bmi", "cycle_times", "disturbance_scales", "disturbance_phase"):
         lo, hi = getattr(ce, name)
         if lo > hi:
             out.append(f"certify.{name}: empty range (lower bound {lo} above upper bound {hi})")
     if ce.bodies is None:
-        if not (1.0 < ce.heights[0] and ce.heights[1] <= 2.5):
+        if not (1.0 < rounded(ce.heights[0]) and ce.heights[1] <= 2.5):
             out.append(f"certify.heights: must lie within (1.0, 2.5] m (got {list(ce.heights)})")
         if not (10 < ce.bmi[0] and ce.bmi[1] <= 60):
             out.append(f"certify.bmi: must lie within (10, 60] kg/m² (got {list(ce.bmi)})")
-        masses = [b * h * h for b in ce.bmi for h in ce.heights]
+        masses = [rounded(rounded(b) * rounded(h) ** 2) for b in ce.bmi for h in ce.heights]
         if min(masses) <= 20 or max(masses) > 250:
             out.append(f"certify.bmi: with certify.heights gives masses {min(masses):.1f}.."
                        f"{max(masses):.1f} kg, outside the model's (20, 250] kg")
     elif not ce.bodies:
         out.append("certify.bodies: empty table (give at least one body, or null for the ranges)")
-    if not (0.2 < ce.cycle_times[0] and ce.cycle_times[1] <= 20):
+    if not (0.2 < rounded(ce.cycle_times[0]) and ce.cycle_times[1] <= 20):
         out.append(f"certify.cycle_times: must lie within (0.2, 20] s (got {list(ce.cycle_times)})")
     if ce.disturbance_scales[0] < 0:
         out.append(f"certify.disturbance_scales: must be ≥ 0 (got {list(ce.disturbance_scales)})")
@@ -54,8 +61,9 @@ def _certify_problems(cfg: ExoConfig) -> list[str]:
     if ce.trajectories is not None and not ce.trajectories:
         out.append("certify.trajectories: empty list (null draws from every held-out one)")
     for tid in ce.trajectories or []:
-        if tid >= tr.n_train + tr.n_eval:
-            out.append(f"certify.trajectories: id {tid} out of range 0..{tr.n_train + tr.n_eval - 1}")
+        if not tr.n_train <= tid < tr.n_train + tr.n_eval:
+            out.append(f"certify.trajectories: id {tid} is not a held-out trajectory "
+                       f"({tr.n_train}..{tr.n_train + tr.n_eval - 1})")
     return out
 
 

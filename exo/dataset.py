@@ -174,6 +174,9 @@ def write_dataset(path: Path, specs: list[RunSpec], shards, cfg: ExoConfig,
                 if n[i] == 0:
                     continue
                 col = np.ascontiguousarray(d[name], dtype)
+                if len(col) != n[i]:  # a shard whose columns disagree would shift every later row
+                    raise ExoError(f"run {specs[i].run_id}: column {name} has {len(col)} rows, "
+                                   f"its t {n[i]}; delete its shard to recompute it")
                 if hashed:
                     h.update(col.tobytes())
                 pending.append(col)

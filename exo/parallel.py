@@ -18,6 +18,7 @@ workers (the pool is terminated, the cluster's futures cancelled) before it prop
 
 from __future__ import annotations
 
+import logging
 import multiprocessing as mp
 import os
 import signal
@@ -115,7 +116,7 @@ def connect_dask(scheduler: str | None, workers: int):
             raise ExoError(f"scheduler: cannot reach the Dask scheduler at {scheduler} "
                            f"({type(exc).__name__})", argument="scheduler") from None
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           dashboard_address=None)
+                           dashboard_address=None, silence_logs=logging.CRITICAL)
     return Client(cluster), cluster
 
 
@@ -138,17 +139,29 @@ class Executor:
         self.close()
 
     def connect(self) -> Executor:
-        """Reach the cluster now (a no-op for local processes); :class:`ExoError` if not."""
+        """Reach the cluster now (a no-op for local processes); :class:`ExoError` if not,
+        or if a worker runs several threads (a worker process keeps one set of stateful
+        controllers, so its tasks must run one at a time: ``dask worker --nthreads 1``)."""
         if self.kind == "dask" and self._client is None:
             self._client, self._cluster = connect_dask(self.scheduler, self.workers)
+            threads = self._client.nthreads()
+            if any(n > 1 for n in threads.values()):
+                self.close()
+                raise ExoError(f"scheduler: its workers run {max(threads.values())} threads "
+                               "each; exo needs one per worker process (start them with "
+                               "`dask worker ADDRESS --nthreads 1 --nworkers N`)",
+                               argument="scheduler")
         return self
 
     def close(self) -> None:
-        if self._client is not None:
-            self._client.close()
-        if self._cluster is not None:
-            self._cluster.close()
+        client, cluster = self._client, self._cluster
         self._client = self._cluster = None
+        try:
+            if client is not None:
+                client.close()
+        finally:
+            if cluster is not None:
+                cluster.close()
 
     def describe(self) -> dict:
         """What a manifest records of it."""
@@ -173,7 +186,9 @@ class Executor:
 
         client = self.connect()._client
         token = uuid.uuid4().hex  # this call's initializer, once on each worker
-        [args] = client.scatter([initargs], broadcast=True)
+        # hash=False: a key of this call's own (content-named data would be shared with the
+        # next call on the same arguments, and released under it by this call's cancel)
+        [args] = client.scatter([initargs], broadcast=True, hash=False)
         futures = client.map(_dask_call, tasks, fn=fn, token=token, initializer=initializer,
                              initargs=args, pure=False)
         by_key = {f.key: t for f, t in zip(futures, tasks, strict=True)}

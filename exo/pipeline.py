@@ -116,7 +116,13 @@ CERTIFY_FORMAT = 1
 
 def certify_key(cfg: ExoConfig, model: str | None, design: str) -> str:
     """A certificate's key: what the evaluation reads, ``certify``, the model's hash (only
-    when a learned controller is certified) and the design (fixed or sequential)."""
+    when a learned controller is certified) and the design (fixed or sequential).  The cap
+    ``certify.max_runs`` only fixes the sequential design's looks: a fixed certificate's
+    key leaves it out."""
+    if design == "fixed":
+        ce = cfg.certify
+        default = type(ce).model_fields["max_runs"].default
+        cfg = cfg.model_copy(update={"certify": ce.model_copy(update={"max_runs": default})})
     return CERTIFY.key(cfg, model=model, design=design, format=CERTIFY_FORMAT)
 
 
@@ -221,16 +227,14 @@ def evaluate_folder(cfg: ExoConfig, model: Path, root: Path | None = None) -> Pa
     return folder
 
 
-def certify_folder(cfg: ExoConfig, model: Path, root: Path | None = None) -> Path | None:
-    """This config's certificate (``exo certify`` with no flags but ``--config``), when
-    one is there: the sequential design's if both are."""
+def certify_folders(cfg: ExoConfig, model: Path, root: Path | None = None) -> list[Path]:
+    """This config's certificates that are in the store (``exo certify --config FILE``,
+    fixed design first, then ``--until-certified``'s)."""
     learned = bool(set(cfg.certify.controllers) & set(LEARNED))
     m = model_hash(model) if learned else None
-    for design in ("sequential", "fixed"):
-        folder = CERTIFY.folder(certify_key(cfg, m, design), root)
-        if check_cached(folder).manifest is not None:
-            return folder
-    return None
+    folders = [CERTIFY.folder(certify_key(cfg, m, design), root)
+               for design in ("fixed", "sequential")]
+    return [f for f in folders if check_cached(f).manifest is not None]
 
 
 def report_folder(cfg: ExoConfig, root: Path | None = None) -> Path:
@@ -238,8 +242,8 @@ def report_folder(cfg: ExoConfig, root: Path | None = None) -> Path:
     model = model_folder(cfg, root)
     ev = evaluate_folder(cfg, model, root)
     upstream = [model, ev] + ([dagger_folder(cfg, root)] if cfg.dagger.rounds > 0 else [None])
-    upstream.append(certify_folder(cfg, model, root))
     keys = [json.loads((f / "manifest.json").read_text())["key"] if f else None for f in upstream]
-    folder = REPORT.folder(report_key(cfg, *keys), root)
+    certs = "+".join(f.name for f in certify_folders(cfg, model, root)) or None
+    folder = REPORT.folder(report_key(cfg, *keys, certs), root)
     require(folder / "report.html", "report")
     return folder

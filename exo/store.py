@@ -64,7 +64,7 @@ from exo.pipeline import (
     SIMULATE,
     STAGES,
     TRAIN,
-    certify_folder,
+    certify_folders,
     certify_key,
     data_key,
     evaluate_key,
@@ -361,8 +361,9 @@ def config_reach(cfg: ExoConfig, root: Path) -> Reach:
     ev_key = evaluate_key(cfg, model)
     add(EVALUATE.folder(ev_key, root))
     add(REPORT.folder(report_key(cfg, model.name, ev_key, dagger_key), root))
-    if (cert := certify_folder(cfg, model, root)) is not None:  # a report with its certificate
-        add(REPORT.folder(report_key(cfg, model.name, ev_key, dagger_key, cert.name), root))
+    if certs := certify_folders(cfg, model, root):  # a report with the certificates
+        add(REPORT.folder(report_key(cfg, model.name, ev_key, dagger_key,
+                                     "+".join(c.name for c in certs)), root))
     return reach
 
 

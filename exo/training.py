@@ -23,6 +23,7 @@ import os
 import time
 from pathlib import Path
 
+import h5py
 import numpy as np
 
 from exo.config import ExoConfig
@@ -316,8 +317,6 @@ def _epoch(model, opt, rows, d, epoch: int, g) -> float:
 def dataset_plant(path: Path) -> dict | None:
     """The plant a dataset's rollouts were made with (its config attribute), or None for
     a file without one (synthetic data)."""
-    import h5py
-
     with h5py.File(path, "r") as f:
         raw = f.attrs.get("config")
     try:

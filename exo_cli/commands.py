@@ -325,7 +325,7 @@ def report(
 ) -> None:
     """Write report.md/.html and the paper's figures from the artifacts (no simulation)."""
     from exo.pipeline import (
-        certify_folder,
+        certify_folders,
         dagger_folder,
         dataset_path,
         evaluate_folder,
@@ -341,7 +341,7 @@ def report(
     dagger = dagger_folder(cfg) if cfg.dagger.rounds > 0 else None
     folder, m = stage.run(cfg, train_folder=Path(model), evaluate_folder=ev,
                           dagger_folder=dagger, dataset=dataset_path(cfg),
-                          certify_folder=certify_folder(cfg, Path(model)), force=force)
+                          certify_folders=certify_folders(cfg, Path(model)), force=force)
     render.print_outcome(folder, m, lambda: render.print_report(
         json.loads((folder / "table.json").read_text())), files="report.md, report.html")
 

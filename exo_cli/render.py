@@ -264,12 +264,12 @@ def print_certificate(cert: dict) -> None:
     console.print(table(*summaries.certificate_table(cert),
                         title=summaries.certificate_caption(cert)))
     for name, c in cert["controllers"].items():
-        console.print(f"{name}: {c['claim']}")
+        console.print(f"{name}: {c['claim']}", markup=False, highlight=False)
     failures = summaries.certificate_failures(cert)
     if failures:
         console.print("failures (each with the command that runs it again):")
         for line in failures:
-            console.print(f"  {line}", soft_wrap=True)
+            console.print(f"  {line}", soft_wrap=True, markup=False, highlight=False)
 
 
 def print_goals(title: str, rows: list, expected: bool) -> None:

@@ -138,7 +138,10 @@ def run(cfg: ExoConfig, *, model: Path | None = None, until_certified: bool = Fa
                 save_json(_run_path(work, i), data)
                 done[i] = data
                 progress.advance(sum(k < n for k in done))
-            verdict = decide(design, [done[i] for i in range(n)], controllers)
+            # a controller's verdict is frozen at the look that decides it (as valid as any
+            # stopping rule, and never undone by runs drawn for another controller)
+            still = [c for c in controllers if verdict.get(c, {}).get("state", "open") == "open"]
+            verdict.update(decide(design, [done[i] for i in range(n)], still))
             if all(v["state"] != "open" for v in verdict.values()):
                 break
         runs = [done[i] for i in range(n)]
@@ -152,8 +155,9 @@ def run(cfg: ExoConfig, *, model: Path | None = None, until_certified: bool = Fa
                              "trajectories": held_out(cfg),
                              "control_step": draw_case(cfg, 0).control_step,
                              "error_bounds": bounds, "world": cfg.world is not None},
-            "controllers": {name: _summary(name, runs, verdict[name], design, bounds,
-                                           config_args, model_s) for name in controllers},
+            "controllers": {name: _summary(name, runs[:verdict[name]["runs"]], verdict[name],
+                                           design, bounds, config_args, model_s)
+                            for name in controllers},
             **ex.describe(), "wall_time_s": time.perf_counter() - t0,
         }
 

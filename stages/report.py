@@ -236,7 +236,7 @@ def certificate_blocks(cert: dict) -> list[tuple]:
 
 def run(cfg: ExoConfig, *, train_folder: Path, evaluate_folder: Path,
         dagger_folder: Path | None = None, dataset: Path | None = None,
-        certify_folder: Path | None = None,
+        certify_folders: list[Path] | None = None,
         root: Path | None = None, force: bool = False) -> tuple[Path, dict]:
     """Write the report of a trained model's evaluation (and DAgger rounds).
 
@@ -253,12 +253,14 @@ def run(cfg: ExoConfig, *, train_folder: Path, evaluate_folder: Path,
     if dagger_folder is not None:
         dagger = json.loads((dagger_folder / "summary.json").read_text())
         dagger["key"] = json.loads((dagger_folder / "manifest.json").read_text())["key"]
-    cert = None
-    if certify_folder is not None:
-        cert = json.loads((certify_folder / "certificate.json").read_text())
-        cert["key"] = json.loads((certify_folder / "manifest.json").read_text())["key"]
+    certs = []
+    for folder in certify_folders or []:
+        cert = json.loads((folder / "certificate.json").read_text())
+        cert["key"] = json.loads((folder / "manifest.json").read_text())["key"]
+        certs.append(cert)
+    cert_keys = "+".join(c["key"] for c in certs) or None
     key = report_key(cfg, tman["key"], metrics["key"], dagger["key"] if dagger else None,
-                     cert["key"] if cert else None)
+                     cert_keys)
     # the expert per control step, from the model's training data (only when the dataset
     # given is that one: its hash is the train manifest's, which the key holds)
     by_step = (expert_by_step(dataset) if dataset is not None and dataset.is_file()
@@ -276,7 +278,13 @@ def run(cfg: ExoConfig, *, train_folder: Path, evaluate_folder: Path,
             if by_step:
                 at = next(i for i, b in enumerate(blocks) if b[:2] == ("h2", "Per controller (unseen case)"))
                 blocks[at:at] = expert_blocks(by_step)
-            if cert is not None:
+            if len(certs) > 1:  # the same draws certified twice: say what that costs
+                blocks += [("h2", "Certificates"),
+                           ("p", "This config was certified with both designs on the same "
+                                 "draws. Each claim holds at its stated confidence on its own; a "
+                                 "claim chosen after seeing the other (a sequential run started "
+                                 "because the fixed one failed) holds at 1 − 2δ.")]
+            for cert in certs:
                 blocks.extend(certificate_blocks(cert))
             md, ht = render(blocks, "exo report — Hybrid NMPC-DNN-PI, paper vs this run", tmp)
             (tmp / "report.md").write_text(md)
@@ -293,5 +301,5 @@ def run(cfg: ExoConfig, *, train_folder: Path, evaluate_folder: Path,
         return stage.folder, stage.publish(build, cfg=cfg, upstream={
             "train": tman["key"], "evaluate": metrics["key"],
             **({"dagger": dagger["key"]} if dagger else {}),
-            **({"certify": cert["key"]} if cert else {}),
+            **({"certify": cert_keys} if cert_keys else {}),
             "dataset": tman.get("dataset_hash"), "model": metrics.get("model_hash")})

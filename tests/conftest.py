@@ -80,3 +80,15 @@ def pipeline(tmp_path_factory):
 
     return {"root": root, "env": env, "evaluate": only("evaluate"), "report": only("report"),
             "model": only("train"), "dataset": only("gen-data") / "dataset.h5", "out": outs}
+
+
+def pipeline_copy(pipeline: dict, folder: Path) -> Path:
+    """An artifacts root holding a copy of the session pipeline's artifacts, for tests that
+    add artifacts of their own (the session's root stays as other tests expect it)."""
+    import shutil
+
+    root = fresh_root(folder)
+    for stage in ("gen-data", "train", "evaluate", "report"):
+        shutil.copytree(pipeline["root"] / stage, root / stage)
+    return root
+

@@ -9,7 +9,7 @@ import shlex
 
 import numpy as np
 import pytest
-from conftest import SMOKE, run_exo
+from conftest import SMOKE, pipeline_copy, run_exo
 from scipy.stats import beta, binom
 
 from exo.certify import decide, draw_case, lower_bound, runs_needed, schedule
@@ -163,11 +163,14 @@ def test_always_passing_and_always_failing_on_the_real_loop(root):
     assert len(c["failure_list"]) == c["failures"]
 
 
-def test_a_failures_command_reproduces_it(pipeline):
-    root = pipeline["root"]
-    cfg = load_config(SMOKE, ["certify.controllers=[\"hybrid\",\"pi\"]"])
+def test_a_failures_command_reproduces_it(pipeline, tmp_path):
+    root = pipeline_copy(pipeline, tmp_path / "copy")
+    # a --set of the user's that sets exo simulate's own defaults must not leak into the case
+    user = ["simulate.initial_offset_deg=[1,2,3]", "simulate.disturbance_scale=2"]
+    cfg = load_config(SMOKE, ["certify.controllers=[\"hybrid\",\"pi\"]", *user])
     folder, _ = certify.run(cfg, model=pipeline["model"], workers=2,
-                            config_args=["--config", str(SMOKE)], root=root)
+                            config_args=["--config", str(SMOKE),
+                                         *(a for u in user for a in ("--set", u))], root=root)
     cert = certify.read_certificate(folder)
     assert cert["model_hash"] and cert["config_hash"]
     runs = json.loads((folder / "runs.json").read_text())
@@ -177,7 +180,8 @@ def test_a_failures_command_reproduces_it(pipeline):
     hy = cert["controllers"]["hybrid"]["failure_list"]
     checks.append(("hybrid", hy[0]) if hy else ("hybrid", {
         "index": 0, "command": certify.reproduce_command(
-            ["--config", str(SMOKE)], certify.Case(**runs[0]["case"]), "hybrid",
+            ["--config", str(SMOKE), *(a for u in user for a in ("--set", u))],
+            certify.Case(**runs[0]["case"]), "hybrid",
             str(pipeline["model"]))}))
     for name, f in checks:
         args = shlex.split(f["command"])
@@ -227,6 +231,9 @@ def _one_line(p, needle):
     (["--set", "certify.heights=[2.0,2.4]", "--set", "certify.bmi=[40,60]"],
      "outside the model's (20, 250] kg"),
     (["--set", "certify.trajectories=[99]"], "certify.trajectories: id 99"),
+    (["--set", "certify.trajectories=[0]"], "certify.trajectories: id 0 is not a held-out"),
+    (["--set", "certify.heights=[1.2,1.2]", "--set", "certify.bmi=[13.888888888889,13.888888888889]"],
+     "outside the model's (20, 250] kg"),
     (["--set", "certify.trajectories=[]"], "certify.trajectories: empty list"),
     (["--epsilon", "0.0001", "--confidence", "0.999999"], "certify.max_runs"),
     (["--controller", "bogus"], "certify.controllers"),
@@ -244,19 +251,16 @@ def test_bad_input_is_one_line(root, args, needle):
 
 
 def test_report_shows_the_configs_certificate(pipeline, tmp_path):
-    import shutil
-
-    from conftest import fresh_root
-
-    root = fresh_root(tmp_path / "copy")  # the session's pipeline stays as other tests expect
-    for stage in ("gen-data", "train", "evaluate"):
-        shutil.copytree(pipeline["root"] / stage, root / stage)
+    root = pipeline_copy(pipeline, tmp_path / "copy")  # the session's stays as others expect
     p = run_exo("certify", "--config", SMOKE, root=root)
     assert p.returncode == 0, p.stderr
     assert "certify:" in p.stdout and "nmpc" in p.stdout
     p = run_exo("report", "--config", SMOKE, root=root)
     assert p.returncode == 0, p.stderr
-    report = next(d for d in (root / "report").iterdir() if not d.name.startswith("."))
+    reports = [d for d in (root / "report").iterdir() if not d.name.startswith(".")
+               and "certify" in json.loads((d / "manifest.json").read_text())["upstream"]]
+    assert len(reports) == 1  # a new report: its key holds the certificate's
+    report = reports[0]
     md = (report / "report.md").read_text()
     cert = certify.read_certificate(next(d for d in (root / "certify").iterdir()
                                          if not d.name.startswith(".")))
@@ -265,3 +269,25 @@ def test_report_shows_the_configs_certificate(pipeline, tmp_path):
         assert c["claim"] in md
     manifest = json.loads((report / "manifest.json").read_text())
     assert manifest["upstream"]["certify"] in {d.name for d in (root / "certify").iterdir()}
+    # the store reaches the certificate and its report: gc keeps both
+    p = run_exo("store", "gc", "--root", root, "--config", SMOKE, "--dry-run", root=root)
+    assert p.returncode == 0 and "certify/" not in p.stdout and report.name not in p.stdout
+
+
+def test_dask_executor_runs_several_calls_and_refuses_threaded_workers():
+    """Two calls on the same arguments (a sequential certificate's looks) both run; a
+    worker with two threads would run two tasks on one set of controllers: refused."""
+    pytest.importorskip("dask.distributed")
+    import operator
+
+    from dask.distributed import LocalCluster
+
+    from exo.parallel import Executor
+
+    with Executor("dask", 2) as ex:
+        for _ in range(3):
+            got = dict(ex.imap(math.sqrt, [1.0, 4.0, 9.0], operator.truth, (1,)))
+            assert got == {1.0: 1.0, 4.0: 2.0, 9.0: 3.0}
+    with LocalCluster(n_workers=1, threads_per_worker=2, dashboard_address=None) as cluster:
+        with pytest.raises(ExoError, match="--nthreads 1"):
+            Executor("dask", scheduler=cluster.scheduler_address).connect()

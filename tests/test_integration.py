@@ -1,4 +1,4 @@
-"""The plant's integration against an independent stiff reference (SPEC §6, issue 8).
+"""The plant's integration against an independent stiff reference (SPEC §6).
 
 The closed loop runs with the NMPC on the per-case RK4 step; the torques it applied are
 then replayed open loop through CVODES (CasADi's ``integrator``, BDF with Newton, relative

@@ -144,7 +144,7 @@ def test_a_diverged_run_is_named_counted_and_never_averaged(smoke_cfg, tmp_path)
 
 
 def test_the_population_goals_count_cells_against_nmpc_and_nmpc_pi():
-    """Issue 9's goals from the cells: the hybrid's stability where the NMPC is stable, and
+    """The population goals from the cells: the hybrid's stability where the NMPC is stable, and
     its error over NMPC + PI's per joint (cell 5's knee at 2.4 / 1.0 is the one above 1.5;
     the diverged cell 2 is left out of the ratio)."""
     cfg = load_config(SMOKE, ["evaluation.population.controllers=[nmpc,nmpc+pi,nmpc-dnn,hybrid]"])

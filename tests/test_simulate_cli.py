@@ -8,7 +8,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import SMOKE, run_exo
+from conftest import SMOKE, pipeline_copy, run_exo
 
 from exo.config import load_config
 from exo.h5io import read_group
@@ -30,10 +30,11 @@ def _unseen_args(cfg) -> list[str]:
 
 
 @pytest.mark.parametrize("controller", ["hybrid", "nmpc+pi"])
-def test_simulate_gives_evaluates_unseen_case(pipeline, controller):
+def test_simulate_gives_evaluates_unseen_case(pipeline, controller, tmp_path):
     cfg = load_config(SMOKE)
     p = run_exo("simulate", "--config", SMOKE, "--controller", controller,
-                "--model", pipeline["model"], *_unseen_args(cfg), root=pipeline["root"],
+                "--model", pipeline["model"], *_unseen_args(cfg),
+                root=pipeline_copy(pipeline, tmp_path / "root"),
                 env={"COLUMNS": "200"})
     assert p.returncode == 0, p.stderr
     assert "case: 80 kg / 1.9 m, 1.75 s cycle × 1, trajectory 3" in p.stdout, p.stdout
@@ -48,27 +49,29 @@ def test_simulate_gives_evaluates_unseen_case(pipeline, controller):
         np.testing.assert_array_equal(sim[key], ev[key], err_msg=key)
 
 
-def test_every_controller_runs_and_the_alone_run_needs_no_model(pipeline, root):
+def test_every_controller_runs_and_the_alone_run_needs_no_model(pipeline, root, tmp_path):
     p = run_exo("simulate", "--config", SMOKE, "--controller", "none", "--cycles", "1",
                 "--cycle-time", "1.25", root=root)
     assert p.returncode == 0, p.stderr
+    copy = pipeline_copy(pipeline, tmp_path / "copy")
     for name in ("pi", "nmpc-dnn"):
         p = run_exo("simulate", "--config", SMOKE, "--controller", name, "--cycle-time", "1.25",
-                    "--model", pipeline["model"], root=pipeline["root"])
+                    "--model", pipeline["model"], root=copy)
         assert p.returncode == 0, (name, p.stderr)
 
 
-def test_a_model_for_another_robot_is_warned_about(pipeline):
+def test_a_model_for_another_robot_is_warned_about(pipeline, tmp_path):
+    copy = pipeline_copy(pipeline, tmp_path / "copy")
     p = run_exo("simulate", "--config", SMOKE, "--controller", "hybrid", "--model",
                 pipeline["model"], "--cycle-time", "1.25", "--set", "robot.masses=[2,3,4]",
-                root=pipeline["root"])
+                root=copy)
     assert p.returncode == 0, p.stderr
     warn = [ln for ln in p.stderr.splitlines() if ln.startswith("warning:")]
     assert len(warn) == 1 and "trained for another plant" in warn[0], p.stderr
     assert "robot.masses" in warn[0]
     # the same model on its own plant: no warning
     p = run_exo("simulate", "--config", SMOKE, "--controller", "hybrid", "--model",
-                pipeline["model"], "--cycle-time", "1.25", root=pipeline["root"])
+                pipeline["model"], "--cycle-time", "1.25", root=copy)
     assert p.returncode == 0 and "another plant" not in p.stderr, p.stderr
 
 
@@ -81,18 +84,19 @@ def test_a_learned_controller_without_a_model_names_the_command(root):
     assert "--set 'robot.masses=[2,3,4]'" in lines[0] or "--set robot.masses=[2,3,4]" in lines[0]
 
 
-def test_evaluate_runs_the_unseen_case_alone(pipeline):
-    p = run_exo("evaluate", "--config", SMOKE, "--only", "unseen", root=pipeline["root"],
+def test_evaluate_runs_the_unseen_case_alone(pipeline, tmp_path):
+    copy = pipeline_copy(pipeline, tmp_path / "copy")
+    p = run_exo("evaluate", "--config", SMOKE, "--only", "unseen", root=copy,
                 env={"COLUMNS": "200"})
     assert p.returncode == 0, p.stderr
     assert "unseen case" in p.stdout and "population:" not in p.stdout
     folder = _artifact(p.stdout)
-    assert folder != pipeline["evaluate"]  # its own artifact: the report's stays as it is
+    assert folder.name != pipeline["evaluate"].name  # its own artifact: the report's stays
     metrics = json.loads((folder / "metrics.json").read_text())
     full = json.loads((pipeline["evaluate"] / "metrics.json").read_text())
     assert "population" not in metrics
     # the same unseen case as the full evaluation's, to the last bit (but timings)
     for name, m in full["controllers"].items():
         assert metrics["controllers"][name]["rms_tracking_error"] == m.get("rms_tracking_error")
-    p = run_exo("evaluate", "--config", SMOKE, "--only", "everything", root=pipeline["root"])
+    p = run_exo("evaluate", "--config", SMOKE, "--only", "everything", root=copy)
     assert p.returncode == 2 and "--only: must be unseen or population" in p.stderr
