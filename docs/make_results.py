@@ -24,9 +24,16 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from exo.config import load_config  # noqa: E402
+from exo.dataset import dataset_hash, expert_by_step  # noqa: E402
 from exo.errors import ExoError  # noqa: E402
 from exo.goals import goals, population_goals  # noqa: E402
-from exo.pipeline import certify_folders, evaluate_folder, model_folder, report_folder  # noqa: E402
+from exo.pipeline import (  # noqa: E402
+    certify_folders,
+    dataset_path,
+    evaluate_folder,
+    model_folder,
+    report_folder,
+)
 from exo.summaries import (  # noqa: E402
     certificate_caption,
     certificate_table,
@@ -68,7 +75,11 @@ def gather(config: Path) -> dict:
     tman = json.loads((model / "manifest.json").read_text())
     eman = json.loads((ev / "manifest.json").read_text())
     certs = [json.loads((f / "certificate.json").read_text()) for f in certify_folders(cfg, model)]
-    return {"cfg": cfg, "metrics": metrics, "tman": tman, "eman": eman, "certs": certs}
+    ds = dataset_path(cfg)
+    by_step = (expert_by_step(ds) if ds.is_file() and dataset_hash(ds) == tman.get("dataset_hash")
+               else None)
+    return {"cfg": cfg, "metrics": metrics, "tman": tman, "eman": eman, "certs": certs,
+            "by_step": by_step}
 
 
 def provenance(g: dict, config: Path) -> str:
@@ -99,6 +110,7 @@ def section(g: dict, config: Path) -> str:
              f"({config.relative_to(REPO)})", provenance(g, config),
              _table(*paper_table(metrics, tman)), _goals(goals(metrics, tman)),
              "Every controller on the unseen case:", _table(*controllers_table(metrics)),
+             *(_expert(g["by_step"]) if g["by_step"] else []),
              f"The population ({population_caption(pop)}):", _table(*envelope_table(pop))]
     pgoals = population_goals(pop)
     if pgoals:
@@ -108,6 +120,14 @@ def section(g: dict, config: Path) -> str:
                   _table(*certificate_table(cert)),
                   " ".join(f"{n}: {c['claim']}." for n, c in cert["controllers"].items())]
     return "\n\n".join(parts)
+
+
+def _expert(by_step: dict) -> list[str]:
+    """The expert per control step over the training data, as the report has it."""
+    from stages.report import expert_blocks
+
+    _, (_, text), (_, head, rows) = expert_blocks(by_step)
+    return [text, _table(head, rows)]
 
 
 def replace_between(text: str, start: str, end: str, body: str) -> str:

@@ -58,11 +58,12 @@ def test_make_docs_writes_the_results_from_the_artifacts(pipeline, tmp_path, mon
     spec.loader.exec_module(mod)
     monkeypatch.setenv("EXO_ARTIFACTS", str(pipeline["root"]))
     results, readme = tmp_path / "results.md", tmp_path / "README.md"
-    results.write_text("a\n<!-- results:smoke:start -->\nold\n<!-- results:smoke:end -->\nb\n")
-    readme.write_text("x\n<!-- results:start -->\nold\n<!-- results:end -->\ny\n")
+    results.write_text("a\n<!-- results:smoke:start -->\nSTALE-TEXT\n<!-- results:smoke:end -->\nb\n")
+    readme.write_text("x\n<!-- results:start -->\nSTALE-TEXT\n<!-- results:end -->\ny\n")
     assert mod.main([str(REPO / "configs" / "smoke.yaml")], results, readme) == 0
     text, rtext = results.read_text(), readme.read_text()
-    assert "old" not in text and "old" not in rtext and text.startswith("a\n") and rtext.endswith("y\n")
+    assert "STALE-TEXT" not in text + rtext
+    assert text.startswith("a\n") and rtext.endswith("y\n")
     metrics = json.loads((pipeline["evaluate"] / "metrics.json").read_text())
     red = metrics["controllers"]["hybrid"]["human_torque_reduction_pct"]
     # the numbers are the artifacts', with the command that made them and where

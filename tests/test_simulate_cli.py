@@ -97,6 +97,7 @@ def test_evaluate_runs_the_unseen_case_alone(pipeline, tmp_path):
     assert "population" not in metrics
     # the same unseen case as the full evaluation's, to the last bit (but timings)
     for name, m in full["controllers"].items():
-        assert metrics["controllers"][name]["rms_tracking_error"] == m.get("rms_tracking_error")
+        # (the human alone has no tracking error)
+        assert metrics["controllers"][name].get("rms_tracking_error") == m.get("rms_tracking_error")
     p = run_exo("evaluate", "--config", SMOKE, "--only", "everything", root=copy)
     assert p.returncode == 2 and "--only: must be unseen or population" in p.stderr
