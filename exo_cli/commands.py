@@ -13,11 +13,10 @@ from typing import Annotated
 import typer
 
 from exo.errors import ExoError
-from exo.parallel import check_executor
 from exo_cli import render
 from exo_cli.errors import user_errors
 from exo_cli.options import ConfigOpt, ExecutorOpt, ForceOpt, ModelOpt, SchedulerOpt, SetOpt, WorkersOpt
-from exo_cli.preflight import check_workers, check_writable, load, prepare_kernels
+from exo_cli.preflight import check_fanout, check_writable, load, prepare_kernels
 from exo_cli.progress import StageProgress, interruptible
 from exo_cli.render import console, warn
 
@@ -142,8 +141,7 @@ def gen_data(
     from exo.plan import check_plan, plan
     from stages import gen_data as stage
 
-    check_workers(workers)
-    check_executor(executor, scheduler)
+    check_fanout(workers, executor, scheduler)
     cfg = load(config, list(set_ or []))
     specs = plan(cfg)
     check_plan(specs)
@@ -199,8 +197,7 @@ def dagger(
     from exo.policy import load_policy
     from stages import dagger as stage
 
-    check_workers(workers)
-    check_executor(executor, scheduler)
+    check_fanout(workers, executor, scheduler)
     cfg = load(config, list(set_ or []))
     if cfg.dagger.rounds < 1:
         raise ExoError(f"dagger.rounds: 0 in {config}; set it (e.g. --set dagger.rounds=2) or "
@@ -239,8 +236,7 @@ def evaluate(
     from exo.policy import load_policy
     from stages import evaluate as stage
 
-    check_workers(workers)
-    check_executor(executor, scheduler)
+    check_fanout(workers, executor, scheduler)
     if only not in stage.ONLY:
         raise ExoError(f"--only: must be unseen or population (got {only!r})")
     cfg = load(config, list(set_ or []))
@@ -285,8 +281,7 @@ def certify(
     from exo.policy import load_policy
     from stages import certify as stage
 
-    check_workers(workers)
-    check_executor(executor, scheduler)
+    check_fanout(workers, executor, scheduler)
     user_sets = list(set_ or [])
     overrides = list(user_sets)
     for key, val in (("controllers", controller), ("epsilon", epsilon),

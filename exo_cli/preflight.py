@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 
 from exo.artifacts import artifacts_root, ensure_writable
 from exo.errors import ExoError
-from exo.parallel import resolve_workers
+from exo.parallel import check_executor, resolve_workers
 from exo_cli.render import console
 
 if TYPE_CHECKING:
@@ -25,9 +25,11 @@ def load(config: Path, overrides: list[str]) -> ExoConfig:
     return load_config(config, overrides)
 
 
-def check_workers(workers: int | None) -> None:
+def check_fanout(workers: int | None, executor: str, scheduler: str | None) -> None:
+    """A fan-out command's --workers, --executor and --scheduler, before anything else."""
     if workers is not None:
         resolve_workers(workers)
+    check_executor(executor, scheduler)
 
 
 def check_writable(stage: str) -> None:
