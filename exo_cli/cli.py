@@ -19,6 +19,23 @@ from exo_cli.commands import COMMANDS
 from exo_cli.render import console, err_console, error, warn
 from exo_cli.store import store_app
 
+
+def _hide_help_type() -> None:
+    """``-h, --help`` is a flag: typer shows its type as ``<bool>``, which reads like a value
+    to give; show nothing there (as for every other flag here)."""
+    option = getattr(getattr(typer, "core", None), "TyperOption", None)
+    shown = getattr(option, "display_type_rich", None)
+    if shown is None:
+        return
+
+    def display_type_rich(self, ctx):
+        return None if self.name == "help" else shown(self, ctx)
+
+    option.display_type_rich = display_type_rich
+
+
+_hide_help_type()
+
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   context_settings={"help_option_names": ["-h", "--help"]},
                   help="Hybrid NMPC-DNN-PI exoskeleton toolkit (squats). The pipeline: "

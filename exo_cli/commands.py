@@ -15,7 +15,16 @@ import typer
 from exo.errors import ExoError
 from exo_cli import render
 from exo_cli.errors import user_errors
-from exo_cli.options import ConfigOpt, ExecutorOpt, ForceOpt, ModelOpt, SchedulerOpt, SetOpt, WorkersOpt
+from exo_cli.options import (
+    ConfigOpt,
+    ExecutorOpt,
+    ForceOpt,
+    ModelOpt,
+    SchedulerOpt,
+    SetOpt,
+    WorkersOpt,
+    default_of,
+)
 from exo_cli.preflight import check_fanout, check_writable, load, prepare_kernels
 from exo_cli.progress import StageProgress, interruptible
 from exo_cli.render import console, warn
@@ -26,23 +35,23 @@ def simulate(
     config: ConfigOpt = Path("configs/paper.yaml"),
     controller: Annotated[str | None, typer.Option(metavar="NAME", help=(
         "nmpc | nmpc+pi | pi | nmpc-dnn | hybrid | none (the human alone); default: "
-        "simulate.controller."))] = None,
+        f"{default_of('simulate.controller')}."))] = None,
     model: ModelOpt = None,
     mass: Annotated[float | None, typer.Option(
-        metavar="KG", help="Body mass, kg (default: simulate.body.mass).")] = None,
+        metavar="KG", help=f"Body mass, kg (default: {default_of('simulate.body.mass')}).")] = None,
     height: Annotated[float | None, typer.Option(
-        metavar="M", help="Body height, m (default: simulate.body.height).")] = None,
+        metavar="M", help=f"Body height, m (default: {default_of('simulate.body.height')}).")] = None,
     cycle_time: Annotated[float | None, typer.Option(
-        metavar="S", help="Squat cycle time, s (default: simulate.cycle_time).")] = None,
+        metavar="S", help=f"Squat cycle time, s (default: {default_of('simulate.cycle_time')}).")] = None,
     cycles: Annotated[int | None, typer.Option(
-        metavar="N", help="Squat cycles (default: simulate.n_cycles).")] = None,
+        metavar="N", help=f"Squat cycles (default: {default_of('simulate.n_cycles')}).")] = None,
     trajectory: Annotated[int | None, typer.Option(
-        metavar="ID", help="Trajectory id (default: simulate.trajectory).")] = None,
+        metavar="ID", help=f"Trajectory id (default: {default_of('simulate.trajectory')}).")] = None,
     control_step: Annotated[float | None, typer.Option(
-        metavar="S", help="Control step, s (default: simulate.control_step).")] = None,
+        metavar="S", help=f"Control step, s (default: {default_of('simulate.control_step')}).")] = None,
     disturbance: Annotated[bool | None, typer.Option(
         "--disturbance/--no-disturbance", metavar="",
-        help="Apply the config's disturbance (default: simulate.disturbance).")] = None,
+        help=f"Apply the config's disturbance (default: {default_of('simulate.disturbance')}).")] = None,
     disturbance_scale: Annotated[float | None, typer.Option(
         metavar="X", help="Factor on the disturbance amplitudes (default 1).")] = None,
     disturbance_phase: Annotated[float | None, typer.Option(
@@ -259,16 +268,18 @@ def certify(
         "certify.controllers."))] = None,
     model: ModelOpt = None,
     epsilon: Annotated[float | None, typer.Option(
-        metavar="EPS", help="Claim P(within bounds) ≥ 1 − EPS (default: certify.epsilon).")] = None,
+        metavar="EPS",
+        help=f"Claim P(within bounds) ≥ 1 − EPS (default: {default_of('certify.epsilon')}).")] = None,
     confidence: Annotated[float | None, typer.Option(
-        metavar="C", help="At confidence C = 1 − δ (default: certify.confidence).")] = None,
+        metavar="C", help=f"At confidence C = 1 − δ (default: {default_of('certify.confidence')}).")] = None,
     until_certified: Annotated[bool, typer.Option(
         "--until-certified", metavar="",
         help="Draw more runs after failures, up to certify.max_runs (a sequential design).")] = False,
     max_runs: Annotated[int | None, typer.Option(
-        metavar="N", help="The most runs --until-certified draws (default: certify.max_runs).")] = None,
+        metavar="N",
+        help=f"The most runs --until-certified draws (default: {default_of('certify.max_runs')}).")] = None,
     seed: Annotated[int | None, typer.Option(
-        metavar="N", help="Draws' seed (default: certify.seed).")] = None,
+        metavar="N", help=f"Draws' seed (default: {default_of('certify.seed')}).")] = None,
     workers: WorkersOpt = None,
     executor: ExecutorOpt = "local",
     scheduler: SchedulerOpt = None,
@@ -346,7 +357,9 @@ def export(
     config: ConfigOpt = Path("configs/paper.yaml"),
     model: ModelOpt = None,
     precision: Annotated[str, typer.Option(metavar="TYPE", help="float32 | float64.")] = "float32",
-    fmt: Annotated[str, typer.Option("--format", metavar="FORMAT", help="c | onnx | all.")] = "all",
+    fmt: Annotated[str, typer.Option("--format", metavar="FORMAT", help=(
+        "c (C99 source, no extra) | onnx (needs pip install 'exo[export]': onnx, and "
+        "onnxruntime for --verify) | all."))] = "all",
     out: Annotated[Path | None, typer.Option(
         metavar="DIR", help="Write here instead of artifacts/export/<hash>/.")] = None,
     verify: Annotated[bool, typer.Option(

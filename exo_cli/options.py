@@ -2,10 +2,34 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Annotated
 
 import typer
+import yaml
+
+PAPER = Path(__file__).resolve().parents[1] / "configs" / "paper.yaml"
+
+
+@functools.cache
+def _paper() -> dict:
+    try:
+        return yaml.safe_load(PAPER.read_text()) or {}
+    except (OSError, yaml.YAMLError):
+        return {}
+
+
+def default_of(key: str) -> str:
+    """``key`` and its value in configs/paper.yaml, for an option's help (the key alone
+    where the file is not there: an installed package without the repository)."""
+    value = _paper()
+    for part in key.split("."):
+        if not isinstance(value, dict) or part not in value:
+            return key
+        value = value[part]
+    shown = "null" if value is None else str(value).lower() if isinstance(value, bool) else value
+    return f"{key}, {shown} in configs/paper.yaml"
 
 ConfigOpt = Annotated[Path, typer.Option("--config", "-c", metavar="FILE", help="YAML config file.")]
 ModelOpt = Annotated[Path | None, typer.Option(
