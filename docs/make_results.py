@@ -86,7 +86,7 @@ def provenance(g: dict, config: Path) -> str:
     m = g["eman"]
     return (f"From the artifacts of `{COMMANDS.get(g['cfg'].name, 'exo report')}` "
             f"(`{config.relative_to(REPO)}`: exo {m.get('version')}, evaluated "
-            f"{m.get('machine', {}).get('created', '?')[:10]} on "
+            f"{m.get('created', '?')[:10]} on "
             f"{g['metrics'].get('cpu', '?')}); written by `make docs` at commit {_commit()}.")
 
 

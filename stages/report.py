@@ -206,6 +206,11 @@ def _blocks(metrics: dict, tman: dict, dagger: dict | None, expected: bool,
     return blocks
 
 
+def _span(lo_hi, unit: str = "") -> str:
+    lo, hi = lo_hi
+    return f"{lo:g}{unit}" if lo == hi else f"{lo:g}–{hi:.3g}{unit}"
+
+
 def certificate_blocks(cert: dict) -> list[tuple]:
     """``exo certify``'s certificate: the claim per controller, what it is about, and the
     first failures with the command that runs each again."""
@@ -216,9 +221,12 @@ def certificate_blocks(cert: dict) -> list[tuple]:
     out: list[tuple] = [
         ("h2", "Certificate"),
         ("p", certificate_caption(cert) + ". Runs drawn independently: " + body
-              + f", cycle time {d['cycle_times'][0]:g}–{d['cycle_times'][1]:g} s, disturbance "
-              f"×{d['disturbance_scales'][0]:g}–{d['disturbance_scales'][1]:g} at a random "
-              f"phase, held-out trajectories {', '.join(map(str, d['trajectories']))}, control "
+              + f", cycle time {_span(d['cycle_times'], ' s')}, disturbance "
+              f"×{_span(d['disturbance_scales'])} at "
+              + ("a uniform phase in " + _span(d["disturbance_phase"], " rad")
+                 if d["disturbance_phase"][0] != d["disturbance_phase"][1]
+                 else f"phase {d['disturbance_phase'][0]:g} rad")
+              + f", trajectories {', '.join(map(str, d['trajectories']))}, control "
               f"step {d['control_step'] * 1e3:g} ms"
               + (", each in its own draw of the world" if d.get("world") else "")
               + ". A claim is about this distribution and this simulated world, not about a "
