@@ -237,7 +237,8 @@ def run_index(index: int) -> dict:
     case = configured_case(cfg, c)
     alone = simulate(case, None, kernels)
     bounds = error_bounds(cfg)
-    out: dict = {"index": index, "case": c.model_dump(mode="json"), "controllers": {}}
+    out: dict = {"index": index, "case": c.model_dump(mode="json", exclude={"controller"}),
+                 "controllers": {}}
     for name, ctl in _WORKER["controllers"].items():
         m = compact_metrics(simulate(case, ctl, kernels), alone)
         out["controllers"][name] = {**m, "passed": passes(m, bounds)}

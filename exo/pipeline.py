@@ -126,7 +126,8 @@ def certify_key(cfg: ExoConfig, model: str | None, design: str) -> str:
     return CERTIFY.key(cfg, model=model, design=design, format=CERTIFY_FORMAT)
 
 
-REPORT_FORMAT = 3  # bump when the report's content changes (2: the expert per control step, 3: the certificate)
+REPORT_FORMAT = 3
+"""Bump when the report's content changes (2: the expert per control step, 3: the certificate)."""
 
 
 def report_key(cfg: ExoConfig, train_key: str, evaluate_key: str,

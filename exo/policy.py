@@ -14,11 +14,13 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import json
 import warnings
 from functools import cache
 from pathlib import Path
 
 import casadi as ca
+import h5py
 import numpy as np
 
 from exo.config import ExoConfig
@@ -207,6 +209,26 @@ def plant_differences(trained: dict, now: dict) -> list[str]:
             if a.get(k) != b.get(k)]
 
 
+def dataset_plant(path: Path) -> dict | None:
+    """The plant a dataset's rollouts were made with (its config attribute), or None for
+    a file without one (synthetic data) or no file."""
+    try:
+        with h5py.File(path, "r") as f:
+            raw = f.attrs.get("config")
+        return plant_of(json.loads(raw)) if raw else None
+    except (OSError, ValueError):
+        return None
+
+
+def trained_plant(meta: dict) -> dict | None:
+    """The plant a model was trained for: ``model.json``'s record, or for a model from
+    before it was recorded, its first training dataset's config (when that file is there)."""
+    if meta.get("plant") is not None:
+        return meta["plant"]
+    first = str(meta.get("dataset") or "").split(", ")[0]
+    return dataset_plant(Path(first)) if first else None
+
+
 _WARNED: set[tuple[str, tuple[str, ...]]] = set()
 
 
@@ -223,8 +245,8 @@ def load_policy(model: Path, cfg: ExoConfig) -> tuple[NumpyPolicy, dict]:
     expert) is used with a :class:`PlantMismatch` warning naming what differs."""
     model = Path(model)
     meta = read_meta(model)
-    if meta.get("plant") is not None:
-        diff = plant_differences(meta["plant"], plant_of(cfg.model_dump(mode="json")))
+    if (trained := trained_plant(meta)) is not None:
+        diff = plant_differences(trained, plant_of(cfg.model_dump(mode="json")))
         if diff and (str(model), tuple(diff)) not in _WARNED:
             _WARNED.add((str(model), tuple(diff)))  # once per process (the registry resets)
             warnings.warn(PlantMismatch(

@@ -39,9 +39,11 @@ def case_line(c: dict) -> str:
             if c["disturbance"] else "no disturbance")
     off = (", offset " + "/".join(f"{v:g}" for v in c["initial_offset_deg"]) + " deg"
            if any(c["initial_offset_deg"]) else "")
+    robot = (", robot " + "/".join(f"{m:g}" for m in c["robot_masses"]) + " kg"
+             if c.get("robot_masses") else "")
     return (f"{c['mass']:g} kg / {c['height']:g} m, {c['cycle_time']:g} s cycle × "
             f"{c['n_cycles']}, trajectory {c['trajectory']}, control step "
-            f"{c['control_step'] * 1e3:g} ms, {dist}{off}"
+            f"{c['control_step'] * 1e3:g} ms, {dist}{off}{robot}"
             + (f", world draw '{c['world_tag']}'" if c.get("world_tag") else ""))
 
 

@@ -23,7 +23,6 @@ import os
 import time
 from pathlib import Path
 
-import h5py
 import numpy as np
 
 from exo.config import ExoConfig
@@ -40,7 +39,7 @@ from exo.network import (
     save_model,
 )
 from exo.pipeline import TRAIN, train_key
-from exo.policy import model_hash, plant_of
+from exo.policy import dataset_plant, model_hash
 from exo.progress import SILENT, Progress
 from exo.stage import CachedStage
 
@@ -312,17 +311,6 @@ def _epoch(model, opt, rows, d, epoch: int, g) -> float:
         opt.step()
         acc += loss.detach().item() * len(idx)
     return acc / len(tX)
-
-
-def dataset_plant(path: Path) -> dict | None:
-    """The plant a dataset's rollouts were made with (its config attribute), or None for
-    a file without one (synthetic data)."""
-    with h5py.File(path, "r") as f:
-        raw = f.attrs.get("config")
-    try:
-        return plant_of(json.loads(raw)) if raw else None
-    except ValueError:
-        return None
 
 
 def train(cfg: ExoConfig, *, dataset: Path | list[Path], device: str = "cpu",

@@ -12,7 +12,7 @@ from typing import Annotated
 
 import typer
 
-from exo.errors import ExoError
+from exo.errors import ExoError, Hint
 from exo_cli import render
 from exo_cli.errors import user_errors
 from exo_cli.options import (
@@ -81,8 +81,12 @@ def simulate(
     from exo.pipeline import model_folder
     from stages import simulate as stage
 
-    if cfg.simulate.controller in LEARNED:
-        model = model or model_folder(cfg)
+    if cfg.simulate.controller in LEARNED and model is None:
+        try:
+            model = model_folder(cfg)
+        except ExoError as exc:  # e.g. a --set robot.masses=… this config has no model of
+            raise ExoError(exc.message, hint=Hint(exc.hint.command, instead="model")
+                           if exc.hint else None) from None
     prepare_kernels(cfg)
     warn(stage.preflight(cfg))
     with console.status("simulating (first use compiles the NMPC kernels, ~1 min)..."):
@@ -264,8 +268,8 @@ def evaluate(
 def certify(
     config: ConfigOpt = Path("configs/paper.yaml"),
     controller: Annotated[list[str] | None, typer.Option(metavar="NAME", help=(
-        "Certify this controller (repeatable; all on the same draws); default: "
-        "certify.controllers."))] = None,
+        "nmpc | nmpc+pi | pi | nmpc-dnn | hybrid: certify this controller (repeatable; all on "
+        f"the same draws); default: {default_of('certify.controllers')}."))] = None,
     model: ModelOpt = None,
     epsilon: Annotated[float | None, typer.Option(
         metavar="EPS",

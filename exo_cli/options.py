@@ -44,7 +44,8 @@ SchedulerOpt = Annotated[str | None, typer.Option(metavar="ADDRESS",
 SetOpt = Annotated[list[str] | None, typer.Option(
     "--set", metavar="KEY=VALUE", help="Dotted override, e.g. nmpc.du_max=4 (repeatable).")]
 ForceOpt = Annotated[bool, typer.Option(
-    "--force", metavar="", help="Redo this command's work even when a cached artifact matches.")]
+    "--force", metavar="", help=("Rebuild the artifact even when a cached one matches (the finished "
+                                 "pieces an interrupted run left are kept and reused)."))]
 
 OPTION_OF = {"workers": "--workers", "override": "--set", "model": "--model",
              "executor": "--executor", "scheduler": "--scheduler"}

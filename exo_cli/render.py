@@ -81,6 +81,14 @@ def print_simulation(s: dict) -> None:
     console.print(t)
     if s.get("reason"):
         console.print(f"[red]diverged:[/red] {s['reason']}")
+    if "within_bounds" in s:
+        b = s["error_bounds"]
+        over = "" if s["within_bounds"] or "relative_tracking_error" not in s else " (" + ", ".join(
+            f"{j} {r:.3f} > {x:g}" for j, r, x in zip(s["joints"], s["relative_tracking_error"], b,
+                                                    strict=True) if r > x) + ")"
+        console.print(f"within the population's error bounds ({' / '.join(f'{x:.0%}' for x in b)} "
+                      f"of RMS T_intd): {'yes' if s['within_bounds'] else 'no'}{over}",
+                      highlight=False)
     if "reversing_moves_pct" in s:
         rev, hf = s["reversing_moves_pct"], s["power_above_5hz_pct"]
         console.print("T_R smoothness (ankle / knee / hip): moves reversing with |Δu| > 1 N·m "
@@ -261,7 +269,9 @@ def print_evaluation(m: dict) -> None:
 
 
 def print_certificate(cert: dict) -> None:
-    console.print(table(*summaries.certificate_table(cert),
+    head, rows = summaries.certificate_table(cert)
+    keep = [0, 1, 2, 4, 5]  # the terminal's: verdict, failures, bound, worst error (80 columns)
+    console.print(table([head[i] for i in keep], [[r[i] for i in keep] for r in rows],
                         title=summaries.certificate_caption(cert)))
     for name, c in cert["controllers"].items():
         console.print(f"{name}: {c['claim']}", markup=False, highlight=False)

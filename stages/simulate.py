@@ -38,19 +38,29 @@ from exo.simulator import RunResult, configured_case, simulate
 from exo.stability import loop_warnings
 from exo.summaries import case_line
 
-SUMMARY_FORMAT = 4  # bump when summary.json's fields change (3: smoothness, 4: any controller)
+SUMMARY_FORMAT = 5  # bump when summary.json's fields change (3: smoothness, 4: any controller, 5: bounds)
 NMPC_BASED = ("nmpc", "nmpc+pi")
 """The controllers whose loop the pre-run NMPC check is about."""
 
 
-def summarize(run: RunResult, alone: RunResult, case=None) -> dict:
-    """The run's figures of merit (:func:`exo.metrics.run_metrics`), the joint names and
-    the case it ran (``case``: a ``simulate:`` section)."""
+def summarize(run: RunResult, alone: RunResult, case=None, cfg: ExoConfig | None = None) -> dict:
+    """The run's figures of merit (:func:`exo.metrics.run_metrics`), the joint names, the
+    case it ran (``case``: a ``simulate:`` section) with the config's robot, and whether
+    it stayed within the population's error bounds (what a certificate run is judged by)."""
     out = {**run_metrics(run, alone), "joints": list(JOINTS)}
     if case is not None:
         d = case.model_dump(mode="json")
         out["case"] = {"mass": d["body"]["mass"], "height": d["body"]["height"],
                        **{k: v for k, v in d.items() if k not in ("body", "controller")}}
+    if cfg is not None:
+        if "case" in out:
+            out["case"]["robot_masses"] = list(cfg.robot.masses)
+        bounds = list(cfg.evaluation.population.error_bounds)
+        rel = out.get("relative_tracking_error")
+        if rel is not None or run.outcome != "ok":
+            out["error_bounds"] = bounds
+            out["within_bounds"] = bool(run.outcome == "ok" and all(
+                r <= b for r, b in zip(rel, bounds, strict=True)))
     return out
 
 
@@ -138,7 +148,7 @@ def run(cfg: ExoConfig, root: Path | None = None, force: bool = False,
         case = configured_case(cfg, c)
         alone = simulate(case, None, kernels)
         robot = alone if ctl is None else simulate(case, ctl, kernels)
-        summary = summarize(robot, alone, c)
+        summary = summarize(robot, alone, c, cfg)
         summary["kernels"] = kernels.mode
 
         def build(tmp: Path) -> dict:
@@ -149,6 +159,8 @@ def run(cfg: ExoConfig, root: Path | None = None, force: bool = False,
             plot_run(robot, alone, tmp / "figure.png",
                      f"{LABELS[c.controller]}: {case_line(summary['case'])}")
             (tmp / "summary.json").write_text(json.dumps(summary, indent=2))
+            if m_hash:
+                summary["model_hash"] = m_hash
             return {"outcome": robot.outcome, "plant_calls": case.plant_calls,
                     "substep_s": case.substep, "controller": c.controller,
                     **({"model_hash": m_hash} if m_hash else {})}
