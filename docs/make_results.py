@@ -78,8 +78,29 @@ def gather(config: Path) -> dict:
     ds = dataset_path(cfg)
     by_step = (expert_by_step(ds) if ds.is_file() and dataset_hash(ds) == tman.get("dataset_hash")
                else None)
+    dman = (json.loads((ds.parent / "manifest.json").read_text())
+            if (ds.parent / "manifest.json").is_file() else {})
     return {"cfg": cfg, "metrics": metrics, "tman": tman, "eman": eman, "certs": certs,
-            "by_step": by_step}
+            "by_step": by_step, "dman": dman}
+
+
+def stage_times(g: dict) -> str:
+    """What each stage of the pipeline took, from its manifest (the machine may have been
+    shared: the manifests say on what CPU)."""
+    d, t, e = g["dman"], g["tman"], g["eman"]
+    parts = []
+    if d.get("generation_wall_time_s"):
+        parts.append(f"gen-data {d['generation_wall_time_s'] / 60:.1f} min of rollouts "
+                     f"({d.get('samples_per_s', 0):,.0f} samples/s) and "
+                     f"{(d['wall_time_s'] - d['generation_wall_time_s']) / 60:.1f} min writing "
+                     "the dataset")
+    if t.get("train_wall_s"):
+        parts.append(f"train {t['train_wall_s'] / 60:.1f} min ({t['epochs']} epochs, median "
+                     f"{t['epoch_seconds_median']:.1f} s)")
+    if e.get("wall_time_s"):
+        parts.append(f"evaluate {e['wall_time_s'] / 60:.1f} min")
+    return ("Stage times (each artifact's manifest.json): " + "; ".join(parts) + "."
+            if parts else "")
 
 
 def provenance(g: dict, config: Path) -> str:
@@ -107,7 +128,7 @@ def section(g: dict, config: Path) -> str:
     metrics, tman = g["metrics"], g["tman"]
     pop = metrics["population"]
     parts = [f"## Results of `{COMMANDS.get(g['cfg'].name, 'exo report')}` "
-             f"({config.relative_to(REPO)})", provenance(g, config),
+             f"({config.relative_to(REPO)})", provenance(g, config), stage_times(g),
              _table(*paper_table(metrics, tman)), _goals(goals(metrics, tman)),
              "Every controller on the unseen case:", _table(*controllers_table(metrics)),
              *(_expert(g["by_step"]) if g["by_step"] else []),

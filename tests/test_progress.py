@@ -43,9 +43,12 @@ def test_training_reports_loading_then_every_epoch_with_its_figures(root, pipeli
     _, m = train.run(cfg, dataset=pipeline["dataset"], root=root, progress=rec)
     assert [e[:3] for e in rec.events[:3]] == [("start", "loading data", 1), ("advance", 1, {}),
                                                ("start", "epochs", 3)]
-    epochs = rec.events[3:]
+    epochs, final = rec.events[3:-1], rec.events[-1]
     assert [e[1] for e in epochs] == [1, 2, 3] == list(range(1, m["epochs"] + 1))
     assert set(epochs[-1][2]) == {"train_mse_pct", "val_mse_pct", "epoch_s"}
+    # then the final model's own figures, the summary's (not the loss before Rprop's step)
+    assert final[0] == "note" and f"train {m['final_train_mse_pct']:.4f} %" in final[1]
+    assert f"validation {m['final_val_mse_pct']:.4f} %" in final[1]
 
 
 def test_prefixed_names_the_phase_and_passes_the_rest_on():
