@@ -362,7 +362,7 @@ def export(
     model: ModelOpt = None,
     precision: Annotated[str, typer.Option(metavar="TYPE", help="float32 | float64.")] = "float32",
     fmt: Annotated[str, typer.Option("--format", metavar="FORMAT", help=(
-        "c (C99 source, no extra) | onnx (needs pip install 'exo[export]': onnx, and "
+        "c (C99 source, no extra) | onnx (needs pip install 'exo\\[export]': onnx, and "
         "onnxruntime for --verify) | all."))] = "all",
     out: Annotated[Path | None, typer.Option(
         metavar="DIR", help="Write here instead of artifacts/export/<hash>/.")] = None,
