@@ -24,7 +24,6 @@ Two designs:
 
 from __future__ import annotations
 
-import json
 import math
 import shlex
 from dataclasses import dataclass
@@ -32,12 +31,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import beta
 
-from exo.config import ExoConfig, validate
+from exo.config import ExoConfig
 from exo.consistency import rounded
-from exo.controllers import make_controller
 from exo.errors import ExoError
-from exo.kernels import load_kernels
-from exo.population import compact_metrics
+from exo.population import compact_metrics, worker_setup
 from exo.schema import Body, Case
 from exo.simulator import configured_case, simulate
 
@@ -219,15 +216,13 @@ def reproduce_command(config_args: list[str], case: Case, controller: str,
 _WORKER: dict = {}
 
 
+def _certified(cfg: ExoConfig):
+    return cfg.certify.controllers
+
+
 def init_worker(cfg_json: str, policy, input_set: str | None) -> None:
     """Build the kernels and every certified controller once per worker process."""
-    cfg = validate(json.loads(cfg_json))
-    n = cfg.nmpc
-    kernels = load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon,
-                           n.solver)
-    ctls = {name: make_controller(name, cfg, kernels, policy, input_set)
-            for name in cfg.certify.controllers}
-    _WORKER.update(cfg=cfg, kernels=kernels, controllers=ctls)
+    _WORKER.update(worker_setup(cfg_json, policy, input_set, _certified))
 
 
 def run_index(index: int) -> dict:

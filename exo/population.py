@@ -87,15 +87,24 @@ def plan(cfg: ExoConfig) -> tuple[list[Cell], list[Task]]:
 _WORKER: dict = {}
 
 
-def init_worker(cfg_json: str, policy, input_set: str) -> None:
-    """Build the kernels and every controller once per worker process."""
+def worker_setup(cfg_json: str, policy, input_set: str | None, names) -> dict:
+    """A worker's config, kernels and controllers (``names(cfg)``: which), built once per
+    worker process (the population's and the certificate's)."""
     cfg = validate(json.loads(cfg_json))
     n = cfg.nmpc
     kernels = load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon,
                            n.solver)
-    ctls = {name: make_controller(name, cfg, kernels, policy, input_set)
-            for name in cfg.evaluation.population.controllers}
-    _WORKER.update(cfg=cfg, kernels=kernels, controllers=ctls)
+    ctls = {name: make_controller(name, cfg, kernels, policy, input_set) for name in names(cfg)}
+    return {"cfg": cfg, "kernels": kernels, "controllers": ctls}
+
+
+def _population_controllers(cfg: ExoConfig):
+    return cfg.evaluation.population.controllers
+
+
+def init_worker(cfg_json: str, policy, input_set: str) -> None:
+    """Build the kernels and every population controller once per worker process."""
+    _WORKER.update(worker_setup(cfg_json, policy, input_set, _population_controllers))
 
 
 SMOOTHNESS = ("reversing_moves_pct", "power_above_5hz_pct")  # exo.metrics.smoothness

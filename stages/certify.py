@@ -132,12 +132,13 @@ def run(cfg: ExoConfig, *, model: Path | None = None, until_certified: bool = Fa
         n = 0
         for j, n in enumerate(design.looks, start=1):
             phase = "runs" if design.kind == "fixed" else f"runs, look {j}/{len(design.looks)}"
-            progress.start(phase, n, sum(i < n for i in done))
             todo = [i for i in range(n) if i not in done]
-            for i, data in ex.imap(run_index, todo, init_worker, (cfg_json, policy, input_set)):
+            progress.start(phase, n, n - len(todo))
+            for k, (i, data) in enumerate(
+                    ex.imap(run_index, todo, init_worker, (cfg_json, policy, input_set)), start=1):
                 save_json(_run_path(work, i), data)
                 done[i] = data
-                progress.advance(sum(k < n for k in done))
+                progress.advance(n - len(todo) + k)
             # a controller's verdict is frozen at the look that decides it (as valid as any
             # stopping rule, and never undone by runs drawn for another controller)
             still = [c for c in controllers if verdict.get(c, {}).get("state", "open") == "open"]
