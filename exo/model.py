@@ -106,8 +106,9 @@ def potential_energy(q, p):
 class ChainFunctions:
     """CasADi functions of one chain, all taking the parameter vector ``p`` last.
 
-    ``M(q, p)``, ``C(q, qd, p)``, ``G(q, p)``, ``forward(q, qd, tau, p) -> qdd`` and
-    ``energy(q, qd, p) -> (T, V)``.
+    ``M(q, p)``, ``C(q, qd, p)``, ``G(q, p)``, ``forward(q, qd, tau, p) -> qdd``,
+    ``energy(q, qd, p) -> (T, V)`` and ``forward_derivative(q, qd, a, p) -> (M, K_q, K_qd)``:
+    the pieces of the forward dynamics' derivative (:func:`forward_tangents`).
     """
 
     M: ca.Function
@@ -115,6 +116,7 @@ class ChainFunctions:
     G: ca.Function
     forward: ca.Function
     energy: ca.Function
+    forward_derivative: ca.Function
 
 
 def chain_expressions(q: ca.SX, qd: ca.SX, p: ca.SX):
@@ -169,13 +171,32 @@ def chain_functions() -> ChainFunctions:
     coriolis = ca.jacobian(M @ qd, q) @ qd - 0.5 * ca.gradient(qd.T @ M @ qd, q)
     qdd = ca.cse(solve3(M, tau - coriolis - G))
     kinetic = 0.5 * qd.T @ M @ qd
+    # qdd solves M(q) a + h(q, q̇) = τ with h = C q̇ + G, so (implicit function theorem)
+    # d qdd = M⁻¹ (dτ − K_q dq − K_qd dq̇) with K_q = ∂(M a + h)/∂q and K_qd = ∂h/∂q̇ at a = qdd
+    a = ca.SX.sym("a", 3)
+    h = coriolis + G
+    derivative = ca.cse([M, ca.jacobian(M @ a + h, q), ca.jacobian(h, qd)])
     return ChainFunctions(
         M=ca.Function("M", [q, p], [M]),
         C=ca.Function("C", [q, qd, p], [C]),
         G=ca.Function("G", [q, p], [G]),
         forward=ca.Function("forward", [q, qd, tau, p], [qdd]),
         energy=ca.Function("energy", [q, qd, p], [kinetic, potential_energy(q, p)]),
+        forward_derivative=ca.Function("forward_derivative", [q, qd, a, p], derivative),
     )
+
+
+def forward_tangents(q, qd, tau, p, dq, dqd, dtau):
+    """``(q̈, dq̈)``: the forward dynamics (the same operations as
+    ``chain_functions().forward``) and its derivative along the columns of ``(dq, dq̇, dτ)``
+    (each 3 × k, SX), from :attr:`ChainFunctions.forward_derivative`: one small Jacobian
+    of the closed form per evaluation and a 3 × 3 solve per direction, where CasADi's
+    forward mode through the solve costs several times as many operations per direction."""
+    cf = chain_functions()
+    qdd = cf.forward(q, qd, tau, p)
+    M, K_q, K_qd = cf.forward_derivative(q, qd, qdd, p)
+    rhs = dtau - K_q @ dq - K_qd @ dqd
+    return qdd, ca.horzcat(*[solve3(M, rhs[:, k]) for k in range(rhs.shape[1])])
 
 
 class Chain:

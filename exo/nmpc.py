@@ -165,6 +165,24 @@ class GaussNewtonSolver:
                            iterations=int(res["iterations"][0]), solve_time=dt,
                            cost=float(res["cost"][0]), z=z.copy())
 
+    def resolve(self, step: np.ndarray, z0: np.ndarray) -> SolveResult:
+        """One solve from a recorded step buffer (:data:`exo.layout.NMPC_STEP`: the state,
+        T_R before, T_int, T_int,d, the prediction's torque with any estimate already
+        added, ...) and warm start ``z0``, the estimate left as it is: how the tests and
+        the bench re-solve the states a run visited."""
+        self._step[:] = step
+        self._z[:] = z0
+        t0 = time.perf_counter()
+        if self.compiled:
+            self._solve_only(*self._ptrs[:4])
+        else:
+            self._solve_python()
+        res = self._res
+        return SolveResult(u=res["u0"].copy(), status=int(res["status"][0]),
+                           iterations=int(res["iterations"][0]),
+                           solve_time=time.perf_counter() - t0, cost=float(res["cost"][0]),
+                           z=self._z.copy())
+
     def _update_estimate(self, follows: bool, applied) -> None:
         """The disturbance estimate's update from the measured state (as the solve would
         do it), and ``tpred`` = T_int + d̂; T_int alone without an observer."""

@@ -1,5 +1,7 @@
 """The NMPC expert against an independent solver (IPOPT) and its own constraints."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -7,6 +9,7 @@ import exo.kernels as kernels_mod
 from exo.config import load_config
 from exo.controllers import NmpcController
 from exo.kernels import load_kernels
+from exo.layout import NMPC_STEP
 from exo.model import slender_robot, winter_human
 from exo.nmpc import GaussNewtonSolver, IpoptSolver
 from exo.nmpc_problem import NmpcProblem
@@ -88,3 +91,109 @@ def test_without_a_compiler_the_solver_runs_interpreted_with_a_warning(monkeypat
     res = GaussNewtonSolver(problem, k).solve(np.r_[np.radians([80, 40, -50]), 0, 0, 0],
                                               np.zeros(3), np.full(3, 10.0), np.full(3, 12.0))
     assert res.success
+
+
+STATES = Path(__file__).parent / "data" / "nmpc_states.npz"
+
+
+def _recorded_solvers(cfg, kernels, d):
+    """One solver per recorded (control step, body), with the robot its run had."""
+    solvers = {}
+    for h, (mass, height) in zip(d["h"], d["body"], strict=True):
+        key = (float(h), float(mass), float(height))
+        if key not in solvers:
+            case = make_case(cfg, mass=mass, height=height, cycle_time=1.25, trajectory=3,
+                             control_step=h)
+            solvers[key] = GaussNewtonSolver(NmpcProblem.from_config(cfg, case.robot, h), kernels)
+    return [solvers[(float(h), float(m), float(ht))] for h, (m, ht) in zip(d["h"], d["body"], strict=True)]
+
+
+def test_the_solver_gives_the_recorded_solutions(paper_cfg, kernels):
+    """Every solve of four closed-loop runs (tests/make_nmpc_fixture.py: the unseen case
+    and three hard ones at 2, 4 and 8 ms with up to 3× the disturbance and 6° offsets),
+    recorded with the solver whose Jacobian was CasADi's forward mode through the whole
+    prediction, re-solved from the same step buffer and warm start: the first move within
+    1e-9 N·m (the bound a faster solver is held to; the Jacobians differ in their last
+    bits only, and the solve stops at steps below tol = 1e-10, so what is left is
+    rounding: 2e-13 N·m measured), in as many iterations on average."""
+    d = np.load(STATES)
+    active = np.any(np.isclose(np.abs(d["z"]), paper_cfg.nmpc.du_max, rtol=0, atol=1e-9), axis=1)
+    assert len(d["u0"]) > 1000 and active.sum() > 300  # the move bound acts on many of them
+    diff, iters = [], []
+    for i, solver in enumerate(_recorded_solvers(paper_cfg, kernels, d)):
+        res = solver.resolve(d["step"][i], d["z0"][i])
+        assert res.success, (i, res.status_name)
+        diff.append(np.max(np.abs(res.u - d["u0"][i])))
+        iters.append(res.iterations)
+    assert max(diff) <= 1e-9, (int(np.argmax(diff)), max(diff))
+    assert abs(np.mean(iters) - np.mean(d["iterations"])) < 0.02 * np.mean(d["iterations"])
+
+
+def test_recorded_states_against_ipopt(paper_cfg, kernels):
+    """Bound-active and interior states of the recorded runs: the first move within
+    1e-6 N·m of IPOPT's (tol 1e-12), as for the sampled states above."""
+    d = np.load(STATES)
+    solvers = _recorded_solvers(paper_cfg, kernels, d)
+    active = np.any(np.isclose(np.abs(d["z"]), paper_cfg.nmpc.du_max, rtol=0, atol=1e-9), axis=1)
+    picks = [*np.flatnonzero(active)[::60][:8], *np.flatnonzero(~active)[::200][:8]]
+    for i in picks:
+        gn = solvers[i]
+        step = NMPC_STEP.views(d["step"][i])
+        res = gn.resolve(d["step"][i], d["z0"][i])
+        ip = IpoptSolver(gn.problem).solve(step["x0"], step["uprev"], step["tint"], step["tintd"],
+                                           step["tpred"] - step["tint"], ta=step["ta"])
+        np.testing.assert_allclose(res.u, ip.u, atol=1e-6)
+
+
+def test_residual_and_jacobians_against_casadi_forward_mode():
+    """The residual is the prediction's to the last bit (the same operations), and the
+    Jacobians by forward sensitivity through the RK4 (the NMPC's ∂r/∂z and the observer's
+    G = ∂x_pred/∂d) equal CasADi's forward mode through the whole expression to rounding
+    (1e-13 of the largest entry: two orders of evaluation of the same derivative), with
+    and without a torque lag, and a central difference to its truncation (1e-6)."""
+    import casadi as ca
+
+    from exo.nmpc_problem import (
+        build_nmpc_observer,
+        build_nmpc_residual,
+        nmpc_syms,
+        predict_expr,
+        residual_expr,
+    )
+
+    args = nmpc_syms(3)
+    r = residual_expr(*args, M=3, P=3)
+    ad = ca.Function("ad", list(args), [r, ca.jacobian(r, args[0])])
+    rj = build_nmpc_residual(3, 3)
+    rng = np.random.default_rng(5)
+    pr = slender_robot((2.0, 3.0, 4.0), (0.42, 0.45, 0.5), (0.5, 0.5, 0.5)).vector()
+    for trial in range(6):
+        lag = np.zeros(6) if trial < 3 else rng.uniform(0.0, 0.6, 6)
+        a = [rng.uniform(-5, 5, 9), np.r_[np.radians([75, 70, -90]) + rng.normal(0, 0.3, 3),
+                                          rng.normal(0, 1, 3)],
+             rng.normal(0, 40, 3), rng.normal(0, 30, 3), rng.normal(0, 1, 6), 0.002 * (1 + trial % 4),
+             pr, np.sqrt(1e5 * np.array([1, 1, 1, .05, .05, .05])), 0.01, rng.normal(0, 20, 3), lag]
+        r0, J0 = (np.array(v) for v in ad(*a))
+        r1, J1 = (np.array(v) for v in rj(*a))
+        np.testing.assert_array_equal(r1, r0)
+        assert np.max(np.abs(J1 - J0)) <= 1e-13 * np.max(np.abs(J0))
+        fd = np.zeros_like(J1)
+        for k in range(9):
+            e = np.zeros(9)
+            e[k] = 1e-5
+            fd[:, k] = (np.array(rj(a[0] + e, *a[1:])[0]) - np.array(rj(a[0] - e, *a[1:])[0])).ravel() / 2e-5
+        assert np.max(np.abs(fd - J1)) <= 1e-6 * np.max(np.abs(J1))
+
+    # the observer's G against CasADi's forward mode through its RK4 step
+    xp, dh = ca.SX.sym("xp", 6), ca.SX.sym("dh", 3)
+    up, tp, h, p = ca.SX.sym("up", 3), ca.SX.sym("tp", 3), ca.SX.sym("h"), ca.SX.sym("p", 12)
+    xpred = predict_expr(dh, xp, up + tp, ca.DM.zeros(3), h, p, M=1, P=1)[0]
+    G_ad = ca.Function("g", [xp, up, tp, dh, h, p], [xpred, ca.jacobian(xpred, dh)])
+    ob = build_nmpc_observer()
+    for _ in range(4):
+        x = np.r_[np.radians([75, 70, -90]) + rng.normal(0, 0.3, 3), rng.normal(0, 1, 3)]
+        u, t, d = rng.normal(0, 40, 3), rng.normal(0, 30, 3), rng.normal(0, 5, 3)
+        xp_ad, g_ad = (np.array(v) for v in G_ad(x, u, t, d, 0.004, pr))
+        _, xp_ob, g_ob = (np.array(v) for v in ob(x, u, t, d, x, 0.004, pr, 0.1, np.ones(6), np.ones(3)))
+        np.testing.assert_array_equal(xp_ob, xp_ad)
+        assert np.max(np.abs(g_ob - g_ad)) <= 1e-13 * np.max(np.abs(g_ad))
