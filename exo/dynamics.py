@@ -55,12 +55,11 @@ def desired_interaction_torque(theta_r, ph):
 def brain_torque(xh, ref, tfelt, ph, brain):
     """Human 'brain': ``T_H = M_h (θ̈_ref + K_d ė + K_p e) + C_h θ̇_h + G_h + T̂_int``."""
     q, qd = xh[0:3], xh[3:6]
-    cf = chain_functions()
-    M, C, G = cf.M(q, ph), cf.C(q, qd, ph), cf.G(q, ph)
     e = ref[0:3] - q
     ed = ref[3:6] - qd
     v = ref[6:9] + brain[3:6] * ed + brain[0:3] * e
-    return M @ v + C @ qd + G + tfelt
+    # the inverse dynamics in the forward's closed form: the plant's CSE shares their terms
+    return chain_functions().inverse(q, qd, v, ph) + tfelt
 
 
 def _forward(x, tau, p):

@@ -106,15 +106,18 @@ def potential_energy(q, p):
 class ChainFunctions:
     """CasADi functions of one chain, all taking the parameter vector ``p`` last.
 
-    ``M(q, p)``, ``C(q, qd, p)``, ``G(q, p)``, ``forward(q, qd, tau, p) -> qdd``,
-    ``energy(q, qd, p) -> (T, V)`` and ``forward_derivative(q, qd, a, p) -> (M, K_q, K_qd)``:
-    the pieces of the forward dynamics' derivative (:func:`forward_tangents`).
+    ``M(q, p)``, ``C(q, qd, p)``, ``G(q, p)`` (the Lagrangian's, :func:`chain_expressions`),
+    ``energy(q, qd, p) -> (T, V)``; and in the closed form of :func:`planar_terms`, which
+    every loop uses: ``forward(q, qd, tau, p) -> qdd``, ``inverse(q, qd, qdd, p) -> tau``
+    and ``forward_derivative(q, qd, a, p) -> (M_φ, K_q, K_qd)``, the pieces of the forward
+    dynamics' derivative (:func:`forward_tangents`).
     """
 
     M: ca.Function
     C: ca.Function
     G: ca.Function
     forward: ca.Function
+    inverse: ca.Function
     energy: ca.Function
     forward_derivative: ca.Function
 
@@ -160,27 +163,89 @@ def solve3(A, b):
                       c02 * b[0] + c12 * b[1] + c22 * b[2]) / det
 
 
+def planar_terms(q, qd, p):
+    """The equations of motion in the absolute link angles ``φ = S q`` (``S`` lower
+    triangular ones: ``φ_a = θ_1 + … + θ_a``), the closed form of a planar chain:
+
+    .. math:: Σ_b D_{ab} \\cos(φ_a − φ_b)\\,\\ddot φ_b + Σ_b D_{ab} \\sin(φ_a − φ_b)\\,\\dot φ_b^2
+              + g E_a \\cos φ_a = Q_a,
+
+    with ``E_a = m_a Lc_a + L_a Σ_{i>a} m_i``, ``D_aa = I_a + m_a Lc_a² + L_a² Σ_{i>a} m_i``,
+    ``D_ab = L_a E_b`` for ``a < b`` (symmetric) and the joint torques entering as
+    ``Q = S⁻ᵀ τ`` (``Q_a = τ_a − τ_{a+1}``).  Returns ``(M_φ, c_φ, g_φ)``; the joint-space
+    terms are ``M = Sᵀ M_φ S``, ``C q̇ = Sᵀ c_φ``, ``G = Sᵀ g_φ`` (the tests hold them to the
+    Lagrangian's).  The angle differences are the joint angles themselves (``φ_2 − φ_1 =
+    θ_2``, …), so a forward evaluation costs about a quarter of the operations of the
+    Lagrangian's symbolic form."""
+    m, L, Lc, inertia = _split(p)
+    above = (m[1] + m[2], m[2], 0)  # mass beyond each link's far joint
+    E = [m[a] * Lc[a] + L[a] * above[a] for a in range(3)]
+    D = [[None] * 3 for _ in range(3)]
+    for a in range(3):
+        D[a][a] = inertia[a] + m[a] * Lc[a] ** 2 + L[a] ** 2 * above[a]
+        for b in range(a + 1, 3):
+            D[a][b] = D[b][a] = L[a] * E[b]
+    diff = {(0, 1): -q[1], (1, 2): -q[2], (0, 2): -(q[1] + q[2])}  # φ_a − φ_b, a < b
+    cos = {k: ca.cos(v) for k, v in diff.items()}
+    sin = {k: ca.sin(v) for k, v in diff.items()}
+    phi = (q[0], q[0] + q[1], q[0] + q[1] + q[2])
+    dphi = (qd[0], qd[0] + qd[1], qd[0] + qd[1] + qd[2])
+    sq = [v * v for v in dphi]
+    Mphi = ca.SX(3, 3)
+    c = []
+    for a in range(3):
+        Mphi[a, a] = D[a][a]
+        terms = []
+        for b in range(3):
+            if b == a:
+                continue
+            k, sign = ((a, b), 1) if a < b else ((b, a), -1)  # sin is odd, cos even
+            Mphi[a, b] = D[a][b] * cos[k]
+            terms.append(sign * D[a][b] * sin[k] * sq[b])
+        c.append(terms[0] + terms[1])
+    g = ca.vertcat(*[GRAVITY * E[a] * ca.cos(phi[a]) for a in range(3)])
+    return Mphi, ca.vertcat(*c), g
+
+
+def _joint_to_link(v):
+    """``S v``: relative joint rates to absolute link rates (cumulative sums; rows of a
+    3 × k ``v``)."""
+    return ca.vertcat(v[0, :], v[0, :] + v[1, :], v[0, :] + v[1, :] + v[2, :])
+
+
+def _link_to_joint_torque(Q):
+    """``Sᵀ Q``: link-space generalised forces to joint torques (rows of a 3 × k ``Q``)."""
+    return ca.vertcat(Q[0, :] + Q[1, :] + Q[2, :], Q[1, :] + Q[2, :], Q[2, :])
+
+
+def _joint_torque_to_link(tau):
+    """``S⁻ᵀ τ``: joint torques as link-space generalised forces (rows of a 3 × k
+    ``tau``)."""
+    return ca.vertcat(tau[0, :] - tau[1, :], tau[1, :] - tau[2, :], tau[2, :])
+
+
 @cache
 def chain_functions() -> ChainFunctions:
     """Build (once per process) the chain's CasADi functions."""
     q, qd, tau = ca.SX.sym("q", 3), ca.SX.sym("qd", 3), ca.SX.sym("tau", 3)
+    a = ca.SX.sym("a", 3)
     p = ca.SX.sym("p", N_PARAMS)
     M, C, G = chain_expressions(q, qd, p)
-    # Coriolis vector C q̇ = Ṁ q̇ − ½ ∂(q̇ᵀ M q̇)/∂q: the same value as the Christoffel
-    # matrix times q̇ (tests check it), in far fewer operations.
-    coriolis = ca.jacobian(M @ qd, q) @ qd - 0.5 * ca.gradient(qd.T @ M @ qd, q)
-    qdd = ca.cse(solve3(M, tau - coriolis - G))
+    Mphi, c, g = planar_terms(q, qd, p)
+    phidd = solve3(Mphi, _joint_torque_to_link(tau) - c - g)
+    qdd = ca.cse(ca.vertcat(phidd[0], phidd[1] - phidd[0], phidd[2] - phidd[1]))
     kinetic = 0.5 * qd.T @ M @ qd
-    # qdd solves M(q) a + h(q, q̇) = τ with h = C q̇ + G, so (implicit function theorem)
-    # d qdd = M⁻¹ (dτ − K_q dq − K_qd dq̇) with K_q = ∂(M a + h)/∂q and K_qd = ∂h/∂q̇ at a = qdd
-    a = ca.SX.sym("a", 3)
-    h = coriolis + G
-    derivative = ca.cse([M, ca.jacobian(M @ a + h, q), ca.jacobian(h, qd)])
+    # φ̈ solves M_φ(q) φ̈ + c_φ(q, q̇) + g_φ(q) = S⁻ᵀ τ, so (implicit function theorem)
+    # dφ̈ = M_φ⁻¹ (S⁻ᵀ dτ − K_q dq − K_qd dq̇), K_q = ∂(M_φ S a + c_φ + g_φ)/∂q and
+    # K_qd = ∂c_φ/∂q̇ at a = q̈, and dq̈ = S⁻¹ dφ̈
+    resid = Mphi @ _joint_to_link(a) + c + g
+    derivative = ca.cse([Mphi, ca.jacobian(resid, q), ca.jacobian(c, qd)])
     return ChainFunctions(
         M=ca.Function("M", [q, p], [M]),
         C=ca.Function("C", [q, qd, p], [C]),
         G=ca.Function("G", [q, p], [G]),
         forward=ca.Function("forward", [q, qd, tau, p], [qdd]),
+        inverse=ca.Function("inverse", [q, qd, a, p], [ca.cse(_link_to_joint_torque(resid))]),
         energy=ca.Function("energy", [q, qd, p], [kinetic, potential_energy(q, p)]),
         forward_derivative=ca.Function("forward_derivative", [q, qd, a, p], derivative),
     )
@@ -194,9 +259,13 @@ def forward_tangents(q, qd, tau, p, dq, dqd, dtau):
     forward mode through the solve costs several times as many operations per direction."""
     cf = chain_functions()
     qdd = cf.forward(q, qd, tau, p)
-    M, K_q, K_qd = cf.forward_derivative(q, qd, qdd, p)
-    rhs = dtau - K_q @ dq - K_qd @ dqd
-    return qdd, ca.horzcat(*[solve3(M, rhs[:, k]) for k in range(rhs.shape[1])])
+    Mphi, K_q, K_qd = cf.forward_derivative(q, qd, qdd, p)
+    rhs = _joint_torque_to_link(dtau) - K_q @ dq - K_qd @ dqd
+    cols = []
+    for k in range(rhs.shape[1]):
+        dphidd = solve3(Mphi, rhs[:, k])
+        cols.append(ca.vertcat(dphidd[0], dphidd[1] - dphidd[0], dphidd[2] - dphidd[1]))
+    return qdd, ca.horzcat(*cols)
 
 
 class Chain:

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from exo.model import GRAVITY, Chain, slender_robot, winter_human
+from exo.model import GRAVITY, Chain, chain_functions, slender_robot, winter_human
 
 RNG = np.random.default_rng(7)
 
@@ -141,3 +141,14 @@ def test_standing_has_zero_gravity_torque_and_deep_squat_sign():
     np.testing.assert_allclose(G_h + (-chain.G(q)), 0, atol=1e-12)
     T_H = G_h - chain.G(q + np.radians(3.0))
     assert np.all(np.abs(T_H[1:]) < 0.5 * np.abs(G_h[1:]))
+
+
+def test_inverse_dynamics_is_the_lagrangians():
+    """``inverse`` (the closed form the human's brain uses) is M q̈ + C q̇ + G with the
+    Lagrangian's Christoffel C, to rounding (1e-9 N·m on torques up to ~10³)."""
+    p = winter_human(95, 1.95)
+    chain, inv = Chain(p), chain_functions().inverse
+    for q, qd, qdd in _states():
+        expect = chain.M(q) @ qdd + chain.C(q, qd) @ qd + chain.G(q)
+        got = np.array(inv(q, qd, qdd, p.vector())).ravel()
+        np.testing.assert_allclose(got, expect, rtol=1e-10, atol=1e-9)
