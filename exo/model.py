@@ -176,7 +176,7 @@ def planar_terms(q, qd, p):
     terms are ``M = Sᵀ M_φ S``, ``C q̇ = Sᵀ c_φ``, ``G = Sᵀ g_φ`` (the tests hold them to the
     Lagrangian's).  The angle differences are the joint angles themselves (``φ_2 − φ_1 =
     θ_2``, …), so a forward evaluation costs about a quarter of the operations of the
-    Lagrangian's symbolic form."""
+    Lagrangian's symbolic form, and three sines and cosines."""
     m, L, Lc, inertia = _split(p)
     above = (m[1] + m[2], m[2], 0)  # mass beyond each link's far joint
     E = [m[a] * Lc[a] + L[a] * above[a] for a in range(3)]
@@ -185,10 +185,15 @@ def planar_terms(q, qd, p):
         D[a][a] = inertia[a] + m[a] * Lc[a] ** 2 + L[a] ** 2 * above[a]
         for b in range(a + 1, 3):
             D[a][b] = D[b][a] = L[a] * E[b]
-    diff = {(0, 1): -q[1], (1, 2): -q[2], (0, 2): -(q[1] + q[2])}  # φ_a − φ_b, a < b
-    cos = {k: ca.cos(v) for k, v in diff.items()}
-    sin = {k: ca.sin(v) for k, v in diff.items()}
-    phi = (q[0], q[0] + q[1], q[0] + q[1] + q[2])
+    # three sines and cosines of the joint angles, the rest by the angle-sum identities
+    # (the trigonometric calls were most of an evaluation's time)
+    sj = [ca.sin(q[i]) for i in range(3)]
+    cj = [ca.cos(q[i]) for i in range(3)]
+    s23, c23 = sj[1] * cj[2] + cj[1] * sj[2], cj[1] * cj[2] - sj[1] * sj[2]
+    cos = {(0, 1): cj[1], (1, 2): cj[2], (0, 2): c23}  # cos(φ_a − φ_b), a < b
+    sin = {(0, 1): -sj[1], (1, 2): -sj[2], (0, 2): -s23}  # sin(φ_a − φ_b) = −sin(θ…)
+    s12, c12 = sj[0] * cj[1] + cj[0] * sj[1], cj[0] * cj[1] - sj[0] * sj[1]
+    cos_phi = (cj[0], c12, c12 * cj[2] - s12 * sj[2])
     dphi = (qd[0], qd[0] + qd[1], qd[0] + qd[1] + qd[2])
     sq = [v * v for v in dphi]
     Mphi = ca.SX(3, 3)
@@ -203,7 +208,7 @@ def planar_terms(q, qd, p):
             Mphi[a, b] = D[a][b] * cos[k]
             terms.append(sign * D[a][b] * sin[k] * sq[b])
         c.append(terms[0] + terms[1])
-    g = ca.vertcat(*[GRAVITY * E[a] * ca.cos(phi[a]) for a in range(3)])
+    g = ca.vertcat(*[GRAVITY * E[a] * cos_phi[a] for a in range(3)])
     return Mphi, ca.vertcat(*c), g
 
 
