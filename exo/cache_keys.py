@@ -46,6 +46,14 @@ WORLD_DRAWS = 2
 """How a world is drawn from its seed (exo.world.draw_world); in the key of every stage
 that reads a world, so a change of the scheme never reuses rollouts drawn by another."""
 
+NUMERICS = 2
+"""How the plant and the NMPC compute: 1, the Lagrangian's symbolic dynamics and CasADi's
+forward mode through the NMPC's whole prediction; 2, the planar chain's closed form
+(exo.model.planar_terms) and forward sensitivities through the RK4.  The two differ in the
+last bits of every evaluation, which a closed loop grows, so it is in the key of every
+stage that simulates (every one that reads ``simulation``): no series computed one way is
+reused for the other."""
+
 
 def stage_config(cfg: ExoConfig, reads: tuple[str, ...],
                  ignores: tuple[str, ...] = ()) -> dict[str, Any]:
@@ -60,6 +68,8 @@ def stage_config(cfg: ExoConfig, reads: tuple[str, ...],
             continue
         if path == "world":
             out["world_draws"] = WORLD_DRAWS
+        if path == "simulation":
+            out["numerics"] = NUMERICS
         parts = path.split(".")
         src, dst = full, out
         for p in parts[:-1]:

@@ -75,9 +75,11 @@ def test_an_empty_world_is_the_ideal_one_to_rounding(paper_cfg):
         assert np.allclose(world[key], ideal[key], atol=1e-5, rtol=0), key
 
 
-PAPER_GEN_DATA_KEY = "73cce2136268b806"
-"""configs/paper.yaml's gen-data key before the world existed (its cached dataset's); a
-change to paper.yaml itself moves it, and then this value with it, on purpose."""
+PAPER_GEN_DATA_KEY = "fbdbcadbe4bc20ff"
+"""configs/paper.yaml's gen-data key (its cached dataset's) since the numerics changed
+(exo.cache_keys.NUMERICS = 2; 73cce2136268b806 before, the same with or without the world
+fields); a change to paper.yaml or to NUMERICS moves it, and then this value with it, on
+purpose."""
 
 
 def test_a_null_world_is_left_out_of_every_key(paper_cfg):
