@@ -145,6 +145,7 @@ def bench(
         loop_bench,
         motion_bench,
         nmpc_bench,
+        speed_goals,
         train_bench,
         world_bench,
     )
@@ -177,6 +178,9 @@ def bench(
                       f"median {figures['motion']['median_s'] * 1e3:.0f} ms, max "
                       f"{figures['motion']['max_s'] * 1e3:.0f} ms over {figures['motion']['repeats']} "
                       "(read, check, convert, filter, spline, segment; goal ≤ 1 s)", highlight=False)
+    from exo.machine import cpu_model
+
+    render.print_speed_goals(speed_goals(figures), cpu_model())
     if json_out:
         json_out.write_text(json.dumps(figures, indent=2))
 

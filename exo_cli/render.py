@@ -168,6 +168,17 @@ def print_gen_bench(g: dict) -> None:
                   f"workers over one")
 
 
+def print_speed_goals(rows: list[tuple[str, str, bool]], cpu: str) -> None:
+    if not rows:
+        return
+    t = Table(title=f"speed goals, this run — {cpu}")
+    for col in ("goal", "measured", "met"):
+        t.add_column(col, justify="right")
+    for goal, measured, met in rows:
+        t.add_row(goal, measured, "yes" if met else "[bold red]no[/]")
+    console.print(t)
+
+
 def print_loop_bench(b: dict) -> None:
     t = Table(title=f"closed loop, µs per control step: unseen case, {b['steps']} steps of "
                     f"{b['plant_calls']} plant calls, medians of {b['repeats']} — {b['cpu']}")

@@ -410,3 +410,40 @@ def motion_bench(cfg: ExoConfig, repeats: int = 5, file: Path | None = None) -> 
     return {"file": path.name if path == MOTION_FILE else "synthetic", "rows": len(table.time),
             "columns": len(table.columns) + 1, "cycles": len(rec.cycles), "repeats": repeats,
             "median_s": float(np.median(times)), "max_s": float(np.max(times))}
+
+
+SPEED_GOALS = {"nmpc_step_us": 30.0, "pi_over_nmpc_us": 2.0, "pi_alone_us": 2.0,
+               "gen_data_samples_per_s": 40_000.0}
+"""The speed goals the figures are held to (docs/loop.md): the NMPC's closed-loop step,
+what NMPC + PI may cost beyond the NMPC, the PI alone, gen-data on two cores; and NMPC-DNN
+no dearer than the hybrid."""
+
+
+def speed_goals(figures: dict) -> list[tuple[str, str, bool]]:
+    """``(goal, measured, met)`` for each goal the figures of this run can judge (the
+    compiled loop's medians of :func:`loop_bench`, :func:`gen_data_bench` with every
+    worker); empty when neither ran."""
+    rows: list[tuple[str, str, bool]] = []
+    loop = figures.get("loop")
+    if loop and loop["kernels"] == "compiled":
+        step = {c: v["compiled"]["step_us"] for c, v in loop["controllers"].items()}
+        g = SPEED_GOALS
+        rows += [
+            (f"NMPC step ≤ {g['nmpc_step_us']:.0f} µs", f"{step['nmpc']:.1f} µs",
+             step["nmpc"] <= g["nmpc_step_us"]),
+            (f"NMPC + PI ≤ NMPC + {g['pi_over_nmpc_us']:.0f} µs",
+             f"{step['nmpc+pi']:.1f} µs (NMPC {step['nmpc']:.1f})",
+             step["nmpc+pi"] <= step["nmpc"] + g["pi_over_nmpc_us"]),
+            (f"PI alone ≤ {g['pi_alone_us']:.0f} µs", f"{step['pi']:.2f} µs",
+             step["pi"] <= g["pi_alone_us"]),
+            ("NMPC-DNN ≤ hybrid", f"{step['nmpc-dnn']:.2f} µs (hybrid {step['hybrid']:.2f})",
+             step["nmpc-dnn"] <= step["hybrid"]),
+        ]
+    gen = figures.get("gen_data")
+    if gen:
+        r = gen["all_workers"]
+        goal = SPEED_GOALS["gen_data_samples_per_s"]
+        rows.append((f"gen-data ≥ {goal:,.0f} samples/s ({r['workers']} workers)",
+                     f"{r['samples_per_s']:,.0f} samples/s, {gen['scaling']:.2f}× one worker",
+                     r["samples_per_s"] >= goal))
+    return rows

@@ -244,3 +244,19 @@ def test_the_reference_table_in_c_is_numpys(paper_cfg, kernels, control_step, cy
     fast, ref = _reference_table(case, kernels), _reference_table(case)
     assert fast.shape == ref.shape == (case.n_steps, case.plant_calls, 9 * (2 * case.substeps + 1))
     np.testing.assert_array_equal(fast, ref)
+
+
+def test_the_bench_judges_each_speed_goal_from_its_own_figures():
+    """The goals table of ``exo bench`` reads the compiled loop's medians and gen-data's
+    all-worker rate: each goal flips exactly where its bound is crossed."""
+    from stages.bench import speed_goals
+
+    def figures(nmpc, nmpc_pi, pi, dnn, hybrid, rate):
+        steps = {"nmpc": nmpc, "nmpc+pi": nmpc_pi, "pi": pi, "nmpc-dnn": dnn, "hybrid": hybrid}
+        return {"loop": {"kernels": "compiled",
+                         "controllers": {c: {"compiled": {"step_us": v}} for c, v in steps.items()}},
+                "gen_data": {"all_workers": {"samples_per_s": rate, "workers": 2}, "scaling": 1.9}}
+
+    assert [met for *_, met in speed_goals(figures(30.0, 32.0, 2.0, 2.0, 2.0, 40_000))] == [True] * 5
+    assert [met for *_, met in speed_goals(figures(30.1, 32.2, 2.1, 2.1, 2.0, 39_999))] == [False] * 5
+    assert speed_goals({}) == []
