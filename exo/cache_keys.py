@@ -47,8 +47,9 @@ WORLD_DRAWS = 2
 that reads a world, so a change of the scheme never reuses rollouts drawn by another."""
 
 NUMERICS = 2
-"""How the plant and the NMPC compute: 1, the Lagrangian's symbolic dynamics and CasADi's
-forward mode through the NMPC's whole prediction; 2, the planar chain's closed form
+"""How the plant and the NMPC compute: absent from the keys made before it, the
+Lagrangian's symbolic dynamics and CasADi's forward mode through the NMPC's whole
+prediction; 2, the planar chain's closed form
 (exo.model.planar_terms) and forward sensitivities through the RK4.  The two differ in the
 last bits of every evaluation, which a closed loop grows, so it is in the key of every
 stage that simulates (every one that reads ``simulation``): no series computed one way is

@@ -154,7 +154,7 @@ def rk4_tangents(X, tau, dtau, h, pr):
     ``dtau`` (3 × k): forward sensitivity through the RK4.  The state and its tangents
     travel as one matrix through the same :func:`rk4`, so the first column is computed by
     :func:`predict_expr`'s operations to the last bit, and the dynamics' derivative comes
-    from :func:`exo.model.forward_tangents` (for the NMPC's residual, 2.4× fewer
+    from :func:`exo.model.forward_tangents` (for the NMPC's residual, 1.7× fewer
     operations than CasADi's forward mode through the whole prediction)."""
 
     def f(S):

@@ -413,16 +413,16 @@ def motion_bench(cfg: ExoConfig, repeats: int = 5, file: Path | None = None) -> 
 
 
 SPEED_GOALS = {"nmpc_step_us": 30.0, "pi_over_nmpc_us": 2.0, "pi_alone_us": 2.0,
-               "gen_data_samples_per_s": 40_000.0}
+               "gen_data_samples_per_s_per_worker": 20_000.0}
 """The speed goals the figures are held to (docs/loop.md): the NMPC's closed-loop step,
-what NMPC + PI may cost beyond the NMPC, the PI alone, gen-data on two cores; and NMPC-DNN
-no dearer than the hybrid."""
+what NMPC + PI may cost beyond the NMPC, the PI alone, gen-data per worker (40,000
+samples/s on two cores); and NMPC-DNN no dearer than the hybrid."""
 
 
 def speed_goals(figures: dict) -> list[tuple[str, str, bool]]:
     """``(goal, measured, met)`` for each goal the figures of this run can judge (the
-    compiled loop's medians of :func:`loop_bench`, :func:`gen_data_bench` with every
-    worker); empty when neither ran."""
+    compiled loop's medians of :func:`loop_bench`, :func:`gen_data_bench`'s rate with every
+    worker, per worker); empty when neither ran."""
     rows: list[tuple[str, str, bool]] = []
     loop = figures.get("loop")
     if loop and loop["kernels"] == "compiled":
@@ -442,8 +442,9 @@ def speed_goals(figures: dict) -> list[tuple[str, str, bool]]:
     gen = figures.get("gen_data")
     if gen:
         r = gen["all_workers"]
-        goal = SPEED_GOALS["gen_data_samples_per_s"]
-        rows.append((f"gen-data ≥ {goal:,.0f} samples/s ({r['workers']} workers)",
-                     f"{r['samples_per_s']:,.0f} samples/s, {gen['scaling']:.2f}× one worker",
-                     r["samples_per_s"] >= goal))
+        goal = SPEED_GOALS["gen_data_samples_per_s_per_worker"]
+        per = r["samples_per_s"] / r["workers"]
+        rows.append((f"gen-data ≥ {goal:,.0f} samples/s per worker ({2 * goal:,.0f} on 2 cores)",
+                     f"{r['samples_per_s']:,.0f} samples/s on {r['workers']} workers "
+                     f"({per:,.0f} each), {gen['scaling']:.2f}× one worker", per >= goal))
     return rows

@@ -248,7 +248,7 @@ def test_the_reference_table_in_c_is_numpys(paper_cfg, kernels, control_step, cy
 
 def test_the_bench_judges_each_speed_goal_from_its_own_figures():
     """The goals table of ``exo bench`` reads the compiled loop's medians and gen-data's
-    all-worker rate: each goal flips exactly where its bound is crossed."""
+    all-worker rate per worker: each goal flips exactly where its bound is crossed."""
     from stages.bench import speed_goals
 
     def figures(nmpc, nmpc_pi, pi, dnn, hybrid, rate):
@@ -259,4 +259,8 @@ def test_the_bench_judges_each_speed_goal_from_its_own_figures():
 
     assert [met for *_, met in speed_goals(figures(30.0, 32.0, 2.0, 2.0, 2.0, 40_000))] == [True] * 5
     assert [met for *_, met in speed_goals(figures(30.1, 32.2, 2.1, 2.1, 2.0, 39_999))] == [False] * 5
+    # gen-data is judged per worker: 2 workers at 40,000 samples/s pass, 4 at 40,000 do not
+    many = figures(30.0, 32.0, 2.0, 2.0, 2.0, 40_000)
+    many["gen_data"]["all_workers"]["workers"] = 4
+    assert speed_goals(many)[-1][2] is False
     assert speed_goals({}) == []

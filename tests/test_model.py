@@ -77,8 +77,9 @@ def test_mdot_minus_2c_is_skew_symmetric():
 
 
 def test_forward_dynamics_inverts_the_equation_of_motion():
-    """forward() uses a cheaper Coriolis vector and Cramer's rule; it must equal
-    M⁻¹(τ − C q̇ − G) with the Christoffel C to rounding (1e-9 on accelerations ~10²)."""
+    """forward() is the closed form in absolute link angles (exo.model.planar_terms) with
+    Cramer's rule; it must equal M⁻¹(τ − C q̇ − G) with the Lagrangian's M, G and the
+    Christoffel C to rounding (1e-9 on accelerations ~10²)."""
     chain = Chain(winter_human(60, 1.55))
     for q, qd, tau in _states():
         expect = np.linalg.solve(chain.M(q), tau * 20 - chain.C(q, qd) @ qd - chain.G(q))

@@ -109,13 +109,14 @@ def _recorded_solvers(cfg, kernels, d):
 
 
 def test_the_solver_gives_the_recorded_solutions(paper_cfg, kernels):
-    """Every solve of four closed-loop runs (tests/make_nmpc_fixture.py: the unseen case
-    and three hard ones at 2, 4 and 8 ms with up to 3× the disturbance and 6° offsets),
+    """The solves of four closed-loop runs (tests/make_nmpc_fixture.py: every third of the
+    unseen case's, every one of three hard runs at 2, 4 and 8 ms with up to 3× the
+    disturbance and 6° offsets),
     recorded with the solver whose Jacobian was CasADi's forward mode through the whole
     prediction, re-solved from the same step buffer and warm start: the first move within
     1e-9 N·m (the bound a faster solver is held to; the Jacobians differ in their last
     bits only, and the solve stops at steps below tol = 1e-10, so what is left is
-    rounding: 2e-13 N·m measured), in as many iterations on average."""
+    rounding: 2e-13 to 6e-13 N·m measured), in as many iterations on average."""
     d = np.load(STATES)
     active = np.any(np.isclose(np.abs(d["z"]), paper_cfg.nmpc.du_max, rtol=0, atol=1e-9), axis=1)
     assert len(d["u0"]) > 1000 and active.sum() > 300  # the move bound acts on many of them
@@ -145,7 +146,8 @@ def test_recorded_states_against_ipopt(paper_cfg, kernels):
         np.testing.assert_allclose(res.u, ip.u, atol=1e-6)
 
 
-def test_residual_and_jacobians_against_casadi_forward_mode():
+@pytest.mark.parametrize("P, M", [(3, 3), (5, 2)])  # (5, 2): inputs held past the control horizon
+def test_residual_and_jacobians_against_casadi_forward_mode(P, M):
     """The residual is the prediction's to the last bit (the same operations), and the
     Jacobians by forward sensitivity through the RK4 (the NMPC's ∂r/∂z and the observer's
     G = ∂x_pred/∂d) equal CasADi's forward mode through the whole expression to rounding
@@ -161,15 +163,15 @@ def test_residual_and_jacobians_against_casadi_forward_mode():
         residual_expr,
     )
 
-    args = nmpc_syms(3)
-    r = residual_expr(*args, M=3, P=3)
+    args = nmpc_syms(M)
+    r = residual_expr(*args, M=M, P=P)
     ad = ca.Function("ad", list(args), [r, ca.jacobian(r, args[0])])
-    rj = build_nmpc_residual(3, 3)
+    rj = build_nmpc_residual(P, M)
     rng = np.random.default_rng(5)
     pr = slender_robot((2.0, 3.0, 4.0), (0.42, 0.45, 0.5), (0.5, 0.5, 0.5)).vector()
     for trial in range(6):
         lag = np.zeros(6) if trial < 3 else rng.uniform(0.0, 0.6, 6)
-        a = [rng.uniform(-5, 5, 9), np.r_[np.radians([75, 70, -90]) + rng.normal(0, 0.3, 3),
+        a = [rng.uniform(-5, 5, 3 * M), np.r_[np.radians([75, 70, -90]) + rng.normal(0, 0.3, 3),
                                           rng.normal(0, 1, 3)],
              rng.normal(0, 40, 3), rng.normal(0, 30, 3), rng.normal(0, 1, 6), 0.002 * (1 + trial % 4),
              pr, np.sqrt(1e5 * np.array([1, 1, 1, .05, .05, .05])), 0.01, rng.normal(0, 20, 3), lag]
@@ -178,8 +180,8 @@ def test_residual_and_jacobians_against_casadi_forward_mode():
         np.testing.assert_array_equal(r1, r0)
         assert np.max(np.abs(J1 - J0)) <= 1e-13 * np.max(np.abs(J0))
         fd = np.zeros_like(J1)
-        for k in range(9):
-            e = np.zeros(9)
+        for k in range(3 * M):
+            e = np.zeros(3 * M)
             e[k] = 1e-5
             fd[:, k] = (np.array(rj(a[0] + e, *a[1:])[0]) - np.array(rj(a[0] - e, *a[1:])[0])).ravel() / 2e-5
         assert np.max(np.abs(fd - J1)) <= 1e-6 * np.max(np.abs(J1))
