@@ -47,6 +47,8 @@ def test_every_registered_stage_reads_fields_the_config_has(spec, smoke_cfg):
             heads.discard(head)
     if _motion_files(part):
         heads.add("motion")
+    if "simulation" in spec.reads:  # the whole section: how the plant and the NMPC compute (NUMERICS)
+        heads.add("numerics")
     assert set(part) == heads
 
 

@@ -87,7 +87,9 @@ def test_two_concurrent_gen_data_runs_one_computes_one_finds_it_cached(root):
     import os
 
     args = [sys.executable, "-m", "exo_cli", "gen-data", "--config", str(SMOKE), "--workers", "1",
-            "--set", "dataset.cycle_times=[1.5,2.0,2.5,3.0]"]  # 48 rollouts: seconds of work
+            "--set", "dataset.cycle_times=[2,3,4,5,6,7,8,9]", "--set", "dataset.control_steps=[0.002]"]
+    # 48 long rollouts at 2 ms: seconds of work for one worker (short ones finish before the
+    # second command starts now that a rollout is compiled)
     env = {**os.environ, "EXO_ARTIFACTS": str(root)}
     first = subprocess.Popen(args, cwd=REPO, env=env, stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True)
