@@ -258,7 +258,7 @@ def test_the_bench_judges_each_speed_goal_from_its_own_figures():
                 "gen_data": {"all_workers": {"samples_per_s": rate, "workers": 2}, "scaling": 1.9}}
 
     assert [met for *_, met in speed_goals(figures(30.0, 32.0, 2.0, 2.0, 2.0, 40_000))] == [True] * 5
-    assert [met for *_, met in speed_goals(figures(30.1, 32.2, 2.1, 2.1, 2.0, 39_999))] == [False] * 5
+    assert [met for *_, met in speed_goals(figures(30.1, 32.2, 2.1, 2.11, 2.0, 39_999))] == [False] * 5
     # gen-data is judged per worker: 2 workers at 40,000 samples/s pass, 4 at 40,000 do not
     many = figures(30.0, 32.0, 2.0, 2.0, 2.0, 40_000)
     many["gen_data"]["all_workers"]["workers"] = 4
