@@ -223,6 +223,11 @@ def _link_to_joint_torque(Q):
     return ca.vertcat(Q[0, :] + Q[1, :] + Q[2, :], Q[1, :] + Q[2, :], Q[2, :])
 
 
+def _link_to_joint(v):
+    """``S⁻¹ v``: absolute link accelerations to relative joint ones (differences)."""
+    return ca.vertcat(v[0, :], v[1, :] - v[0, :], v[2, :] - v[1, :])
+
+
 def _joint_torque_to_link(tau):
     """``S⁻ᵀ τ``: joint torques as link-space generalised forces (rows of a 3 × k
     ``tau``)."""
@@ -238,7 +243,7 @@ def chain_functions() -> ChainFunctions:
     M, C, G = chain_expressions(q, qd, p)
     Mphi, c, g = planar_terms(q, qd, p)
     phidd = solve3(Mphi, _joint_torque_to_link(tau) - c - g)
-    qdd = ca.cse(ca.vertcat(phidd[0], phidd[1] - phidd[0], phidd[2] - phidd[1]))
+    qdd = ca.cse(_link_to_joint(phidd))
     kinetic = 0.5 * qd.T @ M @ qd
     # φ̈ solves M_φ(q) φ̈ + c_φ(q, q̇) + g_φ(q) = S⁻ᵀ τ, so (implicit function theorem)
     # dφ̈ = M_φ⁻¹ (S⁻ᵀ dτ − K_q dq − K_qd dq̇), K_q = ∂(M_φ S a + c_φ + g_φ)/∂q and
@@ -266,11 +271,7 @@ def forward_tangents(q, qd, tau, p, dq, dqd, dtau):
     qdd = cf.forward(q, qd, tau, p)
     Mphi, K_q, K_qd = cf.forward_derivative(q, qd, qdd, p)
     rhs = _joint_torque_to_link(dtau) - K_q @ dq - K_qd @ dqd
-    cols = []
-    for k in range(rhs.shape[1]):
-        dphidd = solve3(Mphi, rhs[:, k])
-        cols.append(ca.vertcat(dphidd[0], dphidd[1] - dphidd[0], dphidd[2] - dphidd[1]))
-    return qdd, ca.horzcat(*cols)
+    return qdd, ca.horzcat(*[_link_to_joint(solve3(Mphi, rhs[:, k])) for k in range(rhs.shape[1])])
 
 
 class Chain:

@@ -159,11 +159,7 @@ class GaussNewtonSolver:
             self._fn(*self._ptrs)
         else:
             self._solve_python()
-        dt = time.perf_counter() - t0
-        res = self._res
-        return SolveResult(u=res["u0"].copy(), status=int(res["status"][0]),
-                           iterations=int(res["iterations"][0]), solve_time=dt,
-                           cost=float(res["cost"][0]), z=z.copy())
+        return self._result(time.perf_counter() - t0)
 
     def resolve(self, step: np.ndarray, z0: np.ndarray) -> SolveResult:
         """One solve from a recorded step buffer (:data:`exo.layout.NMPC_STEP`: the state,
@@ -177,11 +173,13 @@ class GaussNewtonSolver:
             self._solve_only(*self._ptrs[:4])
         else:
             self._solve_python()
+        return self._result(time.perf_counter() - t0)
+
+    def _result(self, solve_time: float) -> SolveResult:
         res = self._res
         return SolveResult(u=res["u0"].copy(), status=int(res["status"][0]),
-                           iterations=int(res["iterations"][0]),
-                           solve_time=time.perf_counter() - t0, cost=float(res["cost"][0]),
-                           z=self._z.copy())
+                           iterations=int(res["iterations"][0]), solve_time=solve_time,
+                           cost=float(res["cost"][0]), z=self._z.copy())
 
     def _update_estimate(self, follows: bool, applied) -> None:
         """The disturbance estimate's update from the measured state (as the solve would
