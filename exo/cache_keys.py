@@ -10,6 +10,7 @@ import hashlib
 import json
 from typing import Any
 
+from exo import registry
 from exo.motion_refs import file_sha256, parse_reference
 from exo.schema import ExoConfig
 
@@ -34,6 +35,7 @@ world is null."""
 
 LEFT_OUT_AT = {"trajectories.family": "over_ankle", "trajectories.standing_com_offset": [0.0, 0.0],
                "simulate.reference": None, "evaluation.recorded": [], "dataset.recorded": [],
+               "evaluation.controllers": None,
                "motion.export_model": "rajagopal"}
 """Fields left out of a key while they hold these values (what every config meant before
 they existed), so the artifacts made before them stay valid."""
@@ -88,6 +90,9 @@ def stage_config(cfg: ExoConfig, reads: tuple[str, ...],
         for p in head:
             node = node.get(p, {})
         node.pop(last, None)
+    for name, model in registry.sections().items():  # a controller's own, at its defaults
+        if name in out and out[name] == model().model_dump(mode="json"):
+            del out[name]
     if out.get("motion") == {}:  # its only field read was at its old value
         del out["motion"]
     if _motion_files(out):  # those the stage reads, after what it ignores

@@ -295,3 +295,8 @@ def prepare(state) -> NativeRun | None:
     if root is None:
         return None
     return NativeRun(state, root, builder)
+
+
+def has_native(ctl) -> bool:
+    """Whether ``ctl`` has a twin in the compiled loop (else it runs in the Python loop)."""
+    return _kind(ctl) is not None

@@ -114,6 +114,14 @@ def check_consistency(cfg: ExoConfig) -> None:
         if sa is not None:
             problems += _sampling_problems(where, sa)
     problems += _certify_problems(cfg)
+    chosen = cfg.evaluation.controllers
+    if chosen is not None:
+        missing = [n for n in ("nmpc", "nmpc-dnn", "hybrid") if n not in chosen]
+        if missing:
+            problems.append(f"evaluation.controllers: must hold {', '.join(missing)} (the "
+                            "report's figures compare them); add a baseline beside them")
+        if len(set(chosen)) != len(chosen):
+            problems.append("evaluation.controllers: a controller is listed twice")
     if cfg.dnn.data == "stream" and cfg.dnn.optimizer != "rprop":
         problems.append("dnn.data: 'stream' needs the full-batch optimizer (dnn.optimizer: "
                         f"rprop), not {cfg.dnn.optimizer!r}")

@@ -32,16 +32,17 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from exo import registry
 from exo.config import ExoConfig, Guard, Hybrid
 from exo.errors import ExoError
 from exo.kernels import InterpretedCall, Kernels, find_compiler, load_kernels
 from exo.layout import HYBRID_OUT, OBS, PI_PAR
-from exo.names import CONTROLLERS, LEARNED
 from exo.network import input_width, observation_index
 from exo.nmpc import GaussNewtonSolver, SolveResult
 from exo.nmpc_problem import NmpcProblem
 from exo.observer import check_detectable
 from exo.policy import CPiLaw, CPolicy, NumpyPolicy, policy_expression, policy_function
+from exo.registry import BuildInputs
 from exo.simulator import Controller, Observation, SimCase, make_case
 from exo.world import ActuatorModel
 
@@ -536,26 +537,50 @@ class GuardedController:
 
 
 
-def make_controller(name: str, cfg: ExoConfig, kernels: Kernels | None,
-                    policy: NumpyPolicy | None = None, input_set: str | None = None) -> Controller:
-    """A fresh controller by name; the learned ones need ``policy`` and its ``input_set``."""
-    lever = tuple(cfg.straps.lever_arm)
-    if name == "nmpc":
-        return NmpcController(cfg, kernels)
-    if name == "nmpc+pi":
-        return PiOnBase(NmpcController(cfg, kernels), cfg.hybrid, lever)
-    if name == "pi":
-        return PiOnBase(None, cfg.hybrid, lever)
-    if name not in LEARNED:
-        raise ValueError(f"unknown controller {name!r}; one of {', '.join(CONTROLLERS)}")
-    if policy is None:
+def build_nmpc(inp: BuildInputs) -> NmpcController:
+    return NmpcController(inp.cfg, inp.kernels)
+
+
+def build_nmpc_pi(inp: BuildInputs) -> PiOnBase:
+    return PiOnBase(NmpcController(inp.cfg, inp.kernels), inp.cfg.hybrid,
+                    tuple(inp.cfg.straps.lever_arm))
+
+
+def build_pi(inp: BuildInputs) -> PiOnBase:
+    return PiOnBase(None, inp.cfg.hybrid, tuple(inp.cfg.straps.lever_arm))
+
+
+def _learned(inp: BuildInputs, name: str) -> NumpyPolicy:
+    if inp.policy is None:
         raise ValueError(f"controller {name!r} needs a trained policy")
-    input_set = input_set or policy.input_set
-    if name == "nmpc-dnn":
-        ctl = DnnController(policy, input_set, rate_limit=cfg.hybrid.rate_limit)
-    else:
-        ctl = HybridController(policy, input_set, cfg.hybrid, lever)
+    return inp.policy
+
+
+def _guarded(inp: BuildInputs, ctl: DnnController | HybridController) -> Controller:
+    """``ctl`` behind the runtime guard when ``guard.enabled``."""
+    cfg = inp.cfg
     if not cfg.guard.enabled:
         return ctl
-    fallback = NmpcController(cfg, kernels) if cfg.guard.fallback == "nmpc" else None
-    return GuardedController(ctl, InputGuard(cfg.guard, policy, ctl.cpolicy), fallback)
+    fallback = NmpcController(cfg, inp.kernels) if cfg.guard.fallback == "nmpc" else None
+    return GuardedController(ctl, InputGuard(cfg.guard, inp.policy, ctl.cpolicy), fallback)
+
+
+def build_dnn(inp: BuildInputs) -> Controller:
+    policy = _learned(inp, "nmpc-dnn")
+    ctl = DnnController(policy, inp.input_set or policy.input_set,
+                        rate_limit=inp.cfg.hybrid.rate_limit)
+    return _guarded(inp, ctl)
+
+
+def build_hybrid(inp: BuildInputs) -> Controller:
+    policy = _learned(inp, "hybrid")
+    ctl = HybridController(policy, inp.input_set or policy.input_set, inp.cfg.hybrid,
+                           tuple(inp.cfg.straps.lever_arm))
+    return _guarded(inp, ctl)
+
+
+def make_controller(name: str, cfg: ExoConfig, kernels: Kernels | None,
+                    policy: NumpyPolicy | None = None, input_set: str | None = None) -> Controller:
+    """A fresh controller by name (any registered one, :mod:`exo.registry`); the learned
+    ones need ``policy`` and its ``input_set``."""
+    return registry.spec(name).builder()(BuildInputs(cfg, kernels, policy, input_set))

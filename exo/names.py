@@ -1,19 +1,23 @@
 """The names the schema, the stages and the report share, each listed once.
 
-A low-level module (no imports beyond the standard library): the config schema derives
-its allowed values from these (``Literal[CONTROLLERS]``), the controllers, the network and
-the stages use the same tuples, so a new controller or input set is added in one place.
+The controllers' names, which of them are learned and how tables name them come from the
+registry (:mod:`exo.registry`: one module of :mod:`exo.control` per controller); the
+networks' input sets are listed here.  The schema derives its allowed values from these
+(``Literal[CONTROLLERS]``).
 """
 
 from __future__ import annotations
 
-CONTROLLERS = ("nmpc", "nmpc+pi", "pi", "nmpc-dnn", "hybrid")
-"""Every controller ``exo evaluate`` can run, by name (the human alone is ``none``)."""
-LEARNED = ("nmpc-dnn", "hybrid")
+from exo import registry
+
+CONTROLLERS: tuple[str, ...] = registry.names()
+"""Every registered controller, by name (the human alone is ``none``)."""
+EVALUATED: tuple[str, ...] = registry.names(evaluated=True)
+"""The controllers ``exo evaluate`` runs by default: the paper's and the PI baselines."""
+LEARNED: tuple[str, ...] = registry.names(learned=True)
 """The controllers that need a trained network."""
-CONTROLLER_LABELS = {"nmpc": "NMPC", "nmpc+pi": "NMPC + PI", "pi": "PI alone",
-                     "nmpc-dnn": "NMPC-DNN", "hybrid": "Hybrid NMPC-DNN-PI",
-                     "none": "human alone"}
+CONTROLLER_LABELS: dict[str, str] = {
+    **{n: s.label for n, s in registry.controllers().items()}, "none": "human alone"}
 """How tables and figures name each controller (and the human alone, ``none``)."""
 
 _PAPER = ("theta_r", "dtheta_r", "T_int", "T_intd")

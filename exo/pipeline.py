@@ -20,6 +20,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from exo import registry
 from exo.artifacts import check_cached
 from exo.config import SOLVER_MODE, ExoConfig
 from exo.dataset import dataset_hash
@@ -38,8 +39,12 @@ DATA_READS = (*PLANT_READS, "dataset")
 TRAIN_IGNORES = ("dnn.threads", "dnn.chunk_rows", "dnn.checkpoint_every", "dnn.data")
 """``dnn`` fields that change how training runs, not the model it gives."""
 
-EVAL_READS = ("human", "robot", "straps", "nmpc", "hybrid", "disturbance", "simulation",
-              "trajectories", "evaluation", "guard", "world", "motion.export_model")
+CONTROLLER_READS = ("nmpc", "hybrid", "guard", *registry.sections_read())
+"""What the controllers read: the expert, the PI and the guard, and every registered
+controller's own section (:mod:`exo.registry`; left out of a key at its defaults)."""
+
+EVAL_READS = ("human", "robot", "straps", *CONTROLLER_READS, "disturbance", "simulation",
+              "trajectories", "evaluation", "world", "motion.export_model")
 """What the evaluation reads besides the model (``nmpc.solver``: how, not what)."""
 
 ROUND_READS = (*PLANT_READS, "dataset.trajectories", "dataset.control_steps",
@@ -52,7 +57,7 @@ previous model's hash covers how it was trained).  Not ``guard``: the learner al
 unguarded in DAgger (with an NMPC fallback the expert would drive the very states DAgger
 is after)."""
 
-SIMULATE_READS = (*PLANT_READS, "simulate", "hybrid", "guard", "motion.export_model")
+SIMULATE_READS = (*PLANT_READS, "simulate", *CONTROLLER_READS[1:], "motion.export_model")
 
 ROLLOUT_IGNORES = (*SOLVER_MODE, "world.study")
 """What no stage but evaluate's key holds: how the solver runs, and the world study."""
@@ -60,9 +65,10 @@ ROLLOUT_IGNORES = (*SOLVER_MODE, "world.study")
 GEN_DATA = StageSpec("gen-data", DATA_READS, ROLLOUT_IGNORES)
 TRAIN = StageSpec("train", ("dnn",), TRAIN_IGNORES, config_field=None)
 DAGGER_ROUND = StageSpec("dagger-round", ROUND_READS, ROLLOUT_IGNORES)
-NOT_RECORDED = ("evaluation.recorded", "motion.export_model")
+NOT_RECORDED = ("evaluation.recorded", "evaluation.controllers", "motion.export_model")
 """What the stages that read ``evaluation`` for its population alone (DAgger's summary,
-certify) leave out: the recorded squats and the names of the .mot files they never write."""
+certify) leave out: the recorded squats, the controllers of the unseen case and the names
+of the .mot files they never write."""
 
 DAGGER = StageSpec("dagger", (*EVAL_READS, "dagger"), (*ROLLOUT_IGNORES, *NOT_RECORDED))
 EVALUATE = StageSpec("evaluate", EVAL_READS, SOLVER_MODE)

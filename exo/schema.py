@@ -10,21 +10,12 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
+from pydantic import BeforeValidator, Field, create_model
 
-from exo.names import CONTROLLERS, INPUT_SETS, LEARNED
-
-PosFloat = Annotated[float, Field(gt=0)]
-NonNegFloat = Annotated[float, Field(ge=0)]
-Vec3 = tuple[float, float, float]
-PosVec3 = tuple[PosFloat, PosFloat, PosFloat]
-NonNegVec3 = tuple[NonNegFloat, NonNegFloat, NonNegFloat]
-Range = tuple[float, float]
-
-
-class _Strict(BaseModel):
-    # no inf/nan anywhere: a bound of inf or a gain of nan is never what a user meant
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+from exo import registry
+from exo.names import CONTROLLERS, EVALUATED, INPUT_SETS, LEARNED
+from exo.section import NonNegFloat, NonNegVec3, PosFloat, PosVec3, Range, Vec3
+from exo.section import Strict as _Strict
 
 
 class Body(_Strict):
@@ -465,7 +456,8 @@ class Population(_Strict):
     trajectories: list[Annotated[int, Field(ge=0)]] | None = None
     """Trajectory ids; null = every held-out one (n_train..n_train+n_eval−1)."""
     n_cycles: Annotated[int, Field(ge=1, le=20)] = 1
-    controllers: list[ControllerName] = list(CONTROLLERS)
+    controllers: list[ControllerName] = list(EVALUATED)
+    """The controllers evaluated on every cell (the learned ones need a trained model)."""
     error_bounds: tuple[PosFloat, PosFloat, PosFloat] = (0.2, 0.1, 0.1)
     """A run is within bounds when RMS(T_int − T_intd) ≤ this × RMS(T_intd), per joint
     (ankle, knee, hip; SPEC §9)."""
@@ -489,6 +481,10 @@ class Evaluation(_Strict):
     recorded: list[Recorded] = []
     """Recorded squats evaluated for every controller beside the unseen case (report rows
     of their own), at ``control_step`` with ``disturbance``."""
+    controllers: list[ControllerName] | None = None
+    """The controllers run on the unseen case and the recorded squats, in this order; null:
+    every one ``exo evaluate`` runs by default (the paper's and the PI baselines).  Must
+    hold the paper's NMPC, NMPC-DNN and hybrid, which the report's figures compare."""
 
 
 class Certify(_Strict):
@@ -769,7 +765,7 @@ class World(_Strict):
     """Read by ``exo evaluate`` only (no rollout's key holds it)."""
 
 
-class ExoConfig(_Strict):
+class _Config(_Strict):
     """The whole configuration."""
 
     name: str = "unnamed"
@@ -794,3 +790,18 @@ class ExoConfig(_Strict):
     world: World | None = None
     """The plant as it is (sensing, actuation, model error); null: the ideal world, in
     which the plant is exactly the controllers' model (every paper figure)."""
+
+
+def _with_controller_sections(base: type[_Config]) -> type[_Config]:
+    """``base`` with a top-level section for every registered controller that owns one
+    (:mod:`exo.registry`), at that section's defaults when a file leaves it out."""
+    owned = registry.sections()
+    clash = sorted(set(owned) & set(base.model_fields))
+    if clash:
+        raise ValueError(f"a controller's config section clashes with a built-in one: {clash}")
+    return create_model("ExoConfig", __base__=base, __module__=__name__, __doc__=base.__doc__,
+                        **{name: (model, model()) for name, model in owned.items()})
+
+
+ExoConfig = _with_controller_sections(_Config)
+"""The whole configuration: the built-in sections and every registered controller's."""

@@ -13,6 +13,7 @@ from typing import Annotated
 import typer
 
 from exo.errors import ExoError, Hint
+from exo.registry import help_line
 from exo_cli import render
 from exo_cli.errors import user_errors
 from exo_cli.options import (
@@ -41,7 +42,7 @@ from exo_cli.render import console, warn
 def simulate(
     config: ConfigOpt = Path("configs/paper.yaml"),
     controller: Annotated[str | None, typer.Option(metavar="NAME", help=(
-        "nmpc | nmpc+pi | pi | nmpc-dnn | hybrid | none (the human alone); default: "
+        f"{help_line(none=True)} (none: the human alone); default: "
         f"{default_of('simulate.controller')}."))] = None,
     model: ModelOpt = None,
     mass: Annotated[float | None, typer.Option(
@@ -315,7 +316,7 @@ def evaluate(
 def certify(
     config: ConfigOpt = Path("configs/paper.yaml"),
     controller: Annotated[list[str] | None, typer.Option(metavar="NAME", help=(
-        "nmpc | nmpc+pi | pi | nmpc-dnn | hybrid: certify this controller (repeatable; all on "
+        f"{help_line()}: certify this controller (repeatable; all on "
         f"the same draws); default: {default_of('certify.controllers')}."))] = None,
     model: ModelOpt = None,
     epsilon: Annotated[float | None, typer.Option(

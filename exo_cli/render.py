@@ -179,6 +179,11 @@ def print_speed_goals(rows: list[tuple[str, str, bool]], cpu: str) -> None:
     console.print(t)
 
 
+def _engine_cell(per: dict, engine: str, field: str) -> str:
+    """One controller's figure in one engine, "—" where it has no C twin."""
+    return fmt(per[engine][field], 1) if engine in per else "—"
+
+
 def print_loop_bench(b: dict) -> None:
     t = Table(title=f"closed loop, µs per control step: unseen case, {b['steps']} steps of "
                     f"{b['plant_calls']} plant calls, medians of {b['repeats']} — {b['cpu']}")
@@ -190,12 +195,13 @@ def print_loop_bench(b: dict) -> None:
         cols.append("speed-up")
     for col in cols:
         t.add_column(col, justify="right")
-    for name, per in b["controllers"].items():
-        row = [name, *(fmt(per[g]["step_us"], 1) for g in engines),
-               *(fmt(per[g]["loop_us"], 1) for g in engines),
-               *(fmt(per[g]["loop_without_controller_us"], 1) for g in engines)]
+    for name, per in b["controllers"].items():  # "—": no C twin (the Python loop alone)
+        row = [name, *(_engine_cell(per, g, "step_us") for g in engines),
+               *(_engine_cell(per, g, "loop_us") for g in engines),
+               *(_engine_cell(per, g, "loop_without_controller_us") for g in engines)]
         if len(engines) > 1:
-            row.append(f"{per['python']['loop_us'] / per['compiled']['loop_us']:.1f}×")
+            row.append(f"{per['python']['loop_us'] / per['compiled']['loop_us']:.1f}×"
+                       if "compiled" in per else "—")
         t.add_row(*row)
     console.print(t)
     console.print(f"C: the compiled loop (csrc/loop.c), Py: the Python loop (the reference); "

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from exo import compiled_loop
 from exo.artifacts import artifacts_root
 from exo.config import ExoConfig, Guard, apply_overrides, load_config, validate
 from exo.controllers import (
@@ -31,6 +32,7 @@ from exo.kernels import load_kernels
 from exo.layout import OBS
 from exo.machine import cpu_model
 from exo.motion import load_recording, read_table
+from exo.names import CONTROLLERS
 from exo.network import build_mlp, input_width, observation_index
 from exo.nmpc import GaussNewtonSolver, ipopt_replay, loosest_ipopt_tol
 from exo.nmpc_problem import NmpcProblem, build_nmpc_residual
@@ -199,19 +201,21 @@ def loop_bench(cfg: ExoConfig, repeats: int = 5) -> dict:
                      disturbance=e.disturbance, n_cycles=e.n_cycles)
     policy = _bench_policy(cfg, kernels, case)
     bare = cfg.model_copy(update={"guard": Guard()})
-    names = ("nmpc", "nmpc+pi", "pi", "nmpc-dnn", "hybrid")
+    names = CONTROLLERS  # every registered one (exo.registry)
     ctls = {name: make_controller(name, bare, kernels, policy) for name in names}
-    engines = ("compiled", "python") if kernels.mode == "compiled" else ("python",)
-    step: dict = {(c, g): [] for c in names for g in engines}
-    loop: dict = {(c, g): [] for c in names for g in engines}
-    bare_loop: dict = {(c, g): [] for c in names for g in engines}
+    # the compiled loop for those with a C twin (exo.compiled_loop), the Python one for all
+    engines = {name: ("compiled", "python") if kernels.mode == "compiled"
+               and compiled_loop.has_native(ctls[name]) else ("python",) for name in names}
+    step: dict = {(c, g): [] for c in names for g in engines[c]}
+    loop: dict = {(c, g): [] for c in names for g in engines[c]}
+    bare_loop: dict = {(c, g): [] for c in names for g in engines[c]}
     outcome = {}
     alone = []
     for _ in range(repeats):
         r = simulate(case, None, kernels)
         alone.append(r.wall_time / r.n_steps * 1e6)
         for name in names:
-            for g in engines:
+            for g in engines[name]:
                 r = simulate(case, ctls[name], kernels, engine=g)
                 st = r.series["step_time"]
                 step[(name, g)].append(float(np.median(st) * 1e6))
@@ -221,7 +225,7 @@ def loop_bench(cfg: ExoConfig, repeats: int = 5) -> dict:
     med = lambda v: float(np.median(v))  # noqa: E731
     out = {name: {g: {"step_us": med(step[(name, g)]), "loop_us": med(loop[(name, g)]),
                       "loop_without_controller_us": med(bare_loop[(name, g)])}
-                  for g in engines} for name in names}
+                  for g in engines[name]} for name in names}
     return {"cpu": cpu_model(), "kernels": kernels.mode, "repeats": repeats,
             "steps": case.n_steps, "plant_calls": case.plant_calls, "controllers": out,
             "outcomes": outcome, "human_alone_loop_us": med(alone)}
@@ -426,7 +430,8 @@ def speed_goals(figures: dict) -> list[tuple[str, str, bool]]:
     rows: list[tuple[str, str, bool]] = []
     loop = figures.get("loop")
     if loop and loop["kernels"] == "compiled":
-        step = {c: v["compiled"]["step_us"] for c, v in loop["controllers"].items()}
+        step = {c: v["compiled"]["step_us"] for c, v in loop["controllers"].items()
+                if "compiled" in v}
         g = SPEED_GOALS
         rows += [
             (f"NMPC step ≤ {g['nmpc_step_us']:.0f} µs", f"{step['nmpc']:.1f} µs",

@@ -41,7 +41,7 @@ from exo.machine import cpu_model
 from exo.metrics import run_metrics
 from exo.model import JOINTS
 from exo.motion import reference_spec, write_run_mot
-from exo.names import CONTROLLERS
+from exo.names import EVALUATED
 from exo.nmpc import ipopt_replay, loosest_ipopt_tol
 from exo.parallel import Executor
 from exo.pipeline import EVALUATE, evaluate_key
@@ -62,15 +62,22 @@ def preflight(cfg: ExoConfig) -> list[str]:
     return loop_warnings(cfg, conds)
 
 
+def evaluated(cfg: ExoConfig) -> tuple[str, ...]:
+    """The controllers of the unseen case and the recorded squats: ``evaluation.controllers``,
+    or every one evaluated by default (:data:`exo.names.EVALUATED`)."""
+    chosen = cfg.evaluation.controllers
+    return tuple(chosen) if chosen is not None else EVALUATED
+
+
 def _unseen_case(cfg: ExoConfig, policy, input_set: str, kernels, progress: Progress) -> dict:
     ev = cfg.evaluation
     case = make_case(cfg, mass=ev.body.mass, height=ev.body.height, cycle_time=ev.cycle_time,
                      trajectory=ev.trajectory, control_step=ev.control_step,
                      disturbance=ev.disturbance, n_cycles=ev.n_cycles)
-    progress.start("unseen case", len(CONTROLLERS) + 1)
+    progress.start("unseen case", len(evaluated(cfg)) + 1)
     runs = {"none": simulate(case, None, kernels)}
     progress.advance(1)
-    for name in CONTROLLERS:
+    for name in evaluated(cfg):
         runs[name] = simulate(case, make_controller(name, cfg, kernels, policy, input_set),
                               kernels)
         progress.advance(len(runs))
@@ -84,7 +91,7 @@ def _recorded_cases(cfg: ExoConfig, policy, input_set: str, kernels,
     ev = cfg.evaluation
     out = []
     if ev.recorded:
-        progress.start("recorded squats", len(ev.recorded) * (len(CONTROLLERS) + 1))
+        progress.start("recorded squats", len(ev.recorded) * (len(evaluated(cfg)) + 1))
     for e in ev.recorded:
         spec = reference_spec(e)
         case = make_case(cfg, mass=e.body.mass, height=e.body.height, cycle_time=1.0,
@@ -92,7 +99,7 @@ def _recorded_cases(cfg: ExoConfig, policy, input_set: str, kernels,
                          disturbance=ev.disturbance, recorded=spec)
         runs = {"none": simulate(case, None, kernels)}
         progress.advance(1)
-        for name in CONTROLLERS:
+        for name in evaluated(cfg):
             runs[name] = simulate(case, make_controller(name, cfg, kernels, policy, input_set),
                                   kernels)
             progress.advance(1)

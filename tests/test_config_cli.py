@@ -153,20 +153,29 @@ def test_errors_are_worded_by_the_cli_with_the_users_own_options():
 
 
 def test_names_are_listed_once_and_the_schema_takes_them():
-    """Controllers and input sets: exo.names is the one list; the schema's allowed values,
-    the controllers' and the network's tuples are it."""
+    """Controllers come from the registry (exo.registry, one module of exo.control each)
+    and input sets from exo.names: the schema's allowed values, the labels and the
+    network's tuples are them."""
     import typing
 
-    from exo import controllers, names, network
-    from exo.schema import Dagger, Dnn, Population
+    from exo import names, network, registry
+    from exo.schema import Case, Certify, Dagger, Dnn, Evaluation, Population
 
-    assert controllers.CONTROLLERS is names.CONTROLLERS and controllers.LEARNED is names.LEARNED
+    assert names.CONTROLLERS == registry.names() and names.LEARNED == registry.names(learned=True)
+    assert names.CONTROLLERS[:5] == ("nmpc", "nmpc+pi", "pi", "nmpc-dnn", "hybrid")
     assert network.INPUT_SETS is names.INPUT_SETS
     assert typing.get_args(Dnn.model_fields["inputs"].annotation) == tuple(names.INPUT_SETS)
-    item = typing.get_args(Population.model_fields["controllers"].annotation)[0]
-    assert typing.get_args(item) == names.CONTROLLERS
+    for model, field in ((Population, "controllers"), (Certify, "controllers")):
+        item = typing.get_args(model.model_fields[field].annotation)
+        while len(item) == 1 or not isinstance(item[0], str):  # list[...], Annotated[...]
+            item = typing.get_args(item[0])
+        assert item == names.CONTROLLERS, field
+    ev = typing.get_args(typing.get_args(Evaluation.model_fields["controllers"].annotation)[0])[0]
+    assert typing.get_args(ev) == names.CONTROLLERS
+    assert typing.get_args(Case.model_fields["controller"].annotation) == ("none", *names.CONTROLLERS)
     assert typing.get_args(Dagger.model_fields["controller"].annotation) == names.LEARNED
     assert set(names.CONTROLLER_LABELS) == {*names.CONTROLLERS, "none"}
+    assert Population().controllers == list(names.EVALUATED)
 
 
 def test_a_missing_upstream_hint_repeats_the_users_own_options(root):

@@ -1,0 +1,27 @@
+"""The paper's controllers and the project's PI baselines, declared for the registry.
+
+Their classes and builds are :mod:`exo.controllers`' (imported when one is built, not when
+the schema is); the order here is the order of every table.
+"""
+
+from __future__ import annotations
+
+from exo.registry import ControllerSpec, register
+
+_BUILDS = "exo.controllers"
+
+register(ControllerSpec(
+    "nmpc", "NMPC", f"{_BUILDS}:build_nmpc", order=10,
+    summary="the NMPC expert (Eqs. 2-3, 8-9)"))
+register(ControllerSpec(
+    "nmpc+pi", "NMPC + PI", f"{_BUILDS}:build_nmpc_pi", order=20,
+    summary="Eq. 10's PI on the expert's output"))
+register(ControllerSpec(
+    "pi", "PI alone", f"{_BUILDS}:build_pi", order=30,
+    summary="Eq. 10's PI on no base torque"))
+register(ControllerSpec(
+    "nmpc-dnn", "NMPC-DNN", f"{_BUILDS}:build_dnn", learned=True, order=40,
+    summary="the trained network alone"))
+register(ControllerSpec(
+    "hybrid", "Hybrid NMPC-DNN-PI", f"{_BUILDS}:build_hybrid", learned=True, order=50,
+    summary="the network plus Eq. 10's PI"))
