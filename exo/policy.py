@@ -33,11 +33,30 @@ POLICY_C = CSRC / "policy.c"
 _SHARED_BEGIN, _SHARED_END = "/* exo:shared begin */", "/* exo:shared end */"
 
 
+MODEL_PATHS = ("dataset",)
+"""``model.json`` fields that name files by where they were (models trained before the
+hash was made from content alone): never part of a model's hash."""
+
+
 def model_hash(model: Path) -> str:
-    """SHA-256 of a model folder's ``model.json`` and ``model.pt``, truncated."""
+    """A model folder's content hash, truncated: its ``model.pt`` and its ``model.json``
+    read as JSON without :data:`MODEL_PATHS`, written back with sorted keys.  A model
+    names its datasets and its warm start by their content hashes, so the same training
+    in two stores (or under another ``EXO_ARTIFACTS``) is the same model; a ``model.json``
+    that is not a JSON object is hashed as its bytes (a damaged file still has a hash, and
+    loading it says what is wrong)."""
+    folder = Path(model)
+    raw = (folder / "model.json").read_bytes()
+    try:
+        meta = json.loads(raw)
+    except ValueError:
+        meta = None
+    if isinstance(meta, dict):
+        raw = json.dumps({k: v for k, v in meta.items() if k not in MODEL_PATHS},
+                         sort_keys=True, separators=(",", ":")).encode()
     h = hashlib.sha256()
-    for name in ("model.json", "model.pt"):
-        h.update((Path(model) / name).read_bytes())
+    h.update(raw)
+    h.update((folder / "model.pt").read_bytes())
     return h.hexdigest()[:16]
 
 

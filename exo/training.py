@@ -404,8 +404,8 @@ def train(cfg: ExoConfig, *, dataset: Path | list[Path], device: str = "cpu",
             "input_set": d.inputs, "inputs": column_names(fields),
             "outputs": column_names(OUTPUT_FIELDS),
             "input_scaler": sx.to_json(), "output_scaler": sy.to_json(),
-            "dataset": ", ".join(str(p) for p in datasets), "dataset_hash": ds_hash,
-            "init": str(init) if init is not None else None, "input_envelope": envelope,
+            # datasets and the warm start by content (exo.policy.model_hash: never a path)
+            "dataset_hash": ds_hash, "init": init_hash, "input_envelope": envelope,
             "plant": plant,  # what the data's rollouts were made with (exo.policy.load_policy)
             # how the rows reach the trainer changes nothing in the model (tested bit for
             # bit), so it stays out of model.json and the model's hash
@@ -414,7 +414,8 @@ def train(cfg: ExoConfig, *, dataset: Path | list[Path], device: str = "cpu",
         }
         epoch_s = [h["seconds"] for h in history[start:]]
         own = {
-            "device": dev, "dataset_hash": ds_hash, "train_samples": tr.n,
+            "device": dev, "dataset_hash": ds_hash, "datasets": [str(p) for p in datasets],
+            "init_model": str(init) if init is not None else None, "train_samples": tr.n,
             "val_samples": va.n, "epochs": d.epochs, "data": d.data, "final_train_mse_pct": 100 * final_train,
             "final_val_mse_pct": 100 * final_val, "load_seconds": t_load,
             "epoch_seconds_median": float(np.median(epoch_s)) if epoch_s else None,

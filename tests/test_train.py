@@ -183,3 +183,48 @@ def test_dataset_written_in_chunks_reads_back_whole(tmp_path, monkeypatch, chunk
         for name in b["samples"]:
             np.testing.assert_array_equal(a["samples"][name][()], b["samples"][name][()])
         assert a["samples/T_R"].chunks[0] == min(chunk, 5 * 2500)
+
+
+def test_a_model_is_named_by_its_content_not_its_store(pipeline, tmp_path):
+    """The same training in another store (the dataset copied there, a different
+    EXO_ARTIFACTS) gives the same model hash and so the same evaluate key: model.json names
+    its dataset by content hash, never by path (training is deterministic bit for bit, so
+    the weights are the same too)."""
+    import shutil
+
+    from conftest import fresh_root
+
+    from exo.config import load_config
+    from exo.pipeline import evaluate_key
+    from exo.policy import model_hash
+
+    other = fresh_root(tmp_path / "elsewhere")
+    data = pipeline["dataset"].parent
+    shutil.copytree(data, other / "gen-data" / data.name)
+    p = run_exo("train", "--config", SMOKE, root=other)
+    assert p.returncode == 0, p.stderr
+    model = other / "train" / pipeline["model"].name
+    meta = json.loads((model / "model.json").read_text())
+    assert str(other) not in json.dumps(meta) and str(pipeline["root"]) not in json.dumps(meta)
+    assert model_hash(model) == model_hash(pipeline["model"])
+    cfg = load_config(SMOKE)
+    assert evaluate_key(cfg, model) == evaluate_key(cfg, pipeline["model"])
+
+
+def test_the_model_hash_leaves_out_paths_an_older_model_json_holds(tmp_path):
+    """A model.json from before content addressing names its dataset by path: the hash
+    ignores that field (two copies that differ only there hash alike), and anything else
+    in it still moves the hash."""
+    from exo.policy import model_hash
+
+    def folder(name, meta):
+        f = tmp_path / name
+        f.mkdir()
+        (f / "model.json").write_text(json.dumps(meta))
+        (f / "model.pt").write_bytes(b"weights")
+        return f
+
+    a = folder("a", {"dataset": "artifacts/gen-data/k/dataset.h5", "dataset_hash": "h", "hidden": [5]})
+    b = folder("b", {"hidden": [5], "dataset_hash": "h", "dataset": "/elsewhere/dataset.h5"})
+    c = folder("c", {"hidden": [6], "dataset_hash": "h", "dataset": "/elsewhere/dataset.h5"})
+    assert model_hash(a) == model_hash(b) != model_hash(c)
