@@ -33,14 +33,19 @@ from __future__ import annotations
 import html
 import json
 import shutil
+import subprocess
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import h5py
 import numpy as np
+from PIL import Image  # Pillow comes with matplotlib
 
 from exo.errors import ExoError
+from exo.h5io import read_group
 from exo.model import JOINTS, WINTER_LENGTH
 from exo.motion import link_points
+from exo.names import CONTROLLER_LABELS
 
 FORMATS = (".gif", ".mp4")
 """The file types ``exo simulate --animate`` writes."""
@@ -402,8 +407,6 @@ def write_animation(s: Scene, path: Path) -> int:
 
 
 def _gif(frames, path: Path, fps: float, size: tuple[int, int]) -> None:
-    from PIL import Image  # Pillow comes with matplotlib
-
     images = [Image.frombuffer("RGBA", size, f, "raw", "RGBA", 0, 1).convert("RGB") for f in frames]
     # one palette for every frame, from a strip of a few (the colours never change)
     pick = images[:: max(1, len(images) // 6)]
@@ -417,8 +420,6 @@ def _gif(frames, path: Path, fps: float, size: tuple[int, int]) -> None:
 
 
 def _mp4(frames, path: Path, fps: float, size: tuple[int, int]) -> None:
-    import subprocess
-
     w, h = size
     cmd = [shutil.which("ffmpeg") or "ffmpeg", "-loglevel", "error", "-y", "-f", "rawvideo",
            "-pix_fmt", "rgba", "-s", f"{w}x{h}", "-r", f"{fps:g}", "-i", "-",
@@ -677,15 +678,9 @@ def report_scenes(results: Path, metrics: dict, controller: str = "hybrid",
     ``"unseen"``) and of each recorded squat (``"recorded-<i>"``) under ``controller``,
     from ``exo evaluate``'s ``results.h5`` (its ``config`` attribute gives the robot's
     links) and ``metrics.json``."""
-    import h5py
-
-    from exo.h5io import read_group
-
     with h5py.File(results, "r") as f:
         robot_lengths = json.loads(f.attrs["config"])["robot"].get("lengths")
         groups = {name for name in ("unseen", "recorded") if name in f}
-    from exo.names import CONTROLLER_LABELS
-
     label = CONTROLLER_LABELS.get(controller, controller)
     cases = []
     if "unseen" in groups and "case" in metrics:

@@ -20,6 +20,8 @@ def resolved_dict(cfg: ExoConfig) -> dict[str, Any]:
     return cfg.model_dump(mode="json")
 
 
+
+
 SOLVER_MODE = ("nmpc.solver",)
 """Fields that change how a stage computes, not what: compiled or interpreted NMPC give the
 same solutions (tests/test_nmpc.py), so they stay out of every cache key."""

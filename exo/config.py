@@ -22,7 +22,7 @@ from typing import Any
 import yaml
 from pydantic import BaseModel, ValidationError
 
-from exo.cache_keys import SOLVER_MODE, content_hash, resolved_dict, stage_config
+from exo.cache_keys import content_hash, resolved_dict, stage_config
 from exo.consistency import check_consistency
 from exo.errors import ConfigError
 from exo.schema import (
@@ -57,6 +57,7 @@ from exo.schema import (
     Trajectories,
     Vec3,
 )
+from exo.stage_graph import SOLVER_MODE
 
 __all__ = [
     "SOLVER_MODE", "Body", "Brain", "Case", "Checks", "ControllerName", "Dagger", "Dataset",

@@ -1,6 +1,7 @@
 """The report's figures, drawn from the evaluation's series and metrics (matplotlib, Agg).
 
-Each ``fig_*`` function draws one PNG at ``path`` and returns nothing; the series are the
+Each ``fig_*`` function draws one PNG at ``path`` (the time plots of the unseen case return
+their panels' geometry, :data:`Panels`, for the report's time cursor); the series are the
 ``results.h5`` groups of ``exo evaluate`` as dicts of arrays (``t``, ``T_int``, ...).
 """
 
@@ -58,9 +59,15 @@ def fig_training(history: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def _per_joint(path: Path, title, draw, suptitle: str, ylabel: str = "N·m") -> None:
+Panels = list[tuple[float, float, float, float, float, float]]
+"""A figure's time panels: each its box in figure fractions (x0, y0, x1, y1, from the
+bottom left) and its time axis' limits (s), for a time cursor drawn over the PNG."""
+
+
+def _per_joint(path: Path, title, draw, suptitle: str, ylabel: str = "N·m") -> Panels:
     """One panel per joint: ``draw(ax, j)`` plots, ``title(j, name)`` names the panel; one
-    legend for the figure, below the panels."""
+    legend for the figure, below the panels.  Returns the panels (the PNG is the whole
+    figure, so its fractions are the image's)."""
     plt = _plt()
     fig, ax = plt.subplots(1, 3, figsize=(15, 4.4))
     for j, name in enumerate(JOINTS):
@@ -73,10 +80,12 @@ def _per_joint(path: Path, title, draw, suptitle: str, ylabel: str = "N·m") -> 
     fig.suptitle(suptitle, fontsize=11)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
     fig.savefig(path, dpi=DPI)
+    panels = [(*a.get_position().extents, *a.get_xlim()) for a in ax]
     plt.close(fig)
+    return panels
 
 
-def fig_tracking(runs: dict[str, dict], path: Path, case: str) -> None:
+def fig_tracking(runs: dict[str, dict], path: Path, case: str) -> Panels:
     def draw(ax, j):
         ref = runs["hybrid"]
         ax.plot(ref["t"], ref["T_intd"][:, j], "k--", lw=1.4, label="desired $T_{int,d}$ (hybrid run)")
@@ -85,37 +94,37 @@ def fig_tracking(runs: dict[str, dict], path: Path, case: str) -> None:
                 ax.plot(runs[key]["t"], runs[key]["T_int"][:, j], style, lw=1,
                         label=f"$T_{{int}}$, {LABELS[key]}")
 
-    _per_joint(path, lambda j, name: f"{name}: interaction torque", draw,
+    return _per_joint(path, lambda j, name: f"{name}: interaction torque", draw,
                f"Fig. 5 — interaction torque against its desired value; {case}")
 
 
-def fig_split(r: dict, path: Path, case: str) -> None:
+def fig_split(r: dict, path: Path, case: str) -> Panels:
     def draw(ax, j):
         ax.plot(r["t"], r["T_R"][:, j], "k", lw=1.4, label="robot torque $T_R$ (sum)")
         ax.plot(r["t"], r["O"][:, j], lw=1, label="network output O")
         ax.plot(r["t"], r["P"][:, j], lw=1, label="proportional part $K_P\\,ΔF$")
         ax.plot(r["t"], r["I"][:, j], lw=1, label="integral part $K_I\\,ΣΔF$")
 
-    _per_joint(path, lambda j, name: f"{name}: hybrid torque and its parts", draw,
+    return _per_joint(path, lambda j, name: f"{name}: hybrid torque and its parts", draw,
                f"Fig. 6 — Hybrid NMPC-DNN-PI torque split; {case}")
 
 
-def fig_states(r: dict, path: Path, case: str) -> None:
+def fig_states(r: dict, path: Path, case: str) -> Panels:
     def draw(ax, j):
         ax.plot(r["t"], np.degrees(r["theta_ref"][:, j]), "k--", lw=1.2, label="reference")
         ax.plot(r["t"], np.degrees(r["theta_h"][:, j]), lw=1.2, label="human")
         ax.plot(r["t"], np.degrees(r["theta_r"][:, j]), lw=1, label="robot")
 
-    _per_joint(path, lambda j, name: f"{name} angle", draw,
+    return _per_joint(path, lambda j, name: f"{name} angle", draw,
                f"Fig. 7 — joint angles under the hybrid; {case}", ylabel="deg")
 
 
-def fig_human(r: dict, alone: dict, red: list[float], path: Path, case: str) -> None:
+def fig_human(r: dict, alone: dict, red: list[float], path: Path, case: str) -> Panels:
     def draw(ax, j):
         ax.plot(alone["t"], alone["T_H"][:, j], lw=1.2, label="human alone (no robot)")
         ax.plot(r["t"], r["T_H"][:, j], lw=1.2, label="with the hybrid-controlled robot")
 
-    _per_joint(path, lambda j, name: f"{name}: {_change(red[j])}", draw,
+    return _per_joint(path, lambda j, name: f"{name}: {_change(red[j])}", draw,
                f"Fig. 8 — human joint torque; {case}")
 
 

@@ -2,8 +2,11 @@
 
 Blocks: ``("h2", text)``, ``("p", text)``, ``("table", head, rows)`` (rows of text, as
 the builders of :mod:`exo.summaries` return them), ``("list", items)`` (lines of text,
-shown verbatim: commands stay copyable) and ``("img", file name, alt text)`` for a PNG in
-the document's folder.
+shown verbatim: commands stay copyable), ``("img", file name, alt text)`` for a PNG in
+the document's folder (``("img", file name, alt text, cursor)``: with a time cursor over
+it, ``cursor = (group, data-axes JSON)``, which the players of that group move, see
+:mod:`exo.animation`) and ``("html", markup, markdown)``: ready HTML for the page (a
+self-contained player; no external address) and its Markdown stand-in.
 """
 
 from __future__ import annotations
@@ -47,7 +50,17 @@ def render(blocks: list[tuple], title: str, folder: Path) -> tuple[str, str]:
                                        for x in rest[0]) + "</ul>")
         elif kind == "img":
             md += [f"![{rest[1]}]({rest[0]})", ""]
-            ht.append(f"<p><img src='{_data_uri(folder / rest[0])}' alt='{html.escape(rest[1])}' "
-                      "style='max-width:100%'></p>")
+            img = (f"<img src='{_data_uri(folder / rest[0])}' alt='{html.escape(rest[1])}' "
+                   "style='max-width:100%;display:block'>")
+            if len(rest) > 2 and rest[2] is not None:  # a time cursor drawn over the figure
+                group, axes = rest[2]
+                img = (f"<div style='position:relative;display:inline-block;max-width:100%'>{img}"
+                       f"<canvas class='exo-cursor' data-group='{html.escape(group, quote=True)}' "
+                       f"data-axes='{html.escape(axes, quote=True)}' style='position:absolute;"
+                       "left:0;top:0;width:100%;height:100%;pointer-events:none'></canvas></div>")
+            ht.append(f"<p>{img}</p>")
+        elif kind == "html":
+            md += [rest[1], ""]
+            ht.append(rest[0])
     ht.append("</body></html>")
     return "\n".join(md), "\n".join(ht)

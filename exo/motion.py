@@ -547,7 +547,14 @@ def _check_limits(table: MotionTable, grid, theta_deg, lower, upper, who) -> Non
 def chain_points(theta: np.ndarray, height: float) -> tuple[np.ndarray, np.ndarray]:
     """The knee, hip and shoulder of the three-link chain of a ``height`` m body at the
     angles ``theta`` (N, 3, rad), the ankle at the origin: x and y, each (N, 3), m."""
-    L = np.array(WINTER_LENGTH) * height
+    return link_points(theta, np.array(WINTER_LENGTH) * height)
+
+
+def link_points(theta: np.ndarray, lengths) -> tuple[np.ndarray, np.ndarray]:
+    """The knee, hip and shoulder of a three-link chain with links ``lengths`` (3, m) at
+    the angles ``theta`` (N, 3, rad; SPEC §1: φ_i = θ_1 + … + θ_i), the ankle at the
+    origin: x and y, each (N, 3), m."""
+    L = np.asarray(lengths, dtype=float)
     phi = np.cumsum(theta, axis=1)
     return np.cumsum(L * np.cos(phi), axis=1), np.cumsum(L * np.sin(phi), axis=1)
 

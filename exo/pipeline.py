@@ -1,4 +1,5 @@
-"""The pipeline's stages, registered once: what each reads, its key, where its artifact is.
+"""The pipeline's keys and the locators of its artifacts (the stages are declared in
+:mod:`exo.stage_graph`).
 
 Stages talk only through files; each finds its inputs from the resolved config alone::
 
@@ -7,11 +8,11 @@ Stages talk only through files; each finds its inputs from the resolved config a
         ─▶ evaluate/<evaluate_key>/ ─▶ report/<report_key>/
     simulate/<key>/, export/<key>/ and certify/<key>/ stand beside them.
 
-Adding a stage means a :class:`~exo.stage.StageSpec` here (its name, the config it reads,
-what it ignores) and a module under ``stages/`` that builds it through
-:meth:`~exo.stage.StageSpec.open`; the cache protocol itself is :mod:`exo.stage`'s.  The
-locators below turn a missing or damaged upstream artifact into one line naming the
-command that makes it.
+Adding a stage means a :class:`~exo.stage.StageSpec` in :mod:`exo.stage_graph` (its name,
+the config it reads, what it ignores, its upstream stages, its reach rule, its command) and
+a module under ``stages/`` that builds it through :meth:`~exo.stage.StageSpec.open`; the
+cache protocol itself is :mod:`exo.stage`'s.  The locators below turn a missing or damaged
+upstream artifact into one line naming the command that makes it.
 """
 
 from __future__ import annotations
@@ -20,70 +21,21 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from exo import registry
 from exo.artifacts import check_cached
-from exo.config import SOLVER_MODE, ExoConfig
+from exo.config import ExoConfig
 from exo.dataset import dataset_hash
 from exo.errors import ExoError, Hint
 from exo.names import LEARNED
 from exo.policy import model_hash
-from exo.stage import StageSpec
-
-PLANT_READS = ("human", "robot", "straps", "nmpc", "disturbance", "simulation", "trajectories",
-               "world")
-"""The plant, the expert and the squats: what every closed-loop stage reads."""
-
-DATA_READS = (*PLANT_READS, "dataset")
-"""What gen-data's rollouts read (less :data:`~exo.config.SOLVER_MODE`)."""
-
-TRAIN_IGNORES = ("dnn.threads", "dnn.chunk_rows", "dnn.checkpoint_every", "dnn.data")
-"""``dnn`` fields that change how training runs, not the model it gives."""
-
-CONTROLLER_READS = ("nmpc", "hybrid", "guard", *registry.sections_read())
-"""What the controllers read: the expert, the PI and the guard, and every registered
-controller's own section (:mod:`exo.registry`; left out of a key at its defaults)."""
-
-EVAL_READS = ("human", "robot", "straps", *CONTROLLER_READS, "disturbance", "simulation",
-              "trajectories", "evaluation", "world", "motion.export_model")
-"""What the evaluation reads besides the model (``nmpc.solver``: how, not what)."""
-
-ROUND_READS = (*PLANT_READS, "dataset.trajectories", "dataset.control_steps",
-               "dataset.cycles_per_run", "dataset.initial_offset_deg", "dataset.seed", "hybrid",
-               "dagger.controller", "dagger.sampling")
-"""What a DAgger round's rollouts read: the plant and expert, the dataset fields a sampled
-plan uses, the hybrid's gains (it may be the learner), which learner and where it is rolled
-out.  Not ``dagger.rounds``/``epochs``/...: adding a round keeps every earlier one (the
-previous model's hash covers how it was trained).  Not ``guard``: the learner always runs
-unguarded in DAgger (with an NMPC fallback the expert would drive the very states DAgger
-is after)."""
-
-SIMULATE_READS = (*PLANT_READS, "simulate", *CONTROLLER_READS[1:], "motion.export_model")
-
-ROLLOUT_IGNORES = (*SOLVER_MODE, "world.study")
-"""What no stage but evaluate's key holds: how the solver runs, and the world study."""
-
-GEN_DATA = StageSpec("gen-data", DATA_READS, ROLLOUT_IGNORES)
-TRAIN = StageSpec("train", ("dnn",), TRAIN_IGNORES, config_field=None)
-DAGGER_ROUND = StageSpec("dagger-round", ROUND_READS, ROLLOUT_IGNORES)
-NOT_RECORDED = ("evaluation.recorded", "evaluation.controllers", "motion.export_model")
-"""What the stages that read ``evaluation`` for its population alone (DAgger's summary,
-certify) leave out: the recorded squats, the controllers of the unseen case and the names
-of the .mot files they never write."""
-
-DAGGER = StageSpec("dagger", (*EVAL_READS, "dagger"), (*ROLLOUT_IGNORES, *NOT_RECORDED))
-EVALUATE = StageSpec("evaluate", EVAL_READS, SOLVER_MODE)
-REPORT = StageSpec("report", ("report",), config_field=None)
-SIMULATE = StageSpec("simulate", SIMULATE_READS, ROLLOUT_IGNORES)
-CERTIFY = StageSpec("certify", (*EVAL_READS, "certify"), (*SOLVER_MODE, "world.study",
-                                                           *NOT_RECORDED))
-EXPORT = StageSpec("export", ("hybrid", "evaluation.control_step"), config_field=None)
-MOTION = StageSpec("motion", ("motion", "simulation.joint_lower_deg", "simulation.joint_upper_deg"))
-
-STAGES: dict[str, StageSpec] = {s.name: s for s in (GEN_DATA, TRAIN, DAGGER_ROUND, DAGGER,
-                                                    EVALUATE, REPORT, SIMULATE, EXPORT,
-                                                    CERTIFY, MOTION)}
-"""Every cached stage by its artifact folder's name."""
-
+from exo.stage_graph import (
+    CERTIFY,
+    DAGGER,
+    DAGGER_ROUND,
+    EVALUATE,
+    GEN_DATA,
+    REPORT,
+    TRAIN,
+)
 
 # -- keys -------------------------------------------------------------------------------
 
@@ -139,8 +91,9 @@ def certify_key(cfg: ExoConfig, model: str | None, design: str) -> str:
     return CERTIFY.key(cfg, model=model, design=design, format=CERTIFY_FORMAT)
 
 
-REPORT_FORMAT = 3
-"""Bump when the report's content changes (2: the expert per control step, 3: the certificate)."""
+REPORT_FORMAT = 4
+"""Bump when the report's content changes (2: the expert per control step, 3: the certificate,
+4: the animations)."""
 
 
 def report_key(cfg: ExoConfig, train_key: str, evaluate_key: str,

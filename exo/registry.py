@@ -27,13 +27,7 @@ import importlib
 import pkgutil
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
-
-if TYPE_CHECKING:  # the types a build gets; never imported at run time here
-    from exo.kernels import Kernels
-    from exo.policy import NumpyPolicy
-    from exo.schema import ExoConfig
-    from exo.section import Strict
+from typing import Any
 
 
 @dataclass(frozen=True)
@@ -42,9 +36,13 @@ class BuildInputs:
     to share (or None) and, for a learned controller, the trained network and its input
     set.  A controller with a section of its own reads it with :meth:`section`."""
 
-    cfg: ExoConfig
-    kernels: Kernels | None = None
-    policy: NumpyPolicy | None = None
+    cfg: Any
+    """The resolved config (:class:`exo.schema.ExoConfig`: the registry sits below the
+    schema, which is built from it, so it names no type of the layers above)."""
+    kernels: Any = None
+    """The loop's :class:`exo.kernels.Kernels`, or None."""
+    policy: Any = None
+    """The trained :class:`exo.policy.NumpyPolicy`, or None."""
     input_set: str | None = None
 
     def section(self, name: str) -> Any:
@@ -75,7 +73,7 @@ class ControllerSpec:
     ``certify.controllers``) or in ``exo simulate --controller``."""
     section: str | None = None
     """The name of the config section it owns (None: none)."""
-    section_model: type[Strict] | None = None
+    section_model: type | None = None
     """That section's schema (its defaults are what a config without it means)."""
     reads: tuple[str, ...] = ()
     """Config sections or dotted fields its build reads beyond its own section (they are in
@@ -142,7 +140,7 @@ def names(*, learned: bool | None = None, evaluated: bool | None = None) -> tupl
                  and (evaluated is None or s.evaluated == evaluated))
 
 
-def sections() -> dict[str, type[Strict]]:
+def sections() -> dict[str, type]:
     """The config sections the registered controllers own, by section name."""
     return {s.section: s.section_model for s in controllers().values()
             if s.section is not None and s.section_model is not None}

@@ -29,11 +29,12 @@ from exo.controllers import ExpertLabels, NmpcController, make_controller
 from exo.dataset import SAMPLE_BYTES, ShardFile, rollout_samples, write_dataset
 from exo.motion import preload, recorded_references
 from exo.parallel import Executor, as_executor
-from exo.pipeline import GEN_DATA, data_key
+from exo.pipeline import data_key
 from exo.plan import RunSpec, check_plan, plan, plan_hash
 from exo.progress import SILENT, Progress
 from exo.simulator import make_case, simulate
 from exo.stage import CachedStage
+from exo.stage_graph import GEN_DATA
 
 # -- the worker side --------------------------------------------------------------------
 

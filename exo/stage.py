@@ -41,14 +41,16 @@ from exo.artifacts import (
     require_space,
     stage_dir,
 )
-from exo.config import ExoConfig, content_hash, stage_config
+from exo.cache_keys import content_hash, stage_config
 from exo.errors import ExoError
 from exo.progress import SILENT, Progress
+from exo.schema import ExoConfig
 
 
 @dataclass(frozen=True)
 class StageSpec:
-    """What a cached stage is: its artifact folder's name and the config it reads.
+    """What a cached stage is: its artifact folder's name, the config it reads, the stages
+    it reads from, how the store finds what a config reaches, and its command.
 
     ``reads`` are the sections or dotted fields of the resolved config the stage's output
     depends on, ``ignores`` the fields among them that change how, not what, it computes
@@ -61,6 +63,18 @@ class StageSpec:
     reads: tuple[str, ...] = ()
     ignores: tuple[str, ...] = ()
     config_field: str | None = "config"
+    upstream: tuple[str, ...] = ()
+    """The stages whose artifacts this one reads (its inputs' keys or content hashes are
+    in its key): the stage graph (:func:`exo.stage_graph.graph_lines`)."""
+    reach: str | None = None
+    """How ``exo store gc`` tells which of its artifacts a config reaches: ``"key"`` (the
+    pipeline's chain computes their keys from the config and the upstream artifacts on
+    disk, :func:`exo.store.config_reach`), ``"manifest"`` (a rule on the artifact's
+    manifest, :data:`exo.store.MANIFEST_RULES`), or None: no rule, so gc keeps them all."""
+    command: str | None = None
+    """The ``exo`` command that builds it (None: built inside another stage's command)."""
+    example: str | None = None
+    """That command's example line (``exo COMMAND -h`` shows it)."""
 
     def config(self, cfg: ExoConfig | None) -> dict[str, Any]:
         """The part of ``cfg`` this stage reads (recorded in its manifest)."""

@@ -2,7 +2,7 @@
 
 Silent (it never prints): every function returns data and raises :class:`ExoError` for bad
 input; ``exo store`` (:mod:`exo_cli.store`) prints.  The store's layout (only the folders
-of the registered stages, :data:`exo.pipeline.STAGES`, are ever read or removed: the
+of the registered stages, :data:`exo.stage_graph.STAGES`, are ever read or removed: the
 root's ``kernels/``, ``policies/`` and ``test-cache/`` are never touched)::
 
     <root>/<stage>/<key>/                 an artifact (its manifest.json lists its files)
@@ -28,6 +28,10 @@ would produce, found from the config and what is on disk, as the stages find the
   an older summary format of the same config is kept);
 * export: the artifacts of this package version whose manifest's upstream model hash is the
   config's model's (any precision, any format).
+
+Each stage declares how (``StageSpec.reach``: ``"key"``, ``"manifest"`` or None,
+:data:`exo.stage_graph.STAGES`); an artifact of a stage with no rule (``motion``, a stage
+added without one) is never removed: :data:`NO_RULE`.
 
 A missing upstream artifact means fewer reached ones, never an error.  A ``.partial`` folder
 is reached when its key is; a temporary folder never is (only its building process, which
@@ -55,15 +59,6 @@ from exo.dataset import dataset_hash
 from exo.errors import ConfigError, ExoError
 from exo.names import LEARNED
 from exo.pipeline import (
-    CERTIFY,
-    DAGGER,
-    DAGGER_ROUND,
-    EVALUATE,
-    GEN_DATA,
-    REPORT,
-    SIMULATE,
-    STAGES,
-    TRAIN,
     certify_folders,
     certify_key,
     data_key,
@@ -75,6 +70,7 @@ from exo.pipeline import (
     train_key,
 )
 from exo.policy import model_hash
+from exo.stage_graph import CERTIFY, DAGGER, DAGGER_ROUND, EVALUATE, GEN_DATA, REPORT, SIMULATE, STAGES, TRAIN
 
 ARTIFACT, PARTIAL, TEMPORARY = "artifact", "partial", "temporary"
 """What an entry of a stage folder is."""
@@ -367,17 +363,48 @@ def config_reach(cfg: ExoConfig, root: Path) -> Reach:
     return reach
 
 
+def _simulate_matches(entry: Entry, reach: Reach) -> bool:
+    return entry.manifest.get("config") == reach.simulate_config
+
+
+def _export_matches(entry: Entry, reach: Reach) -> bool:
+    return reach.model_hash is not None and entry.upstream.get("model") == reach.model_hash
+
+
+MANIFEST_RULES = {"simulate": _simulate_matches, "export": _export_matches}
+"""The rule of every stage whose ``reach`` is ``"manifest"``: does this artifact of this
+package version belong to what the config reaches (module doc)?"""
+
+KEYED = ("gen-data", "train", "dagger-round", "dagger", "evaluate", "report", "certify")
+"""The stages whose ``reach`` is ``"key"``: :func:`config_reach` computes their folders."""
+
+
+def graph_problems() -> list[str]:
+    """Where the declared stage graph and the store's rules disagree (empty: nowhere): a
+    ``"manifest"`` stage without a rule, a ``"key"`` stage :func:`config_reach` does not
+    compute."""
+    out = []
+    for s in STAGES.values():
+        if s.reach == "manifest" and s.name not in MANIFEST_RULES:
+            out.append(f"{s.name}: reach 'manifest' but no rule in exo.store.MANIFEST_RULES")
+        if s.reach == "key" and s.name not in KEYED:
+            out.append(f"{s.name}: reach 'key' but exo.store.config_reach does not compute it")
+    return out
+
+
 def _matches(entry: Entry, reach: Reach) -> bool:
     if entry.path.with_name(entry.key) in reach.folders:
         return True
     m = entry.manifest
     if entry.kind != ARTIFACT or m is None or m.get("version") != __version__:
         return False
-    if entry.stage == "simulate":
-        return m.get("config") == reach.simulate_config
-    if entry.stage == "export":
-        return reach.model_hash is not None and entry.upstream.get("model") == reach.model_hash
-    return False
+    rule = MANIFEST_RULES.get(entry.stage) if STAGES[entry.stage].reach == "manifest" else None
+    return rule is not None and rule(entry, reach)
+
+
+NO_RULE = "kept: its stage has no reach rule"
+"""What ``reached_by`` holds for an artifact of a stage the store cannot trace to a config
+(``StageSpec.reach`` None): gc never removes it."""
 
 
 def mark_reached(entries: list[Entry], cfgs: list[ExoConfig], root: Path | str,
@@ -394,6 +421,9 @@ def mark_reached(entries: list[Entry], cfgs: list[ExoConfig], root: Path | str,
         for e in entries:
             if e.kind != TEMPORARY and _matches(e, reach) and name not in e.reached_by:
                 e.reached_by.append(name)
+    for e in entries:  # what no rule traces to a config is never unreached
+        if e.kind != TEMPORARY and STAGES[e.stage].reach is None and not e.reached_by:
+            e.reached_by.append(NO_RULE)
     return reaches
 
 

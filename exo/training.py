@@ -38,10 +38,11 @@ from exo.network import (
     read_meta,
     save_model,
 )
-from exo.pipeline import TRAIN, train_key
+from exo.pipeline import train_key
 from exo.policy import dataset_plant, model_hash
 from exo.progress import SILENT, Progress
 from exo.stage import CachedStage
+from exo.stage_graph import TRAIN
 
 
 def resolve_device(device: str) -> str:

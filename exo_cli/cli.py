@@ -15,6 +15,7 @@ from typing import Annotated
 import typer
 
 from exo import __version__
+from exo.stage_graph import STAGES
 from exo_cli.commands import COMMANDS
 from exo_cli.motion import motion_app
 from exo_cli.render import console, err_console, error, warn
@@ -59,19 +60,13 @@ def main_options(
     """Hybrid NMPC-DNN-PI exoskeleton toolkit (squats)."""
 
 
-EXAMPLES = {
-    "gen-data": "exo gen-data --config configs/smoke.yaml --workers 2",
-    "train": "exo train --config configs/smoke.yaml",
-    "dagger": "exo dagger --config configs/population.yaml --set dagger.rounds=1",
-    "evaluate": "exo evaluate --config configs/smoke.yaml --set evaluation.population.bmi=[18,35]",
-    "certify": "exo certify --config configs/paper.yaml --controller hybrid --epsilon 0.01",
-    "report": "exo report --config configs/smoke.yaml",
-    "simulate": "exo simulate --mass 55 --height 1.5 --cycle-time 1.75 --disturbance",
-    "bench": "exo bench --config configs/paper.yaml",
-    "export": "exo export --config configs/smoke.yaml --precision float64 --verify",
-}
+EXAMPLES = {spec.command: spec.example for spec in STAGES.values() if spec.command in COMMANDS}
+"""Each command's example line: a stage's own (:data:`exo.stage_graph.STAGES`), and those of
+the commands that build no artifact."""
+EXAMPLES["bench"] = "exo bench --config configs/paper.yaml"
 for _name, _fn in COMMANDS.items():
-    app.command(_name, epilog=f"Example: {EXAMPLES[_name]}")(_fn)
+    example = EXAMPLES.get(_name)
+    app.command(_name, epilog=f"Example: {example}" if example else None)(_fn)
 app.add_typer(store_app, name="store")
 app.add_typer(motion_app, name="motion")
 

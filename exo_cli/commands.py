@@ -74,6 +74,13 @@ def simulate(
                                       "--cycle-time and --cycles."))] = None,
     mot: Annotated[Path | None, typer.Option(
         metavar="FILE", help="Also write the run as an OpenSim .mot here.")] = None,
+    animate: Annotated[Path | None, typer.Option(
+        metavar="FILE", help=("Also draw the squat as an animation here: .gif, or .mp4 with "
+                              "ffmpeg on PATH (docs/animation.md)."))] = None,
+    animate_fps: Annotated[float, typer.Option(
+        metavar="N", help="The animation's frames per second.")] = 20.0,
+    animate_window: Annotated[str | None, typer.Option(
+        metavar="T0:T1", help="Animate only this time window, s (0:4, 2:; default: the run).")] = None,
     force: ForceOpt = False,
     set_: SetOpt = None,
 ) -> None:
@@ -96,6 +103,12 @@ def simulate(
                        "--trajectory, --cycle-time and --cycles")
     if mot is not None:
         check_writable_file(mot, ".mot")
+    if animate is not None:
+        from exo import animation
+
+        animation.check_target(animate)
+        animation.check_fps(animate_fps)
+        window = animation.parse_window(animate_window)
     cfg = load(config, overrides)
     from exo.names import LEARNED
     from exo.pipeline import model_folder
@@ -120,6 +133,29 @@ def simulate(
 
         shutil.copyfile(folder / "run.mot", mot)
         console.print(f"OpenSim motion: {mot}", highlight=False)
+    if animate is not None:
+        _animate(cfg, folder, animate, animate_fps, window)
+
+
+def _animate(cfg, folder: Path, path: Path, fps: float, window) -> None:
+    """``simulate --animate``: the run's scene drawn to ``path``, timed."""
+    import time
+
+    from exo import animation
+    from exo.h5io import read_group
+    from exo.names import CONTROLLER_LABELS
+
+    c = cfg.simulate
+    t0 = time.perf_counter()
+    human, robot = animation.chain_lengths(c.body.height, cfg.robot.lengths)
+    title = (f"{CONTROLLER_LABELS[c.controller]}: {c.body.mass:g} kg / {c.body.height:g} m")
+    with console.status("drawing the animation..."):
+        scene = animation.scene(read_group(folder / "run.h5", "robot"),
+                                read_group(folder / "run.h5", "alone"), human, robot,
+                                c.body.height, fps=fps, window=window, title=title)
+        frames = animation.write_animation(scene, path)
+    console.print(f"animation: {path} ({frames} frames at {fps:g} fps, "
+                  f"{time.perf_counter() - t0:.1f} s)", highlight=False)
 
 
 @user_errors

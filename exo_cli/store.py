@@ -52,6 +52,14 @@ def _short(upstream: dict) -> str:
     return " ".join(out) or "—"
 
 
+def _reach_word(e) -> str:
+    from exo.store import NO_RULE
+
+    if e.reached_by == [NO_RULE]:
+        return "kept (no rule)"
+    return "reached" if e.reached else "unreached"
+
+
 def _print(table: Table) -> None:
     (console if console.is_terminal else Console(width=WIDE)).print(table)
 
@@ -79,7 +87,7 @@ def ls(config: ConfigsOpt = None, root: RootOpt = None) -> None:
     rows = [[e.stage, e.key if e.kind == ARTIFACT else e.path.name, e.kind,
              e.config_name or "—", e.created.replace("T", " ")[:19], human(e.size),
              _short(e.upstream) if e.kind == ARTIFACT else "—",
-             "—" if e.kind == TEMPORARY else "reached" if e.reached else "unreached"]
+             "—" if e.kind == TEMPORARY else _reach_word(e)]
             for e in entries]
     console.print(f"{folder}: {len(entries)} folders, {human(sum(e.size for e in entries))}",
                   highlight=False, soft_wrap=True)

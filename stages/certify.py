@@ -44,10 +44,11 @@ from exo.config import ExoConfig, content_hash, resolved_dict
 from exo.errors import ExoError
 from exo.names import LEARNED
 from exo.parallel import Executor
-from exo.pipeline import CERTIFY, certify_key
+from exo.pipeline import certify_key
 from exo.policy import load_policy, model_hash
 from exo.progress import SILENT, Progress
 from exo.schema import Case
+from exo.stage_graph import CERTIFY
 
 FAILURES_LISTED = 50
 """Failures listed per controller in the certificate (all of them are in runs.json)."""

@@ -38,11 +38,12 @@ from exo.dataset import dataset_hash
 from exo.errors import ExoError
 from exo.names import LEARNED
 from exo.parallel import Executor
-from exo.pipeline import DAGGER, DAGGER_ROUND, round_key, round_train_config, summary_key
+from exo.pipeline import round_key, round_train_config, summary_key
 from exo.plan import sample_plan
 from exo.policy import load_policy, model_hash
 from exo.progress import SILENT, Prefixed, Progress
 from exo.rollouts import Learner, build_dataset
+from exo.stage_graph import DAGGER, DAGGER_ROUND
 from exo.training import train
 
 

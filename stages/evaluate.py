@@ -44,11 +44,12 @@ from exo.motion import reference_spec, write_run_mot
 from exo.names import EVALUATED
 from exo.nmpc import ipopt_replay, loosest_ipopt_tol
 from exo.parallel import Executor
-from exo.pipeline import EVALUATE, evaluate_key
+from exo.pipeline import evaluate_key
 from exo.policy import load_policy, model_hash
 from exo.progress import SILENT, Progress
 from exo.simulator import make_case, simulate
 from exo.stability import loop_warnings
+from exo.stage_graph import EVALUATE
 
 ONLY = (None, "unseen", "population")
 """What ``exo evaluate --only`` may run alone (None: both)."""

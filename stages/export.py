@@ -33,8 +33,8 @@ from exo.errors import ExoError, Hint
 from exo.export_check import replay, time_step
 from exo.kernels import find_compiler
 from exo.onnx_export import export_onnx, replay_onnx
-from exo.pipeline import EXPORT
 from exo.policy import load_policy, model_hash
+from exo.stage_graph import EXPORT
 
 FORMATS = ("c", "onnx", "all")
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from exo.config import ExoConfig
 from exo.motion import Recording, load_recording, write_mot
-from exo.pipeline import MOTION
+from exo.stage_graph import MOTION
 
 MOTION_FORMAT = 1
 

@@ -6,6 +6,9 @@ Reads ``train/<key>/history.json`` and ``evaluate/<key>/{results.h5, metrics.jso
     report.md, report.html    the table "paper vs this run", the goals, the population
                               envelope and its diverged runs by name
     fig4_training_mse.png     train / validation MSE per epoch
+                              (report.html: the unseen case and each recorded squat
+                              animated under the hybrid, exo.animation; a time cursor
+                              over figs. 5–8)
     fig5_tracking.png         T_int vs T_intd per joint: hybrid, NMPC-DNN, NMPC
     fig6_hybrid_split.png     hybrid T_R and its DNN and PI parts
     fig7_robot_states.png     robot angles and velocities under the hybrid
@@ -29,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from exo import __version__
+from exo.animation import cursor_overlay, player_html, report_scenes
 from exo.config import ExoConfig
 from exo.dataset import dataset_hash, expert_by_step
 from exo.figures import (
@@ -46,7 +50,8 @@ from exo.goals import goals, population_goals, round_goals
 from exo.h5io import read_group
 from exo.markup import render
 from exo.names import CONTROLLER_LABELS as LABELS
-from exo.pipeline import REPORT, report_key
+from exo.pipeline import report_key
+from exo.stage_graph import REPORT
 from exo.summaries import (
     certificate_caption,
     certificate_failures,
@@ -81,18 +86,23 @@ def dagger_blocks(summary: dict, pop: dict, figure: bool = True) -> list[tuple]:
 
 
 def _figures(tmp: Path, history: list[dict], runs: dict[str, dict], metrics: dict,
-             dagger: dict | None) -> bool:
+             dagger: dict | None, panels: dict | None = None) -> bool:
     """Every figure of the report into ``tmp``; whether the DAgger figure was drawn (only
-    when every round was evaluated on the population)."""
+    when every round was evaluated on the population).  ``panels`` gets the time plots'
+    panel geometry by file name (for the animation's time cursor)."""
     title = case_title(metrics["case"])
     hy = metrics["controllers"]["hybrid"]
     pop = metrics["population"]
+    panels = {} if panels is None else panels
     fig_training(history, tmp / "fig4_training_mse.png")
-    fig_tracking(runs, tmp / "fig5_tracking.png", title)
-    fig_split(runs["hybrid"], tmp / "fig6_hybrid_split.png", title)
-    fig_states(runs["hybrid"], tmp / "fig7_robot_states.png", title)
-    fig_human(runs["hybrid"], runs["none"], hy.get("human_torque_reduction_pct", [np.nan] * 3),
-              tmp / "fig8_human_torque.png", title)
+    panels["fig5_tracking.png"] = fig_tracking(runs, tmp / "fig5_tracking.png", title)
+    panels["fig6_hybrid_split.png"] = fig_split(runs["hybrid"], tmp / "fig6_hybrid_split.png",
+                                                title)
+    panels["fig7_robot_states.png"] = fig_states(runs["hybrid"], tmp / "fig7_robot_states.png",
+                                                 title)
+    panels["fig8_human_torque.png"] = fig_human(
+        runs["hybrid"], runs["none"], hy.get("human_torque_reduction_pct", [np.nan] * 3),
+        tmp / "fig8_human_torque.png", title)
     fig_population(pop, "cycle", tmp / "population_cycle_time.png")
     fig_population(pop, "disturbance", tmp / "population_disturbance.png")
     if "sensitivity" in metrics.get("world", {}):
@@ -141,9 +151,27 @@ def expert_blocks(by_step: dict[str, dict]) -> list[tuple]:
              rows)]
 
 
+def animation_blocks(scenes) -> dict[str, list[tuple]]:
+    """Per animation group (:func:`exo.animation.report_scenes`) its heading line and its
+    player (the page's; report.md says where it is)."""
+    return {group: [("p", f"The squat, animated ({caption}; docs/animation.md): the person "
+                          "(tan) and the exoskeleton (blue) each drawn from its own angles, the "
+                          "straps' forces on the person (red arrows), the joint torques as "
+                          "bars. Play, or drag the slider"
+                          + ("; the red line on the time plots below follows it (click a plot "
+                             "to jump there)." if group == "unseen" else ".")),
+                     ("html", player_html(s, group), "(The animation is in report.html.)")]
+            for group, caption, s in scenes}
+
+
 def _blocks(metrics: dict, tman: dict, dagger: dict | None, expected: bool,
-            dagger_figure: bool, pgoals: list[tuple[str, str, bool]]) -> list[tuple]:
-    """The report's text, tables and figure references, in order (:mod:`exo.markup`)."""
+            dagger_figure: bool, pgoals: list[tuple[str, str, bool]],
+            players: dict[str, list[tuple]] | None = None,
+            panels: dict | None = None) -> list[tuple]:
+    """The report's text, tables and figure references, in order (:mod:`exo.markup`);
+    ``players``: :func:`animation_blocks`, ``panels``: the time plots' panels (a time cursor
+    over each, moved by the unseen case's player)."""
+    players, panels = players or {}, panels or {}
     case = metrics["case"]
     cfg_name = metrics.get("config_name", "?")
     hy = metrics["controllers"]["hybrid"]
@@ -175,6 +203,8 @@ def _blocks(metrics: dict, tman: dict, dagger: dict | None, expected: bool,
                             "exo's angles, filtered, resampled at the control step) for every "
                             "controller, at the unseen case's control step and disturbance."))
         blocks.append(("table", *recorded_table(metrics)))
+        for i in range(len(metrics["recorded"])):
+            blocks.extend(players.get(f"recorded-{i}", []))
     if "rms_dnn_part" in hy:
         blocks.append(("p", "Hybrid torque split, RMS N·m (ankle / knee / hip): DNN "
                        + joints(hy["rms_dnn_part"], ".1f") + "; P " + joints(hy["rms_p_part"])
@@ -182,7 +212,11 @@ def _blocks(metrics: dict, tman: dict, dagger: dict | None, expected: bool,
     for fig, alt in (("fig4_training_mse.png", "training MSE"), ("fig5_tracking.png", "tracking"),
                      ("fig6_hybrid_split.png", "hybrid split"), ("fig7_robot_states.png", "robot states"),
                      ("fig8_human_torque.png", "human torque")):
-        blocks.append(("img", fig, alt))
+        if fig == "fig5_tracking.png":
+            blocks.extend(players.get("unseen", []))
+        cursor = ("unseen", cursor_overlay(panels[fig])) if fig in panels and "unseen" in players \
+            else None
+        blocks.append(("img", fig, alt, cursor))
     b = pop["error_bounds"]
     blocks.append(("h2", "Population (SPEC §9)"))
     blocks.append(("p", f"{len(pop['cells'])} cells (bodies × cycle time, bodies × "
@@ -287,9 +321,12 @@ def run(cfg: ExoConfig, *, train_folder: Path, evaluate_folder: Path,
         runs = {k: read_group(results, f"unseen/{k}") for k in ("nmpc", "nmpc-dnn", "hybrid", "none")}
 
         def build(tmp: Path) -> dict:
-            dagger_figure = _figures(tmp, history, runs, metrics, dagger)
+            panels: dict = {}
+            dagger_figure = _figures(tmp, history, runs, metrics, dagger, panels)
             pgoals = population_goals(metrics["population"])
-            blocks = _blocks(metrics, tman, dagger, goals_expected, dagger_figure, pgoals)
+            players = animation_blocks(report_scenes(results, metrics))
+            blocks = _blocks(metrics, tman, dagger, goals_expected, dagger_figure, pgoals,
+                             players, panels)
             if by_step:
                 at = next(i for i, b in enumerate(blocks) if b[:2] == ("h2", "Per controller (unseen case)"))
                 blocks[at:at] = expert_blocks(by_step)

@@ -35,10 +35,10 @@ from exo.model import JOINTS
 from exo.motion import write_run_mot
 from exo.names import CONTROLLER_LABELS as LABELS
 from exo.names import LEARNED
-from exo.pipeline import SIMULATE
 from exo.policy import load_policy, model_hash
 from exo.simulator import RunResult, configured_case, simulate
 from exo.stability import loop_warnings
+from exo.stage_graph import SIMULATE
 from exo.summaries import case_line
 
 SUMMARY_FORMAT = 6  # bump when summary.json's fields change (3: smoothness, 4: any controller, 5: bounds,

@@ -88,7 +88,8 @@ def test_each_stage_key_moves_only_with_the_fields_it_reads(tmp_path, paper_cfg)
     control step of ``exo simulate`` or the network's epochs must not invalidate a
     dataset, and every field a stage does read must."""
     from exo.config import apply_overrides, resolved_dict, validate
-    from exo.pipeline import SIMULATE, certify_key, data_key, evaluate_key, train_key
+    from exo.pipeline import certify_key, data_key, evaluate_key, train_key
+    from exo.stage_graph import SIMULATE
 
     model = tmp_path / "model"
     model.mkdir()

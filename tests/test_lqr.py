@@ -114,7 +114,8 @@ def test_lqr_is_registered_with_its_section_in_the_keys(paper_cfg):
     from exo import registry
     from exo.config import apply_overrides, resolved_dict, validate
     from exo.names import CONTROLLER_LABELS, CONTROLLERS, EVALUATED
-    from exo.pipeline import SIMULATE, data_key
+    from exo.pipeline import data_key
+    from exo.stage_graph import SIMULATE
 
     assert "lqr" in CONTROLLERS and "lqr" not in EVALUATED and CONTROLLER_LABELS["lqr"] == "LQR"
     assert registry.sections()["lqr"] is LqrSection and paper_cfg.lqr == LqrSection()

@@ -420,7 +420,8 @@ def test_simulate_runs_a_recorded_cycle_and_writes_its_mot(tmp_path, root):
 
 
 def test_a_recorded_file_is_in_the_key_by_its_content(tmp_path):
-    from exo.pipeline import SIMULATE, data_key
+    from exo.pipeline import data_key
+    from exo.stage_graph import SIMULATE
 
     f = _two_squats(tmp_path)
     cfg = load_config(PAPER, [f"simulate.reference={f}:1"])

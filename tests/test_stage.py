@@ -7,12 +7,12 @@ import os
 import pytest
 from conftest import SMOKE
 
-from exo import __version__
+from exo import __version__, registry
 from exo.cache_keys import LEFT_OUT_AT, OFF_WHEN_NULL, _get, _motion_files
 from exo.config import apply_overrides, content_hash, load_config, resolved_dict, validate
 from exo.errors import ExoError
-from exo.pipeline import STAGES
 from exo.stage import StageSpec
+from exo.stage_graph import STAGES
 
 
 def _write(tmp, text="payload"):
@@ -47,6 +47,9 @@ def test_every_registered_stage_reads_fields_the_config_has(spec, smoke_cfg):
             heads.discard(head)
     if _motion_files(part):
         heads.add("motion")
+    # a registered controller's own section, at its defaults, is left out (exo.registry)
+    heads -= {n for n, m in registry.sections().items()
+              if tree.get(n) == m().model_dump(mode="json")}
     if "simulation" in spec.reads:  # the whole section: how the plant and the NMPC compute (NUMERICS)
         heads.add("numerics")
     assert set(part) == heads

@@ -16,14 +16,6 @@ from exo import __version__, store
 from exo.artifacts import MANIFEST, file_checksums, lock_path
 from exo.config import load_config, resolved_dict
 from exo.pipeline import (
-    DAGGER,
-    DAGGER_ROUND,
-    EVALUATE,
-    EXPORT,
-    GEN_DATA,
-    REPORT,
-    SIMULATE,
-    TRAIN,
     base_model_folder,
     chain,
     dagger_folder,
@@ -40,6 +32,17 @@ from exo.pipeline import (
     train_key,
 )
 from exo.policy import model_hash
+from exo.stage_graph import (
+    DAGGER,
+    DAGGER_ROUND,
+    EVALUATE,
+    EXPORT,
+    GEN_DATA,
+    REPORT,
+    SIMULATE,
+    STAGES,
+    TRAIN,
+)
 from exo_cli.cli import main
 
 
@@ -362,3 +365,51 @@ def test_the_smoke_pipeline_store_is_all_reached(pipeline, tmp_path, capsys):
     assert all(r.split()[-1] == "reached" for r in rows), out
     rc, out, _ = exo(capsys, "store", "verify", "--root", root)
     assert rc == 0
+
+
+# -- the declared stage graph -----------------------------------------------------------
+
+
+def test_the_stage_graph_is_whole_and_the_store_has_every_declared_rule():
+    """Every upstream is a stage, every reach rule known; every "manifest" stage has its
+    rule in the store and every "key" stage is one config_reach computes."""
+    from exo.stage_graph import check_graph
+
+    assert check_graph() == [] and store.graph_problems() == []
+    assert store.KEYED == tuple(n for n, s in STAGES.items() if s.reach == "key")
+
+
+def test_gc_keeps_the_artifacts_of_a_stage_without_a_reach_rule(fab, capsys, monkeypatch):
+    """A stage registered with no rule (a new one whose author wrote none, or motion) is
+    never collected: the store cannot tell which config its artifacts belong to.  The
+    planted stage's artifact and work folder survive gc, and ls says why."""
+    from exo.stage import StageSpec
+
+    root = fab["root"]
+    monkeypatch.setitem(STAGES, "planted", StageSpec("planted", command="planted"))
+    art = publish(root / "planted" / ("ab" * 8), {"out.bin": b"1"})
+    work = root / "planted" / f"{'cd' * 8}.partial"
+    work.mkdir()
+    rc, out, _ = exo(capsys, "store", "gc", "--root", root, "--config", SMOKE)
+    assert rc == 0 and art.is_dir() and work.is_dir()
+    assert str(art) not in out
+    rc, out, _ = exo(capsys, "store", "ls", "--root", root, "--config", SMOKE)
+    assert rc == 0 and "kept (no rule)" in out
+    # the same stage declared as found by key, but unknown to config_reach: said, not guessed
+    monkeypatch.setitem(STAGES, "planted", StageSpec("planted", reach="key"))
+    assert store.graph_problems() == [
+        "planted: reach 'key' but exo.store.config_reach does not compute it"]
+
+
+def test_every_command_has_its_example_and_the_graph_is_in_the_docs():
+    """The CLI's examples come from the stages' declarations (and bench's own), one for
+    every command; docs/architecture.md holds the graph as graph_lines() writes it."""
+    from exo.stage_graph import graph_lines
+    from exo_cli.cli import EXAMPLES
+    from exo_cli.commands import COMMANDS
+
+    assert set(COMMANDS) <= set(EXAMPLES), set(COMMANDS) - set(EXAMPLES)
+    for name, line in EXAMPLES.items():
+        assert line.startswith(f"exo {name} "), (name, line)
+    text = (SMOKE.parents[1] / "docs" / "architecture.md").read_text()
+    assert "\n".join(graph_lines()) in text, "regenerate the graph: python -m exo.stage_graph"

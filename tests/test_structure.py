@@ -10,8 +10,8 @@ from pathlib import Path
 from conftest import REPO
 
 PACKAGES = ("exo", "stages", "exo_cli")
-OPTIONAL = {"torch", "onnx", "onnxruntime", "matplotlib", "dask"}
-"""Imported where used: the train, export and cluster extras, and the figures' backend."""
+OPTIONAL = {"torch", "onnx", "onnxruntime", "matplotlib", "dask", "mujoco"}
+"""Imported where used: the train, export, cluster and mujoco extras, and the figures' backend."""
 
 
 def _modules() -> dict[str, Path]:

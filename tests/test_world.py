@@ -20,8 +20,8 @@ from exo.controllers import make_controller
 from exo.dynamics import build_world_step, coupled_rhs_expr, friction_torque, ref_points
 from exo.metrics import rms
 from exo.model import chain_functions
-from exo.pipeline import EVAL_READS, GEN_DATA, PLANT_READS
 from exo.simulator import make_case, simulate
+from exo.stage_graph import EVAL_READS, GEN_DATA, PLANT_READS
 from exo.world import (
     EFFECTS,
     Actuator,
