@@ -30,7 +30,9 @@ def run_exo(*args, root: Path | None = None, env: dict | None = None) -> subproc
 def fresh_root(folder: Path) -> Path:
     """An empty artifacts root that shares the suite's compiled kernels."""
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / "kernels").symlink_to(Path(os.environ["EXO_ARTIFACTS"]).resolve() / "kernels")
+    shared = Path(os.environ["EXO_ARTIFACTS"]).resolve() / "kernels"
+    shared.mkdir(parents=True, exist_ok=True)  # the first test to run may come before any build
+    (folder / "kernels").symlink_to(shared)
     return folder
 
 
