@@ -51,9 +51,10 @@ from typing import Any
 
 import numpy as np
 
+from exo.control.base import Controller, Observation
 from exo.errors import ExoError
 from exo.model import GRAVITY, JOINTS, Chain, ChainParams
-from exo.simulator import Controller, Observation, RunResult, SimCase, load_case_constants
+from exo.simulator import RunResult, SimCase, load_case_constants
 
 INSTALL_HINT = "pip install 'exo[mujoco]'"
 """What makes the MuJoCo engine available."""

@@ -469,6 +469,77 @@ def export(
                          files=", ".join(files))
 
 
+@user_errors
+def crosscheck(
+    config: ConfigOpt = Path("configs/paper.yaml"),
+    engine: Annotated[str, typer.Option(
+        metavar="NAME", help="mujoco (pip install 'exo\\[mujoco]').")] = "mujoco",
+    run: Annotated[Path | None, typer.Option(metavar="FOLDER", help=(
+        "An `exo simulate` artifact to check (its own recorded config is used); default: "
+        "simulate --config's case with the options below first."))] = None,
+    every: Annotated[int, typer.Option(
+        metavar="K", help="The one-step check from every K-th recorded state.")] = 1,
+    closed_loop: Annotated[bool, typer.Option(
+        "--closed-loop/--no-closed-loop", metavar="",
+        help="Also run the run's controller with the plant stepping in MuJoCo.")] = True,
+    controller: Annotated[str | None, typer.Option(
+        metavar="NAME", help="As exo simulate's (not none: the check needs the robot).")] = None,
+    model: ModelOpt = None,
+    mass: Annotated[float | None, typer.Option(metavar="KG", help="Body mass, kg.")] = None,
+    height: Annotated[float | None, typer.Option(metavar="M", help="Body height, m.")] = None,
+    cycle_time: Annotated[float | None, typer.Option(metavar="S", help="Squat cycle time, s.")] = None,
+    cycles: Annotated[int | None, typer.Option(metavar="N", help="Squat cycles.")] = None,
+    trajectory: Annotated[int | None, typer.Option(metavar="ID", help="Trajectory id.")] = None,
+    control_step: Annotated[float | None, typer.Option(metavar="S", help="Control step, s.")] = None,
+    disturbance: Annotated[bool | None, typer.Option(
+        "--disturbance/--no-disturbance", metavar="", help="Apply the config's disturbance.")] = None,
+    force: ForceOpt = False,
+    set_: SetOpt = None,
+) -> None:
+    """Check exo's coupled plant in another engine (MuJoCo): the model read back, G and M,
+    one control step from recorded states, and a closed loop (docs/crosscheck.md)."""
+    if engine not in ("mujoco",):
+        raise ExoError(f"engine: must be mujoco (got {engine!r})", argument="engine")
+    if every < 1:
+        raise ExoError(f"every: must be at least 1 (got {every})", argument="every")
+    from exo.crosscheck import require_mujoco
+
+    require_mujoco()  # one line naming the extra, before any work
+    case_options = (("controller", controller), ("body.mass", mass), ("body.height", height),
+                    ("cycle_time", cycle_time), ("n_cycles", cycles), ("trajectory", trajectory),
+                    ("disturbance", disturbance), ("control_step", control_step))
+    from stages import crosscheck as stage
+
+    if run is not None:
+        if any(v is not None for _, v in case_options) or set_:
+            raise ExoError("run: the run sets its own case and config; leave out the case "
+                           "options and --set", argument="run")
+    else:
+        overrides = list(set_ or []) + [f"simulate.{k}={json.dumps(v)}"
+                                        for k, v in case_options if v is not None]
+        cfg = load(config, overrides)
+        if cfg.simulate.controller == "none":
+            raise ExoError("controller: none is the human alone; the cross-check needs the "
+                           "robot (nmpc, hybrid, ...)", argument="controller")
+        from exo.names import LEARNED
+        from exo.pipeline import model_folder
+        from stages import simulate as sim
+
+        if cfg.simulate.controller in LEARNED and model is None:
+            model = model_folder(cfg)
+        prepare_kernels(cfg)
+        with console.status("simulating the case in exo..."):
+            run, _ = sim.run(cfg, model=model)
+    with console.status("cross-checking the plant in MuJoCo..."):
+        folder, m = stage.run(run, every=every, closed_loop=closed_loop, model=model, force=force)
+    figures = stage.read_figures(folder)
+    render.print_outcome(folder, m, lambda: render.print_crosscheck(figures),
+                         files="model.xml, crosscheck.json")
+    if not figures["within_tolerance"]:
+        raise typer.Exit(1)
+
+
 COMMANDS = {"gen-data": gen_data, "train": train, "dagger": dagger, "evaluate": evaluate,
-            "certify": certify, "report": report, "export": export, "simulate": simulate, "bench": bench}
+            "certify": certify, "report": report, "export": export, "simulate": simulate, "bench": bench,
+            "crosscheck": crosscheck}
 """Every command by its name on the command line, in the order ``exo -h`` lists them."""

@@ -336,3 +336,50 @@ def print_export(m: dict, precision: str) -> None:
         console.print(f"ONNX {name} (onnxruntime): max |ΔT_R| = {r['max_abs_diff_vs_torch_Nm']:.3g} "
                       f"N·m against torch, {r['max_abs_diff_vs_evaluated_Nm']:.3g} against the "
                       f"evaluated controller, {r['steps']} steps")
+
+
+def print_crosscheck(f: dict) -> None:
+    """``exo crosscheck``: per joint, MuJoCo against exo (crosscheck.json's figures)."""
+    o, tol = f["one_step"], f["tolerances"]
+    console.print(f"{f['engine']} {f['mujoco_version']}: {f['plant_calls']} × {f['substeps']} RK4 "
+                  f"substeps of {f['substep_s']:.6g} s per {f['control_step_s']:g} s control step; "
+                  f"model read back within {f['model']['max_difference']:.1e}", highlight=False)
+    t = Table(title=f"one control step from {o['states']} recorded states (every {o['every']}): "
+                    "max |MuJoCo − exo|")
+    for col, just in (("figure", "left"), *((j, "right") for j in f["joints"]), ("bound", "right")):
+        t.add_column(col, justify=just)
+    rows = [("θ_h rad", "theta_h", tol["angle_rad"]), ("θ_R rad", "theta_r", tol["angle_rad"]),
+            ("θ̇_h rad/s", "dtheta_h", None), ("θ̇_R rad/s", "dtheta_r", None),
+            ("T_int N·m", "T_int", tol["T_int_Nm"]), ("felt T̂_int N·m", "T_felt", None)]
+    for label, key, bound in rows:
+        t.add_row(label, *(f"{v:.1e}" for v in o[key]), f"{bound:.0e}" if bound else "")
+    d = f["dynamics"]
+    for c in ("human", "robot"):
+        t.add_row(f"G {c} N·m (at rest)", *(f"{v:.1e}" for v in d[f"G_{c}"]), "")
+    console.print(t)
+    cl = f.get("closed_loop")
+    if cl:
+        t = Table(title=f"closed loop, {f['controller']} ({cl['steps']} steps); relative error: "
+                        "RMS(T_int − T_intd) / RMS T_intd")
+        t.add_column("figure", justify="left")
+        for j in f["joints"]:
+            t.add_column(j, justify="right")
+        for label, key, nd in (("relative error", "relative_tracking_error", 4),
+                               ("torque reduction %", "human_torque_reduction_pct", 2)):
+            ex, mj, df = cl["exo"][key], cl["mujoco"][key], cl["difference"][key]
+            t.add_row(f"{label}, exo / MuJoCo",
+                      *(f"{a:.{nd}f} / {b:.{nd}f}" for a, b in zip(ex, mj, strict=True)))
+            t.add_row(f"{label}, Δ", *(f"{c:.1e}" for c in df))
+        s = cl["series_max_difference"]
+        t.add_row("max |Δθ_R| rad over the run", *(f"{v:.1e}" for v in s["theta_r"]))
+        t.add_row("max |ΔT_int| N·m over the run", *(f"{v:.1e}" for v in s["T_int"]))
+        if "rounding_floor" in cl:
+            fl = cl["rounding_floor"]
+            t.add_row(f"  exo itself, θ_R(0) + {fl['probe_rad']:.0e} rad",
+                      *(f"{v:.1e}" for v in fl["series_max_difference"]["T_int"]))
+        console.print(t)
+        if cl.get("within_rounding_floor") is False:
+            console.print("[yellow]the closed loops differ by more than 10 × exo's own rounding "
+                          "floor[/yellow]")
+    ok = f["within_tolerance"]
+    console.print(f"within tolerance: {'yes' if ok else '[red]NO[/red]'}")

@@ -39,7 +39,7 @@ from exo.config import ExoConfig, validate
 from exo.controllers import make_controller
 from exo.errors import ExoError, Hint
 from exo.h5io import read_group
-from exo.kernels import load_kernels
+from exo.kernels import kernels_for
 from exo.metrics import run_metrics
 from exo.model import JOINTS
 from exo.names import LEARNED
@@ -127,9 +127,7 @@ def crosscheck(cfg: ExoConfig, robot: dict, alone: dict, every: int, closed_loop
     mujoco = xc.require_mujoco()
     case = configured_case(cfg, cfg.simulate)
     xc.check_case(case)
-    n = cfg.nmpc
-    kernels = load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon,
-                           n.solver)
+    kernels = kernels_for(cfg)
     plant = xc.MujocoPlant(case)
     out: dict = {"engine": "mujoco", "mujoco_version": mujoco.__version__,
                  "joints": list(JOINTS), "controller": cfg.simulate.controller,
