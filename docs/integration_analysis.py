@@ -64,7 +64,8 @@ def main() -> None:
             args = (human.vector(), robot.vector(), strap, brain, 0.0005)
             rho_d = max(abs(np.linalg.eigvals(np.array(jac_d(z, *args)))))
             rho_n = max(abs(np.linalg.eigvals(np.array(jac_n(z, *args)))))
-            case = make_case(cfg, mass=m, height=h, cycle_time=1.75, trajectory=25)
+            case = make_case(cfg, mass=m, height=h, cycle_time=1.75, trajectory=25,
+                             control_step=cfg.simulate.control_step)
             lam = case.fastest_mode
             print(f"{h:5.2f} {bmi:5.1f} {m:6.1f} {lam:8.0f} {lam * 5e-4:9.2f}   {rho_d:7.3f} "
                   f"{rho_n:12.3f}       {case.substep * 1e3:.3f} ms × {case.plant_calls * 4}")

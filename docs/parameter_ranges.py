@@ -44,7 +44,7 @@ def main() -> None:
         cells, fastest, substep, growth = [], [], [], []
         for h, b in BODIES:
             case = make_case(cfg, mass=b * h * h, height=h, cycle_time=1.75, trajectory=25,
-                             disturbance=True)
+                             disturbance=True, control_step=cfg.simulate.control_step)
             chk = closed_loop_check(case, ctl, ctl.kernels)
             fastest.append(case.fastest_mode)
             substep.append(case.substep * 1e3)

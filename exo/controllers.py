@@ -1,4 +1,4 @@
-"""Every controller behind the simulator's controller interface (:class:`exo.simulator.Controller`).
+"""Every controller behind the simulator's controller interface (:class:`exo.control.base.Controller`).
 
 * :class:`NmpcController` — the NMPC expert.
 * :class:`DnnController` — NMPC-DNN: the network alone, ``T_R(k) = O(k)``.
@@ -21,7 +21,7 @@ PI alone (``exo_pi_step``, the same function).  Without a compiler, or with
 :func:`hybrid_function`, :func:`pi_function`), which the tests also use as the reference
 of the C code.
 
-Every controller has the members of :class:`exo.simulator.Controller` (``name``,
+Every controller has the members of :class:`exo.control.base.Controller` (``name``,
 ``kernels``, ``last_solve``, ``last_parts``, ``reset``, ``step``, ``set_applied``,
 ``run_meta``); the wrappers (:class:`PiOnBase`, :class:`ExpertLabels`,
 :class:`GuardedController`) use only those of what they wrap.
@@ -34,16 +34,17 @@ import numpy as np
 
 from exo import registry
 from exo.config import ExoConfig, Guard, Hybrid
+from exo.control.base import Controller, Observation, SolveResult
 from exo.errors import ExoError
-from exo.kernels import InterpretedCall, Kernels, find_compiler, load_kernels
+from exo.kernels import InterpretedCall, Kernels, find_compiler, kernels_for
 from exo.layout import HYBRID_OUT, OBS, PI_PAR
 from exo.network import input_width, observation_index
-from exo.nmpc import GaussNewtonSolver, SolveResult
+from exo.nmpc import GaussNewtonSolver
 from exo.nmpc_problem import NmpcProblem
 from exo.observer import check_detectable
 from exo.policy import CPiLaw, CPolicy, NumpyPolicy, policy_expression, policy_function
 from exo.registry import BuildInputs
-from exo.simulator import Controller, Observation, SimCase, make_case
+from exo.simulator import SimCase
 from exo.world import ActuatorModel
 
 _TR_PREV = OBS.slice("tr_prev")
@@ -126,24 +127,22 @@ class NmpcController:
 
     def __init__(self, cfg: ExoConfig, kernels: Kernels | None = None):
         self.cfg = cfg
-        n = cfg.nmpc
-        self.kernels = kernels or load_kernels(cfg.simulation.substeps, n.prediction_horizon,
-                                               n.control_horizon, n.solver)
+        self.kernels = kernels or kernels_for(cfg)
         self.solver: GaussNewtonSolver | None = None
         self.last_solve: SolveResult | None = None
         self._t_last: float | None = None  # when the last solve ran (the observer's step)
         self.actuator: ActuatorModel | None = None
-        if n.disturbance_observer is not None:  # refused before any run when undetectable
-            c = cfg.simulate
-            case = make_case(cfg, mass=c.body.mass, height=c.body.height, cycle_time=1.0,
-                             trajectory=0, control_step=c.control_step)
-            th0, _, _ = case.trajectory.evaluate(np.array([0.0]))
-            check_detectable(n.disturbance_observer, self.kernels, case.robot, th0[0],
-                             case.control_step)
 
     def reset(self, case: SimCase) -> None:
+        """Ready for a run of ``case``; a new problem (another robot or step) gets its own
+        solver, and an observer whose disturbance is not detectable for it is refused in one
+        line before the run's first step."""
         problem = NmpcProblem.from_config(self.cfg, case.robot, case.control_step)
         if self.solver is None or self.solver.problem != problem:
+            obs = self.cfg.nmpc.disturbance_observer
+            if obs is not None:  # the rank does not depend on the posture: standing will do
+                check_detectable(obs, self.kernels, case.robot, np.array([np.pi / 2, 0.0, 0.0]),
+                                 case.control_step)
             self.solver = GaussNewtonSolver(problem, self.kernels)
         self.solver.reset()
         self.last_solve = None

@@ -549,3 +549,11 @@ def load_kernels(substeps: int, P: int, M: int, mode: str = "auto") -> Kernels:
         return Kernels("interpreted", substeps, P, M, *calls)
     calls = [CompiledCall(f, lib) for f in funcs]
     return Kernels("compiled", substeps, P, M, *calls, lib=lib)
+
+
+def kernels_for(cfg, mode: str | None = None) -> Kernels:
+    """The loop's functions for a resolved config: its plant's substeps, its NMPC's horizons,
+    ``mode`` (default ``nmpc.solver``)."""
+    n = cfg.nmpc
+    return load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon,
+                        mode or n.solver)

@@ -12,41 +12,18 @@ from __future__ import annotations
 
 import ctypes
 import time
-from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
 from scipy.optimize import lsq_linear
 
-from exo.config import Simulation
-from exo.kernels import Kernels, load_kernels
+from exo.control.base import LINESEARCH, MAX_ITER, NONFINITE, QP_FAILED, SOLVED, SolveResult
+from exo.kernels import Kernels, kernels_for
 from exo.layout import LINE_SEARCH, NMPC_OUT, NMPC_STAT, NMPC_STEP
 from exo.nmpc_problem import NmpcProblem, nmpc_syms, residual_expr
 from exo.observer import DisturbanceEstimator, replay
 
-SOLVED, MAX_ITER, QP_FAILED, NONFINITE, LINESEARCH = range(5)
 LS = LINE_SEARCH  # the same constants as csrc/gnsqp.c (exo/layout.py)
-STATUS_NAMES = ("solved", "max_iter", "qp_failed", "nonfinite", "linesearch_failed")
-
-
-@dataclass
-class SolveResult:
-    """Outcome of one NMPC solve: the first input ``u`` (= T_R(k)), N·m, and diagnostics."""
-
-    u: np.ndarray
-    status: int
-    iterations: int
-    solve_time: float  # s, wall time of the solve call
-    cost: float
-    z: np.ndarray = field(repr=False)
-
-    @property
-    def success(self) -> bool:
-        return self.status == SOLVED
-
-    @property
-    def status_name(self) -> str:
-        return STATUS_NAMES[self.status] if 0 <= self.status < len(STATUS_NAMES) else "unknown"
 
 
 class GaussNewtonSolver:
@@ -57,13 +34,13 @@ class GaussNewtonSolver:
     problem
         The NMPC problem.
     kernels
-        The loop's functions (:func:`exo.kernels.load_kernels`); built for this problem's
-        horizons when omitted.
+        The loop's functions (:func:`exo.kernels.kernels_for` the config), built for this
+        problem's horizons.
     """
 
-    def __init__(self, problem: NmpcProblem, kernels: Kernels | None = None, mode: str = "auto"):
+    def __init__(self, problem: NmpcProblem, kernels: Kernels):
         P, M = problem.prediction_horizon, problem.control_horizon
-        self.kernels = kernels or load_kernels(Simulation().substeps, P, M, mode)
+        self.kernels = kernels
         if (self.kernels.prediction_horizon, self.kernels.control_horizon) != (P, M):
             raise ValueError("kernels were built for other horizons")
         self.problem = problem
@@ -346,8 +323,7 @@ def ipopt_replay(cfg, case, series: dict, samples: int, kernels=None, tol: float
     ip = IpoptSolver(problem, tol=tol, warm=warm)
     dhat = None
     if problem.observer is not None:
-        kernels = kernels or load_kernels(Simulation().substeps, problem.prediction_horizon,
-                                          problem.control_horizon)
+        kernels = kernels or kernels_for(cfg)
         dhat = replay(problem.observer, kernels, case.robot, case.control_step, series)
     n = len(series["t"])
     idx = np.linspace(2, n - 1, min(samples, n - 2)).astype(int)

@@ -27,7 +27,7 @@ import numpy as np
 from exo.artifacts import load_json, save_json
 from exo.config import ExoConfig, validate
 from exo.controllers import make_controller
-from exo.kernels import load_kernels
+from exo.kernels import kernels_for
 from exo.metrics import run_metrics
 from exo.parallel import Executor, as_executor
 from exo.progress import SILENT, Progress
@@ -91,9 +91,7 @@ def worker_setup(cfg_json: str, policy, input_set: str | None, names) -> dict:
     """A worker's config, kernels and controllers (``names(cfg)``: which), built once per
     worker process (the population's and the certificate's)."""
     cfg = validate(json.loads(cfg_json))
-    n = cfg.nmpc
-    kernels = load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon,
-                           n.solver)
+    kernels = kernels_for(cfg)
     ctls = {name: make_controller(name, cfg, kernels, policy, input_set) for name in names(cfg)}
     return {"cfg": cfg, "kernels": kernels, "controllers": ctls}
 

@@ -59,7 +59,7 @@ class ControllerSpec:
     label: str
     """How tables and figures name it."""
     build: Callable[[BuildInputs], Any] | str
-    """``build(inputs) -> controller`` (the members of :class:`exo.simulator.Controller`),
+    """``build(inputs) -> controller`` (the members of :class:`exo.control.base.Controller`),
     or ``"module:function"``, imported on first use (a heavy module stays out of the
     schema's import)."""
     summary: str = ""

@@ -18,105 +18,20 @@ from __future__ import annotations
 import ctypes
 import time
 from dataclasses import dataclass, field, replace
-from typing import Protocol
 
 import numpy as np
 
 from exo import compiled_loop
 from exo.config import ExoConfig
+from exo.control.base import Controller, Observation
 from exo.dynamics import N_DIST, ref_points
 from exo.kernels import Kernels, load_kernels
-from exo.layout import OBS
 from exo.model import JOINTS, ChainParams, slender_robot, winter_human
 from exo.motion import recorded_trajectory, reference_label
-from exo.nmpc import SolveResult
 from exo.plant_modes import PlantModes, integration_substep, plant_calls_for, plant_modes
 from exo.schema import Case
 from exo.trajectories import SquatTrajectory, path_table, reference
 from exo.world import Actuator, Sensors, WorldDraw, draw_world, world_key
-
-_THETA, _DTHETA, _TINT, _TINTD, _TR_PREV = (OBS.slice(f) for f, _ in OBS.fields[:5])
-
-
-@dataclass(frozen=True)
-class Observation:
-    """What a controller sees at ``t``: the robot's state and the interaction torques.
-
-    ``vector`` packs the fields of :data:`~exo.layout.OBS` — ``(θ_R, θ̇_R, T_int, T_intd,
-    T_R_prev, (mass, height), control step)``, 18 values — in one contiguous array, as a
-    sensor layer would hand it over (the last three are the fitted subject's and the
-    controller's constants); the named fields are views into it.  Build one with
-    :meth:`make`.
-    """
-
-    t: float
-    vector: np.ndarray
-    fint: np.ndarray
-    fintd: np.ndarray
-
-    @classmethod
-    def make(cls, t, theta, dtheta, tint, tintd, tr_prev, lever_arm,
-             body=(np.nan, np.nan), control_step=np.nan) -> Observation:
-        vec = np.concatenate((theta, dtheta, tint, tintd, tr_prev, body, [control_step])
-                             ).astype(float, copy=False)
-        lever = np.asarray(lever_arm, float)
-        return cls(float(t), vec, vec[6:9] / lever, vec[9:12] / lever)
-
-    @property
-    def theta(self) -> np.ndarray:
-        return self.vector[_THETA]
-
-    @property
-    def dtheta(self) -> np.ndarray:
-        return self.vector[_DTHETA]
-
-    @property
-    def tint(self) -> np.ndarray:
-        return self.vector[_TINT]
-
-    @property
-    def tintd(self) -> np.ndarray:
-        return self.vector[_TINTD]
-
-    @property
-    def tr_prev(self) -> np.ndarray:
-        return self.vector[_TR_PREV]
-
-
-class Controller(Protocol):
-    """What :func:`simulate` and the controllers that wrap others (NMPC + PI, the guard,
-    DAgger's labeller: :mod:`exo.controllers`) need of a controller, and the diagnostics a
-    run records."""
-
-    name: str
-    """How results name it."""
-    kernels: Kernels | None
-    """The loop's compiled functions it was built with (its NMPC's), which a simulation
-    without its own can share; None: it has none."""
-    last_solve: SolveResult | None
-    """The last step's NMPC solve (status, iterations, time), or None for no solver."""
-    last_parts: tuple[np.ndarray, np.ndarray, np.ndarray] | None
-    """The last T_R's split (base, K_P part, K_I part) for PI controllers, else None (for
-    the whole run: a controller that splits its output does so from its first step)."""
-
-    def reset(self, case: SimCase) -> None:
-        """Forget the last run; the next step is the first of a run of ``case``."""
-        ...
-
-    def step(self, obs: Observation) -> np.ndarray:
-        """``T_R(k)`` for this observation, N·m (3)."""
-        ...
-
-    def set_applied(self, u: np.ndarray) -> None:
-        """This step applied ``u`` instead of the controller's own output (a wrapper's
-        fallback did): whatever it keeps of its last output (its move bound) continues
-        from ``u``."""
-        ...
-
-    def run_meta(self) -> dict:
-        """What a run records of the controller besides its series (the guard: how often
-        it fired, ``guard_fires``); usually empty."""
-        ...
 
 
 @dataclass(frozen=True)
@@ -163,7 +78,7 @@ def case_plant_modes(cfg: ExoConfig, human: ChainParams, robot: ChainParams,
 
 
 def make_case(cfg: ExoConfig, *, mass: float, height: float, cycle_time: float,
-              trajectory: int, control_step: float | None = None, disturbance: bool = False,
+              trajectory: int, control_step: float, disturbance: bool = False,
               n_cycles: int = 1, disturbance_scale: float = 1.0,
               disturbance_phase: float = 0.0, world_tag: str = "",
               recorded: str | None = None) -> SimCase:
@@ -192,7 +107,7 @@ def make_case(cfg: ExoConfig, *, mass: float, height: float, cycle_time: float,
             dist[3 * i:3 * i + 3] = (disturbance_scale * term.amplitude, term.frequency,
                                      term.phase + disturbance_phase)
     s, sim = cfg.straps, cfg.simulation
-    h = control_step or cfg.simulate.control_step
+    h = control_step
     if recorded is not None:
         ref = recorded_trajectory(recorded, cfg.motion, height=height, step=h,
                                   lower_deg=sim.joint_lower_deg, upper_deg=sim.joint_upper_deg)

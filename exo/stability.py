@@ -14,10 +14,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from exo.config import ExoConfig
+from exo.control.base import Controller, Observation
 from exo.controllers import NmpcController
 from exo.kernels import Kernels
 from exo.metrics import REVERSAL_MOVE, reversal_share
-from exo.simulator import Controller, Observation, SimCase, load_case_constants, make_case, simulate
+from exo.simulator import SimCase, load_case_constants, make_case, simulate
 from exo.trajectories import squat_family
 
 PROBE_CYCLE_TIME = 2.0  # s

@@ -62,7 +62,7 @@ def check_motion(cfg: ExoConfig, where: tuple[str, ...]) -> None:
 def prepare_kernels(cfg: ExoConfig) -> None:
     """Compile the NMPC kernels once in this process, saying so, before any worker starts
     (so compile time never counts in a stage's throughput)."""
-    from exo.kernels import library_cached, load_kernels  # casadi: only when a command compiles
+    from exo.kernels import kernels_for, library_cached  # casadi: only when a command compiles
 
     n = cfg.nmpc
     if n.solver == "interpreted" or library_cached(cfg.simulation.substeps, n.prediction_horizon,
@@ -70,4 +70,4 @@ def prepare_kernels(cfg: ExoConfig) -> None:
         return
     check_writable("kernels")
     console.print("compiling NMPC kernels (first run or a rebuilt cache, ~1 min)...")
-    load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon, n.solver)
+    kernels_for(cfg)

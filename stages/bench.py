@@ -21,6 +21,7 @@ import numpy as np
 from exo import compiled_loop
 from exo.artifacts import artifacts_root
 from exo.config import ExoConfig, Guard, apply_overrides, load_config, validate
+from exo.control.base import Observation
 from exo.controllers import (
     GuardedController,
     HybridController,
@@ -28,7 +29,7 @@ from exo.controllers import (
     NmpcController,
     make_controller,
 )
-from exo.kernels import load_kernels
+from exo.kernels import kernels_for
 from exo.layout import OBS
 from exo.machine import cpu_model
 from exo.motion import load_recording, read_table
@@ -39,16 +40,14 @@ from exo.nmpc_problem import NmpcProblem, build_nmpc_residual
 from exo.policy import CPolicy, NumpyPolicy
 from exo.rollouts import generate
 from exo.schema import DisturbanceObserver, World
-from exo.simulator import Observation, make_case, simulate
+from exo.simulator import make_case, simulate
 from exo.training import TensorRows, mse_full
 from exo.world import active_effects
 
 
 def nmpc_bench(cfg: ExoConfig, min_steps: int = 1000, ipopt_samples: int = 200) -> dict:
     c = cfg.simulate
-    n = cfg.nmpc
-    kernels = load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon,
-                           n.solver)
+    kernels = kernels_for(cfg)
     cycles = max(c.n_cycles, int(np.ceil(min_steps * c.control_step / c.cycle_time)))
     case = make_case(cfg, mass=c.body.mass, height=c.body.height, cycle_time=c.cycle_time,
                      trajectory=c.trajectory, control_step=c.control_step,
@@ -192,9 +191,7 @@ def loop_bench(cfg: ExoConfig, repeats: int = 5) -> dict:
     import torch  # the network's shape comes from torch's MLP builder
 
     torch.manual_seed(0)
-    n = cfg.nmpc
-    kernels = load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon,
-                           n.solver)
+    kernels = kernels_for(cfg)
     e = cfg.evaluation
     case = make_case(cfg, mass=e.body.mass, height=e.body.height, cycle_time=e.cycle_time,
                      trajectory=e.trajectory, control_step=e.control_step,
@@ -333,9 +330,7 @@ def world_bench(cfg: ExoConfig, repeats: int = 5) -> dict:
     cheapest controller, so the world's own cost is the largest share, and the NMPC).  The
     world is the config's, or configs/realistic.yaml's when the config has none."""
     world = cfg.world or load_config(REALISTIC).world
-    n = cfg.nmpc
-    kernels = load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon,
-                           n.solver)
+    kernels = kernels_for(cfg)
     c = cfg.simulate
     # the sensors and the actuator alone: no model error, whose stiffer true plant (a
     # smoothed Coulomb friction) takes more integration steps, a cost of the plant itself

@@ -36,7 +36,7 @@ from exo.config import ExoConfig, resolved_dict
 from exo.controllers import make_controller
 from exo.errors import ExoError
 from exo.h5io import write_run
-from exo.kernels import load_kernels
+from exo.kernels import kernels_for
 from exo.machine import cpu_model
 from exo.metrics import run_metrics
 from exo.model import JOINTS
@@ -169,8 +169,7 @@ def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None =
         ex.connect()  # an unreachable scheduler before any work
         work = stage.begin()
         ev = cfg.evaluation
-        n = cfg.nmpc
-        kernels = load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon, n.solver)
+        kernels = kernels_for(cfg)
         t0 = time.perf_counter()
         unseen = (_unseen_case(cfg, policy, meta["input_set"], kernels, progress)
                   if only != "population" else {})

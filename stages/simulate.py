@@ -29,7 +29,7 @@ from exo.config import ExoConfig, resolved_dict
 from exo.controllers import make_controller
 from exo.errors import ExoError
 from exo.h5io import write_run
-from exo.kernels import load_kernels
+from exo.kernels import kernels_for
 from exo.metrics import run_metrics
 from exo.model import JOINTS
 from exo.motion import write_run_mot
@@ -144,9 +144,7 @@ def run(cfg: ExoConfig, root: Path | None = None, force: bool = False,
     with SIMULATE.open(SIMULATE.key(cfg, format=SUMMARY_FORMAT, model=m_hash), root) as stage:
         if (cached := stage.cached(force)) is not None:
             return stage.folder, cached
-        n = cfg.nmpc
-        kernels = load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon,
-                               n.solver)
+        kernels = kernels_for(cfg)
         ctl = controller_of(cfg, kernels, model if learned else None)
         stage.begin()
         case = configured_case(cfg, c)

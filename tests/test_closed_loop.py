@@ -12,7 +12,8 @@ from exo.simulator import make_case, simulate
 
 @pytest.fixture(scope="module")
 def runs(paper_cfg, kernels):
-    case = make_case(paper_cfg, mass=75, height=1.70, cycle_time=3.0, trajectory=0)
+    case = make_case(paper_cfg, mass=75, height=1.70, cycle_time=3.0, trajectory=0,
+                     control_step=paper_cfg.simulate.control_step)
     return (simulate(case, NmpcController(paper_cfg, kernels), kernels),
             simulate(case, None, kernels))
 
@@ -55,7 +56,7 @@ def test_series_are_recorded_for_every_step(runs):
 def test_disturbance_is_the_configured_signal(paper_cfg, kernels):
     """d(t) = 5 sin t + 0.2 sin(1000 t + π/2) recorded at t_k, closed form."""
     case = make_case(paper_cfg, mass=80, height=1.90, cycle_time=1.75, trajectory=25,
-                     disturbance=True)
+                     disturbance=True, control_step=paper_cfg.simulate.control_step)
     case = dataclasses.replace(case, duration=0.2)
     run = simulate(case, NmpcController(paper_cfg, kernels), kernels)
     t = run.series["t"]
@@ -73,7 +74,7 @@ def test_compiled_pi_baselines_are_the_interpreted_ones_bit_for_bit(paper_cfg, k
     gains = paper_cfg.hybrid.model_copy(update={"output_limit": 40.0})
     assert gains.anti_windup and gains.rate_limit is not None
     case = make_case(paper_cfg, mass=80, height=1.90, cycle_time=1.5, trajectory=3,
-                     disturbance=True)
+                     disturbance=True, control_step=paper_cfg.simulate.control_step)
     case = dataclasses.replace(case, duration=1.0)
     lever = paper_cfg.straps.lever_arm
 

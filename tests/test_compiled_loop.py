@@ -32,6 +32,7 @@ TIMES = ("solver_time", "step_time")
 
 
 def _case(cfg, **kw):
+    kw.setdefault("control_step", cfg.simulate.control_step)
     case = make_case(cfg, mass=80, height=1.90, cycle_time=1.5, trajectory=25, disturbance=True,
                      **kw)
     # an initial offset (the robot starts away from the human) and one second of squat

@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from exo.config import Guard, Hybrid
+from exo.control.base import Controller, Observation
 from exo.controllers import (
     DnnController,
     ExpertLabels,
@@ -20,7 +21,6 @@ from exo.controllers import (
 from exo.kernels import InterpretedCall
 from exo.network import build_mlp
 from exo.policy import CPiLaw, CPolicy, NumpyPolicy
-from exo.simulator import Controller, Observation
 
 LEVER = (0.5, 0.4, 0.4)
 
@@ -128,7 +128,7 @@ def test_c_pi_step_is_the_casadi_pi_law_bit_for_bit():
 
 
 def test_every_controller_has_the_protocols_members(paper_cfg, kernels, policy):
-    """What the simulator and the wrappers use (:class:`exo.simulator.Controller`) is there
+    """What the simulator and the wrappers use (:class:`exo.control.base.Controller`) is there
     on every controller, so that none of them is probed for it."""
     members = [*Controller.__annotations__, *(k for k, v in vars(Controller).items()
                                               if callable(v) and not k.startswith("_"))]

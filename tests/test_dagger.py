@@ -314,7 +314,8 @@ def test_guard_off_is_bit_identical_and_a_silent_guard_changes_nothing(trained, 
     from exo.simulator import make_case, simulate
 
     policy, _, _ = trained
-    case = make_case(_cfg(), mass=80, height=1.9, cycle_time=1.0, trajectory=3, disturbance=True)
+    case = make_case(_cfg(), mass=80, height=1.9, cycle_time=1.0, trajectory=3, disturbance=True,
+                     control_step=_cfg().simulate.control_step)
     off = _guarded([], policy, kernels)
     assert type(off) is HybridController
     plain = simulate(case, off, kernels)
@@ -333,7 +334,8 @@ def test_a_guard_that_always_fires_hands_over_to_its_fallback(trained, kernels, 
     from exo.simulator import make_case, simulate
 
     policy, _, _ = trained
-    case = make_case(_cfg(), mass=80, height=1.9, cycle_time=1.0, trajectory=3, disturbance=True)
+    case = make_case(_cfg(), mass=80, height=1.9, cycle_time=1.0, trajectory=3, disturbance=True,
+                     control_step=_cfg().simulate.control_step)
     ctl = _guarded(["guard.enabled=true", "guard.kind=mahalanobis", "guard.threshold=1e-12",
                     f"guard.fallback={fallback}"], policy, kernels, "nmpc-dnn")
     run = simulate(case, ctl, kernels)

@@ -11,13 +11,14 @@ from matplotlib.colors import LogNorm
 from matplotlib.image import imread
 
 from exo.config import Hybrid, load_config
+from exo.control.base import Observation
 from exo.controllers import DnnController, HybridController
 from exo.metrics import high_frequency_share, reversal_share, run_metrics
 from exo.model import JOINTS
 from exo.names import CONTROLLER_LABELS as LABELS
 from exo.names import CONTROLLERS
 from exo.policy import load_policy
-from exo.simulator import Observation, RunResult, make_case, simulate
+from exo.simulator import RunResult, make_case, simulate
 
 FIGURES = ("fig4_training_mse.png", "fig5_tracking.png", "fig6_hybrid_split.png",
            "fig7_robot_states.png", "fig8_human_torque.png", "population_cycle_time.png",
@@ -175,7 +176,8 @@ def test_cached_reruns_and_missing_or_mismatched_artifacts(pipeline, tmp_path):
 def test_hybrid_with_zero_gains_is_nmpc_dnn_exactly(pipeline, kernels):
     cfg = load_config(SMOKE)
     policy, meta = load_policy(pipeline["model"], cfg)
-    case = make_case(cfg, mass=80, height=1.9, cycle_time=1.0, trajectory=3, disturbance=True)
+    case = make_case(cfg, mass=80, height=1.9, cycle_time=1.0, trajectory=3, disturbance=True,
+                     control_step=cfg.simulate.control_step)
     dnn = simulate(case, DnnController(policy, meta["input_set"]), kernels)
     hyb = simulate(case, HybridController(policy, meta["input_set"], Hybrid(kp=0.0, ki=0.0),
                                           cfg.straps.lever_arm), kernels)

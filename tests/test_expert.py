@@ -116,7 +116,7 @@ def _standing_under_constant_disturbance(cfg, seconds: float) -> np.ndarray:
     a["xh"][:] = a["xr"][:] = np.concatenate([q0, np.zeros(3)])
     a["tfelt"][:] = 0.0
     ctl.reset(case)
-    from exo.simulator import Observation
+    from exo.control.base import Observation
 
     u = np.zeros(3)
     errs = []
@@ -155,12 +155,13 @@ def test_offset_free_nmpc_removes_the_steady_error_of_a_constant_disturbance():
 def test_an_undetectable_observer_is_refused_in_one_line(tmp_path):
     bad = "nmpc.disturbance_observer={outputs: [ankle_velocity, knee_velocity]}"
     cfg = load_config("configs/paper.yaml", [bad])
+    case = make_case(cfg, mass=75.0, height=1.7, cycle_time=1.0, trajectory=0, control_step=0.002)
     with pytest.raises(ExoError, match="not detectable") as err:
-        NmpcController(cfg)
+        NmpcController(cfg).reset(case)  # before the run's first step
     assert "hip" in str(err.value) and "\n" not in str(err.value)
     # the hip seen through its angle alone is enough: detectable
     NmpcController(load_config("configs/paper.yaml", [
-        "nmpc.disturbance_observer={outputs: [ankle_velocity, knee_velocity, hip_angle]}"]))
+        "nmpc.disturbance_observer={outputs: [ankle_velocity, knee_velocity, hip_angle]}"])).reset(case)
     p = subprocess.run([sys.executable, "-m", "exo_cli", "simulate", "--set", bad],
                        capture_output=True, text=True, env={"EXO_ARTIFACTS": str(tmp_path),
                                                              "PATH": "/usr/bin:/bin"})

@@ -15,11 +15,11 @@ from conftest import SMOKE, run_exo
 
 from exo import c_export, export_check, onnx_export
 from exo.config import load_config
+from exo.control.base import Observation
 from exo.controllers import HybridController
 from exo.errors import ExoError
 from exo.kernels import find_compiler
 from exo.policy import load_policy
-from exo.simulator import Observation
 from stages import export
 
 needs_cc = pytest.mark.skipif(find_compiler() is None, reason="no C compiler (gcc) on this machine")

@@ -55,7 +55,7 @@ def test_rk4_plant_matches_cvodes_over_a_squat(smoke_cfg, kernels, height, bmi):
     old fixed 0.5 ms substep with a one-substep delayed felt torque diverges outright at
     the short corners."""
     case = make_case(smoke_cfg, mass=bmi * height**2, height=height, cycle_time=1.25,
-                     trajectory=3, disturbance=True)
+                     trajectory=3, disturbance=True, control_step=smoke_cfg.simulate.control_step)
     run = simulate(case, NmpcController(smoke_cfg, kernels), kernels)
     assert run.outcome == "ok", run.reason
     s = run.series
@@ -80,8 +80,10 @@ def test_substep_follows_the_fastest_mode(smoke_cfg):
     """A shorter body has lighter-inertia robot links (rods scaled with the human's), so
     a faster strap mode and a shorter substep; every substep sits within the margin of
     RK4's stability limit."""
-    short = make_case(smoke_cfg, mass=38, height=1.45, cycle_time=1.25, trajectory=0)
-    tall = make_case(smoke_cfg, mass=140, height=2.0, cycle_time=1.25, trajectory=0)
+    short = make_case(smoke_cfg, mass=38, height=1.45, cycle_time=1.25, trajectory=0,
+                      control_step=smoke_cfg.simulate.control_step)
+    tall = make_case(smoke_cfg, mass=140, height=2.0, cycle_time=1.25, trajectory=0,
+                     control_step=smoke_cfg.simulate.control_step)
     assert short.fastest_mode > tall.fastest_mode
     assert short.substep < tall.substep
     for case in (short, tall):

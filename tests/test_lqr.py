@@ -80,7 +80,7 @@ def test_the_gain_is_the_riccati_recursions_fixed_point(robot):
 
 def test_standing_still_it_holds_gravity_and_the_desired_torque(robot):
     """With no error and no motion the law is its feedforward: T_R = G_R(θ) − T_intd."""
-    from exo.simulator import Observation
+    from exo.control.base import Observation
 
     ctl = LqrController(LqrSection(), du_max=1e9)
     ctl.reset(robot)

@@ -71,7 +71,8 @@ def test_rate_bound_holds_in_closed_loop_including_active_steps(paper_cfg, kerne
     literal = load_config("configs/paper.yaml", [
         "nmpc.reference_step=null", "nmpc.c1=[0.05, 0.05, 0.1]", "nmpc.c2=[0.01, 0.01, 0.03]",
         "nmpc.disturbance_observer=null"])
-    case = make_case(literal, mass=60, height=1.55, cycle_time=1.5, trajectory=4)
+    case = make_case(literal, mass=60, height=1.55, cycle_time=1.5, trajectory=4,
+                     control_step=literal.simulate.control_step)
     run = simulate(case, NmpcController(literal, kernels), kernels)
     assert run.outcome == "ok"
     T_R = np.vstack([np.zeros(3), run.series["T_R"]])

@@ -23,7 +23,7 @@ CORNERS = [(1.45, 18.0), (1.45, 35.0), (2.00, 18.0), (2.00, 35.0)]
 @pytest.fixture(scope="module")
 def short_case(smoke_cfg):
     return make_case(smoke_cfg, mass=80, height=1.9, cycle_time=1.0, trajectory=3,
-                     disturbance=True)
+                     disturbance=True, control_step=smoke_cfg.simulate.control_step)
 
 
 def test_nmpc_plus_pi_with_zero_gains_is_nmpc_exactly(smoke_cfg, kernels, short_case):
@@ -63,7 +63,7 @@ def test_nmpc_holds_at_the_population_corners(smoke_cfg, kernels, height, bmi):
     loop out of its limit cycle (SPEC §10); there the test allows 12 % at the knee, so a
     worse expert still fails it."""
     case = make_case(smoke_cfg, mass=bmi * height**2, height=height, cycle_time=1.25,
-                     trajectory=3, disturbance=True)
+                     trajectory=3, disturbance=True, control_step=smoke_cfg.simulate.control_step)
     run = simulate(case, NmpcController(smoke_cfg, kernels), kernels)
     assert run.outcome == "ok", run.reason
     s = run.series

@@ -105,7 +105,8 @@ def test_a_null_world_is_left_out_of_every_key(paper_cfg):
 
 def _draw(paper_cfg, world: dict, key: str = "k"):
     cfg = _with_world(paper_cfg, world)
-    case = make_case(cfg, mass=75.0, height=1.75, cycle_time=2.0, trajectory=0)
+    case = make_case(cfg, mass=75.0, height=1.75, cycle_time=2.0, trajectory=0,
+                     control_step=cfg.simulate.control_step)
     return case, draw_world(cfg.world, key, case.human, case.robot, case.strap)
 
 
@@ -185,7 +186,8 @@ def test_world_kernel_integrates_the_lag_like_cvodes(paper_cfg):
     0.5 ms calls RK4's truncation on that mode alone is 5e-5 rad/s, lag or no lag."""
     cfg = paper_cfg
     substeps = cfg.simulation.substeps
-    case = make_case(cfg, mass=75.0, height=1.75, cycle_time=2.0, trajectory=0, disturbance=True)
+    case = make_case(cfg, mass=75.0, height=1.75, cycle_time=2.0, trajectory=0, disturbance=True,
+                     control_step=cfg.simulate.control_step)
     ws = build_world_step(substeps)
     h = 0.0001
     t_ref = np.arange(ref_points(substeps)) * h / (2 * substeps)
@@ -244,7 +246,8 @@ def test_a_delay_of_k_steps_shifts_the_applied_torque_by_k(paper_cfg):
     for k in (0, 1, 2):
         cfg = _with_world(paper_cfg, {"actuation": {"delay_steps": k}})
         case = dataclasses.replace(make_case(cfg, mass=75.0, height=1.75, cycle_time=2.0,
-                                             trajectory=0), duration=0.2)
+                                             trajectory=0, control_step=cfg.simulate.control_step),
+                                             duration=0.2)
         run = simulate(case, Script(seq))
         applied, sent = run.series["T_applied"], run.series["T_R"]
         assert np.array_equal(applied[k:], sent[:len(sent) - k])
@@ -295,10 +298,11 @@ def test_actuator_model_matches_the_plants_actuator(paper_cfg):
 def test_a_fallback_nmpc_starts_from_the_torque_already_sent(paper_cfg):
     """An NMPC first called mid-run (the guard's fallback) takes the delay line and the
     joints at the last command sent, not at zero."""
-    from exo.simulator import Observation
+    from exo.control.base import Observation
 
     cfg = _with_world(paper_cfg, {"actuation": {"lag": 0.005, "delay_steps": 1}})
-    case = make_case(cfg, mass=75.0, height=1.75, cycle_time=2.0, trajectory=0)
+    case = make_case(cfg, mass=75.0, height=1.75, cycle_time=2.0, trajectory=0,
+                     control_step=cfg.simulate.control_step)
     ctl = make_controller("nmpc", cfg, None)
     ctl.reset(case)
     sent = np.array([30.0, -20.0, 10.0])
@@ -345,7 +349,8 @@ def test_world_draws_are_seeded(paper_cfg):
     for seed in (4, 4, 5):
         cfg = _with_world(paper_cfg, {**world, "seed": seed})
         case = dataclasses.replace(make_case(cfg, mass=75.0, height=1.75, cycle_time=2.0,
-                                             trajectory=0), duration=0.1)
+                                             trajectory=0, control_step=cfg.simulate.control_step),
+                                             duration=0.1)
         runs.append(simulate(case, make_controller("pi", cfg, None)).series["T_int_s"])
     assert np.array_equal(runs[0], runs[1]) and not np.array_equal(runs[0], runs[2])
 
@@ -394,7 +399,8 @@ def test_compiled_sensors_equal_the_python_ones(paper_cfg, kernels):
              "straps": {"lever_arm_factor": 1.1}}
     cfg = _with_world(paper_cfg, world)
     case = dataclasses.replace(make_case(cfg, mass=75.0, height=1.75, cycle_time=2.0,
-                                         trajectory=0, disturbance=True), duration=0.4)
+                                         trajectory=0, disturbance=True,
+                                         control_step=cfg.simulate.control_step), duration=0.4)
     rng = np.random.default_rng(9)
     th = np.cumsum(rng.normal(0, 0.003, (case.n_steps, 3)), axis=0) + 1.0
     tint = rng.normal(0, 20, (case.n_steps, 3))
@@ -422,7 +428,8 @@ def test_noise_of_one_run_does_not_leak_into_the_next(paper_cfg, kernels):
     noisy = _with_world(paper_cfg, {"sensing": {"torque_noise": 2.0}})
     quiet = _with_world(paper_cfg, {"robot": {"mass_factor": 1.1}})
     for cfg in (noisy, quiet):
-        case = make_case(cfg, mass=75.0, height=1.75, cycle_time=2.0, trajectory=0)
+        case = make_case(cfg, mass=75.0, height=1.75, cycle_time=2.0, trajectory=0,
+                         control_step=cfg.simulate.control_step)
         loop = _WorldLoop(case, kernels)
         x = np.concatenate([np.ones(3), np.zeros(3)])
         loop.start(x, x)
@@ -438,7 +445,8 @@ def test_effects_alone_keep_their_settings_and_draws():
         update={"friction_velocity": 0.05})})
     alone = effect_alone(w, "joint friction")
     assert alone.robot.friction_velocity == 0.05
-    case = make_case(cfg, mass=75.0, height=1.75, cycle_time=2.0, trajectory=0)
+    case = make_case(cfg, mass=75.0, height=1.75, cycle_time=2.0, trajectory=0,
+                     control_step=cfg.simulate.control_step)
     a = draw_world(w, "run", case.human, case.robot, case.strap)
     b = draw_world(alone, "run", case.human, case.robot, case.strap)
     assert np.array_equal(a.friction, b.friction)
