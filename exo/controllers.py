@@ -29,10 +29,13 @@ Every controller has the members of :class:`exo.control.base.Controller` (``name
 
 from __future__ import annotations
 
+from collections import deque
+
 import casadi as ca
 import numpy as np
 
 from exo import registry
+from exo.compiled_loop import Builder, ptr
 from exo.config import ExoConfig, Guard, Hybrid
 from exo.control.base import Controller, Observation, SolveResult
 from exo.errors import ExoError
@@ -120,8 +123,6 @@ def pi_parameters(gains: Hybrid, lever_arm, control_step: float | None = None) -
 class NmpcController:
     """The NMPC expert behind the controller interface."""
 
-    native_kind = "nmpc"  # its twin in the compiled loop (exo.compiled_loop)
-
     name = "nmpc"
     last_parts = None  # no split of T_R
 
@@ -156,6 +157,40 @@ class NmpcController:
         """Forget the warm start: the next solve starts from zero moves, as after
         :meth:`reset` (for a fallback whose last solve dates from long ago)."""
         self.solver.reset()
+
+    def native_node(self, b: Builder):
+        """Its node in the compiled loop: its solver's buffers, its estimator's, what it
+        knows of the actuator (None: no compiled solver of the loop's own library, whose
+        buffers are laid out for its horizons, EXO_NZ)."""
+        sol = self.solver
+        if sol is None or not sol.compiled or sol.kernels.library != b.library:
+            return None
+        c = b.new("nmpc")
+        am, model = self.actuator, None
+        if am is not None:  # e, β, limit, applied, the delay line (csrc/loop.c)
+            lim = np.zeros(3) if am.limit is None else np.broadcast_to(am.limit, 3)
+            model = np.concatenate([am.e, am.beta, lim, am.applied, *am.line]).astype(float)
+            assert len(am.line) == am.delay + 1
+            b.keep.append(model)
+            c.am, c.am_delay, c.am_has_limit = ptr(model), am.delay, int(am.limit is not None)
+        c.stat, c.step, c.z, c.nout = (ptr(x) for x in sol.native_buffers())
+        est = sol.estimator
+        c.ob = None if est is None else ptr(est.buffer)
+        c.recorded = int(bool(est is not None and est.recorded))
+        c.last_k = -2  # reset: no step yet
+
+        def sync(steps: int, h: float) -> None:  # what it keeps besides the buffers
+            if est is not None:
+                est.recorded = bool(c.recorded)
+            if c.last_k >= 0:  # the time of its last step, as its Python step records it
+                self._t_last = float(c.last_k) * h
+            if model is not None:
+                am.applied = model[9:12].copy()
+                am.line = deque((model[12 + 3 * i:15 + 3 * i].copy() for i in range(am.delay + 1)),
+                                maxlen=am.delay + 1)
+
+        b.after(sync)
+        return c
 
     def step(self, obs: Observation, applied: np.ndarray | None = None) -> np.ndarray:
         """``T_R(k)``; ``applied``: the torque the robot got over the last step when it is
@@ -220,8 +255,6 @@ class PiOnBase:
     on NMPC + PI's T_R in one measured run), so the baselines would no longer give the
     runs they were evaluated with."""
 
-    native_kind = "pi"  # its twin in the compiled loop (exo.compiled_loop)
-
     def __init__(self, base: Controller | None, gains: Hybrid, lever_arm,
                  name: str | None = None, compiled: bool = True):
         self.base = base
@@ -278,6 +311,25 @@ class PiOnBase:
         """The move bound continues from ``u``; the base still sees its own last output."""
         self.move_bound.prev[:] = u
 
+    def native_node(self, b: Builder):
+        """Its node in the compiled loop: the PI law's buffers, on the NMPC's node or on
+        nothing (None: the PI interpreted, or a base without a twin)."""
+        if not self.compiled:
+            return None
+        c = b.new("pi")
+        if self.base is not None:
+            base = b.node(self.base) if isinstance(self.base, NmpcController) else None
+            if base is None:
+                return None
+            c.base = b.link(base)
+        law = self._c
+        c.par, c.s, c.O, c.hout = (ptr(x) for x in (law.par, law.s, law.O, law.out))
+        c.prev = ptr(self.move_bound.prev)
+        c.has_rate = int(self.move_bound.limit is not None)
+        c.rate = float(self.move_bound.limit or 0.0)
+        c.has_parts = 1
+        return c
+
     def run_meta(self) -> dict:
         return {}
 
@@ -304,14 +356,24 @@ class _LearnedController:
         unaffected)."""
         self.move_bound.prev[:] = u
 
+    def _network(self, c, b: Builder) -> None:
+        """The network's fields of a node: its layers, inputs, output and move bound."""
+        cp = self.cpolicy
+        c.sizes, c.n_layers, c.params = ptr(cp.sizes), cp.n_layers, ptr(cp.params)
+        c.y, c.work = ptr(cp.y), ptr(cp.work)
+        index = np.arange(self.n_in)[self.index] if isinstance(self.index, slice) else self.index
+        index = np.ascontiguousarray(index, np.int64)
+        x = np.zeros(len(index))
+        b.keep += [index, x]
+        c.index, c.n_in, c.x = ptr(index), len(index), ptr(x)
+        c.prev = ptr(self.move_bound.prev)
+
     def run_meta(self) -> dict:
         return {}
 
 
 class DnnController(_LearnedController):
     """NMPC-DNN: the network's output applied as is."""
-
-    native_kind = "dnn"  # its twin in the compiled loop (exo.compiled_loop)
 
     name = "nmpc-dnn"
     last_parts = None
@@ -331,6 +393,15 @@ class DnnController(_LearnedController):
     def reset(self, case: SimCase) -> None:
         self.move_bound.reset()
 
+    def native_node(self, b: Builder):
+        """Its node in the compiled loop (None: the network interpreted)."""
+        if self.cpolicy is None:
+            return None
+        c = b.new("dnn")
+        c.rate = np.inf if self.move_bound.limit is None else float(self.move_bound.limit)
+        self._network(c, b)
+        return c
+
     def step(self, obs: Observation) -> np.ndarray:
         self._x[:] = obs.vector[self.index]
         self._run()
@@ -342,8 +413,6 @@ class DnnController(_LearnedController):
 class HybridController(_LearnedController):
     """Hybrid NMPC-DNN-PI (Eq. 10); ``last_parts`` holds ``(O, K_P e, K_I Σe)`` of the
     last step (views, valid until the next step): the split of Fig. 6."""
-
-    native_kind = "hybrid"  # its twin in the compiled loop (exo.compiled_loop)
 
     name = "hybrid"
 
@@ -378,6 +447,17 @@ class HybridController(_LearnedController):
     def integral_sum(self) -> np.ndarray:
         return self.sum.copy()
 
+    def native_node(self, b: Builder):
+        """Its node in the compiled loop: the PI's parameters, sum and output, the network
+        (None: interpreted)."""
+        if self.cpolicy is None:
+            return None
+        c = b.new("hybrid")
+        c.par, c.s, c.hout = ptr(self.par), ptr(self.sum), ptr(self.out)
+        c.has_parts = 1
+        self._network(c, b)
+        return c
+
     def step(self, obs: Observation) -> np.ndarray:
         self._x[:] = obs.vector[self.index]
         if self.cpolicy is not None:
@@ -398,8 +478,6 @@ class ExpertLabels:
     too, seeing the learner's last output as the previously applied torque, and its
     answer is kept in :attr:`labels` (row ``k`` for control step ``k``) but not applied.
     ``last_solve`` is the expert's, so the run records the label's solver status."""
-
-    native_kind = "labels"  # its twin in the compiled loop (exo.compiled_loop)
 
     def __init__(self, learner: Controller, expert: NmpcController):
         self.learner, self.expert = learner, expert
@@ -430,6 +508,22 @@ class ExpertLabels:
 
     def run_meta(self) -> dict:
         return {}  # a labelled rollout records its labels, not the learner's diagnostics
+
+    def native_node(self, b: Builder):
+        """Its node in the compiled loop: the learner's and the expert's, the labels."""
+        inner, expert = b.node(self.learner), b.node(self.expert)
+        if inner is None or expert is None:
+            return None
+        c = b.new("labels")
+        c.inner, c.expert = b.link(inner), b.link(expert)
+        c.labels = ptr(self.labels)
+        c.has_parts = inner.has_parts
+
+        def sync(steps: int, h: float) -> None:
+            self._k = steps
+
+        b.after(sync)
+        return c
 
 
 class InputGuard:
@@ -466,6 +560,11 @@ class InputGuard:
         self._args = (0 if guard.kind == "range" else 1, len(self.a), self._x.ctypes.data,
                       self._par.ctypes.data, float(self.limit))
 
+    def native(self) -> tuple[int, np.ndarray] | None:
+        """The test as the compiled loop runs it, ``(kind, parameters)`` (0 range, 1
+        Mahalanobis; policy.c's ``exo_guard``), or None when the network runs interpreted."""
+        return None if self._c is None else (self._args[0], self._par)
+
     def outside(self, x: np.ndarray) -> bool:
         if self._c is not None:
             self._x[:] = x
@@ -483,8 +582,6 @@ class GuardedController:
     torque).  The NMPC fallback starts cold each time the guard starts firing (its warm
     start would date from its last use).  :attr:`fired` counts the steps it fired in the
     last run."""
-
-    native_kind = "guard"  # its twin in the compiled loop (exo.compiled_loop)
 
     def __init__(self, inner: DnnController | HybridController, guard: InputGuard,
                  fallback: NmpcController | None):
@@ -533,6 +630,31 @@ class GuardedController:
 
     def run_meta(self) -> dict:
         return {"guard_fires": self.fired}
+
+    def native_node(self, b: Builder):
+        """Its node in the compiled loop: the learner's, the test's, the NMPC fallback's
+        (None: a part of them without a twin)."""
+        learned = isinstance(self.inner, DnnController | HybridController)
+        inner = b.node(self.inner) if learned else None
+        test = self.guard.native()
+        if inner is None or test is None:
+            return None
+        c = b.new("guard")
+        c.inner = b.link(inner)
+        if self.fallback is not None:
+            fb = b.node(self.fallback)
+            if fb is None:
+                return None
+            c.fallback = b.link(fb)
+        c.guard_kind, c.gpar, c.glimit = test[0], ptr(test[1]), float(self.guard.limit)
+        c.fired, c.firing = self.fired, int(self._firing)
+        c.has_parts = inner.has_parts
+
+        def sync(steps: int, h: float) -> None:
+            self.fired, self._firing = int(c.fired), bool(c.firing)
+
+        b.after(sync)
+        return c
 
 
 

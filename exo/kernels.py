@@ -67,6 +67,7 @@ from exo.layout import (
     OBS,
     PI_PAR,
     c_header,
+    c_structs,
 )
 from exo.nmpc_problem import build_nmpc_observer, build_nmpc_residual, build_nmpc_target
 
@@ -329,6 +330,11 @@ class CompiledCall(_Call):
     def __call__(self) -> None:
         self._f(self._arg, self._res, self._iw_p, self._w_p, 0)
 
+    def native(self) -> tuple[int, int, int, int]:
+        """The addresses the loop calls it with: its argument and result pointer arrays,
+        its integer and real work (``exo_fn`` in csrc/loop.c)."""
+        return ctypes.addressof(self._arg), ctypes.addressof(self._res), self._iw_p, self._w_p
+
 
 @dataclass
 class Kernels:
@@ -347,6 +353,9 @@ class Kernels:
     world_step: _Call
     world_sense: _Call
     lib: ctypes.CDLL | None = None
+    library: str | None = None
+    """The compiled library's file (None: interpreted): two bundles with the same file share
+    one loop (exo.compiled_loop)."""
 
 
 def _functions(substeps: int, P: int, M: int) -> list[ca.Function]:
@@ -377,8 +386,9 @@ def _nmpc_dims(funcs: list[ca.Function], P: int, M: int) -> str:
             or world.name_out()[:len(plant.name_out())] != plant.name_out()):
         raise RuntimeError("plant_step and world_step no longer share their leading inputs")
     dims += _io_indices("PS", world) + _io_indices("WS", funcs[7])
-    return "\n".join(dims) + "\n" + c_header(NMPC_STAT, NMPC_STEP, NMPC_OUT, NMPC_OBSERVER,
-                                                OBS, PI_PAR, HYBRID_OUT, constants=LINE_SEARCH)
+    return ("\n".join(dims) + "\n" + c_header(NMPC_STAT, NMPC_STEP, NMPC_OUT, NMPC_OBSERVER,
+                                                 OBS, PI_PAR, HYBRID_OUT, constants=LINE_SEARCH)
+            + c_structs())
 
 
 def compile_functions(funcs: list[ca.Function], subdir: str, extra_sources: tuple[Path, ...] = (),
@@ -501,13 +511,19 @@ def load_library(funcs: list[ca.Function], subdir: str, extra_sources: tuple[Pat
     """:func:`compile_functions`' library, checked against its build record (and its
     folders against others' writes) right before ``ctypes.CDLL`` loads it; one that fails
     the check is rebuilt, never loaded."""
+    return _load(funcs, subdir, extra_sources, dims, root)[0]
+
+
+def _load(funcs: list[ca.Function], subdir: str, extra_sources: tuple[Path, ...], dims: str,
+          root: Path | None) -> tuple[ctypes.CDLL, Path]:
+    """:func:`load_library`, with the loaded file's path."""
     store = root or artifacts_root()
     for _ in range(2):  # a second try when another process replaced it in between
         lib = compile_functions(funcs, subdir, extra_sources, dims, root)
         check_folders(Path(store) / subdir / lib.parent.name, store)
         problem = library_problem(lib)
         if problem is None:
-            return ctypes.CDLL(str(lib))
+            return ctypes.CDLL(str(lib)), lib
     raise ExoError(f"{lib}: {problem}, again just after it was rebuilt (is another process "
                    f"writing the {subdir} cache?)")
 
@@ -537,7 +553,7 @@ def load_kernels(substeps: int, P: int, M: int, mode: str = "auto") -> Kernels:
     lib = None
     if mode in ("auto", "compiled"):
         try:
-            lib = load_library(funcs, "kernels", LOOP_SOURCES, _nmpc_dims(funcs, P, M))
+            lib, path = _load(funcs, "kernels", LOOP_SOURCES, _nmpc_dims(funcs, P, M), None)
         except CompilerMissing:
             if mode == "compiled":
                 raise
@@ -548,7 +564,7 @@ def load_kernels(substeps: int, P: int, M: int, mode: str = "auto") -> Kernels:
         calls = [InterpretedCall(f) for f in funcs]
         return Kernels("interpreted", substeps, P, M, *calls)
     calls = [CompiledCall(f, lib) for f in funcs]
-    return Kernels("compiled", substeps, P, M, *calls, lib=lib)
+    return Kernels("compiled", substeps, P, M, *calls, lib=lib, library=str(path))
 
 
 def kernels_for(cfg, mode: str | None = None) -> Kernels:

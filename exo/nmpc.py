@@ -60,15 +60,16 @@ class GaussNewtonSolver:
         self._out = NMPC_OUT.zeros()
         self._res = NMPC_OUT.views(self._out)
         self.observer = problem.observer
-        self._est: DisturbanceEstimator | None = None
+        self.estimator: DisturbanceEstimator | None = None
+        """The offset-free NMPC's disturbance estimator (None: the plain NMPC)."""
         if self.observer is not None:
-            self._est = DisturbanceEstimator(self.observer, self.kernels, problem.robot,
+            self.estimator = DisturbanceEstimator(self.observer, self.kernels, problem.robot,
                                              problem.control_step)
         if self.compiled:
             bufs = (self._stat, self._step, self._z, self._out)
             name = "exo_nmpc_solve"
-            if self._est is not None:  # the estimator's buffer, updated in C before the solve
-                bufs, name = (*bufs, self._est.buffer), "exo_nmpc_solve_offset_free"
+            if self.estimator is not None:  # the estimator's buffer, updated in C before the solve
+                bufs, name = (*bufs, self.estimator.buffer), "exo_nmpc_solve_offset_free"
             fn = getattr(self.kernels.lib, name)
             fn.argtypes = [ctypes.c_void_p] * len(bufs)
             fn.restype = ctypes.c_int
@@ -87,15 +88,26 @@ class GaussNewtonSolver:
             self._solve_only.argtypes = [ctypes.c_void_p] * 4
             self._solve_only.restype = ctypes.c_int
 
+    def native_buffers(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The buffers the compiled solve reads and writes, ``(stat, step, z, out)``
+        (:data:`~exo.layout.NMPC_STAT`, :data:`~exo.layout.NMPC_STEP`, the moves,
+        :data:`~exo.layout.NMPC_OUT`): the compiled loop solves in them."""
+        return self._stat, self._step, self._z, self._out
+
+    @property
+    def inputs(self) -> dict[str, np.ndarray]:
+        """Named views of the step buffer (:data:`~exo.layout.NMPC_STEP`)."""
+        return self._in
+
     def reset(self) -> None:
         self._z[:] = 0.0
-        if self._est is not None:
-            self._est.reset()
+        if self.estimator is not None:
+            self.estimator.reset()
 
     @property
     def dhat(self) -> np.ndarray | None:
         """The offset-free NMPC's disturbance estimate after the last solve, N·m."""
-        return None if self._est is None else self._est.dhat.copy()
+        return None if self.estimator is None else self.estimator.dhat.copy()
 
     def solve(self, x0, uprev, tint, tintd, follows: bool = True, applied=None,
               ahead: tuple[list[np.ndarray], np.ndarray] | None = None) -> SolveResult:
@@ -113,7 +125,7 @@ class GaussNewtonSolver:
         from that torque."""
         s = self._in
         s["x0"][:], s["uprev"][:], s["tint"][:], s["tintd"][:] = x0, uprev, tint, tintd
-        est = self._est
+        est = self.estimator
         if ahead is not None:
             self._update_estimate(follows, uprev if applied is None else applied)
             self._carry(ahead)
@@ -161,7 +173,7 @@ class GaussNewtonSolver:
     def _update_estimate(self, follows: bool, applied) -> None:
         """The disturbance estimate's update from the measured state (as the solve would
         do it), and ``tpred`` = T_int + d̂; T_int alone without an observer."""
-        s, est = self._in, self._est
+        s, est = self._in, self.estimator
         if est is None:
             s["tpred"][:] = s["tint"]
             return

@@ -139,7 +139,7 @@ def observer_replay(cfg: ExoConfig, case, series: dict, kernels) -> np.ndarray:
     tint, applied = series["T_int"], series["T_R"]
     out = np.empty(len(x) - 1)
     if not solver.compiled:
-        est = solver._est
+        est = solver.estimator
         for k in range(1, len(x)):
             t0 = time.perf_counter()
             est.update(True, x[k], tint[k], applied[k - 1])
@@ -148,17 +148,18 @@ def observer_replay(cfg: ExoConfig, case, series: dict, kernels) -> np.ndarray:
     fn = kernels.lib.exo_observer_update
     fn.argtypes = [ctypes.c_void_p] * 3
     fn.restype = ctypes.c_int
-    stat, step, ob = solver._stat, solver._step, solver._est.buffer
-    ptrs = (stat.ctypes.data, step.ctypes.data, ob.ctypes.data)
-    st = solver._in
-    solver._est.view["follows"][0] = 0.0  # the first call only records the state
+    est = solver.estimator
+    stat, step, _, _ = solver.native_buffers()
+    ptrs = (stat.ctypes.data, step.ctypes.data, est.buffer.ctypes.data)
+    st = solver.inputs
+    est.view["follows"][0] = 0.0  # the first call only records the state
     for k in range(1, len(x)):
         st["x0"][:], st["tint"][:] = x[k], tint[k]
         st["uprev"][:] = st["applied"][:] = applied[k - 1]
         t0 = time.perf_counter()
         fn(*ptrs)
         out[k - 1] = time.perf_counter() - t0
-        solver._est.view["follows"][0] = 1.0
+        est.view["follows"][0] = 1.0
     return out
 
 

@@ -265,3 +265,42 @@ def test_the_bench_judges_each_speed_goal_from_its_own_figures():
     many["gen_data"]["all_workers"]["workers"] = 4
     assert speed_goals(many)[-1][2] is False
     assert speed_goals({}) == []
+
+
+def test_the_loops_structs_are_laid_out_alike_in_c_and_ctypes(kernels):
+    """One description (exo.layout.LOOP_STRUCTS) gives the C typedefs and the ctypes twins;
+    the compiled library's offsetof/sizeof of every field and struct equal the twins'."""
+    import ctypes
+
+    from exo.layout import LOOP_STRUCTS, check_struct_layout, loop_ctypes
+
+    fn = kernels.lib.exo_struct_layout
+    fn.argtypes, fn.restype = [ctypes.POINTER(ctypes.c_longlong), ctypes.c_int], ctypes.c_int
+    twins = loop_ctypes()
+    check_struct_layout(fn, twins)  # raises on the first difference
+    n = sum(len(s.fields) for s in LOOP_STRUCTS) + len(LOOP_STRUCTS)
+    out = (ctypes.c_longlong * n)()
+    assert fn(out, n) == n and out[-1] == ctypes.sizeof(twins["exo_loop"])
+
+
+def test_a_struct_that_differs_from_the_library_is_named():
+    """The check is not vacuous: a library reporting one field 8 bytes further (another
+    build, another ABI) is refused with that field's name."""
+    import ctypes
+
+    from exo.layout import CTL, LOOP_STRUCTS, check_struct_layout, loop_ctypes
+
+    twins = loop_ctypes()
+    truth = [getattr(twins[s.name], f).offset for s in LOOP_STRUCTS for _, f, _ in s.fields]
+    truth += [ctypes.sizeof(twins[s.name]) for s in LOOP_STRUCTS]
+    shifted = list(truth)
+    i = sum(len(s.fields) for s in LOOP_STRUCTS[:1]) + [f for _, f, _ in CTL.fields].index("rate")
+    shifted[i] += 8
+
+    def report(out, n):
+        for j, v in enumerate(shifted[:n]):
+            out[j] = v
+        return len(shifted)
+
+    with pytest.raises(RuntimeError, match=r"exo_ctl\.rate: \d+ bytes in the loop's library"):
+        check_struct_layout(report, twins)

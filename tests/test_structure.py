@@ -121,3 +121,47 @@ def test_the_checks_see_a_planted_cycle(tmp_path, monkeypatch):
         assert "stages.t" in str(exc)
     else:
         raise AssertionError("the planted stage-to-stage import was not found")
+
+
+def _private_reads(mods: dict[str, Path]) -> list[tuple[str, int, str]]:
+    """``(module, line, expression)`` of every ``obj._name`` read or written in a module
+    where ``obj`` is not ``self``/``cls`` and ``_name`` is not defined in that module (as an
+    attribute it assigns, a class-level name, a method): another module's private state."""
+    out = []
+    for name, path in mods.items():
+        tree = ast.parse(path.read_text())
+        own = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
+                own.add(node.name)
+            elif isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Store) and \
+                    isinstance(node.value, ast.Name) and node.value.id in ("self", "cls"):
+                own.add(node.attr)
+            elif isinstance(node, ast.Assign | ast.AnnAssign):
+                for t in node.targets if isinstance(node, ast.Assign) else [node.target]:
+                    if isinstance(t, ast.Name):
+                        own.add(t.id)
+        for node in ast.walk(tree):
+            if (isinstance(node, ast.Attribute) and node.attr.startswith("_")
+                    and not node.attr.startswith("__") and node.attr not in own
+                    and not (isinstance(node.value, ast.Name) and node.value.id in ("self", "cls"))):
+                out.append((name, node.lineno, ast.unparse(node)))
+    return out
+
+
+def test_no_module_reads_another_modules_private_state():
+    """A controller's insides are its own: the compiled loop builds its nodes through each
+    controller's ``native_node``, the bench through the solver's public buffers."""
+    bad = _private_reads(_modules())
+    assert not bad, bad
+
+
+def test_the_private_state_check_sees_a_planted_read(tmp_path, monkeypatch):
+    import test_structure as me
+
+    for pkg in PACKAGES:
+        (tmp_path / pkg).mkdir()
+    (tmp_path / "exo" / "a.py").write_text("class A:\n    def __init__(self):\n        self._x = 1\n")
+    (tmp_path / "exo" / "b.py").write_text("def f(a):\n    return a._x + a.y\n")
+    monkeypatch.setattr(me, "REPO", tmp_path)
+    assert me._private_reads(me._modules()) == [("exo.b", 2, "a._x")]

@@ -18,6 +18,7 @@
  */
 #define _POSIX_C_SOURCE 199309L
 #include <math.h>
+#include <stddef.h>
 #include <string.h>
 #include <time.h>
 #include "exo_dims.h"
@@ -35,86 +36,21 @@ int exo_hybrid_step(const int *sizes, int n_layers, const double *params, const 
                     const double *par, double *s, double *prev, double *out, double *work);
 int exo_guard(int kind, int n, const double *x, const double *p, double limit);
 
-enum { CTL_NMPC = 0, CTL_PI = 1, CTL_DNN = 2, CTL_HYBRID = 3, CTL_GUARD = 4, CTL_LABELS = 5 };
+/* The node kinds (EXO_CTL_*) and the structs exo_fn, exo_ctl, exo_rec and exo_loop are
+ * generated into exo_dims.h from their one description, exo/layout.py's LOOP_STRUCTS, which
+ * also builds their ctypes twins; exo_struct_layout below lets Python check the two agree. */
 
-/* One generated function with its argument and result pointers (set up by Python:
- * exo.kernels.CompiledCall), so the loop writes its inputs in place. */
-typedef struct {
-    const double **arg;
-    double **res;
-    casadi_int *iw;
-    double *w;
-} exo_fn;
-
-typedef struct exo_ctl exo_ctl;
-struct exo_ctl {
-    int kind;
-    /* the NMPC: its solver's buffers; ob NULL without the disturbance observer */
-    double *stat, *step, *z, *nout, *ob;
-    int recorded; /* the observer holds a state to learn from */
-    int last_k;   /* the last step this NMPC ran (-2: none yet) */
-    /* what it knows of the actuator (exo.world.ActuatorModel), am NULL: nothing:
-     * e[3], beta[3], limit[3], applied[3], then the delay line, delay + 1 commands */
-    double *am;
-    int am_delay, am_has_limit;
-    /* PI (base NULL: PI alone), the network, the hybrid */
-    exo_ctl *base;
-    double *par, *s, *O, *hout; /* PI parameters, sum, base output, (T, O, P, I) */
-    double *prev;               /* the move bound's last output */
-    double rate;                /* the move bound, N·m per step */
-    int has_rate;               /* PI: the bound is on (numpy's prev + clip(T - prev)) */
-    const int *sizes;
-    int n_layers;
-    const double *params;
-    double *x, *y, *work;
-    const long long *index; /* the network's inputs in the observation */
-    int n_in;
-    /* the guard */
-    exo_ctl *inner, *fallback;
-    int guard_kind;
-    const double *gpar;
-    double glimit;
-    int fired, firing;
-    /* the labeller */
-    exo_ctl *expert;
-    double *labels; /* n x 3 */
-    /* the last step's diagnostics */
-    int solved, status, iterations;
-    double solve_time;
-    int has_parts;
-    double parts[9]; /* O, P, I */
-};
-
-typedef struct {
-    double *theta_h, *dtheta_h, *theta_r, *dtheta_r, *T_int, *T_intd, *F_int, *F_intd, *T_R,
-        *T_H, *d, *theta_ref;
-    double *O, *P, *I;                                              /* NULL: no split */
-    double *theta_r_s, *dtheta_r_s, *T_int_s, *T_applied, *T_intd_true; /* NULL: ideal */
-    signed char *status;
-    short *iterations;
-    double *solve_time, *step_time;
-} exo_rec;
-
-typedef struct {
-    int n, nc, nref;
-    const double *ref; /* n x nc x nref */
-    double h;
-    double lo[6], hi[6]; /* human then robot joint limits */
-    double lever[3];
-    double consts[3]; /* the observation's (mass, height, control step) */
-    double *tint, *tintd, *tintd_true; /* at t = 0 in; the last step's out */
-    exo_fn plant;
-    /* the world (world 0: ideal) */
-    int world;
-    exo_fn sense;
-    const double *noise; /* n x EXO_WS_NOISE_SIZE (the torque sensor's), NULL: none */
-    int delay;
-    double *queue; /* 3 x delay, the commands in the delay line (oldest at head) */
-    int has_limit;
-    double tlim[3];
-    int free_joint[3];
-    double *applied; /* the torque on the joints: world_step's ta0 */
-} exo_loop;
+/* offsetof of every field and sizeof of every struct, in EXO_STRUCT_LAYOUT's order; returns
+ * how many it wrote (n: the room in out). */
+int exo_struct_layout(long long *out, int n) {
+    int i = 0;
+#define F(st, f) if (i < n) out[i] = (long long)offsetof(st, f); ++i;
+#define S(st) if (i < n) out[i] = (long long)sizeof(st); ++i;
+    EXO_STRUCT_LAYOUT(F, S)
+#undef F
+#undef S
+    return i;
+}
 
 static double now(void) {
     struct timespec t;
@@ -324,19 +260,19 @@ static void guard_step(exo_ctl *c, int k, const double *obs, double *u) {
 
 static void ctl_step(exo_ctl *c, int k, const double *obs, double *u) {
     switch (c->kind) {
-    case CTL_NMPC:
+    case EXO_CTL_NMPC:
         nmpc_step(c, k, obs, NULL, u);
         break;
-    case CTL_PI:
+    case EXO_CTL_PI:
         pi_step(c, k, obs, u);
         break;
-    case CTL_DNN:
+    case EXO_CTL_DNN:
         gather(c, obs);
         exo_mlp_limited(c->sizes, c->n_layers, c->params, c->x, c->y, c->work, c->rate, c->prev);
         copy3(u, c->y);
         no_solve(c);
         break;
-    case CTL_HYBRID:
+    case EXO_CTL_HYBRID:
         gather(c, obs);
         exo_hybrid_step(c->sizes, c->n_layers, c->params, c->x, c->par, c->s, c->prev, c->hout,
                         c->work);
@@ -346,10 +282,10 @@ static void ctl_step(exo_ctl *c, int k, const double *obs, double *u) {
         copy3(c->parts + 6, c->hout + EXO_HYB_I);
         no_solve(c);
         break;
-    case CTL_GUARD:
+    case EXO_CTL_GUARD:
         guard_step(c, k, obs, u);
         break;
-    case CTL_LABELS:
+    case EXO_CTL_LABELS:
         nmpc_step(c->expert, k, obs, NULL, c->labels + 3 * k);
         ctl_step(c->inner, k, obs, u);
         c->solved = 1;
