@@ -16,7 +16,7 @@ from exo.controllers import DnnController, HybridController
 from exo.metrics import high_frequency_share, reversal_share, run_metrics
 from exo.model import JOINTS
 from exo.names import CONTROLLER_LABELS as LABELS
-from exo.names import CONTROLLERS
+from exo.names import EVALUATED
 from exo.policy import load_policy
 from exo.simulator import RunResult, make_case, simulate
 
@@ -65,7 +65,7 @@ def test_population_maps_colour_each_cell_by_its_metrics(pipeline):
     pop = json.loads((pipeline["evaluate"] / "metrics.json").read_text())["population"]
     # smoke: 2 heights × 2 BMI × (1 cycle time + 1 disturbance scale), 1 held-out trajectory
     assert len(pop["cells"]) == 8 and pop["tasks"] == 8
-    assert set(pop["envelope"]) == set(CONTROLLERS)
+    assert set(pop["envelope"]) == set(EVALUATED)  # the population's default list
     cmap, norm = colormaps["RdYlGn_r"], LogNorm(vmin=0.1, vmax=10)
     bounds = np.asarray(pop["error_bounds"])
     checked = 0

@@ -152,7 +152,8 @@ def test_streamed_training_equals_in_memory_training(pipeline, tmp_path):
     st, m2 = train.run(streamed, dataset=pipeline["dataset"], root=tmp_path / "stream")
     assert m2["data"] == "stream" and m1["train_samples"] == m2["train_samples"]
     assert (mem / "model.pt").read_bytes() == (st / "model.pt").read_bytes()
-    assert read_meta(mem) == read_meta(st) | {"dataset": read_meta(mem)["dataset"]}
+    # model.json names no path (its dataset by content hash): the two are equal whole
+    assert read_meta(mem) == read_meta(st)
     h1 = json.loads((mem / "history.json").read_text())
     h2 = json.loads((st / "history.json").read_text())
     assert [(h["train_mse_pct"], h["val_mse_pct"]) for h in h1] == \
