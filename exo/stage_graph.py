@@ -86,10 +86,12 @@ MOTION = StageSpec("motion", ("motion", "simulation.joint_lower_deg", "simulatio
 CROSSCHECK = StageSpec("crosscheck", SIMULATE_READS, ROLLOUT_IGNORES, upstream=("simulate",),
                        command="crosscheck",
                        example="exo crosscheck --engine mujoco --config configs/smoke.yaml --every 10")
+HIL = StageSpec("hil", SIMULATE_READS, ROLLOUT_IGNORES, upstream=("train",), command="hil",
+                example="exo hil --config configs/smoke.yaml --fault burst@300:50")
 
 STAGES: dict[str, StageSpec] = {s.name: s for s in (GEN_DATA, TRAIN, DAGGER_ROUND, DAGGER,
                                                     EVALUATE, REPORT, SIMULATE, EXPORT,
-                                                    CERTIFY, MOTION, CROSSCHECK)}
+                                                    CERTIFY, MOTION, CROSSCHECK, HIL)}
 """Every cached stage by its artifact folder's name: the stage graph (``upstream``), how
 the store finds what a config reaches (``reach``), the command that builds each."""
 
