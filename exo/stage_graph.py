@@ -40,7 +40,10 @@ previous model's hash covers how it was trained).  Not ``guard``: the learner al
 unguarded in DAgger (with an NMPC fallback the expert would drive the very states DAgger
 is after)."""
 
-SIMULATE_READS = (*PLANT_READS, "simulate", *CONTROLLER_READS[1:], "motion.export_model")
+SIMULATE_READS = (*PLANT_READS, "simulate", *CONTROLLER_READS[1:], "motion.export_model",
+                  "evaluation.population.error_bounds")
+"""What ``exo simulate`` reads: the plant, its case, the controllers, the .mot names, and the
+bounds its summary judges the run by (within the population's bounds or not)."""
 
 ROLLOUT_IGNORES = (*SOLVER_MODE, "world.study")
 """What no stage but evaluate's key holds: how the solver runs, and the world study."""
