@@ -21,6 +21,7 @@ The plant's own watchdog mirrors the server's: no answer for more than
 
 from __future__ import annotations
 
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,7 +35,7 @@ from exo.kernels import Kernels, kernels_for
 from exo.machine import cpu_model
 from exo.policy import NumpyPolicy
 from exo.schema import World
-from exo.serve import ServerOptions, ServerProcess
+from exo.serve import ServerOptions, ServerProcess, build_server, busy_loop, write_sources
 from exo.server_c import DEFAULT_RAMP_PERIODS, DEFAULT_WATCHDOG_PERIODS
 from exo.simulator import RunResult, configured_case, simulate
 from exo.wire import (
@@ -448,3 +449,49 @@ def against(reference: dict[str, np.ndarray], served: dict[str, np.ndarray]) -> 
             "max_abs_diff_Nm": float(np.max(np.abs(got[:n] - ref[:n]))) if n else 0.0,
             "first_differing_step": int(np.flatnonzero(~same)[0]) if not same.all() else None,
             "first_deadline_miss": int(misses[0]) if len(misses) else None}
+
+
+def serve_figures(cfg: ExoConfig, policy: NumpyPolicy, meta: dict, seconds: float = 60.0,
+                  rates: tuple[float, ...] = (500.0, 1000.0), load: tuple[bool, ...] = (False, True),
+                  kernels: Kernels | None = None) -> dict:
+    """``exo bench --only serve``: ``policy`` exported in float64 with its server, compiled,
+    and for each rate and load (``True``: a busy-loop process on one core beside it) a
+    fixed-rate exchange of ``seconds`` (:func:`ping`): the round trip's and the controller
+    step's median, p99, p99.9 and max (µs) and the deadline misses (an answer not back
+    within its period); then the HIL run of ``cfg``'s case against
+    :func:`simulated_reference` (``delay_steps: 1``)."""
+    out: dict = {"cpu": cpu_model(), "seconds": seconds, "runs": []}
+    lo, hi = policy.input_scaler.lo, policy.input_scaler.hi
+    mid = (lo + hi) / 2
+    vec = np.zeros(18)
+    vec[0:12] = mid[0:12]
+    vec[15:18] = (75.0, 1.75, cfg.evaluation.control_step)
+    with tempfile.TemporaryDirectory(prefix="exo-serve-bench-") as tmp:
+        write_sources(Path(tmp) / "src", policy, meta, cfg, "bench", "float64")
+        exe = build_server(Path(tmp) / "src", Path(tmp) / "exo_server")
+        for loaded in load:
+            for rate in rates:
+                busy = busy_loop(seconds + 10) if loaded else None
+                try:
+                    opts = ServerOptions(rate_hz=rate, max_seconds=seconds + 60)
+                    with ServerProcess(exe, opts) as srv:
+                        tr = UdpTransport(srv.port)
+                        try:
+                            res = ping(tr, rate, seconds, vec)
+                        finally:
+                            tr.close()
+                        counters = srv.stop()
+                finally:
+                    if busy is not None:
+                        busy.kill()
+                        busy.wait(timeout=5)
+                steps = np.where(res.step_ns >= 0, res.step_ns / 1e3, np.nan)
+                out["runs"].append({"rate_hz": rate, "load": loaded, "sent": res.sent,
+                                    "deadline_misses": res.misses,
+                                    "rtt_us": percentiles(res.rtt * 1e6),
+                                    "controller_step_us": percentiles(steps),
+                                    "server": {k: v for k, v in counters.items() if k != "stderr"}})
+        served = run_served(cfg, exe, kernels=kernels)
+    ref = simulated_reference(cfg, policy, meta["input_set"], kernels)
+    out["hil"] = {"wire": served.wire, "against_simulate": against(ref.series, served.run.series)}
+    return out

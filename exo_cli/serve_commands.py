@@ -152,6 +152,35 @@ def _print_hil(s: dict) -> None:
                       f"deadline miss: step {a['first_deadline_miss']})", highlight=False)
 
 
+def print_serve_bench(f: dict) -> None:
+    """``exo bench --only serve``'s table and the HIL comparison."""
+    from rich.table import Table
+
+    t = Table(title=f"served controller over UDP loopback, {f['seconds']:g} s each ({f['cpu']})")
+    for col in ("rate", "load", "round trip µs: median / p99 / p99.9 / max",
+                "step µs: median / p99 / p99.9 / max", "deadline misses"):
+        t.add_column(col)
+    for r in f["runs"]:
+        def q(d):
+            return "—" if not d.get("n") else (f"{d['median']:.1f} / {d['p99']:.1f} / "
+                                              f"{d['p99_9']:.1f} / {d['max']:.1f}")
+        t.add_row(f"{r['rate_hz']:g} Hz", "one busy core" if r["load"] else "quiet",
+                  q(r["rtt_us"]), q(r["controller_step_us"]),
+                  f"{r['deadline_misses']} of {r['sent']}")
+    console.print(t)
+    quiet = [r for r in f["runs"] if r["rate_hz"] == 500.0 and not r["load"]]
+    if quiet:
+        r = quiet[0]
+        ok = r["deadline_misses"] == 0 and r["rtt_us"].get("p99_9", float("inf")) <= 200.0
+        console.print(f"goal (500 Hz, quiet): 0 misses and p99.9 round trip ≤ 200 µs: "
+                      f"{r['deadline_misses']} misses, p99.9 {r['rtt_us'].get('p99_9', float('nan')):.0f} µs "
+                      f"— {'met' if ok else 'MISSED'}", highlight=False)
+    a, w = f["hil"]["against_simulate"], f["hil"]["wire"]
+    console.print(f"HIL ({w['steps']} steps, {w['deadline_misses']} deadline misses) against exo "
+                  f"simulate with delay_steps 1: {a['bit_equal_steps']}/{a['steps']} steps bit-equal "
+                  f"in T_R, max |ΔT_R| {a['max_abs_diff_Nm']:.3g} N·m", highlight=False)
+
+
 SERVE_COMMANDS = {"serve": serve, "hil": hil}
 SERVE_EXAMPLES = {"serve": "exo serve --config configs/smoke.yaml --port 47000"}
 """``serve`` builds no artifact, so its example is here (``hil``'s is its stage's)."""

@@ -29,12 +29,13 @@ from exo.controllers import (
     NmpcController,
     make_controller,
 )
+from exo.hil import serve_figures
 from exo.kernels import kernels_for
 from exo.layout import OBS
 from exo.machine import cpu_model
 from exo.motion import load_recording, read_table
-from exo.names import CONTROLLERS
-from exo.network import build_mlp, input_width, observation_index
+from exo.names import CONTROLLERS, INPUT_SETS
+from exo.network import build_mlp, column_names, input_width, observation_index
 from exo.nmpc import GaussNewtonSolver, ipopt_replay, loosest_ipopt_tol
 from exo.nmpc_problem import NmpcProblem, build_nmpc_residual
 from exo.policy import CPolicy, NumpyPolicy
@@ -451,3 +452,21 @@ def speed_goals(figures: dict) -> list[tuple[str, str, bool]]:
                      f"{r['samples_per_s']:,.0f} samples/s on {r['workers']} workers "
                      f"({per:,.0f} each), {gen['scaling']:.2f}× one worker", per >= goal))
     return rows
+
+
+def serve_bench(cfg: ExoConfig, seconds: float = 60.0) -> dict:
+    """The served controller (:func:`exo.hil.serve_figures`) with the bench's network of
+    the config's shape (:func:`_bench_policy`): latency and deadline misses at 500 Hz and
+    1 kHz, quiet and beside a busy core, and the HIL run against ``exo simulate`` with
+    one step of delay."""
+    c = cfg.simulate
+    kernels = kernels_for(cfg)
+    case = make_case(cfg, mass=c.body.mass, height=c.body.height, cycle_time=c.cycle_time,
+                     trajectory=c.trajectory, control_step=c.control_step,
+                     disturbance=c.disturbance, n_cycles=c.n_cycles)
+    policy = _bench_policy(cfg, kernels, case)
+    sx = policy.input_scaler
+    meta = {"input_set": cfg.dnn.inputs, "inputs": column_names(INPUT_SETS[cfg.dnn.inputs]),
+            "input_scaler": {"lo": sx.lo.tolist(), "hi": sx.hi.tolist()}}
+    return serve_figures(cfg, policy, meta, seconds, kernels=kernels)
+
