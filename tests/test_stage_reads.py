@@ -172,6 +172,23 @@ def test_every_field_a_stage_reads_is_in_its_key(small):
     with recording() as reads:
         certify.run(cfg, model=model, root=root, workers=1, force=True)
     found["certify"] = (set(reads), CERTIFY, cfg, BY_MODEL)
+    from exo.stage import StageSpec
+    from exo.stage_graph import DAGGER, DAGGER_ROUND
+    from stages import dagger
+
+    # one command builds three kinds of artifact (each round's data, its model, the
+    # summary): its reads are held to what the three keys hold together
+    d = load_config(SMOKE, [
+        "dataset.bodies=[{mass: 60.0, height: 1.65}]", "dataset.control_steps=[0.002]",
+        "dnn.epochs=2", "dagger.rounds=1", "dagger.epochs=2", "dagger.sampling.runs=2",
+        "evaluation.population.heights=[1.45]", "evaluation.population.bmi=[18.0]"])
+    with recording() as reads:
+        dagger.run(d, dataset=data / "dataset.h5", model=model, workers=1, root=root, force=True)
+    specs = (DAGGER_ROUND, TRAIN, DAGGER)
+    union = StageSpec("dagger", tuple(r for s in specs for r in s.reads),
+                      tuple(i for s in specs for i in s.ignores))
+    found["dagger"] = (set(reads), union, d, BY_MODEL)
+    assert {"dagger.rounds", "dagger.epochs"} <= reads  # the rounds ran here
     missing = {name: _uncovered(r, spec, c, extra) for name, (r, spec, c, extra) in found.items()}
     assert all(f[0] for f in found.values()), "a stage read nothing: the recorder is off"
     assert missing == {name: [] for name in found}, missing
