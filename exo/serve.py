@@ -146,18 +146,17 @@ class ServerProcess:
         p = self.proc
         if p is None:
             return {}
-        out = {}
         if p.poll() is None:
             p.send_signal(signal.SIGTERM)
-            try:
-                text, err = p.communicate(timeout=5)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                text, err = p.communicate(timeout=5)
-            lines = [x for x in (text or "").splitlines() if x.startswith("{")]
-            out = json.loads(lines[-1]) if lines else {}
-            out["stderr"] = (err or "").strip().splitlines()
-            self.exits.append(out)
+        try:  # running, or ended by itself (--max-seconds): its last lines either way
+            text, err = p.communicate(timeout=5)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            text, err = p.communicate(timeout=5)
+        lines = [x for x in (text or "").splitlines() if x.startswith("{")]
+        out = json.loads(lines[-1]) if lines else {}
+        out["stderr"] = (err or "").strip().splitlines()
+        self.exits.append(out)
         self._close()
         return out
 
