@@ -26,7 +26,7 @@ test: $(STAMP)
 	$(PY) -m pytest -q
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check exo exo_cli stages tests
+	$(VENV)/bin/ruff check exo exo_cli stages tests docs
 
 # the whole pipeline; every stage reuses its cached artifact when the config is unchanged
 reproduce: $(STAMP)
