@@ -35,11 +35,12 @@ import casadi as ca
 import numpy as np
 
 from exo import registry
+from exo.cbuild import find_compiler
 from exo.compiled_loop import Builder, ptr
 from exo.config import ExoConfig, Guard, Hybrid
 from exo.control.base import Controller, Observation, SolveResult
 from exo.errors import ExoError
-from exo.kernels import InterpretedCall, Kernels, find_compiler, kernels_for
+from exo.kernels import InterpretedCall, Kernels, kernels_for
 from exo.layout import HYBRID_OUT, OBS, PI_PAR
 from exo.network import input_width, observation_index
 from exo.nmpc import GaussNewtonSolver

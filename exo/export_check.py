@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 
 from exo.c_export import STATE_WORDS
+from exo.cbuild import find_compiler
 from exo.errors import ExoError
 from exo.h5io import read_group
-from exo.kernels import find_compiler
 from exo.names import INPUT_SETS
 from exo.network import input_matrix
 

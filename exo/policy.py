@@ -25,7 +25,7 @@ import numpy as np
 
 from exo.config import ExoConfig
 from exo.errors import ExoError, Hint
-from exo.kernels import CSRC, load_library
+from exo.cbuild import CSRC, load_library
 from exo.layout import HYBRID_OUT, OBS, PI_PAR, c_header
 from exo.network import Scaler, load_model, read_meta
 
@@ -124,8 +124,8 @@ def shared_c_source() -> str:
 def policy_library() -> ctypes.CDLL:
     """``csrc/policy.c`` compiled (once per source, cached like the loop's kernels) and
     loaded, its functions' argument types set; needs a C compiler
-    (:class:`exo.kernels.CompilerMissing` otherwise).  Loaded like the kernels
-    (:func:`exo.kernels.load_library`): only from folders no one else can write and only
+    (:class:`exo.cbuild.CompilerMissing` otherwise).  Loaded like the kernels
+    (:func:`exo.cbuild.load_library`): only from folders no one else can write and only
     when it matches its build record, rebuilt otherwise."""
     lib = load_library([], "policies", (POLICY_C,), c_header(OBS, PI_PAR, HYBRID_OUT))
     vp, i, d = ctypes.c_void_p, ctypes.c_int, ctypes.c_double

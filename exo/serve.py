@@ -21,8 +21,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from exo.c_export import render
+from exo.cbuild import find_compiler
 from exo.errors import ExoError
-from exo.kernels import find_compiler
 from exo.server_c import render_server
 from exo.wire import LOOPBACK
 

@@ -31,7 +31,7 @@ from exo.c_export import CTYPE, render, sizes
 from exo.config import ExoConfig
 from exo.errors import ExoError, Hint
 from exo.export_check import replay, time_step
-from exo.kernels import find_compiler
+from exo.cbuild import find_compiler
 from exo.onnx_export import export_onnx, replay_onnx
 from exo.policy import load_policy, model_hash
 from exo.stage_graph import EXPORT

@@ -18,7 +18,7 @@ from exo.config import load_config
 from exo.control.base import Observation
 from exo.controllers import HybridController
 from exo.errors import ExoError
-from exo.kernels import find_compiler
+from exo.cbuild import find_compiler
 from exo.policy import load_policy
 from stages import export
 

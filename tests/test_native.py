@@ -24,8 +24,9 @@ import casadi as ca
 import pytest
 from conftest import REPO
 
+import exo.cbuild as cbuild
 import exo.kernels as kernels_mod
-from exo.kernels import LIBRARY, RECORD, LibraryRebuilt, UnsafeFolder
+from exo.cbuild import LIBRARY, RECORD, LibraryRebuilt, UnsafeFolder
 from exo.layout import HYBRID_OUT, OBS, PI_PAR, c_header
 from exo.policy import POLICY_C
 
@@ -43,7 +44,7 @@ def sources(kind: str):
 
 def build(kind: str, root):
     funcs, subdir, extra, dims = sources(kind)
-    return kernels_mod.load_library(funcs, subdir, extra, dims, root)
+    return cbuild.load_library(funcs, subdir, extra, dims, root)
 
 
 def built_lib(kind: str, root):
@@ -64,13 +65,13 @@ def recorded(lib) -> str:
 def compiles(monkeypatch):
     """Every compiler run in this test, counted (the library's build hook)."""
     calls = []
-    real = kernels_mod._run_compiler
+    real = cbuild._run_compiler
 
     def counting(cmd, cwd):
         calls.append(cmd)
         return real(cmd, cwd)
 
-    monkeypatch.setattr(kernels_mod, "_run_compiler", counting)
+    monkeypatch.setattr(cbuild, "_run_compiler", counting)
     return calls
 
 
@@ -79,13 +80,13 @@ def loads(monkeypatch):
     """Every ``ctypes.CDLL`` in this test, with the checksum of the file at that moment,
     so a test can show which bytes were loaded."""
     seen = []
-    real = kernels_mod.ctypes.CDLL
+    real = cbuild.ctypes.CDLL
 
     def spy(name, *args, **kwargs):
         seen.append((name, hashlib.blake2b(open(name, "rb").read(), digest_size=32).hexdigest()))
         return real(name, *args, **kwargs)
 
-    monkeypatch.setattr(kernels_mod.ctypes, "CDLL", spy)
+    monkeypatch.setattr(cbuild.ctypes, "CDLL", spy)
     return seen
 
 
@@ -146,11 +147,11 @@ def test_the_cached_check_reports_a_mismatch_as_not_cached_and_changes_nothing(t
     funcs, subdir, extra, dims = sources("policies")
     build("policies", tmp_path)
     lib = built_lib("policies", tmp_path)
-    assert kernels_mod.compile_functions(funcs, subdir, extra, dims, tmp_path, dry_run=True) == lib
+    assert cbuild.compile_functions(funcs, subdir, extra, dims, tmp_path, dry_run=True) == lib
     flip_a_byte(lib)
     tampered = blake2b(lib)
     compiles.clear()
-    assert kernels_mod.compile_functions(funcs, subdir, extra, dims, tmp_path, dry_run=True) is None
+    assert cbuild.compile_functions(funcs, subdir, extra, dims, tmp_path, dry_run=True) is None
     assert compiles == [] and blake2b(lib) == tampered
 
 
@@ -226,7 +227,7 @@ def test_the_shared_kernels_load_without_recompiling(kernels, root, compiles):
     lib = kernels_mod.build_library(kernels.substeps, kernels.prediction_horizon,
                                     kernels.control_horizon, root)
     assert compiles == []
-    assert kernels_mod.library_problem(lib) is None
+    assert cbuild.library_problem(lib) is None
     assert kernels_mod.library_cached(kernels.substeps, kernels.prediction_horizon,
                                       kernels.control_horizon, root)
 
@@ -248,7 +249,7 @@ def test_a_second_process_loads_the_built_library_without_recompiling(tmp_path):
 def test_a_group_writable_store_of_a_private_group_is_accepted(tmp_path):
     """umask 002 (Ubuntu's default for users) makes the folders exo creates 0775; with the
     user's own private group that lets no one else write, so they must not be refused."""
-    if not kernels_mod._private_group(os.getgid()):
+    if not cbuild._private_group(os.getgid()):
         pytest.skip("this user's primary group has other members")
     root = tmp_path / "store"
     root.mkdir()

@@ -5,6 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import exo.cbuild as cbuild
 import exo.kernels as kernels_mod
 from exo.config import load_config
 from exo.controllers import NmpcController
@@ -83,11 +84,11 @@ def test_rate_bound_holds_in_closed_loop_including_active_steps(paper_cfg, kerne
 
 
 def test_without_a_compiler_the_solver_runs_interpreted_with_a_warning(monkeypatch, problem):
-    monkeypatch.setattr(kernels_mod, "find_compiler", lambda: None)
+    monkeypatch.setattr(cbuild, "find_compiler", lambda: None)  # what compile_functions asks
     with pytest.warns(RuntimeWarning, match="no C compiler"):
         k = kernels_mod.load_kernels.__wrapped__(4, 3, 3, "auto")
     assert k.mode == "interpreted"
-    with pytest.raises(kernels_mod.CompilerMissing):
+    with pytest.raises(cbuild.CompilerMissing):
         kernels_mod.load_kernels.__wrapped__(4, 3, 3, "compiled")
     res = GaussNewtonSolver(problem, k).solve(np.r_[np.radians([80, 40, -50]), 0, 0, 0],
                                               np.zeros(3), np.full(3, 10.0), np.full(3, 12.0))

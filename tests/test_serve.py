@@ -16,11 +16,12 @@ import pytest
 from conftest import SMOKE
 
 from exo import wire
+from exo.cbuild import find_compiler
 from exo.config import load_config
 from exo.errors import ExoError
 from exo.export_check import compile_shared
 from exo.hil import Faults, against, run_served, simulated_reference
-from exo.kernels import find_compiler, kernels_for
+from exo.kernels import kernels_for
 from exo.names import INPUT_SETS
 from exo.network import build_mlp, column_names, save_model
 from exo.policy import load_policy
