@@ -15,7 +15,13 @@ one import a config user needs.
 
 from __future__ import annotations
 
+import ast
+import difflib
+import functools
+import inspect
+import itertools
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -90,12 +96,43 @@ def read_yaml(path: str | Path, _seen: tuple[Path, ...] = ()) -> dict[str, Any]:
     base = tree.pop("extends", None)
     if base is None:
         return tree
+    where = f"{path}, line {_line_of(path, 'extends')}"
     if not isinstance(base, str):
-        raise ConfigError([f"{path}: extends: must be a file name (got {base!r})"])
+        raise ConfigError([f"{where}: extends: must be a file name (got {base!r})"])
     base_path = (path.parent / base).resolve()
     if base_path in _seen or base_path == path.resolve():
-        raise ConfigError([f"{path}: extends: {base} makes a cycle"])
+        raise ConfigError([f"{where}: extends: {base} makes a cycle"])
+    if not base_path.is_file():
+        raise ConfigError([f"{where}: extends: {base}: no such file {base_path} (a path in "
+                           f"extends: is relative to the folder of the file it is in, "
+                           f"{path.parent.resolve()})"])
     return _merge(read_yaml(base_path, (*_seen, path.resolve())), tree)
+
+
+def _line_of(path: Path, key: str) -> int | str:
+    """The line (from 1) of top-level ``key:`` in the file, ``?`` when not found."""
+    try:
+        for i, line in enumerate(path.read_text().splitlines(), 1):
+            if re.match(rf"{re.escape(key)}\s*:", line):
+                return i
+    except OSError:
+        pass
+    return "?"
+
+
+def config_files(path: str | Path) -> list[Path]:
+    """The config file and every file it extends, the file itself first."""
+    out, path = [], Path(path)
+    while path.is_file() and path.resolve() not in out and len(out) < 32:
+        out.append(path.resolve())
+        try:
+            base = (yaml.safe_load(path.read_text()) or {}).get("extends")
+        except (OSError, yaml.YAMLError, AttributeError):
+            break
+        if not isinstance(base, str):
+            break
+        path = path.parent / base
+    return out
 
 
 def _anchor_motion_files(tree: dict[str, Any], folder: Path) -> dict[str, Any]:
@@ -119,6 +156,9 @@ def _anchor_motion_files(tree: dict[str, Any], folder: Path) -> dict[str, Any]:
 
 
 def _read_one(path: Path) -> dict[str, Any]:
+    if path.is_dir():
+        raise ConfigError([f"{path}: is a folder, not a config file (a YAML file such as "
+                           "configs/paper.yaml)"])
     if not path.is_file():
         raise ConfigError([f"{path}: config file not found"])
     try:
@@ -181,11 +221,143 @@ def _tuple_length(tree: dict[str, Any], loc: tuple) -> int | None:
     return None
 
 
+def _model_at(loc) -> Any:
+    """The schema class whose field ``loc`` names (list indices skipped), None if none."""
+    model: Any = ExoConfig
+    for part in loc:
+        if not isinstance(part, str):
+            continue
+        field = getattr(model, "model_fields", {}).get(part)
+        if field is None:
+            return None
+        model = _inner_model(field.annotation)
+        if model is None:
+            return None
+    return model
+
+
+def _inner_model(ann) -> Any:
+    """The pydantic model in an annotation (``X``, ``X | None``, ``list[X]``), else None."""
+    if isinstance(ann, type) and issubclass(ann, BaseModel):
+        return ann
+    for arg in getattr(ann, "__args__", ()) or ():
+        found = _inner_model(arg)
+        if found is not None:
+            return found
+    return None
+
+
+@functools.cache
+def _field_docs(model) -> dict[str, str]:
+    """A schema class's attribute docstrings (the string under each field), by field."""
+    out: dict[str, str] = {}
+    for klass in reversed(model.__mro__):
+        if not (isinstance(klass, type) and issubclass(klass, BaseModel)):
+            continue
+        try:
+            body = ast.parse(inspect.getsource(klass)).body[0].body
+        except (OSError, TypeError, SyntaxError, IndexError, AttributeError):
+            continue
+        for a, b in itertools.pairwise(body):
+            if (isinstance(a, ast.AnnAssign) and isinstance(a.target, ast.Name)
+                    and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant)
+                    and isinstance(b.value.value, str)):
+                out[a.target.id] = b.value.value
+    return out
+
+
+_UNIT = re.compile(r"^[A-Za-zµ°%·/²³^0-9()\-]{1,12}$")
+
+
+def field_unit(loc) -> str | None:
+    """The unit a field's docstring ends with (``"Standing height, m."`` → ``"m"``)."""
+    names = [p for p in loc if isinstance(p, str)]
+    if not names:
+        return None
+    parent = _model_at(tuple(names[:-1]))
+    doc = _field_docs(parent).get(names[-1], "") if parent is not None else ""
+    first = " ".join(doc.split()).split(";")[0].split(". ")[0].rstrip(".").strip()
+    while re.search(r"\s*\([^()]*\)$", first):  # "…, s (exo simulate and exo bench)"
+        first = re.sub(r"\s*\([^()]*\)$", "", first).rstrip(".").strip()
+    unit = first.rsplit(",", 1)[-1].strip() if "," in first else ""
+    return unit if _UNIT.match(unit) else None
+
+
+_BOUND = {"less_than_equal": ("≤", "le"), "less_than": ("<", "lt"),
+          "greater_than_equal": ("≥", "ge"), "greater_than": (">", "gt")}
+
+
+def _range_message(err: dict[str, Any], loc: str) -> str:
+    """A bound in the field's unit; a value a hundred times too large in metres (a height
+    in cm) or a thousand in seconds (ms) is named as such."""
+    sign, name = _BOUND[err["type"]]
+    bound = (err.get("ctx") or {}).get(name)
+    unit = field_unit(err["loc"])
+    u = f" {unit}" if unit else ""
+    got = err.get("input")
+    text = f"{loc}: must be {sign} {bound:g}{u} (got {got!r})" if isinstance(
+        bound, int | float) else f"{loc}: {err['msg']} (got {got!r})"
+    for scale, unit_is, word in ((100, "m", "metres"), (1000, "m", "metres"),
+                                 (1000, "s", "seconds")):
+        if unit == unit_is and isinstance(got, int | float) and got > 0:
+            try:
+                ExoConfigProbe.check(err["loc"], got / scale)
+            except ValueError:
+                continue
+            return f"{text}; it is in {word}: {got / scale:g}, not {got:g}"
+    return text
+
+
+class ExoConfigProbe:
+    """Checks one value against the bounds of the field at ``loc`` (for the hints above)."""
+
+    @staticmethod
+    def check(loc, value: float) -> None:
+        names = [p for p in loc if isinstance(p, str)]
+        parent = _model_at(tuple(names[:-1]))
+        field = getattr(parent, "model_fields", {}).get(names[-1]) if parent is not None else None
+        if field is None:
+            raise ValueError(loc)
+        metas = list(field.metadata)
+        for arg in getattr(field.annotation, "__args__", ()) or ():  # a tuple's items
+            metas += list(getattr(arg, "__metadata__", ())) + [
+                m for f in getattr(arg, "__metadata__", ()) for m in getattr(f, "metadata", [])]
+        for m in metas:
+            for attr, ok in (("gt", value.__gt__), ("ge", value.__ge__), ("lt", value.__lt__),
+                             ("le", value.__le__)):
+                bound = getattr(m, attr, None)
+                if bound is not None and not ok(bound):
+                    raise ValueError(loc)
+
+
+def _suggest(loc) -> str:
+    """``; did you mean X?`` for an unknown key close to a field of its section."""
+    names = [p for p in loc if isinstance(p, str)]
+    parent = _model_at(tuple(names[:-1])) if names else None
+    fields = list(getattr(parent, "model_fields", {}))
+    close = difflib.get_close_matches(names[-1], fields, n=2, cutoff=0.5) if names else []
+    close += [f for f in fields if f not in close and names and any(
+        difflib.SequenceMatcher(None, names[-1], part).ratio() >= 0.8 for part in f.split("_"))]
+    if not close:
+        return f" (the keys of {'.'.join(names[:-1]) or 'the top level'}: {', '.join(fields)})" \
+            if 0 < len(fields) <= 12 else ""
+    prefix = ".".join(str(p) for p in loc[:-1])
+    return "; did you mean " + " or ".join(f"{prefix + '.' if prefix else ''}{c}" for c in close[:3]) + "?"
+
+
 def _format_error(err: dict[str, Any], tree: dict[str, Any] | None = None) -> str:
     loc = ".".join(str(p) for p in err["loc"] if not str(p).startswith("function-"))
     msg = err["msg"]
+    if err["type"] in _BOUND:
+        return _range_message(err, loc)
+    if err["type"] in ("tuple_type", "list_type") and isinstance(err.get("input"), str | int | float):
+        n = _tuple_length(tree or {}, tuple(p for p in err["loc"] if isinstance(p, str)))
+        raw = str(err["input"]).strip("()")
+        count = f"{n} values, one per joint" if n == 3 else f"{n} values" if n else "values"
+        return (f"{loc}: expected a list of {count}, written in brackets: {loc}=[{raw}] "
+                f"(got {err['input']!r})")
     if err["type"] == "extra_forbidden":
-        msg = "unknown key"
+        return f"{loc}: unknown key{_suggest(err['loc'])}"
     elif err["type"] == "missing":
         msg = "required"
     elif err["type"] == "finite_number":
@@ -216,17 +388,53 @@ def _lookup(tree: Any, loc) -> Any:
     return tree
 
 
-def validate(tree: dict[str, Any]) -> ExoConfig:
+def validate(tree: dict[str, Any], where=None) -> ExoConfig:
+    """The tree as an :class:`ExoConfig`, or a :class:`ConfigError` with one line per
+    problem; ``where(loc)`` names the file a problem's key is in (None: the command line)."""
     try:
         return ExoConfig.model_validate(tree)
     except ValidationError as exc:
-        lines = list(dict.fromkeys(_format_error(e, tree) for e in exc.errors()))
-        raise ConfigError(lines) from None
+        lines = []
+        for e in exc.errors():
+            line = _format_error(e, tree)
+            file = where(e["loc"]) if where is not None else None
+            lines.append(f"{file}: {line}" if file else line)
+        raise ConfigError(list(dict.fromkeys(lines))) from None
+
+
+def _source(path: str | Path, overrides: list[str]):
+    """``where(loc)`` for :func:`validate`: None when a ``--set`` override sets the key (or
+    a section above or below it), else the last file of the ``extends:`` chain that holds
+    it (the config file itself when none does)."""
+    keys = [tuple(item.split("=", 1)[0].strip().split(".")) for item in overrides if "=" in item]
+    files = config_files(path)
+
+    def where(loc) -> str | None:
+        names = tuple(str(p) for p in loc if isinstance(p, str))
+        if any(k[:len(names)] == names or names[:len(k)] == k for k in keys):
+            return None
+        for f in files:  # the file itself first, then what it extends
+            try:
+                node = yaml.safe_load(f.read_text()) or {}
+            except (OSError, yaml.YAMLError):
+                continue
+            for part in loc:
+                node = node.get(part) if isinstance(node, dict) else (
+                    node[part] if isinstance(node, list) and isinstance(part, int)
+                    and part < len(node) else None)
+                if node is None:
+                    break
+            else:
+                return str(f)
+        return str(path)
+
+    return where
 
 
 def load_config(path: str | Path, overrides: list[str] | None = None) -> ExoConfig:
-    """Read, override, validate and cross-check a config file."""
+    """Read, override, validate and cross-check a config file; a problem in a file names
+    the file, an unknown key the nearest known ones."""
     tree = apply_overrides(read_yaml(path), overrides or [])
-    cfg = validate(tree)
+    cfg = validate(tree, _source(path, overrides or []))
     check_consistency(cfg)
     return cfg
