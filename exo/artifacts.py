@@ -224,7 +224,7 @@ def check_cached(final: Path) -> Cached:
 
 def publish(final: Path, stage: str, key: str, build: Callable[[Path], dict],
             *, config: dict | None = None, upstream: dict | None = None,
-            replaced: list[str] | None = None) -> dict:
+            replaced: list[str] | None = None, config_name: str | None = None) -> dict:
     """The one way a stage writes its artifact.
 
     ``build(tmp)`` writes the stage's files into a temporary folder and returns the
@@ -247,6 +247,8 @@ def publish(final: Path, stage: str, key: str, build: Callable[[Path], dict],
             manifest["replaced_damaged_artifact"] = replaced
         if config is not None:
             manifest["config"] = config
+        if config_name is not None:  # the config's `name` (exo store ls), whatever it reads
+            manifest["config_name"] = config_name
         manifest["files"] = file_checksums(tmp)
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2))
     manifest["cached"] = False

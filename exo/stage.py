@@ -181,6 +181,7 @@ class CachedStage:
         if config is None and cfg is not None:
             config = self.spec.config(cfg)
         manifest = publish(self.folder, self.spec.name, self.key, build, config=config,
-                           upstream=upstream, replaced=self.damage)
+                           upstream=upstream, replaced=self.damage,
+                           config_name=cfg.name if cfg is not None else None)
         shutil.rmtree(self.work, ignore_errors=True)
         return manifest

@@ -227,10 +227,25 @@ H5_WITH_CONFIG = ("dataset.h5", "results.h5", "run.h5")
 """Files whose ``config`` attribute is the whole resolved config (its ``name`` with it)."""
 
 
+JSON_WITH_CONFIG_NAME = ("table.json", "certificate.json", "metrics.json")
+"""Files that record the config's ``name`` as ``config_name`` (report, certify, evaluate)."""
+
+
 def _config_name(folder: Path, manifest: dict | None) -> str | None:
+    if isinstance((manifest or {}).get("config_name"), str):  # every stage's, since it is recorded
+        return manifest["config_name"]
     config = (manifest or {}).get("config")
     if isinstance(config, dict) and isinstance(config.get("name"), str):
         return config["name"]
+    for name in JSON_WITH_CONFIG_NAME:
+        path = folder / name
+        if path.is_file():
+            try:
+                value = json.loads(path.read_text()).get("config_name")
+            except (OSError, ValueError, AttributeError):
+                value = None
+            if isinstance(value, str):
+                return value
     for name in H5_WITH_CONFIG:
         path = folder / name
         if path.is_file():
@@ -270,7 +285,153 @@ def scan(root: Path | str) -> list[Entry]:
     order = {s: i for i, s in enumerate(names)}
     entries.sort(key=lambda x: (order[x.stage], _created_ts(x.created), x.kind != ARTIFACT,
                                 x.path.name))
+    _inherit_names(entries)
     return entries
+
+
+# -- the artifacts' own graph: upstream hashes to folders ---------------------------------
+
+
+def _ids(e: Entry) -> list[str]:
+    """The hashes other manifests name this artifact by: its key, a dataset's content hash,
+    a model's hash."""
+    out = [e.key]
+    m = e.manifest or {}
+    if isinstance(m.get("content_hash"), str):
+        out.append(m["content_hash"])
+    if e.stage == TRAIN.name and (h := _model(e.path)) is not None:
+        out.append(h)
+    return out
+
+
+def _upstream_ids(e: Entry) -> list[str]:
+    out = []
+    for value in e.upstream.values():
+        for v in value if isinstance(value, list) else [value]:
+            out += [p for p in str(v).split("+") if p and p != "None"]
+    return out
+
+
+def upstream_closure(entries: list[Entry], start: Iterable[Entry]) -> list[Entry]:
+    """``start`` and every artifact they were made from, upstream of upstream (from the
+    manifests' ``upstream`` hashes: keys, dataset content hashes, model hashes)."""
+    index: dict[str, list[Entry]] = {}
+    for e in entries:
+        if e.kind == ARTIFACT:
+            for i in _ids(e):
+                index.setdefault(i, []).append(e)
+    seen: dict[int, Entry] = {}
+    todo = list(start)
+    while todo:
+        e = todo.pop()
+        if id(e) in seen:
+            continue
+        seen[id(e)] = e
+        for u in _upstream_ids(e):
+            todo += index.get(u, [])
+    return list(seen.values())
+
+
+def _inherit_names(entries: list[Entry]) -> None:
+    """An artifact that records no config name (one made before names were recorded) takes
+    its upstream artifact's: a model its dataset's, an export its model's."""
+    index: dict[str, Entry] = {}
+    for e in entries:
+        if e.kind == ARTIFACT:
+            for i in _ids(e):
+                index.setdefault(i, e)
+    for _ in range(3):  # dataset → model → evaluation, export, ...
+        for e in entries:
+            if e.kind == ARTIFACT and e.config_name is None:
+                names = [index[u].config_name for u in _upstream_ids(e)
+                         if u in index and index[u].config_name]
+                e.config_name = names[0] if names else None
+
+
+# -- pins: artifacts kept whatever the configs ------------------------------------------
+
+PINS = "pins.json"
+"""``<root>/pins.json``: ``{"pinned": ["<stage>/<key>", ...]}``, the artifacts ``exo store
+pin`` keeps (with everything upstream of them) through every ``gc``."""
+
+PINNED = "pinned"
+"""What ``reached_by`` holds for a pinned artifact and its upstream ones."""
+
+
+def read_pins(root: Path | str) -> list[str]:
+    """The pinned artifacts, ``<stage>/<key>`` each (none: an empty list)."""
+    try:
+        data = json.loads((Path(root) / PINS).read_text())
+    except (OSError, ValueError):
+        return []
+    pins = data.get("pinned") if isinstance(data, dict) else None
+    return [p for p in pins if isinstance(p, str)] if isinstance(pins, list) else []
+
+
+def _write_pins(root: Path, pins: list[str]) -> None:
+    tmp = root / f".{PINS}.tmp-{os.getpid()}"
+    tmp.write_text(json.dumps({"pinned": sorted(set(pins))}, indent=2) + "\n")
+    os.replace(tmp, root / PINS)
+
+
+def find_artifact(root: Path | str, target: str | Path) -> Entry:
+    """The artifact ``target`` names: its folder (as ``exo`` printed it), ``<stage>/<key>``
+    or a key (or a unique prefix of one, 6 characters at least)."""
+    root = open_root(root)
+    entries = [e for e in scan(root) if e.kind == ARTIFACT]
+    text = str(target).rstrip("/")
+    path = Path(text)
+    for e in entries:
+        if path.exists() and path.resolve() == e.path.resolve():
+            return e
+    parts = text.split("/")
+    stage, key = (parts[-2], parts[-1]) if len(parts) >= 2 else (None, parts[-1])
+    hits = [e for e in entries if (stage is None or e.stage == stage)
+            and len(key) >= 6 and e.key.startswith(key)]
+    if len(hits) == 1:
+        return hits[0]
+    what = "names no artifact" if not hits else f"matches {len(hits)} artifacts"
+    raise ExoError(f"{target}: {what} in {root} (give the folder `exo` printed, STAGE/KEY or "
+                   "a longer key; `exo store ls` lists them)")
+
+
+def pin(root: Path | str, targets: list[str | Path]) -> list[Entry]:
+    """Pin each target (:func:`find_artifact`): ``gc`` keeps it and what it was made from."""
+    root = open_root(root)
+    found = [find_artifact(root, t) for t in targets]  # every target checked before writing
+    _write_pins(root, read_pins(root) + [f"{e.stage}/{e.key}" for e in found])
+    return found
+
+
+def unpin(root: Path | str, targets: list[str | Path]) -> list[str]:
+    """Unpin each target (a pin whose artifact is gone is named by ``<stage>/<key>``)."""
+    root = open_root(root)
+    pins = read_pins(root)
+    gone = []
+    for t in targets:
+        name = str(t).rstrip("/")
+        if name not in pins:
+            e = find_artifact(root, t)
+            name = f"{e.stage}/{e.key}"
+        if name not in pins:
+            raise ExoError(f"{t}: not pinned (`exo store pin` lists the pins)")
+        pins.remove(name)
+        gone.append(name)
+    _write_pins(root, pins)
+    return gone
+
+
+def mark_pinned(entries: list[Entry], root: Path | str) -> list[Entry]:
+    """Mark every pinned artifact and everything upstream of it :data:`PINNED` (with its
+    ``.partial`` folder); return them."""
+    pins = set(read_pins(root))
+    start = [e for e in entries if e.kind == ARTIFACT and f"{e.stage}/{e.key}" in pins]
+    kept = upstream_closure(entries, start)
+    keys = {(e.stage, e.key) for e in kept}
+    for e in entries:
+        if e.kind != TEMPORARY and (e.stage, e.key) in keys and PINNED not in e.reached_by:
+            e.reached_by.append(PINNED)
+    return kept
 
 
 def lock_files(root: Path | str) -> list[Path]:
@@ -424,6 +585,7 @@ def mark_reached(entries: list[Entry], cfgs: list[ExoConfig], root: Path | str,
     for e in entries:  # what no rule traces to a config is never unreached
         if e.kind != TEMPORARY and STAGES[e.stage].reach is None and not e.reached_by:
             e.reached_by.append(NO_RULE)
+    mark_pinned(entries, root)
     return reaches
 
 

@@ -432,5 +432,5 @@ def train(cfg: ExoConfig, *, dataset: Path | list[Path], device: str = "cpu",
 
         upstream = {"dataset": ds_hash, **({"init": init_hash} if init_hash else {})}
         # the manifest records every dnn field, those that stay out of the key included
-        return stage.folder, stage.publish(build, upstream=upstream,
+        return stage.folder, stage.publish(build, upstream=upstream, cfg=cfg,
                                            config={"dnn": d.model_dump(mode="json")})

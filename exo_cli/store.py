@@ -10,7 +10,6 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
 from exo.artifacts import artifacts_root
@@ -19,9 +18,9 @@ from exo_cli.render import console, warn
 
 store_app = typer.Typer(
     no_args_is_help=True, context_settings={"help_option_names": ["-h", "--help"]},
-    help="The artifacts store as a whole: list it, verify it, remove what no config reaches, "
-         "its size per stage. Only the stage folders are read or removed (never kernels/, "
-         "policies/, test-cache/).")
+    help="The artifacts store as a whole: list it, verify it, remove what no config reaches "
+         "(gc; pin keeps an artifact and what it was made from), its size per stage. Only the "
+         "stage folders are read or removed (never kernels/, policies/, test-cache/).")
 
 RootOpt = Annotated[Path | None, typer.Option(
     "--root", metavar="DIR", help="Artifacts root (default: $EXO_ARTIFACTS or ./artifacts).")]
@@ -29,11 +28,6 @@ ConfigsOpt = Annotated[list[Path] | None, typer.Option(
     "--config", "-c", metavar="FILE",
     help="A config whose artifacts are reached, i.e. kept (repeatable; default: every "
          "configs/*.yaml of the repository this runs in).")]
-
-WIDE = 200
-"""Columns of a table printed to a pipe or a file (a terminal's own width otherwise), so
-no row is wrapped or cut for grep and scripts."""
-
 
 def human(n: int) -> str:
     """Bytes as B, kB, MB, GB (powers of 1000, as the rest of exo words sizes)."""
@@ -53,15 +47,13 @@ def _short(upstream: dict) -> str:
 
 
 def _reach_word(e) -> str:
-    from exo.store import NO_RULE
+    from exo.store import NO_RULE, PINNED
 
+    if PINNED in e.reached_by:
+        return "pinned" + (", reached" if set(e.reached_by) - {PINNED, NO_RULE} else "")
     if e.reached_by == [NO_RULE]:
         return "kept (no rule)"
     return "reached" if e.reached else "unreached"
-
-
-def _print(table: Table) -> None:
-    (console if console.is_terminal else Console(width=WIDE)).print(table)
 
 
 def _root(root: Path | None) -> Path:
@@ -157,6 +149,61 @@ def gc(
                       highlight=False)
 
 
+ArtifactsArg = Annotated[list[str] | None, typer.Argument(
+    metavar="ARTIFACT...", help=("An artifact: the folder a command printed after `artifacts:`, "
+                                 "STAGE/KEY or a key (a unique prefix of 6 characters or more)."),
+    show_default=False)]
+
+
+@store_app.command("pin", epilog="Example: exo store pin artifacts/simulate/2bb1883608a77bdc")
+def pin(artifacts: ArtifactsArg = None, root: RootOpt = None) -> None:
+    """Keep artifacts through every gc, with everything they were made from (their model,
+    its dataset, ...); with no ARTIFACT, list the pins. Recorded in pins.json at the root."""
+    _pin(artifacts=artifacts, root=root, config=None)
+
+
+@store_app.command("keep", epilog="Example: exo store keep simulate/2bb1883608a77bdc")
+def keep(artifacts: ArtifactsArg = None, root: RootOpt = None) -> None:
+    """The same as pin: keep artifacts (and what they were made from) through every gc."""
+    _pin(artifacts=artifacts, root=root, config=None)
+
+
+@user_errors
+def _pin(*, artifacts: list[str] | None, root: Path | None, config: None) -> None:
+    from exo.store import PINNED, pin, read_pins, scan, upstream_closure
+
+    folder = _root(root)
+    if artifacts:
+        for e in pin(folder, artifacts):
+            console.print(f"pinned {e.path} ({e.stage}, {human(e.size)})", highlight=False,
+                          soft_wrap=True)
+    pins = read_pins(folder)
+    if not pins:
+        console.print(f"no pins in {folder}", highlight=False)
+        return
+    entries = scan(folder)
+    kept = upstream_closure(entries, [e for e in entries if f"{e.stage}/{e.key}" in pins
+                                      and e.kind == "artifact"])
+    console.print(f"{len(pins)} pin{'s' * (len(pins) != 1)}: {', '.join(pins)}; gc keeps "
+                  f"{len(kept)} artifact{'s' * (len(kept) != 1)} ({human(sum(e.size for e in kept))}) "
+                  f"as {PINNED}", highlight=False, soft_wrap=True)
+
+
+@store_app.command("unpin", epilog="Example: exo store unpin simulate/2bb1883608a77bdc")
+def unpin(artifacts: Annotated[list[str], typer.Argument(
+        metavar="ARTIFACT...", help="A pinned artifact (as for pin).")], root: RootOpt = None) -> None:
+    """Let gc remove artifacts again when no config reaches them."""
+    _unpin(artifacts=artifacts, root=root, config=None)
+
+
+@user_errors
+def _unpin(*, artifacts: list[str], root: Path | None, config: None) -> None:
+    from exo.store import unpin as unpin_
+
+    for name in unpin_(_root(root), artifacts):
+        console.print(f"unpinned {name}", highlight=False)
+
+
 @store_app.command("du", epilog="Example: exo store du")
 def du(root: RootOpt = None) -> None:
     """Print the bytes on disk per stage and in all (kernels/ and policies/ not counted)."""
@@ -176,4 +223,4 @@ def _du(*, root: Path | None, config: None) -> None:
         t.add_row(stage, human(n), str(n))
     total = sum(sizes.values())
     t.add_row("total", human(total), str(total), style="bold")
-    _print(t)
+    console.print(t)  # a pipe: unbounded (exo_cli.render.output_width)
