@@ -14,6 +14,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
+from exo.errors import ExoError
 from exo_cli.errors import user_errors
 from exo_cli.options import ConfigOpt, ForceOpt, SetOpt, default_of
 from exo_cli.preflight import load
@@ -31,10 +32,20 @@ HeightOpt = Annotated[float | None, typer.Option(
     metavar="M", help=f"The subject's height, m (default: {default_of('simulate.body.height')}).")]
 UnitsOpt = Annotated[str | None, typer.Option(
     metavar="deg|rad", help="The angles' units, when the file does not say (inDegrees, \\[deg] names).")]
-ModelOpt = Annotated[str | None, typer.Option(
-    "--model", metavar="NAME", help=("auto | gait2392 | gait2354 | rajagopal | lai_uhlrich | "
-                                     f"custom (default: {default_of('motion.model')}); "
-                                     "custom: motion.coordinates in the config."))]
+CoordinatesOpt = Annotated[str | None, typer.Option(
+    "--coordinates", metavar="NAME", help=(
+        "The OpenSim model whose coordinates the file holds: auto | gait2392 | gait2354 | "
+        f"rajagopal | lai_uhlrich | custom (default: {default_of('motion.model')}); custom: "
+        "motion.coordinates in the config."))]
+OldModelOpt = Annotated[str | None, typer.Option("--model", hidden=True, metavar="NAME")]
+"""The option's old name, kept to say the new one (``--model`` is a trained network's
+folder in every other command)."""
+
+
+def _renamed(old: str | None) -> None:
+    if old is not None:
+        raise ExoError(f"--model: exo motion's coordinate model is now --coordinates (e.g. "
+                       f"--coordinates {old}); --model is a trained network's folder elsewhere")
 SideOpt = Annotated[str | None, typer.Option(metavar="r|l|mean", help="Which leg (default r).")]
 StepOpt = Annotated[float | None, typer.Option(
     metavar="S", help=f"Resampling step, s (default: {default_of('simulate.control_step')}).")]
@@ -81,11 +92,13 @@ def print_summary(s: dict) -> None:
 @motion_app.command("show", epilog="Example: exo motion show tests/data/opencap_squats1.mot --height 1.75")
 @user_errors
 def show(file: FileArg, config: ConfigOpt = Path("configs/paper.yaml"), mass: MassOpt = None,
-         height: HeightOpt = None, units: UnitsOpt = None, model: ModelOpt = None,
-         side: SideOpt = None, step: StepOpt = None, set_: SetOpt = None) -> None:
+         height: HeightOpt = None, units: UnitsOpt = None, coordinates: CoordinatesOpt = None,
+         side: SideOpt = None, step: StepOpt = None, set_: SetOpt = None,
+         old_model: OldModelOpt = None) -> None:
     """Read, check and convert a motion file; print exo's angles, the squat cycles, the
     notes (nothing is written)."""
-    cfg = _load(config, set_, mass, height, units, model, side, step)
+    _renamed(old_model)
+    cfg = _load(config, set_, mass, height, units, coordinates, side, step)
     from stages.motion import load, summary
 
     b = cfg.simulate.body
@@ -97,12 +110,13 @@ def show(file: FileArg, config: ConfigOpt = Path("configs/paper.yaml"), mass: Ma
                                       "--mass 70 --height 1.75"))
 @user_errors
 def import_(file: FileArg, config: ConfigOpt = Path("configs/paper.yaml"), mass: MassOpt = None,
-            height: HeightOpt = None, units: UnitsOpt = None, model: ModelOpt = None,
+            height: HeightOpt = None, units: UnitsOpt = None, coordinates: CoordinatesOpt = None,
             side: SideOpt = None, step: StepOpt = None, force: ForceOpt = False,
-            set_: SetOpt = None) -> None:
+            set_: SetOpt = None, old_model: OldModelOpt = None) -> None:
     """Check and convert a motion file into a reference artifact (reference.h5, reference.mot,
     summary.json)."""
-    cfg = _load(config, set_, mass, height, units, model, side, step)
+    _renamed(old_model)
+    cfg = _load(config, set_, mass, height, units, coordinates, side, step)
     from exo_cli.render import print_outcome
     from stages.motion import run
 
