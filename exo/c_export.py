@@ -35,6 +35,12 @@ MATHS = {"float": {"EXO_EXP": "expf", "EXO_FABS": "fabsf"},
 STATE_WORDS = 6  # exo_hybrid_state: the integral sum and the last output, 3 each
 
 
+def precision_macro(precision: str) -> str:
+    """The header's precision mark, ``EXO_PRECISION_FLOAT32`` or ``EXO_PRECISION_FLOAT64``,
+    which the source checks at compile time."""
+    return f"EXO_PRECISION_{precision.upper()}"
+
+
 def c_array(name: str, values: np.ndarray, ctype: str) -> str:
     """``static const exo_real name[n] = {...};`` with every value exactly representable."""
     body = ", ".join(c_literal(float(v), ctype) for v in np.asarray(values, float).ravel())
@@ -61,8 +67,9 @@ def sizes(policy: NumpyPolicy, precision: str) -> dict:
 
 
 def render(policy: NumpyPolicy, meta: dict, cfg: ExoConfig, model_hash: str,
-           precision: str) -> tuple[str, str, str]:
-    """``(exo_hybrid.h, exo_hybrid.c, example.c)`` for this network and PI law."""
+           precision: str, warnings: tuple[str, ...] | list[str] = ()) -> tuple[str, str, str]:
+    """``(exo_hybrid.h, exo_hybrid.c, example.c)`` for this network and PI law; each of
+    ``warnings`` (the model trained for another plant) is a line of the header's comment."""
     ct = CTYPE[precision]
     fields = INPUT_SETS[meta["input_set"]]
     columns = column_names(fields)
@@ -94,6 +101,7 @@ def render(policy: NumpyPolicy, meta: dict, cfg: ExoConfig, model_hash: str,
  * by exo {__version__} from model {model_hash} ({precision}).  C99, <math.h> only, no
  * allocation, no global mutable state: call exo_hybrid_init once, then exo_hybrid_step
  * every control step with the measured inputs.
+ *{"".join(chr(10) + " * WARNING: " + w.replace("*/", "* /") for w in warnings)}
  *
  * Inputs x[EXO_N_IN], in this order (joints ankle, knee, hip):
 {doc_inputs}
@@ -115,8 +123,15 @@ def render(policy: NumpyPolicy, meta: dict, cfg: ExoConfig, model_hash: str,
 #define EXO_N_IN {n_in}
 #define EXO_N_OUT 3
 #define EXO_MODEL_HASH "{model_hash}"
+/* The precision this header was exported in: exo_hybrid.c refuses to compile with a header
+ * of another one (a float header with a double source would link and compute garbage). */
+#define {precision_macro(precision)} 1
 
 typedef {ct} exo_real;
+
+#ifdef __cplusplus
+extern "C" {{
+#endif
 
 /* The controller's memory: the running sum of e per joint (N) and the last output
  * T_R(k-1) (N·m), which the move bound is relative to. */
@@ -134,6 +149,10 @@ void exo_hybrid_init(exo_hybrid_state *s);
 void exo_dnn_step(const exo_real x[EXO_N_IN], exo_real o[3]);
 /* One control step of the hybrid: updates s, writes t_r[3]. */
 void exo_hybrid_step(exo_hybrid_state *s, const exo_real x[EXO_N_IN], exo_real t_r[3]);
+
+#ifdef __cplusplus
+}}
+#endif
 
 #endif
 """
@@ -154,6 +173,10 @@ void exo_hybrid_step(exo_hybrid_state *s, const exo_real x[EXO_N_IN], exo_real t
  * written once for both), here in exo_real = {ct}. */
 #include <math.h>
 #include "exo_hybrid.h"
+
+#ifndef {precision_macro(precision)}
+#error "exo_hybrid.h is of another precision than this {precision} exo_hybrid.c: use its own header"
+#endif
 
 #define EXO_SHARED static
 {chr(10).join(f"#define {name} {fn}" for name, fn in maths.items())}
