@@ -107,8 +107,9 @@ class Design:
         return self.bound(n, failures) >= 1.0 - self.epsilon
 
     def to_dict(self) -> dict:
-        return {"kind": self.kind, "epsilon": self.epsilon, "delta": self.delta,
-                "confidence": 1.0 - self.delta, "looks": list(self.looks),
+        # rounded to 12 digits: 1 − 0.999 is 0.0010000000000000009 in binary
+        return {"kind": self.kind, "epsilon": self.epsilon, "delta": round(self.delta, 12),
+                "confidence": round(1.0 - self.delta, 12), "looks": list(self.looks),
                 "delta_per_look": self.delta_per_look}
 
 

@@ -22,11 +22,18 @@ class Hint:
     """Rebuild the command's artifact even if a cached one matches (``--force``)."""
     instead: str | None = None
     """A library argument that, given another value, avoids the command (``"model"``)."""
+    args: tuple[str, ...] = ()
+    """Options of the command beyond the user's own ``--config``/``--set`` (``("--only",
+    "unseen")``, ``("--model", FOLDER)``): the missing piece is the one they make."""
+    value: str | None = None
+    """The value ``instead`` may take to avoid the command (a model folder found elsewhere)."""
 
     def __str__(self) -> str:
         """The library's wording, with no command line in it."""
         text = f"rerun the {self.command} stage with force" if self.force else \
             f"run the {self.command} stage first"
+        if self.instead and self.value:
+            return f"{text} or pass {self.instead} {self.value}"
         return f"{text} or pass another {self.instead}" if self.instead else text
 
 

@@ -160,6 +160,17 @@ def read_meta(folder: Path) -> dict:
     return meta
 
 
+def _widths(state: dict) -> str:
+    """A state_dict's layer widths, ``in → hidden … → out`` (``?`` where it has none)."""
+    shapes = [tuple(getattr(v, "shape", ())) for k, v in sorted(
+        ((k, v) for k, v in state.items() if str(k).endswith(".weight")),
+        key=lambda kv: int(str(kv[0]).split(".")[0]) if str(kv[0]).split(".")[0].isdigit() else 0)]
+    shapes = [s for s in shapes if len(s) == 2]
+    if not shapes:
+        return "?"
+    return " → ".join(map(str, [shapes[0][1], *(s[0] for s in shapes)]))
+
+
 def load_model(folder: Path):
     """``(torch model, meta)`` from a model folder; the architecture is checked."""
     import torch  # torch only where a model is loaded: inference runs without it
@@ -180,10 +191,8 @@ def load_model(folder: Path):
     try:
         model.load_state_dict(state)
     except (RuntimeError, AttributeError, TypeError):
-        shapes = {k: tuple(getattr(v, 'shape', ())) for k, v in state.items()}
-        raise ExoError(f"{folder / 'model.pt'}: weights {shapes} do not match the architecture "
-                       f"in model.json (inputs {len(meta['inputs'])}, hidden {meta['hidden']}): the "
-                       f"model's files disagree"
-                       ) from None
+        want = " → ".join(map(str, [len(meta["inputs"]), *meta["hidden"], len(meta["outputs"])]))
+        raise ExoError(f"{folder / 'model.pt'}: its weights are a {_widths(state)} network, "
+                       f"model.json says {want}: the model's files disagree", hint=RETRAIN) from None
     model.eval()
     return model, meta

@@ -72,7 +72,7 @@ def summary_key(cfg: ExoConfig, models: list[str]) -> str:
 def evaluate_key(cfg: ExoConfig, model: Path, only: str | None = None) -> str:
     """The evaluation's key: what it reads (:data:`EVAL_READS`), the model's hash and, for
     one part alone (``exo evaluate --only``), which."""
-    return EVALUATE.key(cfg, model=model_hash(model), format=EVALUATE_FORMAT, only=only)
+    return EVALUATE.key(cfg, model=model_hash(model) if model else None, format=EVALUATE_FORMAT, only=only)
 
 
 CERTIFY_FORMAT = 1
@@ -91,9 +91,9 @@ def certify_key(cfg: ExoConfig, model: str | None, design: str) -> str:
     return CERTIFY.key(cfg, model=model, design=design, format=CERTIFY_FORMAT)
 
 
-REPORT_FORMAT = 4
+REPORT_FORMAT = 5
 """Bump when the report's content changes (2: the expert per control step, 3: the certificate,
-4: the animations)."""
+4: the animations, 5: the model's warnings in its header)."""
 
 
 def report_key(cfg: ExoConfig, train_key: str, evaluate_key: str,

@@ -33,7 +33,7 @@ def user_options(config: Path | str, overrides: list[str]) -> list[str]:
 
 def command_line(hint: Hint, config: Path | str, overrides: list[str]) -> str:
     """The hint's command with the user's own config and overrides, ready to paste."""
-    parts = ["exo", hint.command, *user_options(config, overrides)]
+    parts = ["exo", *hint.command.split(), *user_options(config, overrides), *hint.args]
     if hint.force:
         parts.append("--force")
     return shlex.join(parts)
@@ -42,6 +42,8 @@ def command_line(hint: Hint, config: Path | str, overrides: list[str]) -> str:
 def hint_text(hint: Hint, config: Path | str, overrides: list[str]) -> str:
     cmd = command_line(hint, config, overrides)
     text = f"rebuild it with `{cmd}`" if hint.force else f"run `{cmd}` first"
+    if hint.instead and hint.value:
+        return f"{text} or pass {option_of(hint.instead)} {shlex.quote(hint.value)}"
     return f"{text} or pass another {option_of(hint.instead)}" if hint.instead else text
 
 

@@ -71,3 +71,24 @@ def prepare_kernels(cfg: ExoConfig) -> None:
     check_writable("kernels")
     console.print("compiling NMPC kernels (first run or a rebuilt cache, ~1 min)...")
     kernels_for(cfg)
+
+
+def learned_model(cfg: ExoConfig, config: Path, overrides: list[str],
+                  model: Path | None) -> Path:
+    """The model a learned controller runs: ``--model``, else the config's own, else the
+    nearest in the store (:func:`exo.model_search.find_model`), said in one warning line;
+    not in this store but in ./artifacts: one line naming the folder to pass."""
+    if model is not None:
+        return Path(model)
+    from exo.model_search import find_model
+    from exo_cli.render import warn
+
+    found = find_model(cfg, (lambda: load(config, [])) if overrides else (lambda: None))
+    if found.note:  # one line: which model, why, and what differs in its plant
+        from exo.policy import plant_warning, warned
+
+        plant = plant_warning(found.folder, cfg)
+        if plant is not None:
+            warned(found.folder, plant)
+        warn([found.note + (f"; {plant.split(': ', 1)[1]}" if plant else "")])
+    return found.folder

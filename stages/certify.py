@@ -45,7 +45,7 @@ from exo.errors import ExoError
 from exo.names import LEARNED
 from exo.parallel import Executor
 from exo.pipeline import certify_key
-from exo.policy import load_policy, model_hash
+from exo.policy import load_policy, model_hash, plant_warning
 from exo.progress import SILENT, Progress
 from exo.schema import Case
 from exo.stage_graph import CERTIFY
@@ -148,11 +148,13 @@ def run(cfg: ExoConfig, *, model: Path | None = None, until_certified: bool = Fa
                 break
         runs = [done[i] for i in range(n)]
         bounds = list(error_bounds(cfg))
-        model_s = str(model) if m_hash else None
+        model_s = str(Path(model).resolve()) if m_hash else None  # wherever it is run from
         certificate = {
             "format": 1, "version": __version__, "config_name": cfg.name,
             "config_hash": content_hash(resolved_dict(cfg)), "model": model_s,
-            "model_hash": m_hash, "design": design.to_dict(), "seed": ce.seed, "runs": n,
+            "model_hash": m_hash,
+            "warnings": [w for w in [plant_warning(model, cfg)] if w] if m_hash else [],
+            "design": design.to_dict(), "seed": ce.seed, "runs": n,
             "distribution": {**ce.model_dump(mode="json", exclude={"controllers"}),
                              "trajectories": held_out(cfg),
                              "control_step": draw_case(cfg, 0).control_step,

@@ -41,11 +41,11 @@ from exo.machine import cpu_model
 from exo.metrics import run_metrics
 from exo.model import JOINTS
 from exo.motion import reference_spec, write_run_mot
-from exo.names import EVALUATED
+from exo.names import EVALUATED, LEARNED
 from exo.nmpc import ipopt_replay, loosest_ipopt_tol
 from exo.parallel import Executor
 from exo.pipeline import evaluate_key
-from exo.policy import load_policy, model_hash
+from exo.policy import load_policy, model_hash, plant_warning
 from exo.progress import SILENT, Progress
 from exo.simulator import make_case, simulate
 from exo.stability import loop_warnings
@@ -68,6 +68,17 @@ def evaluated(cfg: ExoConfig) -> tuple[str, ...]:
     or every one evaluated by default (:data:`exo.names.EVALUATED`)."""
     chosen = cfg.evaluation.controllers
     return tuple(chosen) if chosen is not None else EVALUATED
+
+
+def needs_model(cfg: ExoConfig, only: str | None = None) -> bool:
+    """Whether the parts ``only`` runs evaluate a learned controller (the unseen case and the
+    recorded squats: :func:`evaluated`; the population: ``evaluation.population.controllers``;
+    in a world its study too).  Without one, no model is read: ``exo evaluate --only
+    population`` of NMPC and NMPC + PI needs no trained model."""
+    names = set(evaluated(cfg)) if only != "population" else set()
+    if only != "unseen":
+        names |= set(cfg.evaluation.population.controllers)
+    return bool(names & set(LEARNED))
 
 
 def _unseen_case(cfg: ExoConfig, policy, input_set: str, kernels, progress: Progress) -> dict:
@@ -93,17 +104,20 @@ def _recorded_cases(cfg: ExoConfig, policy, input_set: str, kernels,
     out = []
     if ev.recorded:
         progress.start("recorded squats", len(ev.recorded) * (len(evaluated(cfg)) + 1))
+    done = 0  # advance() takes the count done so far, which reaches the total
     for e in ev.recorded:
         spec = reference_spec(e)
         case = make_case(cfg, mass=e.body.mass, height=e.body.height, cycle_time=1.0,
                          trajectory=0, control_step=ev.control_step,
                          disturbance=ev.disturbance, recorded=spec)
         runs = {"none": simulate(case, None, kernels)}
-        progress.advance(1)
+        done += 1
+        progress.advance(done)
         for name in evaluated(cfg):
             runs[name] = simulate(case, make_controller(name, cfg, kernels, policy, input_set),
                                   kernels)
-            progress.advance(1)
+            done += 1
+            progress.advance(done)
         out.append(({"reference": spec, "file": e.file, "cycle": e.cycle,
                      "mass": e.body.mass, "height": e.body.height, "duration": case.duration,
                      "control_step": ev.control_step, "disturbance": ev.disturbance}, runs))
@@ -114,7 +128,7 @@ def _timing(cfg: ExoConfig, unseen: dict, c: dict) -> dict:
     """NMPC-vs-hybrid compute figures of the unseen case, and IPOPT on the NMPC's states."""
     ev = cfg.evaluation
     out: dict = {}
-    if "step_time_median_us" not in c["nmpc"] or "step_time_median_us" not in c["hybrid"]:
+    if "step_time_median_us" not in c.get("nmpc", {}) or "step_time_median_us" not in c.get("hybrid", {}):
         return out
     out["compute_ratio"] = c["nmpc"]["step_time_median_us"] / c["hybrid"]["step_time_median_us"]
     out["compute_reduction_pct"] = 100 * (1 - 1 / out["compute_ratio"])
@@ -149,7 +163,7 @@ def _timing(cfg: ExoConfig, unseen: dict, c: dict) -> dict:
     return out
 
 
-def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None = None,
+def run(cfg: ExoConfig, *, model: Path | None, force: bool = False, root: Path | None = None,
         workers: int | None = None, executor: str = "local", scheduler: str | None = None,
         only: str | None = None, progress: Progress = SILENT) -> tuple[Path, dict]:
     """Evaluate the controllers on the unseen case and the population (its tasks on
@@ -159,8 +173,11 @@ def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None =
     the report does not read).  An interrupted population resumes from its saved tasks."""
     if only not in ONLY:
         raise ExoError(f"only: must be unseen or population (got {only!r})", argument="only")
-    model = Path(model)
-    policy, meta = load_policy(model, cfg)
+    if model is None and needs_model(cfg, only):
+        raise ExoError("model: a learned controller is evaluated and no model was given",
+                       argument="model")
+    model = Path(model) if model is not None else None
+    policy, meta = load_policy(model, cfg) if model is not None else (None, {"input_set": None})
     key = evaluate_key(cfg, model, only)
     ex = Executor(executor, workers, scheduler)
     with EVALUATE.open(key, root, progress=progress) as stage, ex:
@@ -178,7 +195,9 @@ def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None =
         metrics: dict = {
             "stage": "evaluate", "key": key, "version": __version__, "cpu": cpu_model(),
             "config_name": cfg.name,
-            "kernels": kernels.mode, "model": str(model), "model_hash": model_hash(model),
+            "kernels": kernels.mode, "model": str(model.resolve()) if model else None,
+            "model_hash": model_hash(model) if model else None,
+            "warnings": [w for w in [plant_warning(model, cfg)] if w] if model else [],
             "joints": list(JOINTS),
             "case": {"mass": ev.body.mass, "height": ev.body.height, "cycle_time": ev.cycle_time,
                      "n_cycles": ev.n_cycles, "trajectory": ev.trajectory,
@@ -215,9 +234,11 @@ def run(cfg: ExoConfig, *, model: Path, force: bool = False, root: Path | None =
                         _mot(tmp / "recorded" / str(i) / f"{k}.mot", r, cfg, d["height"])
             (tmp / "metrics.json").write_text(json.dumps(metrics, indent=2))
             return {"model": str(model), "wall_time_s": metrics["wall_time_s"], "only": only,
-                    "population_tasks": metrics.get("population", {}).get("tasks", 0)}
+                    "population_tasks": metrics.get("population", {}).get("tasks", 0),
+                    **({"warnings": metrics["warnings"]} if metrics["warnings"] else {})}
 
-        return stage.folder, stage.publish(build, cfg=cfg, upstream={"model": model_hash(model)})
+        return stage.folder, stage.publish(build, cfg=cfg, upstream={"model": model_hash(model)}
+                                           if model else None)
 
 
 def _mot(path: Path, run, cfg: ExoConfig, height: float) -> None:

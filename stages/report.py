@@ -51,6 +51,7 @@ from exo.h5io import read_group
 from exo.markup import render
 from exo.names import CONTROLLER_LABELS as LABELS
 from exo.pipeline import report_key
+from exo.policy import plant_warning
 from exo.stage_graph import REPORT
 from exo.summaries import (
     certificate_caption,
@@ -167,7 +168,7 @@ def animation_blocks(scenes) -> dict[str, list[tuple]]:
 def _blocks(metrics: dict, tman: dict, dagger: dict | None, expected: bool,
             dagger_figure: bool, pgoals: list[tuple[str, str, bool]],
             players: dict[str, list[tuple]] | None = None,
-            panels: dict | None = None) -> list[tuple]:
+            panels: dict | None = None, warnings: list[str] | None = None) -> list[tuple]:
     """The report's text, tables and figure references, in order (:mod:`exo.markup`);
     ``players``: :func:`animation_blocks`, ``panels``: the time plots' panels (a time cursor
     over each, moved by the unseen case's player)."""
@@ -185,6 +186,7 @@ def _blocks(metrics: dict, tman: dict, dagger: dict | None, expected: bool,
         ("p", f"Made by exo {__version__} from the artifacts train/{tman['key']} (dataset "
               f"{tman.get('dataset_hash')}) and evaluate/{metrics['key']} (model "
               f"{metrics.get('model_hash')}); config: {cfg_name}."),
+        *[("p", f"Warning: {w}.") for w in warnings or []],
         ("h2", "Paper vs this run"), ("table", *paper_table(metrics, tman)),
         ("h2", "Goals"),
         *([] if expected else [("p", f"This is the '{cfg_name}' config, a shrunken run (few "
@@ -308,6 +310,9 @@ def run(cfg: ExoConfig, *, train_folder: Path, evaluate_folder: Path,
         cert["key"] = json.loads((folder / "manifest.json").read_text())["key"]
         certs.append(cert)
     cert_keys = "+".join(c["key"] for c in certs) or None
+    # what the terminal warned when the model was used: in the report's header too
+    own = plant_warning(train_folder, cfg)
+    warnings = [own] if own else list(metrics.get("warnings", []))
     key = report_key(cfg, tman["key"], metrics["key"], dagger["key"] if dagger else None,
                      cert_keys)
     # the expert per control step, from the model's training data (only when the dataset
@@ -326,7 +331,7 @@ def run(cfg: ExoConfig, *, train_folder: Path, evaluate_folder: Path,
             pgoals = population_goals(metrics["population"])
             players = animation_blocks(report_scenes(results, metrics))
             blocks = _blocks(metrics, tman, dagger, goals_expected, dagger_figure, pgoals,
-                             players, panels)
+                             players, panels, warnings)
             if by_step:
                 at = next(i for i, b in enumerate(blocks) if b[:2] == ("h2", "Per controller (unseen case)"))
                 blocks[at:at] = expert_blocks(by_step)
@@ -346,9 +351,10 @@ def run(cfg: ExoConfig, *, train_folder: Path, evaluate_folder: Path,
                                                         "goals": goals(metrics, tman),
                                                         "population_goals": pgoals,
                                                         "goals_expected": goals_expected,
+                                                        "warnings": warnings,
                                                         "config_name": metrics.get("config_name", "?")},
                                                        indent=2))
-            return {"report": "report.md"}
+            return {"report": "report.md", **({"warnings": warnings} if warnings else {})}
 
         return stage.folder, stage.publish(build, cfg=cfg, upstream={
             "train": tman["key"], "evaluate": metrics["key"],

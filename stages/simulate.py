@@ -35,14 +35,14 @@ from exo.model import JOINTS
 from exo.motion import write_run_mot
 from exo.names import CONTROLLER_LABELS as LABELS
 from exo.names import LEARNED
-from exo.policy import load_policy, model_hash
+from exo.policy import load_policy, model_hash, plant_warning
 from exo.simulator import RunResult, configured_case, simulate
 from exo.stability import loop_warnings
 from exo.stage_graph import SIMULATE
 from exo.summaries import case_line
 
-SUMMARY_FORMAT = 6  # bump when summary.json's fields change (3: smoothness, 4: any controller, 5: bounds,
-                   # 6: recorded references, run.mot)
+SUMMARY_FORMAT = 7  # bump when summary.json's fields change (3: smoothness, 4: any controller, 5: bounds,
+                   # 6: recorded references, run.mot, 7: warnings, the model's path)
 NMPC_BASED = ("nmpc", "nmpc+pi")
 """The controllers whose loop the pre-run NMPC check is about."""
 
@@ -153,6 +153,10 @@ def run(cfg: ExoConfig, root: Path | None = None, force: bool = False,
         summary = summarize(robot, alone, c, cfg)
         summary["case"]["duration"] = case.duration  # planned, a diverged run's included
         summary["kernels"] = kernels.mode
+        # what the terminal warned about the model, recorded where the figures are
+        summary["warnings"] = [w for w in [plant_warning(model, cfg)] if w] if m_hash else []
+        if m_hash:
+            summary["model"], summary["model_hash"] = str(Path(model).resolve()), m_hash
 
         def build(tmp: Path) -> dict:
             attrs = {"config": json.dumps(resolved_dict(cfg)), "kernels": kernels.mode}
