@@ -7,14 +7,41 @@ here.
 
 from __future__ import annotations
 
+import os
+import sys
+
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
 from exo import summaries
 
-console = Console()
-err_console = Console(stderr=True)
+UNBOUNDED = 10_000
+"""Columns of the output when it is not a terminal and ``COLUMNS`` is not set (a pipe, a
+log, a CI transcript): wide enough that rich never cuts a cell with "…" nor wraps a line
+(a table takes the width it needs, not this)."""
+
+HELP_WIDTH = 120
+"""Columns of ``-h`` output in a pipe without ``COLUMNS``: the help's boxes span the whole
+width, so not :data:`UNBOUNDED`; enough for every option, metavar and default (a test
+holds every command's help to no "…")."""
+
+
+def output_width(stream=None, wide: int = UNBOUNDED) -> int | None:
+    """The width to give rich for ``stream`` (default stdout): None (rich's own: the
+    terminal's, or ``COLUMNS`` when set) on a terminal or with ``COLUMNS``, else ``wide``."""
+    if os.environ.get("COLUMNS", "").strip().isdigit():
+        return None
+    stream = sys.stdout if stream is None else stream
+    try:
+        tty = stream.isatty()
+    except (AttributeError, ValueError):  # a closed or replaced stream
+        tty = False
+    return None if tty else wide
+
+
+console = Console(width=output_width(sys.stdout))
+err_console = Console(stderr=True, width=output_width(sys.stderr))
 
 
 def fmt(v: float, nd: int = 2) -> str:
@@ -274,6 +301,19 @@ def print_dagger(s: dict) -> None:
                         title=f"DAgger ({s['controller']} drives, NMPC labels)"))
 
 
+def note_recorded(cfg) -> None:
+    """One line when the evaluation will run recorded squats (``evaluation.recorded``,
+    perhaps inherited through ``extends:``): which, and how to leave them out."""
+    rec = cfg.evaluation.recorded
+    if rec:
+        names = ", ".join(f"{os.path.basename(e.file)} ({e.body.mass:g} kg / {e.body.height:g} m)"
+                          for e in rec)
+        console.print(f"note: evaluation.recorded: {len(rec)} recorded squat"
+                      f"{'s' * (len(rec) != 1)} evaluated too: {names}; "
+                      "`--set evaluation.recorded=[]` (or `recorded: []` in the config) leaves "
+                      "them out", highlight=False, soft_wrap=True, markup=False)
+
+
 def print_evaluation(m: dict) -> None:
     if "controllers" in m:  # not with --only population
         console.print(table(*summaries.controllers_table(m), title="unseen case: " + ", ".join(
@@ -311,6 +351,7 @@ def print_goals(title: str, rows: list, expected: bool) -> None:
 
 
 def print_report(table_json: dict) -> None:
+    warn(table_json.get("warnings", []))  # as the report's header says
     console.print(table(table_json["head"], table_json["rows"], title="paper vs this run"))
     expected = table_json.get("goals_expected", True)
     print_goals("goals", table_json["goals"], expected)
