@@ -19,9 +19,9 @@ would produce, found from the config and what is on disk, as the stages find the
 * with ``dagger.rounds``, every round's dataset and model, round by round as far as they
   exist (the keys of :func:`exo.pipeline.chain`, without its checksum reads), and the
   DAgger summary once every round's model exists;
-* the evaluation of the model the config uses (train's, or the last round's) and the report
-  of that model and evaluation (with the summary's key under DAgger, as the report stage
-  keys it);
+* the evaluation of the model the config uses (train's, or the last round's), its parts
+  alone (``--only unseen``, ``--only population``) and the report of that model and
+  evaluation (with the summary's key under DAgger, as the report stage keys it);
 * simulate: the artifacts whose manifest records exactly the config part the simulate stage
   reads (``SIMULATE.config(cfg)``) and this package version (its key's remaining input, the
   summary format, lives in ``stages/``, which the library does not import; an artifact of
@@ -517,6 +517,8 @@ def config_reach(cfg: ExoConfig, root: Path) -> Reach:
         add(CERTIFY.folder(certify_key(cfg, mhash if learned else None, design), root))
     ev_key = evaluate_key(cfg, model)
     add(EVALUATE.folder(ev_key, root))
+    for only in ("unseen", "population"):  # `exo evaluate --only …` of this config
+        add(EVALUATE.folder(evaluate_key(cfg, model, only), root))
     add(REPORT.folder(report_key(cfg, model.name, ev_key, dagger_key), root))
     if certs := certify_folders(cfg, model, root):  # a report with the certificates
         add(REPORT.folder(report_key(cfg, model.name, ev_key, dagger_key,

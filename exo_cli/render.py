@@ -351,7 +351,9 @@ def print_goals(title: str, rows: list, expected: bool) -> None:
 
 
 def print_report(table_json: dict) -> None:
-    warn(table_json.get("warnings", []))  # as the report's header says
+    from exo.policy import was_warned  # the model's warnings, unless already said above
+
+    warn([w for w in table_json.get("warnings", []) if not was_warned(w)])  # as its header says
     console.print(table(table_json["head"], table_json["rows"], title="paper vs this run"))
     expected = table_json.get("goals_expected", True)
     print_goals("goals", table_json["goals"], expected)
