@@ -23,9 +23,9 @@ import casadi as ca
 import h5py
 import numpy as np
 
+from exo.cbuild import CSRC, load_library
 from exo.config import ExoConfig
 from exo.errors import ExoError, Hint
-from exo.cbuild import CSRC, load_library
 from exo.layout import HYBRID_OUT, OBS, PI_PAR, c_header
 from exo.network import Scaler, load_model, read_meta
 
@@ -248,13 +248,43 @@ def trained_plant(meta: dict) -> dict | None:
     return dataset_plant(Path(first)) if first else None
 
 
-_WARNED: set[tuple[str, tuple[str, ...]]] = set()
+_WARNED: set[tuple[str, str]] = set()
 
 
 class PlantMismatch(UserWarning):
     """A model is used for another plant than the one it was trained for."""
 
     for_the_user = True  # the CLI shows it as one ``warning:`` line
+
+
+def plant_warning(model: Path, cfg: ExoConfig, meta: dict | None = None) -> str | None:
+    """The one line saying that ``model`` was trained for another plant than ``cfg``'s
+    (what differs, the first three fields), or None when it was trained for this one (or
+    its plant is not known).  The terminal shows it as a warning and every artifact the
+    model feeds records it (simulate's summary.json, evaluate's metrics.json, the report's
+    header, the certificate, the export's header)."""
+    meta = read_meta(Path(model)) if meta is None else meta
+    trained = trained_plant(meta)
+    if trained is None:
+        return None
+    diff = plant_differences(trained, plant_of(cfg.model_dump(mode="json")))
+    if not diff:
+        return None
+    return (f"{model}: trained for another plant ({'; '.join(diff[:3])}"
+            f"{f'; {len(diff) - 3} more' if len(diff) > 3 else ''}): its torques were learned "
+            "for that one; retrain on this config (exo gen-data, exo train) to trust them")
+
+
+def warned(model: Path, text: str) -> None:
+    """Count ``text`` about ``model`` as shown (a front end that said it in its own line):
+    :func:`load_policy` does not warn it again in this process."""
+    _WARNED.add((str(Path(model)), text))
+
+
+def was_warned(text: str) -> bool:
+    """Whether this process has already shown ``text`` (a front end's second mirror of it,
+    e.g. the report's own warnings, stays silent)."""
+    return any(t == text for _, t in _WARNED)
 
 
 def load_policy(model: Path, cfg: ExoConfig) -> tuple[NumpyPolicy, dict]:
@@ -264,15 +294,10 @@ def load_policy(model: Path, cfg: ExoConfig) -> tuple[NumpyPolicy, dict]:
     expert) is used with a :class:`PlantMismatch` warning naming what differs."""
     model = Path(model)
     meta = read_meta(model)
-    if (trained := trained_plant(meta)) is not None:
-        diff = plant_differences(trained, plant_of(cfg.model_dump(mode="json")))
-        if diff and (str(model), tuple(diff)) not in _WARNED:
-            _WARNED.add((str(model), tuple(diff)))  # once per process (the registry resets)
-            warnings.warn(PlantMismatch(
-                f"{model}: trained for another plant ({'; '.join(diff[:3])}"
-                f"{f'; {len(diff) - 3} more' if len(diff) > 3 else ''}): its torques were learned "
-                "for that one; retrain on this config (exo gen-data, exo train) to trust them"),
-                stacklevel=2)
+    text = plant_warning(model, cfg, meta)
+    if text is not None and (str(model), text) not in _WARNED:
+        _WARNED.add((str(model), text))  # once per process (the registry resets)
+        warnings.warn(PlantMismatch(text), stacklevel=2)
     if meta.get("input_set") != cfg.dnn.inputs:
         raise ExoError(f"{model}: model was trained on input set {meta.get('input_set')!r} but "
                        f"dnn.inputs is {cfg.dnn.inputs!r} (set dnn.inputs to match, or retrain)",

@@ -19,6 +19,7 @@ from exo.stage_graph import STAGES
 from exo_cli.commands import COMMANDS
 from exo_cli.motion import motion_app
 from exo_cli.render import console, err_console, error, warn
+from exo_cli.serve_commands import SERVE_EXAMPLES
 from exo_cli.store import store_app
 
 
@@ -38,12 +39,40 @@ def _hide_help_type() -> None:
 
 _hide_help_type()
 
+
+def _help_width() -> None:
+    """``-h`` in a pipe or a log without ``COLUMNS``: :data:`exo_cli.render.HELP_WIDTH`
+    columns instead of rich's 80, which cut option names and defaults with "…"."""
+    from exo_cli.render import HELP_WIDTH, output_width
+
+    try:
+        from typer import rich_utils
+    except ImportError:  # a typer without rich
+        return
+    width = output_width(wide=HELP_WIDTH)
+    if width is not None and getattr(rich_utils, "MAX_WIDTH", 0) is None:
+        rich_utils.MAX_WIDTH = width
+
+
+_help_width()
+
+
+def one_paragraph(text: str | None) -> str | None:
+    """A docstring as one paragraph per blank-line block (the help keeps a docstring's line
+    breaks, which cut a command's line in ``exo -h`` mid-sentence)."""
+    if not text:
+        return text
+    return "\n\n".join(" ".join(p.split()) for p in text.strip().split("\n\n"))
+
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   context_settings={"help_option_names": ["-h", "--help"]},
                   help="Hybrid NMPC-DNN-PI exoskeleton toolkit (squats). The pipeline: "
                        "gen-data → train → evaluate → report; `make reproduce` runs it on "
                        "configs/paper.yaml, `make population` adds dagger after train on "
-                       "configs/population.yaml.")
+                       "configs/population.yaml. The learned controllers (nmpc-dnn, hybrid) "
+                       "need a trained model: the config's (exo gen-data, exo train) or "
+                       "--model FOLDER. Artifacts go to $EXO_ARTIFACTS (default ./artifacts; "
+                       "exo store ls, gc, pin).")
 
 
 def _version(value: bool) -> None:
@@ -64,9 +93,14 @@ EXAMPLES = {spec.command: spec.example for spec in STAGES.values() if spec.comma
 """Each command's example line: a stage's own (:data:`exo.stage_graph.STAGES`), and those of
 the commands that build no artifact."""
 EXAMPLES["bench"] = "exo bench --config configs/paper.yaml"
+EXAMPLES.update(SERVE_EXAMPLES)
 for _name, _fn in COMMANDS.items():
     example = EXAMPLES.get(_name)
-    app.command(_name, epilog=f"Example: {example}" if example else None)(_fn)
+    app.command(_name, help=one_paragraph(_fn.__doc__),
+                epilog=f"Example: {example}" if example else None)(_fn)
+for _sub in (store_app, motion_app):
+    for _info in _sub.registered_commands:
+        _info.help = one_paragraph(_info.help or (_info.callback.__doc__ if _info.callback else None))
 app.add_typer(store_app, name="store")
 app.add_typer(motion_app, name="motion")
 
@@ -104,8 +138,9 @@ def main(argv: list[str] | None = None) -> int:
     except getattr(ce, "NoArgsIsHelpError", ()):  # `exo` alone: the help was shown
         return 0
     except ce.UsageError as exc:
-        where = f" ({exc.ctx.command_path})" if getattr(exc, "ctx", None) is not None else ""
-        error(f"{exc.format_message()}{where}; see `exo -h`")
+        ctx = getattr(exc, "ctx", None)
+        path = ctx.command_path if ctx is not None else "exo"  # `exo simulate`: its own -h
+        error(f"{exc.format_message().rstrip('.')}; see `{path} -h`")
         return 2
     except ce.ClickException as exc:
         error(exc.format_message())

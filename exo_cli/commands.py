@@ -31,11 +31,13 @@ from exo_cli.preflight import (
     check_motion,
     check_writable,
     check_writable_file,
+    learned_model,
     load,
     prepare_kernels,
 )
 from exo_cli.progress import StageProgress, interruptible
 from exo_cli.render import console, warn
+from exo_cli.serve_commands import SERVE_COMMANDS
 
 
 @user_errors
@@ -111,23 +113,19 @@ def simulate(
         window = animation.parse_window(animate_window)
     cfg = load(config, overrides)
     from exo.names import LEARNED
-    from exo.pipeline import model_folder
     from stages import simulate as stage
 
     check_motion(cfg, ("simulate",))
 
-    if cfg.simulate.controller in LEARNED and model is None:
-        try:
-            model = model_folder(cfg)
-        except ExoError as exc:  # e.g. a --set robot.masses=… this config has no model of
-            raise ExoError(exc.message, hint=Hint(exc.hint.command, instead="model")
-                           if exc.hint else None) from None
+    if cfg.simulate.controller in LEARNED:  # e.g. a --set robot.masses=…: the nearest model
+        model = learned_model(cfg, config, overrides, model)
     prepare_kernels(cfg)
     warn(stage.preflight(cfg))
     with console.status("simulating (first use compiles the NMPC kernels, ~1 min)..."):
         folder, m = stage.run(cfg, force=force, model=model)
     render.print_outcome(folder, m, lambda: render.print_simulation(
         json.loads((folder / "summary.json").read_text())))
+    console.print(f"figure: {folder / 'figure.png'}", highlight=False, soft_wrap=True)
     if mot is not None:
         import shutil
 
@@ -158,6 +156,20 @@ def _animate(cfg, folder: Path, path: Path, fps: float, window) -> None:
                   f"{time.perf_counter() - t0:.1f} s)", highlight=False)
 
 
+def model_args(cfg, model: Path, own: bool) -> tuple[str, ...]:
+    """``--model FOLDER`` for a hint's command, unless ``model`` is the config's own (the
+    command then finds it itself)."""
+    from exo.pipeline import model_folder
+
+    if own:
+        try:
+            if model_folder(cfg).resolve() == Path(model).resolve():
+                return ()
+        except ExoError:
+            pass
+    return ("--model", str(model))
+
+
 @user_errors
 def bench(
     config: ConfigOpt = Path("configs/paper.yaml"),
@@ -166,14 +178,20 @@ def bench(
     json_out: Annotated[Path | None, typer.Option(
         "--json", metavar="FILE", help="Also write figures here.")] = None,
     only: Annotated[str | None, typer.Option(
-        metavar="PART", help="nmpc | loop | world | gen-data | train | motion (default: all).")] = None,
+        metavar="PART",
+        help="nmpc | loop | world | gen-data | train | motion | serve (default: all).")] = None,
+    serve_seconds: Annotated[float, typer.Option(
+        metavar="S", help="serve: seconds of each fixed-rate exchange (4 of them).")] = 60.0,
     set_: SetOpt = None,
 ) -> None:
     """Print speed figures: NMPC µs per step beside IPOPT, every controller's step and the
     loop's cost in the compiled and the Python loop, what the world costs a step, gen-data
     samples/s (one worker and all), training and inference, importing a motion file."""
-    if only not in (None, "nmpc", "loop", "world", "gen-data", "train", "motion"):
-        raise ExoError(f"--only: must be nmpc, loop, world, gen-data, train or motion (got {only!r})")
+    if only not in (None, "nmpc", "loop", "world", "gen-data", "train", "motion", "serve"):
+        raise ExoError("--only: must be nmpc, loop, world, gen-data, train, motion or serve "
+                       f"(got {only!r})")
+    if not serve_seconds > 0:
+        raise ExoError(f"--serve-seconds: must be > 0 (got {serve_seconds:g})")
     if steps < 1 or ipopt_samples < 1:
         raise ExoError(f"--steps and --ipopt-samples: must be at least 1 (got {steps}, {ipopt_samples})")
     cfg = load(config, list(set_ or []))
@@ -215,6 +233,13 @@ def bench(
                       f"median {figures['motion']['median_s'] * 1e3:.0f} ms, max "
                       f"{figures['motion']['max_s'] * 1e3:.0f} ms over {figures['motion']['repeats']} "
                       "(read, check, convert, filter, spline, segment; goal ≤ 1 s)", highlight=False)
+    if only in (None, "serve"):
+        from exo_cli.serve_commands import print_serve_bench
+        from stages.bench import serve_bench
+
+        with console.status(f"serving the controller over UDP ({4 * serve_seconds:g} s of exchanges)..."):
+            figures["serve"] = serve_bench(cfg, serve_seconds)
+        print_serve_bench(figures["serve"])
     from exo.machine import cpu_model
 
     render.print_speed_goals(speed_goals(figures), cpu_model())
@@ -327,7 +352,6 @@ def evaluate(
     set_: SetOpt = None,
 ) -> None:
     """Run the unseen case for every controller, then the population (SPEC §9)."""
-    from exo.pipeline import model_folder
     from exo.policy import load_policy
     from stages import evaluate as stage
 
@@ -337,8 +361,10 @@ def evaluate(
     cfg = load(config, list(set_ or []))
     if only != "population":
         check_motion(cfg, ("evaluation",))
-    model = model or model_folder(cfg)
-    load_policy(model, cfg)  # input set and architecture checked before any work
+        render.note_recorded(cfg)
+    if stage.needs_model(cfg, only):  # no learned controller in the parts run: no model
+        model = learned_model(cfg, config, list(set_ or []), model)
+        load_policy(model, cfg)  # input set and architecture checked before any work
     prepare_kernels(cfg)
     warn(stage.preflight(cfg))
     bar = StageProgress()
@@ -376,7 +402,6 @@ def certify(
 ) -> None:
     """Certify controllers on i.i.d. draws: P(within bounds) ≥ 1 − ε at confidence 1 − δ."""
     from exo.names import LEARNED
-    from exo.pipeline import model_folder
     from exo.policy import load_policy
     from stages import certify as stage
 
@@ -390,7 +415,7 @@ def certify(
     cfg = load(config, overrides)
     design = stage.design_of(cfg, until_certified)  # ε, δ, the cap: before any work
     if set(cfg.certify.controllers) & set(LEARNED):
-        model = model or model_folder(cfg)
+        model = learned_model(cfg, config, user_sets, model)
         load_policy(model, cfg)  # input set and architecture checked before any work
     else:
         model = None
@@ -423,15 +448,18 @@ def report(
         dagger_folder,
         dataset_path,
         evaluate_folder,
-        model_folder,
         require,
     )
     from stages import report as stage
 
     cfg = load(config, list(set_ or []))
-    model = model or model_folder(cfg)
+    own = model is None
+    model = learned_model(cfg, config, list(set_ or []), model)
     require(Path(model) / "history.json", "train")
-    ev = evaluate_folder(cfg, Path(model))
+    try:
+        ev = evaluate_folder(cfg, Path(model))
+    except ExoError as exc:  # the evaluate to run is of this very model
+        raise ExoError(exc.message, hint=Hint("evaluate", args=model_args(cfg, model, own))) from None
     dagger = dagger_folder(cfg) if cfg.dagger.rounds > 0 else None
     folder, m = stage.run(cfg, train_folder=Path(model), evaluate_folder=ev,
                           dagger_folder=dagger, dataset=dataset_path(cfg),
@@ -451,19 +479,29 @@ def export(
     out: Annotated[Path | None, typer.Option(
         metavar="DIR", help="Write here instead of artifacts/export/<hash>/.")] = None,
     verify: Annotated[bool, typer.Option(
-        "--verify", metavar="", help="Compile, replay evaluate's unseen case, time the step.")] = False,
+        "--verify", metavar="", help=("Compile, replay the unseen case of `exo evaluate` (a full "
+                                      "one, or `--only unseen`: seconds), time the step."))] = False,
+    with_server: Annotated[bool, typer.Option(
+        "--with-server", metavar="", help=("Also write exo_server.c: a C99 main serving the "
+                                           "controller over UDP (docs/deploy.md, exo serve)."))] = False,
     force: ForceOpt = False,
     set_: SetOpt = None,
 ) -> None:
     """Export the hybrid controller as dependency-free C99 (header + source); --verify proves it."""
-    from exo.pipeline import evaluate_folder, model_folder
     from stages import export as stage
 
     cfg = load(config, list(set_ or []))
-    model = model or model_folder(cfg)
-    results = evaluate_folder(cfg, Path(model)) / "results.h5" if verify else None
+    own = model is None
+    model = learned_model(cfg, config, list(set_ or []), model)
+    results = None
+    if verify:
+        try:  # the unseen case alone is enough (`exo evaluate --only unseen`, or a full one)
+            results = stage.unseen_results(cfg, Path(model))
+        except ExoError as exc:
+            raise ExoError(exc.message, argument=exc.argument, hint=Hint("evaluate", args=(
+                "--only", "unseen", *model_args(cfg, model, own)))) from None
     folder, m = stage.run(cfg, model=model, precision=precision, verify=verify, results=results,
-                          out=out, force=force, fmt=fmt)
+                          out=out, force=force, fmt=fmt, with_server=with_server)
     files = [p.name for p in sorted(folder.iterdir()) if p.suffix in (".h", ".c", ".onnx")]
     render.print_outcome(folder, m, lambda: render.print_export(m, precision),
                          files=", ".join(files))
@@ -522,11 +560,10 @@ def crosscheck(
             raise ExoError("controller: none is the human alone; the cross-check needs the "
                            "robot (nmpc, hybrid, ...)", argument="controller")
         from exo.names import LEARNED
-        from exo.pipeline import model_folder
         from stages import simulate as sim
 
-        if cfg.simulate.controller in LEARNED and model is None:
-            model = model_folder(cfg)
+        if cfg.simulate.controller in LEARNED:
+            model = learned_model(cfg, config, overrides, model)
         prepare_kernels(cfg)
         with console.status("simulating the case in exo..."):
             run, _ = sim.run(cfg, model=model)
@@ -541,5 +578,5 @@ def crosscheck(
 
 COMMANDS = {"gen-data": gen_data, "train": train, "dagger": dagger, "evaluate": evaluate,
             "certify": certify, "report": report, "export": export, "simulate": simulate, "bench": bench,
-            "crosscheck": crosscheck}
+            "crosscheck": crosscheck, **SERVE_COMMANDS}
 """Every command by its name on the command line, in the order ``exo -h`` lists them."""

@@ -27,14 +27,17 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from exo.artifacts import check_cached
 from exo.c_export import CTYPE, render, sizes
+from exo.cbuild import find_compiler
 from exo.config import ExoConfig
 from exo.errors import ExoError, Hint
 from exo.export_check import replay, time_step
-from exo.cbuild import find_compiler
 from exo.onnx_export import export_onnx, replay_onnx
-from exo.policy import load_policy, model_hash
-from exo.stage_graph import EXPORT
+from exo.pipeline import evaluate_key
+from exo.policy import load_policy, model_hash, plant_warning
+from exo.server_c import SERVER_FORMAT, render_server
+from exo.stage_graph import EVALUATE, EXPORT
 
 FORMATS = ("c", "onnx", "all")
 
@@ -45,21 +48,42 @@ def export_key(cfg: ExoConfig, model_hash: str, precision: str, fmt: str) -> str
                       precision=precision, format=fmt)
 
 
+def unseen_results(cfg: ExoConfig, model: Path, root: Path | None = None) -> Path:
+    """The ``results.h5`` ``verify`` replays: the unseen case of ``model``'s evaluation,
+    from a full ``exo evaluate`` or an ``exo evaluate --only unseen`` (a few seconds), the
+    first found; a one-line error naming the shorter command otherwise."""
+    for only in (None, "unseen"):
+        folder = EVALUATE.folder(evaluate_key(cfg, model, only), root)
+        if check_cached(folder).manifest is not None and (folder / "results.h5").is_file():
+            return folder / "results.h5"
+    raise ExoError(f"verify: no evaluation of the unseen case of {model} in the store "
+                   f"({EVALUATE.folder(evaluate_key(cfg, model, 'unseen'), root)})",
+                   argument="verify", hint=Hint("evaluate", args=("--only", "unseen")))
+
+
 def run(cfg: ExoConfig, *, model: Path, precision: str = "float32", verify: bool = False,
         results: Path | None = None, root: Path | None = None, out: Path | None = None,
-        force: bool = False, fmt: str = "c") -> tuple[Path, dict]:
+        force: bool = False, fmt: str = "c", with_server: bool = False) -> tuple[Path, dict]:
     """Export the model's controller (into ``out``, or the store); with ``verify``, replay
-    ``results`` (evaluate's results.h5) through the compiled export and time it."""
+    ``results`` (evaluate's results.h5) through the compiled export and time it; with
+    ``with_server``, also ``exo_server.c`` (:mod:`exo.server_c`, the C ``main`` of
+    ``exo serve``)."""
     if precision not in CTYPE:
         raise ExoError(f"precision: must be float32 or float64 (got {precision!r})",
                        argument="precision")
     if fmt not in FORMATS:
         raise ExoError(f"format: must be c, onnx or all (got {fmt!r})", argument="format")
     want_c, want_onnx = fmt in ("c", "all"), fmt in ("onnx", "all")
+    if with_server and not want_c:
+        raise ExoError("with-server: the server is C; use --format c or all",
+                       argument="with-server")
     model = Path(model)
     policy, meta = load_policy(model, cfg)
     mh = model_hash(model)
     key = export_key(cfg, mh, precision, fmt)
+    if with_server:  # the server's own inputs: its text's format and the guard it compiles in
+        key = EXPORT.key(cfg, model=mh, lever_arm=list(cfg.straps.lever_arm), precision=precision,
+                         format=fmt, server=[SERVER_FORMAT, cfg.guard.model_dump(mode="json")])
     with EXPORT.open(key, root, folder=Path(out) if out is not None else None) as stage:
         if verify and want_c and find_compiler() is None:
             raise ExoError("verify: no C compiler found (set CC or install gcc)", argument="verify")
@@ -76,15 +100,20 @@ def run(cfg: ExoConfig, *, model: Path, precision: str = "float32", verify: bool
                 raise ExoError("format: onnx needs the onnx package: pip install 'exo[export]'",
                                argument="format") from None
         stage.begin()
-        header, source, example = render(policy, meta, cfg, mh, precision)
+        warned = [w for w in [plant_warning(model, cfg)] if w]  # in the header and manifest
+        header, source, example = render(policy, meta, cfg, mh, precision, warned)
 
         def build(tmp: Path) -> dict:
             own = {"precision": precision, "format": fmt, "model_hash": mh,
-                   "input_set": meta["input_set"], "inputs": meta["inputs"], **sizes(policy, precision)}
+                   "input_set": meta["input_set"], "inputs": meta["inputs"], **sizes(policy, precision),
+                   **({"warnings": warned} if warned else {})}
             if want_c:
                 (tmp / "exo_hybrid.h").write_text(header)
                 (tmp / "exo_hybrid.c").write_text(source)
                 (tmp / "example.c").write_text(example)
+            if with_server:
+                (tmp / "exo_server.c").write_text(render_server(policy, meta, cfg, mh, precision))
+                own["server"] = SERVER_FORMAT
             if want_onnx:
                 own.update(export_onnx(tmp, policy, meta, cfg, precision))
             if verify:

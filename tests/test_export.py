@@ -14,11 +14,11 @@ import torch
 from conftest import SMOKE, run_exo
 
 from exo import c_export, export_check, onnx_export
+from exo.cbuild import find_compiler
 from exo.config import load_config
 from exo.control.base import Observation
 from exo.controllers import HybridController
 from exo.errors import ExoError
-from exo.cbuild import find_compiler
 from exo.policy import load_policy
 from stages import export
 
