@@ -67,6 +67,7 @@ def stage_config(cfg: ExoConfig, reads: tuple[str, ...],
     computes).  A stage's cache key and manifest are made from this alone, so changing a
     field another stage reads never invalidates its artifact."""
     full = resolved_dict(cfg)
+    own_ignores = ignores  # the stage's own (LEFT_OUT_AT's are added below)
     out: dict[str, Any] = {}
     for path in reads:
         if path in OFF_WHEN_NULL and full.get(path) is None:
@@ -92,15 +93,55 @@ def stage_config(cfg: ExoConfig, reads: tuple[str, ...],
         for p in head:
             node = node.get(p, {})
         node.pop(last, None)
-    for name, model in registry.sections().items():  # a controller's own, at its defaults
-        if name in out and out[name] == model().model_dump(mode="json"):
-            del out[name]
+    _controllers_by_what_runs(out, full, own_ignores)
     if out.get("motion") == {}:  # its only field read was at its old value
         del out["motion"]
     if _motion_files(out):  # those the stage reads, after what it ignores
         out["motion"] = full["motion"]
         _by_content(out)
     return out
+
+
+PAPER_EVALUATED = ["nmpc", "nmpc+pi", "pi", "nmpc-dnn", "hybrid"]
+"""What ``exo evaluate`` ran on the unseen case before ``evaluation.controllers`` existed."""
+
+
+def _runs(part: dict[str, Any], full: dict[str, Any]) -> set[str]:
+    """The controllers a stage that reads ``part`` may run: the unseen case's and the
+    population's (``evaluation``), the certified ones, the simulated one, DAgger's
+    learner."""
+    names: set[str] = set()
+    ev = part.get("evaluation")
+    if isinstance(ev, dict):
+        if "trajectory" in ev:  # the unseen case's section, read whole
+            chosen = full["evaluation"].get("controllers")
+            names |= set(registry.names(evaluated=True) if chosen is None else chosen)
+        names |= set((ev.get("population") or {}).get("controllers") or [])
+    for section, field in (("certify", "controllers"), ("simulate", "controller"),
+                           ("dagger", "controller")):
+        value = (part.get(section) or {}).get(field) if isinstance(part.get(section), dict) else None
+        names |= set(value if isinstance(value, list) else [value] if value else [])
+    return names
+
+
+def _controllers_by_what_runs(out: dict[str, Any], full: dict[str, Any],
+                              ignores: tuple[str, ...]) -> None:
+    """A registered controller's section is in a key, whole, exactly when the stage may run
+    that controller (so a new default of its own moves the key); otherwise it is left out,
+    as if it did not exist (adding a controller keeps every artifact made before it).  The
+    unseen case's controllers are in the key as the list that runs, left out while that is
+    :data:`PAPER_EVALUATED` (what every evaluation ran before the field existed)."""
+    runs = _runs(out, full)
+    for name, spec in registry.controllers().items():
+        if spec.section is not None and spec.section in out and name not in runs:
+            del out[spec.section]
+    ev = out.get("evaluation")
+    if (isinstance(ev, dict) and "trajectory" in ev and "controllers" not in ev
+            and "evaluation.controllers" not in ignores
+            and full["evaluation"].get("controllers") is None):
+        resolved = list(registry.names(evaluated=True))  # what null means today
+        if resolved != PAPER_EVALUATED:
+            ev["controllers"] = resolved
 
 
 def _by_content(part: dict[str, Any]) -> None:

@@ -26,16 +26,16 @@ from exo.layout import CTL_KINDS, LOOP_STRUCTS, REC_SERIES, check_struct_layout,
 
 _TWINS = loop_ctypes()  # the loop's structs, from their one description (exo.layout)
 _Fn, _Ctl, _Rec, _Loop = (_TWINS[s.name] for s in LOOP_STRUCTS)
-_CHECKED: set[str] = set()  # the libraries whose struct layout matched the twins'
+_CHECKED: set[str] = set()  # the library files whose struct layout matched the twins'
 
 
-def _check_layout(lib) -> None:
-    """Once per library: its structs' offsets and sizes are the ctypes twins' (a RuntimeError
-    naming the first field that is not)."""
-    key = str(getattr(lib, "path", None) or id(lib))
+def _check_layout(kernels) -> None:
+    """Once per library file: its structs' offsets and sizes are the ctypes twins' (a
+    RuntimeError naming the first field that is not)."""
+    key = kernels.library
     if key in _CHECKED:
         return
-    fn = lib.exo_struct_layout
+    fn = kernels.lib.exo_struct_layout
     fn.argtypes, fn.restype = [POINTER(ctypes.c_longlong), c_int], c_int
     check_struct_layout(fn, _TWINS)
     _CHECKED.add(key)
@@ -167,7 +167,7 @@ def prepare(state) -> NativeRun | None:
     controller (or a part of it) has no C twin (module doc)."""
     if getattr(state.kernels.lib, "exo_loop_run", None) is None:
         return None
-    _check_layout(state.kernels.lib)
+    _check_layout(state.kernels)
     builder = Builder(state.kernels)
     root = builder.node(state.controller)
     if root is None:

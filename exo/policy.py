@@ -15,6 +15,7 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import json
+import re
 import warnings
 from functools import cache
 from pathlib import Path
@@ -35,7 +36,10 @@ _SHARED_BEGIN, _SHARED_END = "/* exo:shared begin */", "/* exo:shared end */"
 
 MODEL_PATHS = ("dataset",)
 """``model.json`` fields that name files by where they were (models trained before the
-hash was made from content alone): never part of a model's hash."""
+hash was made from content alone): never part of a model's hash; nor is an ``init`` that
+is a path rather than a model hash (a warm start's, from then)."""
+
+_HASH = re.compile(r"[0-9a-f]{16}")
 
 
 def model_hash(model: Path) -> str:
@@ -52,6 +56,9 @@ def model_hash(model: Path) -> str:
     except ValueError:
         meta = None
     if isinstance(meta, dict):
+        init = meta.get("init")
+        if isinstance(init, str) and not _HASH.fullmatch(init):  # an older one's path
+            meta = {**meta, "init": None}
         raw = json.dumps({k: v for k, v in meta.items() if k not in MODEL_PATHS},
                          sort_keys=True, separators=(",", ":")).encode()
     h = hashlib.sha256()

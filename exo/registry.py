@@ -66,11 +66,13 @@ class ControllerSpec:
     """One line for ``--help`` and the docs."""
     learned: bool = False
     """It needs a trained network (``exo train``)."""
-    evaluated: bool = True
+    evaluated: bool = False
     """``exo evaluate`` runs it by default (the unseen case, the recorded squats, the
-    population's default list); a baseline added beside the paper's is False and runs
-    where a config lists it (``evaluation.controllers``, ``evaluation.population.controllers``,
-    ``certify.controllers``) or in ``exo simulate --controller``."""
+    population's default list): the paper's controllers and the PI baselines say so.  A
+    controller added beside them leaves it False and runs where a config lists it
+    (``evaluation.controllers``, ``evaluation.population.controllers``,
+    ``certify.controllers``) or in ``exo simulate --controller``; making it True changes
+    what every evaluation runs (their keys move with it, exo.cache_keys)."""
     section: str | None = None
     """The name of the config section it owns (None: none)."""
     section_model: type | None = None
@@ -108,14 +110,23 @@ def register(spec: ControllerSpec) -> ControllerSpec:
 
 
 def _scan() -> None:
-    """Import every module of :mod:`exo.control` once (each registers its controllers)."""
+    """Import every module of :mod:`exo.control` once (each registers its controllers); a
+    module that fails to import leaves no half registry behind (the next call scans again
+    and raises the same error)."""
     global _SCANNED
     if _SCANNED:
         return
-    _SCANNED = True
-    package = importlib.import_module("exo.control")
-    for info in sorted(pkgutil.iter_modules(package.__path__), key=lambda m: m.name):
-        importlib.import_module(f"{package.__name__}.{info.name}")
+    _SCANNED = True  # before the imports: a module that asks the registry while it loads
+    before = dict(_REGISTRY)
+    try:
+        package = importlib.import_module("exo.control")
+        for info in sorted(pkgutil.iter_modules(package.__path__), key=lambda m: m.name):
+            importlib.import_module(f"{package.__name__}.{info.name}")
+    except BaseException:
+        _SCANNED = False
+        _REGISTRY.clear()
+        _REGISTRY.update(before)
+        raise
 
 
 def controllers() -> dict[str, ControllerSpec]:

@@ -40,7 +40,8 @@ previous model's hash covers how it was trained).  Not ``guard``: the learner al
 unguarded in DAgger (with an NMPC fallback the expert would drive the very states DAgger
 is after)."""
 
-SIMULATE_READS = (*PLANT_READS, "simulate", *CONTROLLER_READS[1:], "motion.export_model",
+SIMULATE_READS = (*PLANT_READS, "simulate", *(r for r in CONTROLLER_READS if r != "nmpc"),
+                  "motion.export_model",
                   "evaluation.population.error_bounds")
 """What ``exo simulate`` reads: the plant, its case, the controllers, the .mot names, and the
 bounds its summary judges the run by (within the population's bounds or not)."""
@@ -85,7 +86,7 @@ EXPORT = StageSpec(
     example="exo export --config configs/smoke.yaml --precision float64 --verify")
 MOTION = StageSpec("motion", ("motion", "simulation.joint_lower_deg", "simulation.joint_upper_deg"),
                    command="motion import",
-                   example="exo motion import tests/data/opencap_squats1.mot --config configs/paper.yaml")
+                   example="exo motion import tests/data/opencap_squats1.mot --mass 70 --height 1.75")
 CROSSCHECK = StageSpec("crosscheck", SIMULATE_READS, ROLLOUT_IGNORES, upstream=("simulate",),
                        command="crosscheck",
                        example="exo crosscheck --engine mujoco --config configs/smoke.yaml --every 10")

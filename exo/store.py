@@ -538,21 +538,12 @@ MANIFEST_RULES = {"simulate": _simulate_matches, "export": _export_matches}
 """The rule of every stage whose ``reach`` is ``"manifest"``: does this artifact of this
 package version belong to what the config reaches (module doc)?"""
 
-KEYED = ("gen-data", "train", "dagger-round", "dagger", "evaluate", "report", "certify")
-"""The stages whose ``reach`` is ``"key"``: :func:`config_reach` computes their folders."""
-
-
 def graph_problems() -> list[str]:
     """Where the declared stage graph and the store's rules disagree (empty: nowhere): a
-    ``"manifest"`` stage without a rule, a ``"key"`` stage :func:`config_reach` does not
-    compute."""
-    out = []
-    for s in STAGES.values():
-        if s.reach == "manifest" and s.name not in MANIFEST_RULES:
-            out.append(f"{s.name}: reach 'manifest' but no rule in exo.store.MANIFEST_RULES")
-        if s.reach == "key" and s.name not in KEYED:
-            out.append(f"{s.name}: reach 'key' but exo.store.config_reach does not compute it")
-    return out
+    ``"manifest"`` stage without a rule.  That :func:`config_reach` computes a folder of
+    every ``"key"`` stage is tested on a store holding every one (tests/test_store.py)."""
+    return [f"{s.name}: reach 'manifest' but no rule in exo.store.MANIFEST_RULES"
+            for s in STAGES.values() if s.reach == "manifest" and s.name not in MANIFEST_RULES]
 
 
 def _matches(entry: Entry, reach: Reach) -> bool:

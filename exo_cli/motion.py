@@ -15,6 +15,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from exo.errors import ExoError
+from exo.stage_graph import MOTION
 from exo_cli.errors import user_errors
 from exo_cli.options import ConfigOpt, ForceOpt, SetOpt, default_of
 from exo_cli.preflight import load
@@ -106,8 +107,7 @@ def show(file: FileArg, config: ConfigOpt = Path("configs/paper.yaml"), mass: Ma
     print_summary(summary(rec, b.mass, b.height))
 
 
-@motion_app.command("import", epilog=("Example: exo motion import tests/data/opencap_squats1.mot "
-                                      "--mass 70 --height 1.75"))
+@motion_app.command("import", epilog=f"Example: {MOTION.example}")
 @user_errors
 def import_(file: FileArg, config: ConfigOpt = Path("configs/paper.yaml"), mass: MassOpt = None,
             height: HeightOpt = None, units: UnitsOpt = None, coordinates: CoordinatesOpt = None,

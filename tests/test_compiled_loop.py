@@ -209,26 +209,27 @@ def test_this_machines_vector_instructions_change_no_bit(paper_cfg, kernels, mon
     residual and Jacobian the vector instructions speed up most, and NMPC + PI), and the
     library holds no fused instruction (GCC's vectoriser emitted one under -march=native
     alone, in the reference table's code: a last-bit change the table test caught)."""
+    from exo import cbuild
     from exo import kernels as K
 
-    if K.native_target(K.find_compiler()) is None:
+    if cbuild.native_target(cbuild.find_compiler()) is None:
         pytest.skip("the compiler takes no -march=native here")
     case = _case(paper_cfg)
     native = {name: simulate(case, make_controller(name, paper_cfg, kernels), kernels)
               for name in ("nmpc", "nmpc+pi")}
     monkeypatch.setenv("EXO_NATIVE", "0")
-    K.native_target.cache_clear()
+    cbuild.native_target.cache_clear()
     try:
         n = paper_cfg.nmpc
         plain_k = K.load_kernels.__wrapped__(paper_cfg.simulation.substeps, n.prediction_horizon,
                                              n.control_horizon, "compiled")
-        assert plain_k.lib._name != kernels.lib._name  # another library, built without it
-        assert K.fused_ops(Path(kernels.lib._name)) in (0, None)
+        assert plain_k.library != kernels.library  # another library, built without it
+        assert cbuild.fused_ops(Path(kernels.library)) in (0, None)
         for name, run in native.items():
             _assert_same(simulate(case, make_controller(name, paper_cfg, plain_k), plain_k), run)
     finally:
         monkeypatch.delenv("EXO_NATIVE")
-        K.native_target.cache_clear()
+        cbuild.native_target.cache_clear()
 
 
 @pytest.mark.parametrize("control_step, cycle_time, trajectory", [

@@ -109,8 +109,8 @@ def test_lqr_tracks_the_unseen_case_smoothly(smoke_cfg):
 
 
 def test_lqr_is_registered_with_its_section_in_the_keys(paper_cfg):
-    """The registry gives the name, the label and the section; the section enters the
-    closed-loop stages' keys only when it departs from its defaults."""
+    """The registry gives the name, the label and the section; the section enters a
+    closed-loop stage's key when the stage runs the controller."""
     from exo import registry
     from exo.config import apply_overrides, resolved_dict, validate
     from exo.names import CONTROLLER_LABELS, CONTROLLERS, EVALUATED
@@ -121,6 +121,33 @@ def test_lqr_is_registered_with_its_section_in_the_keys(paper_cfg):
     assert registry.sections()["lqr"] is LqrSection and paper_cfg.lqr == LqrSection()
     assert "lqr" not in SIMULATE.config(paper_cfg)
     cfg = validate(apply_overrides(resolved_dict(paper_cfg), ["lqr.r=0.02"]))
-    assert SIMULATE.config(cfg)["lqr"]["r"] == 0.02
-    assert SIMULATE.key(cfg) != SIMULATE.key(paper_cfg)
-    assert data_key(cfg) == data_key(paper_cfg)  # gen-data runs the expert alone
+    assert SIMULATE.key(cfg) == SIMULATE.key(paper_cfg)  # the simulated NMPC reads no lqr
+    run = validate(apply_overrides(resolved_dict(cfg), ["simulate.controller=lqr"]))
+    assert SIMULATE.config(run)["lqr"]["r"] == 0.02
+    assert SIMULATE.key(run) != SIMULATE.key(cfg)
+    assert data_key(run) == data_key(paper_cfg)  # gen-data runs the expert alone
+
+
+def test_a_controllers_section_is_in_the_key_of_every_stage_that_runs_it(paper_cfg, monkeypatch):
+    """Whole, defaults included, where the stage may run the controller (so a new default
+    of the section moves the key); absent where it cannot.  The unseen case's controllers
+    enter evaluate's key as the list that runs: a registry whose default list differs from
+    the paper's five gives another key."""
+    from exo import registry
+    from exo.config import apply_overrides, resolved_dict, validate
+    from exo.stage_graph import CERTIFY, EVALUATE, SIMULATE
+
+    def with_(*sets):
+        return validate(apply_overrides(resolved_dict(paper_cfg), list(sets)))
+
+    sim = with_("simulate.controller=lqr")
+    assert SIMULATE.config(sim)["lqr"] == LqrSection().model_dump(mode="json")
+    pop = with_("evaluation.population.controllers=[nmpc, lqr]")
+    assert "lqr" in EVALUATE.config(pop) and "lqr" not in SIMULATE.config(pop)
+    assert "lqr" in CERTIFY.config(with_("certify.controllers=[lqr]"))
+    base = EVALUATE.key(paper_cfg)
+    real = registry.names
+    monkeypatch.setattr(registry, "names", lambda **kw: (*real(**kw), "lqr")
+                        if kw.get("evaluated") else real(**kw))
+    assert EVALUATE.config(paper_cfg)["evaluation"]["controllers"][-1] == "lqr"
+    assert EVALUATE.key(paper_cfg) != base

@@ -17,6 +17,7 @@ import contextlib
 import pytest
 from conftest import SMOKE
 
+from exo import registry
 from exo.config import load_config
 from exo.section import Strict
 from exo.stage_graph import CERTIFY, EVALUATE, GEN_DATA, SIMULATE, TRAIN
@@ -90,20 +91,14 @@ def _in_part(path: str, part: dict) -> bool:
 
 def _left_out_on_purpose(path: str, cfg) -> bool:
     """A field the key leaves out while it holds what every config meant before it existed
-    (exo.cache_keys: LEFT_OUT_AT, a null world's fields, a controller's section at its
-    defaults)."""
-    from exo import registry
+    (exo.cache_keys: LEFT_OUT_AT, a null world's fields)."""
     from exo.cache_keys import LEFT_OUT_AT, OFF_WHEN_NULL, WITH_WORLD, _get, resolved_dict
 
     full = resolved_dict(cfg)
     for p, value in LEFT_OUT_AT.items():
         if _covered(path, (p,)) and _get(full, p, ...) == value:
             return True
-    if full.get("world") is None and _covered(path, (*OFF_WHEN_NULL, *WITH_WORLD)):
-        return True
-    head = path.split(".")[0]
-    model = registry.sections().get(head)
-    return model is not None and full.get(head) == model().model_dump(mode="json")
+    return full.get("world") is None and _covered(path, (*OFF_WHEN_NULL, *WITH_WORLD))
 
 
 def _uncovered(reads: set[str], spec, cfg=None, extra: tuple[str, ...] = ()) -> list[str]:
@@ -142,12 +137,14 @@ def small(tmp_path_factory):
     cfg = load_config(SMOKE, [
         "dataset.bodies=[{mass: 60.0, height: 1.65}]", "dataset.control_steps=[0.002]",
         "dnn.epochs=2", "evaluation.population.heights=[1.45]", "evaluation.population.bmi=[18.0]",
+        # every registered controller on the unseen case (the registry-only ones included)
+        f"evaluation.controllers=[{', '.join(registry.names())}]",
         "certify.epsilon=0.5", "certify.confidence=0.5"])
     return cfg, fresh_root(tmp_path_factory.mktemp("reads"))
 
 
 def test_every_field_a_stage_reads_is_in_its_key(small):
-    """gen-data, train, evaluate, simulate (the expert and the hybrid) and certify, each run
+    """gen-data, train, evaluate, simulate (every registered controller) and certify, each run
     in this process on the small config: every field read is in the stage's key (or is a
     how-not-what field it ignores)."""
     from stages import certify, evaluate, gen_data, simulate, train
@@ -163,7 +160,7 @@ def test_every_field_a_stage_reads_is_in_its_key(small):
     with recording() as reads:
         evaluate.run(cfg, model=model, root=root, workers=1, force=True)
     found["evaluate"] = (set(reads), EVALUATE, cfg, BY_MODEL)
-    for controller in ("nmpc", "hybrid"):
+    for controller in registry.names():
         c = cfg.model_copy(update={"simulate": cfg.simulate.model_copy(
             update={"controller": controller, "cycle_time": 1.0})})
         with recording() as reads:

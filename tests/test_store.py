@@ -181,6 +181,9 @@ def test_reach_follows_dagger_rounds_as_far_as_they_exist(tmp_path):
     assert {r.model for r in rounds} | {r.dataset.parent for r in rounds} <= reach.folders
     assert dagger_folder(cfg, root) in reach.folders
     assert reach.model_hash == model_hash(model_folder(cfg, root))
+    # a store holding every stage: config_reach computes a folder of every "key" stage
+    assert {f.parent.name for f in reach.folders} >= {
+        n for n, s in STAGES.items() if s.reach == "key"}
     last_eval = EVALUATE.folder(evaluate_key(cfg, model_folder(cfg, root)), root)
     assert last_eval in reach.folders
     assert REPORT.folder(report_key(cfg, prev.name, last_eval.name, summary.name), root) \
@@ -372,11 +375,11 @@ def test_the_smoke_pipeline_store_is_all_reached(pipeline, tmp_path, capsys):
 
 def test_the_stage_graph_is_whole_and_the_store_has_every_declared_rule():
     """Every upstream is a stage, every reach rule known; every "manifest" stage has its
-    rule in the store and every "key" stage is one config_reach computes."""
+    rule in the store (that config_reach computes every "key" stage: the DAgger store's
+    test above)."""
     from exo.stage_graph import check_graph
 
     assert check_graph() == [] and store.graph_problems() == []
-    assert store.KEYED == tuple(n for n, s in STAGES.items() if s.reach == "key")
 
 
 def test_gc_keeps_the_artifacts_of_a_stage_without_a_reach_rule(fab, capsys, monkeypatch):
@@ -395,10 +398,10 @@ def test_gc_keeps_the_artifacts_of_a_stage_without_a_reach_rule(fab, capsys, mon
     assert str(art) not in out
     rc, out, _ = exo(capsys, "store", "ls", "--root", root, "--config", SMOKE)
     assert rc == 0 and "kept (no rule)" in out
-    # the same stage declared as found by key, but unknown to config_reach: said, not guessed
-    monkeypatch.setitem(STAGES, "planted", StageSpec("planted", reach="key"))
+    # the same stage declared as found by manifest, with no rule for it: said, not guessed
+    monkeypatch.setitem(STAGES, "planted", StageSpec("planted", reach="manifest"))
     assert store.graph_problems() == [
-        "planted: reach 'key' but exo.store.config_reach does not compute it"]
+        "planted: reach 'manifest' but no rule in exo.store.MANIFEST_RULES"]
 
 
 def test_every_command_has_its_example_and_the_graph_is_in_the_docs():
@@ -411,5 +414,16 @@ def test_every_command_has_its_example_and_the_graph_is_in_the_docs():
     assert set(COMMANDS) <= set(EXAMPLES), set(COMMANDS) - set(EXAMPLES)
     for name, line in EXAMPLES.items():
         assert line.startswith(f"exo {name} "), (name, line)
+    # every stage's command is one the CLI has (a group's too), and shows the stage's example
+    from typer.testing import CliRunner
+
+    from exo_cli.cli import app
+
+    for spec in STAGES.values():
+        if spec.command is None:
+            continue
+        out = CliRunner().invoke(app, [*spec.command.split(), "-h"], env={"COLUMNS": "400"})
+        assert out.exit_code == 0, (spec.name, out.output)
+        assert spec.example in " ".join(out.output.split()), (spec.name, spec.example)
     text = (SMOKE.parents[1] / "docs" / "architecture.md").read_text()
     assert "\n".join(graph_lines()) in text, "regenerate the graph: python -m exo.stage_graph"

@@ -90,11 +90,14 @@ def test_the_library_knows_neither_the_stages_nor_the_cli_and_no_stage_another()
 
 def test_imports_inside_functions_are_only_of_optional_heavy_dependencies():
     """The CLI is exempt: it imports a command's stage when that command runs, so that
-    ``exo --help`` starts without CasADi and torch."""
+    ``exo --help`` starts without CasADi and torch.  So are the controllers' modules
+    (exo/control/): the schema imports them while it is built (exo.registry), so what
+    they need to run (the model's CasADi, SciPy) they import when they run; the test
+    below that imports every one of them with the schema catches a cycle they would make."""
     mods = _modules()
     _, local = _imports(mods)
     bad = [(m, line, t) for m, line, t in local
-           if not m.startswith("exo_cli") and t.split(".")[0] not in OPTIONAL]
+           if not m.startswith(("exo_cli", "exo.control.")) and t.split(".")[0] not in OPTIONAL]
     assert not bad, bad
 
 
@@ -165,3 +168,21 @@ def test_the_private_state_check_sees_a_planted_read(tmp_path, monkeypatch):
     (tmp_path / "exo" / "b.py").write_text("def f(a):\n    return a._x + a.y\n")
     monkeypatch.setattr(me, "REPO", tmp_path)
     assert me._private_reads(me._modules()) == [("exo.b", 2, "a._x")]
+
+
+def test_every_controller_module_imports_with_the_schema_alone():
+    """What the local imports of exo/control/ could hide: a fresh interpreter imports the
+    schema (which scans exo/control/ through the registry) without CasADi or SciPy, and then
+    builds every registered controller's section."""
+    import subprocess
+    import sys
+
+    code = ("import sys; import exo.schema as s; from exo import registry; "
+            "print(sorted(registry.names())); "
+            "print('casadi' in sys.modules, 'scipy.linalg' in sys.modules); "
+            "[m() for m in registry.sections().values()]")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
+    assert p.returncode == 0, p.stderr
+    names, heavy = p.stdout.splitlines()
+    assert "'lqr'" in names and "'ff'" in names
+    assert heavy == "False False", "a controller module imports CasADi or SciPy at its top"

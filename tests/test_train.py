@@ -229,3 +229,8 @@ def test_the_model_hash_leaves_out_paths_an_older_model_json_holds(tmp_path):
     b = folder("b", {"hidden": [5], "dataset_hash": "h", "dataset": "/elsewhere/dataset.h5"})
     c = folder("c", {"hidden": [6], "dataset_hash": "h", "dataset": "/elsewhere/dataset.h5"})
     assert model_hash(a) == model_hash(b) != model_hash(c)
+    # an older warm start named by path hashes as none; a content hash stays in
+    d = folder("d", {"hidden": [5], "dataset_hash": "h", "init": "artifacts/train/0123"})
+    e = folder("e", {"hidden": [5], "dataset_hash": "h", "init": None})
+    f = folder("f", {"hidden": [5], "dataset_hash": "h", "init": "0123456789abcdef"})
+    assert model_hash(d) == model_hash(e) != model_hash(f)

@@ -26,7 +26,6 @@ from typing import Annotated
 import numpy as np
 from pydantic import Field
 
-from exo.model import Chain
 from exo.registry import BuildInputs, ControllerSpec, register
 from exo.section import NonNegFloat, PosFloat, Strict
 
@@ -59,7 +58,7 @@ class FfController:
 
     def __init__(self, section: FfSection):
         self.section = section
-        self._robot: Chain | None = None
+        self._robot = None  # the case's exo.model.Chain
         self.h = float("nan")
         self.accel = np.zeros(3)
         self.dhat = np.zeros(3)
@@ -67,6 +66,8 @@ class FfController:
         self._la = self._ld = 0.0
 
     def reset(self, case) -> None:
+        from exo.model import Chain  # CasADi's: only when a run starts
+
         self._robot = Chain(case.robot)
         self.h = case.control_step
         self._la = smoothing(self.section.accel_hz, self.h)
@@ -101,5 +102,5 @@ def build(inp: BuildInputs) -> FfController:
 
 
 register(ControllerSpec(
-    "ff", "Feedforward", build, section="ff", section_model=FfSection, evaluated=False,
+    "ff", "Feedforward", build, section="ff", section_model=FfSection,
     order=70, summary="gravity (robot's and person's), inertia and a disturbance observer"))

@@ -27,9 +27,7 @@ reverses 60–99 % of its moves; docs/controllers.md).
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import expm, solve_discrete_are
 
-from exo.model import Chain
 from exo.registry import BuildInputs, ControllerSpec, register
 from exo.section import NonNegFloat, PosFloat, Strict
 
@@ -66,6 +64,8 @@ def continuous_model(M0: np.ndarray, Ks: np.ndarray, Bs: np.ndarray
 def hold(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
     """The zero-order-hold discretisation ``(e^{Ah}, ∫₀ʰ e^{As} ds B)`` (one matrix
     exponential of the augmented system)."""
+    from scipy.linalg import expm  # here, not at the top: the schema imports this module
+
     n, m = B.shape
     E = expm(np.block([[A, B], [np.zeros((m, n + m))]]) * h)
     return E[:n, :n], E[:n, n:]
@@ -75,6 +75,8 @@ def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray
              ) -> tuple[np.ndarray, np.ndarray]:
     """``(K, P)``: the discrete LQR gain ``K = (R + BᵀPB)⁻¹ BᵀPA`` and the Riccati solution
     ``P`` (SciPy's ``solve_discrete_are``)."""
+    from scipy.linalg import solve_discrete_are
+
     P = solve_discrete_are(A, B, Q, R)
     K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
     return K, P
@@ -99,6 +101,8 @@ class LqrController:
     def reset(self, case) -> None:
         """Linearise the case's robot and straps at standing and solve the Riccati equation
         at its control step."""
+        from exo.model import Chain  # CasADi's: only when a run starts
+
         self._robot = Chain(case.robot)
         self.h = case.control_step
         A, B = continuous_model(self._robot.M(STANDING), case.strap[0:3], case.strap[3:6])
@@ -128,5 +132,5 @@ def build(inp: BuildInputs) -> LqrController:
 
 
 register(ControllerSpec(
-    "lqr", "LQR", build, section="lqr", section_model=LqrSection, evaluated=False, order=60,
+    "lqr", "LQR", build, section="lqr", section_model=LqrSection, order=60,
     summary="an LQR of the robot and straps linearised at standing"))

@@ -11,17 +11,19 @@ from exo.registry import ControllerSpec, register
 _BUILDS = "exo.controllers"
 
 register(ControllerSpec(
-    "nmpc", "NMPC", f"{_BUILDS}:build_nmpc", order=10,
+    "nmpc", "NMPC", f"{_BUILDS}:build_nmpc", evaluated=True, order=10,
     summary="the NMPC expert (Eqs. 2-3, 8-9)"))
 register(ControllerSpec(
-    "nmpc+pi", "NMPC + PI", f"{_BUILDS}:build_nmpc_pi", order=20,
+    "nmpc+pi", "NMPC + PI", f"{_BUILDS}:build_nmpc_pi", evaluated=True, order=20,
     summary="Eq. 10's PI on the expert's output"))
 register(ControllerSpec(
-    "pi", "PI alone", f"{_BUILDS}:build_pi", order=30,
+    "pi", "PI alone", f"{_BUILDS}:build_pi", evaluated=True, order=30,
     summary="Eq. 10's PI on no base torque"))
 register(ControllerSpec(
-    "nmpc-dnn", "NMPC-DNN", f"{_BUILDS}:build_dnn", learned=True, order=40,
+    "nmpc-dnn", "NMPC-DNN", f"{_BUILDS}:build_dnn", learned=True, evaluated=True,
+    order=40,
     summary="the trained network alone"))
 register(ControllerSpec(
-    "hybrid", "Hybrid NMPC-DNN-PI", f"{_BUILDS}:build_hybrid", learned=True, order=50,
+    "hybrid", "Hybrid NMPC-DNN-PI", f"{_BUILDS}:build_hybrid", learned=True, evaluated=True,
+    order=50,
     summary="the network plus Eq. 10's PI"))
