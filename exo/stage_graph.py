@@ -32,9 +32,11 @@ EVAL_READS = ("human", "robot", "straps", *CONTROLLER_READS, "disturbance", "sim
 
 ROUND_READS = (*PLANT_READS, "dataset.trajectories", "dataset.control_steps",
                "dataset.cycles_per_run", "dataset.initial_offset_deg", "dataset.seed", "hybrid",
-               "dagger.controller", "dagger.sampling")
+               "dagger.controller", "dagger.sampling",
+               *(s.section for s in registry.controllers().values() if s.learned and s.section))
 """What a DAgger round's rollouts read: the plant and expert, the dataset fields a sampled
-plan uses, the hybrid's gains (it may be the learner), which learner and where it is rolled
+plan uses, the hybrid's gains (it may be the learner; so may a registered learned controller
+with a section of its own), which learner and where it is rolled
 out.  Not ``dagger.rounds``/``epochs``/...: adding a round keeps every earlier one (the
 previous model's hash covers how it was trained).  Not ``guard``: the learner always runs
 unguarded in DAgger (with an NMPC fallback the expert would drive the very states DAgger
