@@ -129,7 +129,8 @@ def test_bad_input_one_clear_line(root, tmp_path):
     (bad / "model.json").write_text(json.dumps({
         "inputs": ["x"] * 12, "outputs": ["y"] * 3, "hidden": [50, 50, 50], "input_set": "paper",
         "input_scaler": scaler, "output_scaler": {"lo": [0.0] * 3, "hi": [1.0] * 3}}))
-    with pytest.raises(ExoError, match="do not match the architecture"):
+    with pytest.raises(ExoError, match=r"its weights are a 12 → 20 → 20 → 3 network, "
+                                         r"model\.json says .*50.*: the model's files disagree"):
         load_model(bad)
     if not torch.cuda.is_available():
         p = run_exo("train", "--config", SMOKE, "--device", "cuda", root=root)
