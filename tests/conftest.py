@@ -20,7 +20,10 @@ os.environ.setdefault("EXO_ARTIFACTS", str(KERNEL_CACHE))
 def run_exo(*args, root: Path | None = None, env: dict | None = None) -> subprocess.CompletedProcess:
     """The real CLI (``python -m exo_cli``) in the repository, output captured; ``root``
     sets the artifacts folder, ``env`` adds variables."""
-    full = {**os.environ, **(env or {})}
+    # the CLI's width from the test, never from the runner's terminal (pytest-xdist's
+    # workers and CI set COLUMNS differently): unset unless ``env`` gives one
+    base = {k: v for k, v in os.environ.items() if k not in ("COLUMNS", "LINES")}
+    full = {**base, **(env or {})}
     if root is not None:
         full["EXO_ARTIFACTS"] = str(root)
     return subprocess.run([sys.executable, "-m", "exo_cli", *map(str, args)], cwd=REPO,
