@@ -117,9 +117,8 @@ def _runs(part: dict[str, Any], full: dict[str, Any]) -> set[str]:
             chosen = full["evaluation"].get("controllers")
             names |= set(registry.names(evaluated=True) if chosen is None else chosen)
         names |= set((ev.get("population") or {}).get("controllers") or [])
-    for section, field in (("certify", "controllers"), ("simulate", "controller"),
-                           ("dagger", "controller")):
-        value = (part.get(section) or {}).get(field) if isinstance(part.get(section), dict) else None
+    for path in ("certify.controllers", "simulate.controller", "dagger.controller"):
+        value = _get(part, path)
         names |= set(value if isinstance(value, list) else [value] if value else [])
     return names
 
