@@ -126,13 +126,16 @@ def _runs(part: dict[str, Any], full: dict[str, Any]) -> set[str]:
 def _controllers_by_what_runs(out: dict[str, Any], full: dict[str, Any],
                               ignores: tuple[str, ...]) -> None:
     """A registered controller's section is in a key, whole, exactly when the stage may run
-    that controller (so a new default of its own moves the key); otherwise it is left out,
+    that controller or one that reads the section (so a new default of its own moves the key); otherwise it is left out,
     as if it did not exist (adding a controller keeps every artifact made before it).  The
     unseen case's controllers are in the key as the list that runs, left out while that is
     :data:`PAPER_EVALUATED` (what every evaluation ran before the field existed)."""
     runs = _runs(out, full)
-    for name, spec in registry.controllers().items():
-        if spec.section is not None and spec.section in out and name not in runs:
+    specs = registry.controllers()
+    needed = {path for name in runs if name in specs
+              for path in ((specs[name].section,) if specs[name].section else ()) + specs[name].reads}
+    for spec in specs.values():
+        if spec.section is not None and spec.section in out and spec.section not in needed:
             del out[spec.section]
     ev = out.get("evaluation")
     if (isinstance(ev, dict) and "trajectory" in ev and "controllers" not in ev

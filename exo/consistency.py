@@ -6,6 +6,8 @@ trajectory ranges can draw the family, so :func:`check_consistency` draws it onc
 
 from __future__ import annotations
 
+from exo import registry
+
 from exo.errors import ConfigError
 from exo.schema import ExoConfig, Sampling
 from exo.trajectories import squat_family
@@ -64,6 +66,23 @@ def _certify_problems(cfg: ExoConfig) -> list[str]:
         if not tr.n_train <= tid < tr.n_train + tr.n_eval:
             out.append(f"certify.trajectories: id {tid} is not a held-out trajectory "
                        f"({tr.n_train}..{tr.n_train + tr.n_eval - 1})")
+    return out
+
+
+def _controller_problems(cfg: ExoConfig) -> list[str]:
+    """Each registered controller's own check (:attr:`exo.registry.ControllerSpec.check`),
+    for those the config may run, at every control step it names."""
+    chosen = cfg.evaluation.controllers
+    named = {cfg.simulate.controller, cfg.dagger.controller,
+             *(registry.names(evaluated=True) if chosen is None else chosen),
+             *cfg.evaluation.population.controllers, *cfg.certify.controllers}
+    steps = tuple({cfg.evaluation.control_step, *cfg.dataset.control_steps,
+                   cfg.simulate.control_step,
+                   cfg.certify.control_step or cfg.evaluation.control_step})
+    out = []
+    for name, spec in registry.controllers().items():
+        if name in named and spec.check is not None and (why := spec.check(cfg, steps)):
+            out.append(why)
     return out
 
 
@@ -132,6 +151,7 @@ def check_consistency(cfg: ExoConfig) -> None:
     if pl.hip_min_deg >= pl.hip_max_deg:
         problems.append(f"trajectories.plausibility.hip_min_deg: {pl.hip_min_deg} is not below "
                         f"hip_max_deg {pl.hip_max_deg}")
+    problems += _controller_problems(cfg)
     w = cfg.world
     if w is not None and w.actuation.delay_steps > cfg.nmpc.prediction_horizon:
         problems.append(f"world.actuation.delay_steps: a delay of {w.actuation.delay_steps} "

@@ -126,6 +126,7 @@ class NmpcController:
 
     name = "nmpc"
     last_parts = None  # no split of T_R
+    learns_applied = True  # step(obs, applied=): what the robot got, when not its own output
 
     def __init__(self, cfg: ExoConfig, kernels: Kernels | None = None):
         self.cfg = cfg
@@ -289,7 +290,7 @@ class PiOnBase:
         if self.base is not None:
             own = Observation(obs.t, obs.vector.copy(), obs.fint, obs.fintd)
             own.vector[_TR_PREV] = self._O  # the base's own previous output
-            if isinstance(self.base, NmpcController):  # its estimate learns from the real one
+            if getattr(self.base, "learns_applied", False):  # its estimate learns from the real one
                 self._O[:] = self.base.step(own, applied=obs.tr_prev)
             else:
                 self._O[:] = self.base.step(own)

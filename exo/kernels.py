@@ -47,7 +47,7 @@ from exo.layout import (
 )
 from exo.nmpc_problem import build_nmpc_observer, build_nmpc_residual, build_nmpc_target
 
-LOOP_SOURCES = (CSRC / "gnsqp.c", CSRC / "policy.c", CSRC / "loop.c")
+LOOP_SOURCES = (CSRC / "boxqp.h", CSRC / "gnsqp.c", CSRC / "policy.c", CSRC / "loop.c")
 
 
 class _Call:

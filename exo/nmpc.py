@@ -225,46 +225,98 @@ class GaussNewtonSolver:
         rj["x0"][:], rj["uprev"][:], rj["tint"][:] = s["x0"], s["uprev"], s["tpred"]
         rj["ta"][:] = s["ta"]
         rj["yd"][:] = self._tg.res["yd"]
-        np.clip(z, -p.du_max, p.du_max, out=z)
-        r, J = self._eval(z)
-        cost = float(r @ r)
-        status, iters = MAX_ITER, 0
-        while iters < p.max_iter:
-            if not np.isfinite(cost):
-                status = NONFINITE
-                break
-            iters += 1
-            sol = lsq_linear(J, -r, bounds=(-p.du_max - z, p.du_max - z), method="bvls",
-                             tol=1e-14, lsmr_tol=None)
-            if not np.all(np.isfinite(sol.x)):
-                status = QP_FAILED
-                break
-            step_dir = np.clip(sol.x, -p.du_max - z, p.du_max - z)
-            pmax = float(np.max(np.abs(step_dir)))
-            if pmax < p.tol:
-                z += step_dir
-                status = SOLVED
-                break
-            slope = float((J.T @ r) @ step_dir)
-            alpha, accepted = 1.0, False
-            # below the cost's rounding: see csrc/gnsqp.c
-            full = pmax < LS["LS_FREE_STEP"] or -slope <= LS["LS_FREE_DECREASE"] * cost
-            for _ in range(LS["LS_MAX_HALVINGS"]):
-                zn = z + alpha * step_dir
-                rn, Jn = self._eval(zn)
-                cn = float(rn @ rn)
-                if np.isfinite(cn) and (full or cn <= cost + LS["LS_ARMIJO"] * alpha * slope):
-                    accepted = True
-                    break
-                alpha *= 0.5
-            if not accepted:
-                status = SOLVED if pmax < LS["LS_STALL_FACTOR"] * p.tol else LINESEARCH
-                break
-            z[:] = zn
-            r, J, cost = rn, Jn, cn
+        z[:], iters, cost, status = gauss_newton(self._eval, z, p.du_max, p.tol, p.max_iter)
         out = self._res
         out["u0"][:] = s["uprev"] + z[0:3]
         out["iterations"][:], out["cost"][:], out["status"][:] = iters, cost, status
+
+
+def box_qp(H: np.ndarray, g: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray | None:
+    """``argmin ½ pᵀHp + gᵀp`` subject to ``lb ≤ p ≤ ub`` (``lb ≤ 0 ≤ ub``, ``H`` positive
+    definite) by the primal active-set method of ``csrc/gnsqp.c``'s ``box_qp``, from
+    ``p = 0``; None when it does not finish."""
+    n = len(g)
+    p, state = np.zeros(n), np.zeros(n, int)  # 0 free, −1 at lb, +1 at ub
+    for _ in range(4 * n + 20):
+        free = state == 0
+        cand = p.copy()
+        if free.any():
+            rhs = -g[free] - H[np.ix_(free, ~free)] @ p[~free]
+            try:
+                cand[free] = np.linalg.solve(H[np.ix_(free, free)], rhs)
+            except np.linalg.LinAlgError:
+                return None
+        d = cand - p
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_up = np.where(free & (d > 1e-14) & (cand > ub), (ub - p) / d, np.inf)
+            t_lo = np.where(free & (d < -1e-14) & (cand < lb), (lb - p) / d, np.inf)
+        t = np.minimum(t_up, t_lo)
+        block = int(np.argmin(t))
+        alpha = min(1.0, float(t[block]))
+        p = p + alpha * d * free
+        if alpha < 1.0:
+            state[block] = 1 if t_up[block] <= t_lo[block] else -1
+            p[block] = ub[block] if state[block] > 0 else lb[block]
+            continue
+        grad = g + H @ p
+        lam = np.where(state < 0, grad, -grad)  # ≥ 0 at the optimum on the bounds
+        lam[free] = np.inf
+        worst = int(np.argmin(lam))
+        if lam[worst] >= -1e-12:
+            return p
+        state[worst] = 0
+    return None
+
+
+def gauss_newton(evaluate, z: np.ndarray, du_max: float, tol: float, max_iter: int,
+                 qp=None) -> tuple[np.ndarray, int, float, int]:
+    """The Gauss–Newton SQP of ``csrc/gnsqp.c`` in Python: ``min ‖r(z)‖²`` subject to
+    ``|z_i| ≤ du_max`` from the warm start ``z`` (clipped into the box), ``evaluate(z) ->
+    (r, ∂r/∂z)``; each step's box QP by SciPy's bounded least squares (BVLS), or by
+    ``qp(H, g, lb, ub) -> p | None`` on ``H = JᵀJ``, ``g = Jᵀr`` (:func:`box_qp`, or its C
+    twin: several times faster at this size), then an Armijo line search.  Returns ``(z,
+    iterations, cost, status)``."""
+    z = np.clip(z, -du_max, du_max)
+    r, J = evaluate(z)
+    cost = float(r @ r)
+    status, iters = MAX_ITER, 0
+    while iters < max_iter:
+        if not np.isfinite(cost):
+            status = NONFINITE
+            break
+        iters += 1
+        if qp is None:
+            x = lsq_linear(J, -r, bounds=(-du_max - z, du_max - z), method="bvls",
+                           tol=1e-14, lsmr_tol=None).x
+        else:
+            x = qp(J.T @ J, J.T @ r, -du_max - z, du_max - z)
+        if x is None or not np.all(np.isfinite(x)):
+            status = QP_FAILED
+            break
+        step_dir = np.clip(x, -du_max - z, du_max - z)
+        pmax = float(np.max(np.abs(step_dir)))
+        if pmax < tol:
+            z += step_dir
+            status = SOLVED
+            break
+        slope = float((J.T @ r) @ step_dir)
+        alpha, accepted = 1.0, False
+        # below the cost's rounding: see csrc/gnsqp.c
+        full = pmax < LS["LS_FREE_STEP"] or -slope <= LS["LS_FREE_DECREASE"] * cost
+        for _ in range(LS["LS_MAX_HALVINGS"]):
+            zn = z + alpha * step_dir
+            rn, Jn = evaluate(zn)
+            cn = float(rn @ rn)
+            if np.isfinite(cn) and (full or cn <= cost + LS["LS_ARMIJO"] * alpha * slope):
+                accepted = True
+                break
+            alpha *= 0.5
+        if not accepted:
+            status = SOLVED if pmax < LS["LS_STALL_FACTOR"] * tol else LINESEARCH
+            break
+        z[:] = zn
+        r, J, cost = rn, Jn, cn
+    return z, iters, cost, status
 
 
 class IpoptSolver:

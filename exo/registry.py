@@ -82,6 +82,10 @@ class ControllerSpec:
     every closed-loop stage's key already: the plant, ``nmpc``, ``hybrid``, ``guard``)."""
     order: int = 100
     """Where it stands in listings (the paper's controllers first)."""
+    check: Callable[[Any, tuple[float, ...]], str | None] | None = None
+    """``check(cfg, control_steps) -> problem | None``: what the config must hold for it to
+    run at those control steps beyond its own section's field bounds (one line naming the
+    field), checked with the config's other relations whenever the config may run it."""
 
     def builder(self) -> Callable[[BuildInputs], Any]:
         """The build function (importing its module on first use)."""

@@ -33,10 +33,10 @@
 #include <string.h>
 #include "exo_dims.h"
 #include "exo_generated.h"
+#include "boxqp.h"
 
 #define NZ EXO_NZ
 #define NR EXO_NR
-#define QP_MAX_ITER (4 * NZ + 20)
 
 enum { ST_SOLVED = 0, ST_MAX_ITER = 1, ST_QP_FAILED = 2, ST_NONFINITE = 3, ST_LINESEARCH = 4 };
 
@@ -61,92 +61,6 @@ static double sumsq(const double *v, int n) {
     double s = 0.0;
     for (int i = 0; i < n; ++i) s += v[i] * v[i];
     return s;
-}
-
-/* Cholesky solve of A x = b on the index set idx (A column-major n x n). */
-static int chol_solve_sub(const double *A, int n, const int *idx, int m, const double *b,
-                          double *x) {
-    double L[NZ * NZ];
-    for (int j = 0; j < m; ++j) {
-        for (int i = j; i < m; ++i) {
-            double s = A[idx[i] + n * idx[j]];
-            for (int k = 0; k < j; ++k) s -= L[i + m * k] * L[j + m * k];
-            if (i == j) {
-                if (!(s > 0.0)) return -1;
-                L[j + m * j] = sqrt(s);
-            } else {
-                L[i + m * j] = s / L[j + m * j];
-            }
-        }
-    }
-    double y[NZ];
-    for (int i = 0; i < m; ++i) {
-        double s = b[i];
-        for (int k = 0; k < i; ++k) s -= L[i + m * k] * y[k];
-        y[i] = s / L[i + m * i];
-    }
-    for (int i = m - 1; i >= 0; --i) {
-        double s = y[i];
-        for (int k = i + 1; k < m; ++k) s -= L[k + m * i] * x[k];
-        x[i] = s / L[i + m * i];
-    }
-    return 0;
-}
-
-/* Primal active-set method for min 1/2 p'Hp + g'p, lb <= p <= ub, starting at p = 0
- * (feasible since lb <= 0 <= ub).  state[i]: 0 free, -1 at lb, +1 at ub. */
-static int box_qp(const double *Hm, const double *g, const double *lb, const double *ub,
-                  double *p) {
-    int state[NZ], idx[NZ], m;
-    double rhs[NZ], sol[NZ], cand[NZ];
-    const double eps = 1e-14;
-    for (int i = 0; i < NZ; ++i) { p[i] = 0.0; state[i] = 0; }
-    for (int it = 0; it < QP_MAX_ITER; ++it) {
-        m = 0;
-        for (int i = 0; i < NZ; ++i) if (state[i] == 0) idx[m++] = i;
-        for (int a = 0; a < m; ++a) {
-            int i = idx[a];
-            double s = -g[i];
-            for (int j = 0; j < NZ; ++j) if (state[j] != 0) s -= Hm[i + NZ * j] * p[j];
-            rhs[a] = s;
-        }
-        if (m > 0 && chol_solve_sub(Hm, NZ, idx, m, rhs, sol) != 0) return -1;
-        for (int i = 0; i < NZ; ++i) cand[i] = p[i];
-        for (int a = 0; a < m; ++a) cand[idx[a]] = sol[a];
-        /* largest feasible step toward cand */
-        double alpha = 1.0;
-        int block = -1, side = 0;
-        for (int a = 0; a < m; ++a) {
-            int i = idx[a];
-            double d = cand[i] - p[i];
-            if (d > eps && p[i] + d > ub[i]) {
-                double t = (ub[i] - p[i]) / d;
-                if (t < alpha) { alpha = t; block = i; side = 1; }
-            } else if (d < -eps && p[i] + d < lb[i]) {
-                double t = (lb[i] - p[i]) / d;
-                if (t < alpha) { alpha = t; block = i; side = -1; }
-            }
-        }
-        for (int a = 0; a < m; ++a) { int i = idx[a]; p[i] += alpha * (cand[i] - p[i]); }
-        if (block >= 0) {
-            state[block] = side;
-            p[block] = side > 0 ? ub[block] : lb[block];
-            continue;
-        }
-        /* at the subspace minimiser: check the bound multipliers */
-        int worst = -1;
-        double worst_val = -1e-12;
-        for (int i = 0; i < NZ; ++i) {
-            if (state[i] == 0) continue;
-            double gi = g[i];
-            for (int j = 0; j < NZ; ++j) gi += Hm[i + NZ * j] * p[j];
-            double lam = state[i] < 0 ? gi : -gi; /* >= 0 at optimum */
-            if (lam < worst_val) { worst_val = lam; worst = i; }
-        }
-        if (worst < 0) return it + 1;
-        state[worst] = 0;
-    }
-    return -2;
 }
 
 int exo_nmpc_solve(const double *stat, const double *step, double *z, double *out) {
@@ -185,7 +99,7 @@ int exo_nmpc_solve(const double *stat, const double *step, double *z, double *ou
             lb[i] = -du_max - z[i];
             ub[i] = du_max - z[i];
         }
-        if (box_qp(H, G, lb, ub, P) < 0) { status = ST_QP_FAILED; break; }
+        if (box_qp(NZ, H, G, lb, ub, P) < 0) { status = ST_QP_FAILED; break; }
         double pmax = 0.0, slope = 0.0;
         for (int i = 0; i < NZ; ++i) {
             if (fabs(P[i]) > pmax) pmax = fabs(P[i]);

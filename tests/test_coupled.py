@@ -1,0 +1,195 @@
+"""The interaction-aware NMPC (exo/control/coupled.py): its prediction against the plant,
+its Jacobian against finite differences, its solve against IPOPT, its observers, its QP
+and its refusals."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import REPO, run_exo
+from scipy.optimize import lsq_linear
+
+from exo.control.coupled import (
+    CoupledController,
+    CoupledSection,
+    HumanObserver,
+    _calls,
+    build_coupled_functions,
+)
+from exo.nmpc import box_qp
+
+
+class Replay:
+    """The coupled NMPC until step ``k``; from there on the commands its solve at ``k``
+    planned (its moves, then held), so the plant runs exactly what it predicted."""
+
+    name, kernels, last_solve, last_parts = "replay", None, None, None
+
+    def __init__(self, inner: CoupledController, k: int):
+        self.inner, self.k = inner, k
+
+    def reset(self, case) -> None:
+        self.inner.reset(case)
+        self.i, self.plan, self.pred = 0, None, None
+
+    def step(self, obs):
+        if self.i <= self.k:
+            u = self.inner.step(obs)
+            if self.i == self.k:
+                self.pred = self.inner.predicted_error()
+                moves = self.inner.z.reshape(-1, 3)
+                self.plan = obs.tr_prev + np.cumsum(moves, axis=0)
+        else:
+            u = self.plan[min(self.i - self.k, len(self.plan) - 1)]
+        self.i += 1
+        return u
+
+    def set_applied(self, u) -> None:
+        pass
+
+    def run_meta(self) -> dict:
+        return {}
+
+
+@pytest.fixture(scope="module")
+def ideal_run(paper_cfg, kernels):
+    """The ideal world, the person holding a half squat, the robot starting 2° off them on
+    every joint (the straps loaded ~35 N·m): the coupled NMPC for 30 steps (its observers
+    settled), then the commands its solve at step 30 planned."""
+    import dataclasses
+
+    from test_ff import Held
+
+    from exo.simulator import make_case, simulate
+
+    case = make_case(paper_cfg, mass=75.0, height=1.75, cycle_time=1.0, trajectory=0,
+                     control_step=0.002)
+    case = dataclasses.replace(case, trajectory=Held(), duration=0.2,
+                               robot_offset=np.radians([2.0, -2.0, 2.0]))
+    ctl = CoupledController(CoupledSection(), paper_cfg.nmpc.du_max,
+                            paper_cfg.nmpc.disturbance_observer, None)
+    k = 30
+    rep = Replay(ctl, k)
+    res = simulate(case, rep, kernels)
+    return rep, res, k, ctl
+
+
+def test_prediction_matches_the_plant_under_its_own_commands(ideal_run):
+    """With the plant the model (ideal world, the nominal person), the T_int − T_intd the
+    NMPC predicts over its 40 ms horizon is what the plant then does under the commands it
+    planned, while T_int itself moves by ~20 N·m.  The model takes the person for a motion
+    source; the plant's person answers the straps (its brain cancels the torque it feels
+    2 ms late, then its PD pulls it back): measured 0.26 N·m at most, 0.15 N·m with the
+    person's true state at step 30 (the rest of the integration is fine: 8 substeps
+    instead of 2 move it by < 0.02 N·m).  So: within 0.4 N·m and 3 % of the change, which
+    holding T_int at its measured value (the paper expert's assumption) misses entirely."""
+    rep, res, k, ctl = ideal_run
+    s = res.series
+    err = s["T_int"] - s["T_intd"]
+    P = ctl.P
+    plant = err[k + 1:k + 1 + P]
+    diff = np.abs(rep.pred - plant).max()
+    change = np.abs(s["T_int"][k] - s["T_int"][k + 1:k + 1 + P]).max()
+    assert res.outcome == "ok"
+    assert change > 10.0, change
+    assert diff < 0.4 and diff < 0.03 * change, (diff, change)
+
+
+def test_jacobian_matches_finite_differences(ideal_run):
+    """∂r/∂z by the tangents through every step against central differences (step 1e-5
+    N·m: truncation ~1e-10 relative, rounding ~1e-11 / 1e-5)."""
+    _, _, _, ctl = ideal_run
+    rj = ctl._rj
+    z0 = ctl.z.copy()
+    rj.arg["z"][:] = z0
+    rj()
+    J = rj.res["J"].reshape(-1, z0.size, order="F").copy()
+    fd = np.zeros_like(J)
+    for i in range(z0.size):
+        for sign in (1, -1):
+            z = z0.copy()
+            z[i] += sign * 1e-5
+            rj.arg["z"][:] = z
+            rj()
+            fd[:, i] += sign * rj.res["r"] / 2e-5
+    rj.arg["z"][:] = z0
+    assert np.abs(J - fd).max() <= 1e-5 * max(1.0, np.abs(J).max())
+
+
+@pytest.mark.parametrize("du_max", [5.0, 0.05])
+def test_solve_agrees_with_ipopt(ideal_run, du_max):
+    """The Gauss–Newton solve at a visited state against IPOPT (exact Hessian) on the same
+    residual, with the move bound inactive (5 N·m) and active (0.05 N·m): the first move
+    within 1e-6 N·m."""
+    import casadi as ca
+
+    from exo.nmpc import gauss_newton
+
+    _, _, _, ctl = ideal_run
+    rj = ctl._rj
+    fn = build_coupled_functions(ctl.M, ctl.P, ctl.d, ctl.section.substeps)[0]
+    args = {n: np.array(rj.arg[n]) for n in fn.name_in()}
+    z = ca.MX.sym("z", 3 * ctl.M)
+    r = fn(*[z if n == "z" else args[n] for n in fn.name_in()])[0]
+    nlp = ca.nlpsol("ref", "ipopt", {"x": z, "f": ca.sumsqr(r)},
+                    {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-14,
+                     "ipopt.sb": "yes"})
+    ref = np.array(nlp(x0=0, lbx=-du_max, ubx=du_max)["x"]).ravel()
+    got, _, _, status = gauss_newton(ctl._eval, np.zeros(3 * ctl.M), du_max, 1e-12, 50,
+                                     qp=ctl._qp)
+    rj.arg["z"][:] = ctl.z
+    assert status == 0
+    assert np.abs(got[0:3] - ref[0:3]).max() <= 1e-6
+    if du_max < 1:
+        assert np.isclose(np.abs(got).max(), du_max)  # the bound is active there
+
+
+def test_box_qp_in_python_and_c_agree_with_bvls():
+    """The active-set QP (numpy and csrc/boxqp.h) against SciPy's BVLS on random convex
+    box QPs with bounds active and inactive: the same minimiser to rounding."""
+    qp_c = _calls(1, 2, 0, 1)[2]
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        J, r = rng.normal(size=(30, 9)), rng.normal(size=30) * rng.uniform(0.1, 10)
+        lb, ub = -rng.uniform(0, 2, 9), rng.uniform(0, 2, 9)
+        ref = lsq_linear(J, -r, bounds=(lb, ub), method="bvls", tol=1e-14).x
+        for qp in (box_qp, qp_c):
+            assert np.abs(qp(J.T @ J, J.T @ r, lb, ub) - ref).max() < 1e-9
+
+
+def test_human_observer_converges_and_reads_the_person_within_the_encoder():
+    """A person moving at constant acceleration, the robot on its own sinusoid, the cuff
+    torque exact and the robot's angle through a 14-bit encoder: the estimate of the
+    person's angle settles within the encoder's resolution (what K_s times the angle's
+    rounding error can hide), its velocity and acceleration to the model's."""
+    h, K, B = 0.002, np.array([1000.0, 1000.0, 1000.0]), np.array([200.0, 100.0, 100.0])
+    obs = HumanObserver(np.concatenate([K, B]), h, jerk=2000.0, noise=0.5)
+    q = 2 * np.pi / 2**14
+    a = np.array([1.5, -3.0, 2.0])
+    for k in range(1000):
+        t = k * h
+        th = np.array([1.5, 0.2, -0.3]) + 0.1 * t + 0.5 * a * t * t
+        v = 0.1 + a * t
+        thr = th - 0.01 + 0.005 * np.sin(7 * t)
+        vr = v + 0.035 * np.cos(7 * t)
+        tint = K * (th - thr) + B * (v - vr)
+        est = obs.update(np.round(thr / q) * q, vr, tint).reshape(3, 3)
+    assert np.abs(est[0] - th).max() <= q
+    assert np.abs(est[1] - v).max() <= 0.05
+    assert np.abs(est[2] - a).max() <= 0.5
+
+
+@pytest.mark.parametrize("setting, field", [
+    ("coupled.horizon=0.004", "coupled.horizon"),
+    ("coupled.horizon=0.45", "coupled.horizon"),
+])
+def test_bad_horizon_is_one_line_and_writes_nothing(root, setting, field):
+    """A horizon that does not reach past the loop delay and the moves, or one beyond the
+    generated prediction's bound (200 steps, here at a 2 ms step): one error line naming
+    the field, exit 2, no artifact."""
+    p = run_exo("simulate", "--config", str(REPO / "configs" / "realistic.yaml"),
+                "--controller", "coupled", "--set", setting, root=root)
+    assert p.returncode == 2, p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith(f"error: {field}"), p.stderr
+    assert not (root / "simulate").exists()
