@@ -15,10 +15,11 @@ nmpc:                       # the expert for this world (docs/world.md, "The exp
                             # (lag+delay) tracks worse here: 3 of 20 against 15
 hybrid:
   ki: 0.06                  # ½ paper: its integral rings with the lag and the delay
-coupled:                    # the interaction-aware NMPC for this world (docs/controllers.md):
-  human_jerk: 10.0          # a slow person estimate: the strap-deflection reading carries the
-                            # encoder's quantised velocity through the straps' damping
-  robot_accel: 1.0          # the robot's velocity from its model, corrected by the encoder
+coupled:                    # the interaction-aware NMPC for this world (docs/controllers.md);
+                            # its robot and person come from one Kalman filter here, never
+                            # from the encoder's difference (coupled.velocity: auto)
+  human_jerk: 100.0         # a slower person estimate than in the ideal world (2000)
+  move_weight: 1.0          # 100 × the ideal world's: the ankle's moves ring otherwise
 
 world:
   seed: 0

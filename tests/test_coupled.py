@@ -179,6 +179,47 @@ def test_human_observer_converges_and_reads_the_person_within_the_encoder():
     assert np.abs(est[2] - a).max() <= 0.5
 
 
+def test_joint_observer_reads_robot_and_person_through_a_quantised_encoder(paper_cfg):
+    """The ideal world but for a 14-bit encoder and a 50 Hz filtered difference as the
+    velocity sensor: the joint observer (encoder angle and cuff torque, never the sensor's
+    velocity) holds the robot's angle within the encoder's rounding (resolution / √12 RMS)
+    and reads the person's angle from the straps within the encoder's resolution, RMS over
+    0.2–0.8 s of a squat (measured 0.10–0.17 mrad against 0.38 mrad)."""
+    import dataclasses
+
+    from exo.config import load_config
+    from exo.simulator import make_case, simulate
+
+    cfg = load_config(REPO / "configs" / "paper.yaml",
+                      ["world.sensing.encoder_bits=14", "world.sensing.velocity=difference",
+                       "world.sensing.velocity_cutoff_hz=50"])
+    case = make_case(cfg, mass=80.0, height=1.90, cycle_time=1.75, trajectory=25,
+                     control_step=0.002, disturbance=True)
+    case = dataclasses.replace(case, duration=0.8)
+    ctl = CoupledController(CoupledSection(), cfg.nmpc.du_max, cfg.nmpc.disturbance_observer,
+                            cfg.world)
+    seen = []
+    step = ctl.step
+
+    def logged(obs, applied=None):
+        u = step(obs, applied)
+        seen.append(np.concatenate(ctl._prev))
+        return u
+
+    ctl.step = logged
+    res = simulate(case, ctl)
+    assert res.outcome == "ok" and ctl.joint is not None
+    est, s = np.array(seen), res.series
+    k = slice(100, len(est))
+    q = 2 * np.pi / 2**14
+
+    def rms(a):
+        return np.sqrt((a[k] ** 2).mean(axis=0))
+
+    assert np.all(rms(est[:, 0:3] - s["theta_r"]) <= q / np.sqrt(12) * 1.2)
+    assert np.all(rms(est[:, 6:9] - s["theta_h"]) <= q)
+
+
 @pytest.mark.parametrize("setting, field", [
     ("coupled.horizon=0.004", "coupled.horizon"),
     ("coupled.horizon=0.45", "coupled.horizon"),

@@ -29,13 +29,19 @@ steps at each control step ``h``.  It is solved by the same Gauss–Newton SQP a
 expert (:func:`exo.nmpc.gauss_newton`), on a generated residual and Jacobian (compiled when a
 C compiler is there).
 
-**Human observer.** The robot measures its angles and the cuff torque; the strap's
-deflection tells the person's state: ``y = T_int + K_s θ_R + B_s θ̇_R = K_s θ_h + B_s θ̇_h``
-per joint.  A steady-state Kalman filter of ``(θ_h, θ̇_h, θ̈_h)`` driven by white jerk
-(``coupled.human_jerk``, its spectral density) with ``y``'s noise (``coupled.torque_noise``)
-estimates it; the pair is observable exactly when ``K_s > 0`` (the observability matrix
-of the triple integrator with output ``(K_s, B_s, 0)`` is triangular with ``K_s`` on its
-diagonal), so a config without straps is refused before any run.
+**Observers.** The robot measures its angles and the cuff torque; the strap's deflection
+tells the person's state: ``y = T_int + K_s θ_R + B_s θ̇_R = K_s θ_h + B_s θ̇_h`` per joint.
+Where the sensor's velocity is the state's (the ideal world), a steady-state Kalman filter
+of ``(θ_h, θ̇_h, θ̈_h)`` driven by white jerk (``coupled.human_jerk``) reads the person from
+``y`` (:class:`HumanObserver`), and ``d̂`` learns from the model's one-step error as the
+offset-free NMPC's does.  Where the velocity is a difference of a quantised encoder angle
+(``world.sensing.velocity: difference``), that difference, through the straps' damping, is
+N·m of noise on the predicted T_int, so the robot, its disturbance and the person are
+estimated together from the encoder angle and the cuff torque alone, by an extended
+Kalman filter on the model's own step (:class:`JointObserver`).  The person is observable
+exactly when ``K_s > 0`` (the observability matrix of the triple integrator with output
+``(K_s, B_s, 0)`` is triangular with ``K_s`` on its diagonal), so a config without straps is
+refused before any run.
 """
 
 from __future__ import annotations
@@ -77,8 +83,11 @@ class CoupledSection(Strict):
     ``auto``: the observer when the world's velocity is an encoder difference
     (``world.sensing.velocity``), the sensor's otherwise."""
     robot_accel: PosFloat = 1.0
-    """Spectral density of the robot's unmodelled acceleration in the robot observer's
-    model, rad²/s³ (larger: trusts the encoder more than the model)."""
+    """Spectral density of the robot's unmodelled acceleration in the joint observer
+    (:class:`JointObserver`), rad²/s³ (larger: trusts the encoder more than the model)."""
+    disturbance_drift: PosFloat = 100.0
+    """Spectral density of the disturbance's drift in the joint observer, (N·m)²/s
+    (larger: a faster disturbance estimate)."""
     substeps: Annotated[int, Field(ge=1, le=20)] = 2
     """Integration steps per control step in the prediction (:func:`imex_step`)."""
     max_iter: Annotated[int, Field(ge=1, le=200)] = 10
@@ -207,7 +216,8 @@ def _scale_rows(v, m):
 def build_coupled_functions(M: int, P: int, d: int, substeps: int):
     """``(coupled_rj, coupled_step)``: the residual ``r`` of the cost (module doc) and its
     Jacobian ``∂r/∂z``, and the one-step robot model the disturbance estimate learns from
-    (``xpred`` and ``G = ∂xpred/∂d``, the person's motion in it as in the prediction).
+    (``xpred``, ``G = ∂xpred/∂d`` and ``F = ∂xpred/∂(x, d, hum)``, the person's motion in
+    it as in the prediction).
 
     Steps ``j < d`` apply the known means ``pre`` (the delay line's,
     :meth:`exo.world.ActuatorModel.through_delay`); after them the moves ``z`` act through
@@ -255,13 +265,16 @@ def build_coupled_functions(M: int, P: int, d: int, substeps: int):
                                                  lag, h, wf, rm], [r, ca.densify(J)],
                      names, ["r", "J"])
     # the disturbance's one-step model: the last step, from its recorded state and person
-    one = _step_function(3, substeps)
     xs, hs, applied = ca.SX.sym("x0", 6), ca.SX.sym("hum", 9), ca.SX.sym("applied", 3)
     dhs, prs, straps, hh = ca.SX.sym("dh", 3), ca.SX.sym("pr", 12), ca.SX.sym("strap", 6), ca.SX.sym("h")
-    x1, G = one(xs, ca.SX(6, 3), applied + dhs, ca.SX.eye(3), hs, 0.0, prs, straps, hh)
+    x1 = xs
+    for i in range(substeps):
+        x1 = imex_step(x1, applied + dhs, hs, i * hh / substeps, prs, straps, hh / substeps)
+    G = ca.jacobian(x1, dhs)
+    F = ca.horzcat(ca.jacobian(x1, xs), G, ca.jacobian(x1, hs))  # ∂x⁺/∂(x, d, hum)
     model = ca.Function(f"coupled_model_{substeps}", [xs, hs, applied, dhs, prs, straps, hh],
-                        [x1, ca.densify(G)], ["x0", "hum", "applied", "dh", "pr", "strap", "h"],
-                        ["xpred", "G"])
+                        ca.cse([x1, ca.densify(G), ca.densify(F)]),
+                        ["x0", "hum", "applied", "dh", "pr", "strap", "h"], ["xpred", "G", "F"])
     return rj, model
 
 
@@ -284,18 +297,75 @@ def human_filter(K: float, B: float, h: float, jerk: float, noise: float
     return F, Hm[0], L[:, 0]
 
 
-def robot_filter(h: float, accel: float, resolution: float) -> np.ndarray:
-    """The steady-state Kalman gain ``(ℓ_θ, ℓ_θ̇)`` of a double integrator at step ``h``
-    driven by white acceleration of spectral density ``accel``, its angle read by an
-    encoder of ``resolution`` rad (uniform rounding: σ = resolution / √12)."""
-    from scipy.linalg import solve_discrete_are
+def jerk_noise(h: float, jerk: float) -> np.ndarray:
+    """The process noise of a triple integrator ``(θ, θ̇, θ̈)`` over ``h`` under white jerk
+    of spectral density ``jerk``."""
+    return jerk * np.array([[h**5 / 20, h**4 / 8, h**3 / 6], [h**4 / 8, h**3 / 3, h**2 / 2],
+                            [h**3 / 6, h**2 / 2, h]])
 
-    F = np.array([[1.0, h], [0.0, 1.0]])
-    Q = accel * np.array([[h**3 / 3, h**2 / 2], [h**2 / 2, h]])
-    Hm = np.array([[1.0, 0.0]])
-    R = np.array([[max(resolution, 1e-9) ** 2 / 12]])
-    S = solve_discrete_are(F.T, Hm.T, Q, R)
-    return (S @ Hm.T / (Hm @ S @ Hm.T + R)[0, 0])[:, 0]
+
+class JointObserver:
+    """The robot and the person together, ``s = (θ_R, θ̇_R, d, θ_h, θ̇_h, θ̈_h)`` (18), from the
+    encoders and the cuff torque: an extended Kalman filter on the model's own step
+    (the robot on its straps under the torque the joints got plus ``d``; the person a
+    triple integrator driven by white jerk).  Its measurements are the encoder angle
+    (``σ = resolution / √12``) and ``T_int = K_s (θ_h − θ_R) + B_s (θ̇_h − θ̇_R)``
+    (``σ = torque_noise``); the sensor's velocity, a difference of the quantised angle, is
+    never read.  Process noise: white acceleration ``accel`` on the robot's velocities, a
+    drifting disturbance ``drift`` and the person's jerk."""
+
+    def __init__(self, strap, h: float, accel: float, drift: float, jerk: float,
+                 resolution: float, torque_noise: float):
+        K, B = np.diag(strap[0:3]), np.diag(strap[3:6])
+        self.H = np.zeros((6, 18))
+        self.H[0:3, 0:3] = np.eye(3)
+        self.H[3:6, 0:3], self.H[3:6, 3:6] = -K, -B
+        self.H[3:6, 9:12], self.H[3:6, 12:15] = K, B
+        self.Q = np.zeros((18, 18))
+        self.Q[3:6, 3:6] = np.eye(3) * accel * h
+        self.Q[6:9, 6:9] = np.eye(3) * drift * h
+        J = jerk_noise(h, jerk)
+        for i in range(3):
+            idx = [9 + i, 12 + i, 15 + i]
+            self.Q[np.ix_(idx, idx)] = J
+        self.R = np.diag([max(resolution, 1e-9) ** 2 / 12] * 3 + [torque_noise**2] * 3)
+        self.Fh = np.eye(9)  # the person's triple integrator over h
+        for i in range(3):
+            self.Fh[i, 3 + i], self.Fh[i, 6 + i], self.Fh[3 + i, 6 + i] = h, h * h / 2, h
+        self.s = np.zeros(18)
+        self.P = np.zeros((18, 18))
+        self.started = False
+
+    def reset(self) -> None:
+        self.started = False
+
+    def start(self, theta, dtheta, tint, strap) -> None:
+        """The first reading: the person moves with the robot, the straps hold ``T_int``."""
+        self.s[:] = 0.0
+        self.s[0:3], self.s[3:6] = theta, dtheta
+        self.s[9:12] = theta + tint / strap[0:3]
+        self.s[12:15] = dtheta
+        self.P = np.diag([1e-8] * 3 + [1e-2] * 3 + [25.0] * 3 + [1e-6] * 3 + [1e-2] * 3
+                         + [1.0] * 3)
+        self.started = True
+
+    def update(self, xpred: np.ndarray, F: np.ndarray, theta: np.ndarray, tint: np.ndarray
+               ) -> np.ndarray:
+        """The estimate after the model's step (``xpred``, ``F = ∂xpred/∂(x, d, hum)``) and
+        the readings ``(θ_R, T_int)``."""
+        s = self.s
+        Phi = np.eye(18)
+        Phi[0:6, :] = F
+        Phi[9:18, 9:18] = self.Fh
+        prior = np.concatenate([xpred, s[6:9], self.Fh @ s[9:18]])
+        P = Phi @ self.P @ Phi.T + self.Q
+        HP = self.H @ P
+        S = HP @ self.H.T + self.R
+        Kg = np.linalg.solve(S, HP).T
+        innov = np.concatenate([theta, tint]) - self.H @ prior
+        self.s = prior + Kg @ innov
+        self.P = P - Kg @ HP
+        return self.s
 
 
 class HumanObserver:
@@ -381,15 +451,18 @@ class CoupledController:
             self._gain = step_gain(ob, h)
             self._wout, self._jmask = masks(ob)
             self._limit = np.inf if ob.limit is None else ob.limit
-        self._robot_gain = None  # (ℓ_θ, ℓ_θ̇) of the robot observer; None: the sensor's state
+        self.joint = None  # the joint observer; None: the sensor's state, d̂ as the NMPC's
         sensing = None if w is None else w.sensing
         by = sec.velocity
         if by == "auto":
             by = "observer" if sensing is not None and sensing.velocity == "difference" else "sensor"
         if by == "observer":
             bits = None if sensing is None else sensing.encoder_bits
-            self._robot_gain = robot_filter(h, sec.robot_accel,
-                                            0.0 if bits is None else 2 * np.pi / 2**bits)
+            noise = 0.0 if sensing is None else float(np.max(nominal_value(sensing.torque_noise)))
+            self.joint = JointObserver(case.strap, h, sec.robot_accel, sec.disturbance_drift,
+                                       sec.human_jerk,
+                                       0.0 if bits is None else 2 * np.pi / 2**bits,
+                                       max(noise, sec.torque_noise))
         self._prev = None  # (x, hum) at the last step, for the disturbance estimate
         self._t_last = None
         self.z = np.zeros(3 * self.M)
@@ -403,6 +476,11 @@ class CoupledController:
         s.arg["applied"][:], s.arg["dh"][:] = applied, self.dhat
         s()
         return s.res["xpred"].copy(), s.res["G"].reshape(3, 6).T.copy()
+
+    def _model_full(self, applied) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_model` with ``∂x̂⁻/∂(x, d, hum)`` (6 × 18)."""
+        xpred, _ = self._model(applied)
+        return xpred, self._step.res["F"].reshape(18, 6).T.copy()
 
     def _estimate(self, x, xpred, G) -> None:
         """``d̂`` from the one-step prediction error ``x − x̂⁻`` (the offset-free NMPC's
@@ -435,14 +513,22 @@ class CoupledController:
                 got = sent
             means, ta = am.through_delay()
         x = obs.vector[0:6].copy()
-        if follows and self._prev is not None:
-            xpred, G = self._model(got)
-            if self._robot_gain is not None:  # the encoder angle corrects the model's step
-                innov = x[0:3] - xpred[0:3]
-                x = np.concatenate([xpred[0:3] + self._robot_gain[0] * innov,
-                                    xpred[3:6] + self._robot_gain[1] * innov])
-            self._estimate(x, xpred, G)
-        hum = self.human.update(x[0:3], x[3:6], obs.tint)
+        if self.joint is not None:  # the robot and the person, estimated together
+            jo = self.joint
+            if follows and self._prev is not None and jo.started:
+                xpred, F = self._model_full(got)
+                est = jo.update(xpred, F, x[0:3], obs.tint)
+                lim = self._limit if self.observer_cfg is not None else np.inf
+                est[6:9] = np.clip(est[6:9], -lim, lim)
+            else:
+                jo.start(x[0:3], x[3:6], obs.tint, self.human.strap)
+                est = jo.s
+            x, self.dhat, hum = est[0:6].copy(), est[6:9].copy(), est[9:18].copy()
+        else:
+            if follows and self._prev is not None:
+                xpred, G = self._model(got)
+                self._estimate(x, xpred, G)
+            hum = self.human.update(x[0:3], x[3:6], obs.tint)
         self._prev = (x, hum)
         a = self._rj.arg
         a["x0"][:], a["hum"][:], a["uprev"][:], a["dh"][:] = x, hum, obs.tr_prev, self.dhat
