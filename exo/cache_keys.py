@@ -126,8 +126,9 @@ def _runs(part: dict[str, Any], full: dict[str, Any]) -> set[str]:
 def _controllers_by_what_runs(out: dict[str, Any], full: dict[str, Any],
                               ignores: tuple[str, ...]) -> None:
     """A registered controller's section is in a key, whole, exactly when the stage may run
-    that controller or one that reads the section (so a new default of its own moves the key); otherwise it is left out,
-    as if it did not exist (adding a controller keeps every artifact made before it).  The
+    that controller or one that reads the section (so a new default of its own moves the
+    key); otherwise it is left out, as if it did not exist (adding a controller keeps every
+    artifact made before it).  The
     unseen case's controllers are in the key as the list that runs, left out while that is
     :data:`PAPER_EVALUATED` (what every evaluation ran before the field existed)."""
     runs = _runs(out, full)

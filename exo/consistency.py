@@ -7,7 +7,6 @@ trajectory ranges can draw the family, so :func:`check_consistency` draws it onc
 from __future__ import annotations
 
 from exo import registry
-
 from exo.errors import ConfigError
 from exo.schema import ExoConfig, Sampling
 from exo.trajectories import squat_family
