@@ -38,7 +38,7 @@ world is null."""
 LEFT_OUT_AT = {"trajectories.family": "over_ankle", "trajectories.standing_com_offset": [0.0, 0.0],
                "simulate.reference": None, "evaluation.recorded": [], "dataset.recorded": [],
                "evaluation.controllers": None,
-               "motion.export_model": "rajagopal"}
+               "motion.export_model": "rajagopal", "dnn.kernel": "torch"}
 """Fields left out of a key while they hold these values (what every config meant before
 they existed), so the artifacts made before them stay valid."""
 

@@ -48,6 +48,9 @@ and the closed loop that drives them (with the generated functions)."""
 CFLAGS = ["-O2", "-fPIC", "-shared", "-std=c99", "-ffp-contract=off"]
 """No FMA contraction and (without -ffast-math) no reassociation: the library computes what
 the C says in IEEE double, whatever instructions the target has."""
+FAST_FLAGS = ["-O3", "-fPIC", "-shared", "-std=c99", "-ffp-contract=fast"]
+"""For the training kernel: the vectoriser's full width and fused multiply-adds (still no
+reassociation, so a build computes the same on every run)."""
 NATIVE_FLAGS = ("-march=native", "-mno-fma", "-mno-fma4")
 """Added when the compiler takes them (``EXO_NATIVE=0``: never): this machine's vector
 instructions, measured 1.5x on the NMPC's residual and Jacobian (docs/loop.md), without
@@ -103,12 +106,13 @@ def fused_ops(lib: Path) -> int | None:
     return len(_FUSED.findall(proc.stdout))
 
 
-def compile_flags(cc: str, native: bool = True) -> tuple[list[str], str]:
+def compile_flags(cc: str, native: bool = True, fast: bool = False) -> tuple[list[str], str]:
     """The flags of a library build and what goes into its cache key besides them."""
     target = native_target(cc) if native else None
+    base = FAST_FLAGS if fast else CFLAGS
     if target is None:
-        return CFLAGS, ""
-    return [*CFLAGS, *NATIVE_FLAGS], target
+        return base, ""
+    return [*base, *(NATIVE_FLAGS[:1] if fast else NATIVE_FLAGS)], target
 LIBRARY = "libexo.so"
 RECORD = "build.json"
 """The build record next to each cached library (see the module doc)."""
@@ -252,7 +256,8 @@ def library_problem(lib: Path) -> str | None:
 
 
 def compile_functions(funcs: list[ca.Function], subdir: str, extra_sources: tuple[Path, ...] = (),
-                      dims: str = "", root: Path | None = None, dry_run: bool = False) -> Path | None:
+                      dims: str = "", root: Path | None = None, dry_run: bool = False,
+                      fast: bool = False) -> Path | None:
     """Generate C for ``funcs`` (none: hand-written sources only) plus ``extra_sources``,
     compile one shared library and cache it under ``<root>/<subdir>/<hash>/libexo.so``
     with its build record; return its path (``dry_run``: the path if cached and matching
@@ -263,6 +268,9 @@ def compile_functions(funcs: list[ca.Function], subdir: str, extra_sources: tupl
     rebuilt with a :class:`LibraryRebuilt` warning; a cache folder others can write raises
     :class:`UnsafeFolder`.  Load the library with :func:`load_library`, which checks it
     once more just before loading.
+
+    ``fast``: :data:`FAST_FLAGS` (-O3, fused multiply-adds) for code whose result need not
+    match any other build's to the last bit (the training kernel), else :data:`CFLAGS`.
     """
     cc = find_compiler()
     if cc is None:
@@ -292,7 +300,7 @@ def compile_functions(funcs: list[ca.Function], subdir: str, extra_sources: tupl
             data = (tmpdir / name).read_bytes()
             h.update(data)
             sources[name] = hashlib.sha256(data).hexdigest()
-        flags, target = compile_flags(cc)
+        flags, target = compile_flags(cc, fast=fast)
         h.update(" ".join([cc, *flags, ca.__version__]).encode() + target.encode())
         key = h.hexdigest()[:16]
         final = base / key
@@ -317,7 +325,7 @@ def compile_functions(funcs: list[ca.Function], subdir: str, extra_sources: tupl
         if proc.returncode != 0:
             raise ExoError(f"compiling {subdir} failed: {proc.stderr.strip()[:500]}")
         built = tmpdir / LIBRARY
-        if target and fused_ops(built):  # the vectoriser fused anyway: build it plain
+        if target and not fast and fused_ops(built):  # the vectoriser fused: build it plain
             cmd = [cc, *CFLAGS, "-o", LIBRARY, *c_files, "-lm"]
             proc = _run_compiler(cmd, tmpdir)
             if proc.returncode != 0:
@@ -367,19 +375,19 @@ def _publish(tmpdir: Path, base: Path, key: str, subdir: str) -> None:
 
 
 def load_library(funcs: list[ca.Function], subdir: str, extra_sources: tuple[Path, ...] = (),
-                 dims: str = "", root: Path | None = None) -> ctypes.CDLL:
+                 dims: str = "", root: Path | None = None, fast: bool = False) -> ctypes.CDLL:
     """:func:`compile_functions`' library, checked against its build record (and its
     folders against others' writes) right before ``ctypes.CDLL`` loads it; one that fails
     the check is rebuilt, never loaded."""
-    return load_at(funcs, subdir, extra_sources, dims, root)[0]
+    return load_at(funcs, subdir, extra_sources, dims, root, fast)[0]
 
 
 def load_at(funcs: list[ca.Function], subdir: str, extra_sources: tuple[Path, ...], dims: str,
-          root: Path | None) -> tuple[ctypes.CDLL, Path]:
+          root: Path | None, fast: bool = False) -> tuple[ctypes.CDLL, Path]:
     """:func:`load_library`, with the loaded file's path (the kernels record it)."""
     store = root or artifacts_root()
     for _ in range(2):  # a second try when another process replaced it in between
-        lib = compile_functions(funcs, subdir, extra_sources, dims, root)
+        lib = compile_functions(funcs, subdir, extra_sources, dims, root, fast=fast)
         check_folders(Path(store) / subdir / lib.parent.name, store)
         problem = library_problem(lib)
         if problem is None:

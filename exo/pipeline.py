@@ -17,11 +17,13 @@ upstream artifact into one line naming the command that makes it.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
 
 from exo.artifacts import check_cached
+from exo.cbuild import CSRC
 from exo.config import ExoConfig
 from exo.dataset import dataset_hash
 from exo.errors import ExoError, Hint
@@ -47,9 +49,17 @@ def data_key(cfg: ExoConfig) -> str:
 
 def train_key(cfg: ExoConfig, datasets: str | list[str], init: str | None = None) -> str:
     """The model's key: the ``dnn`` fields that change it, the content hash of every dataset
-    it is fit to (joined by ``+``), the warm-start model's hash."""
+    it is fit to (joined by ``+``), the warm-start model's hash, the fused kernel's source."""
     data = datasets if isinstance(datasets, str) else "+".join(datasets)
-    return TRAIN.key(cfg, dataset=data, init=init)
+    return TRAIN.key(cfg, dataset=data, init=init, kernel=kernel_source(cfg))
+
+
+def kernel_source(cfg: ExoConfig) -> str | None:
+    """With ``dnn.kernel: fused``, the SHA-256 of the kernel's C source (another source makes
+    another model); None with torch's."""
+    if cfg.dnn.kernel != "fused":
+        return None
+    return hashlib.sha256((CSRC / "mlpgrad.c").read_bytes()).hexdigest()[:16]
 
 
 def round_key(cfg: ExoConfig, r: int, model: str, datasets: list[str]) -> str:

@@ -424,7 +424,12 @@ class Dnn(_Strict):
     """Rows per forward/backward chunk of a full-batch epoch: bounds memory, and 16k rows
     keep the activations in cache (3× faster per epoch than 1M-row chunks, measured)."""
     threads: Annotated[int, Field(ge=1)] | None = None
-    """Torch CPU threads; null = every core."""
+    """Torch CPU threads (and the fused kernel's); null = every core."""
+    kernel: Literal["torch", "fused"] = "torch"
+    """The full-batch passes (Rprop's epochs, the validation and final MSE): 'torch', its
+    autograd (the reference); 'fused', one C sweep of forward, error and backward over
+    blocks of rows (exo/fused_train.py, docs/training.md), CPU only.  The two agree to
+    float32 rounding, not bit for bit, so they are different models in the cache."""
     exclude_diverged: bool = True
     """Leave out samples of diverged runs (the explicit filter of the data stage)."""
     exclude_failed_solves: bool = True

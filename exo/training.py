@@ -290,14 +290,27 @@ def load_training_state(path: Path, model, opt, dev) -> tuple[list[dict], int]:
     return json.loads(state["history"]), int(state["epoch"])
 
 
-def _epoch(model, opt, rows, d, epoch: int, g) -> float:
+def full_batch(model, d, dev: str):
+    """The full-batch pass ``mse(data, chunk, backward)`` of ``dnn.kernel``: torch's
+    autograd (:func:`mse_full`) or the fused C sweep (:class:`exo.fused_train.FusedMlp`)."""
+    if d.kernel == "torch":
+        return lambda data, chunk, backward: mse_full(model, data, chunk, backward)
+    if dev != "cpu":
+        raise ExoError(f"dnn.kernel: fused runs on the CPU, not on {dev!r} (use --device cpu "
+                       f"or dnn.kernel: torch)")
+    from exo.fused_train import FusedMlp  # compiles its kernel on first use
+
+    return FusedMlp(model, d.threads or os.cpu_count() or 1).mse
+
+
+def _epoch(model, opt, rows, d, epoch: int, g, mse_pass) -> float:
     """One epoch; returns the training MSE (full batch for Rprop: before its step)."""
     import torch  # optional: the train extra; inference never needs it
 
     model.train()
     if d.optimizer == "rprop":
         opt.zero_grad()
-        mse = mse_full(model, rows, d.chunk_rows, backward=True)
+        mse = mse_pass(rows, d.chunk_rows, True)
         opt.step()
         return mse
     tX, tY = rows.X, rows.Y  # mini-batches need the rows in memory (dnn.data: memory)
@@ -376,15 +389,16 @@ def train(cfg: ExoConfig, *, dataset: Path | list[Path], device: str = "cpu",
                                              weights_only=True))
         history, start = load_training_state(ckpt, model, opt, dev)
         g = torch.Generator().manual_seed(d.seed)
+        mse_pass = full_batch(model, d, dev)
         progress.start("epochs", d.epochs, start)
         wall0 = time.perf_counter()
         for epoch in range(start, d.epochs):
             if stop_after is not None and epoch >= start + stop_after:
                 raise KeyboardInterrupt
             t0 = time.perf_counter()
-            train_mse = _epoch(model, opt, tr, d, epoch, g)
+            train_mse = _epoch(model, opt, tr, d, epoch, g, mse_pass)
             model.eval()
-            val_mse = mse_full(model, va, d.chunk_rows, backward=False) if va.n else float("nan")
+            val_mse = mse_pass(va, d.chunk_rows, False) if va.n else float("nan")
             dt = time.perf_counter() - t0
             history.append({"epoch": epoch + 1, "train_mse_pct": 100 * train_mse,
                             "val_mse_pct": 100 * val_mse, "seconds": dt})
@@ -393,8 +407,8 @@ def train(cfg: ExoConfig, *, dataset: Path | list[Path], device: str = "cpu",
             if (epoch + 1) % d.checkpoint_every == 0 or epoch + 1 == d.epochs:
                 save_checkpoint(ckpt, model, opt, history, epoch + 1)
         # Rprop reports the loss before its step: evaluate the final weights once more
-        final_train = mse_full(model, tr, d.chunk_rows, backward=False)
-        final_val = mse_full(model, va, d.chunk_rows, backward=False) if va.n else float("nan")
+        final_train = mse_pass(tr, d.chunk_rows, False)
+        final_val = mse_pass(va, d.chunk_rows, False) if va.n else float("nan")
         # the last progress line is the final model's, as the summary (not the loss Rprop
         # saw before its last step)
         progress.note(f"final model: train {100 * final_train:.4f} %, validation "

@@ -240,7 +240,15 @@ def print_loop_bench(b: dict) -> None:
 
 def print_train_bench(t: dict) -> None:
     console.print(f"train: {t['epoch_s_per_million']:.2f} s per full-batch epoch per million "
-                  f"samples ({t['threads']} threads, {t['chunk_rows']}-row chunks)")
+                  f"samples with dnn.kernel {t['kernel']} ({t['threads']} threads, "
+                  f"{t['chunk_rows']}-row chunks)")
+    if "gflops_fused" in t:
+        ratio = t["epoch_s_per_million_torch"] / t["epoch_s_per_million_fused"]
+        console.print(f"  torch {t['epoch_s_per_million_torch']:.2f} s ({t['gflops_torch']:.1f} "
+                      f"GFLOP/s), fused {t['epoch_s_per_million_fused']:.2f} s "
+                      f"({t['gflops_fused']:.1f} GFLOP/s): {ratio:.2f} x; the machine's float32 "
+                      f"multiply-add peak {t['peak_gflops']:.0f} GFLOP/s on {t['threads']} "
+                      f"threads (fused at {100 * t['gflops_fused'] / t['peak_gflops']:.0f} %)")
     console.print(f"inference, one sample: torch eager {t['torch_eager_us']:.1f} µs, numpy "
                   f"{t['numpy_us']:.1f} µs, hand-written C {t['compiled_c_us']:.2f} µs; whole "
                   f"hybrid controller step {t['hybrid_step_us']:.2f} µs")

@@ -29,6 +29,7 @@ from exo.controllers import (
     NmpcController,
     make_controller,
 )
+from exo.fused_train import FusedMlp, flops_per_row, fma_peak
 from exo.hil import serve_figures
 from exo.kernels import kernels_for
 from exo.layout import OBS
@@ -266,13 +267,21 @@ def train_bench(cfg: ExoConfig, rows: int = 1_000_000, epochs: int = 3, calls: i
     torch.manual_seed(0)
     X, Y = torch.rand(rows, n_in) * 2 - 1, torch.rand(rows, 3) * 2 - 1
     model = build_mlp(n_in, list(d.hidden), 3)
-    times = []
-    for _ in range(epochs):
-        t0 = time.perf_counter()
-        model.zero_grad()
-        mse_full(model, TensorRows(X, Y), d.chunk_rows, backward=True)
-        times.append(time.perf_counter() - t0)
-    epoch_per_m = float(np.median(times)) / (rows / 1e6)
+    threads = torch.get_num_threads()
+    fused = FusedMlp(model, threads)
+    passes = {"torch": lambda: mse_full(model, TensorRows(X, Y), d.chunk_rows, backward=True),
+              "fused": lambda: fused.mse(TensorRows(X, Y), d.chunk_rows, backward=True)}
+    times: dict[str, list[float]] = {k: [] for k in passes}
+    for _ in range(epochs):  # interleaved: a noisy moment costs both
+        for kernel, run_pass in passes.items():
+            t0 = time.perf_counter()
+            model.zero_grad()
+            run_pass()
+            times[kernel].append(time.perf_counter() - t0)
+    per_m = {k: float(np.median(v)) / (rows / 1e6) for k, v in times.items()}
+    epoch_per_m = per_m[d.kernel]
+    flops = flops_per_row([n_in, *d.hidden, 3]) * 1e6
+    peak = fma_peak(threads)
 
     state = {k: v.numpy() for k, v in model.state_dict().items()}
     ones = {"lo": [-1.0] * n_in, "hi": [1.0] * n_in}
@@ -312,8 +321,12 @@ def train_bench(cfg: ExoConfig, rows: int = 1_000_000, epochs: int = 3, calls: i
     hybrid_us = per_call(lambda: hyb.step(obs))
     guard_us = {kind: per_call(lambda g=g: g.step(obs)) for kind, g in guarded.items()}
     assert all(g.fired == 0 for g in guarded.values())
-    return {"rows": rows, "epoch_s_per_million": epoch_per_m, "threads": torch.get_num_threads(),
-            "chunk_rows": d.chunk_rows, "torch_eager_us": torch_us,
+    return {"rows": rows, "epoch_s_per_million": epoch_per_m, "kernel": d.kernel,
+            "epoch_s_per_million_torch": per_m["torch"],
+            "epoch_s_per_million_fused": per_m["fused"],
+            "gflops_torch": flops / per_m["torch"] / 1e9, "gflops_fused": flops / per_m["fused"] / 1e9,
+            "peak_gflops": peak / 1e9, "threads": threads, "chunk_rows": d.chunk_rows,
+            "torch_eager_us": torch_us,
             "numpy_us": per_call(lambda: pol(x)), "compiled_c_us": per_call(c_call),
             "hybrid_step_us": hybrid_us,
             "hybrid_guard_range_us": guard_us["range"],
