@@ -364,7 +364,11 @@ class JointObserver:
         Kg = np.linalg.solve(S, HP).T
         innov = np.concatenate([theta, tint]) - self.H @ prior
         self.s = prior + Kg @ innov
-        self.P = P - Kg @ HP
+        # Joseph's form, symmetrised: P − K H P loses positive definiteness over a run
+        # whose entries span 1e-8 (the angle) to 25 (the disturbance)
+        A = np.eye(18) - Kg @ self.H
+        P = A @ P @ A.T + Kg @ self.R @ Kg.T
+        self.P = 0.5 * (P + P.T)
         return self.s
 
 
