@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from pathlib import Path
 from typing import Any
 
 from exo import registry
@@ -38,7 +39,8 @@ world is null."""
 LEFT_OUT_AT = {"trajectories.family": "over_ankle", "trajectories.standing_com_offset": [0.0, 0.0],
                "simulate.reference": None, "evaluation.recorded": [], "dataset.recorded": [],
                "evaluation.controllers": None,
-               "motion.export_model": "rajagopal", "dnn.kernel": "torch"}
+               "motion.export_model": "rajagopal", "dnn.kernel": "torch",
+               "simulate.person": None, "evaluation.population.calibrate": False}
 """Fields left out of a key while they hold these values (what every config meant before
 they existed), so the artifacts made before them stay valid."""
 
@@ -99,6 +101,13 @@ def stage_config(cfg: ExoConfig, reads: tuple[str, ...],
     if _motion_files(out):  # those the stage reads, after what it ignores
         out["motion"] = full["motion"]
         _by_content(out)
+    if "calibration" in out and not _get(full, "evaluation.population.calibrate", False) \
+            and not _get(out, "simulate.person") and "calibration" not in own_ignores \
+            and not _calibrates(reads):
+        del out["calibration"]  # read only where a population run calibrates its person
+    sim = out.get("simulate")
+    if isinstance(sim, dict) and isinstance(sim.get("person"), str) and Path(sim["person"]).is_file():
+        sim["person"] = f"sha256:{file_sha256(sim['person'])}"  # a person file by its content
     return out
 
 
@@ -157,6 +166,11 @@ def _by_content(part: dict[str, Any]) -> None:
     for section in ("evaluation", "dataset"):
         for e in (part.get(section) or {}).get("recorded") or []:
             e["file"] = f"sha256:{file_sha256(e['file'])}"
+
+
+def _calibrates(reads: tuple[str, ...]) -> bool:
+    """Whether the stage is the calibration itself (its key always holds its section)."""
+    return "calibration" in reads and "evaluation" not in reads
 
 
 def _get(d: dict, path: str, default: Any = None) -> Any:

@@ -147,6 +147,8 @@ def _anchor_motion_files(tree: dict[str, Any], folder: Path) -> dict[str, Any]:
         head, sep, tail = sim["reference"].rpartition(":")
         sim["reference"] = (anchor(head) + sep + tail if sep and tail.isdigit()
                             else anchor(sim["reference"]))
+    if isinstance(sim, dict) and isinstance(sim.get("person"), str):
+        sim["person"] = anchor(sim["person"])
     for section in ("evaluation", "dataset"):
         entries = (tree.get(section) or {}).get("recorded") if isinstance(tree.get(section), dict) else None
         for e in entries if isinstance(entries, list) else []:

@@ -79,6 +79,12 @@ def run_metrics(run: RunResult, alone: RunResult) -> dict:
         aerr = rms(s["T_int"] - s["T_intd_true"])
         out["rms_assistance_error"] = aerr.tolist()
         out["relative_assistance_error"] = (aerr / rms(s["T_intd_true"])).tolist()
+        # the target itself against the true person's, as torque at the joint: a reading is
+        # the true torque over the sensor's scale (its lever-arm factor, a calibration's
+        # gains), so the torque the controller is after is that scale × T_intd
+        scale = np.asarray(run.meta.get("sensor_scale", np.ones(3)), float)
+        terr = rms(scale * s["T_intd"] - s["T_intd_true"])
+        out["relative_target_error"] = (terr / rms(s["T_intd_true"])).tolist()
     out["human_rms_torque"] = rms(s["T_H"]).tolist()
     out["human_torque_reduction_pct"] = (100 * (1 - rms(s["T_H"]) / base)).tolist()
     if n > 1 and "T_R" in s:

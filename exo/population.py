@@ -19,14 +19,16 @@ bounds* when, besides, every run's RMS(T_int − T_intd) / RMS(T_intd) is within
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from exo.artifacts import load_json, save_json
+from exo.calibration import calibrate, with_base_params
 from exo.config import ExoConfig, validate
 from exo.controllers import make_controller
+from exo.errors import ExoError
 from exo.kernels import kernels_for
 from exo.metrics import run_metrics
 from exo.parallel import Executor, as_executor
@@ -106,7 +108,7 @@ def init_worker(cfg_json: str, policy, input_set: str) -> None:
 
 
 SMOOTHNESS = ("reversing_moves_pct", "power_above_5hz_pct")  # exo.metrics.smoothness
-IN_WORLD = ("relative_assistance_error",)  # a run in a world: against the true person
+IN_WORLD = ("relative_assistance_error", "relative_target_error")  # against the true person
 
 
 def _worst(ok: list[dict], key: str) -> list[float] | None:
@@ -116,9 +118,14 @@ def _worst(ok: list[dict], key: str) -> list[float] | None:
 
 
 def _mean_assistance(ok: list[dict]) -> dict:
-    """In a world: the mean relative assistance error over the stable runs (none else)."""
-    vals = [m["relative_assistance_error"] for m in ok if m.get("relative_assistance_error")]
-    return {"mean_relative_assistance_error": np.mean(vals, axis=0).tolist()} if vals else {}
+    """In a world: the mean relative assistance error over the stable runs, and the mean
+    error of the target itself against the true person's (none else)."""
+    out = {}
+    for key in IN_WORLD:
+        vals = [m[key] for m in ok if m.get(key)]
+        if vals:
+            out[f"mean_{key}"] = np.mean(vals, axis=0).tolist()
+    return out
 
 
 def compact_metrics(run, alone) -> dict:
@@ -135,6 +142,22 @@ def compact_metrics(run, alone) -> dict:
     return out
 
 
+def calibrated(cfg: ExoConfig, case):
+    """``case`` assisting its person as ``exo calibrate`` identifies them, and what the
+    calibration measured of itself (the parameters' errors and coverage)."""
+    try:
+        p = calibrate(cfg, case)
+    except ExoError as exc:  # this session cannot be calibrated: the table's person, and why
+        return case, {"failed": str(exc)}
+    case = replace(case, assisted=with_base_params(case.human, np.asarray(p["base_params"])),
+                   sensor_gain=np.asarray(p["sensor_gain"]))
+    return case, {"error_pct": p["truth"]["error_pct"],
+                  "error_pct_in_cuff_units": p["truth"]["error_pct_in_cuff_units"],
+                  "covered_95": p["truth"]["covered_95"],
+                  "condition_number": p["condition_number"], "dropped": len(p["dropped"]),
+                  "compute_s": p["compute_s"], "manoeuvre_s": p["manoeuvre_s"]}
+
+
 def run_task(task: Task) -> dict:
     cfg, kernels = _WORKER["cfg"], _WORKER["kernels"]
     pop = cfg.evaluation.population
@@ -142,8 +165,10 @@ def run_task(task: Task) -> dict:
                      trajectory=task.trajectory, control_step=cfg.evaluation.control_step,
                      disturbance=task.disturbance_scale > 0, n_cycles=pop.n_cycles,
                      disturbance_scale=task.disturbance_scale)
-    alone = simulate(case, None, kernels)
     out = {"task": task.task, "plant_calls": case.plant_calls, "controllers": {}}
+    if pop.calibrate and case.world is not None:  # this session's person, calibrated first
+        case, out["calibration"] = calibrated(cfg, case)
+    alone = simulate(case, None, kernels)
     for name, ctl in _WORKER["controllers"].items():
         out["controllers"][name] = compact_metrics(simulate(case, ctl, kernels), alone)
     return out
@@ -214,7 +239,22 @@ def summarize(cfg: ExoConfig, cells: list[Cell], runs: list[dict]) -> dict:
                     np.mean([m["human_torque_reduction_pct"] for m in ok], axis=0).tolist()
                     if ok else None),
             }
-        out_cells.append({**asdict(c), "controllers": per})
+        cell = {**asdict(c), "controllers": per}
+        every = [r["calibration"] for r in rs if r.get("calibration")]
+        cal = [k for k in every if "failed" not in k]
+        if every:  # the calibrations of this cell's runs (evaluation.population.calibrate)
+            cell["calibration"] = {
+                "runs": len(every), "failed": [k["failed"] for k in every if "failed" in k]}
+        if cal:
+            cell["calibration"] |= {
+                "worst_abs_error_pct": np.max(np.abs([k["error_pct"] for k in cal]), axis=0).tolist(),
+                "worst_abs_error_pct_in_cuff_units": np.max(np.abs(
+                    [k["error_pct_in_cuff_units"] for k in cal]), axis=0).tolist(),
+                "covered_95": np.mean([k["covered_95"] for k in cal], axis=0).tolist(),
+                "max_condition_number": max(k["condition_number"] for k in cal),
+                "dropped_poses": sum(k["dropped"] for k in cal),
+                "max_compute_s": max(k["compute_s"] for k in cal)}
+        out_cells.append(cell)
     envelope = {}
     for name in pop.controllers:
         cs = [c["controllers"][name] for c in out_cells]

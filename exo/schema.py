@@ -329,6 +329,9 @@ class Case(_Strict):
     """A recorded squat, ``FILE`` or ``FILE:CYCLE`` (a path as in ``Recorded.file``), instead
     of ``trajectory`` (its own duration replaces ``cycle_time`` × ``n_cycles``); null: the
     synthetic family."""
+    person: str | None = None
+    """A person file of ``exo calibrate`` (``person.json``): the controllers' T_intd from the
+    calibrated person instead of the table's, in a world; null: the table's."""
 
 
 class Sampling(_Strict):
@@ -463,6 +466,9 @@ class Population(_Strict):
     n_cycles: Annotated[int, Field(ge=1, le=20)] = 1
     controllers: list[ControllerName] = list(EVALUATED)
     """The controllers evaluated on every cell (the learned ones need a trained model)."""
+    calibrate: bool = False
+    """In a world: each run's person calibrated first (``exo calibrate``'s manoeuvre and
+    fit, ``calibration:``), the controllers' T_intd then from the calibrated person."""
     error_bounds: tuple[PosFloat, PosFloat, PosFloat] = (0.2, 0.1, 0.1)
     """A run is within bounds when RMS(T_int − T_intd) ≤ this × RMS(T_intd), per joint
     (ankle, knee, hip; SPEC §9)."""
@@ -770,6 +776,42 @@ class World(_Strict):
     """Read by ``exo evaluate`` only (no rollout's key holds it)."""
 
 
+class Calibration(_Strict):
+    """``exo calibrate``: the relaxed person held by the robot in static poses, and the
+    least-squares fit of their gravity's base parameters (docs/calibration.md)."""
+
+    poses: Annotated[int, Field(ge=3, le=60)] = 12
+    """Static poses, picked for conditioning from the squat's own postures."""
+    settle: Annotated[float, Field(ge=0, le=10)] = 0.5
+    """s held in each pose before the sensors are read (the person relaxing, the filters
+    settling)."""
+    hold: Annotated[float, Field(gt=0, le=30)] = 1.0
+    """s over which each pose's readings are averaged."""
+    move: Annotated[float, Field(ge=0, le=10)] = 0.8
+    """s the robot takes from one pose to the next (counted in the manoeuvre's time)."""
+    max_deflection: Annotated[float, Field(gt=0, le=0.5)] = 0.2
+    """rad: the poses are those where the table's relaxed person settles within this of the
+    robot (the straps carry them; deep squats, where gravity's pull nears the straps'
+    stiffness, would let a relaxed person sag out of the cuffs)."""
+    tone: NonNegFloat = 0.5
+    """N·m σ of the residual muscle torque at each joint, a constant per pose (assumed:
+    relaxed is never quite passive)."""
+    passive_stiffness: NonNegVec3 = (5.0, 2.0, 5.0)
+    """N·m/rad of the person's passive joint stiffness about standing (ankle, knee, hip),
+    assumed for mid-range (measure yours); the fit estimates it with ``fit_passive``."""
+    passive_spread: Annotated[float, Field(ge=0, lt=1)] = 0.5
+    """Each person's passive stiffness is ``passive_stiffness`` × U(1 − spread, 1 + spread);
+    the fit's prior on it has that mean and spread."""
+    fit_passive: bool = True
+    """Estimate a linear passive stiffness per joint (with the prior above) beside the base
+    parameters and the sensor's bias (else the passive torque is left unmodelled)."""
+    outlier: Annotated[float, Field(gt=1)] = 4.0
+    """A pose whose standardised residual exceeds this at any joint is dropped (with its
+    reason in the person file) and the fit redone."""
+    seed: int = 0
+    """Seeds the residual muscle torques."""
+
+
 class _Config(_Strict):
     """The whole configuration."""
 
@@ -792,6 +834,7 @@ class _Config(_Strict):
     checks: Checks = Checks()
     report: Report = Report()
     motion: Motion = Motion()
+    calibration: Calibration = Calibration()
     world: World | None = None
     """The plant as it is (sensing, actuation, model error); null: the ideal world, in
     which the plant is exactly the controllers' model (every paper figure)."""

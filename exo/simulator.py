@@ -22,9 +22,11 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from exo import compiled_loop
+from exo.calibration import assisted_person, check_draw, read_person
 from exo.config import ExoConfig
 from exo.control.base import Controller, Observation
 from exo.dynamics import N_DIST, ref_points
+from exo.errors import ExoError
 from exo.kernels import Kernels, load_kernels
 from exo.model import JOINTS, ChainParams, slender_robot, winter_human
 from exo.motion import recorded_trajectory, reference_label
@@ -56,6 +58,14 @@ class SimCase:
     fastest_mode: float = float("nan")  # max |λ| of the linearised plant, 1/s
     body: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))  # (mass kg, height m)
     world: WorldDraw | None = None  # the plant as it is (exo.world); None: the ideal world
+    assisted: ChainParams | None = None  # a calibrated person (exo.calibration); None: human
+    sensor_gain: np.ndarray | None = None  # the calibration's cuff gains (knee, hip vs ankle)
+
+    @property
+    def model_human(self) -> ChainParams:
+        """The person the controllers assist: T_intd = −G_e of it (a calibrated person, or
+        the table's)."""
+        return self.human if self.assisted is None else self.assisted
 
     @property
     def n_steps(self) -> int:
@@ -170,7 +180,23 @@ def configured_case(cfg: ExoConfig, c: Case) -> SimCase:
                      recorded=c.reference)
     if any(c.initial_offset_deg):
         case = replace(case, robot_offset=np.radians(np.asarray(c.initial_offset_deg, float)))
+    if c.person is not None:
+        case = with_person(case, c.person)
     return case
+
+
+def with_person(case: SimCase, path: str) -> SimCase:
+    """``case`` assisting the calibrated person of a person file (``exo calibrate``), its
+    cuff gains applied to the sensor; in the ideal world, whose person is the table's,
+    refused in one line."""
+    data = read_person(path)
+    if case.world is None:
+        raise ExoError("person: a calibrated person needs a world: section (in the "
+                       "ideal world the person is the table's, exactly)", argument="person")
+    person = assisted_person(data, case.human, tuple(case.body))
+    check_draw(data, case.world)
+    gain = np.asarray(data.get("sensor_gain") or [1.0, 1.0, 1.0], float)
+    return replace(case, assisted=person, sensor_gain=gain)
 
 
 @dataclass
@@ -299,8 +325,12 @@ class _WorldLoop:
         sa = self.sense_fn.arg
         sa["quantum"][:] = ref.quantum or 0.0
         sa["a_vel"][:], sa["difference"][:] = ref.a_vel, float(w.velocity == "difference")
-        sa["a_torque"][:], sa["lever"][:], sa["bias"][:] = ref.a_torque, w.lever_factor, w.torque_bias
-        sa["h"][:], sa["ph"][:] = case.control_step, case.human.vector()
+        # a calibrated sensor reads each cuff in the ankle's units (its gains correct the
+        # lever arms); T_intd is the calibrated person's when there is one
+        gain = 1.0 if case.sensor_gain is None else case.sensor_gain
+        sa["a_torque"][:], sa["bias"][:] = ref.a_torque, w.torque_bias
+        sa["lever"][:] = w.lever_factor * gain
+        sa["h"][:], sa["ph"][:] = case.control_step, case.model_human.vector()
         self.noise = ref.noise(case.n_steps)
         if self.noise is None:  # the buffer is shared by every run of this process
             sa["noise"][:] = 0.0
@@ -426,7 +456,9 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
     series["t"] = np.arange(case.n_steps)[:k] * case.control_step
     meta = controller.run_meta()
     if state.world is not None:
-        meta = {**meta, "world": case.world.summary()}
+        gain = np.ones(3) if case.sensor_gain is None else case.sensor_gain
+        meta = {**meta, "world": case.world.summary(),
+                "sensor_scale": (case.world.lever_factor * gain).tolist()}
     return RunResult(series, outcome, reason, wall, controller.name, meta)
 
 

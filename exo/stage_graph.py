@@ -27,7 +27,7 @@ CONTROLLER_READS = ("nmpc", "hybrid", "guard", *registry.sections_read())
 controller's own section (:mod:`exo.registry`; left out of a key at its defaults)."""
 
 EVAL_READS = ("human", "robot", "straps", *CONTROLLER_READS, "disturbance", "simulation",
-              "trajectories", "evaluation", "world", "motion.export_model")
+              "trajectories", "evaluation", "world", "motion.export_model", "calibration")
 """What the evaluation reads besides the model (``nmpc.solver``: how, not what)."""
 
 ROUND_READS = (*PLANT_READS, "dataset.trajectories", "dataset.control_steps",
@@ -95,9 +95,14 @@ CROSSCHECK = StageSpec("crosscheck", SIMULATE_READS, ROLLOUT_IGNORES, upstream=(
 HIL = StageSpec("hil", SIMULATE_READS, ROLLOUT_IGNORES, upstream=("train",), command="hil",
                 example="exo hil --config configs/smoke.yaml --fault burst@300:50")
 
+CALIBRATE = StageSpec("calibrate", (*PLANT_READS, "simulate", "calibration"), ROLLOUT_IGNORES,
+                      command="calibrate",
+                      example="exo calibrate --config configs/realistic.yaml --mass 80 --height 1.9")
+
 STAGES: dict[str, StageSpec] = {s.name: s for s in (GEN_DATA, TRAIN, DAGGER_ROUND, DAGGER,
                                                     EVALUATE, REPORT, SIMULATE, EXPORT,
-                                                    CERTIFY, MOTION, CROSSCHECK, HIL)}
+                                                    CERTIFY, MOTION, CROSSCHECK, HIL,
+                                                    CALIBRATE)}
 """Every cached stage by its artifact folder's name: the stage graph (``upstream``), how
 the store finds what a config reaches (``reach``), the command that builds each."""
 

@@ -28,6 +28,7 @@ import numpy as np
 from exo.config import ExoConfig
 from exo.dataset import check_dataset, dataset_hash, iter_arrays, load_arrays, read_runs
 from exo.errors import ExoError
+from exo.fused_train import FusedMlp
 from exo.names import INPUT_SETS
 from exo.network import (
     OUTPUT_FIELDS,
@@ -298,8 +299,6 @@ def full_batch(model, d, dev: str):
     if dev != "cpu":
         raise ExoError(f"dnn.kernel: fused runs on the CPU, not on {dev!r} (use --device cpu "
                        f"or dnn.kernel: torch)")
-    from exo.fused_train import FusedMlp  # compiles its kernel on first use
-
     return FusedMlp(model, d.threads or os.cpu_count() or 1).mse
 
 

@@ -74,6 +74,9 @@ def simulate(
         metavar="FILE[:CYCLE]", help=("A recorded squat (.mot, .sto, .csv; a cycle of `exo motion "
                                       "show`) instead of --trajectory; its duration replaces "
                                       "--cycle-time and --cycles."))] = None,
+    person: Annotated[Path | None, typer.Option(
+        metavar="FILE", help=("A person file of `exo calibrate`: T_intd from the calibrated "
+                              "person (a world only)."))] = None,
     mot: Annotated[Path | None, typer.Option(
         metavar="FILE", help="Also write the run as an OpenSim .mot here.")] = None,
     animate: Annotated[Path | None, typer.Option(
@@ -98,6 +101,8 @@ def simulate(
             overrides.append(f"simulate.{key}={json.dumps(val)}")
     if offset is not None:
         overrides.append(f"simulate.initial_offset_deg=[{offset}]")
+    if person is not None:
+        overrides.append(f"simulate.person={json.dumps(str(person.resolve()))}")
     if control_step is not None:
         overrides.append(f"simulate.control_step={control_step}")
     if reference is not None and (trajectory, cycle_time, cycles) != (None, None, None):
@@ -576,7 +581,48 @@ def crosscheck(
         raise typer.Exit(1)
 
 
+@user_errors
+def calibrate(
+    config: ConfigOpt = Path("configs/realistic.yaml"),
+    mass: Annotated[float | None, typer.Option(
+        metavar="KG", help=f"Body mass, kg (default: {default_of('simulate.body.mass')}).")] = None,
+    height: Annotated[float | None, typer.Option(
+        metavar="M", help=f"Body height, m (default: {default_of('simulate.body.height')}).")] = None,
+    poses: Annotated[int | None, typer.Option(
+        metavar="N", help=f"Static poses (default: {default_of('calibration.poses')}).")] = None,
+    cycle_time: Annotated[float | None, typer.Option(metavar="S", help="Squat cycle time, s.")] = None,
+    cycles: Annotated[int | None, typer.Option(metavar="N", help="Squat cycles.")] = None,
+    trajectory: Annotated[int | None, typer.Option(
+        metavar="ID", help="Trajectory id: the squat whose postures the poses come from.")] = None,
+    control_step: Annotated[float | None, typer.Option(metavar="S", help="Control step, s.")] = None,
+    disturbance: Annotated[bool | None, typer.Option(
+        "--disturbance/--no-disturbance", metavar="", help="As exo simulate's.")] = None,
+    world_tag: Annotated[str | None, typer.Option(
+        metavar="TAG", help="With a world: which draw of it (as exo simulate's).")] = None,
+    force: ForceOpt = False,
+    set_: SetOpt = None,
+) -> None:
+    """Identify the wearer's gravity from static poses with the person relaxed: base
+    parameters, sensor bias and cuff gains, passive and strap stiffness; writes person.json
+    for `exo simulate --person` with the same case options (in a world, the same draw:
+    the same session) (docs/calibration.md)."""
+    overrides = list(set_ or [])
+    for key, val in (("simulate.body.mass", mass), ("simulate.body.height", height),
+                     ("calibration.poses", poses), ("simulate.trajectory", trajectory),
+                     ("simulate.cycle_time", cycle_time), ("simulate.n_cycles", cycles),
+                     ("simulate.control_step", control_step),
+                     ("simulate.disturbance", disturbance), ("simulate.world_tag", world_tag)):
+        if val is not None:
+            overrides.append(f"{key}={json.dumps(val)}")
+    cfg = load(config, overrides)
+    from stages import calibrate as stage
+
+    with console.status("calibrating..."):
+        folder, m, person = stage.run(cfg, force=force)
+    render.print_outcome(folder, m, lambda: render.print_calibration(person), files="person.json")
+
+
 COMMANDS = {"gen-data": gen_data, "train": train, "dagger": dagger, "evaluate": evaluate,
             "certify": certify, "report": report, "export": export, "simulate": simulate, "bench": bench,
-            "crosscheck": crosscheck, **SERVE_COMMANDS}
+            "crosscheck": crosscheck, "calibrate": calibrate, **SERVE_COMMANDS}
 """Every command by its name on the command line, in the order ``exo -h`` lists them."""

@@ -434,3 +434,32 @@ def print_crosscheck(f: dict) -> None:
                           "floor[/yellow]")
     ok = f["within_tolerance"]
     console.print(f"within tolerance: {'yes' if ok else '[red]NO[/red]'}")
+
+
+def print_calibration(p: dict) -> None:
+    """``exo calibrate``'s table: the base parameters, table / identified / true."""
+    t = Table(title=f"person {p['body']['mass']:g} kg / {p['body']['height']:g} m: gravity's "
+                    "base parameters, kg·m")
+    for col in ("parameter", "table", "identified ± SE", "true (simulated)", "error %"):
+        t.add_column(col, justify="right" if col != "parameter" else "left")
+    truth = p["truth"]
+    for i, name in enumerate(p["base_names"]):
+        t.add_row(name, f"{p['table_base_params'][i]:.3f}",
+                  f"{p['base_params'][i]:.3f} ± {p['base_se'][i]:.3f}",
+                  f"{truth['base_params'][i]:.3f}", f"{truth['error_pct'][i]:+.2f}")
+    console.print(t)
+
+    def trio(v, fmt=".2f") -> str:
+        return " / ".join(format(x, fmt) for x in v)
+
+    console.print(f"sensor bias {trio(p['sensor_bias'])} N·m, cuff gains (ankle = 1) "
+                  f"{trio(p['sensor_gain'], '.3f')}, strap stiffness {trio(p['strap_stiffness'], '.0f')} "
+                  f"N·m/rad (nominal {trio(p['strap_stiffness_nominal'], '.0f')})")
+    if p["passive_stiffness"] is not None:
+        console.print(f"passive stiffness {trio(p['passive_stiffness'], '.1f')} N·m/rad; residual σ "
+                      f"{trio(p['residual_sigma'])} N·m (ankle / knee / hip)")
+    console.print(f"{len(p['poses_deg'])} poses (condition number {p['condition_number']:.0f}), "
+                  f"{len(p['dropped'])} dropped; manoeuvre {p['manoeuvre_s']:.0f} s, fit "
+                  f"{p['compute_s']:.2f} s")
+    for d in p["dropped"]:
+        console.print(f"  dropped pose {d['pose']}: {d['reason']}")

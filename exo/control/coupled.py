@@ -441,7 +441,8 @@ class CoupledController:
         rj, step, self._qp = _calls(self.M, self.P, self.d, sec.substeps)
         self._rj, self._step = rj, step
         a = rj.arg
-        a["pr"][:], a["ph"][:], a["strap"][:] = case.robot.vector(), case.human.vector(), case.strap
+        a["pr"][:], a["ph"][:] = case.robot.vector(), case.model_human.vector()
+        a["strap"][:] = case.strap
         a["lag"][:], a["h"][:] = lag, h
         a["wf"][:], a["rm"][:] = sec.force_weight, np.sqrt(sec.move_weight)
         s = step.arg
