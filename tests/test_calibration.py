@@ -167,3 +167,17 @@ def test_calibrate_and_simulate_with_the_person_through_the_cli(root, tmp_path):
     r = run_exo("simulate", *case, "--controller", "ff", "--person", str(bad), root=root)
     assert r.returncode == 2 and "error: --person:" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_the_population_key_holds_the_calibration_only_when_it_calibrates():
+    """A population that calibrates its people is keyed by how (the calibration section);
+    one that does not is the same artifact whatever that section says."""
+    from exo.stage_graph import EVALUATE
+
+    def key(*extra):
+        return EVALUATE.key(load_config(PAPER, list(extra)))
+
+    assert key() == key("calibration.tone=1")
+    on = "evaluation.population.calibrate=true"
+    assert key(on) != key()
+    assert key(on) != key(on, "calibration.tone=1")

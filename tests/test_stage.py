@@ -50,6 +50,9 @@ def test_every_registered_stage_reads_fields_the_config_has(spec, smoke_cfg):
     # a registered controller's own section, at its defaults, is left out (exo.registry)
     heads -= {n for n, m in registry.sections().items()
               if tree.get(n) == m().model_dump(mode="json")}
+    # the calibration section is read by the population only when it calibrates its people
+    if "evaluation" in spec.reads and not _get(tree, "evaluation.population.calibrate", False):
+        heads.discard("calibration")
     if "simulation" in spec.reads:  # the whole section: how the plant and the NMPC compute (NUMERICS)
         heads.add("numerics")
     assert set(part) == heads
