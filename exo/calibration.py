@@ -155,7 +155,8 @@ def design(cands: np.ndarray, n: int, fit_passive: bool, path: np.ndarray) -> np
     goes, not the parameters alone)."""
     if len(cands) < n:
         raise ExoError(f"calibration.poses: {n} poses asked for, the squat offers "
-                       f"{len(cands)} inside the joint limits")
+                       f"{len(cands)} inside the joint limits that a relaxed person can be "
+                       f"held in (calibration.max_deflection)")
     n_par = 9 if fit_passive else 6
     scale = np.sqrt(np.mean([np.sum(regressor(th) ** 2, axis=1) for th in path], axis=0))
     W = np.zeros((n_par, n_par))  # Σ over the path of gᵀg, g = ∂(T_intd / scale)/∂x
