@@ -27,8 +27,8 @@ MEANING = {"theta_r": "robot joint angle", "dtheta_r": "robot joint velocity",
            "T_R_prev": "previously applied robot torque", "mass": "the subject's body mass",
            "height": "the subject's height", "control_step": "the control step"}
 CTYPE = {"float32": "float", "float64": "double"}
-MATHS = {"float": {"EXO_EXP": "expf", "EXO_FABS": "fabsf"},
-         "double": {"EXO_EXP": "exp", "EXO_FABS": "fabs"}}
+MATHS = {"float": {"EXO_EXP": "expf", "EXO_FABS": "fabsf", "EXO_TANH": "exo_tanh_rational"},
+         "double": {"EXO_EXP": "exp", "EXO_FABS": "fabs", "EXO_TANH": "exo_tanh_exp"}}
 """The maths policy.c's shared part calls, in each exported precision (<math.h>, C99)."""
 
 

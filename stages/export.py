@@ -44,8 +44,10 @@ FORMATS = ("c", "onnx", "all")
 
 def export_key(cfg: ExoConfig, model_hash: str, precision: str, fmt: str) -> str:
     """The model, the PI law's gains and lever arms, the precision and the format."""
+    # float32's tanh became a rational function (its text changed; float64's did not)
     return EXPORT.key(cfg, model=model_hash, lever_arm=list(cfg.straps.lever_arm),
-                      precision=precision, format=fmt)
+                      precision=precision, format=fmt,
+                      tanh="rational" if precision == "float32" else None)
 
 
 def unseen_results(cfg: ExoConfig, model: Path, root: Path | None = None) -> Path:

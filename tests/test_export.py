@@ -165,3 +165,35 @@ def test_onnx_graphs_run_in_onnxruntime_like_torch(pipeline, tmp_path, precision
     for name in ("nmpc-dnn", "hybrid"):
         r = m["verify"]["onnx"][name]
         assert r["max_abs_diff_vs_torch_Nm"] <= tol and r["max_abs_diff_vs_evaluated_Nm"] <= tol, r
+
+
+@needs_cc
+def test_the_float32_exports_tanh_against_the_float64_one(tmp_path):
+    """The float32 export's tanh (a rational function, no exp) built as the export builds
+    it (gcc -O2, float), against numpy's float64 tanh on 400,001 points of [-12, 12] and on
+    tiny arguments: relative error ≤ 4e-7 (the fit's 1.25e-7 plus a few float32 roundings,
+    eps 1.19e-7; measured 3.1e-7), exactly ±1 past ±9, NaN to -1 like the exp form."""
+    from exo.policy import shared_c_source
+
+    src = tmp_path / "t.c"
+    src.write_text("#include <math.h>\ntypedef float exo_real;\n#define EXO_SHARED static\n"
+                   "#define EXO_EXP expf\n#define EXO_FABS fabsf\n"
+                   "#define EXO_TANH exo_tanh_rational\n#include \"exo_dims.h\"\n"
+                   + shared_c_source()
+                   + "void tanh_all(const float *x, float *y, int n) {\n"
+                     "    for (int i = 0; i < n; ++i) y[i] = exo_tanh_rational(x[i]);\n}\n")
+    from exo.layout import HYBRID_OUT, OBS, PI_PAR, c_header
+
+    (tmp_path / "exo_dims.h").write_text(c_header(OBS, PI_PAR, HYBRID_OUT))
+    lib = tmp_path / "t.so"
+    subprocess.run([find_compiler(), "-std=c99", "-O2", "-fPIC", "-shared", "-Wall", "-Werror",
+                    "-Wno-unused-function", "-o", str(lib), str(src), "-lm"], check=True)
+    fn = ctypes.CDLL(str(lib)).tanh_all
+    x = np.concatenate([np.linspace(-12, 12, 400_001), np.geomspace(1e-30, 1e-2, 500),
+                        [np.nan, 9.0, 50.0, -50.0]]).astype(np.float32)
+    y = np.empty_like(x)
+    fn(x.ctypes.data_as(ctypes.c_void_p), y.ctypes.data_as(ctypes.c_void_p), ctypes.c_int(len(x)))
+    exact = np.tanh(x[:-4].astype(np.float64))
+    rel = np.abs(y[:-4] - exact) / np.maximum(np.abs(exact), 1e-300)
+    assert rel.max() <= 4e-7, rel.max()
+    assert y[-4] == -1.0 and abs(y[-3] - np.tanh(9.0)) < 1e-7 and y[-2] == 1.0 and y[-1] == -1.0

@@ -7,8 +7,8 @@
  * Eq. 10 are written once (the export chains its layers in straight-line calls, which the
  * compiler specialises to each layer's sizes).  That part is written in exo_real (double
  * here, the export's precision there), with integer literals (exact in either type), the
- * maths through EXO_EXP and EXO_FABS, and its entry point declared EXO_SHARED (exported
- * from this library, static in the export).
+ * maths through EXO_EXP, EXO_FABS and EXO_TANH, and its entry point declared EXO_SHARED
+ * (exported from this library, static in the export).
  */
 #include <math.h>
 #include "exo_dims.h" /* EXO_OBS_*, EXO_PAR_*, EXO_HYB_*: offsets from exo/layout.py */
@@ -17,14 +17,47 @@ typedef double exo_real;
 #define EXO_SHARED
 #define EXO_EXP exp
 #define EXO_FABS fabs
+#define EXO_TANH exo_tanh_exp
 
 /* exo:shared begin */
+/*
+ * tanh(v) = (e^2v − 1) / (e^2v + 1), cheaper than libm's tanh; |v| ≤ 20 loses nothing
+ * since tanh(20) = 1 in double precision, and keeps e^2v finite.  The clamp is
+ * fmin(fmax(v, -20), 20) (NaN to -20 included) without the libm calls.  This library's
+ * tanh and the float64 export's (EXO_TANH).
+ */
+static inline exo_real exo_tanh_exp(exo_real v) {
+    if (!(v >= -20)) v = -20;
+    if (v > 20) v = 20;
+    exo_real e = EXO_EXP(2 * v);
+    return (e - 1) / (e + 1);
+}
+
+/*
+ * The float32 export's tanh (EXO_TANH there): v P(v²) / Q(v²), degrees 4 and 4 in v²,
+ * fitted for relative error on [0, 9] (1.25e-7 in exact arithmetic; every coefficient
+ * positive, so Q has no pole), clamped to ±1, which it is beyond ±9 (tanh 9 = 1 − 3e-8).  No exp: the hidden
+ * layers' 150 calls were two thirds of a float32 step.  Measured against the float64
+ * tanh when evaluated in float: tests/test_export.py.
+ */
+static inline float exo_tanh_rational(float v) {
+    if (!(v >= -9.0f)) v = -9.0f; /* NaN to -1, as the exp form's clamp does */
+    if (v > 9.0f) v = 9.0f;
+    const float x2 = v * v;
+    const float p = 0.99999999826644640f + x2 * (0.13417187187060153f + x2 * (3.5383870750556193e-3f
+                    + x2 * (2.130695341509732e-5f + x2 * 1.430894105980407e-8f)));
+    const float q = 1.0f + x2 * (0.4675051591408669f + x2 * (2.6040197185070803e-2f
+                    + x2 * (3.355355938601749e-4f + x2 * 8.16984978817964e-7f)));
+    const float t = v * p / q;
+    return t > 1.0f ? 1.0f : (t < -1.0f ? -1.0f : t); /* never past ±1 */
+}
+
 /*
  * One layer of the network: out = W in + b (W row-major, n_out x n_in), then tanh when
  * hidden.  Input/output scalers are folded into the first and last layers by the caller.
  * Weights stay in arrays (generated straight-line code with every weight as a literal was
- * slower); measured here, 12-50-50-50-3 takes about 3 µs, two thirds of it in the 150
- * exp calls.
+ * slower); measured here, 12-50-50-50-3 takes about 3 µs in double, two thirds of it in
+ * the 150 exp calls (the float32 export's tanh has none: exo_tanh_rational).
  */
 static inline void exo_dense(int n_in, int n_out, const exo_real *W, const exo_real *b,
                              const exo_real *in, exo_real *out, int hidden) {
@@ -42,18 +75,8 @@ static inline void exo_dense(int n_in, int n_out, const exo_real *W, const exo_r
         for (; j < n_in; ++j) a0 += row[j] * in[j];
         out[i] = b[i] + ((a0 + a1) + (a2 + a3));
     }
-    if (hidden) {
-        /* tanh(v) = (e^2v − 1) / (e^2v + 1), cheaper than libm's tanh; |v| ≤ 20 loses
-         * nothing since tanh(20) = 1 in double precision, and keeps e^2v finite.  The
-         * clamp is fmin(fmax(v, -20), 20) (NaN to -20 included) without the libm calls. */
-        for (int i = 0; i < n_out; ++i) {
-            exo_real v = out[i];
-            if (!(v >= -20)) v = -20;
-            if (v > 20) v = 20;
-            exo_real e = EXO_EXP(2 * v);
-            out[i] = (e - 1) / (e + 1);
-        }
-    }
+    if (hidden)
+        for (int i = 0; i < n_out; ++i) out[i] = EXO_TANH(out[i]);
 }
 
 /* The move bound |T - prev| <= rate (INFINITY: none); prev becomes the result. */
