@@ -104,21 +104,29 @@ def candidate_poses(trajectory, lower: np.ndarray, upper: np.ndarray,
     return poses[keep]
 
 
-def design_matrix(theta_h: np.ndarray, fit_passive: bool) -> np.ndarray:
-    """The stacked regressor at the person's angles ``theta_h`` (N × 3), for the pose
-    design: rows (pose, joint), columns the base parameters, the sensor's bias (3) and,
-    with ``fit_passive``, the stiffness (3).  The cuff torque is
-    ``T_int = −G(θ_h) + b − k (θ_h − standing)``."""
+def design_matrix(theta_h: np.ndarray, fit_passive: bool, gain: np.ndarray | None = None
+                  ) -> np.ndarray:
+    """The model's linear part at the person's angles ``theta_h`` (N × 3): rows (pose,
+    joint), columns the base parameters, the sensor's bias (3) and, with ``fit_passive``,
+    the stiffness (3).  The cuff torque is ``T_int = s ∘ (−G(θ_h) − k (θ_h − standing)) + b``
+    with the cuffs' gains ``s`` (none: 1, as for the pose design)."""
+    s = np.ones(3) if gain is None else np.asarray(gain, float)
     n = len(theta_h)
-    cols = 9 if fit_passive else 6
-    A = np.zeros((3 * n, cols))
+    A = np.zeros((3 * n, 9 if fit_passive else 6))
     for k, th in enumerate(theta_h):
         rows = slice(3 * k, 3 * k + 3)
-        A[rows, 0:3] = -regressor(th)
+        A[rows, 0:3] = -s[:, None] * regressor(th)
         A[rows, 3:6] = np.eye(3)
         if fit_passive:
-            A[rows, 6:9] = -np.diag(th - STANDING)
+            A[rows, 6:9] = -np.diag(s * (th - STANDING))
     return A
+
+
+def _nonlinear(nl: np.ndarray, theta_s: np.ndarray, tint: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """The person's angles and the cuffs' gains at ``nl = (c, s_knee, s_hip)``: the encoder
+    plus the straps' deflection under compliance c; the ankle's gain 1."""
+    return theta_s + nl[0:3] * tint, np.array([1.0, nl[3], nl[4]])
 
 
 def predicted(x: np.ndarray, theta_s: np.ndarray, tint: np.ndarray, fit_passive: bool
@@ -128,15 +136,8 @@ def predicted(x: np.ndarray, theta_s: np.ndarray, tint: np.ndarray, fit_passive:
     c), the knee's and hip's readings in units of the ankle's (gains ``s``: a cuff's lever
     arm is known to a few per cent, and one sensor's gain cannot be told from the person's
     mass, so the ankle's sets the scale)."""
-    p, b = x[0:3], x[3:6]
-    k = x[6:9] if fit_passive else np.zeros(3)
-    c = x[-5:-2]
-    gain = np.array([1.0, x[-2], x[-1]])
-    out = np.empty_like(tint)
-    for i, (th, t) in enumerate(zip(theta_s, tint, strict=True)):
-        th_h = th + c * t
-        out[i] = gain * (-gravity(th_h, p) - k * (th_h - STANDING)) + b
-    return out
+    th_h, gain = _nonlinear(x[-5:], theta_s, tint)
+    return (design_matrix(th_h, fit_passive, gain) @ x[:-5]).reshape(-1, 3)
 
 
 def condition(A: np.ndarray) -> float:
@@ -231,22 +232,12 @@ def _linear_part(nl: np.ndarray, th, t, sigma, fit_passive, prior) -> tuple[np.n
     """With the compliance and the gains ``nl = (c, s_knee, s_hip)`` fixed, the model is
     linear in ``(p, b[, k])``: their weighted least squares (the prior's rows included)
     and its residual."""
-    c, gain = nl[0:3], np.array([1.0, nl[3], nl[4]])
-    n_lin = 9 if fit_passive else 6
-    rows, rhs = [], []
-    for th_i, t_i in zip(th, t, strict=True):
-        th_h = th_i + c * t_i
-        A = np.zeros((3, n_lin))
-        A[:, 0:3] = -gain[:, None] * regressor(th_h)
-        A[:, 3:6] = np.eye(3)
-        if fit_passive:
-            A[:, 6:9] = -np.diag(gain * (th_h - STANDING))
-        rows.append(A / sigma[:, None])
-        rhs.append(t_i / sigma)
-    A, y = np.concatenate(rows), np.concatenate(rhs)
+    th_h, gain = _nonlinear(nl, th, t)
+    w = np.tile(1.0 / sigma, len(th))
+    A, y = design_matrix(th_h, fit_passive, gain) * w[:, None], t.ravel() * w
     if prior is not None and fit_passive:
         mean, sd = prior
-        P = np.zeros((3, n_lin))
+        P = np.zeros((3, A.shape[1]))
         P[:, 6:9] = np.diag(1.0 / sd)
         A, y = np.vstack([A, P]), np.concatenate([y, mean / sd])
     x, *_ = np.linalg.lstsq(A, y, rcond=None)
