@@ -101,10 +101,9 @@ def stage_config(cfg: ExoConfig, reads: tuple[str, ...],
     if _motion_files(out):  # those the stage reads, after what it ignores
         out["motion"] = full["motion"]
         _by_content(out)
-    if "calibration" in out and not _get(full, "evaluation.population.calibrate", False) \
-            and not _get(out, "simulate.person") and "calibration" not in own_ignores \
-            and not _calibrates(reads):
-        del out["calibration"]  # read only where a population run calibrates its person
+    if ("calibration" in out and "evaluation" in reads
+            and not _get(full, "evaluation.population.calibrate", False)):
+        del out["calibration"]  # the population reads it only when it calibrates its people
     sim = out.get("simulate")
     if isinstance(sim, dict) and isinstance(sim.get("person"), str) and Path(sim["person"]).is_file():
         sim["person"] = f"sha256:{file_sha256(sim['person'])}"  # a person file by its content
@@ -166,11 +165,6 @@ def _by_content(part: dict[str, Any]) -> None:
     for section in ("evaluation", "dataset"):
         for e in (part.get(section) or {}).get("recorded") or []:
             e["file"] = f"sha256:{file_sha256(e['file'])}"
-
-
-def _calibrates(reads: tuple[str, ...]) -> bool:
-    """Whether the stage is the calibration itself (its key always holds its section)."""
-    return "calibration" in reads and "evaluation" not in reads
 
 
 def _get(d: dict, path: str, default: Any = None) -> Any:
