@@ -16,6 +16,7 @@ from __future__ import annotations
 import ctypes
 import time
 from concurrent.futures import ThreadPoolExecutor
+from functools import cache
 from ctypes import POINTER, c_double, c_float, c_int, c_long
 from itertools import pairwise
 
@@ -30,7 +31,9 @@ PART = 4608
 """Rows of one call: the unit the gradient is summed in (48 blocks)."""
 
 
+@cache
 def library() -> ctypes.CDLL:
+    """The kernel's library, built (or found in the cache) and checked once per process."""
     lib = load_library([], "train-kernels", (SOURCE,), fast=True)
     f = lib.exo_mlp_grad
     f.argtypes = [c_int, POINTER(c_int), POINTER(c_float), POINTER(c_float), POINTER(c_float),
