@@ -16,8 +16,8 @@ from __future__ import annotations
 import ctypes
 import time
 from concurrent.futures import ThreadPoolExecutor
-from functools import cache
 from ctypes import POINTER, c_double, c_float, c_int, c_long
+from functools import cache
 from itertools import pairwise
 
 import numpy as np
