@@ -320,7 +320,7 @@ class PiOnBase:
             return None
         c = b.new("pi")
         if self.base is not None:
-            base = b.node(self.base) if isinstance(self.base, NmpcController) else None
+            base = b.node(self.base) if getattr(self.base, "learns_applied", False) else None
             if base is None:
                 return None
             c.base = b.link(base)

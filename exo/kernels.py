@@ -34,6 +34,7 @@ from exo.dynamics import (
     build_world_step,
 )
 from exo.layout import (
+    CPL_OUT,
     HYBRID_OUT,
     LINE_SEARCH,
     NMPC_OBSERVER,
@@ -47,7 +48,7 @@ from exo.layout import (
 )
 from exo.nmpc_problem import build_nmpc_observer, build_nmpc_residual, build_nmpc_target
 
-LOOP_SOURCES = (CSRC / "boxqp.h", CSRC / "gnsqp.c", CSRC / "policy.c", CSRC / "loop.c")
+LOOP_SOURCES = (CSRC / "boxqp.h", CSRC / "gn.h", CSRC / "gnsqp.c", CSRC / "policy.c", CSRC / "loop.c")
 
 
 class _Call:
@@ -142,12 +143,18 @@ def _io_indices(tag: str, f: ca.Function) -> list[str]:
     return out + [f"#define EXO_{tag}_{n.upper()} {i}" for i, n in enumerate(f.name_out())]
 
 
+def work_defines(tag: str, f: ca.Function) -> list[str]:
+    """``#define``s of a generated function's argument, result and work sizes (``TAG_SZ_ARG``,
+    ``_RES``, ``_IW``, ``_W``), for C that calls it with arrays of its own."""
+    return [f"#define {tag}_SZ_ARG {f.sz_arg()}", f"#define {tag}_SZ_RES {f.sz_res()}",
+            f"#define {tag}_SZ_IW {f.sz_iw()}", f"#define {tag}_SZ_W {f.sz_w()}"]
+
+
 def _nmpc_dims(funcs: list[ca.Function], P: int, M: int) -> str:
     rj, tg, ob = funcs[3], funcs[4], funcs[5]
     dims = [f"#define EXO_NZ {3 * M}", f"#define EXO_NR {6 * P + 3 * M}"]
     for tag, f in (("RJ", rj), ("TG", tg), ("OB", ob)):
-        dims += [f"#define EXO_{tag}_SZ_ARG {f.sz_arg()}", f"#define EXO_{tag}_SZ_RES {f.sz_res()}",
-                 f"#define EXO_{tag}_SZ_IW {f.sz_iw()}", f"#define EXO_{tag}_SZ_W {f.sz_w()}"]
+        dims += work_defines(f"EXO_{tag}", f)
     plant, world = funcs[0], funcs[6]
     # the loop (csrc/loop.c) drives plant_step and world_step through the same indices:
     # their leading inputs (xh, xr, tfelt, t0, h, ref, u) and the plant's outputs
@@ -156,7 +163,8 @@ def _nmpc_dims(funcs: list[ca.Function], P: int, M: int) -> str:
         raise RuntimeError("plant_step and world_step no longer share their leading inputs")
     dims += _io_indices("PS", world) + _io_indices("WS", funcs[7])
     return ("\n".join(dims) + "\n" + c_header(NMPC_STAT, NMPC_STEP, NMPC_OUT, NMPC_OBSERVER,
-                                                 OBS, PI_PAR, HYBRID_OUT, constants=LINE_SEARCH)
+                                                 OBS, PI_PAR, HYBRID_OUT, CPL_OUT,
+                                                 constants=LINE_SEARCH)
             + c_structs())
 
 

@@ -95,6 +95,38 @@ whether this solve follows the last one (0: only record the state)."""
 NMPC_OUT = Layout("out", (("u0", 3), ("iterations", 1), ("cost", 1), ("status", 1)))
 """The solve's result: the first input T_R(k), iterations, final cost, status."""
 
+def coupled_layout(moves: int, delay: int) -> Layout:
+    """The coupled NMPC's one buffer (``csrc/coupled.c``, exo/control/coupled.py): its
+    constants, then its state (both engines step it through the same C call), then the
+    observation in and the solve's result out.  ``moves`` and ``delay`` size the moves
+    and the delay line."""
+    return Layout("cpl", (
+        # constants: the step, the move bound and the SQP's stop; which observer
+        ("h", 1), ("du_max", 1), ("tol", 1), ("max_iter", 1), ("joint", 1), ("est", 1),
+        # the disturbance estimate without the joint filter (exo/observer.py's)
+        ("gain", 1), ("wout", 6), ("jmask", 3), ("limit", 1),
+        # the prediction's constants: robot, nominal person, straps, lag, weights
+        ("pr", 12), ("ph", 12), ("strap", 6), ("lag", 6), ("wf", 3), ("rm", 1),
+        # the actuator model (exo.world.ActuatorModel): on, limit on, e, β, limit
+        ("am", 1), ("am_has_limit", 1), ("am_e", 3), ("am_beta", 3), ("am_limit", 3),
+        # the joint filter's process and measurement noise, the person's step; the
+        # person's steady-state filters (F, output row, gain per joint)
+        ("Q", 18 * 18), ("R", 6), ("Fh", 9 * 9), ("hF", 27), ("hH", 9), ("hL", 9),
+        # state: the last step's time, the last state and person, the joint filter, the
+        # person's filter, the disturbance estimate, the delay line, the moves
+        ("has_t", 1), ("t_last", 1), ("has_prev", 1), ("prev_x", 6), ("prev_hum", 9),
+        ("jstarted", 1), ("s", 18), ("P", 18 * 18), ("hstarted", 1), ("hs", 9),
+        ("dhat", 3), ("line", 3 * (delay + 1)), ("applied", 3), ("z", 3 * moves),
+        # the last solve's problem: start, person, pending means, lagged torque, last T_R
+        ("x0", 6), ("hum", 9), ("pre", 3 * max(delay, 1)), ("ta", 3), ("uprev", 3)))
+
+
+CPL_OUT = Layout("cout", (("u", 3), ("iterations", 1), ("cost", 1), ("status", 1),
+                          ("solve_time", 1)))
+"""The coupled NMPC's step's result: T_R(k), the SQP's iterations, final cost and status,
+the solve's time in seconds."""
+
+
 PI_PAR = Layout("par", (
     ("kp", 1), ("ki", 1), ("integral_limit", 1), ("output_limit", 1), ("anti_windup", 1),
     ("lever", 3), ("rate_limit", 1)))
@@ -167,7 +199,7 @@ FN = CStruct("exo_fn", (
     "One generated function with its argument and result pointers (set up by Python:\n"
     "exo.kernels.CompiledCall), so the loop writes its inputs in place.")
 
-CTL_KINDS = ("nmpc", "pi", "dnn", "hybrid", "guard", "labels")
+CTL_KINDS = ("nmpc", "pi", "dnn", "hybrid", "guard", "labels", "coupled")
 """The node kinds of the controller tree (``EXO_CTL_<KIND>`` in C, the index here)."""
 
 CTL = CStruct("exo_ctl", (
@@ -197,12 +229,15 @@ CTL = CStruct("exo_ctl", (
     ("int", "firing", 0),
     # the labeller
     ("exo_ctl *", "expert", 0), ("double *", "labels", 0),  # n x 3
+    # the coupled NMPC: its step (csrc/coupled.c's exo_coupled_step, in its own library)
+    # and its buffer (exo.layout.coupled_layout)
+    ("void *", "cstep", 0), ("double *", "cbuf", 0), ("double", "h", 0),  # nout: CPL_OUT
     # the last step's diagnostics
     ("int", "solved", 0), ("int", "status", 0), ("int", "iterations", 0),
     ("double", "solve_time", 0), ("int", "has_parts", 0),
     ("double", "parts", 9)),  # O, P, I
     "A node of the controller tree: the NMPC, the PI, the network, the hybrid, the guard,\n"
-    "the labeller (kind EXO_CTL_*); each kind uses its own fields.")
+    "the labeller, the coupled NMPC (kind EXO_CTL_*); each kind uses its own fields.")
 
 REC_SERIES = ("theta_h", "dtheta_h", "theta_r", "dtheta_r", "T_int", "T_intd", "F_int", "F_intd",
               "T_R", "T_H", "d", "theta_ref", "O", "P", "I", "theta_r_s", "dtheta_r_s", "T_int_s",

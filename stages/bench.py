@@ -427,10 +427,12 @@ def motion_bench(cfg: ExoConfig, repeats: int = 5, file: Path | None = None) -> 
 
 
 SPEED_GOALS = {"nmpc_step_us": 30.0, "pi_over_nmpc_us": 2.0, "pi_alone_us": 2.0,
-               "dnn_over_hybrid": 0.05, "gen_data_samples_per_s_per_worker": 20_000.0}
+               "dnn_over_hybrid": 0.05, "gen_data_samples_per_s_per_worker": 20_000.0,
+               "coupled_step_us": 100.0}
 """The speed goals the figures are held to (docs/loop.md): the NMPC's closed-loop step,
 what NMPC + PI may cost beyond the NMPC, the PI alone, gen-data per worker (40,000
-samples/s on two cores); and NMPC-DNN no dearer than the hybrid (within 5 %)."""
+samples/s on two cores); NMPC-DNN no dearer than the hybrid (within 5 %); the coupled
+NMPC's step."""
 
 
 def speed_goals(figures: dict) -> list[tuple[str, str, bool]]:
@@ -456,6 +458,9 @@ def speed_goals(figures: dict) -> list[tuple[str, str, bool]]:
              f"{step['nmpc-dnn']:.2f} µs (hybrid {step['hybrid']:.2f})",
              step["nmpc-dnn"] <= step["hybrid"] * (1 + g["dnn_over_hybrid"])),
         ]
+        if "coupled" in step:
+            rows.append((f"Coupled NMPC step ≤ {g['coupled_step_us']:.0f} µs",
+                         f"{step['coupled']:.1f} µs", step["coupled"] <= g["coupled_step_us"]))
     gen = figures.get("gen_data")
     if gen:
         r = gen["all_workers"]

@@ -140,8 +140,52 @@ def test_solve_agrees_with_ipopt(ideal_run, du_max):
     rj.arg["z"][:] = ctl.z
     assert status == 0
     assert np.abs(got[0:3] - ref[0:3]).max() <= 1e-6
+    if du_max == ctl.du_max:  # the C step solved this very problem in the run
+        assert np.abs(ctl.z[0:3] - ref[0:3]).max() <= 1e-6
     if du_max < 1:
         assert np.isclose(np.abs(got).max(), du_max)  # the bound is active there
+
+
+def _engines(cfg, name: str, kernels):
+    """One 0.4 s run of ``name`` (80 kg / 1.90 m, a 1.25 s squat with the disturbance) in
+    three ways: the Python reference step in the Python loop, the C step in the Python
+    loop, the C step in the compiled loop."""
+    import dataclasses
+
+    from exo.controllers import make_controller
+    from exo.simulator import make_case, simulate
+
+    case = make_case(cfg, mass=80.0, height=1.90, cycle_time=1.25, trajectory=25,
+                     control_step=0.002, disturbance=True)
+    case = dataclasses.replace(case, duration=0.4)
+    runs = {}
+    for mode in ("reference", "python", "compiled"):
+        ctl = make_controller(name, cfg, kernels)
+        getattr(ctl, "base", ctl).use_c = mode != "reference"
+        runs[mode] = simulate(case, ctl, kernels,
+                              engine="compiled" if mode == "compiled" else "python")
+        assert runs[mode].outcome == "ok", (mode, runs[mode].reason)
+    return runs
+
+
+@pytest.mark.parametrize("config, name", [("paper.yaml", "coupled"),
+                                          ("realistic.yaml", "coupled"),
+                                          ("realistic.yaml", "coupled+pi")])
+def test_c_step_is_the_python_step(config, name, kernels):
+    """``csrc/coupled.c`` against the Python reference it ports, in the ideal world (the
+    person's filters and the offset-free estimate) and the realistic one (the joint Kalman
+    filter, the delay line and the lag): the same iterations at every step and T_R within
+    1e-8 N·m (the same arithmetic in another order, numpy's sums against C loops, ~1e-16
+    relative, carried through 200 closed-loop steps: measured 5e-11); and the compiled
+    loop, which calls the same C step through its node, bit for bit the Python loop's."""
+    from exo.config import load_config
+
+    runs = _engines(load_config(REPO / "configs" / config), name, kernels)
+    ref, py, co = (runs[m].series for m in ("reference", "python", "compiled"))
+    assert np.array_equal(ref["solver_iterations"], py["solver_iterations"])
+    assert np.abs(ref["T_R"] - py["T_R"]).max() <= 1e-8
+    for key in ("T_R", "T_int", "theta_r", "solver_iterations", "solver_status"):
+        assert np.array_equal(py[key], co[key]), key
 
 
 def test_box_qp_in_python_and_c_agree_with_bvls():
@@ -203,11 +247,11 @@ def test_joint_observer_reads_robot_and_person_through_a_quantised_encoder(paper
 
     def logged(obs, applied=None):
         u = step(obs, applied)
-        seen.append(np.concatenate(ctl._prev))
+        seen.append(ctl.last_estimate())
         return u
 
-    ctl.step = logged
-    res = simulate(case, ctl)
+    ctl.step = logged  # the Python loop calls it (the compiled one calls the C step)
+    res = simulate(case, ctl, engine="python")
     assert res.outcome == "ok" and ctl.joint is not None
     est, s = np.array(seen), res.series
     k = slice(100, len(est))

@@ -92,8 +92,10 @@ class CoupledSection(Strict):
     """Integration steps per control step in the prediction (:func:`imex_step`)."""
     max_iter: Annotated[int, Field(ge=1, le=200)] = 10
     """Gauss–Newton iterations per control step (reaching it is flagged per solve)."""
-    tol: PosFloat = 1e-8
-    """The iteration stops when the largest move changes by less, N·m."""
+    tol: PosFloat = 1e-4
+    """The iteration stops when the largest move changes by less, N·m.  The second
+    Gauss–Newton step is already this small: 1e-8 instead costs a third residual and
+    Jacobian per step and moves T_R by < 1e-8 N·m (docs/controllers.md)."""
 
 
 MAX_STEPS = 200
@@ -408,9 +410,12 @@ class CoupledController:
     """The interaction-aware NMPC behind the controller interface (module doc)."""
 
     name = "coupled"
-    kernels = None  # no loop kernels of its own: it runs in the Python loop
+    kernels = None  # no loop kernels of its own (its library is its own: _calls)
     last_parts = None
     learns_applied = True  # NMPC + PI hands it the torque the robot really got
+    use_c = True
+    """Step by ``csrc/coupled.c`` where it is compiled (False: the Python reference, which
+    the tests compare it with)."""
 
     def __init__(self, section: CoupledSection, du_max: float, observer, world):
         self.section = section
@@ -438,7 +443,7 @@ class CoupledController:
             lag = np.concatenate([e, beta])
             lim = w.actuation.torque_limit
             self.actuator = ActuatorModel(e, beta, d, None if lim is None else np.asarray(lim))
-        rj, step, self._qp = _calls(self.M, self.P, self.d, sec.substeps)
+        rj, step, self._qp, self._cstep = _calls(self.M, self.P, self.d, sec.substeps)
         self._rj, self._step = rj, step
         a = rj.arg
         a["pr"][:], a["ph"][:] = case.robot.vector(), case.model_human.vector()
@@ -472,6 +477,44 @@ class CoupledController:
         self._t_last = None
         self.z = np.zeros(3 * self.M)
         self.last_solve = None
+        self._cbuf = None  # the C step's buffer (None: the step in Python)
+        if self._cstep is not None and self.use_c:
+            self._fill_buffer(case, lag)
+
+    def _fill_buffer(self, case, lag) -> None:
+        """The C step's buffer (:func:`exo.layout.coupled_layout`): every constant this
+        reset set, the state as after it.  Its state lives there from now on."""
+        from exo.layout import CPL_OUT, OBS, coupled_layout
+
+        sec = self.section
+        lay = coupled_layout(self.M, self.d)
+        buf, out = lay.zeros(), CPL_OUT.zeros()
+        v = lay.views(buf)
+        v["h"][:], v["du_max"][:], v["tol"][:] = self.h, self.du_max, sec.tol
+        v["max_iter"][:] = sec.max_iter
+        v["joint"][:], v["est"][:] = self.joint is not None, self.observer_cfg is not None
+        v["limit"][:] = np.inf
+        if self.observer_cfg is not None:
+            v["gain"][:], v["wout"][:], v["jmask"][:] = self._gain, self._wout, self._jmask
+            v["limit"][:] = self._limit
+        v["pr"][:], v["ph"][:] = case.robot.vector(), case.model_human.vector()
+        v["strap"][:], v["lag"][:] = case.strap, lag
+        v["wf"][:], v["rm"][:] = sec.force_weight, np.sqrt(sec.move_weight)
+        am = self.actuator
+        if am is not None:
+            v["am"][:], v["am_e"][:], v["am_beta"][:] = 1.0, am.e, am.beta
+            if am.limit is not None:
+                v["am_has_limit"][:], v["am_limit"][:] = 1.0, np.broadcast_to(am.limit, 3)
+        if self.joint is not None:
+            jo = self.joint
+            v["Q"][:], v["R"][:], v["Fh"][:] = jo.Q.ravel(), np.diag(jo.R), jo.Fh.ravel()
+        for i, (F, Hm, L) in enumerate(self.human.filters):
+            v["hF"][9 * i:9 * i + 9], v["hH"][3 * i:3 * i + 3] = F.ravel(), Hm
+            v["hL"][3 * i:3 * i + 3] = L
+        self._cbuf, self._cout, self._cv = buf, out, v
+        self._out = CPL_OUT.views(out)
+        self._own_obs = np.zeros(OBS.total)
+        self.z = v["z"]  # the moves live in the buffer
 
     def _model(self, applied) -> tuple[np.ndarray, np.ndarray]:
         """The last step predicted by the model (from the state and person recorded then,
@@ -498,6 +541,40 @@ class CoupledController:
         self.dhat = np.clip(self.dhat + self._gain * delta, -self._limit, self._limit)
 
     def step(self, obs, applied: np.ndarray | None = None) -> np.ndarray:
+        if self._cbuf is not None:
+            return self._step_c(obs, applied)
+        return self._step_python(obs, applied)
+
+    def _step_c(self, obs, applied) -> np.ndarray:
+        """The step by ``csrc/coupled.c`` (the one the compiled loop calls)."""
+        from exo.control.base import SolveResult
+
+        vec = self._own_obs
+        vec[:] = obs.vector
+        app = None if applied is None else np.ascontiguousarray(applied, float)
+        self._cstep(self._cbuf, obs.t, vec, app, self._cout)
+        r = self._out
+        u = r["u"].copy()
+        self.last_solve = SolveResult(u=u, status=int(r["status"][0]),
+                                      iterations=int(r["iterations"][0]),
+                                      solve_time=float(r["solve_time"][0]),
+                                      cost=float(r["cost"][0]), z=self.z.copy())
+        return u
+
+    def native_node(self, b):
+        """Its node in the compiled loop: the C step's address and buffer (None: the step
+        runs in Python)."""
+        from exo.compiled_loop import ptr
+
+        if self._cbuf is None:
+            return None
+        c = b.new("coupled")
+        c.cstep, c.cbuf, c.nout, c.h = self._cstep.address, ptr(self._cbuf), ptr(self._cout), self.h
+        return c
+
+    def _step_python(self, obs, applied) -> np.ndarray:
+        """The step in Python: the reference of ``csrc/coupled.c``, and the step where no
+        compiler is there."""
         import time
 
         from exo.control.base import SolveResult
@@ -562,11 +639,24 @@ class CoupledController:
         """``T_int − T_intd`` the last solve predicted at the end of each step after the
         delay (``P − d`` rows; ``z``: other moves), from the residual's rows."""
         rj = self._rj
+        if self._cbuf is not None:  # the last solve's problem, from the C step's buffer
+            v = self._cv
+            for name in ("x0", "hum", "ta", "uprev"):
+                rj.arg[name][:] = v[name]
+            rj.arg["dh"][:] = v["dhat"]
+            rj.arg["pre"][:] = v["pre"]
         rj.arg["z"][:] = self.z if z is None else z
         rj()
         rows = rj.res["r"][:3 * (self.P - self.d)].reshape(-1, 3)
 
         return rows / np.asarray(self.section.force_weight)
+
+    def last_estimate(self) -> np.ndarray:
+        """The robot's state and the person's ``(θ_h, θ̇_h, θ̈_h)`` the last step's
+        prediction started from (15 values)."""
+        if self._cbuf is not None:
+            return np.concatenate([self._cv["x0"], self._cv["hum"]])
+        return np.concatenate(self._prev)
 
     def set_applied(self, u: np.ndarray) -> None:
         """Nothing to do: the next observation carries the command sent."""
@@ -596,19 +686,55 @@ class CBoxQp:
         return p if rc > 0 else None
 
 
+class CStep:
+    """``csrc/coupled.c``'s ``exo_coupled_step`` through one ctypes call, and its address for
+    the compiled loop's node."""
+
+    def __init__(self, lib):
+        import ctypes
+
+        f = lib.exo_coupled_step
+        f.argtypes = [ctypes.c_void_p, ctypes.c_double] + [ctypes.c_void_p] * 3
+        f.restype = ctypes.c_int
+        self._f = f
+        self.address = ctypes.cast(f, ctypes.c_void_p).value
+
+    def __call__(self, buf: np.ndarray, t: float, obs: np.ndarray, applied, out: np.ndarray
+                 ) -> int:
+        return self._f(buf.ctypes.data, t, obs.ctypes.data,
+                       None if applied is None else applied.ctypes.data, out.ctypes.data)
+
+
+def _library_dims(funcs, M: int, P: int, d: int) -> str:
+    """``exo_dims.h`` of the coupled library: its functions' names and sizes, the buffer's
+    layout (:func:`exo.layout.coupled_layout`), the result's, the observation's."""
+    from exo.kernels import work_defines
+    from exo.layout import CPL_OUT, LINE_SEARCH, OBS, c_header, coupled_layout
+
+    rj, model = funcs
+    lines = [f"#define CPL_RJ {rj.name()}", f"#define CPL_MODEL {model.name()}",
+             f"#define CPL_NZ {3 * M}", f"#define CPL_NR {3 * (P - d) + 3 * M}",
+             f"#define CPL_D {d}", *work_defines("CPL_RJ", rj), *work_defines("CPL_MD", model)]
+    return "\n".join(lines) + "\n" + c_header(coupled_layout(M, d), CPL_OUT, OBS,
+                                               constants=LINE_SEARCH)
+
+
 @cache
 def _calls(M: int, P: int, d: int, substeps: int):
-    """The compiled calls of :func:`build_coupled_functions` and the C box QP, or without
-    a compiler the interpreted ones and :func:`exo.nmpc.box_qp`."""
+    """The compiled calls of :func:`build_coupled_functions`, the C box QP and the C step
+    (:class:`CStep`), or without a compiler the interpreted ones, :func:`exo.nmpc.box_qp`
+    and None (the step in Python)."""
     from exo.cbuild import CSRC, find_compiler, load_library
     from exo.kernels import CompiledCall, InterpretedCall
     from exo.nmpc import box_qp
 
     funcs = build_coupled_functions(M, P, d, substeps)
     if find_compiler() is None:
-        return (*(InterpretedCall(f) for f in funcs), box_qp)
-    lib = load_library(list(funcs), "kernels-coupled", (CSRC / "boxqp.h", CSRC / "boxqp.c"))
-    return (*(CompiledCall(f, lib) for f in funcs), CBoxQp(lib))
+        return (*(InterpretedCall(f) for f in funcs), box_qp, None)
+    lib = load_library(list(funcs), "kernels-coupled",
+                       tuple(CSRC / f for f in ("boxqp.h", "boxqp.c", "gn.h", "coupled.c")),
+                       _library_dims(funcs, M, P, d), fast=True)
+    return (*(CompiledCall(f, lib) for f in funcs), CBoxQp(lib), CStep(lib))
 
 
 def build(inp: BuildInputs) -> CoupledController:

@@ -12,8 +12,9 @@
  * The controllers are those of exo/controllers.py, as a tree of exo_ctl nodes: the NMPC
  * (gnsqp.c's solve, offset-free or not), Eq. 10's PI on an NMPC or on nothing, the
  * network alone and the hybrid (policy.c), the guard around a learned one with its NMPC
- * fallback or the held torque, and DAgger's labeller (the learner drives, the NMPC
- * labels).  Python fills every buffer (its controllers' own: their reset has run) and
+ * fallback or the held torque, DAgger's labeller (the learner drives, the NMPC
+ * labels), and the coupled NMPC (coupled.c's step, through a pointer into its library).
+ * Python fills every buffer (its controllers' own: their reset has run) and
  * reads them back; this file allocates nothing.  Not thread-safe (gnsqp.c's statics).
  */
 #define _POSIX_C_SOURCE 199309L
@@ -190,6 +191,29 @@ static void nmpc_cold_start(exo_ctl *c) {
     }
 }
 
+/* The coupled NMPC (csrc/coupled.c, in its own library: the node holds its step's address
+ * and its buffer; its result goes to nout, laid out as EXO_COUT_*). */
+typedef int (*exo_coupled_fn)(double *b, double t, const double *obs, const double *applied,
+                              double *out);
+
+static void coupled_step(exo_ctl *c, int k, const double *obs, const double *applied,
+                         double *u) {
+    ((exo_coupled_fn)c->cstep)(c->cbuf, (double)k * c->h, obs, applied, c->nout);
+    c->solved = 1;
+    c->status = (int)c->nout[EXO_COUT_STATUS];
+    c->iterations = (int)c->nout[EXO_COUT_ITERATIONS];
+    c->solve_time = c->nout[EXO_COUT_SOLVE_TIME];
+    copy3(u, c->nout + EXO_COUT_U);
+}
+
+/* An expert's step, the paper's NMPC or the coupled one. */
+static void expert_step(exo_ctl *c, int k, const double *obs, const double *applied, double *u) {
+    if (c->kind == EXO_CTL_COUPLED)
+        coupled_step(c, k, obs, applied, u);
+    else
+        nmpc_step(c, k, obs, applied, u);
+}
+
 static void gather(exo_ctl *c, const double *obs) {
     for (int i = 0; i < c->n_in; ++i) c->x[i] = obs[c->index[i]];
 }
@@ -203,7 +227,7 @@ static void pi_step(exo_ctl *c, int k, const double *obs, double *u) {
         double own[EXO_OBS_SIZE];
         memcpy(own, obs, sizeof own);
         copy3(own + EXO_OBS_TR_PREV, c->O);
-        nmpc_step(c->base, k, own, obs + EXO_OBS_TR_PREV, c->O);
+        expert_step(c->base, k, own, obs + EXO_OBS_TR_PREV, c->O);
         c->solved = 1;
         c->status = c->base->status;
         c->iterations = c->base->iterations;
@@ -285,8 +309,11 @@ static void ctl_step(exo_ctl *c, int k, const double *obs, double *u) {
     case EXO_CTL_GUARD:
         guard_step(c, k, obs, u);
         break;
+    case EXO_CTL_COUPLED:
+        coupled_step(c, k, obs, NULL, u);
+        break;
     case EXO_CTL_LABELS:
-        nmpc_step(c->expert, k, obs, NULL, c->labels + 3 * k);
+        expert_step(c->expert, k, obs, NULL, c->labels + 3 * k);
         ctl_step(c->inner, k, obs, u);
         c->solved = 1;
         c->status = c->expert->status;
