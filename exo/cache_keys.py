@@ -40,7 +40,8 @@ LEFT_OUT_AT = {"trajectories.family": "over_ankle", "trajectories.standing_com_o
                "simulate.reference": None, "evaluation.recorded": [], "dataset.recorded": [],
                "evaluation.controllers": None,
                "motion.export_model": "rajagopal", "dnn.kernel": "torch",
-               "simulate.person": None, "evaluation.population.calibrate": False}
+               "simulate.person": None, "evaluation.population.calibrate": False,
+               "dataset.expert": "nmpc"}
 """Fields left out of a key while they hold these values (what every config meant before
 they existed), so the artifacts made before them stay valid."""
 
@@ -117,7 +118,7 @@ PAPER_EVALUATED = ["nmpc", "nmpc+pi", "pi", "nmpc-dnn", "hybrid"]
 def _runs(part: dict[str, Any], full: dict[str, Any]) -> set[str]:
     """The controllers a stage that reads ``part`` may run: the unseen case's and the
     population's (``evaluation``), the certified ones, the simulated one, DAgger's
-    learner."""
+    learner, the rollouts' expert."""
     names: set[str] = set()
     ev = part.get("evaluation")
     if isinstance(ev, dict):
@@ -125,7 +126,8 @@ def _runs(part: dict[str, Any], full: dict[str, Any]) -> set[str]:
             chosen = full["evaluation"].get("controllers")
             names |= set(registry.names(evaluated=True) if chosen is None else chosen)
         names |= set((ev.get("population") or {}).get("controllers") or [])
-    for path in ("certify.controllers", "simulate.controller", "dagger.controller"):
+    for path in ("certify.controllers", "simulate.controller", "dagger.controller",
+                 "dataset.expert"):
         value = _get(part, path)
         names |= set(value if isinstance(value, list) else [value] if value else [])
     return names

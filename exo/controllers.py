@@ -481,9 +481,9 @@ class ExpertLabels:
     answer is kept in :attr:`labels` (row ``k`` for control step ``k``) but not applied.
     ``last_solve`` is the expert's, so the run records the label's solver status."""
 
-    def __init__(self, learner: Controller, expert: NmpcController):
+    def __init__(self, learner: Controller, expert: Controller):
         self.learner, self.expert = learner, expert
-        self.name = f"{learner.name} (labelled by nmpc)"
+        self.name = f"{learner.name} (labelled by {expert.name})"
         self.kernels = expert.kernels
         self.labels = np.zeros((0, 3))
         self.last_solve: SolveResult | None = None

@@ -27,6 +27,7 @@ import numpy as np
 from exo.config import ExoConfig, Guard, resolved_dict, validate
 from exo.controllers import ExpertLabels, NmpcController, make_controller
 from exo.dataset import SAMPLE_BYTES, ShardFile, rollout_samples, write_dataset
+from exo.kernels import kernels_for
 from exo.motion import preload, recorded_references
 from exo.parallel import Executor, as_executor
 from exo.pipeline import data_key
@@ -52,16 +53,20 @@ class Learner:
 
 
 def _worker_controller(cfg_json: str, learner: Learner | None = None):
-    """Config and controller of this process, built once per config: the NMPC, or the
-    learner with the NMPC labelling every state it visits."""
+    """Config, controller and kernels of this process, built once per config: the expert
+    (``dataset.expert``), or the learner with the expert labelling every state it
+    visits."""
     if _WORKER.get("key") != (cfg_json, learner.key if learner else None):
         cfg = validate(json.loads(cfg_json))
-        ctl = NmpcController(cfg)
+        kernels = kernels_for(cfg)
+        ctl = (NmpcController(cfg, kernels) if cfg.dataset.expert == "nmpc"
+               else make_controller(cfg.dataset.expert, cfg, kernels))
         if learner is not None:  # unguarded: DAgger wants the states the learner reaches
             bare = cfg.model_copy(update={"guard": Guard()})
-            ctl = ExpertLabels(make_controller(learner.controller, bare, ctl.kernels,
+            ctl = ExpertLabels(make_controller(learner.controller, bare, kernels,
                                                learner.policy, learner.input_set), ctl)
-        _WORKER.update(key=(cfg_json, learner.key if learner else None), cfg=cfg, ctl=ctl)
+        _WORKER.update(key=(cfg_json, learner.key if learner else None), cfg=cfg, ctl=ctl,
+                       kernels=kernels)
     return _WORKER["cfg"], _WORKER["ctl"]
 
 
@@ -97,7 +102,7 @@ def rollout(spec: RunSpec) -> dict:
     targets are the expert's labels."""
     cfg_json, learner = _WORKER["call"]
     cfg, ctl = _worker_controller(cfg_json, learner)
-    run = simulate(run_case(cfg, spec), ctl, ctl.kernels)
+    run = simulate(run_case(cfg, spec), ctl, _WORKER["kernels"])
     labels = ctl.labels if learner is not None else None
     return rollout_samples(run.series, run.n_steps, spec, run.outcome, run.reason, labels)
 
@@ -181,7 +186,8 @@ def build_dataset(stage: CachedStage, cfg: ExoConfig, specs: list[RunSpec], *,
         gen_wall = time.perf_counter() - t0
 
         def build(tmp: Path) -> dict:
-            driver = "nmpc" if learner is None else f"{learner.controller} (labelled by nmpc)"
+            expert = cfg.dataset.expert
+            driver = expert if learner is None else f"{learner.controller} (labelled by {expert})"
             counts = write_dataset(tmp / "dataset.h5", specs, shards, cfg, p_hash, driver)
             return {"plan_hash": p_hash, **ex.describe(),
                     "resumed_runs": len(specs) - len(todo),

@@ -385,6 +385,9 @@ class Dataset(_Strict):
     recorded: list[Recorded] = []
     """Recorded squats added to the rollouts: each at every ``control_steps``, without the
     disturbance (unless ``disturbance``), beside the grid or the sampled plan."""
+    expert: Literal["nmpc", "coupled"] = "nmpc"
+    """The teacher whose torques the rollouts record and DAgger's labels come from: the
+    paper's NMPC, or the interaction-aware one (``coupled``, docs/controllers.md)."""
 
 
 class Dnn(_Strict):

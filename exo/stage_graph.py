@@ -16,8 +16,9 @@ PLANT_READS = ("human", "robot", "straps", "nmpc", "disturbance", "simulation", 
                "world")
 """The plant, the expert and the squats: what every closed-loop stage reads."""
 
-DATA_READS = (*PLANT_READS, "dataset")
-"""What gen-data's rollouts read (less :data:`~exo.config.SOLVER_MODE`)."""
+DATA_READS = (*PLANT_READS, "dataset", *registry.sections_read())
+"""What gen-data's rollouts read (less :data:`~exo.config.SOLVER_MODE`); a controller's own
+section only when it is the expert (``dataset.expert``: exo.cache_keys prunes the rest)."""
 
 TRAIN_IGNORES = ("dnn.threads", "dnn.chunk_rows", "dnn.checkpoint_every", "dnn.data")
 """``dnn`` fields that change how training runs, not the model it gives."""
@@ -32,11 +33,12 @@ EVAL_READS = ("human", "robot", "straps", *CONTROLLER_READS, "disturbance", "sim
 
 ROUND_READS = (*PLANT_READS, "dataset.trajectories", "dataset.control_steps",
                "dataset.cycles_per_run", "dataset.initial_offset_deg", "dataset.seed", "hybrid",
-               "dagger.controller", "dagger.sampling",
-               *(s.section for s in registry.controllers().values() if s.learned and s.section))
-"""What a DAgger round's rollouts read: the plant and expert, the dataset fields a sampled
-plan uses, the hybrid's gains (it may be the learner; so may a registered learned controller
-with a section of its own), which learner and where it is rolled
+               "dagger.controller", "dagger.sampling", "dataset.expert",
+               *registry.sections_read())
+"""What a DAgger round's rollouts read: the plant and expert (``dataset.expert``, with its
+section when it has one), the dataset fields a sampled plan uses, the hybrid's gains (it
+may be the learner; so may a registered learned controller with a section of its own:
+a section is in the key only for what runs), which learner and where it is rolled
 out.  Not ``dagger.rounds``/``epochs``/...: adding a round keeps every earlier one (the
 previous model's hash covers how it was trained).  Not ``guard``: the learner always runs
 unguarded in DAgger (with an NMPC fallback the expert would drive the very states DAgger
