@@ -15,6 +15,14 @@ nmpc:                       # the expert for this world (docs/world.md, "The exp
                             # (lag+delay) tracks worse here: 3 of 20 against 15
 hybrid:
   ki: 0.06                  # ½ paper: its integral rings with the lag and the delay
+dataset:
+  expert: coupled           # the learners imitate the interaction-aware NMPC: in this world
+                            # it holds 96 of 168 cells against the paper expert's 36, and
+                            # NMPC + PI on it 154 against 75 (docs/results.md)
+evaluation:
+  controllers: [nmpc, nmpc+pi, pi, nmpc-dnn, hybrid, coupled, coupled+pi, ff]
+  population:
+    controllers: [nmpc, nmpc+pi, pi, nmpc-dnn, hybrid, coupled, coupled+pi, ff]
 coupled:                    # the interaction-aware NMPC for this world (docs/controllers.md);
                             # its robot and person come from one Kalman filter here, never
                             # from the encoder's difference (coupled.velocity: auto)
