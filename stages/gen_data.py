@@ -26,7 +26,10 @@ from exo.stability import loop_warnings
 
 
 def preflight(cfg: ExoConfig, specs: list[RunSpec]) -> list[str]:
-    """Warnings of the pre-run NMPC loop check for every body and control step planned."""
+    """Warnings of the pre-run NMPC loop check for every body and control step planned
+    (none when another expert teaches: the check linearises the paper's NMPC)."""
+    if cfg.dataset.expert != "nmpc":
+        return []
     return loop_warnings(cfg, [(s.mass, s.height, s.control_step) for s in specs])
 
 

@@ -278,3 +278,67 @@ def test_bad_horizon_is_one_line_and_writes_nothing(root, setting, field):
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith(f"error: {field}"), p.stderr
     assert not (root / "simulate").exists()
+
+
+def test_gen_data_with_the_coupled_expert_records_its_torques(root):
+    """``dataset.expert: coupled``: gen-data's targets are the coupled NMPC's torques on
+    the planned case (one rollout, simulated again here; float32 storage of 10–100 N·m
+    torques: 1e-5 relative), and the dataset is another artifact than the paper
+    expert's (the expert and its section are in the key)."""
+    import h5py
+
+    from exo.config import load_config
+    from exo.controllers import make_controller
+    from exo.pipeline import data_key
+    from exo.plan import plan
+    from exo.rollouts import run_case
+    from exo.simulator import simulate
+
+    sets = ["dataset.trajectories=[0]", "dataset.bodies=[{mass: 60.0, height: 1.65}]",
+            "dataset.control_steps=[0.002]", "dataset.expert=coupled"]
+    p = run_exo("gen-data", "--config", str(REPO / "configs" / "smoke.yaml"),
+                *(a for s in sets for a in ("--set", s)), root=root)
+    assert p.returncode == 0, p.stderr
+    cfg = load_config(REPO / "configs" / "smoke.yaml", sets)
+    assert data_key(cfg) != data_key(load_config(REPO / "configs" / "smoke.yaml", sets[:-1]))
+    with h5py.File(root / "gen-data" / data_key(cfg) / "dataset.h5") as f:
+        assert f.attrs["driver"] == "coupled"
+        target = f["samples"]["T_R"][()]
+    (spec,) = plan(cfg)
+    run = simulate(run_case(cfg, spec), make_controller("coupled", cfg, None))
+    np.testing.assert_allclose(target, run.series["T_R"], rtol=1e-5, atol=1e-4)
+
+
+def test_labels_of_the_coupled_expert_in_the_compiled_loop(paper_cfg, kernels):
+    """DAgger's labeller with the coupled NMPC as the expert (the PI drives): the compiled
+    loop's labels are the Python loop's bit for bit, and they are the coupled NMPC's
+    answers along the driver's states, replayed here by its Python reference step with
+    the driver's torque as the previous one (within 1e-8 N·m, as the C step is to it)."""
+    import dataclasses
+
+    from exo.control.base import Observation
+    from exo.controllers import ExpertLabels, make_controller
+    from exo.simulator import make_case, simulate
+
+    case = make_case(paper_cfg, mass=75.0, height=1.75, cycle_time=1.5, trajectory=0,
+                     control_step=0.002, disturbance=True)
+    case = dataclasses.replace(case, duration=0.3)
+    labels, runs = {}, {}
+    for engine in ("python", "compiled"):
+        ctl = ExpertLabels(make_controller("pi", paper_cfg, kernels),
+                           make_controller("coupled", paper_cfg, kernels))
+        runs[engine] = simulate(case, ctl, kernels, engine=engine)
+        labels[engine] = ctl.labels.copy()
+    assert ctl.name == "pi (labelled by coupled)"
+    np.testing.assert_array_equal(labels["python"], labels["compiled"])
+    s = runs["compiled"].series
+    ref = make_controller("coupled", paper_cfg, kernels)
+    ref.use_c = False
+    ref.reset(case)
+    lever = np.asarray(case.lever_arm)
+    for k in range(len(s["T_R"])):
+        prev = s["T_R"][k - 1] if k else np.zeros(3)
+        obs = Observation.make(k * case.control_step, s["theta_r"][k], s["dtheta_r"][k],
+                               s["T_int"][k], s["T_intd"][k], prev, lever,
+                               (75.0, 1.75), case.control_step)
+        assert np.abs(ref.step(obs) - labels["compiled"][k]).max() <= 1e-8, k
