@@ -157,99 +157,115 @@ static void joint_start(double *b, const double *x, const double *tint) {
     b[EXO_CPL_JSTARTED] = 1.0;
 }
 
-/* The measurement's row H (6 x 18): the encoder angle, then T_int through the straps */
-static void joint_H(const double *b, double *H) {
-    const double *st = B(STRAP);
-    memset(H, 0, 6 * NS * sizeof(double));
+/* The structure the update exploits (row-major 18 x 18 P):
+ *   Phi = [F (6 x 18); 0 I3 0 (the disturbance held); 0 0 Fh (the person's triple
+ *   integrators, 9 x 9)], and each row of H touches at most four states: row i < 3 the
+ *   robot's angle i, row 3 + i the strap torque -K theta_R - B dtheta_R + K theta_h + B
+ *   dtheta_h of joint i.  Every product below is the dense one of JointObserver.update with
+ *   the zeros of Phi and H skipped (the sums in another order: equal to rounding). */
+
+/* y = H v for a state-sized column v (stride: v's step between states) */
+static void h_times(const double *st, const double *v, int stride, double *y) {
     for (int i = 0; i < 3; ++i) {
-        H[i * NS + i] = 1.0;
-        H[(3 + i) * NS + i] = -st[i];
-        H[(3 + i) * NS + 3 + i] = -st[3 + i];
-        H[(3 + i) * NS + 9 + i] = st[i];
-        H[(3 + i) * NS + 12 + i] = st[3 + i];
+        y[i] = v[i * stride];
+        y[3 + i] = -st[i] * v[i * stride] - st[3 + i] * v[(3 + i) * stride]
+                   + st[i] * v[(9 + i) * stride] + st[3 + i] * v[(12 + i) * stride];
     }
 }
 
-/* JointObserver.update: the prior through Phi (F, the disturbance held, the person's
- * triple integrators), the gain, the correction, Joseph's form symmetrised. */
+/* JointObserver.update: the prior through Phi, the gain, the correction, and Joseph's
+ * form A P A' + Kg R Kg' (A = I - Kg H), symmetrised. */
 static int joint_update(double *b, const double *xpred, const double *F, const double *theta,
                         const double *tint) {
-    static double Phi[NS * NS], T[NS * NS], Pn[NS * NS], A[NS * NS], H[6 * NS];
-    double prior[NS], HP[6 * NS], S[36], X[6 * NS], Kg[NS * 6], innov[6];
+    static double T[NS * NS], Pn[NS * NS], AP[NS * NS];
+    double prior[NS], HP[6 * NS], PHt[NS * 6], S[36], X[6 * NS], Kg[NS * 6], innov[6];
     double *s = B(S), *P = B(P);
-    const double *Fh = B(FH), *Q = B(Q), *R = B(R);
-    memset(Phi, 0, sizeof Phi);
-    for (int i = 0; i < 6; ++i)
-        for (int j = 0; j < NS; ++j) Phi[i * NS + j] = F[j * 6 + i];
-    for (int i = 6; i < 9; ++i) Phi[i * NS + i] = 1.0;
-    for (int i = 0; i < 9; ++i)
-        for (int j = 0; j < 9; ++j) Phi[(9 + i) * NS + 9 + j] = Fh[i * 9 + j];
+    const double *Fh = B(FH), *Q = B(Q), *R = B(R), *st = B(STRAP);
+    int fh_n[9], fh_j[9][9]; /* Fh's nonzeros per row */
+    for (int i = 0; i < 9; ++i) {
+        fh_n[i] = 0;
+        for (int j = 0; j < 9; ++j) if (Fh[i * 9 + j] != 0.0) fh_j[i][fh_n[i]++] = j;
+    }
     memcpy(prior, xpred, 6 * sizeof(double));
     for (int i = 6; i < 9; ++i) prior[i] = s[i];
     for (int i = 0; i < 9; ++i) {
         double v = 0.0;
-        for (int j = 0; j < 9; ++j) v += Fh[i * 9 + j] * s[9 + j];
+        for (int a = 0; a < fh_n[i]; ++a) v += Fh[i * 9 + fh_j[i][a]] * s[9 + fh_j[i][a]];
         prior[9 + i] = v;
     }
-    for (int i = 0; i < NS; ++i) /* T = Phi P */
+    /* T = Phi P */
+    for (int i = 0; i < 6; ++i)
         for (int j = 0; j < NS; ++j) {
             double v = 0.0;
-            for (int k = 0; k < NS; ++k) v += Phi[i * NS + k] * P[k * NS + j];
+            for (int k = 0; k < NS; ++k) v += F[k * 6 + i] * P[k * NS + j];
             T[i * NS + j] = v;
         }
-    for (int i = 0; i < NS; ++i) /* Pn = T Phi' + Q */
+    memcpy(T + 6 * NS, P + 6 * NS, 3 * NS * sizeof(double));
+    for (int i = 0; i < 9; ++i)
         for (int j = 0; j < NS; ++j) {
             double v = 0.0;
-            for (int k = 0; k < NS; ++k) v += T[i * NS + k] * Phi[j * NS + k];
-            Pn[i * NS + j] = v + Q[i * NS + j];
+            for (int a = 0; a < fh_n[i]; ++a) v += Fh[i * 9 + fh_j[i][a]] * P[(9 + fh_j[i][a]) * NS + j];
+            T[(9 + i) * NS + j] = v;
         }
-    joint_H(b, H);
-    for (int i = 0; i < 6; ++i) /* HP = H Pn */
-        for (int j = 0; j < NS; ++j) {
-            double v = 0.0;
-            for (int k = 0; k < NS; ++k) v += H[i * NS + k] * Pn[k * NS + j];
-            HP[i * NS + j] = v;
-        }
-    for (int i = 0; i < 6; ++i) /* S = HP H' + R */
+    /* Pn = T Phi' + Q */
+    for (int i = 0; i < NS; ++i) {
+        const double *Ti = T + i * NS;
         for (int j = 0; j < 6; ++j) {
             double v = 0.0;
-            for (int k = 0; k < NS; ++k) v += HP[i * NS + k] * H[j * NS + k];
-            S[i * 6 + j] = v + (i == j ? R[i] : 0.0);
+            for (int k = 0; k < NS; ++k) v += Ti[k] * F[k * 6 + j];
+            Pn[i * NS + j] = v;
         }
+        for (int j = 6; j < 9; ++j) Pn[i * NS + j] = Ti[j];
+        for (int j = 0; j < 9; ++j) {
+            double v = 0.0;
+            for (int a = 0; a < fh_n[j]; ++a) v += Ti[9 + fh_j[j][a]] * Fh[j * 9 + fh_j[j][a]];
+            Pn[i * NS + 9 + j] = v;
+        }
+        for (int j = 0; j < NS; ++j) Pn[i * NS + j] += Q[i * NS + j];
+    }
+    /* HP = H Pn (6 x 18) and S = HP H' + R */
+    for (int j = 0; j < NS; ++j) {
+        double y[6];
+        h_times(st, Pn + j, NS, y);
+        for (int i = 0; i < 6; ++i) HP[i * NS + j] = y[i];
+    }
+    for (int i = 0; i < 6; ++i) {
+        double y[6];
+        h_times(st, HP + i * NS, 1, y);
+        for (int j = 0; j < 6; ++j) S[i * 6 + j] = y[j] + (i == j ? R[i] : 0.0);
+    }
     /* Kg = solve(S, HP)': X = S^-1 HP column by column (HP's columns are the rows of HP') */
     for (int j = 0; j < NS; ++j)
         for (int i = 0; i < 6; ++i) X[j * 6 + i] = HP[i * NS + j];
     if (lu_solve(S, 6, X, NS) != 0) return -1;
-    for (int i = 0; i < NS; ++i)
-        for (int j = 0; j < 6; ++j) Kg[i * 6 + j] = X[i * 6 + j];
-    for (int i = 0; i < 6; ++i) {
-        double v = 0.0;
-        for (int k = 0; k < NS; ++k) v += H[i * NS + k] * prior[k];
-        innov[i] = (i < 3 ? theta[i] : tint[i - 3]) - v;
+    memcpy(Kg, X, sizeof Kg);
+    {
+        double y[6];
+        h_times(st, prior, 1, y);
+        for (int i = 0; i < 6; ++i) innov[i] = (i < 3 ? theta[i] : tint[i - 3]) - y[i];
     }
     for (int i = 0; i < NS; ++i) {
         double v = 0.0;
         for (int j = 0; j < 6; ++j) v += Kg[i * 6 + j] * innov[j];
         s[i] = prior[i] + v;
     }
-    for (int i = 0; i < NS; ++i) /* A = I - Kg H */
+    /* AP = A Pn = Pn - Kg HP */
+    for (int i = 0; i < NS; ++i)
         for (int j = 0; j < NS; ++j) {
             double v = 0.0;
-            for (int k = 0; k < 6; ++k) v += Kg[i * 6 + k] * H[k * NS + j];
-            A[i * NS + j] = (i == j ? 1.0 : 0.0) - v;
+            for (int k = 0; k < 6; ++k) v += Kg[i * 6 + k] * HP[k * NS + j];
+            AP[i * NS + j] = Pn[i * NS + j] - v;
         }
-    for (int i = 0; i < NS; ++i) /* T = A Pn */
-        for (int j = 0; j < NS; ++j) {
-            double v = 0.0;
-            for (int k = 0; k < NS; ++k) v += A[i * NS + k] * Pn[k * NS + j];
-            T[i * NS + j] = v;
-        }
-    for (int i = 0; i < NS; ++i) /* Pn = T A' + Kg R Kg' */
+    /* AP A' = AP - (AP H') Kg', then + Kg R Kg' */
+    for (int i = 0; i < NS; ++i) h_times(st, AP + i * NS, 1, PHt + i * 6);
+    for (int i = 0; i < NS; ++i)
         for (int j = 0; j < NS; ++j) {
             double v = 0.0, w = 0.0;
-            for (int k = 0; k < NS; ++k) v += T[i * NS + k] * A[j * NS + k];
-            for (int k = 0; k < 6; ++k) w += Kg[i * 6 + k] * R[k] * Kg[j * 6 + k];
-            Pn[i * NS + j] = v + w;
+            for (int k = 0; k < 6; ++k) {
+                v += PHt[i * 6 + k] * Kg[j * 6 + k];
+                w += Kg[i * 6 + k] * R[k] * Kg[j * 6 + k];
+            }
+            Pn[i * NS + j] = AP[i * NS + j] - v + w;
         }
     for (int i = 0; i < NS; ++i)
         for (int j = 0; j < NS; ++j) P[i * NS + j] = 0.5 * (Pn[i * NS + j] + Pn[j * NS + i]);
