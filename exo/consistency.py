@@ -70,9 +70,10 @@ def _certify_problems(cfg: ExoConfig) -> list[str]:
 
 def _controller_problems(cfg: ExoConfig) -> list[str]:
     """Each registered controller's own check (:attr:`exo.registry.ControllerSpec.check`),
-    for those the config may run, at every control step it names."""
+    for those the config may run (the rollouts' expert among them), at every control step
+    it names."""
     chosen = cfg.evaluation.controllers
-    named = {cfg.simulate.controller, cfg.dagger.controller,
+    named = {cfg.simulate.controller, cfg.dagger.controller, cfg.dataset.expert,
              *(registry.names(evaluated=True) if chosen is None else chosen),
              *cfg.evaluation.population.controllers, *cfg.certify.controllers}
     steps = tuple({cfg.evaluation.control_step, *cfg.dataset.control_steps,
@@ -81,7 +82,8 @@ def _controller_problems(cfg: ExoConfig) -> list[str]:
     out = []
     for name, spec in registry.controllers().items():
         if name in named and spec.check is not None and (why := spec.check(cfg, steps)):
-            out.append(why)
+            if why not in out:  # one line for the controllers that share a check
+                out.append(why)
     return out
 
 

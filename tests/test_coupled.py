@@ -9,13 +9,9 @@ import pytest
 from conftest import REPO, run_exo
 from scipy.optimize import lsq_linear
 
-from exo.control.coupled import (
-    CoupledController,
-    CoupledSection,
-    HumanObserver,
-    _calls,
-    build_coupled_functions,
-)
+from exo.control.coupled import CoupledController, CoupledSection
+from exo.control.coupled_observers import HumanObserver
+from exo.control.coupled_prediction import build_coupled_functions, compiled_calls
 from exo.nmpc import box_qp
 
 
@@ -191,7 +187,7 @@ def test_c_step_is_the_python_step(config, name, kernels):
 def test_box_qp_in_python_and_c_agree_with_bvls():
     """The active-set QP (numpy and csrc/boxqp.h) against SciPy's BVLS on random convex
     box QPs with bounds active and inactive: the same minimiser to rounding."""
-    qp_c = _calls(1, 2, 0, 1)[2]
+    qp_c = compiled_calls(1, 2, 0, 1)[2]
     rng = np.random.default_rng(0)
     for _ in range(200):
         J, r = rng.normal(size=(30, 9)), rng.normal(size=30) * rng.uniform(0.1, 10)

@@ -26,8 +26,9 @@ The cost over the steps the moves can reach (those after the delay) is
 person), ``|Δu| ≤ nmpc.du_max`` per step on the command, ``coupled.moves`` moves then held.
 The horizon is set in seconds (``coupled.horizon``) and becomes ``round(horizon / h)``
 steps at each control step ``h``.  It is solved by the same Gauss–Newton SQP as the paper's
-expert (:func:`exo.nmpc.gauss_newton`), on a generated residual and Jacobian (compiled when a
-C compiler is there).
+expert, on a generated residual and Jacobian (:mod:`exo.control.coupled_prediction`).  The
+whole step is C where a compiler is there (``csrc/coupled.c``, called by both loops); the
+Python step here is its reference and runs where there is none.
 
 **Observers.** The robot measures its angles and the cuff torque; the strap's deflection
 tells the person's state: ``y = T_int + K_s θ_R + B_s θ̇_R = K_s θ_h + B_s θ̇_h`` per joint.
@@ -38,20 +39,21 @@ offset-free NMPC's does.  Where the velocity is a difference of a quantised enco
 (``world.sensing.velocity: difference``), that difference, through the straps' damping, is
 N·m of noise on the predicted T_int, so the robot, its disturbance and the person are
 estimated together from the encoder angle and the cuff torque alone, by an extended
-Kalman filter on the model's own step (:class:`JointObserver`).  The person is observable
-exactly when ``K_s > 0`` (the observability matrix of the triple integrator with output
+Kalman filter on the model's own step (:mod:`exo.control.coupled_observers`).  The person
+is observable exactly when ``K_s > 0`` (the observability matrix of the triple integrator with output
 ``(K_s, B_s, 0)`` is triangular with ``K_s`` on its diagonal), so a config without straps is
 refused before any run.
 """
 
 from __future__ import annotations
 
-from functools import cache
 from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import Field
 
+from exo.control.coupled_observers import HumanObserver, JointObserver
+from exo.control.coupled_prediction import compiled_calls
 from exo.registry import BuildInputs, ControllerSpec, register
 from exo.section import PosFloat, Strict
 
@@ -89,7 +91,8 @@ class CoupledSection(Strict):
     """Spectral density of the disturbance's drift in the joint observer, (N·m)²/s
     (larger: a faster disturbance estimate)."""
     substeps: Annotated[int, Field(ge=1, le=20)] = 2
-    """Integration steps per control step in the prediction (:func:`imex_step`)."""
+    """Integration steps per control step in the prediction
+    (:func:`exo.control.coupled_prediction.imex_step`)."""
     max_iter: Annotated[int, Field(ge=1, le=200)] = 10
     """Gauss–Newton iterations per control step (reaching it is flagged per solve)."""
     tol: PosFloat = 1e-4
@@ -127,290 +130,13 @@ def config_problem(cfg, control_steps) -> str | None:
     return None
 
 
-# -- the prediction (CasADi) ----------------------------------------------------------------
-
-def _human_at(hum, t):
-    """The person's ``(θ_h, θ̇_h)`` at ``t`` from ``hum = (θ, θ̇, θ̈)`` now, acceleration held."""
-    th, v, a = hum[0:3], hum[3:6], hum[6:9]
-    return th + v * t + 0.5 * a * t * t, v + a * t
-
-
-def strap_torque(x, hum, t, strap):
-    """``T_int = K_s (θ_h(t) − θ_R) + B_s (θ̇_h(t) − θ̇_R)`` for the robot state ``x``."""
-    th, v = _human_at(hum, t)
-    return strap[0:3] * (th - x[0:3]) + strap[3:6] * (v - x[3:6])
-
-
-def imex_step(x, tau, hum, t0, pr, strap, hs):
-    """One step of ``hs`` of the robot on its straps: the straps' linear, stiff part
-    implicit (trapezoidal), the rest (the applied torque ``tau``, gravity, Coriolis; the
-    mass matrix at the step's start) explicit:
-
-        (M + hs² K/4 + hs B/2) θ̇⁺ = M θ̇ + hs [τ − C θ̇ − G + K (θ_h(½) − θ − hs θ̇/4)
-                                            + B (θ̇_h(½) − θ̇/2)],   θ⁺ = θ + hs (θ̇ + θ̇⁺)/2,
-
-    with the person's motion at the step's middle.  The strap damping on the robot's
-    lightest link is a mode of ~0.2 ms (``B/M``; ~5,500 1/s on a 1.45 m body), which an
-    explicit RK4 at the 2 ms control step does not survive; this step is A-stable on it
-    and second order on the straps' part."""
-    import casadi as ca
-
-    from exo.model import chain_functions
-
-    cf = chain_functions()
-    th, v = x[0:3], x[3:6]
-    K, B = ca.diag(strap[0:3]), ca.diag(strap[3:6])
-    thh, vh = _human_at(hum, t0 + hs / 2)
-    Mm = cf.M(th, pr)
-    rhs = Mm @ v + hs * (tau - cf.C(th, v, pr) @ v - cf.G(th, pr)
-                         + K @ (thh - th - hs * v / 4) + B @ (vh - v / 2))
-    v1 = ca.solve(Mm + hs * hs / 4 * K + hs / 2 * B, rhs)
-    return ca.vertcat(th + hs * (v + v1) / 2, v1)
-
-
-@cache
-def _step_function(n: int, substeps: int):
-    """``coupled_step(x, dx, tau, dtau, hum, t0, pr, strap, h) -> (x⁺, dx⁺)``: one control
-    step ``h`` of the robot (``substeps`` :func:`imex_step` s) under ``tau``, with its
-    tangents ``dx`` (6 × n) along the directions in which ``tau`` moves by ``dtau``
-    (3 × n)."""
-    import casadi as ca
-
-    x, tau, hum, t0 = ca.SX.sym("x", 6), ca.SX.sym("tau", 3), ca.SX.sym("hum", 9), ca.SX.sym("t0")
-    dx, dtau = ca.SX.sym("dx", 6, n), ca.SX.sym("dtau", 3, n)
-    pr, strap, h = ca.SX.sym("pr", 12), ca.SX.sym("strap", 6), ca.SX.sym("h")
-    hs = h / substeps
-    y = x
-    for i in range(substeps):
-        y = imex_step(y, tau, hum, t0 + i * hs, pr, strap, hs)
-    dy = ca.jacobian(y, x) @ dx + ca.jacobian(y, tau) @ dtau
-    return ca.Function(f"coupled_step_{n}_{substeps}", [x, dx, tau, dtau, hum, t0, pr, strap, h],
-                       ca.cse([y, dy]),
-                       ["x", "dx", "tau", "dtau", "hum", "t0", "pr", "strap", "h"],
-                       ["x_next", "dx_next"])
-
-
-@cache
-def _row_function(n: int):
-    """``coupled_row(x, dx, hum, t, ph, strap, wf) -> (row, drow)``: ``w_f ∘ (T_int −
-    T_intd(θ_R))`` at the robot state ``x`` and time ``t``, and its tangents along ``dx``."""
-    import casadi as ca
-
-    from exo.dynamics import desired_interaction_torque
-
-    x, dx, hum, t = ca.SX.sym("x", 6), ca.SX.sym("dx", 6, n), ca.SX.sym("hum", 9), ca.SX.sym("t")
-    ph, strap, wf = ca.SX.sym("ph", 12), ca.SX.sym("strap", 6), ca.SX.sym("wf", 3)
-    err = strap_torque(x, hum, t, strap) - desired_interaction_torque(x[0:3], ph)
-    row = wf * err
-    drow = ca.diag(wf) @ ca.jacobian(err, x) @ dx
-    return ca.Function(f"coupled_row_{n}", [x, dx, hum, t, ph, strap, wf], ca.cse([row, drow]),
-                       ["x", "dx", "hum", "t", "ph", "strap", "wf"], ["row", "drow"])
-
-
-def _scale_rows(v, m):
-    """``diag(v) @ m`` for a 3-vector ``v`` (MX)."""
-    import casadi as ca
-
-    return ca.repmat(v, 1, m.shape[1]) * m
-
-
-@cache
-def build_coupled_functions(M: int, P: int, d: int, substeps: int):
-    """``(coupled_rj, coupled_step)``: the residual ``r`` of the cost (module doc) and its
-    Jacobian ``∂r/∂z``, and the one-step robot model the disturbance estimate learns from
-    (``xpred``, ``G = ∂xpred/∂d`` and ``F = ∂xpred/∂(x, d, hum)``, the person's motion in
-    it as in the prediction).
-
-    Steps ``j < d`` apply the known means ``pre`` (the delay line's,
-    :meth:`exo.world.ActuatorModel.through_delay`); after them the moves ``z`` act through
-    the lag from ``ta`` (``lag = (e, β)``; zeros: none).  The prediction is a graph of
-    calls to one generated RK4 step with tangents (:func:`_step_function`) and one cost row
-    (:func:`_row_function`), so its C stays small at any horizon."""
-    import casadi as ca
-
-    n = 3 * M
-    step, row = _step_function(n, substeps), _row_function(n)
-    z = ca.MX.sym("z", n)
-    x0, hum, ta, uprev, dh = (ca.MX.sym(nm, k) for nm, k in
-                              (("x0", 6), ("hum", 9), ("ta", 3), ("uprev", 3), ("dh", 3)))
-    pre = ca.MX.sym("pre", 3 * max(d, 1))
-    pr, ph, strap, lag = (ca.MX.sym(nm, k) for nm, k in (("pr", 12), ("ph", 12), ("strap", 6),
-                                                         ("lag", 6)))
-    h, wf, rm = ca.MX.sym("h"), ca.MX.sym("wf", 3), ca.MX.sym("rm")
-    e, beta = lag[0:3], lag[3:6]
-    x, dx, t = x0, ca.MX(6, n), 0.0
-    u, du, lagged, dta = uprev, ca.MX(3, n), ta, ca.MX(3, n)
-    rows, drows = [], []
-    for j in range(P):
-        if j < d:
-            tau, dtau = pre[3 * j:3 * j + 3] + dh, ca.MX(3, n)
-        else:
-            i = j - d
-            if i < M:
-                u = u + z[3 * i:3 * i + 3]
-                du = du + ca.horzcat(*[ca.MX.eye(3) if k == i else ca.MX(3, 3) for k in range(M)])
-            tau = u + (lagged - u) * beta + dh
-            dtau = _scale_rows(1 - beta, du) + _scale_rows(beta, dta)
-            lagged = u + (lagged - u) * e
-            dta = _scale_rows(1 - e, du) + _scale_rows(e, dta)
-        x, dx = step(x, dx, tau, dtau, hum, t, pr, strap, h)
-        t = t + h
-        if j >= d:
-            r_j, dr_j = row(x, dx, hum, t, ph, strap, wf)
-            rows.append(r_j)
-            drows.append(dr_j)
-    r = ca.vertcat(*rows, rm * z)
-    J = ca.vertcat(*drows, rm * ca.MX.eye(n))
-    names = ["z", "x0", "hum", "pre", "ta", "uprev", "dh", "pr", "ph", "strap", "lag", "h",
-             "wf", "rm"]
-    rj = ca.Function(f"coupled_rj_{M}_{P}_{d}_{substeps}", [z, x0, hum, pre, ta, uprev, dh, pr, ph, strap,
-                                                 lag, h, wf, rm], [r, ca.densify(J)],
-                     names, ["r", "J"])
-    # the disturbance's one-step model: the last step, from its recorded state and person
-    xs, hs, applied = ca.SX.sym("x0", 6), ca.SX.sym("hum", 9), ca.SX.sym("applied", 3)
-    dhs, prs, straps, hh = ca.SX.sym("dh", 3), ca.SX.sym("pr", 12), ca.SX.sym("strap", 6), ca.SX.sym("h")
-    x1 = xs
-    for i in range(substeps):
-        x1 = imex_step(x1, applied + dhs, hs, i * hh / substeps, prs, straps, hh / substeps)
-    G = ca.jacobian(x1, dhs)
-    F = ca.horzcat(ca.jacobian(x1, xs), G, ca.jacobian(x1, hs))  # ∂x⁺/∂(x, d, hum)
-    model = ca.Function(f"coupled_model_{substeps}", [xs, hs, applied, dhs, prs, straps, hh],
-                        ca.cse([x1, ca.densify(G), ca.densify(F)]),
-                        ["x0", "hum", "applied", "dh", "pr", "strap", "h"], ["xpred", "G", "F"])
-    return rj, model
-
-
-# -- the human observer -----------------------------------------------------------------
-
-def human_filter(K: float, B: float, h: float, jerk: float, noise: float
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(F, Hm, L)``: the discrete triple integrator ``(θ, θ̇, θ̈)`` at step ``h``, its output
-    row ``(K, B, 0)`` and the steady-state Kalman gain for white jerk of spectral density
-    ``jerk`` and output noise ``σ = noise`` (SciPy's discrete Riccati solver)."""
-    from scipy.linalg import solve_discrete_are
-
-    F = np.array([[1.0, h, h * h / 2], [0.0, 1.0, h], [0.0, 0.0, 1.0]])
-    Q = jerk * np.array([[h**5 / 20, h**4 / 8, h**3 / 6], [h**4 / 8, h**3 / 3, h**2 / 2],
-                         [h**3 / 6, h**2 / 2, h]])
-    Hm = np.array([[K, B, 0.0]])
-    R = np.array([[noise**2]])
-    S = solve_discrete_are(F.T, Hm.T, Q, R)  # the prior covariance
-    L = S @ Hm.T / (Hm @ S @ Hm.T + R)[0, 0]
-    return F, Hm[0], L[:, 0]
-
-
-def jerk_noise(h: float, jerk: float) -> np.ndarray:
-    """The process noise of a triple integrator ``(θ, θ̇, θ̈)`` over ``h`` under white jerk
-    of spectral density ``jerk``."""
-    return jerk * np.array([[h**5 / 20, h**4 / 8, h**3 / 6], [h**4 / 8, h**3 / 3, h**2 / 2],
-                            [h**3 / 6, h**2 / 2, h]])
-
-
-class JointObserver:
-    """The robot and the person together, ``s = (θ_R, θ̇_R, d, θ_h, θ̇_h, θ̈_h)`` (18), from the
-    encoders and the cuff torque: an extended Kalman filter on the model's own step
-    (the robot on its straps under the torque the joints got plus ``d``; the person a
-    triple integrator driven by white jerk).  Its measurements are the encoder angle
-    (``σ = resolution / √12``) and ``T_int = K_s (θ_h − θ_R) + B_s (θ̇_h − θ̇_R)``
-    (``σ = torque_noise``); the sensor's velocity, a difference of the quantised angle, is
-    never read.  Process noise: white acceleration ``accel`` on the robot's velocities, a
-    drifting disturbance ``drift`` and the person's jerk."""
-
-    def __init__(self, strap, h: float, accel: float, drift: float, jerk: float,
-                 resolution: float, torque_noise: float):
-        K, B = np.diag(strap[0:3]), np.diag(strap[3:6])
-        self.H = np.zeros((6, 18))
-        self.H[0:3, 0:3] = np.eye(3)
-        self.H[3:6, 0:3], self.H[3:6, 3:6] = -K, -B
-        self.H[3:6, 9:12], self.H[3:6, 12:15] = K, B
-        self.Q = np.zeros((18, 18))
-        self.Q[3:6, 3:6] = np.eye(3) * accel * h
-        self.Q[6:9, 6:9] = np.eye(3) * drift * h
-        J = jerk_noise(h, jerk)
-        for i in range(3):
-            idx = [9 + i, 12 + i, 15 + i]
-            self.Q[np.ix_(idx, idx)] = J
-        self.R = np.diag([max(resolution, 1e-9) ** 2 / 12] * 3 + [torque_noise**2] * 3)
-        self.Fh = np.eye(9)  # the person's triple integrator over h
-        for i in range(3):
-            self.Fh[i, 3 + i], self.Fh[i, 6 + i], self.Fh[3 + i, 6 + i] = h, h * h / 2, h
-        self.s = np.zeros(18)
-        self.P = np.zeros((18, 18))
-        self.started = False
-
-    def reset(self) -> None:
-        self.started = False
-
-    def start(self, theta, dtheta, tint, strap) -> None:
-        """The first reading: the person moves with the robot, the straps hold ``T_int``."""
-        self.s[:] = 0.0
-        self.s[0:3], self.s[3:6] = theta, dtheta
-        self.s[9:12] = theta + tint / strap[0:3]
-        self.s[12:15] = dtheta
-        self.P = np.diag([1e-8] * 3 + [1e-2] * 3 + [25.0] * 3 + [1e-6] * 3 + [1e-2] * 3
-                         + [1.0] * 3)
-        self.started = True
-
-    def update(self, xpred: np.ndarray, F: np.ndarray, theta: np.ndarray, tint: np.ndarray
-               ) -> np.ndarray:
-        """The estimate after the model's step (``xpred``, ``F = ∂xpred/∂(x, d, hum)``) and
-        the readings ``(θ_R, T_int)``."""
-        s = self.s
-        Phi = np.eye(18)
-        Phi[0:6, :] = F
-        Phi[9:18, 9:18] = self.Fh
-        prior = np.concatenate([xpred, s[6:9], self.Fh @ s[9:18]])
-        P = Phi @ self.P @ Phi.T + self.Q
-        HP = self.H @ P
-        S = HP @ self.H.T + self.R
-        Kg = np.linalg.solve(S, HP).T
-        innov = np.concatenate([theta, tint]) - self.H @ prior
-        self.s = prior + Kg @ innov
-        # Joseph's form, symmetrised: P − K H P loses positive definiteness over a run
-        # whose entries span 1e-8 (the angle) to 25 (the disturbance)
-        A = np.eye(18) - Kg @ self.H
-        P = A @ P @ A.T + Kg @ self.R @ Kg.T
-        self.P = 0.5 * (P + P.T)
-        return self.s
-
-
-class HumanObserver:
-    """The person's ``(θ_h, θ̇_h, θ̈_h)`` per joint from the robot's encoders and the cuff
-    torque (module doc)."""
-
-    def __init__(self, strap: np.ndarray, h: float, jerk: float, noise: float):
-        self.strap = np.asarray(strap, float)
-        self.filters = [human_filter(self.strap[i], self.strap[3 + i], h, jerk, noise)
-                        for i in range(3)]
-        self.s = np.zeros((3, 3))  # per joint (θ, θ̇, θ̈)
-        self.started = False
-
-    def reset(self) -> None:
-        self.started = False
-
-    def update(self, theta, dtheta, tint) -> np.ndarray:
-        """The estimate after the measurement ``(θ_R, θ̇_R, T_int)``, as ``(θ, θ̇, θ̈)`` (9)."""
-        K, B = self.strap[0:3], self.strap[3:6]
-        y = tint + K * theta + B * dtheta
-        if not self.started:  # the first reading: the person moves with the robot
-            self.s[:, 1] = dtheta
-            self.s[:, 0] = (y - B * dtheta) / K
-            self.s[:, 2] = 0.0
-            self.started = True
-        else:
-            for i, (F, Hm, L) in enumerate(self.filters):
-                prior = F @ self.s[i]
-                self.s[i] = prior + L * (y[i] - Hm @ prior)
-        return self.s.T.reshape(-1).copy()
-
-
 # -- the controller ---------------------------------------------------------------------
 
 class CoupledController:
     """The interaction-aware NMPC behind the controller interface (module doc)."""
 
     name = "coupled"
-    kernels = None  # no loop kernels of its own (its library is its own: _calls)
+    kernels = None  # no loop kernels of its own (its library is its own: compiled_calls)
     last_parts = None
     learns_applied = True  # NMPC + PI hands it the torque the robot really got
     use_c = True
@@ -443,7 +169,7 @@ class CoupledController:
             lag = np.concatenate([e, beta])
             lim = w.actuation.torque_limit
             self.actuator = ActuatorModel(e, beta, d, None if lim is None else np.asarray(lim))
-        rj, step, self._qp, self._cstep = _calls(self.M, self.P, self.d, sec.substeps)
+        rj, step, self._qp, self._cstep = compiled_calls(self.M, self.P, self.d, sec.substeps)
         self._rj, self._step = rj, step
         a = rj.arg
         a["pr"][:], a["ph"][:] = case.robot.vector(), case.model_human.vector()
@@ -663,78 +389,6 @@ class CoupledController:
 
     def run_meta(self) -> dict:
         return {"horizon_steps": self.P}
-
-
-class CBoxQp:
-    """``csrc/boxqp.h``'s box QP through one ctypes call (the signature of
-    :func:`exo.nmpc.box_qp`)."""
-
-    def __init__(self, lib):
-        import ctypes
-
-        f = lib.exo_box_qp
-        f.argtypes = [ctypes.c_int] + [ctypes.c_void_p] * 5
-        f.restype = ctypes.c_int
-        self._f = f
-
-    def __call__(self, H, g, lb, ub):
-        H = np.ascontiguousarray(H, float)  # symmetric: column-major is the same
-        g, lb, ub = (np.ascontiguousarray(v, float) for v in (g, lb, ub))
-        p = np.zeros(len(g))
-        rc = self._f(len(g), H.ctypes.data, g.ctypes.data, lb.ctypes.data, ub.ctypes.data,
-                     p.ctypes.data)
-        return p if rc > 0 else None
-
-
-class CStep:
-    """``csrc/coupled.c``'s ``exo_coupled_step`` through one ctypes call, and its address for
-    the compiled loop's node."""
-
-    def __init__(self, lib):
-        import ctypes
-
-        f = lib.exo_coupled_step
-        f.argtypes = [ctypes.c_void_p, ctypes.c_double] + [ctypes.c_void_p] * 3
-        f.restype = ctypes.c_int
-        self._f = f
-        self.address = ctypes.cast(f, ctypes.c_void_p).value
-
-    def __call__(self, buf: np.ndarray, t: float, obs: np.ndarray, applied, out: np.ndarray
-                 ) -> int:
-        return self._f(buf.ctypes.data, t, obs.ctypes.data,
-                       None if applied is None else applied.ctypes.data, out.ctypes.data)
-
-
-def _library_dims(funcs, M: int, P: int, d: int) -> str:
-    """``exo_dims.h`` of the coupled library: its functions' names and sizes, the buffer's
-    layout (:func:`exo.layout.coupled_layout`), the result's, the observation's."""
-    from exo.kernels import work_defines
-    from exo.layout import CPL_OUT, LINE_SEARCH, OBS, c_header, coupled_layout
-
-    rj, model = funcs
-    lines = [f"#define CPL_RJ {rj.name()}", f"#define CPL_MODEL {model.name()}",
-             f"#define CPL_NZ {3 * M}", f"#define CPL_NR {3 * (P - d) + 3 * M}",
-             f"#define CPL_D {d}", *work_defines("CPL_RJ", rj), *work_defines("CPL_MD", model)]
-    return "\n".join(lines) + "\n" + c_header(coupled_layout(M, d), CPL_OUT, OBS,
-                                               constants=LINE_SEARCH)
-
-
-@cache
-def _calls(M: int, P: int, d: int, substeps: int):
-    """The compiled calls of :func:`build_coupled_functions`, the C box QP and the C step
-    (:class:`CStep`), or without a compiler the interpreted ones, :func:`exo.nmpc.box_qp`
-    and None (the step in Python)."""
-    from exo.cbuild import CSRC, find_compiler, load_library
-    from exo.kernels import CompiledCall, InterpretedCall
-    from exo.nmpc import box_qp
-
-    funcs = build_coupled_functions(M, P, d, substeps)
-    if find_compiler() is None:
-        return (*(InterpretedCall(f) for f in funcs), box_qp, None)
-    lib = load_library(list(funcs), "kernels-coupled",
-                       tuple(CSRC / f for f in ("boxqp.h", "boxqp.c", "gn.h", "coupled.c")),
-                       _library_dims(funcs, M, P, d), fast=True)
-    return (*(CompiledCall(f, lib) for f in funcs), CBoxQp(lib), CStep(lib))
 
 
 def build(inp: BuildInputs) -> CoupledController:
