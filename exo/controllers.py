@@ -353,10 +353,22 @@ class _LearnedController:
         self.kernels: Kernels | None = None  # no NMPC
         self.last_solve: SolveResult | None = None
 
+    envelope: InputGuard | None = None
+    """The config's guard test, for reporting how much of a run left the training
+    envelope (set by the build, whether the guard is on or not)."""
+
     def set_applied(self, u: np.ndarray) -> None:
         """The move bound continues from ``u`` (the network and the integral are
         unaffected)."""
         self.move_bound.prev[:] = u
+
+    def outside_envelope_pct(self, obs: np.ndarray) -> float | None:
+        """The share of a run's steps whose network input (rows of the observations
+        ``obs``) is outside the training envelope by the guard's test, %; None without a
+        test."""
+        if self.envelope is None:
+            return None
+        return float(100 * np.mean(self.envelope.outside_rows(obs[:, self.index])))
 
     def _network(self, c, b: Builder) -> None:
         """The network's fields of a node: its layers, inputs, output and move bound."""
@@ -567,6 +579,15 @@ class InputGuard:
         Mahalanobis; policy.c's ``exo_guard``), or None when the network runs interpreted."""
         return None if self._c is None else (self._args[0], self._par)
 
+    def outside_rows(self, X: np.ndarray) -> np.ndarray:
+        """:meth:`outside` for each row of ``X`` (numpy's arithmetic; the C test may differ
+        on a row within rounding of the envelope's edge)."""
+        X = np.asarray(X, float)
+        if self.kind == "range":
+            return ~np.all((X >= self.lo) & (X <= self.hi), axis=1)
+        Z = (self.a * X + self.b - self.mean) @ self.W.T
+        return ~(np.einsum("ij,ij->i", Z, Z) <= self.limit)
+
     def outside(self, x: np.ndarray) -> bool:
         if self._c is not None:
             self._x[:] = x
@@ -633,6 +654,9 @@ class GuardedController:
     def run_meta(self) -> dict:
         return {"guard_fires": self.fired}
 
+    def outside_envelope_pct(self, obs: np.ndarray) -> float | None:
+        return self.inner.outside_envelope_pct(obs)
+
     def native_node(self, b: Builder):
         """Its node in the compiled loop: the learner's, the test's, the NMPC fallback's
         (None: a part of them without a twin)."""
@@ -680,8 +704,14 @@ def _learned(inp: BuildInputs, name: str) -> NumpyPolicy:
 
 
 def _guarded(inp: BuildInputs, ctl: DnnController | HybridController) -> Controller:
-    """``ctl`` behind the runtime guard when ``guard.enabled``."""
+    """``ctl`` behind the runtime guard when ``guard.enabled``; either way with the guard's
+    test for the envelope report (none for a model saved without the envelope a
+    Mahalanobis test needs)."""
     cfg = inp.cfg
+    try:
+        ctl.envelope = InputGuard(cfg.guard, inp.policy)
+    except ExoError:
+        ctl.envelope = None
     if not cfg.guard.enabled:
         return ctl
     fallback = NmpcController(cfg, inp.kernels) if cfg.guard.fallback == "nmpc" else None

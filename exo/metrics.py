@@ -64,6 +64,8 @@ def run_metrics(run: RunResult, alone: RunResult) -> dict:
                  "steps": n, "wall_time_s": run.wall_time}
     if "guard_fires" in run.meta:  # steps the runtime guard handed to its fallback
         out["guard_fires"] = run.meta["guard_fires"]
+    if "outside_envelope_pct" in run.meta:  # a learned one's steps beyond its training inputs
+        out["outside_envelope_pct"] = run.meta["outside_envelope_pct"]
     if n == 0:
         return out
     base = rms(alone.series["T_H"][:n])

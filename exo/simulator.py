@@ -455,11 +455,30 @@ def simulate(case: SimCase, controller: Controller | None, kernels: Kernels | No
     series = {key: val[:k] for key, val in state.rec.items()}
     series["t"] = np.arange(case.n_steps)[:k] * case.control_step
     meta = controller.run_meta()
+    envelope = getattr(controller, "outside_envelope_pct", None)
+    if envelope is not None and k > 0:  # a learned controller: how much of the run it knew
+        pct = envelope(observations(series, state.consts))
+        if pct is not None:
+            meta = {**meta, "outside_envelope_pct": pct}
     if state.world is not None:
         gain = np.ones(3) if case.sensor_gain is None else case.sensor_gain
         meta = {**meta, "world": case.world.summary(),
                 "sensor_scale": (case.world.lever_factor * gain).tolist()}
     return RunResult(series, outcome, reason, wall, controller.name, meta)
+
+
+def observations(series: dict, consts: np.ndarray) -> np.ndarray:
+    """The observation vectors (:data:`exo.layout.OBS`, one row a step) a controller saw
+    over a run, rebuilt from its series: the sensed state and T_int in a world, the true
+    ones otherwise, the target T_intd, the torque it sent the step before (zeros first) and
+    the case's constants."""
+    n = len(series["T_R"])
+    world = "theta_r_s" in series
+    keys = ("theta_r_s", "dtheta_r_s", "T_int_s") if world else ("theta_r", "dtheta_r", "T_int")
+    prev = np.zeros((n, 3))
+    prev[1:] = series["T_R"][:-1]
+    return np.hstack([*(series[key] for key in keys), series["T_intd"], prev,
+                      np.broadcast_to(consts, (n, len(consts)))])
 
 
 def _python_steps(state: LoopState) -> int:

@@ -119,6 +119,34 @@ def recorded_table(metrics: dict) -> Table:
             "RMS(T_int−T_intd) N·m a/k/h", "relative a/k/h", "human torque reduction % a/k/h"], rows
 
 
+def envelope_share_table(metrics: dict, pop: dict | None) -> Table | None:
+    """How much of each run a learned controller's network knew: the share of steps whose
+    input lies outside its training envelope by the guard's test (``guard``), on the
+    unseen case, each recorded squat and the population (median and worst cell, cells with
+    any step outside); None when no run reports it."""
+    rows = []
+
+    def add(where: str, controllers: dict) -> None:
+        for name in [k for k in LABELS if k in controllers]:
+            m = controllers[name]
+            if "outside_envelope_pct" in m:
+                rows.append([where, LABELS[name], f"{m['outside_envelope_pct']:.1f}", "", ""])
+
+    add("unseen case", metrics.get("controllers", {}))
+    for r in metrics.get("recorded", []):
+        add(f"{Path(r['file']).name}" + (f":{r['cycle']}" if r.get("cycle") else ""),
+            r["controllers"])
+    for name, e in ((pop or {}).get("envelope") or {}).items():
+        if "median_outside_envelope_pct" in e:
+            rows.append(["population", LABELS[name], f"{e['median_outside_envelope_pct']:.1f}",
+                         f"{e['max_outside_envelope_pct']:.1f}",
+                         f"{e['cells_outside_envelope']}/{e['cells']}"])
+    if not rows:
+        return None
+    return ["runs", "controller", "steps outside the envelope % (population: median cell)",
+            "worst cell %", "cells with a step outside"], rows
+
+
 def population_caption(pop: dict) -> str:
     """The population's size and error bounds in one line."""
     b = pop["error_bounds"]

@@ -59,6 +59,7 @@ from exo.summaries import (
     certificate_table,
     controllers_table,
     dagger_table,
+    envelope_share_table,
     envelope_table,
     joints,
     paper_table,
@@ -229,6 +230,15 @@ def _blocks(metrics: dict, tman: dict, dagger: dict | None, expected: bool,
                         f"ankle / knee / hip. Error figures stand on the stable cells only; "
                         f"diverged runs are counted, never averaged."))
     blocks.append(("table", *envelope_table(pop)))
+    known = envelope_share_table(metrics, pop)
+    if known is not None:
+        blocks.append(("h2", "What the network knew"))
+        blocks.append(("p", "The share of each run's steps at which the network's input was "
+                            "outside its training envelope by the runtime guard's test "
+                            "(guard.kind, guard.margin), whether the guard is on or not: "
+                            "there the network extrapolates. A cell's figure is its worst "
+                            "run's."))
+        blocks.append(("table", *known))
     if pgoals:
         blocks.append(("p", "Population goals (learned controllers that hold across the adult "
                             "population):"))

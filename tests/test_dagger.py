@@ -429,3 +429,42 @@ def test_the_exported_envelope_is_the_dagger_models_own(dagger_round, tmp_path):
     # float64 literals are printed as repr: they read back exactly
     assert array("EXO_X_MIN") == env["lo"]
     assert array("EXO_X_MAX") == env["hi"]
+
+
+@pytest.mark.parametrize("engine", ["python", "compiled"])
+def test_the_envelope_report_counts_the_steps_the_network_did_not_know(pipeline, kernels,
+                                                                        engine):
+    """A run's ``outside_envelope_pct`` (the guard's test, whether the guard is on or not)
+    is the share of steps whose input, as the network saw it step by step (captured here
+    in the Python loop), the test puts outside; a squat four times faster than the family's
+    fastest leaves the envelope on some steps, a training squat stays inside; the report
+    says so in its own section."""
+    from exo.controllers import make_controller
+    from exo.policy import load_policy
+    from exo.simulator import make_case, simulate
+
+    cfg = _cfg()
+    policy, _ = load_policy(pipeline["model"], cfg)
+    shares = {}
+    for label, cycle in (("training", 1.5), ("fast", 0.375)):
+        case = make_case(cfg, mass=60.0, height=1.65, cycle_time=cycle, trajectory=0,
+                         control_step=0.002)
+        ctl = make_controller("hybrid", cfg, kernels, policy)
+        seen = []
+        if engine == "python":
+            step = ctl.step
+
+            def logged(obs, _step=step, _ctl=ctl):
+                seen.append(obs.vector[_ctl.index].copy())
+                return _step(obs)
+
+            ctl.step = logged
+        run = simulate(case, ctl, kernels, engine=engine)
+        shares[label] = run.meta["outside_envelope_pct"]
+        if engine == "python":
+            out = [ctl.envelope.outside(x) for x in seen]
+            assert shares[label] == pytest.approx(100 * np.mean(out), abs=1e-12)
+    assert shares["training"] == 0.0
+    assert shares["fast"] > 0.0
+    report = (pipeline["report"] / "report.md").read_text()
+    assert "## What the network knew" in report
