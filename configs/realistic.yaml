@@ -66,3 +66,6 @@ world:
                             # controlled motor through a gear and a compliant cuff)
     delay_steps: 1          # one fieldbus cycle between computing and applying a torque
                             # (EtherCAT / CANopen synchronous mode at the control rate)
+  study:
+    margins: true           # the hardest delay, lag and strap stiffness each controller
+                            # still holds on 95 % of 24 bodies (exo.margins, the report)

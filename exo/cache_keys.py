@@ -41,7 +41,8 @@ LEFT_OUT_AT = {"trajectories.family": "over_ankle", "trajectories.standing_com_o
                "evaluation.controllers": None,
                "motion.export_model": "rajagopal", "dnn.kernel": "torch",
                "simulate.person": None, "evaluation.population.calibrate": False,
-               "dataset.expert": "nmpc"}
+               "dataset.expert": "nmpc", "world.study.margins": False,
+               "world.study.margin_controllers": None}
 """Fields left out of a key while they hold these values (what every config meant before
 they existed), so the artifacts made before them stay valid."""
 

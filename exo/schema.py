@@ -761,6 +761,13 @@ class WorldStudy(_Strict):
     sensitivity: bool = True
     """false: no sensitivity study (only the world and, with ``ideal_population``, the
     ideal population)."""
+    margins: bool = False
+    """The robustness margins (exo.margins): on the population's heights × BMIs, one 1.75 s
+    squat each, with the loop delay (0–3 steps), the actuator lag (3–25 ms) or the straps'
+    stiffness (1–0.3 × nominal) changed one at a time, the cells within bounds per
+    controller, and the hardest setting at which each still holds 95 % of them."""
+    margin_controllers: list[ControllerName] | None = None
+    """The controllers of the margins; null: the population's."""
 
 
 class World(_Strict):

@@ -147,6 +147,24 @@ def envelope_share_table(metrics: dict, pop: dict | None) -> Table | None:
             "worst cell %", "cells with a step outside"], rows
 
 
+def margins_table(m: dict) -> Table:
+    """The robustness margins (exo.margins), one row per controller: each sweep's cells
+    within bounds from easy to hard, and its margin."""
+    sweeps = m["sweeps"]
+    head = ["controller"]
+    for kind, sw in sweeps.items():
+        head += [f"{kind} {v:g}" for v in sw["values"]] + [f"{kind} margin, {sw['unit']}"]
+    rows = []
+    for name in m["controllers"]:
+        row = [LABELS[name]]
+        for sw in sweeps.values():
+            best = sw["margin"][name]
+            row += [str(c) for c in sw["within_bounds_cells"][name]]
+            row.append("—" if best is None else f"{best:g}")
+        rows.append(row)
+    return head, rows
+
+
 def population_caption(pop: dict) -> str:
     """The population's size and error bounds in one line."""
     b = pop["error_bounds"]

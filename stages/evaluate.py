@@ -20,7 +20,8 @@ processes.  Layout under ``<artifacts>/evaluate/<key>/``::
                     ``recorded``: per recorded squat its file, cycle, body, duration and
                     every controller's figures (as the unseen case's);
                     ``world`` (in a world, exo.population.world_study): the population in
-                    the ideal world, and each effect alone on a few cells
+                    the ideal world, and each effect alone on a few cells; ``margins``
+                    with ``world.study.margins`` (exo.margins)
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from exo.errors import ExoError
 from exo.h5io import write_run
 from exo.kernels import kernels_for
 from exo.machine import cpu_model
+from exo.margins import margins_study
 from exo.metrics import run_metrics
 from exo.model import JOINTS
 from exo.motion import reference_spec, write_run_mot
@@ -218,6 +220,9 @@ def run(cfg: ExoConfig, *, model: Path | None, force: bool = False, root: Path |
         if cfg.world is not None and only is None:  # the ideal world, each effect alone
             metrics["world"] = population.world_study(cfg, policy, meta["input_set"], work,
                                                       ex, progress)
+            if cfg.world.study.margins:  # the hardest delay, lag and straps each still holds
+                metrics["world"]["margins"] = margins_study(cfg, policy, meta["input_set"],
+                                                            work, ex, progress)
         metrics["wall_time_s"] = time.perf_counter() - t0
 
         def build(tmp: Path) -> dict:

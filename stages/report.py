@@ -39,6 +39,7 @@ from exo.figures import (
     case_title,
     fig_dagger,
     fig_human,
+    fig_margins,
     fig_population,
     fig_sensitivity,
     fig_split,
@@ -62,6 +63,7 @@ from exo.summaries import (
     envelope_share_table,
     envelope_table,
     joints,
+    margins_table,
     paper_table,
     recorded_table,
     sensitivity_table,
@@ -109,6 +111,8 @@ def _figures(tmp: Path, history: list[dict], runs: dict[str, dict], metrics: dic
     fig_population(pop, "disturbance", tmp / "population_disturbance.png")
     if "sensitivity" in metrics.get("world", {}):
         fig_sensitivity(metrics["world"]["sensitivity"], tmp / "world_sensitivity.png")
+    if "margins" in metrics.get("world", {}):
+        fig_margins(metrics["world"]["margins"], tmp / "world_margins.png")
     evaluated = dagger is not None and all("envelope" in r for r in dagger["rounds"])
     if evaluated:
         fig_dagger(dagger["rounds"], round_goals(dagger, pop), tmp / "dagger_rounds.png")
@@ -134,6 +138,16 @@ def world_blocks(metrics: dict) -> list[tuple]:
                       f"{w['sensitivity']['cells']} bodies (the study cells of world.study):"),
                 ("table", *sensitivity_table(metrics)),
                 ("img", "world_sensitivity.png", "cells within bounds, each effect alone")]
+    if "margins" in w:
+        m = w["margins"]
+        out += [("h2", "Robustness margins"),
+                ("p", f"On {m['cells']} bodies (one {m['cycle_time']:g} s squat each), with the "
+                      "loop delay, the actuator lag or the straps' stiffness changed one at a "
+                      "time: the cells within bounds per controller, and its margin, the "
+                      f"hardest setting at which it still holds {m['share']:.0%} of them with "
+                      "every easier one (exo.margins; —: not even the easiest)."),
+                ("table", *margins_table(m)),
+                ("img", "world_margins.png", "cells within bounds against delay, lag, stiffness")]
     return out
 
 
