@@ -305,17 +305,22 @@ def test_gen_data_with_the_coupled_expert_records_its_torques(root):
     np.testing.assert_allclose(target, run.series["T_R"], rtol=1e-5, atol=1e-4)
 
 
-def test_labels_of_the_coupled_expert_in_the_compiled_loop(paper_cfg, kernels):
-    """DAgger's labeller with the coupled NMPC as the expert (the PI drives): the compiled
-    loop's labels are the Python loop's bit for bit, and they are the coupled NMPC's
-    answers along the driver's states, replayed here by its Python reference step with
-    the driver's torque as the previous one (within 1e-8 N·m, as the C step is to it)."""
+@pytest.mark.parametrize("config", ["paper.yaml", "realistic.yaml"])
+def test_labels_of_the_coupled_expert_in_the_compiled_loop(config, kernels):
+    """DAgger's labeller with the coupled NMPC as the expert (the PI drives), in the ideal
+    world and in a drawn realistic one: the compiled loop's labels are the Python loop's
+    bit for bit, and they are the coupled NMPC's answers along what the driver's run
+    sensed (the same world draw: its sensed state and T_int, its target T_intd), replayed
+    here by its Python reference step with the driver's torque as the previous one
+    (within 1e-8 N·m, as the C step is to it)."""
     import dataclasses
 
+    from exo.config import load_config
     from exo.control.base import Observation
     from exo.controllers import ExpertLabels, make_controller
     from exo.simulator import make_case, simulate
 
+    paper_cfg = load_config(REPO / "configs" / config)
     case = make_case(paper_cfg, mass=75.0, height=1.75, cycle_time=1.5, trajectory=0,
                      control_step=0.002, disturbance=True)
     case = dataclasses.replace(case, duration=0.3)
@@ -332,9 +337,10 @@ def test_labels_of_the_coupled_expert_in_the_compiled_loop(paper_cfg, kernels):
     ref.use_c = False
     ref.reset(case)
     lever = np.asarray(case.lever_arm)
+    sensed = ("theta_r_s", "dtheta_r_s", "T_int_s") if "theta_r_s" in s else (
+        "theta_r", "dtheta_r", "T_int")
     for k in range(len(s["T_R"])):
         prev = s["T_R"][k - 1] if k else np.zeros(3)
-        obs = Observation.make(k * case.control_step, s["theta_r"][k], s["dtheta_r"][k],
-                               s["T_int"][k], s["T_intd"][k], prev, lever,
-                               (75.0, 1.75), case.control_step)
+        obs = Observation.make(k * case.control_step, *(s[key][k] for key in sensed),
+                               s["T_intd"][k], prev, lever, (75.0, 1.75), case.control_step)
         assert np.abs(ref.step(obs) - labels["compiled"][k]).max() <= 1e-8, k
