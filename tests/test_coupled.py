@@ -344,3 +344,59 @@ def test_labels_of_the_coupled_expert_in_the_compiled_loop(config, kernels):
         obs = Observation.make(k * case.control_step, *(s[key][k] for key in sensed),
                                s["T_intd"][k], prev, lever, (75.0, 1.75), case.control_step)
         assert np.abs(ref.step(obs) - labels["compiled"][k]).max() <= 1e-8, k
+
+
+@pytest.mark.parametrize("du_max", [5.0, 0.05])
+def test_solve_agrees_with_fatrop_on_the_multiple_shooting_problem(ideal_run, du_max):
+    """The same control problem written independently, as a multiple-shooting optimal
+    control problem (the robot's state and the command per stage, the moves as controls,
+    zero after the third, the dynamics as constraints, built from ``imex_step``, not from
+    the condensed residual), solved by CasADi's structure-exploiting FATROP: its first move
+    is the Gauss–Newton solve's within 1e-6 N·m, the move bound inactive and active.  (The
+    ideal world: no delay, no lag.)"""
+    import casadi as ca
+
+    from exo.control.coupled_prediction import imex_step, strap_torque
+    from exo.dynamics import desired_interaction_torque
+    from exo.nmpc import gauss_newton
+
+    _, _, _, ctl = ideal_run
+    assert ctl.d == 0
+    a = {n: np.array(v) for n, v in ctl._rj.arg.items()}
+    h, n_sub, P, M = float(a["h"][0]), ctl.section.substeps, ctl.P, ctl.M
+    wf, rm = a["wf"], float(a["rm"][0])
+    xx, tt, t0 = ca.SX.sym("x", 6), ca.SX.sym("tau", 3), ca.SX.sym("t0")
+    y = xx
+    for i in range(n_sub):
+        y = imex_step(y, tt, ca.DM(a["hum"]), t0 + i * h / n_sub, ca.DM(a["pr"]),
+                      ca.DM(a["strap"]), h / n_sub)
+    step = ca.Function("step", [xx, tt, t0], [y])
+    opti = ca.Opti()  # per stage its state (robot, command), then its move: FATROP's order
+    ss, zs = [opti.variable(9)], []
+    opti.subject_to(ss[0] == np.concatenate([a["x0"], a["uprev"]]))
+    cost = 0
+    for j in range(P):
+        z = opti.variable(3)
+        zs.append(z)
+        nxt = opti.variable(9)
+        s_j = ss[j]
+        opti.subject_to(nxt == ca.vertcat(step(s_j[0:6], s_j[6:9] + z + a["dh"], j * h),
+                                          s_j[6:9] + z))
+        if j < M:
+            opti.subject_to(opti.bounded(-du_max, z, du_max))
+            cost += rm**2 * ca.sumsqr(z)
+        else:
+            opti.subject_to(z == 0)
+        ss.append(nxt)
+        err = (strap_torque(nxt[0:6], a["hum"], (j + 1) * h, a["strap"])
+               - desired_interaction_torque(nxt[0:3], a["ph"]))
+        cost += ca.sumsqr(wf * err)
+    opti.minimize(cost)
+    opti.solver("fatrop", {"structure_detection": "auto", "expand": True, "print_time": False,
+                           "fatrop.print_level": 0, "fatrop.tol": 1e-12})
+    sol = opti.solve()
+    first = np.array(sol.value(zs[0])).ravel()
+    got, _, _, status = gauss_newton(ctl._eval, np.zeros(3 * M), du_max, 1e-12, 50, qp=ctl._qp)
+    ctl._rj.arg["z"][:] = ctl.z
+    assert status == 0
+    assert np.abs(got[0:3] - first).max() <= 1e-6, (got[0:3], first)

@@ -454,8 +454,8 @@ def test_the_envelope_report_counts_the_steps_the_network_did_not_know(pipeline,
         if engine == "python":
             step = ctl.step
 
-            def logged(obs, _step=step, _ctl=ctl):
-                seen.append(obs.vector[_ctl.index].copy())
+            def logged(obs, _step=step, _ctl=ctl, _seen=seen):
+                _seen.append(obs.vector[_ctl.index].copy())
                 return _step(obs)
 
             ctl.step = logged
