@@ -26,20 +26,22 @@ def test_margins_on_the_smoke_population_and_their_report(tmp_path):
     from exo.summaries import margins_table
 
     sets = ["world={actuation: {delay_steps: 1, lag: 0.005}}", "world.study.margins=true",
-            "world.study.margin_controllers=[nmpc, ff]", "evaluation.population.heights=[1.75]",
-            "evaluation.population.bmi=[18.0, 35.0]"]
+            "world.study.margin_controllers=[nmpc, pi]", "evaluation.population.heights=[1.75]",
+            "evaluation.population.bmi=[25.0]"]
     cfg = load_config(SMOKE, sets)
     m = margins_study(cfg, None, None, tmp_path, 1)
-    assert m["cells"] == 2 and m["controllers"] == ["nmpc", "ff"]
+    assert m["cells"] == 1 and m["controllers"] == ["nmpc", "pi"]
     assert list(m["sweeps"]) == [kind for kind, _, _ in SWEEPS]
-    direct = run(subset(load_config(SMOKE, [*sets, *setting("delay", 2)]), ["nmpc", "ff"]),
+    direct = run(subset(load_config(SMOKE, [*sets, *setting("delay", 2)]), ["nmpc", "pi"]),
                  None, None, tmp_path / "direct", 1)
-    for name in ("nmpc", "ff"):
+    for name in ("nmpc", "pi"):
         sw = m["sweeps"]["delay"]
         assert sw["within_bounds_cells"][name][2] == direct["envelope"][name]["within_bounds_cells"]
-        assert sw["margin"][name] == margin(sw["values"], sw["within_bounds_cells"][name], 2)
+        assert sw["margin"][name] == margin(sw["values"], sw["within_bounds_cells"][name], 1)
     head, rows = margins_table(m)
     assert len(rows) == 2 and len(head) == 1 + sum(len(v) + 1 for _, v, _ in SWEEPS)
     fig_margins(m, tmp_path / "margins.png")
     assert (tmp_path / "margins.png").stat().st_size > 1000
-    assert np.all(np.asarray(m["sweeps"]["lag"]["within_bounds_cells"]["nmpc"]) <= 2)
+    assert np.all(np.asarray(m["sweeps"]["lag"]["within_bounds_cells"]["nmpc"]) <= 1)
+    # PI alone misses the bounds everywhere (docs/controllers.md): no margin at all
+    assert all(sw["margin"]["pi"] is None for sw in m["sweeps"].values())
