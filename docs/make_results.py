@@ -38,10 +38,13 @@ from exo.summaries import (  # noqa: E402
     certificate_caption,
     certificate_table,
     controllers_table,
+    envelope_share_table,
     envelope_table,
+    margins_table,
     paper_table,
     population_caption,
     recorded_table,
+    world_table,
 )
 
 COMMANDS = {"paper": "make reproduce", "population": "make population",
@@ -136,6 +139,21 @@ def section(g: dict, config: Path) -> str:
                 _table(*recorded_table(metrics))] if metrics.get("recorded") else []),
              *(_expert(g["by_step"]) if g["by_step"] else []),
              f"The population ({population_caption(pop)}):", _table(*envelope_table(pop))]
+    world = metrics.get("world") or {}
+    if "ideal" in world:
+        parts += ["The same population in the ideal world and in this one (the same model), "
+                  "with the assistance error against the true person:",
+                  _table(*world_table(metrics))]
+    if "margins" in world:
+        m = world["margins"]
+        parts += [f"Robustness margins (`world.study.margins`, exo.margins: {m['cells']} "
+                  f"bodies, one {m['cycle_time']:g} s squat each; the margin is the hardest "
+                  f"setting held on {m['share']:.0%} of them with every easier one):",
+                  _table(*margins_table(m))]
+    known = envelope_share_table(metrics, pop)
+    if known is not None:
+        parts += ["Steps at which the network's input was outside its training envelope "
+                  "(the guard's test):", _table(*known)]
     pgoals = population_goals(pop)
     if pgoals:
         parts += ["Population goals:", _goals(pgoals)]
