@@ -74,9 +74,9 @@ def margins_study(cfg: ExoConfig, policy, input_set: str | None, work: Path,
     sweeps = {}
     for kind, values, unit in SWEEPS:
         within: dict[str, list[int]] = {name: [] for name in names}
-        for i, v in enumerate(values):
+        for v in values:  # each setting's runs kept under its own value
             res = run(subset(validate(apply_overrides(tree, setting(kind, v))), names), policy,
-                      input_set, work / f"margins-{kind}-{i}", executor, progress,
+                      input_set, work / f"margins-{kind}-{v:g}", executor, progress,
                       f"margins: {kind} {v:g} {unit}")
             for name in names:
                 within[name].append(res["envelope"][name]["within_bounds_cells"])

@@ -233,8 +233,9 @@ def summarize(cfg: ExoConfig, cells: list[Cell], runs: list[dict]) -> dict:
                 "mean_rms_tracking_error": (absolute.mean(axis=0).tolist()
                                             if absolute is not None else None),
                 "guard_fires": sum(m.get("guard_fires", 0) for _, m in ms),
-                **({"max_outside_envelope_pct": max(m["outside_envelope_pct"] for _, m in ms)}
-                   if ms and all("outside_envelope_pct" in m for _, m in ms) else {}),
+                **({"max_outside_envelope_pct": max(shares)}  # a run of no step has none
+                   if (shares := [m["outside_envelope_pct"] for _, m in ms
+                                  if "outside_envelope_pct" in m]) else {}),
                 "worst_reversing_moves_pct": _worst(ok, "reversing_moves_pct"),
                 "worst_power_above_5hz_pct": _worst(ok, "power_above_5hz_pct"),
                 **_mean_assistance(ok),
@@ -271,11 +272,11 @@ def summarize(cfg: ExoConfig, cells: list[Cell], runs: list[dict]) -> dict:
                                             if worst is not None else None),
             "max_worst_relative_error": worst.max(axis=0).tolist() if worst is not None else None,
             "guard_fires": sum(c["guard_fires"] for c in cs),
-            **({"median_outside_envelope_pct": float(np.median(
-                    [c["max_outside_envelope_pct"] for c in cs])),
-                "max_outside_envelope_pct": max(c["max_outside_envelope_pct"] for c in cs),
-                "cells_outside_envelope": sum(c["max_outside_envelope_pct"] > 0 for c in cs)}
-               if cs and all("max_outside_envelope_pct" in c for c in cs) else {}),
+            **({"median_outside_envelope_pct": float(np.median(known)),
+                "max_outside_envelope_pct": max(known),
+                "cells_outside_envelope": sum(v > 0 for v in known)}
+               if (known := [c["max_outside_envelope_pct"] for c in cs
+                             if "max_outside_envelope_pct" in c]) else {}),
             **({"median_assistance_error": np.median(
                 [c["mean_relative_assistance_error"] for c in stable], axis=0).tolist()}
                if stable and all("mean_relative_assistance_error" in c for c in stable) else {}),

@@ -260,6 +260,19 @@ def test_joint_observer_reads_robot_and_person_through_a_quantised_encoder(paper
     assert np.all(rms(est[:, 6:9] - s["theta_h"]) <= q)
 
 
+def test_an_undetectable_disturbance_estimate_is_refused(root):
+    """An offset-free estimate on three joints from the ankle's angle alone is not
+    detectable (its least-squares update is singular: the C step would go on without it,
+    the Python one would raise mid-run): one error line naming the field, exit 2, no run
+    written."""
+    p = run_exo("simulate", "--controller", "coupled", "--set",
+                "nmpc.disturbance_observer.outputs=[ankle_angle]", root=root)
+    assert p.returncode == 2, p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1 and lines[0].startswith("error: nmpc.disturbance_observer"), p.stderr
+    assert not any((root / "simulate").glob("*/summary.json"))
+
+
 @pytest.mark.parametrize("setting, field", [
     ("coupled.horizon=0.004", "coupled.horizon"),
     ("coupled.horizon=0.45", "coupled.horizon"),

@@ -199,6 +199,8 @@ class CoupledController:
                                        sec.human_jerk,
                                        0.0 if bits is None else 2 * np.pi / 2**bits,
                                        max(noise, sec.torque_noise))
+        if ob is not None and self.joint is None:
+            self._check_detectable(ob)
         self._prev = None  # (x, hum) at the last step, for the disturbance estimate
         self._t_last = None
         self.z = np.zeros(3 * self.M)
@@ -206,6 +208,20 @@ class CoupledController:
         self._cbuf = None  # the C step's buffer (None: the step in Python)
         if self._cstep is not None and self.use_c:
             self._fill_buffer(case, lag)
+
+    def _check_detectable(self, ob) -> None:
+        """Refuse (one line) a disturbance estimate whose observed outputs do not determine
+        the estimated joints (:func:`exo.observer.detectability_problem`), judged on this
+        model's input map at standing (its rank does not depend on the posture)."""
+        from exo.errors import ExoError
+        from exo.observer import detectability_problem
+
+        standing = np.array([np.pi / 2, 0.0, 0.0])
+        self._prev = (np.concatenate([standing, np.zeros(3)]),
+                      np.concatenate([standing, np.zeros(6)]))
+        _, G = self._model(np.zeros(3))
+        if (why := detectability_problem(ob, G)) is not None:
+            raise ExoError(why)
 
     def _fill_buffer(self, case, lag) -> None:
         """The C step's buffer (:func:`exo.layout.coupled_layout`): every constant this
