@@ -164,10 +164,14 @@ def _engines(cfg, name: str, kernels):
     return runs
 
 
-@pytest.mark.parametrize("config, name", [("paper.yaml", "coupled"),
-                                          ("realistic.yaml", "coupled"),
-                                          ("realistic.yaml", "coupled+pi")])
-def test_c_step_is_the_python_step(config, name, kernels):
+@pytest.mark.parametrize("config, name, sets", [
+    ("paper.yaml", "coupled", []),
+    ("realistic.yaml", "coupled", []),
+    ("realistic.yaml", "coupled+pi", []),
+    # two steps of delay and a torque limit the knee and hip reach (T_R up to 179 N·m)
+    ("realistic.yaml", "coupled", ["world.actuation.delay_steps=2",
+                                   "world.actuation.torque_limit=[40, 60, 60]"])])
+def test_c_step_is_the_python_step(config, name, sets, kernels):
     """``csrc/coupled.c`` against the Python reference it ports, in the ideal world (the
     person's filters and the offset-free estimate) and the realistic one (the joint Kalman
     filter, the delay line and the lag): the same iterations at every step and T_R within
@@ -176,7 +180,7 @@ def test_c_step_is_the_python_step(config, name, kernels):
     loop, which calls the same C step through its node, bit for bit the Python loop's."""
     from exo.config import load_config
 
-    runs = _engines(load_config(REPO / "configs" / config), name, kernels)
+    runs = _engines(load_config(REPO / "configs" / config, sets), name, kernels)
     ref, py, co = (runs[m].series for m in ("reference", "python", "compiled"))
     assert np.array_equal(ref["solver_iterations"], py["solver_iterations"])
     assert np.abs(ref["T_R"] - py["T_R"]).max() <= 1e-8
