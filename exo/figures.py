@@ -263,18 +263,22 @@ def fig_margins(margins: dict, path: Path) -> None:
     fig, axes = plt.subplots(1, len(sweeps), figsize=(4.2 * len(sweeps), 3.8), sharey=True)
     for ax, (kind, sw) in zip(np.atleast_1d(axes), sweeps.items(), strict=True):
         x = np.arange(len(sw["values"]))
-        for name, counts in sw["within_bounds_cells"].items():
-            ax.plot(x, counts, marker="o", label=LABELS[name])
+        names = list(sw["within_bounds_cells"])
+        for i, name in enumerate(names):  # a small offset each, so equal counts stay apart
+            off = (i - (len(names) - 1) / 2) * 0.012 * cells
+            ax.plot(x, np.asarray(sw["within_bounds_cells"][name]) + off, marker="o", ms=4,
+                    label=LABELS[name])
         ax.axhline(margins["share"] * cells, color="0.5", lw=0.8, ls="--")
         ax.set_xticks(x)
         ax.set_xticklabels([f"{v:g}" for v in sw["values"]])
         ax.set_xlabel(f"{kind}, {sw['unit']}")
-        ax.set_ylim(-0.5, cells + 0.5)
+        ax.set_ylim(-0.06 * cells - 0.5, 1.06 * cells + 0.5)
         ax.grid(alpha=0.3)
     np.atleast_1d(axes)[0].set_ylabel(f"cells within bounds (of {cells})")
     np.atleast_1d(axes)[0].legend(fontsize=7, loc="lower left")
     fig.suptitle(f"Robustness margins — {cells} bodies, {margins['cycle_time']:g} s squat; "
-                 f"dashed: {margins['share']:.0%} of the cells", fontsize=10)
+                 f"dashed: {margins['share']:.0%} of the cells (lines offset slightly to stay "
+                 "apart)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=DPI)
     plt.close(fig)
