@@ -17,10 +17,10 @@ hybrid:
   ki: 0.06                  # ½ paper: its integral rings with the lag and the delay
 dataset:
   expert: coupled           # the learners imitate the interaction-aware NMPC: in this world
-                            # it holds 98 of 168 cells against the paper expert's 33, and
-                            # NMPC + PI on it 161 against 72 (docs/results.md)
+                            # it holds 96 of 168 cells against the paper expert's 36, and
+                            # NMPC + PI on it 154 against 76 (docs/results.md)
   sampling:                 # every adult, not the paper's nine bodies: trained on those, the
-    runs: 4000              # hybrid missed 14 cells, 10 of them the 117-140 kg bodies' hip
+    runs: 4000              # hybrid missed 15 cells, 10 of them the 117-140 kg bodies' hip
     seed: 0
     heights: [1.42, 2.03]   # m: a little beyond the population's 1.45-2.00 ...
     bmi: [17.0, 36.5]       # kg/m²: ... and its 18-35, so its corners are inside
