@@ -19,19 +19,6 @@ dataset:
   expert: coupled           # the learners imitate the interaction-aware NMPC: in this world
                             # it holds 96 of 168 cells against the paper expert's 36, and
                             # NMPC + PI on it 154 against 76 (docs/results.md)
-  sampling:                 # every adult, not the paper's nine bodies: trained on those, the
-    runs: 4000              # hybrid missed 15 cells, 10 of them the 117-140 kg bodies' hip
-    seed: 0
-    heights: [1.42, 2.03]   # m: a little beyond the population's 1.45-2.00 ...
-    bmi: [17.0, 36.5]       # kg/m²: ... and its 18-35, so its corners are inside
-    cycle_times: [1.15, 6.5]  # s: the population's 1.25-6
-    cycle_time_scale: log   # as many samples of fast squats as of slow ones
-    disturbance_share: 0.5
-    disturbance_scales: [0.0, 3.0]
-  cycles_per_run: 1
-  initial_offset_deg: 2.0   # robot joints start U(-2°, 2°) off the human's
-dnn:
-  val_bodies: []            # every body drawn once: validation = 10 % of the runs
 evaluation:
   controllers: [nmpc, nmpc+pi, pi, nmpc-dnn, hybrid, coupled, coupled+pi, ff]
   population:
