@@ -152,12 +152,13 @@ def check_consistency(cfg: ExoConfig) -> None:
     if pl.hip_min_deg >= pl.hip_max_deg:
         problems.append(f"trajectories.plausibility.hip_min_deg: {pl.hip_min_deg} is not below "
                         f"hip_max_deg {pl.hip_max_deg}")
-    problems += _controller_problems(cfg)
     w = cfg.world
     if w is not None and w.actuation.delay_steps > cfg.nmpc.prediction_horizon:
         problems.append(f"world.actuation.delay_steps: a delay of {w.actuation.delay_steps} "
                         f"steps is longer than the NMPC's prediction horizon "
                         f"({cfg.nmpc.prediction_horizon}); the prediction cannot cover it")
+    if not problems:  # a controller's own check reads fields the lines above may refuse
+        problems += _controller_problems(cfg)
     if problems:
         raise ConfigError(problems)
     squat_family(cfg.trajectories)  # draws the family once (cached): ConfigError if it cannot

@@ -95,6 +95,7 @@ def test_jacobian_matches_finite_differences(ideal_run):
     """∂r/∂z by the tangents through every step against central differences (step 1e-5
     N·m: truncation ~1e-10 relative, rounding ~1e-11 / 1e-5)."""
     _, _, _, ctl = ideal_run
+    ctl.load_problem()  # the calls are shared with other controllers of this structure
     rj = ctl._rj
     z0 = ctl.z.copy()
     rj.arg["z"][:] = z0
@@ -122,6 +123,7 @@ def test_solve_agrees_with_ipopt(ideal_run, du_max):
     from exo.nmpc import gauss_newton
 
     _, _, _, ctl = ideal_run
+    ctl.load_problem()
     rj = ctl._rj
     fn = build_coupled_functions(ctl.M, ctl.P, ctl.d, ctl.section.substeps)[0]
     args = {n: np.array(rj.arg[n]) for n in fn.name_in()}
@@ -379,6 +381,7 @@ def test_solve_agrees_with_fatrop_on_the_multiple_shooting_problem(ideal_run, du
 
     _, _, _, ctl = ideal_run
     assert ctl.d == 0
+    ctl.load_problem()
     a = {n: np.array(v) for n, v in ctl._rj.arg.items()}
     h, n_sub, P, M = float(a["h"][0]), ctl.section.substeps, ctl.P, ctl.M
     wf, rm = a["wf"], float(a["rm"][0])

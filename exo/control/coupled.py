@@ -171,13 +171,13 @@ class CoupledController:
             self.actuator = ActuatorModel(e, beta, d, None if lim is None else np.asarray(lim))
         rj, step, self._qp, self._cstep = compiled_calls(self.M, self.P, self.d, sec.substeps)
         self._rj, self._step = rj, step
-        a = rj.arg
-        a["pr"][:], a["ph"][:] = case.robot.vector(), case.model_human.vector()
-        a["strap"][:] = case.strap
-        a["lag"][:], a["h"][:] = lag, h
-        a["wf"][:], a["rm"][:] = sec.force_weight, np.sqrt(sec.move_weight)
-        s = step.arg
-        s["pr"][:], s["strap"][:], s["h"][:] = case.robot.vector(), case.strap, h
+        # the calls are shared by every controller of this structure in the process: what
+        # they hold is written again before each use (_use)
+        self._consts = {"pr": case.robot.vector(), "ph": case.model_human.vector(),
+                        "strap": np.asarray(case.strap, float), "lag": lag,
+                        "h": np.array([h]), "wf": np.asarray(sec.force_weight, float),
+                        "rm": np.array([np.sqrt(sec.move_weight)])}
+        self._use()
         self.human = HumanObserver(case.strap, h, sec.human_jerk, sec.torque_noise)
         self.dhat = np.zeros(3)
         ob = self.observer_cfg
@@ -208,6 +208,24 @@ class CoupledController:
         self._cbuf = None  # the C step's buffer (None: the step in Python)
         if self._cstep is not None and self.use_c:
             self._fill_buffer(case, lag)
+
+    def _use(self) -> None:
+        """Write this controller's constants into the shared generated calls."""
+        a, s, c = self._rj.arg, self._step.arg, self._consts
+        for name, v in c.items():
+            a[name][:] = v
+        s["pr"][:], s["strap"][:], s["h"][:] = c["pr"], c["strap"], c["h"]
+
+    def load_problem(self) -> None:
+        """Put the last solve's problem (its start, person, pending means, lagged torque,
+        previous T_R and disturbance estimate, and the constants) into the residual's call,
+        ``_rj``, whichever step (C or Python) solved it."""
+        self._use()
+        if self._cbuf is not None:  # the C step keeps it in its buffer
+            v, a = self._cv, self._rj.arg
+            for name in ("x0", "hum", "ta", "uprev", "pre"):
+                a[name][:] = v[name]
+            a["dh"][:] = v["dhat"]
 
     def _check_detectable(self, ob) -> None:
         """Refuse (one line) a disturbance estimate whose observed outputs do not determine
@@ -322,6 +340,7 @@ class CoupledController:
         from exo.control.base import SolveResult
         from exo.nmpc import gauss_newton
 
+        self._use()  # another controller of this structure may have written the calls
         h = self.h
         follows = self._t_last is not None and abs(obs.t - self._t_last - h) < 1e-6 * h
         self._t_last = obs.t
@@ -381,12 +400,7 @@ class CoupledController:
         """``T_int − T_intd`` the last solve predicted at the end of each step after the
         delay (``P − d`` rows; ``z``: other moves), from the residual's rows."""
         rj = self._rj
-        if self._cbuf is not None:  # the last solve's problem, from the C step's buffer
-            v = self._cv
-            for name in ("x0", "hum", "ta", "uprev"):
-                rj.arg[name][:] = v[name]
-            rj.arg["dh"][:] = v["dhat"]
-            rj.arg["pre"][:] = v["pre"]
+        self.load_problem()
         rj.arg["z"][:] = self.z if z is None else z
         rj()
         rows = rj.res["r"][:3 * (self.P - self.d)].reshape(-1, 3)
