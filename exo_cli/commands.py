@@ -20,6 +20,8 @@ from exo_cli.options import (
     ConfigOpt,
     ExecutorOpt,
     ForceOpt,
+    HeightOpt,
+    MassOpt,
     ModelOpt,
     SchedulerOpt,
     SetOpt,
@@ -47,10 +49,8 @@ def simulate(
         f"{help_line(none=True)} (none: the human alone); default: "
         f"{default_of('simulate.controller')}."))] = None,
     model: ModelOpt = None,
-    mass: Annotated[float | None, typer.Option(
-        metavar="KG", help=f"Body mass, kg (default: {default_of('simulate.body.mass')}).")] = None,
-    height: Annotated[float | None, typer.Option(
-        metavar="M", help=f"Body height, m (default: {default_of('simulate.body.height')}).")] = None,
+    mass: MassOpt = None,
+    height: HeightOpt = None,
     cycle_time: Annotated[float | None, typer.Option(
         metavar="S", help=f"Squat cycle time, s (default: {default_of('simulate.cycle_time')}).")] = None,
     cycles: Annotated[int | None, typer.Option(
@@ -584,10 +584,8 @@ def crosscheck(
 @user_errors
 def calibrate(
     config: ConfigOpt = Path("configs/realistic.yaml"),
-    mass: Annotated[float | None, typer.Option(
-        metavar="KG", help=f"Body mass, kg (default: {default_of('simulate.body.mass')}).")] = None,
-    height: Annotated[float | None, typer.Option(
-        metavar="M", help=f"Body height, m (default: {default_of('simulate.body.height')}).")] = None,
+    mass: MassOpt = None,
+    height: HeightOpt = None,
     poses: Annotated[int | None, typer.Option(
         metavar="N", help=f"Static poses (default: {default_of('calibration.poses')}).")] = None,
     cycle_time: Annotated[float | None, typer.Option(metavar="S", help="Squat cycle time, s.")] = None,

@@ -32,6 +32,10 @@ def default_of(key: str) -> str:
     return f"{key}, {shown} in configs/paper.yaml"
 
 ConfigOpt = Annotated[Path, typer.Option("--config", "-c", metavar="FILE", help="YAML config file.")]
+MassOpt = Annotated[float | None, typer.Option(
+    metavar="KG", help=f"Body mass, kg (default: {default_of('simulate.body.mass')}).")]
+HeightOpt = Annotated[float | None, typer.Option(
+    metavar="M", help=f"Body height, m (default: {default_of('simulate.body.height')}).")]
 ModelOpt = Annotated[Path | None, typer.Option(
     metavar="FOLDER", help="Model folder from `exo train` (default: this config's).")]
 WorkersOpt = Annotated[int | None, typer.Option(
