@@ -74,7 +74,7 @@ docs: $(STAMP)
 REPORT_CONFIG ?= configs/smoke.yaml
 report-check: $(STAMP)
 	@command -v chromium >/dev/null || (apt-get update -qq && apt-get install -y -qq chromium)
-	@html=$$($(PY) -c "import sys; from exo.config import load_config; from exo.pipeline import report_folder; print(report_folder(load_config('$(REPORT_CONFIG)')) / 'report.html')") && \
+	@html=$$($(PY) -c "import sys; from exo.pipeline.load import load_config; from exo.pipeline.keys import report_folder; print(report_folder(load_config('$(REPORT_CONFIG)')) / 'report.html')") && \
 	  chromium --headless --no-sandbox --disable-gpu --hide-scrollbars --window-size=1200,6000 \
 	    --screenshot="$${html%.html}.png" "file://$$(realpath $$html)" 2>/dev/null && \
 	  echo "rendered: $${html%.html}.png"

@@ -1,6 +1,6 @@
 # The paper's experiment (Aliyari & Vossoughi, arXiv 2510.00188) with the defaults of
 # docs/SPEC.md for what the paper leaves out.  Units: SI, angles in degrees where the
-# key says _deg.  Every field is documented in exo/schema.py.
+# key says _deg.  Every field is documented in exo/config/schema.py.
 name: paper
 
 human:
@@ -176,4 +176,4 @@ certify:                    # exo certify (docs/certify.md): i.i.d. draws over S
   max_runs: 5000            # --until-certified: the most runs, which fixes its looks
 
 checks:                     # pre-run checks: they warn, they do not stop a run
-  max_loop_growth_rate: 2.0 # 1/s; NMPC loop linearised at standing (exo.stability)
+  max_loop_growth_rate: 2.0 # 1/s; NMPC loop linearised at standing (exo.evaluate.stability)

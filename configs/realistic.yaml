@@ -68,4 +68,4 @@ world:
                             # (EtherCAT / CANopen synchronous mode at the control rate)
   study:
     margins: true           # the hardest delay, lag and strap stiffness each controller
-                            # still holds on 95 % of 24 bodies (exo.margins, the report)
+                            # still holds on 95 % of 24 bodies (exo.evaluate.margins, the report)

@@ -4,7 +4,7 @@ Run: ``.venv/bin/python docs/integration_analysis.py`` (a few seconds).  For eve
 the population grid (SPEC §9) it prints
 
 * ``|λ|max``: the fastest eigenvalue of the linearised coupled plant (human + robot +
-  straps + brain + sensing lag, the ODE of ``exo.dynamics.coupled_rhs_expr``) at standing,
+  straps + brain + sensing lag, the ODE of ``exo.model.dynamics.coupled_rhs_expr``) at standing,
   and ``|λ|·0.5 ms`` against RK4's real-axis limit 2.785;
 * ``ρ old``: the spectral radius of one substep of the *old* scheme (fixed 0.5 ms RK4
   substeps, the brain's torque held over a substep and computed from the interaction
@@ -19,10 +19,10 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from exo.config import load_config
-from exo.dynamics import _forward, brain_torque, interaction_torque
-from exo.model import slender_robot, winter_human
-from exo.simulator import make_case
+from exo.model.chain import slender_robot, winter_human
+from exo.model.dynamics import _forward, brain_torque, interaction_torque
+from exo.pipeline.load import load_config
+from exo.sim.simulator import make_case
 
 
 def old_substep(delayed: bool) -> ca.Function:

@@ -5,8 +5,8 @@
 For each config whose report is in the store (``exo report`` has run on it), its section of
 docs/results.md — between ``<!-- results:NAME:start -->`` and ``<!-- results:NAME:end -->``
 — is rewritten from the evaluation's ``metrics.json``, the model's manifest and, when there,
-the config's certificate, with the same table builders as ``exo report`` (exo.summaries,
-exo.goals), so the two cannot disagree; the paper config also rewrites the README's block
+the config's certificate, with the same table builders as ``exo report`` (exo.report.summaries,
+exo.report.goals), so the two cannot disagree; the paper config also rewrites the README's block
 between ``<!-- results:start -->`` and ``<!-- results:end -->``.  A config without a report is
 left as it was and said so.  Every section states the commit it was written at, the version
 and the machine the artifacts came from.
@@ -23,18 +23,18 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from exo.config import load_config  # noqa: E402
-from exo.dataset import dataset_hash, expert_by_step  # noqa: E402
-from exo.errors import ExoError  # noqa: E402
-from exo.goals import goals, population_goals  # noqa: E402
-from exo.pipeline import (  # noqa: E402
+from exo.core.errors import ExoError  # noqa: E402
+from exo.data.dataset import dataset_hash, expert_by_step  # noqa: E402
+from exo.pipeline.keys import (  # noqa: E402
     certify_folders,
     dataset_path,
     evaluate_folder,
     model_folder,
     report_folder,
 )
-from exo.summaries import (  # noqa: E402
+from exo.pipeline.load import load_config  # noqa: E402
+from exo.report.goals import goals, population_goals  # noqa: E402
+from exo.report.summaries import (  # noqa: E402
     certificate_caption,
     certificate_table,
     controllers_table,
@@ -146,7 +146,7 @@ def section(g: dict, config: Path) -> str:
                   _table(*world_table(metrics))]
     if "margins" in world:
         m = world["margins"]
-        parts += [f"Robustness margins (`world.study.margins`, exo.margins: {m['cells']} "
+        parts += [f"Robustness margins (`world.study.margins`, exo.evaluate.margins: {m['cells']} "
                   f"bodies, one {m['cycle_time']:g} s squat each; the margin is the hardest "
                   f"setting held on {m['share']:.0%} of them with every easier one):",
                   _table(*margins_table(m))]

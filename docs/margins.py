@@ -1,7 +1,7 @@
 """Robustness margins of the model-based controllers (docs/results.md, "Margins"), alone.
 
 ``exo evaluate`` measures them with ``world.study.margins: true`` (configs/realistic.yaml
-does) and the report charts them; this script runs only the sweeps (exo.margins) for the
+does) and the report charts them; this script runs only the sweeps (exo.evaluate.margins) for the
 controllers named, without a trained model, and prints the tables of docs/results.md.
 Each setting's runs are kept under ``artifacts/margins/`` and reused when it runs again.
 
@@ -14,9 +14,9 @@ import argparse
 import hashlib
 import json
 
-from exo.artifacts import artifacts_root
-from exo.config import load_config
-from exo.margins import SHARE, margins_study
+from exo.core.artifacts import artifacts_root
+from exo.evaluate.margins import SHARE, margins_study
+from exo.pipeline.load import load_config
 
 
 def main() -> None:

@@ -17,10 +17,10 @@ import argparse
 
 import numpy as np
 
-from exo.config import load_config
-from exo.controllers import make_controller
-from exo.policy import load_policy
-from exo.simulator import make_case, observations, simulate
+from exo.hybrid.controllers import make_controller
+from exo.net.policy import load_policy
+from exo.pipeline.load import load_config
+from exo.sim.simulator import make_case, observations, simulate
 
 
 def main() -> None:

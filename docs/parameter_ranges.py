@@ -14,11 +14,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from exo.config import load_config
-from exo.controllers import NmpcController
-from exo.metrics import rms
-from exo.simulator import make_case, simulate
-from exo.stability import closed_loop_check
+from exo.evaluate.stability import closed_loop_check
+from exo.hybrid.controllers import NmpcController
+from exo.pipeline.load import load_config
+from exo.sim.metrics import rms
+from exo.sim.simulator import make_case, simulate
 
 BODIES = [(1.45, 18.0), (1.78, 23.7), (2.00, 35.0)]
 BOUNDS = np.array([0.2, 0.1, 0.1])

@@ -18,10 +18,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from exo.artifacts import artifacts_root
-from exo.config import load_config
-from exo.pipeline import dataset_path
-from exo.training import train
+from exo.core.artifacts import artifacts_root
+from exo.learn.training import train
+from exo.pipeline.keys import dataset_path
+from exo.pipeline.load import load_config
 
 
 def main(k: int, mode: str) -> dict:

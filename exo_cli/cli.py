@@ -15,7 +15,7 @@ from typing import Annotated
 import typer
 
 from exo import __version__
-from exo.stage_graph import STAGES
+from exo.pipeline.stage_graph import STAGES
 from exo_cli.commands import COMMANDS
 from exo_cli.motion import motion_app
 from exo_cli.render import console, err_console, error, warn
@@ -90,7 +90,7 @@ def main_options(
 
 
 EXAMPLES = {spec.command: spec.example for spec in STAGES.values() if spec.command in COMMANDS}
-"""Each command's example line: a stage's own (:data:`exo.stage_graph.STAGES`), and those of
+"""Each command's example line: a stage's own (:data:`exo.pipeline.stage_graph.STAGES`), and those of
 the commands that build no artifact."""
 EXAMPLES["bench"] = "exo bench --config configs/paper.yaml"
 EXAMPLES.update(SERVE_EXAMPLES)

@@ -12,8 +12,8 @@ from typing import Annotated
 
 import typer
 
-from exo.errors import ExoError, Hint
-from exo.registry import help_line
+from exo.config.registry import help_line
+from exo.core.errors import ExoError, Hint
 from exo_cli import render
 from exo_cli.errors import user_errors
 from exo_cli.options import (
@@ -111,13 +111,13 @@ def simulate(
     if mot is not None:
         check_writable_file(mot, ".mot")
     if animate is not None:
-        from exo import animation
+        from exo.report import animation
 
         animation.check_target(animate)
         animation.check_fps(animate_fps)
         window = animation.parse_window(animate_window)
     cfg = load(config, overrides)
-    from exo.names import LEARNED
+    from exo.config.names import LEARNED
     from stages import simulate as stage
 
     check_motion(cfg, ("simulate",))
@@ -144,9 +144,9 @@ def _animate(cfg, folder: Path, path: Path, fps: float, window) -> None:
     """``simulate --animate``: the run's scene drawn to ``path``, timed."""
     import time
 
-    from exo import animation
-    from exo.h5io import read_group
-    from exo.names import CONTROLLER_LABELS
+    from exo.config.names import CONTROLLER_LABELS
+    from exo.report import animation
+    from exo.sim.h5io import read_group
 
     c = cfg.simulate
     t0 = time.perf_counter()
@@ -164,7 +164,7 @@ def _animate(cfg, folder: Path, path: Path, fps: float, window) -> None:
 def model_args(cfg, model: Path, own: bool) -> tuple[str, ...]:
     """``--model FOLDER`` for a hint's command, unless ``model`` is the config's own (the
     command then finds it itself)."""
-    from exo.pipeline import model_folder
+    from exo.pipeline.keys import model_folder
 
     if own:
         try:
@@ -245,7 +245,7 @@ def bench(
         with console.status(f"serving the controller over UDP ({4 * serve_seconds:g} s of exchanges)..."):
             figures["serve"] = serve_bench(cfg, serve_seconds)
         print_serve_bench(figures["serve"])
-    from exo.machine import cpu_model
+    from exo.core.machine import cpu_model
 
     render.print_speed_goals(speed_goals(figures), cpu_model())
     if json_out:
@@ -262,7 +262,7 @@ def gen_data(
     set_: SetOpt = None,
 ) -> None:
     """Generate the NMPC closed-loop dataset (plan, parallel rollouts, resumable)."""
-    from exo.plan import check_plan, plan
+    from exo.data.plan import check_plan, plan
     from stages import gen_data as stage
 
     check_fanout(workers, executor, scheduler)
@@ -295,7 +295,7 @@ def train(
     set_: SetOpt = None,
 ) -> None:
     """Train the NMPC-imitating network (Rprop full-batch by default, as the paper)."""
-    from exo.pipeline import dataset_path
+    from exo.pipeline.keys import dataset_path
     from stages import train as stage
 
     cfg = load(config, list(set_ or []))
@@ -318,8 +318,8 @@ def dagger(
     set_: SetOpt = None,
 ) -> None:
     """DAgger rounds: the learned controller drives, the NMPC labels its states, retrain."""
-    from exo.pipeline import base_model_folder, dataset_path
-    from exo.policy import load_policy
+    from exo.net.policy import load_policy
+    from exo.pipeline.keys import base_model_folder, dataset_path
     from stages import dagger as stage
 
     check_fanout(workers, executor, scheduler)
@@ -357,7 +357,7 @@ def evaluate(
     set_: SetOpt = None,
 ) -> None:
     """Run the unseen case for every controller, then the population (SPEC §9)."""
-    from exo.policy import load_policy
+    from exo.net.policy import load_policy
     from stages import evaluate as stage
 
     check_fanout(workers, executor, scheduler)
@@ -406,8 +406,8 @@ def certify(
     set_: SetOpt = None,
 ) -> None:
     """Certify controllers on i.i.d. draws: P(within bounds) ≥ 1 − ε at confidence 1 − δ."""
-    from exo.names import LEARNED
-    from exo.policy import load_policy
+    from exo.config.names import LEARNED
+    from exo.net.policy import load_policy
     from stages import certify as stage
 
     check_fanout(workers, executor, scheduler)
@@ -448,7 +448,7 @@ def report(
     set_: SetOpt = None,
 ) -> None:
     """Write report.md/.html and the paper's figures from the artifacts (no simulation)."""
-    from exo.pipeline import (
+    from exo.pipeline.keys import (
         certify_folders,
         dagger_folder,
         dataset_path,
@@ -545,7 +545,7 @@ def crosscheck(
         raise ExoError(f"engine: must be mujoco (got {engine!r})", argument="engine")
     if every < 1:
         raise ExoError(f"every: must be at least 1 (got {every})", argument="every")
-    from exo.crosscheck import require_mujoco
+    from exo.sim.crosscheck import require_mujoco
 
     require_mujoco()  # one line naming the extra, before any work
     case_options = (("controller", controller), ("body.mass", mass), ("body.height", height),
@@ -564,7 +564,7 @@ def crosscheck(
         if cfg.simulate.controller == "none":
             raise ExoError("controller: none is the human alone; the cross-check needs the "
                            "robot (nmpc, hybrid, ...)", argument="controller")
-        from exo.names import LEARNED
+        from exo.config.names import LEARNED
         from stages import simulate as sim
 
         if cfg.simulate.controller in LEARNED:

@@ -1,8 +1,8 @@
 """Input errors as the user meets them: one red line each, exit code 2, no traceback.
 
-The library's errors name arguments and next steps in its own terms (:mod:`exo.errors`);
+The library's errors name arguments and next steps in its own terms (:mod:`exo.core.errors`);
 here they get the CLI's words: an argument becomes its option (``workers`` → ``--workers``)
-and a :class:`~exo.errors.Hint` the command line to run, with the user's own ``--config``
+and a :class:`~exo.core.errors.Hint` the command line to run, with the user's own ``--config``
 and ``--set`` options.
 """
 
@@ -14,7 +14,7 @@ from pathlib import Path
 
 import typer
 
-from exo.errors import ExoError, Hint
+from exo.core.errors import ExoError, Hint
 from exo_cli.options import OPTION_OF
 from exo_cli.render import err_console, error
 

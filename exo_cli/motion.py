@@ -1,6 +1,6 @@
 """``exo motion``: recorded squats in (import, show).
 
-The work is :mod:`exo.motion`'s and :mod:`stages.motion`'s; this module parses the options
+The work is :mod:`exo.motion.recorded`'s and :mod:`stages.motion`'s; this module parses the options
 and prints.  docs/motion.md has the formats, the coordinate maps and the conversion.
 """
 
@@ -14,8 +14,8 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from exo.errors import ExoError
-from exo.stage_graph import MOTION
+from exo.core.errors import ExoError
+from exo.pipeline.stage_graph import MOTION
 from exo_cli.errors import user_errors
 from exo_cli.options import ConfigOpt, ForceOpt, SetOpt, default_of
 from exo_cli.preflight import load

@@ -53,4 +53,4 @@ ForceOpt = Annotated[bool, typer.Option(
 
 OPTION_OF = {"workers": "--workers", "override": "--set", "model": "--model",
              "executor": "--executor", "scheduler": "--scheduler"}
-"""The option that sets each library argument an error or hint names (exo.errors)."""
+"""The option that sets each library argument an error or hint names (exo.core.errors)."""

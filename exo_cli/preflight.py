@@ -10,17 +10,17 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from exo.artifacts import artifacts_root, ensure_writable
-from exo.errors import ExoError
-from exo.parallel import check_executor, resolve_workers
+from exo.core.artifacts import artifacts_root, ensure_writable
+from exo.core.errors import ExoError
+from exo.core.parallel import check_executor, resolve_workers
 from exo_cli.render import console
 
 if TYPE_CHECKING:
-    from exo.config import ExoConfig
+    from exo.pipeline.load import ExoConfig
 
 
 def load(config: Path, overrides: list[str]) -> ExoConfig:
-    from exo.config import load_config  # imports the schema and the squat family (casadi)
+    from exo.pipeline.load import load_config  # imports the schema and the squat family (casadi)
 
     return load_config(config, overrides)
 
@@ -53,7 +53,7 @@ def check_writable_file(path: Path, suffix: str) -> None:
 def check_motion(cfg: ExoConfig, where: tuple[str, ...]) -> None:
     """Every recorded squat the command will use, read and checked before any work (a bad
     file is one line); the notes made on the way are printed."""
-    from exo.motion import check_references
+    from exo.motion.recorded import check_references
 
     for note in check_references(cfg, where):
         console.print(f"note: {note}", highlight=False)
@@ -62,7 +62,7 @@ def check_motion(cfg: ExoConfig, where: tuple[str, ...]) -> None:
 def prepare_kernels(cfg: ExoConfig) -> None:
     """Compile the NMPC kernels once in this process, saying so, before any worker starts
     (so compile time never counts in a stage's throughput)."""
-    from exo.kernels import kernels_for, library_cached  # casadi: only when a command compiles
+    from exo.nmpc.kernels import kernels_for, library_cached  # casadi: only when a command compiles
 
     n = cfg.nmpc
     if n.solver == "interpreted" or library_cached(cfg.simulation.substeps, n.prediction_horizon,
@@ -76,16 +76,16 @@ def prepare_kernels(cfg: ExoConfig) -> None:
 def learned_model(cfg: ExoConfig, config: Path, overrides: list[str],
                   model: Path | None) -> Path:
     """The model a learned controller runs: ``--model``, else the config's own, else the
-    nearest in the store (:func:`exo.model_search.find_model`), said in one warning line;
+    nearest in the store (:func:`exo.pipeline.model_search.find_model`), said in one warning line;
     not in this store but in ./artifacts: one line naming the folder to pass."""
     if model is not None:
         return Path(model)
-    from exo.model_search import find_model
+    from exo.pipeline.model_search import find_model
     from exo_cli.render import warn
 
     found = find_model(cfg, (lambda: load(config, [])) if overrides else (lambda: None))
     if found.note:  # one line: which model, why, and what differs in its plant
-        from exo.policy import plant_warning, warned
+        from exo.net.policy import plant_warning, warned
 
         plant = plant_warning(found.folder, cfg)
         if plant is not None:

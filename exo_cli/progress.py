@@ -1,6 +1,6 @@
 """Progress display: a rich bar on a terminal, a line per 5 % in a log; Ctrl-C handling.
 
-:class:`StageProgress` is the CLI's side of :class:`exo.progress.Progress`, the one protocol
+:class:`StageProgress` is the CLI's side of :class:`exo.core.progress.Progress`, the one protocol
 every stage reports through: one bar per phase, the stage's figures rendered here."""
 
 from __future__ import annotations
@@ -71,7 +71,7 @@ def progress(*fields: str):
 
 
 def figures_text(figures: dict, rate: float | None) -> str:
-    """A stage's figures as the bar shows them (names of :mod:`exo.progress`)."""
+    """A stage's figures as the bar shows them (names of :mod:`exo.core.progress`)."""
     parts = []
     if "samples" in figures:
         parts.append(f"{figures['samples']:,} samples" + (f", {rate:,.0f}/s" if rate else ""))
@@ -83,7 +83,7 @@ def figures_text(figures: dict, rate: float | None) -> str:
 
 
 class StageProgress:
-    """:class:`exo.progress.Progress` on the terminal (a bar per phase) or in a log (a line
+    """:class:`exo.core.progress.Progress` on the terminal (a bar per phase) or in a log (a line
     per 5 %).  ``on_first_start`` runs once, when the stage starts real work (after its
     cache check: a cached artifact never triggers it)."""
 

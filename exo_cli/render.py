@@ -1,6 +1,6 @@
 """Everything the CLI prints: the consoles, messages, and the summaries as rich tables.
 
-The tables the report also shows come from :mod:`exo.summaries` (one builder each), so
+The tables the report also shows come from :mod:`exo.report.summaries` (one builder each), so
 the terminal and the report cannot disagree; the ones only the terminal shows are built
 here.
 """
@@ -14,7 +14,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from exo import summaries
+from exo.report import summaries
 
 UNBOUNDED = 10_000
 """Columns of the output when it is not a terminal and ``COLUMNS`` is not set (a pipe, a
@@ -359,7 +359,7 @@ def print_goals(title: str, rows: list, expected: bool) -> None:
 
 
 def print_report(table_json: dict) -> None:
-    from exo.policy import was_warned  # the model's warnings, unless already said above
+    from exo.net.policy import was_warned  # the model's warnings, unless already said above
 
     warn([w for w in table_json.get("warnings", []) if not was_warned(w)])  # as its header says
     console.print(table(table_json["head"], table_json["rows"], title="paper vs this run"))

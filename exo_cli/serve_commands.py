@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from exo.errors import ExoError
+from exo.core.errors import ExoError
 from exo_cli import render
 from exo_cli.errors import user_errors
 from exo_cli.options import ConfigOpt, ForceOpt, ModelOpt, SetOpt
@@ -27,7 +27,7 @@ RateOpt = Annotated[float | None, typer.Option(
 
 
 def _options(rate_hz, watchdog, ramp, seconds):
-    from exo.serve import ServerOptions
+    from exo.export.serve import ServerOptions
 
     for name, v in (("watchdog-periods", watchdog), ("ramp-periods", ramp)):
         if v is not None and v < 1:
@@ -55,8 +55,8 @@ def serve(
     in a fixed-rate loop speaking exo's wire protocol (Ctrl-C stops it)."""
     import tempfile
 
-    from exo.pipeline import model_folder
-    from exo.serve import ServerProcess, build_server
+    from exo.export.serve import ServerProcess, build_server
+    from exo.pipeline.keys import model_folder
 
     if not 0 <= port <= 65535:
         raise ExoError(f"port: must be in [0, 65535] (got {port})", argument="port")
@@ -104,8 +104,8 @@ def hil(
 ) -> None:
     """Run the simulate: case's plant in real time against the served controller over
     UDP on loopback; record the run like exo simulate, plus latency and deadline misses."""
-    from exo.hil import Faults, check_rates
-    from exo.pipeline import model_folder
+    from exo.export.hil import Faults, check_rates
+    from exo.pipeline.keys import model_folder
     from stages import hil as stage
 
     faults = Faults.parse(list(fault or []))

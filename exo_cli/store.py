@@ -1,6 +1,6 @@
 """``exo store``: look after the artifacts root as a whole (ls, verify, gc, du).
 
-The work is :mod:`exo.store`'s (silent, it returns data); this module parses the options
+The work is :mod:`exo.pipeline.store`'s (silent, it returns data); this module parses the options
 and prints.  docs/store.md describes the sub-commands and the store's layout.
 """
 
@@ -12,7 +12,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from exo.artifacts import artifacts_root
+from exo.core.artifacts import artifacts_root
 from exo_cli.errors import user_errors
 from exo_cli.render import console, warn
 
@@ -47,7 +47,7 @@ def _short(upstream: dict) -> str:
 
 
 def _reach_word(e) -> str:
-    from exo.store import NO_RULE, PINNED
+    from exo.pipeline.store import NO_RULE, PINNED
 
     if PINNED in e.reached_by:
         return "pinned" + (", reached" if set(e.reached_by) - {PINNED, NO_RULE} else "")
@@ -57,13 +57,13 @@ def _reach_word(e) -> str:
 
 
 def _root(root: Path | None) -> Path:
-    from exo.store import open_root
+    from exo.pipeline.store import open_root
 
     return open_root(root if root is not None else artifacts_root())
 
 
 def _configs(config: list[Path] | None) -> list[Path]:
-    from exo.store import default_configs
+    from exo.pipeline.store import default_configs
 
     return list(config) if config else default_configs()
 
@@ -72,7 +72,7 @@ def _configs(config: list[Path] | None) -> list[Path]:
 @user_errors
 def ls(config: ConfigsOpt = None, root: RootOpt = None) -> None:
     """List every artifact and work folder: stage, key, config, created, size, upstream, reached."""
-    from exo.store import ARTIFACT, TEMPORARY, listing
+    from exo.pipeline.store import ARTIFACT, TEMPORARY, listing
 
     folder = _root(root)
     entries = listing(folder, _configs(config))
@@ -105,7 +105,7 @@ def verify(root: RootOpt = None) -> None:
 
 @user_errors
 def _verify(*, root: Path | None, config: None) -> None:
-    from exo.store import verify_store
+    from exo.pipeline.store import verify_store
 
     result = verify_store(_root(root))
     for d in result.damaged:
@@ -127,7 +127,7 @@ def gc(
     root: RootOpt = None,
 ) -> None:
     """Remove every folder no config reaches (a locked one is kept); --dry-run only lists."""
-    from exo.store import collect
+    from exo.pipeline.store import collect
 
     result = collect(_root(root), _configs(config), dry_run=dry_run)
     verb = "would remove" if dry_run else "removed"
@@ -170,7 +170,7 @@ def keep(artifacts: ArtifactsArg = None, root: RootOpt = None) -> None:
 
 @user_errors
 def _pin(*, artifacts: list[str] | None, root: Path | None, config: None) -> None:
-    from exo.store import PINNED, pin, read_pins, scan, upstream_closure
+    from exo.pipeline.store import PINNED, pin, read_pins, scan, upstream_closure
 
     folder = _root(root)
     if artifacts:
@@ -198,7 +198,7 @@ def unpin(artifacts: Annotated[list[str], typer.Argument(
 
 @user_errors
 def _unpin(*, artifacts: list[str], root: Path | None, config: None) -> None:
-    from exo.store import unpin as unpin_
+    from exo.pipeline.store import unpin as unpin_
 
     for name in unpin_(_root(root), artifacts):
         console.print(f"unpinned {name}", highlight=False)
@@ -212,7 +212,7 @@ def du(root: RootOpt = None) -> None:
 
 @user_errors
 def _du(*, root: Path | None, config: None) -> None:
-    from exo.store import disk_usage
+    from exo.pipeline.store import disk_usage
 
     folder = _root(root)
     sizes = disk_usage(folder)

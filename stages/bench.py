@@ -18,33 +18,33 @@ from pathlib import Path
 
 import numpy as np
 
-from exo import compiled_loop
-from exo.artifacts import artifacts_root
-from exo.config import ExoConfig, Guard, apply_overrides, load_config, validate
-from exo.control.base import Observation
-from exo.controllers import (
+from exo.config.names import CONTROLLERS, INPUT_SETS
+from exo.config.schema import DisturbanceObserver, World
+from exo.core.artifacts import artifacts_root
+from exo.core.machine import cpu_model
+from exo.export.hil import serve_figures
+from exo.hybrid.controllers import (
     GuardedController,
     HybridController,
     InputGuard,
     NmpcController,
     make_controller,
 )
-from exo.fused_train import FusedMlp, flops_per_row, fma_peak
-from exo.hil import serve_figures
-from exo.kernels import kernels_for
-from exo.layout import OBS
-from exo.machine import cpu_model
-from exo.motion import load_recording, read_table
-from exo.names import CONTROLLERS, INPUT_SETS
-from exo.network import build_mlp, column_names, input_width, observation_index
-from exo.nmpc import GaussNewtonSolver, ipopt_replay, loosest_ipopt_tol
-from exo.nmpc_problem import NmpcProblem, build_nmpc_residual
-from exo.policy import CPolicy, NumpyPolicy
-from exo.rollouts import generate
-from exo.schema import DisturbanceObserver, World
-from exo.simulator import make_case, simulate
-from exo.training import TensorRows, mse_full
-from exo.world import active_effects
+from exo.learn.fused_train import FusedMlp, flops_per_row, fma_peak
+from exo.learn.rollouts import generate
+from exo.learn.training import TensorRows, mse_full
+from exo.model.world import active_effects
+from exo.motion.recorded import load_recording, read_table
+from exo.native import compiled_loop
+from exo.native.layout import OBS
+from exo.net.network import build_mlp, column_names, input_width, observation_index
+from exo.net.policy import CPolicy, NumpyPolicy
+from exo.nmpc.kernels import kernels_for
+from exo.nmpc.problem import NmpcProblem, build_nmpc_residual
+from exo.nmpc.solver import GaussNewtonSolver, ipopt_replay, loosest_ipopt_tol
+from exo.pipeline.load import ExoConfig, Guard, apply_overrides, load_config, validate
+from exo.sim.protocol import Observation
+from exo.sim.simulator import make_case, simulate
 
 
 def nmpc_bench(cfg: ExoConfig, min_steps: int = 1000, ipopt_samples: int = 200) -> dict:
@@ -201,9 +201,9 @@ def loop_bench(cfg: ExoConfig, repeats: int = 5) -> dict:
                      disturbance=e.disturbance, n_cycles=e.n_cycles)
     policy = _bench_policy(cfg, kernels, case)
     bare = cfg.model_copy(update={"guard": Guard()})
-    names = CONTROLLERS  # every registered one (exo.registry)
+    names = CONTROLLERS  # every registered one (exo.config.registry)
     ctls = {name: make_controller(name, bare, kernels, policy) for name in names}
-    # the compiled loop for those with a C twin (exo.compiled_loop), the Python one for all
+    # the compiled loop for those with a C twin (exo.native.compiled_loop), the Python one for all
     engines = {name: ("compiled", "python") if kernels.mode == "compiled"
                and compiled_loop.has_native(ctls[name]) else ("python",) for name in names}
     step: dict = {(c, g): [] for c in names for g in engines[c]}
@@ -473,7 +473,7 @@ def speed_goals(figures: dict) -> list[tuple[str, str, bool]]:
 
 
 def serve_bench(cfg: ExoConfig, seconds: float = 60.0) -> dict:
-    """The served controller (:func:`exo.hil.serve_figures`) with the bench's network of
+    """The served controller (:func:`exo.export.hil.serve_figures`) with the bench's network of
     the config's shape (:func:`_bench_policy`): latency and deadline misses at 500 Hz and
     1 kHz, quiet and beside a busy core, and the HIL run against ``exo simulate`` with
     one step of delay."""

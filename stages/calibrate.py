@@ -1,5 +1,5 @@
 """``exo calibrate``: the relaxed person held in static poses, and their gravity's base
-parameters fitted (:mod:`exo.calibration`, docs/calibration.md).
+parameters fitted (:mod:`exo.model.calibration`, docs/calibration.md).
 
 Layout under ``<artifacts>/calibrate/<hash>/`` (``hash`` covers the plant, the
 ``simulate`` case — body, squat, step, world draw — and the ``calibration`` section)::
@@ -17,10 +17,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from exo.calibration import calibrate
-from exo.config import ExoConfig
-from exo.simulator import configured_case
-from exo.stage_graph import CALIBRATE
+from exo.model.calibration import calibrate
+from exo.pipeline.load import ExoConfig
+from exo.pipeline.stage_graph import CALIBRATE
+from exo.sim.simulator import configured_case
 
 CALIBRATE_FORMAT = 1
 """Bump when person.json's content changes for the same config."""

@@ -1,8 +1,8 @@
 """``exo certify``: a stated probability, with a stated confidence, that controllers keep
-every run of a distribution within bounds (the statistics: :mod:`exo.certify`).
+every run of a distribution within bounds (the statistics: :mod:`exo.report.certify`).
 
 Every certified controller runs on the same draws; the runs fan out like the population
-evaluation's (local processes or a Dask cluster, :class:`exo.parallel.Executor`) and each
+evaluation's (local processes or a Dask cluster, :class:`exo.core.parallel.Executor`) and each
 finished run is saved at once, so Ctrl-C keeps it and the same command resumes.  Layout::
 
     <artifacts>/certify/<key>/          finished artifact (renamed into place whole)
@@ -27,8 +27,17 @@ from pathlib import Path
 import numpy as np
 
 from exo import __version__
-from exo.artifacts import load_json, save_json
-from exo.certify import (
+from exo.config.names import LEARNED
+from exo.config.schema import Case
+from exo.core.artifacts import load_json, save_json
+from exo.core.errors import ExoError
+from exo.core.parallel import Executor
+from exo.core.progress import SILENT, Progress
+from exo.net.policy import load_policy, model_hash, plant_warning
+from exo.pipeline.keys import certify_key
+from exo.pipeline.load import ExoConfig, content_hash, resolved_dict
+from exo.pipeline.stage_graph import CERTIFY
+from exo.report.certify import (
     Design,
     decide,
     draw_case,
@@ -40,15 +49,6 @@ from exo.certify import (
     run_index,
     schedule,
 )
-from exo.config import ExoConfig, content_hash, resolved_dict
-from exo.errors import ExoError
-from exo.names import LEARNED
-from exo.parallel import Executor
-from exo.pipeline import certify_key
-from exo.policy import load_policy, model_hash, plant_warning
-from exo.progress import SILENT, Progress
-from exo.schema import Case
-from exo.stage_graph import CERTIFY
 
 FAILURES_LISTED = 50
 """Failures listed per controller in the certificate (all of them are in runs.json)."""

@@ -1,11 +1,11 @@
-"""``exo crosscheck``: exo's coupled plant against MuJoCo (:mod:`exo.crosscheck`,
+"""``exo crosscheck``: exo's coupled plant against MuJoCo (:mod:`exo.sim.crosscheck`,
 docs/crosscheck.md), from one stored run of ``exo simulate``.
 
 Layout under ``<artifacts>/crosscheck/<hash>/`` (``hash`` covers the run's config as the
 simulate stage reads it, ``run.h5``'s checksum, ``every``, whether the closed loop ran, a
 learned controller's model hash, the MuJoCo version and the package version)::
 
-    model.xml         the coupled plant as MJCF (exo.crosscheck.mjcf), for a person to read
+    model.xml         the coupled plant as MJCF (exo.sim.crosscheck.mjcf), for a person to read
                       and for MuJoCo's own tools (python -m mujoco.viewer --mjcf model.xml)
     crosscheck.json   the figures, per joint (ankle, knee, hip) where a figure has joints:
                       model      the MJCF's parameters read back through MuJoCo's API
@@ -13,7 +13,7 @@ learned controller's model hash, the MuJoCo version and the package version)::
                       dynamics   MuJoCo's G (qfrc_bias at rest) and M against exo's, both
                                  chains, at every `every`-th recorded pose
                       one_step   one control step from every `every`-th recorded state,
-                                 MuJoCo against exo (exo.crosscheck.one_step_check)
+                                 MuJoCo against exo (exo.sim.crosscheck.one_step_check)
                       closed_loop  the run's controller with the plant in MuJoCo against
                                  exo's run: tracking and torque-reduction figures, and
                                  the series' largest difference; rounding_floor the same
@@ -33,19 +33,19 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from exo import crosscheck as xc
-from exo.artifacts import file_checksum
-from exo.config import ExoConfig, validate
-from exo.controllers import make_controller
-from exo.errors import ExoError, Hint
-from exo.h5io import read_group
-from exo.kernels import kernels_for
-from exo.metrics import run_metrics
-from exo.model import JOINTS
-from exo.names import LEARNED
-from exo.policy import load_policy, model_hash
-from exo.simulator import RunResult, configured_case, simulate
-from exo.stage_graph import CROSSCHECK
+from exo.config.names import LEARNED
+from exo.core.artifacts import file_checksum
+from exo.core.errors import ExoError, Hint
+from exo.hybrid.controllers import make_controller
+from exo.model.chain import JOINTS
+from exo.net.policy import load_policy, model_hash
+from exo.nmpc.kernels import kernels_for
+from exo.pipeline.load import ExoConfig, validate
+from exo.pipeline.stage_graph import CROSSCHECK
+from exo.sim import crosscheck as xc
+from exo.sim.h5io import read_group
+from exo.sim.metrics import run_metrics
+from exo.sim.simulator import RunResult, configured_case, simulate
 
 CROSSCHECK_FORMAT = 1
 """Bump when crosscheck.json's content changes for the same inputs."""

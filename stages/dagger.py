@@ -8,7 +8,7 @@ train``'s) and
    NMPC solves too, seeing the learner's last output as the previously applied torque,
    and its solution is the label (the expert never drives).  The labelled states are a
    dataset of gen-data's format (``driver`` attribute: the learner), a cached artifact of
-   its own, resumable and parallel like gen-data (:func:`exo.rollouts.build_dataset`);
+   its own, resumable and parallel like gen-data (:func:`exo.learn.rollouts.build_dataset`);
 2. retrains on the gen-data set plus every round's so far, warm-started from the previous
    model (its weights and scalers) for ``dagger.epochs`` epochs: an ``exo train`` artifact;
 3. when ``dagger.evaluate_rounds``, evaluates the learned controllers on the population
@@ -32,19 +32,19 @@ import json
 import time
 from pathlib import Path
 
-from exo import population
-from exo.config import ExoConfig
-from exo.dataset import dataset_hash
-from exo.errors import ExoError
-from exo.names import LEARNED
-from exo.parallel import Executor
-from exo.pipeline import round_key, round_train_config, summary_key
-from exo.plan import sample_plan
-from exo.policy import load_policy, model_hash
-from exo.progress import SILENT, Prefixed, Progress
-from exo.rollouts import Learner, build_dataset
-from exo.stage_graph import DAGGER, DAGGER_ROUND
-from exo.training import train
+from exo.config.names import LEARNED
+from exo.core.errors import ExoError
+from exo.core.parallel import Executor
+from exo.core.progress import SILENT, Prefixed, Progress
+from exo.data.dataset import dataset_hash
+from exo.data.plan import sample_plan
+from exo.evaluate import population
+from exo.learn.rollouts import Learner, build_dataset
+from exo.learn.training import train
+from exo.net.policy import load_policy, model_hash
+from exo.pipeline.keys import round_key, round_train_config, summary_key
+from exo.pipeline.load import ExoConfig
+from exo.pipeline.stage_graph import DAGGER, DAGGER_ROUND
 
 
 def _learned_only(cfg: ExoConfig) -> ExoConfig:

@@ -2,7 +2,7 @@
 
 Runs the unseen case (``evaluation``: 80 kg / 1.90 m, 1.75 s cycle, a held-out trajectory,
 the disturbance, 2 ms) for the human alone, NMPC, NMPC + PI, PI alone, NMPC-DNN and Hybrid
-NMPC-DNN-PI in one process, then the population (:mod:`exo.population`) over worker
+NMPC-DNN-PI in one process, then the population (:mod:`exo.evaluate.population`) over worker
 processes.  Layout under ``<artifacts>/evaluate/<key>/``::
 
     results.h5      /unseen/<controller>/<series>     (series as in ``exo simulate``; the
@@ -19,9 +19,9 @@ processes.  Layout under ``<artifacts>/evaluate/<key>/``::
                     error, diverged runs by name) and the envelope per controller;
                     ``recorded``: per recorded squat its file, cycle, body, duration and
                     every controller's figures (as the unseen case's);
-                    ``world`` (in a world, exo.population.world_study): the population in
+                    ``world`` (in a world, exo.evaluate.population.world_study): the population in
                     the ideal world, and each effect alone on a few cells; ``margins``
-                    with ``world.study.margins`` (exo.margins)
+                    with ``world.study.margins`` (exo.evaluate.margins)
 """
 
 from __future__ import annotations
@@ -32,26 +32,27 @@ from pathlib import Path
 
 import numpy as np
 
-from exo import __version__, population
-from exo.config import ExoConfig, resolved_dict
-from exo.controllers import make_controller
-from exo.errors import ExoError
-from exo.h5io import write_run
-from exo.kernels import kernels_for
-from exo.machine import cpu_model
-from exo.margins import margins_study
-from exo.metrics import run_metrics
-from exo.model import JOINTS
-from exo.motion import reference_spec, write_run_mot
-from exo.names import EVALUATED, LEARNED
-from exo.nmpc import ipopt_replay, loosest_ipopt_tol
-from exo.parallel import Executor
-from exo.pipeline import evaluate_key
-from exo.policy import load_policy, model_hash, plant_warning
-from exo.progress import SILENT, Progress
-from exo.simulator import make_case, simulate
-from exo.stability import loop_warnings
-from exo.stage_graph import EVALUATE
+from exo import __version__
+from exo.config.names import EVALUATED, LEARNED
+from exo.core.errors import ExoError
+from exo.core.machine import cpu_model
+from exo.core.parallel import Executor
+from exo.core.progress import SILENT, Progress
+from exo.evaluate import population
+from exo.evaluate.margins import margins_study
+from exo.evaluate.stability import loop_warnings
+from exo.hybrid.controllers import make_controller
+from exo.model.chain import JOINTS
+from exo.motion.recorded import reference_spec, write_run_mot
+from exo.net.policy import load_policy, model_hash, plant_warning
+from exo.nmpc.kernels import kernels_for
+from exo.nmpc.solver import ipopt_replay, loosest_ipopt_tol
+from exo.pipeline.keys import evaluate_key
+from exo.pipeline.load import ExoConfig, resolved_dict
+from exo.pipeline.stage_graph import EVALUATE
+from exo.sim.h5io import write_run
+from exo.sim.metrics import run_metrics
+from exo.sim.simulator import make_case, simulate
 
 ONLY = (None, "unseen", "population")
 """What ``exo evaluate --only`` may run alone (None: both)."""
@@ -67,7 +68,7 @@ def preflight(cfg: ExoConfig) -> list[str]:
 
 def evaluated(cfg: ExoConfig) -> tuple[str, ...]:
     """The controllers of the unseen case and the recorded squats: ``evaluation.controllers``,
-    or every one evaluated by default (:data:`exo.names.EVALUATED`)."""
+    or every one evaluated by default (:data:`exo.config.names.EVALUATED`)."""
     chosen = cfg.evaluation.controllers
     return tuple(chosen) if chosen is not None else EVALUATED
 

@@ -8,7 +8,7 @@ Layout under ``<artifacts>/export/<key>/`` (``key`` covers the model's files, th
                     the training envelope (per-input min/max) and the model hash
     exo_hybrid.c    the network with its scalers folded in as ``static const`` arrays and
                     Eq. 10's PI law with the config's anti-windup and saturation, the code
-                    being the shared part of ``exo/csrc/policy.c`` (the evaluated one) in
+                    being the shared part of ``exo/native/csrc/policy.c`` (the evaluated one) in
                     the export's precision; needs only <math.h>; no allocation, no global
                     mutable state (the integral lives in a caller-owned
                     ``exo_hybrid_state``)
@@ -19,25 +19,25 @@ Layout under ``<artifacts>/export/<key>/`` (``key`` covers the model's files, th
 ``verify`` compiles the export with the system compiler, replays the observations that
 ``exo evaluate`` recorded for the hybrid and NMPC-DNN on the unseen case, and compares the
 exported T_R step by step with the evaluated controller's; it also times the C step in a
-loop compiled with the export (ns per call).  The files' text: :mod:`exo.c_export`; the
-replay: :mod:`exo.export_check`; ONNX: :mod:`exo.onnx_export`.
+loop compiled with the export (ns per call).  The files' text: :mod:`exo.export.c_export`; the
+replay: :mod:`exo.export.export_check`; ONNX: :mod:`exo.export.onnx_export`.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from exo.artifacts import check_cached
-from exo.c_export import CTYPE, render, sizes
-from exo.cbuild import find_compiler
-from exo.config import ExoConfig
-from exo.errors import ExoError, Hint
-from exo.export_check import replay, time_step
-from exo.onnx_export import export_onnx, replay_onnx
-from exo.pipeline import evaluate_key
-from exo.policy import load_policy, model_hash, plant_warning
-from exo.server_c import SERVER_FORMAT, render_server
-from exo.stage_graph import EVALUATE, EXPORT
+from exo.core.artifacts import check_cached
+from exo.core.errors import ExoError, Hint
+from exo.export.c_export import CTYPE, render, sizes
+from exo.export.export_check import replay, time_step
+from exo.export.onnx_export import export_onnx, replay_onnx
+from exo.export.server_c import SERVER_FORMAT, render_server
+from exo.native.cbuild import find_compiler
+from exo.net.policy import load_policy, model_hash, plant_warning
+from exo.pipeline.keys import evaluate_key
+from exo.pipeline.load import ExoConfig
+from exo.pipeline.stage_graph import EVALUATE, EXPORT
 
 FORMATS = ("c", "onnx", "all")
 
@@ -68,7 +68,7 @@ def run(cfg: ExoConfig, *, model: Path, precision: str = "float32", verify: bool
         force: bool = False, fmt: str = "c", with_server: bool = False) -> tuple[Path, dict]:
     """Export the model's controller (into ``out``, or the store); with ``verify``, replay
     ``results`` (evaluate's results.h5) through the compiled export and time it; with
-    ``with_server``, also ``exo_server.c`` (:mod:`exo.server_c`, the C ``main`` of
+    ``with_server``, also ``exo_server.c`` (:mod:`exo.export.server_c`, the C ``main`` of
     ``exo serve``)."""
     if precision not in CTYPE:
         raise ExoError(f"precision: must be float32 or float64 (got {precision!r})",

@@ -1,12 +1,12 @@
 """``exo gen-data``: the NMPC closed-loop dataset (SPEC §7), planned, parallel, resumable.
 
-The plan (:func:`exo.plan.plan`) is the grid ``dataset.trajectories × bodies × cycle_times ×
+The plan (:func:`exo.data.plan.plan`) is the grid ``dataset.trajectories × bodies × cycle_times ×
 control_steps`` in that nesting order, or ``dataset.sampling``'s draws over the population;
-the rollouts (:func:`exo.rollouts.build_dataset`) fan out to worker processes or a Dask
+the rollouts (:func:`exo.learn.rollouts.build_dataset`) fan out to worker processes or a Dask
 cluster and resume after an interrupt.  Layout::
 
     <artifacts>/gen-data/<key>/            finished artifact (renamed into place whole)
-        dataset.h5                          the format: exo.dataset
+        dataset.h5                          the format: exo.data.dataset
         manifest.json                       resolved config, code version, plan hash,
                                             counts, content hash, wall time
     <artifacts>/gen-data/<key>.partial/     work in progress (kept on interrupt)
@@ -17,12 +17,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from exo.config import ExoConfig
-from exo.parallel import Executor
-from exo.plan import RunSpec
-from exo.progress import SILENT, Progress
-from exo.rollouts import generate
-from exo.stability import loop_warnings
+from exo.core.parallel import Executor
+from exo.core.progress import SILENT, Progress
+from exo.data.plan import RunSpec
+from exo.evaluate.stability import loop_warnings
+from exo.learn.rollouts import generate
+from exo.pipeline.load import ExoConfig
 
 
 def preflight(cfg: ExoConfig, specs: list[RunSpec]) -> list[str]:

@@ -3,8 +3,8 @@
 The configured world (sensors, lag, model error; the ideal world when ``world`` is null)
 runs the ``simulate:`` case at the control rate, one control step per tick of the wall
 clock, and talks to the exported controller compiled and running as its own process
-(:mod:`exo.serve`) through :mod:`exo.wire`: each step it sends a sensor packet and applies
-the newest torque that has come back (:class:`exo.hil.WireController`, stepped by the
+(:mod:`exo.export.serve`) through :mod:`exo.export.wire`: each step it sends a sensor packet and applies
+the newest torque that has come back (:class:`exo.export.hil.WireController`, stepped by the
 simulator's own loop).  The world's ``actuation.delay_steps`` is 0 here: the wire is the
 delay.  Layout under ``<artifacts>/hil/<hash>/`` (``hash``: the case's config, the model,
 the precision, the server's flags and the faults)::
@@ -31,14 +31,14 @@ import json
 import tempfile
 from pathlib import Path
 
-from exo.config import ExoConfig, resolved_dict
-from exo.h5io import write_run
-from exo.hil import Faults, against, check_rates, run_served, simulated_reference
-from exo.metrics import run_metrics
-from exo.model import JOINTS
-from exo.policy import load_policy, model_hash
-from exo.serve import ServerOptions, build_server
-from exo.stage_graph import HIL
+from exo.export.hil import Faults, against, check_rates, run_served, simulated_reference
+from exo.export.serve import ServerOptions, build_server
+from exo.model.chain import JOINTS
+from exo.net.policy import load_policy, model_hash
+from exo.pipeline.load import ExoConfig, resolved_dict
+from exo.pipeline.stage_graph import HIL
+from exo.sim.h5io import write_run
+from exo.sim.metrics import run_metrics
 
 HIL_FORMAT = 1  # bump when summary.json's or run.h5's fields change
 

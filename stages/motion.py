@@ -22,9 +22,9 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from exo.config import ExoConfig
-from exo.motion import Recording, load_recording, write_mot
-from exo.stage_graph import MOTION
+from exo.motion.recorded import Recording, load_recording, write_mot
+from exo.pipeline.load import ExoConfig
+from exo.pipeline.stage_graph import MOTION
 
 MOTION_FORMAT = 1
 

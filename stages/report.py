@@ -7,7 +7,7 @@ Reads ``train/<key>/history.json`` and ``evaluate/<key>/{results.h5, metrics.jso
                               envelope and its diverged runs by name
     fig4_training_mse.png     train / validation MSE per epoch
                               (report.html: the unseen case and each recorded squat
-                              animated under the hybrid, exo.animation; a time cursor
+                              animated under the hybrid, exo.report.animation; a time cursor
                               over figs. 5–8)
     fig5_tracking.png         T_int vs T_intd per joint: hybrid, NMPC-DNN, NMPC
     fig6_hybrid_split.png     hybrid T_R and its DNN and PI parts
@@ -19,8 +19,8 @@ Reads ``train/<key>/history.json`` and ``evaluate/<key>/{results.h5, metrics.jso
     (a section)               the certificate of ``exo certify`` on this config, when there
     table.json                the paper table and the goals, for ``exo report``'s terminal
 
-The figures are :mod:`exo.figures`', the goal judgements :mod:`exo.goals`', the tables
-:mod:`exo.summaries`' (shared with the terminal), the Markdown/HTML :mod:`exo.markup`'s;
+The figures are :mod:`exo.report.figures`', the goal judgements :mod:`exo.report.goals`', the tables
+:mod:`exo.report.summaries`' (shared with the terminal), the Markdown/HTML :mod:`exo.report.markup`'s;
 this module assembles them into the cached artifact.
 """
 
@@ -32,10 +32,14 @@ from pathlib import Path
 import numpy as np
 
 from exo import __version__
-from exo.animation import cursor_overlay, player_html, report_scenes
-from exo.config import ExoConfig
-from exo.dataset import dataset_hash, expert_by_step
-from exo.figures import (
+from exo.config.names import CONTROLLER_LABELS as LABELS
+from exo.data.dataset import dataset_hash, expert_by_step
+from exo.net.policy import plant_warning
+from exo.pipeline.keys import report_key
+from exo.pipeline.load import ExoConfig
+from exo.pipeline.stage_graph import REPORT
+from exo.report.animation import cursor_overlay, player_html, report_scenes
+from exo.report.figures import (
     case_title,
     fig_dagger,
     fig_human,
@@ -47,14 +51,9 @@ from exo.figures import (
     fig_tracking,
     fig_training,
 )
-from exo.goals import goals, population_goals, round_goals
-from exo.h5io import read_group
-from exo.markup import render
-from exo.names import CONTROLLER_LABELS as LABELS
-from exo.pipeline import report_key
-from exo.policy import plant_warning
-from exo.stage_graph import REPORT
-from exo.summaries import (
+from exo.report.goals import goals, population_goals, round_goals
+from exo.report.markup import render
+from exo.report.summaries import (
     certificate_caption,
     certificate_failures,
     certificate_table,
@@ -70,6 +69,7 @@ from exo.summaries import (
     with_round_zero_training,
     world_table,
 )
+from exo.sim.h5io import read_group
 
 
 def dagger_blocks(summary: dict, pop: dict, figure: bool = True) -> list[tuple]:
@@ -145,7 +145,7 @@ def world_blocks(metrics: dict) -> list[tuple]:
                       "loop delay, the actuator lag or the straps' stiffness changed one at a "
                       "time: the cells within bounds per controller, and its margin, the "
                       f"hardest setting at which it still holds {m['share']:.0%} of them with "
-                      "every easier one (exo.margins; —: not even the easiest)."),
+                      "every easier one (exo.evaluate.margins; —: not even the easiest)."),
                 ("table", *margins_table(m)),
                 ("img", "world_margins.png", "cells within bounds against delay, lag, stiffness")]
     return out
@@ -168,7 +168,7 @@ def expert_blocks(by_step: dict[str, dict]) -> list[tuple]:
 
 
 def animation_blocks(scenes) -> dict[str, list[tuple]]:
-    """Per animation group (:func:`exo.animation.report_scenes`) its heading line and its
+    """Per animation group (:func:`exo.report.animation.report_scenes`) its heading line and its
     player (the page's; report.md says where it is)."""
     return {group: [("p", f"The squat, animated ({caption}; docs/animation.md): the person "
                           "(tan) and the exoskeleton (blue) each drawn from its own angles, the "
@@ -184,7 +184,7 @@ def _blocks(metrics: dict, tman: dict, dagger: dict | None, expected: bool,
             dagger_figure: bool, pgoals: list[tuple[str, str, bool]],
             players: dict[str, list[tuple]] | None = None,
             panels: dict | None = None, warnings: list[str] | None = None) -> list[tuple]:
-    """The report's text, tables and figure references, in order (:mod:`exo.markup`);
+    """The report's text, tables and figure references, in order (:mod:`exo.report.markup`);
     ``players``: :func:`animation_blocks`, ``panels``: the time plots' panels (a time cursor
     over each, moved by the unseen case's player)."""
     players, panels = players or {}, panels or {}
@@ -216,7 +216,7 @@ def _blocks(metrics: dict, tman: dict, dagger: dict | None, expected: bool,
     ]
     if metrics.get("recorded"):
         blocks.append(("h2", "Recorded squats"))
-        blocks.append(("p", "Each recorded squat of evaluation.recorded (exo.motion: converted to "
+        blocks.append(("p", "Each recorded squat of evaluation.recorded (exo.motion.recorded: converted to "
                             "exo's angles, filtered, resampled at the control step) for every "
                             "controller, at the unseen case's control step and disturbance."))
         blocks.append(("table", *recorded_table(metrics)))

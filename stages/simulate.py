@@ -10,7 +10,7 @@ resolved config, a learned controller's model hash and the package version)::
     figure.png    T_int vs T_intd per joint, joint angles, human torque with/without robot
     summary.json  the numbers printed by the CLI
     run.mot       the human's and the exoskeleton's angles as an OpenSim motion
-                  (``motion.export_model``'s coordinate names, :func:`exo.motion.write_mot`)
+                  (``motion.export_model``'s coordinate names, :func:`exo.motion.recorded.write_mot`)
 
 Series (arrays of shape (N,) or (N, 3), SI units, joints ankle/knee/hip): ``t``,
 ``theta_h``, ``dtheta_h``, ``theta_r``, ``dtheta_r``, ``theta_ref``, ``T_int``, ``T_intd``,
@@ -25,21 +25,21 @@ from pathlib import Path
 
 import numpy as np
 
-from exo.config import ExoConfig, resolved_dict
-from exo.controllers import make_controller
-from exo.errors import ExoError
-from exo.h5io import write_run
-from exo.kernels import kernels_for
-from exo.metrics import run_metrics
-from exo.model import JOINTS
-from exo.motion import write_run_mot
-from exo.names import CONTROLLER_LABELS as LABELS
-from exo.names import LEARNED
-from exo.policy import load_policy, model_hash, plant_warning
-from exo.simulator import RunResult, configured_case, simulate
-from exo.stability import loop_warnings
-from exo.stage_graph import SIMULATE
-from exo.summaries import case_line
+from exo.config.names import CONTROLLER_LABELS as LABELS
+from exo.config.names import LEARNED
+from exo.core.errors import ExoError
+from exo.evaluate.stability import loop_warnings
+from exo.hybrid.controllers import make_controller
+from exo.model.chain import JOINTS
+from exo.motion.recorded import write_run_mot
+from exo.net.policy import load_policy, model_hash, plant_warning
+from exo.nmpc.kernels import kernels_for
+from exo.pipeline.load import ExoConfig, resolved_dict
+from exo.pipeline.stage_graph import SIMULATE
+from exo.report.summaries import case_line
+from exo.sim.h5io import write_run
+from exo.sim.metrics import run_metrics
+from exo.sim.simulator import RunResult, configured_case, simulate
 
 SUMMARY_FORMAT = 7  # bump when summary.json's fields change (3: smoothness, 4: any controller, 5: bounds,
                    # 6: recorded references, run.mot, 7: warnings, the model's path)
@@ -48,7 +48,7 @@ NMPC_BASED = ("nmpc", "nmpc+pi")
 
 
 def summarize(run: RunResult, alone: RunResult, case=None, cfg: ExoConfig | None = None) -> dict:
-    """The run's figures of merit (:func:`exo.metrics.run_metrics`), the joint names, the
+    """The run's figures of merit (:func:`exo.sim.metrics.run_metrics`), the joint names, the
     case it ran (``case``: a ``simulate:`` section) with the config's robot, and whether
     it stayed within the population's error bounds (what a certificate run is judged by)."""
     out = {**run_metrics(run, alone), "joints": list(JOINTS)}

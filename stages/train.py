@@ -1,16 +1,16 @@
 """``exo train``: fit the network to the NMPC's outputs (Section 3.3), on gen-data's dataset
 or any dataset of that format; the training itself, its artifact layout and the MSE's
-definition are :mod:`exo.training`'s (DAgger's rounds train the same way)."""
+definition are :mod:`exo.learn.training`'s (DAgger's rounds train the same way)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from exo.config import ExoConfig
-from exo.dataset import check_dataset
-from exo.names import INPUT_SETS
-from exo.progress import SILENT, Progress
-from exo.training import resolve_device, train
+from exo.config.names import INPUT_SETS
+from exo.core.progress import SILENT, Progress
+from exo.data.dataset import check_dataset
+from exo.learn.training import resolve_device, train
+from exo.pipeline.load import ExoConfig
 
 
 def check_inputs(cfg: ExoConfig, dataset: Path, device: str) -> None:

@@ -47,21 +47,21 @@ def root(tmp_path):
 
 @pytest.fixture(scope="session")
 def paper_cfg():
-    from exo.config import load_config
+    from exo.pipeline.load import load_config
 
     return load_config(REPO / "configs" / "paper.yaml")
 
 
 @pytest.fixture(scope="session")
 def smoke_cfg():
-    from exo.config import load_config
+    from exo.pipeline.load import load_config
 
     return load_config(REPO / "configs" / "smoke.yaml")
 
 
 @pytest.fixture(scope="session")
 def kernels(paper_cfg):
-    from exo.kernels import load_kernels
+    from exo.nmpc.kernels import load_kernels
 
     n = paper_cfg.nmpc
     return load_kernels(paper_cfg.simulation.substeps, n.prediction_horizon, n.control_horizon,

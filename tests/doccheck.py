@@ -110,7 +110,7 @@ def _submodel(annotation):
 
 
 def key_exists(key: str) -> bool:
-    from exo.schema import ExoConfig
+    from exo.config.schema import ExoConfig
 
     model = ExoConfig
     for part in key.split("."):
@@ -125,7 +125,7 @@ def key_exists(key: str) -> bool:
 
 def config_keys(text: str) -> list[str]:
     """Dotted config keys named in inline code or in ``--set KEY=VALUE``."""
-    from exo.schema import ExoConfig
+    from exo.config.schema import ExoConfig
 
     sections = set(_fields(ExoConfig))
     found = []

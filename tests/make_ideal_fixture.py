@@ -11,11 +11,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from exo.config import load_config
-from exo.controllers import make_controller
-from exo.network import build_mlp
-from exo.policy import NumpyPolicy
-from exo.simulator import make_case, simulate
+from exo.hybrid.controllers import make_controller
+from exo.net.network import build_mlp
+from exo.net.policy import NumpyPolicy
+from exo.pipeline.load import load_config
+from exo.sim.simulator import make_case, simulate
 
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "tests" / "data" / "ideal_runs.npz"

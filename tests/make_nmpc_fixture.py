@@ -14,11 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-from exo.config import load_config
-from exo.controllers import NmpcController
-from exo.layout import NMPC_STEP
-from exo.nmpc import GaussNewtonSolver
-from exo.simulator import make_case, simulate
+from exo.hybrid.controllers import NmpcController
+from exo.native.layout import NMPC_STEP
+from exo.nmpc.solver import GaussNewtonSolver
+from exo.pipeline.load import load_config
+from exo.sim.simulator import make_case, simulate
 
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "tests" / "data" / "nmpc_states.npz"

@@ -1,4 +1,4 @@
-"""The squat animation (exo/animation.py, docs/animation.md): what it draws is the chains'
+"""The squat animation (exo/report/animation.py, docs/animation.md): what it draws is the chains'
 forward kinematics, the report's player is self-contained, and ``exo simulate --animate``
 refuses a file it cannot write before any work."""
 
@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from conftest import SMOKE, run_exo
 
-from exo import animation
-from exo.markup import render
+from exo.report import animation
+from exo.report.markup import render
 
 H = 1.80
 LENGTHS = (0.246 * H, 0.245 * H, 0.288 * H)  # SPEC §2's Winter link lengths, typed again
@@ -146,7 +146,7 @@ def _external(text: str) -> list[str]:
 
 
 def test_the_report_page_plays_offline(squat, tmp_path):
-    """The player block and a figure with a time cursor, rendered by exo.markup as the
+    """The player block and a figure with a time cursor, rendered by exo.report.markup as the
     report renders them: no external address in any src, href or script."""
     _, _, s = squat
     from PIL import Image
@@ -218,7 +218,7 @@ def test_the_report_embeds_a_player_per_squat_and_nothing_external(pipeline):
     """The smoke pipeline's report.html: no external address in any src, href or script; a
     player for the unseen case and each recorded squat, its points the forward kinematics of
     evaluate's series at the frame times; a time cursor over figs. 5–8."""
-    from exo.h5io import read_group
+    from exo.sim.h5io import read_group
 
     page = (pipeline["report"] / "report.html").read_text()
     p = _Links()

@@ -1,4 +1,4 @@
-"""Calibration of the person (exo.calibration, `exo calibrate`, `--person`): the regressor
+"""Calibration of the person (exo.model.calibration, `exo calibrate`, `--person`): the regressor
 against the chain's own gravity, exact recovery without noise, honest standard errors,
 and every bad input in one line."""
 
@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from conftest import run_exo
 
-from exo import calibration as cal
-from exo.config import load_config
-from exo.errors import ExoError
-from exo.model import chain_functions, winter_human
-from exo.simulator import configured_case, with_person
+from exo.core.errors import ExoError
+from exo.model import calibration as cal
+from exo.model.chain import chain_functions, winter_human
+from exo.pipeline.load import load_config
+from exo.sim.simulator import configured_case, with_person
 
 PAPER = "configs/paper.yaml"
 REALISTIC = "configs/realistic.yaml"
@@ -172,7 +172,7 @@ def test_calibrate_and_simulate_with_the_person_through_the_cli(root, tmp_path):
 def test_the_population_key_holds_the_calibration_only_when_it_calibrates():
     """A population that calibrates its people is keyed by how (the calibration section);
     one that does not is the same artifact whatever that section says."""
-    from exo.stage_graph import EVALUATE
+    from exo.pipeline.stage_graph import EVALUATE
 
     def key(*extra):
         return EVALUATE.key(load_config(PAPER, list(extra)))

@@ -12,10 +12,10 @@ import pytest
 from conftest import SMOKE, pipeline_copy, run_exo
 from scipy.stats import beta, binom
 
-from exo.certify import decide, draw_case, lower_bound, runs_needed, schedule
-from exo.config import load_config
-from exo.errors import ExoError
-from exo.progress import Silent
+from exo.core.errors import ExoError
+from exo.core.progress import Silent
+from exo.pipeline.load import load_config
+from exo.report.certify import decide, draw_case, lower_bound, runs_needed, schedule
 from stages import certify
 
 # -- the bound --------------------------------------------------------------------------
@@ -282,7 +282,7 @@ def test_dask_executor_runs_several_calls_and_refuses_threaded_workers():
 
     from dask.distributed import LocalCluster
 
-    from exo.parallel import Executor
+    from exo.core.parallel import Executor
 
     with Executor("dask", 2) as ex:
         for _ in range(3):

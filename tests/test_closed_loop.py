@@ -5,9 +5,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from exo.controllers import NmpcController, PiOnBase
-from exo.metrics import rms
-from exo.simulator import make_case, simulate
+from exo.hybrid.controllers import NmpcController, PiOnBase
+from exo.sim.metrics import rms
+from exo.sim.simulator import make_case, simulate
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,5 @@
 """The closed loop in C (csrc/loop.c) against the Python loop it replaces (the reference,
-exo.simulator._python_steps): the same series bit for bit for every controller, the same
+exo.sim.simulator._python_steps): the same series bit for bit for every controller, the same
 divergence, the same world.
 
 Only exact equality is a real check: both engines do the same double operations in the
@@ -13,20 +13,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import REPO
 
-from exo.config import Guard, load_config
-from exo.controllers import (
+from exo.hybrid.controllers import (
     ExpertLabels,
     GuardedController,
     InputGuard,
     NmpcController,
     make_controller,
 )
-from exo.kernels import load_kernels
-from exo.network import build_mlp
-from exo.policy import NumpyPolicy
-from exo.simulator import make_case, simulate
-from tests.conftest import REPO
+from exo.net.network import build_mlp
+from exo.net.policy import NumpyPolicy
+from exo.nmpc.kernels import load_kernels
+from exo.pipeline.load import Guard, load_config
+from exo.sim.simulator import make_case, simulate
 
 TIMES = ("solver_time", "step_time")
 
@@ -209,8 +209,8 @@ def test_this_machines_vector_instructions_change_no_bit(paper_cfg, kernels, mon
     residual and Jacobian the vector instructions speed up most, and NMPC + PI), and the
     library holds no fused instruction (GCC's vectoriser emitted one under -march=native
     alone, in the reference table's code: a last-bit change the table test caught)."""
-    from exo import cbuild
-    from exo import kernels as K
+    from exo.native import cbuild
+    from exo.nmpc import kernels as K
 
     if cbuild.native_target(cbuild.find_compiler()) is None:
         pytest.skip("the compiler takes no -march=native here")
@@ -237,9 +237,9 @@ def test_this_machines_vector_instructions_change_no_bit(paper_cfg, kernels, mon
 def test_the_reference_table_in_c_is_numpys(paper_cfg, kernels, control_step, cycle_time,
                                             trajectory):
     """The loop library's reference table (every RK4 stage time of every plant call, over
-    two cycles: standing, descent, hold and ascent) equals exo.trajectories' numpy code,
+    two cycles: standing, descent, hold and ascent) equals exo.motion.trajectories' numpy code,
     its reference, to the last bit."""
-    from exo.simulator import _reference_table
+    from exo.sim.simulator import _reference_table
 
     case = make_case(paper_cfg, mass=70, height=1.75, cycle_time=cycle_time,
                      trajectory=trajectory, control_step=control_step, n_cycles=2)
@@ -269,11 +269,11 @@ def test_the_bench_judges_each_speed_goal_from_its_own_figures():
 
 
 def test_the_loops_structs_are_laid_out_alike_in_c_and_ctypes(kernels):
-    """One description (exo.layout.LOOP_STRUCTS) gives the C typedefs and the ctypes twins;
+    """One description (exo.native.layout.LOOP_STRUCTS) gives the C typedefs and the ctypes twins;
     the compiled library's offsetof/sizeof of every field and struct equal the twins'."""
     import ctypes
 
-    from exo.layout import LOOP_STRUCTS, check_struct_layout, loop_ctypes
+    from exo.native.layout import LOOP_STRUCTS, check_struct_layout, loop_ctypes
 
     fn = kernels.lib.exo_struct_layout
     fn.argtypes, fn.restype = [ctypes.POINTER(ctypes.c_longlong), ctypes.c_int], ctypes.c_int
@@ -289,7 +289,7 @@ def test_a_struct_that_differs_from_the_library_is_named():
     build, another ABI) is refused with that field's name."""
     import ctypes
 
-    from exo.layout import CTL, LOOP_STRUCTS, check_struct_layout, loop_ctypes
+    from exo.native.layout import CTL, LOOP_STRUCTS, check_struct_layout, loop_ctypes
 
     twins = loop_ctypes()
     truth = [getattr(twins[s.name], f).offset for s in LOOP_STRUCTS for _, f, _ in s.fields]

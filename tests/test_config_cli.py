@@ -10,8 +10,8 @@ import pytest
 from conftest import REPO
 from conftest import run_exo as exo
 
-from exo.config import load_config
-from exo.errors import ConfigError
+from exo.core.errors import ConfigError
+from exo.pipeline.load import load_config
 
 
 def test_paper_config_holds_the_spec_numbers(paper_cfg):
@@ -87,9 +87,9 @@ def test_each_stage_key_moves_only_with_the_fields_it_reads(tmp_path, paper_cfg)
     """A stage's cache key is made from the config fields it reads: the
     control step of ``exo simulate`` or the network's epochs must not invalidate a
     dataset, and every field a stage does read must."""
-    from exo.config import apply_overrides, resolved_dict, validate
-    from exo.pipeline import certify_key, data_key, evaluate_key, train_key
-    from exo.stage_graph import SIMULATE
+    from exo.pipeline.keys import certify_key, data_key, evaluate_key, train_key
+    from exo.pipeline.load import apply_overrides, resolved_dict, validate
+    from exo.pipeline.stage_graph import SIMULATE
 
     model = tmp_path / "model"
     model.mkdir()
@@ -130,10 +130,10 @@ def test_implausible_trajectory_limits_are_a_config_error():
 
 
 def test_errors_are_worded_by_the_cli_with_the_users_own_options():
-    """The library names an argument and a next step in its own terms (exo.errors); the
+    """The library names an argument and a next step in its own terms (exo.core.errors); the
     CLI shows the option and a command line with this command's --config and --set, quoted
     for a shell."""
-    from exo.errors import ExoError, Hint
+    from exo.core.errors import ExoError, Hint
     from exo_cli.errors import error_lines
 
     sets = ["dnn.epochs=3", "evaluation.population.bmi=[18,35]"]
@@ -154,13 +154,14 @@ def test_errors_are_worded_by_the_cli_with_the_users_own_options():
 
 
 def test_names_are_listed_once_and_the_schema_takes_them():
-    """Controllers come from the registry (exo.registry, one module of exo.control each)
-    and input sets from exo.names: the schema's allowed values, the labels and the
+    """Controllers come from the registry (exo.config.registry, one module of exo.control each)
+    and input sets from exo.config.names: the schema's allowed values, the labels and the
     network's tuples are them."""
     import typing
 
-    from exo import names, network, registry
-    from exo.schema import Case, Certify, Dagger, Dnn, Evaluation, Population
+    from exo.config import names, registry
+    from exo.config.schema import Case, Certify, Dagger, Dnn, Evaluation, Population
+    from exo.net import network
 
     assert names.CONTROLLERS == registry.names() and names.LEARNED == registry.names(learned=True)
     assert names.CONTROLLERS[:5] == ("nmpc", "nmpc+pi", "pi", "nmpc-dnn", "hybrid")

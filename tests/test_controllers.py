@@ -5,9 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from exo.config import Guard, Hybrid
-from exo.control.base import Controller, Observation
-from exo.controllers import (
+from exo.hybrid.controllers import (
     DnnController,
     ExpertLabels,
     GuardedController,
@@ -18,9 +16,11 @@ from exo.controllers import (
     pi_function,
     pi_parameters,
 )
-from exo.kernels import InterpretedCall
-from exo.network import build_mlp
-from exo.policy import CPiLaw, CPolicy, NumpyPolicy
+from exo.net.network import build_mlp
+from exo.net.policy import CPiLaw, CPolicy, NumpyPolicy
+from exo.nmpc.kernels import InterpretedCall
+from exo.pipeline.load import Guard, Hybrid
+from exo.sim.protocol import Controller, Observation
 
 LEVER = (0.5, 0.4, 0.4)
 
@@ -128,7 +128,7 @@ def test_c_pi_step_is_the_casadi_pi_law_bit_for_bit():
 
 
 def test_every_controller_has_the_protocols_members(paper_cfg, kernels, policy):
-    """What the simulator and the wrappers use (:class:`exo.control.base.Controller`) is there
+    """What the simulator and the wrappers use (:class:`exo.sim.protocol.Controller`) is there
     on every controller, so that none of them is probed for it."""
     members = [*Controller.__annotations__, *(k for k, v in vars(Controller).items()
                                               if callable(v) and not k.startswith("_"))]

@@ -12,7 +12,7 @@ from scipy.optimize import lsq_linear
 from exo.control.coupled import CoupledController, CoupledSection
 from exo.control.coupled_observers import HumanObserver
 from exo.control.coupled_prediction import build_coupled_functions, compiled_calls
-from exo.nmpc import box_qp
+from exo.nmpc.solver import box_qp
 
 
 class Replay:
@@ -56,7 +56,7 @@ def ideal_run(paper_cfg, kernels):
 
     from test_ff import Held
 
-    from exo.simulator import make_case, simulate
+    from exo.sim.simulator import make_case, simulate
 
     case = make_case(paper_cfg, mass=75.0, height=1.75, cycle_time=1.0, trajectory=0,
                      control_step=0.002)
@@ -120,7 +120,7 @@ def test_solve_agrees_with_ipopt(ideal_run, du_max):
     within 1e-6 N·m."""
     import casadi as ca
 
-    from exo.nmpc import gauss_newton
+    from exo.nmpc.solver import gauss_newton
 
     _, _, _, ctl = ideal_run
     ctl.load_problem()
@@ -150,8 +150,8 @@ def _engines(cfg, name: str, kernels):
     loop, the C step in the compiled loop."""
     import dataclasses
 
-    from exo.controllers import make_controller
-    from exo.simulator import make_case, simulate
+    from exo.hybrid.controllers import make_controller
+    from exo.sim.simulator import make_case, simulate
 
     case = make_case(cfg, mass=80.0, height=1.90, cycle_time=1.25, trajectory=25,
                      control_step=0.002, disturbance=True)
@@ -180,7 +180,7 @@ def test_c_step_is_the_python_step(config, name, sets, kernels):
     1e-8 N·m (the same arithmetic in another order, numpy's sums against C loops, ~1e-16
     relative, carried through 200 closed-loop steps: measured 5e-11); and the compiled
     loop, which calls the same C step through its node, bit for bit the Python loop's."""
-    from exo.config import load_config
+    from exo.pipeline.load import load_config
 
     runs = _engines(load_config(REPO / "configs" / config, sets), name, kernels)
     ref, py, co = (runs[m].series for m in ("reference", "python", "compiled"))
@@ -233,8 +233,8 @@ def test_joint_observer_reads_robot_and_person_through_a_quantised_encoder(paper
     0.2–0.8 s of a squat (measured 0.10–0.17 mrad against 0.38 mrad)."""
     import dataclasses
 
-    from exo.config import load_config
-    from exo.simulator import make_case, simulate
+    from exo.pipeline.load import load_config
+    from exo.sim.simulator import make_case, simulate
 
     cfg = load_config(REPO / "configs" / "paper.yaml",
                       ["world.sensing.encoder_bits=14", "world.sensing.velocity=difference",
@@ -302,12 +302,12 @@ def test_gen_data_with_the_coupled_expert_records_its_torques(root):
     expert's (the expert and its section are in the key)."""
     import h5py
 
-    from exo.config import load_config
-    from exo.controllers import make_controller
-    from exo.pipeline import data_key
-    from exo.plan import plan
-    from exo.rollouts import run_case
-    from exo.simulator import simulate
+    from exo.data.plan import plan
+    from exo.hybrid.controllers import make_controller
+    from exo.learn.rollouts import run_case
+    from exo.pipeline.keys import data_key
+    from exo.pipeline.load import load_config
+    from exo.sim.simulator import simulate
 
     sets = ["dataset.trajectories=[0]", "dataset.bodies=[{mass: 60.0, height: 1.65}]",
             "dataset.control_steps=[0.002]", "dataset.expert=coupled"]
@@ -334,10 +334,10 @@ def test_labels_of_the_coupled_expert_in_the_compiled_loop(config, kernels):
     (within 1e-8 N·m, as the C step is to it)."""
     import dataclasses
 
-    from exo.config import load_config
-    from exo.control.base import Observation
-    from exo.controllers import ExpertLabels, make_controller
-    from exo.simulator import make_case, simulate
+    from exo.hybrid.controllers import ExpertLabels, make_controller
+    from exo.pipeline.load import load_config
+    from exo.sim.protocol import Observation
+    from exo.sim.simulator import make_case, simulate
 
     paper_cfg = load_config(REPO / "configs" / config)
     case = make_case(paper_cfg, mass=75.0, height=1.75, cycle_time=1.5, trajectory=0,
@@ -376,8 +376,8 @@ def test_solve_agrees_with_fatrop_on_the_multiple_shooting_problem(ideal_run, du
     import casadi as ca
 
     from exo.control.coupled_prediction import imex_step, strap_torque
-    from exo.dynamics import desired_interaction_torque
-    from exo.nmpc import gauss_newton
+    from exo.model.dynamics import desired_interaction_torque
+    from exo.nmpc.solver import gauss_newton
 
     _, _, _, ctl = ideal_run
     assert ctl.d == 0

@@ -1,4 +1,4 @@
-"""exo's coupled plant against MuJoCo (exo/crosscheck.py, docs/crosscheck.md).
+"""exo's coupled plant against MuJoCo (exo/sim/crosscheck.py, docs/crosscheck.md).
 
 MuJoCo is the independent oracle: its composite-rigid-body mass matrix, Newton–Euler bias
 forces, tendon spring–dampers and RK4 integrator against exo's closed-form chain and its
@@ -19,11 +19,11 @@ from conftest import SMOKE, fresh_root, run_exo
 
 mujoco = pytest.importorskip("mujoco")
 
-from exo import crosscheck as xc  # noqa: E402
-from exo.config import load_config  # noqa: E402
-from exo.h5io import read_group  # noqa: E402
-from exo.model import Chain, ChainParams  # noqa: E402
-from exo.simulator import configured_case  # noqa: E402
+from exo.model.chain import Chain, ChainParams  # noqa: E402
+from exo.pipeline.load import load_config  # noqa: E402
+from exo.sim import crosscheck as xc  # noqa: E402
+from exo.sim.h5io import read_group  # noqa: E402
+from exo.sim.simulator import configured_case  # noqa: E402
 
 # two squat cycles with the disturbance: 1,500 control steps, so ≥ 1,000 recorded states
 # with every one of them checked (every = 1), the 1000 rad/s term included
@@ -186,7 +186,7 @@ def test_bad_input_is_one_line(tmp_path, stored_run):
 
 
 def test_the_library_names_the_extra_when_mujoco_is_missing(monkeypatch):
-    from exo.errors import ExoError
+    from exo.core.errors import ExoError
 
     monkeypatch.setitem(sys.modules, "mujoco", None)  # import mujoco raises ImportError
     with pytest.raises(ExoError, match=r"pip install 'exo\[mujoco\]'"):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import SMOKE, fresh_root, run_exo
 
-from exo.config import apply_overrides, load_config, resolved_dict, validate
+from exo.pipeline.load import apply_overrides, load_config, resolved_dict, validate
 
 ROUND = ["dagger.rounds=1", "dagger.sampling.runs=2", "dagger.sampling.cycle_times=[1.0,1.2]",
          "dagger.epochs=3"]
@@ -20,7 +20,7 @@ def _cfg(*overrides):
 
 
 def test_sampled_plan_is_a_seeded_latin_hypercube_within_the_ranges():
-    from exo.plan import plan
+    from exo.data.plan import plan
 
     cfg = _cfg("dataset.sampling.runs=200", "dataset.sampling.disturbance_share=0.5")
     specs = plan(cfg)
@@ -54,8 +54,8 @@ def test_sampled_plan_is_a_seeded_latin_hypercube_within_the_ranges():
 
 def test_a_sampled_rollout_runs_its_disturbance_and_offset(smoke_cfg):
     """The case of a planned run carries its own amplitude factor and phase."""
-    from exo.plan import RunSpec
-    from exo.rollouts import run_case
+    from exo.data.plan import RunSpec
+    from exo.learn.rollouts import run_case
 
     cfg = _cfg("dataset.initial_offset_deg=2")
     spec = RunSpec(0, 0, 70.0, 1.7, 1.0, 0.002, 5, 500, 2.0, 1.0)
@@ -82,13 +82,13 @@ def dagger_round(pipeline, tmp_path_factory):
 
 
 def test_a_dagger_round_adds_exactly_the_visited_states_labelled_by_the_expert(dagger_round):
-    from exo.controllers import make_controller
-    from exo.kernels import load_kernels
-    from exo.nmpc import GaussNewtonSolver
-    from exo.nmpc_problem import NmpcProblem
-    from exo.plan import sample_plan
-    from exo.policy import load_policy
-    from exo.simulator import simulate
+    from exo.data.plan import sample_plan
+    from exo.hybrid.controllers import make_controller
+    from exo.net.policy import load_policy
+    from exo.nmpc.kernels import load_kernels
+    from exo.nmpc.problem import NmpcProblem
+    from exo.nmpc.solver import GaussNewtonSolver
+    from exo.sim.simulator import simulate
 
     cfg, pipe = dagger_round["cfg"], dagger_round["pipeline"]
     r1 = dagger_round["summary"]["rounds"][1]
@@ -101,7 +101,7 @@ def test_a_dagger_round_adds_exactly_the_visited_states_labelled_by_the_expert(d
         s = {k: f["samples"][k][()] for k in f["samples"]}
         starts, counts = f["runs/start"][()], f["runs/n_samples"][()]
     assert len(s["t"]) == sum(counts) == r1["samples"]
-    from exo.rollouts import run_case
+    from exo.learn.rollouts import run_case
 
     checked = 0
     for spec, start, count in zip(specs, starts, counts, strict=True):
@@ -153,7 +153,7 @@ def test_a_dagger_rerun_is_a_cache_hit_and_trains_on_all_the_data(dagger_round):
 
 def test_dagger_through_the_cli_locates_the_last_round(dagger_round):
     """``exo dagger`` then ``exo evaluate`` on the same config picks the last round's model."""
-    from exo.pipeline import model_folder
+    from exo.pipeline.keys import model_folder
 
     root = dagger_round["root"]
     pipe = dagger_round["pipeline"]
@@ -189,10 +189,10 @@ def test_dagger_through_the_cli_locates_the_last_round(dagger_round):
 
 
 def test_body_and_step_inputs_come_from_the_run_and_the_model_refuses_the_paper_set(pipeline, root):
-    from exo.dataset import load_arrays
-    from exo.errors import ExoError
-    from exo.network import column_names, observation_index
-    from exo.policy import load_policy
+    from exo.core.errors import ExoError
+    from exo.data.dataset import load_arrays
+    from exo.net.network import column_names, observation_index
+    from exo.net.policy import load_policy
     from stages import train
 
     cfg = _cfg("dnn.inputs=paper+body+step", "dnn.epochs=2")
@@ -225,9 +225,9 @@ def test_a_body_input_controller_sees_the_case_constants(pipeline, root, kernels
     by numpy) on the recorded robot state and torques plus exactly those constants, and not
     on another body's.  Tolerance 1e-9 N·m: the C and numpy networks agree to rounding
     (~1e-12 on torques of tens of N·m); another body moves O by far more."""
-    from exo.controllers import make_controller
-    from exo.policy import load_policy
-    from exo.simulator import make_case, simulate
+    from exo.hybrid.controllers import make_controller
+    from exo.net.policy import load_policy
+    from exo.sim.simulator import make_case, simulate
     from stages import train
 
     cfg = _cfg("dnn.inputs=paper+body+step", "dnn.epochs=2")
@@ -253,9 +253,9 @@ def test_a_body_input_controller_sees_the_case_constants(pipeline, root, kernels
 
 @pytest.fixture(scope="module")
 def trained(pipeline):
-    from exo.dataset import load_arrays
-    from exo.policy import load_policy
-    from exo.training import split_runs
+    from exo.data.dataset import load_arrays
+    from exo.learn.training import split_runs
+    from exo.net.policy import load_policy
 
     cfg = _cfg()
     policy, meta = load_policy(pipeline["model"], cfg)
@@ -266,8 +266,8 @@ def trained(pipeline):
 
 @pytest.mark.parametrize("kind", ["range", "mahalanobis"])
 def test_the_guard_fires_far_outside_the_envelope_and_never_on_training_inputs(trained, kind):
-    from exo.config import Guard
-    from exo.controllers import InputGuard
+    from exo.hybrid.controllers import InputGuard
+    from exo.pipeline.load import Guard
 
     policy, meta, X = trained
     g = InputGuard(Guard(enabled=True, kind=kind), policy)
@@ -286,9 +286,9 @@ def test_the_guard_fires_far_outside_the_envelope_and_never_on_training_inputs(t
 @pytest.mark.parametrize("kind", ["range", "mahalanobis"])
 def test_the_c_guard_agrees_with_numpy(trained, kind):
     """policy.c's exo_guard against the numpy test, on inputs around the envelope's edge."""
-    from exo.config import Guard
-    from exo.controllers import InputGuard
-    from exo.policy import CPolicy
+    from exo.hybrid.controllers import InputGuard
+    from exo.net.policy import CPolicy
+    from exo.pipeline.load import Guard
 
     policy, _, X = trained
     g = Guard(enabled=True, kind=kind, margin=0.0)
@@ -303,15 +303,15 @@ def test_the_c_guard_agrees_with_numpy(trained, kind):
 
 
 def _guarded(cfg_overrides, policy, kernels, name="hybrid"):
-    from exo.controllers import make_controller
+    from exo.hybrid.controllers import make_controller
 
     cfg = validate(apply_overrides(resolved_dict(_cfg()), cfg_overrides))
     return make_controller(name, cfg, kernels, policy)
 
 
 def test_guard_off_is_bit_identical_and_a_silent_guard_changes_nothing(trained, kernels):
-    from exo.controllers import GuardedController, HybridController
-    from exo.simulator import make_case, simulate
+    from exo.hybrid.controllers import GuardedController, HybridController
+    from exo.sim.simulator import make_case, simulate
 
     policy, _, _ = trained
     case = make_case(_cfg(), mass=80, height=1.9, cycle_time=1.0, trajectory=3, disturbance=True,
@@ -330,8 +330,8 @@ def test_guard_off_is_bit_identical_and_a_silent_guard_changes_nothing(trained, 
 
 @pytest.mark.parametrize("fallback", ["nmpc", "hold"])
 def test_a_guard_that_always_fires_hands_over_to_its_fallback(trained, kernels, fallback):
-    from exo.controllers import make_controller
-    from exo.simulator import make_case, simulate
+    from exo.hybrid.controllers import make_controller
+    from exo.sim.simulator import make_case, simulate
 
     policy, _, _ = trained
     case = make_case(_cfg(), mass=80, height=1.9, cycle_time=1.0, trajectory=3, disturbance=True,
@@ -351,7 +351,7 @@ def test_a_guard_that_always_fires_hands_over_to_its_fallback(trained, kernels, 
 
 
 def test_a_rounds_key_moves_with_what_its_rollouts_read_only():
-    from exo.pipeline import round_key
+    from exo.pipeline.keys import round_key
 
     def key(*o):
         return round_key(_cfg(*ROUND, *o), 1, "model", ["data"])
@@ -368,7 +368,7 @@ def test_a_rounds_key_moves_with_what_its_rollouts_read_only():
 
 def test_each_dataset_is_split_on_its_own(pipeline, dagger_round):
     """The gen-data set's validation runs in a DAgger round are exactly round 0's."""
-    from exo.training import prepare
+    from exo.learn.training import prepare
 
     cfg = _cfg()
     r1 = dagger_round["summary"]["rounds"][1]
@@ -379,9 +379,9 @@ def test_each_dataset_is_split_on_its_own(pipeline, dagger_round):
 
 
 def test_the_range_guard_uses_the_training_inputs_not_the_warm_start_scalers(dagger_round):
-    from exo.config import Guard
-    from exo.controllers import InputGuard
-    from exo.policy import load_policy
+    from exo.hybrid.controllers import InputGuard
+    from exo.net.policy import load_policy
+    from exo.pipeline.load import Guard
 
     r = dagger_round["summary"]["rounds"]
     cfg = _cfg()
@@ -439,9 +439,9 @@ def test_the_envelope_report_counts_the_steps_the_network_did_not_know(pipeline,
     in the Python loop), the test puts outside; a squat four times faster than the family's
     fastest leaves the envelope on some steps, a training squat stays inside; the report
     says so in its own section."""
-    from exo.controllers import make_controller
-    from exo.policy import load_policy
-    from exo.simulator import make_case, simulate
+    from exo.hybrid.controllers import make_controller
+    from exo.net.policy import load_policy
+    from exo.sim.simulator import make_case, simulate
 
     cfg = _cfg()
     policy, _ = load_policy(pipeline["model"], cfg)

@@ -35,7 +35,7 @@ def test_the_checks_catch_what_they_are_for(tmp_path):
     assert any("file exo/nope.py" in p for p in found), found
     fixed = ("Run `exo gen-data --workers 2` and set `dnn.epochs`, see [it](there.md).\n"
              "```bash\nexo evaluate --config configs/paper.yaml --set nmpc.du_max=4\n```\n"
-             "Usage: `exo certify [--epsilon EPS] [--max-runs N]`; file `exo/certify.py`.")
+             "Usage: `exo certify [--epsilon EPS] [--max-runs N]`; file `exo/report/certify.py`.")
     assert problems(doc, fixed) == []
 
 

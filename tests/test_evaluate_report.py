@@ -10,15 +10,15 @@ from matplotlib import colormaps
 from matplotlib.colors import LogNorm
 from matplotlib.image import imread
 
-from exo.config import Hybrid, load_config
-from exo.control.base import Observation
-from exo.controllers import DnnController, HybridController
-from exo.metrics import high_frequency_share, reversal_share, run_metrics
-from exo.model import JOINTS
-from exo.names import CONTROLLER_LABELS as LABELS
-from exo.names import EVALUATED
-from exo.policy import load_policy
-from exo.simulator import RunResult, make_case, simulate
+from exo.config.names import CONTROLLER_LABELS as LABELS
+from exo.config.names import EVALUATED
+from exo.hybrid.controllers import DnnController, HybridController
+from exo.model.chain import JOINTS
+from exo.net.policy import load_policy
+from exo.pipeline.load import Hybrid, load_config
+from exo.sim.metrics import high_frequency_share, reversal_share, run_metrics
+from exo.sim.protocol import Observation
+from exo.sim.simulator import RunResult, make_case, simulate
 
 FIGURES = ("fig4_training_mse.png", "fig5_tracking.png", "fig6_hybrid_split.png",
            "fig7_robot_states.png", "fig8_human_torque.png", "population_cycle_time.png",
@@ -26,7 +26,7 @@ FIGURES = ("fig4_training_mse.png", "fig5_tracking.png", "fig6_hybrid_split.png"
 
 
 DPI = 150
-"""The report's figures' resolution (exo.figures), dots per inch."""
+"""The report's figures' resolution (exo.report.figures), dots per inch."""
 C0, C1, C2 = (31, 119, 180), (255, 127, 14), (44, 160, 44)
 """matplotlib's first three default line colours: hybrid, NMPC-DNN, NMPC in Fig. 5."""
 
@@ -123,7 +123,7 @@ def test_stored_metrics_are_the_stored_series_rms(pipeline):
     # the expert per control step, from the dataset: every run counted once
     at = md.index("## The expert per control step (training data)")
     rows = [r for r in md[at:at + 12] if r.startswith("| ") and " ms |" in r]
-    from exo.pipeline import dataset_path
+    from exo.pipeline.keys import dataset_path
 
     with h5py.File(dataset_path(load_config(SMOKE), pipeline["root"])) as f:
         n_runs = len(f["runs/run_id"])
@@ -131,7 +131,7 @@ def test_stored_metrics_are_the_stored_series_rms(pipeline):
 
 
 def test_run_metrics_of_a_closed_form_series():
-    """exo.metrics on sines over whole periods, whose RMS is amplitude / √2 exactly: the
+    """exo.sim.metrics on sines over whole periods, whose RMS is amplitude / √2 exactly: the
     tracking error, the reduction 100 (1 − B / C) and the step-time quantiles of a known
     set."""
     n = 1000  # 10 periods of 100 samples: Σ sin² = n / 2 exactly in exact arithmetic

@@ -8,12 +8,12 @@ import sys
 import numpy as np
 import pytest
 
-from exo.config import load_config
-from exo.controllers import NmpcController
-from exo.errors import ExoError
-from exo.metrics import high_frequency_share, reversal_share
-from exo.simulator import load_case_constants, make_case, simulate
-from exo.stability import loop_warnings
+from exo.core.errors import ExoError
+from exo.evaluate.stability import loop_warnings
+from exo.hybrid.controllers import NmpcController
+from exo.pipeline.load import load_config
+from exo.sim.metrics import high_frequency_share, reversal_share
+from exo.sim.simulator import load_case_constants, make_case, simulate
 
 # the paper's gains read literally: the same C1, C2 and r2 at every control step
 PAPER_PER_STEP = ["nmpc.reference_step=null", "nmpc.c1=[0.05, 0.05, 0.1]",
@@ -116,7 +116,7 @@ def _standing_under_constant_disturbance(cfg, seconds: float) -> np.ndarray:
     a["xh"][:] = a["xr"][:] = np.concatenate([q0, np.zeros(3)])
     a["tfelt"][:] = 0.0
     ctl.reset(case)
-    from exo.control.base import Observation
+    from exo.sim.protocol import Observation
 
     u = np.zeros(3)
     errs = []
@@ -138,7 +138,7 @@ def _standing_under_constant_disturbance(cfg, seconds: float) -> np.ndarray:
 def test_offset_free_nmpc_removes_the_steady_error_of_a_constant_disturbance():
     """A constant 10 N·m on every robot joint while standing: the plain NMPC settles with
     an offset in T_int − T_intd, the offset-free one drives it to zero.  Bound: the
-    loop's slowest mode at standing decays at ≈ 2.4 /s (exo.stability, this body), so
+    loop's slowest mode at standing decays at ≈ 2.4 /s (exo.evaluate.stability, this body), so
     after 4 s what is left of the initial error is e^(−9.6) ≈ 7e-5 of it; 1 % of the plain
     offset leaves room for the observer's own 32 ms time constant and the settling."""
     dist = ["disturbance.terms=[{amplitude: 10.0, frequency: 0.0, phase: 1.5707963267948966}]"]
@@ -174,9 +174,9 @@ def test_the_pi_integral_has_one_gain_per_second_at_every_step():
     """K_I weights the sum of F_int − F_intd per step: at 4 and 8 ms the weight is 2 and 4 ×
     the 2 ms one (the same integral per second); hybrid.reference_step = null is Eq. 10 as
     written, K_I per step at every step."""
-    from exo.controllers import pi_parameters
-    from exo.layout import PI_PAR
-    from exo.schema import Hybrid
+    from exo.config.schema import Hybrid
+    from exo.hybrid.controllers import pi_parameters
+    from exo.native.layout import PI_PAR
 
     g = Hybrid(kp=0.2, ki=0.13)
     ki = [PI_PAR.view(pi_parameters(g, (0.5, 0.4, 0.4), h), "ki")[0] for h in (0.002, 0.004, 0.008)]

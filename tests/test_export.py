@@ -13,13 +13,13 @@ import pytest
 import torch
 from conftest import SMOKE, run_exo
 
-from exo import c_export, export_check, onnx_export
-from exo.cbuild import find_compiler
-from exo.config import load_config
-from exo.control.base import Observation
-from exo.controllers import HybridController
-from exo.errors import ExoError
-from exo.policy import load_policy
+from exo.core.errors import ExoError
+from exo.export import c_export, export_check, onnx_export
+from exo.hybrid.controllers import HybridController
+from exo.native.cbuild import find_compiler
+from exo.net.policy import load_policy
+from exo.pipeline.load import load_config
+from exo.sim.protocol import Observation
 from stages import export
 
 needs_cc = pytest.mark.skipif(find_compiler() is None, reason="no C compiler (gcc) on this machine")
@@ -173,7 +173,7 @@ def test_the_float32_exports_tanh_against_the_float64_one(tmp_path):
     it (gcc -O2, float), against numpy's float64 tanh on 400,001 points of [-12, 12] and on
     tiny arguments: relative error ≤ 4e-7 (the fit's 1.25e-7 plus a few float32 roundings,
     eps 1.19e-7; measured 3.1e-7), exactly ±1 past ±9, NaN to -1 like the exp form."""
-    from exo.policy import shared_c_source
+    from exo.net.policy import shared_c_source
 
     src = tmp_path / "t.c"
     src.write_text("#include <math.h>\ntypedef float exo_real;\n#define EXO_SHARED static\n"
@@ -182,7 +182,7 @@ def test_the_float32_exports_tanh_against_the_float64_one(tmp_path):
                    + shared_c_source()
                    + "void tanh_all(const float *x, float *y, int n) {\n"
                      "    for (int i = 0; i < n; ++i) y[i] = exo_tanh_rational(x[i]);\n}\n")
-    from exo.layout import HYBRID_OUT, OBS, PI_PAR, c_header
+    from exo.native.layout import HYBRID_OUT, OBS, PI_PAR, c_header
 
     (tmp_path / "exo_dims.h").write_text(c_header(OBS, PI_PAR, HYBRID_OUT))
     lib = tmp_path / "t.so"

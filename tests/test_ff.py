@@ -7,9 +7,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from exo.control.base import Observation
 from exo.control.ff import FfController, FfSection, smoothing
-from exo.model import Chain, winter_human
+from exo.model.chain import Chain, winter_human
+from exo.sim.protocol import Observation
 
 POSE = np.radians([75.0, 40.0, -30.0])  # a held half squat: every gravity torque non-zero
 
@@ -29,7 +29,7 @@ class Held:
 
 @pytest.fixture(scope="module")
 def held_case(smoke_cfg):
-    from exo.simulator import make_case
+    from exo.sim.simulator import make_case
 
     case = make_case(smoke_cfg, mass=75.0, height=1.75, cycle_time=1.0, trajectory=0,
                      control_step=0.002)
@@ -53,8 +53,8 @@ def test_with_the_person_still_the_straps_settle_at_the_desired_torque(held_case
     """The closed loop on a person holding a half squat: T_int settles at T_intd = −G_e
     (the law's equilibrium); 2 s is many observer and filter time constants (32 ms, 8 ms),
     so what is left is the integrator's rounding, asserted within 1e-6 of |T_intd|."""
-    from exo.controllers import make_controller
-    from exo.simulator import simulate
+    from exo.hybrid.controllers import make_controller
+    from exo.sim.simulator import simulate
 
     cfg_ctl = make_controller("ff", _cfg(), None)
     run = simulate(held_case, cfg_ctl)
@@ -69,7 +69,7 @@ def test_with_the_person_still_the_straps_settle_at_the_desired_torque(held_case
 def _cfg():
     from conftest import SMOKE
 
-    from exo.config import load_config
+    from exo.pipeline.load import load_config
 
     return load_config(SMOKE)
 
@@ -77,7 +77,7 @@ def _cfg():
 def test_the_observer_learns_a_constant_disturbance():
     """The joints' observer on its own: a constant torque the model lacks is learned at the
     first-order rate ℓ per step (ℓ = 1 − exp(−2π f h)), bounded by observer_limit."""
-    from exo.simulator import make_case
+    from exo.sim.simulator import make_case
 
     case = make_case(_cfg(), mass=75.0, height=1.75, cycle_time=1.0, trajectory=0,
                      control_step=0.002)
@@ -98,8 +98,8 @@ def test_the_observer_learns_a_constant_disturbance():
 
 
 def test_ff_is_registered_with_its_section():
-    from exo import registry
-    from exo.names import CONTROLLER_LABELS, EVALUATED
+    from exo.config import registry
+    from exo.config.names import CONTROLLER_LABELS, EVALUATED
 
     assert registry.spec("ff").section_model is FfSection
     assert "ff" not in EVALUATED and CONTROLLER_LABELS["ff"] == "Feedforward"

@@ -10,12 +10,12 @@ import torch
 from conftest import SMOKE
 from test_train import synthetic_dataset
 
-from exo.config import load_config
-from exo.errors import ExoError
-from exo.fused_train import PART, FusedMlp, flops_per_row, library
-from exo.network import build_mlp
-from exo.pipeline import train_key
-from exo.training import TensorRows, mse_full
+from exo.core.errors import ExoError
+from exo.learn.fused_train import PART, FusedMlp, flops_per_row, library
+from exo.learn.training import TensorRows, mse_full
+from exo.net.network import build_mlp
+from exo.pipeline.keys import train_key
+from exo.pipeline.load import load_config
 from stages import train
 
 
@@ -135,7 +135,7 @@ def test_the_default_kernel_keeps_every_older_key():
 
 
 def test_the_fused_kernel_refuses_a_gpu_and_other_nets(tmp_path):
-    from exo.training import full_batch
+    from exo.learn.training import full_batch
 
     cfg = load_config(SMOKE, ["dnn.kernel=fused"])
     model = build_mlp(12, [8], 3)

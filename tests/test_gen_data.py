@@ -14,10 +14,10 @@ import pytest
 from conftest import REPO, SMOKE
 from conftest import run_exo as exo
 
-from exo.config import load_config
-from exo.dataset import dataset_content_hash
-from exo.pipeline import data_key
-from exo.plan import plan
+from exo.data.dataset import dataset_content_hash
+from exo.data.plan import plan
+from exo.pipeline.keys import data_key
+from exo.pipeline.load import load_config
 from stages import gen_data
 
 # 4 cycle times × 12 = 48 short rollouts: long enough to be killed midway

@@ -13,10 +13,10 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from exo.controllers import NmpcController
-from exo.dynamics import build_coupled_rhs
-from exo.plant_modes import rk4_amplification, rk4_stable_step
-from exo.simulator import make_case, simulate
+from exo.hybrid.controllers import NmpcController
+from exo.model.dynamics import build_coupled_rhs
+from exo.model.plant_modes import rk4_amplification, rk4_stable_step
+from exo.sim.simulator import make_case, simulate
 
 # height (m), BMI: the corners and the centre of the population (SPEC §9)
 BODIES = [(1.45, 18.0), (1.45, 35.0), (2.00, 18.0), (2.00, 35.0), (1.75, 24.0)]
@@ -93,7 +93,7 @@ def test_substep_follows_the_fastest_mode(smoke_cfg):
 def test_the_loop_check_covers_a_sampled_population_by_its_extremes():
     """Few conditions: all of them; a sampled population: per step the lightest, heaviest,
     shortest, tallest and extreme-BMI bodies."""
-    from exo.stability import extreme_conditions
+    from exo.evaluate.stability import extreme_conditions
 
     rng = np.random.default_rng(0)
     few = [(float(m), 1.7, 0.002) for m in range(50, 77)]

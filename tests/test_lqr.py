@@ -8,12 +8,12 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from exo.control.lqr import STANDING, LqrController, LqrSection, continuous_model, hold, lqr_gain
-from exo.model import Chain
+from exo.model.chain import Chain
 
 
 @pytest.fixture(scope="module")
 def robot(smoke_cfg):
-    from exo.simulator import make_case
+    from exo.sim.simulator import make_case
 
     case = make_case(smoke_cfg, mass=80.0, height=1.9, cycle_time=1.75, trajectory=0,
                      control_step=0.002)
@@ -80,7 +80,7 @@ def test_the_gain_is_the_riccati_recursions_fixed_point(robot):
 
 def test_standing_still_it_holds_gravity_and_the_desired_torque(robot):
     """With no error and no motion the law is its feedforward: T_R = G_R(θ) − T_intd."""
-    from exo.control.base import Observation
+    from exo.sim.protocol import Observation
 
     ctl = LqrController(LqrSection(), du_max=1e9)
     ctl.reset(robot)
@@ -94,9 +94,9 @@ def test_lqr_tracks_the_unseen_case_smoothly(smoke_cfg):
     """The closed loop on the unseen body (80 kg / 1.90 m, 1.75 s, the disturbance):
     stable, within the population bounds at every joint, no ringing (no moves reversing,
     as the expert's; measured 0.14 / 0.04 / 0.05 of RMS T_intd)."""
-    from exo.controllers import make_controller
-    from exo.metrics import run_metrics
-    from exo.simulator import make_case, simulate
+    from exo.hybrid.controllers import make_controller
+    from exo.sim.metrics import run_metrics
+    from exo.sim.simulator import make_case, simulate
 
     case = make_case(smoke_cfg, mass=80.0, height=1.9, cycle_time=1.75, trajectory=0,
                      control_step=0.002, disturbance=True)
@@ -111,11 +111,11 @@ def test_lqr_tracks_the_unseen_case_smoothly(smoke_cfg):
 def test_lqr_is_registered_with_its_section_in_the_keys(paper_cfg):
     """The registry gives the name, the label and the section; the section enters a
     closed-loop stage's key when the stage runs the controller."""
-    from exo import registry
-    from exo.config import apply_overrides, resolved_dict, validate
-    from exo.names import CONTROLLER_LABELS, CONTROLLERS, EVALUATED
-    from exo.pipeline import data_key
-    from exo.stage_graph import SIMULATE
+    from exo.config import registry
+    from exo.config.names import CONTROLLER_LABELS, CONTROLLERS, EVALUATED
+    from exo.pipeline.keys import data_key
+    from exo.pipeline.load import apply_overrides, resolved_dict, validate
+    from exo.pipeline.stage_graph import SIMULATE
 
     assert "lqr" in CONTROLLERS and "lqr" not in EVALUATED and CONTROLLER_LABELS["lqr"] == "LQR"
     assert registry.sections()["lqr"] is LqrSection and paper_cfg.lqr == LqrSection()
@@ -133,9 +133,9 @@ def test_a_controllers_section_is_in_the_key_of_every_stage_that_runs_it(paper_c
     of the section moves the key); absent where it cannot.  The unseen case's controllers
     enter evaluate's key as the list that runs: a registry whose default list differs from
     the paper's five gives another key."""
-    from exo import registry
-    from exo.config import apply_overrides, resolved_dict, validate
-    from exo.stage_graph import CERTIFY, EVALUATE, SIMULATE
+    from exo.config import registry
+    from exo.pipeline.load import apply_overrides, resolved_dict, validate
+    from exo.pipeline.stage_graph import CERTIFY, EVALUATE, SIMULATE
 
     def with_(*sets):
         return validate(apply_overrides(resolved_dict(paper_cfg), list(sets)))

@@ -1,4 +1,4 @@
-"""The robustness margins (exo.margins, ``world.study.margins``): the sweeps, the margin
+"""The robustness margins (exo.evaluate.margins, ``world.study.margins``): the sweeps, the margin
 rule and the report's table and chart."""
 
 from __future__ import annotations
@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 from conftest import SMOKE
 
-from exo.config import load_config
-from exo.margins import SHARE, SWEEPS, margin, margins_study, setting, subset
-from exo.population import run
+from exo.evaluate.margins import SHARE, SWEEPS, margin, margins_study, setting, subset
+from exo.evaluate.population import run
+from exo.pipeline.load import load_config
 
 
 def test_margin_is_the_hardest_setting_held_with_every_easier_one():
@@ -22,8 +22,8 @@ def test_margins_on_the_smoke_population_and_their_report(tmp_path):
     """Each sweep's counts are those of the population run at that setting by itself (the
     delay sweep's 2 steps checked against a direct run); the margin follows the counts;
     the table has a row per controller and the chart is written."""
-    from exo.figures import fig_margins
-    from exo.summaries import margins_table
+    from exo.report.figures import fig_margins
+    from exo.report.summaries import margins_table
 
     sets = ["world={actuation: {delay_steps: 1, lag: 0.005}}", "world.study.margins=true",
             "world.study.margin_controllers=[nmpc, pi]", "evaluation.population.heights=[1.75]",

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from exo.model import GRAVITY, Chain, chain_functions, slender_robot, winter_human
+from exo.model.chain import GRAVITY, Chain, chain_functions, slender_robot, winter_human
 
 RNG = np.random.default_rng(7)
 
@@ -15,7 +15,7 @@ def _states(n=5):
 
 
 def _lagrangian_numpy(params):
-    """L(q, q̇) written independently of exo.model: link COM velocities from the
+    """L(q, q̇) written independently of exo.model.chain: link COM velocities from the
     positions' analytic time derivatives, T = Σ ½ m v² + ½ I ω², V = Σ m g y."""
     m, L, Lc, I = (np.array(x) for x in (params.mass, params.length, params.com, params.inertia))
 
@@ -77,7 +77,7 @@ def test_mdot_minus_2c_is_skew_symmetric():
 
 
 def test_forward_dynamics_inverts_the_equation_of_motion():
-    """forward() is the closed form in absolute link angles (exo.model.planar_terms) with
+    """forward() is the closed form in absolute link angles (exo.model.chain.planar_terms) with
     Cramer's rule; it must equal M⁻¹(τ − C q̇ − G) with the Lagrangian's M, G and the
     Christoffel C to rounding (1e-9 on accelerations ~10²)."""
     chain = Chain(winter_human(60, 1.55))

@@ -1,4 +1,4 @@
-"""Recorded motion (exo.motion): reading OpenSim and CSV files, the coordinate maps, the
+"""Recorded motion (exo.motion.recorded): reading OpenSim and CSV files, the coordinate maps, the
 zero-lag filter and its derivatives, segmentation, the checks, and the .mot exo writes,
 read back by exo and by OpenSim's own reader."""
 
@@ -14,8 +14,7 @@ import numpy as np
 import pytest
 from conftest import REPO, run_exo
 
-from exo.config import load_config
-from exo.motion import (
+from exo.motion.recorded import (
     MotionError,
     lowpass,
     lowpass_gain,
@@ -23,9 +22,10 @@ from exo.motion import (
     segment,
     write_mot,
 )
-from exo.motion import (
+from exo.motion.recorded import (
     load_recording as _load_recording,
 )
+from exo.pipeline.load import load_config
 
 PAPER = REPO / "configs" / "paper.yaml"
 CFG = load_config(PAPER)
@@ -269,7 +269,7 @@ def test_five_squats_are_five_cycles_and_standing_still_none():
 
 def _drop(t, height):
     """The chain's hip drop below standing for ``_good``'s angles, m."""
-    from exo.model import WINTER_LENGTH
+    from exo.model.chain import WINTER_LENGTH
 
     a = squat_angles(t)
     th1, th2 = np.radians(90 - a["ankle"]), np.radians(a["knee"])
@@ -402,7 +402,7 @@ def test_simulate_runs_a_recorded_cycle_and_writes_its_mot(tmp_path, root):
     summary = json.loads((folder / "summary.json").read_text())
     # the run is the cycle: its duration and its reference, sample for sample
     assert summary["case"]["duration"] == pytest.approx((b - a) * 0.002)
-    from exo.h5io import read_group
+    from exo.sim.h5io import read_group
 
     alone = read_group(folder / "run.h5", "alone")
     np.testing.assert_allclose(alone["theta_ref"], rec.theta[a:b], atol=1e-12)
@@ -420,8 +420,8 @@ def test_simulate_runs_a_recorded_cycle_and_writes_its_mot(tmp_path, root):
 
 
 def test_a_recorded_file_is_in_the_key_by_its_content(tmp_path):
-    from exo.pipeline import data_key
-    from exo.stage_graph import SIMULATE
+    from exo.pipeline.keys import data_key
+    from exo.pipeline.stage_graph import SIMULATE
 
     f = _two_squats(tmp_path)
     cfg = load_config(PAPER, [f"simulate.reference={f}:1"])
@@ -430,7 +430,7 @@ def test_a_recorded_file_is_in_the_key_by_its_content(tmp_path):
     assert SIMULATE.key(cfg) != k1
     # without a recorded squat the keys and the plan's hash are what they were before
     # recorded motion existed (the published paper dataset's plan hash)
-    from exo.plan import plan, plan_hash
+    from exo.data.plan import plan, plan_hash
 
     paper = load_config(PAPER)
     assert "motion" not in SIMULATE.config(paper)
@@ -540,7 +540,7 @@ def test_gen_data_rolls_out_recorded_squats_from_references_sent_to_its_workers(
     import h5py
     from conftest import SMOKE
 
-    from exo.motion import _PRELOADED, preload, recorded_trajectory, reference_label
+    from exo.motion.recorded import _PRELOADED, preload, recorded_trajectory, reference_label
 
     f = _two_squats(tmp_path)
     entry = f"dataset.recorded=[{{file: {f}, cycle: 2, body: {{mass: 70, height: 1.75}}}}]"

@@ -24,11 +24,11 @@ import casadi as ca
 import pytest
 from conftest import REPO
 
-import exo.cbuild as cbuild
-import exo.kernels as kernels_mod
-from exo.cbuild import LIBRARY, RECORD, LibraryRebuilt, UnsafeFolder
-from exo.layout import HYBRID_OUT, OBS, PI_PAR, c_header
-from exo.policy import POLICY_C
+import exo.native.cbuild as cbuild
+import exo.nmpc.kernels as kernels_mod
+from exo.native.cbuild import LIBRARY, RECORD, LibraryRebuilt, UnsafeFolder
+from exo.native.layout import HYBRID_OUT, OBS, PI_PAR, c_header
+from exo.net.policy import POLICY_C
 
 KINDS = ["policies", "kernels"]
 
@@ -238,7 +238,7 @@ def test_a_second_process_loads_the_built_library_without_recompiling(tmp_path):
     build("policies", tmp_path)
     lib = built_lib("policies", tmp_path)
     before = [(p.stat().st_ino, p.stat().st_mtime_ns) for p in (lib, lib.parent / RECORD)]
-    p = subprocess.run([sys.executable, "-c", "from exo.policy import policy_library as p; p()"],
+    p = subprocess.run([sys.executable, "-c", "from exo.net.policy import policy_library as p; p()"],
                        cwd=REPO, env={**os.environ, "EXO_ARTIFACTS": str(tmp_path)},
                        capture_output=True, text=True)
     assert p.returncode == 0, p.stderr
@@ -253,7 +253,7 @@ def test_a_group_writable_store_of_a_private_group_is_accepted(tmp_path):
         pytest.skip("this user's primary group has other members")
     root = tmp_path / "store"
     root.mkdir()
-    script = ("from exo.policy import policy_library; policy_library(); print('loaded')")
+    script = ("from exo.net.policy import policy_library; policy_library(); print('loaded')")
     p = subprocess.run(["bash", "-c", f"umask 002; {sys.executable} -c \"{script}\""],
                        env={**os.environ, "EXO_ARTIFACTS": str(root)}, capture_output=True,
                        text=True)

@@ -106,9 +106,9 @@ def _newest(stage: Path, name: str) -> Path:
 def test_another_store_names_the_model_to_pass_and_that_gets_further(pipeline, tmp_path):
     """A new EXO_ARTIFACTS: the model in ./artifacts (the working folder's store) is named,
     never read silently; passed as printed, the simulation runs."""
-    from exo.config import load_config
-    from exo.errors import ExoError
-    from exo.model_search import find_model
+    from exo.core.errors import ExoError
+    from exo.pipeline.load import load_config
+    from exo.pipeline.model_search import find_model
 
     empty = fresh_root(tmp_path / "mine")
     with pytest.raises(ExoError) as e:
@@ -175,7 +175,7 @@ def test_extends_is_relative_to_the_configs_folder_and_errors_name_file_and_line
     assert p.stderr.strip() == (f"error: {mine.resolve()}: robot.mases: unknown key; did you "
                                 "mean robot.masses?"), p.stderr
 
-    from exo.config import load_config
+    from exo.pipeline.load import load_config
 
     mine.write_text(f"extends: {rel}\nname: mine\nevaluation: {{recorded: []}}\n")
     assert load_config(mine).evaluation.recorded == []
@@ -351,7 +351,7 @@ def test_the_export_links_into_cpp_and_refuses_a_header_of_another_precision(pip
 
 
 def test_a_certificates_design_is_rounded():
-    from exo.certify import schedule
+    from exo.report.certify import schedule
 
     d = schedule(0.01, 1 - 0.999, 100_000).to_dict()
     assert d["delta"] == 0.001 and d["confidence"] == 0.999

@@ -5,16 +5,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import exo.cbuild as cbuild
-import exo.kernels as kernels_mod
-from exo.config import load_config
-from exo.controllers import NmpcController
-from exo.kernels import load_kernels
-from exo.layout import NMPC_STEP
-from exo.model import slender_robot, winter_human
-from exo.nmpc import GaussNewtonSolver, IpoptSolver
-from exo.nmpc_problem import NmpcProblem
-from exo.simulator import make_case, simulate
+import exo.native.cbuild as cbuild
+import exo.nmpc.kernels as kernels_mod
+from exo.hybrid.controllers import NmpcController
+from exo.model.chain import slender_robot, winter_human
+from exo.native.layout import NMPC_STEP
+from exo.nmpc.kernels import load_kernels
+from exo.nmpc.problem import NmpcProblem
+from exo.nmpc.solver import GaussNewtonSolver, IpoptSolver
+from exo.pipeline.load import load_config
+from exo.sim.simulator import make_case, simulate
 
 
 @pytest.fixture(scope="module")
@@ -157,7 +157,7 @@ def test_residual_and_jacobians_against_casadi_forward_mode(P, M):
     and without a torque lag, and a central difference to its truncation (1e-6)."""
     import casadi as ca
 
-    from exo.nmpc_problem import (
+    from exo.nmpc.problem import (
         build_nmpc_observer,
         build_nmpc_residual,
         nmpc_syms,

@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 from conftest import REPO, SMOKE, run_exo
 
-from exo import population
-from exo.config import Hybrid, load_config
-from exo.controllers import NmpcController, PiOnBase
-from exo.figures import fig_population, map_grid
-from exo.metrics import rms
-from exo.simulator import make_case, simulate
-from exo.stability import loop_warnings
-from exo.summaries import envelope_table
+from exo.evaluate import population
+from exo.evaluate.stability import loop_warnings
+from exo.hybrid.controllers import NmpcController, PiOnBase
+from exo.pipeline.load import Hybrid, load_config
+from exo.report.figures import fig_population, map_grid
+from exo.report.summaries import envelope_table
+from exo.sim.metrics import rms
+from exo.sim.simulator import make_case, simulate
 
 CORNERS = [(1.45, 18.0), (1.45, 35.0), (2.00, 18.0), (2.00, 35.0)]
 

@@ -3,8 +3,8 @@ checked on the smoke config against the stage's own manifest."""
 
 from conftest import SMOKE
 
-from exo.config import load_config
-from exo.progress import Prefixed, Silent
+from exo.core.progress import Prefixed, Silent
+from exo.pipeline.load import load_config
 
 
 class Recorder(Silent):

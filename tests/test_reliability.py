@@ -131,8 +131,8 @@ def test_force_after_ctrl_c_keeps_the_finished_rollouts(root):
     """Ctrl-C (here: the progress callback raising KeyboardInterrupt after 4 rollouts),
     then the same command with --force: the 4 finished rollouts are reused, not redone,
     and the result is the same dataset as an uninterrupted run."""
-    from exo.config import load_config
-    from exo.progress import Silent
+    from exo.core.progress import Silent
+    from exo.pipeline.load import load_config
     from stages import gen_data
 
     cfg = load_config(SMOKE)

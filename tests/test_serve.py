@@ -15,17 +15,17 @@ import numpy as np
 import pytest
 from conftest import SMOKE
 
-from exo import wire
-from exo.cbuild import find_compiler
-from exo.config import load_config
-from exo.errors import ExoError
-from exo.export_check import compile_shared
-from exo.hil import Faults, against, run_served, simulated_reference
-from exo.kernels import kernels_for
-from exo.names import INPUT_SETS
-from exo.network import build_mlp, column_names, save_model
-from exo.policy import load_policy
-from exo.serve import ServerOptions, ServerProcess, build_server
+from exo.config.names import INPUT_SETS
+from exo.core.errors import ExoError
+from exo.export import wire
+from exo.export.export_check import compile_shared
+from exo.export.hil import Faults, against, run_served, simulated_reference
+from exo.export.serve import ServerOptions, ServerProcess, build_server
+from exo.native.cbuild import find_compiler
+from exo.net.network import build_mlp, column_names, save_model
+from exo.net.policy import load_policy
+from exo.nmpc.kernels import kernels_for
+from exo.pipeline.load import load_config
 from stages import export
 
 pytestmark = pytest.mark.skipif(find_compiler() is None, reason="no C compiler (gcc)")

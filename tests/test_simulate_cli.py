@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from conftest import SMOKE, pipeline_copy, run_exo
 
-from exo.config import load_config
-from exo.h5io import read_group
+from exo.pipeline.load import load_config
+from exo.sim.h5io import read_group
 
 
 def _artifact(stdout: str):

@@ -1,4 +1,4 @@
-"""The one cached-stage protocol (exo.stage), tested once for every registered stage: key,
+"""The one cached-stage protocol (exo.pipeline.stage), tested once for every registered stage: key,
 lookup, verification against the manifest, the resumable work folder, publish, cleanup."""
 
 import json
@@ -7,12 +7,13 @@ import os
 import pytest
 from conftest import SMOKE
 
-from exo import __version__, registry
-from exo.cache_keys import LEFT_OUT_AT, OFF_WHEN_NULL, _get, _motion_files
-from exo.config import apply_overrides, content_hash, load_config, resolved_dict, validate
-from exo.errors import ExoError
-from exo.stage import StageSpec
-from exo.stage_graph import STAGES
+from exo import __version__
+from exo.config import registry
+from exo.config.cache_keys import LEFT_OUT_AT, OFF_WHEN_NULL, _get, _motion_files
+from exo.core.errors import ExoError
+from exo.pipeline.load import apply_overrides, content_hash, load_config, resolved_dict, validate
+from exo.pipeline.stage import StageSpec
+from exo.pipeline.stage_graph import STAGES
 
 
 def _write(tmp, text="payload"):
@@ -47,7 +48,7 @@ def test_every_registered_stage_reads_fields_the_config_has(spec, smoke_cfg):
             heads.discard(head)
     if _motion_files(part):
         heads.add("motion")
-    # a registered controller's own section, at its defaults, is left out (exo.registry)
+    # a registered controller's own section, at its defaults, is left out (exo.config.registry)
     heads -= {n for n, m in registry.sections().items()
               if tree.get(n) == m().model_dump(mode="json")}
     # the calibration section is read by the population only when it calibrates its people
@@ -141,14 +142,14 @@ def test_begin_refuses_an_unwritable_root_in_one_line(tmp_path):
 
 def test_the_key_covers_what_the_stage_reads_and_nothing_else(smoke_cfg):
     """Against the key written out by hand: sorted-key JSON of the config part, the
-    inputs and the version (exo.config.content_hash)."""
+    inputs and the version (exo.pipeline.load.content_hash)."""
     spec = StageSpec("s", reads=("nmpc", "dnn.epochs"), ignores=("nmpc.solver",))
 
     def cfg(*o):
         return validate(apply_overrides(resolved_dict(smoke_cfg), list(o)))
 
     base = cfg()
-    # nmpc.actuator_model means nothing without a world (exo.cache_keys.WITH_WORLD)
+    # nmpc.actuator_model means nothing without a world (exo.config.cache_keys.WITH_WORLD)
     expect = {"config": {"nmpc": {k: v for k, v in resolved_dict(base)["nmpc"].items()
                                   if k not in ("solver", "actuator_model")},
                          "dnn": {"epochs": base.dnn.epochs}},

@@ -1,6 +1,6 @@
 """Every config field a stage reads while it runs is in its key.
 
-A recorder on the config sections (:class:`exo.section.Strict`) notes each field a stage
+A recorder on the config sections (:class:`exo.config.section.Strict`) notes each field a stage
 reads, by its dotted path from the config's root, while the stage runs in this process
 (one worker) on a small smoke variant; each stage's recorded fields must be covered by what
 its key holds (``StageSpec.reads``) or be among the fields it names as changing how, not
@@ -17,10 +17,10 @@ import contextlib
 import pytest
 from conftest import SMOKE
 
-from exo import registry
-from exo.config import load_config
-from exo.section import Strict
-from exo.stage_graph import CERTIFY, EVALUATE, GEN_DATA, SIMULATE, TRAIN
+from exo.config import registry
+from exo.config.section import Strict
+from exo.pipeline.load import load_config
+from exo.pipeline.stage_graph import CERTIFY, EVALUATE, GEN_DATA, SIMULATE, TRAIN
 
 _PATHS: dict[int, str] = {}
 _KEEP: list = []  # the sections whose ids are in _PATHS stay alive while recorded
@@ -91,8 +91,8 @@ def _in_part(path: str, part: dict) -> bool:
 
 def _left_out_on_purpose(path: str, cfg) -> bool:
     """A field the key leaves out while it holds what every config meant before it existed
-    (exo.cache_keys: LEFT_OUT_AT, a null world's fields)."""
-    from exo.cache_keys import LEFT_OUT_AT, OFF_WHEN_NULL, WITH_WORLD, _get, resolved_dict
+    (exo.config.cache_keys: LEFT_OUT_AT, a null world's fields)."""
+    from exo.config.cache_keys import LEFT_OUT_AT, OFF_WHEN_NULL, WITH_WORLD, _get, resolved_dict
 
     full = resolved_dict(cfg)
     for p, value in LEFT_OUT_AT.items():
@@ -169,8 +169,8 @@ def test_every_field_a_stage_reads_is_in_its_key(small):
     with recording() as reads:
         certify.run(cfg, model=model, root=root, workers=1, force=True)
     found["certify"] = (set(reads), CERTIFY, cfg, BY_MODEL)
-    from exo.stage import StageSpec
-    from exo.stage_graph import DAGGER, DAGGER_ROUND
+    from exo.pipeline.stage import StageSpec
+    from exo.pipeline.stage_graph import DAGGER, DAGGER_ROUND
     from stages import dagger
 
     # one command builds three kinds of artifact (each round's data, its model, the

@@ -12,10 +12,11 @@ import h5py
 import pytest
 from conftest import REPO, SMOKE
 
-from exo import __version__, store
-from exo.artifacts import MANIFEST, file_checksums, lock_path
-from exo.config import load_config, resolved_dict
-from exo.pipeline import (
+from exo import __version__
+from exo.core.artifacts import MANIFEST, file_checksums, lock_path
+from exo.net.policy import model_hash
+from exo.pipeline import store
+from exo.pipeline.keys import (
     base_model_folder,
     chain,
     dagger_folder,
@@ -31,8 +32,8 @@ from exo.pipeline import (
     summary_key,
     train_key,
 )
-from exo.policy import model_hash
-from exo.stage_graph import (
+from exo.pipeline.load import load_config, resolved_dict
+from exo.pipeline.stage_graph import (
     DAGGER,
     DAGGER_ROUND,
     EVALUATE,
@@ -296,7 +297,7 @@ def test_gc_removes_the_unreached_and_nothing_else(fab, capsys):
 HOLD = """
 import sys
 from filelock import FileLock
-from exo.artifacts import lock_path
+from exo.core.artifacts import lock_path
 from pathlib import Path
 with FileLock(lock_path(Path(sys.argv[1]))):
     print("held", flush=True)
@@ -377,7 +378,7 @@ def test_the_stage_graph_is_whole_and_the_store_has_every_declared_rule():
     """Every upstream is a stage, every reach rule known; every "manifest" stage has its
     rule in the store (that config_reach computes every "key" stage: the DAgger store's
     test above)."""
-    from exo.stage_graph import check_graph
+    from exo.pipeline.stage_graph import check_graph
 
     assert check_graph() == [] and store.graph_problems() == []
 
@@ -386,7 +387,7 @@ def test_gc_keeps_the_artifacts_of_a_stage_without_a_reach_rule(fab, capsys, mon
     """A stage registered with no rule (a new one whose author wrote none, or motion) is
     never collected: the store cannot tell which config its artifacts belong to.  The
     planted stage's artifact and work folder survive gc, and ls says why."""
-    from exo.stage import StageSpec
+    from exo.pipeline.stage import StageSpec
 
     root = fab["root"]
     monkeypatch.setitem(STAGES, "planted", StageSpec("planted", command="planted"))
@@ -401,13 +402,13 @@ def test_gc_keeps_the_artifacts_of_a_stage_without_a_reach_rule(fab, capsys, mon
     # the same stage declared as found by manifest, with no rule for it: said, not guessed
     monkeypatch.setitem(STAGES, "planted", StageSpec("planted", reach="manifest"))
     assert store.graph_problems() == [
-        "planted: reach 'manifest' but no rule in exo.store.MANIFEST_RULES"]
+        "planted: reach 'manifest' but no rule in exo.pipeline.store.MANIFEST_RULES"]
 
 
 def test_every_command_has_its_example_and_the_graph_is_in_the_docs():
     """The CLI's examples come from the stages' declarations (and bench's own), one for
     every command; docs/architecture.md holds the graph as graph_lines() writes it."""
-    from exo.stage_graph import graph_lines
+    from exo.pipeline.stage_graph import graph_lines
     from exo_cli.cli import EXAMPLES
     from exo_cli.commands import COMMANDS
 
@@ -426,4 +427,4 @@ def test_every_command_has_its_example_and_the_graph_is_in_the_docs():
         assert out.exit_code == 0, (spec.name, out.output)
         assert spec.example in " ".join(out.output.split()), (spec.name, spec.example)
     text = (SMOKE.parents[1] / "docs" / "architecture.md").read_text()
-    assert "\n".join(graph_lines()) in text, "regenerate the graph: python -m exo.stage_graph"
+    assert "\n".join(graph_lines()) in text, "regenerate the graph: python -m exo.pipeline.stage_graph"

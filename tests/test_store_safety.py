@@ -10,16 +10,16 @@ import time
 import pytest
 from conftest import REPO, SMOKE, run_exo
 
-from exo.artifacts import check_cached, is_locked
-from exo.config import load_config
-from exo.errors import ExoError
-from exo.progress import Silent
-from exo.stage import StageSpec
+from exo.core.artifacts import check_cached, is_locked
+from exo.core.errors import ExoError
+from exo.core.progress import Silent
+from exo.pipeline.load import load_config
+from exo.pipeline.stage import StageSpec
 
 HOLD = """
 import sys, time
 from pathlib import Path
-from exo.stage import StageSpec
+from exo.pipeline.stage import StageSpec
 with StageSpec("any").open("k", Path(sys.argv[1])) as stage:
     print("held", flush=True)
     time.sleep(float(sys.argv[2]))
@@ -111,7 +111,7 @@ def test_enospc_mid_run_is_one_line_keeps_the_finished_rollouts_and_the_publishe
                                                                                  monkeypatch):
     """The disk fills up at the fifth shard: one error line, the four finished rollouts kept
     for the next run, and an artifact published before untouched."""
-    from exo import rollouts
+    from exo.learn import rollouts
     from stages import gen_data
 
     cfg = load_config(SMOKE)
@@ -141,7 +141,7 @@ def test_enospc_through_the_cli_is_one_error_line_and_exit_2(root, monkeypatch):
     """The same through the command (in this process, so the write can fail on cue)."""
     from typer.testing import CliRunner
 
-    from exo import rollouts
+    from exo.learn import rollouts
     from exo_cli.cli import app
 
     def full_disk(work, run_id, data):
@@ -157,7 +157,7 @@ def test_enospc_through_the_cli_is_one_error_line_and_exit_2(root, monkeypatch):
 def test_a_plan_larger_than_the_free_space_is_refused_before_any_work(root, monkeypatch):
     """A fake free-space figure below the plan's estimate: one line naming the folder and
     both figures, and no rollout started (no work folder)."""
-    from exo import artifacts
+    from exo.core import artifacts
     from stages import gen_data
 
     monkeypatch.setattr(artifacts, "free_bytes", lambda folder: 1_000_000)
@@ -172,8 +172,8 @@ def test_a_plan_larger_than_the_free_space_is_refused_before_any_work(root, monk
 def test_the_space_estimate_covers_what_gen_data_writes(root):
     """The estimate (uncompressed shards + dataset) bounds the real use: the smoke plan's
     finished shards and dataset together take less than it."""
-    from exo.dataset import SAMPLE_BYTES
-    from exo.plan import plan
+    from exo.data.dataset import SAMPLE_BYTES
+    from exo.data.plan import plan
 
     cfg = load_config(SMOKE)
     samples = sum(s.n_samples for s in plan(cfg))
@@ -189,7 +189,7 @@ def test_the_space_estimate_covers_what_gen_data_writes(root):
 def test_a_read_only_store_still_serves_its_cached_artifacts(tmp_path, monkeypatch):
     """A store this process cannot write (a cluster's shared read-only copy): a cached
     artifact is found without the lock; a build is refused in one line at begin()."""
-    from exo import artifacts
+    from exo.core import artifacts
 
     spec = StageSpec("any")
     with spec.open("k", tmp_path) as stage:
@@ -199,7 +199,7 @@ def test_a_read_only_store_still_serves_its_cached_artifacts(tmp_path, monkeypat
         raise ExoError(f"{folder}: cannot write the output folder (Read-only file system)")
 
     monkeypatch.setattr(artifacts, "ensure_writable", read_only)
-    monkeypatch.setattr("exo.stage.ensure_writable", read_only)
+    monkeypatch.setattr("exo.pipeline.stage.ensure_writable", read_only)
     with spec.open("k", tmp_path) as stage:
         assert stage.cached() is not None
     with spec.open("other", tmp_path) as stage, pytest.raises(ExoError, match="Read-only"):

@@ -91,7 +91,7 @@ def test_the_library_knows_neither_the_stages_nor_the_cli_and_no_stage_another()
 def test_imports_inside_functions_are_only_of_optional_heavy_dependencies():
     """The CLI is exempt: it imports a command's stage when that command runs, so that
     ``exo --help`` starts without CasADi and torch.  So are the controllers' modules
-    (exo/control/): the schema imports them while it is built (exo.registry), so what
+    (exo/control/): the schema imports them while it is built (exo.config.registry), so what
     they need to run (the model's CasADi, SciPy) they import when they run; the test
     below that imports every one of them with the schema catches a cycle they would make."""
     mods = _modules()
@@ -177,7 +177,7 @@ def test_every_controller_module_imports_with_the_schema_alone():
     import subprocess
     import sys
 
-    code = ("import sys; import exo.schema as s; from exo import registry; "
+    code = ("import sys; import exo.config.schema as s; from exo.config import registry; "
             "print(sorted(registry.names())); "
             "print('casadi' in sys.modules, 'scipy.linalg' in sys.modules); "
             "[m() for m in registry.sections().values()]")
@@ -186,3 +186,66 @@ def test_every_controller_module_imports_with_the_schema_alone():
     names, heavy = p.stdout.splitlines()
     assert "'lqr'" in names and "'ff'" in names
     assert heavy == "False False", "a controller module imports CasADi or SciPy at its top"
+
+
+def _layer_breaches(mods: dict[str, Path]) -> list[tuple[str, int, str]]:
+    """``(module, line, imported)`` of every import, at the top or inside a function, by a
+    module of an exo package of one of a package after it in :data:`exo.LAYERS`."""
+    from exo import LAYERS
+
+    def layer(m):
+        parts = m.split(".")
+        return LAYERS.index(parts[1]) if parts[0] == "exo" and len(parts) > 1 else None
+
+    top, local = _imports(mods)
+    edges = [(m, 0, t) for m, ts in top.items() for t in ts] + local
+    out = []
+    for m, line, t in edges:
+        target = _project(t, mods)
+        if target and layer(m) is not None and layer(target) is not None \
+                and layer(target) > layer(m):
+            out.append((m, line, target))
+    return sorted(out)
+
+
+def test_each_package_imports_only_the_layers_below_it():
+    """The library reads as a few layers of packages: every package of exo/ is in
+    ``exo.LAYERS`` and imports (at its top or inside a function) only its own package and
+    those before it."""
+    from exo import LAYERS
+
+    packages = sorted(p.name for p in (REPO / "exo").iterdir()
+                      if (p / "__init__.py").is_file())
+    assert sorted(LAYERS) == packages
+    bad = _layer_breaches(_modules())
+    assert not bad, bad
+
+
+def test_the_layer_check_sees_a_planted_upward_import(tmp_path, monkeypatch):
+    import test_structure as me
+
+    for pkg in PACKAGES:
+        (tmp_path / pkg).mkdir()
+    for pkg in ("core", "model"):
+        (tmp_path / "exo" / pkg).mkdir()
+        (tmp_path / "exo" / pkg / "__init__.py").write_text("")
+    (tmp_path / "exo" / "model" / "chain.py").write_text("X = 1\n")
+    (tmp_path / "exo" / "core" / "errors.py").write_text("def f():\n    from exo.model.chain import X\n")
+    monkeypatch.setattr(me, "REPO", tmp_path)
+    assert me._layer_breaches(me._modules()) == [("exo.core.errors", 2, "exo.model.chain")]
+
+
+def test_each_package_is_small_and_says_what_it_holds():
+    """At most ~12 modules a package; each package's ``__init__`` is a docstring and an
+    ``__all__`` naming its modules (so ``help(exo.sim)`` is its table of contents)."""
+    for pkg in sorted(p for p in (REPO / "exo").iterdir() if (p / "__init__.py").is_file()):
+        modules = sorted(f.stem for f in pkg.glob("*.py") if f.stem != "__init__")
+        assert len(modules) <= 12, (pkg.name, len(modules))
+        tree = ast.parse((pkg / "__init__.py").read_text())
+        assert ast.get_docstring(tree), f"exo/{pkg.name}/__init__.py has no docstring"
+        if pkg.name == "control":  # the registry's package: its modules are the controllers
+            continue
+        alls = [n.value for n in tree.body if isinstance(n, ast.Assign)
+                and any(isinstance(t, ast.Name) and t.id == "__all__" for t in n.targets)]
+        assert alls and sorted(ast.literal_eval(alls[0])) == modules, pkg.name
+

@@ -9,12 +9,12 @@ import pytest
 import torch
 from conftest import SMOKE, run_exo
 
-from exo.config import load_config
-from exo.dataset import write_dataset
-from exo.errors import ExoError
-from exo.network import build_mlp, load_model
-from exo.plan import RunSpec
-from exo.policy import CPolicy, NumpyPolicy
+from exo.core.errors import ExoError
+from exo.data.dataset import write_dataset
+from exo.data.plan import RunSpec
+from exo.net.network import build_mlp, load_model
+from exo.net.policy import CPolicy, NumpyPolicy
+from exo.pipeline.load import load_config
 from stages import train
 
 
@@ -143,8 +143,8 @@ def test_streamed_training_equals_in_memory_training(pipeline, tmp_path):
     """dnn.data: stream reads the scaled rows from files a chunk at a time; the same float32
     operations in the same order must give the in-memory model bit for bit (weights,
     scalers, envelope, every epoch's MSE), and the same train key."""
-    from exo.network import read_meta
-    from exo.pipeline import train_key
+    from exo.net.network import read_meta
+    from exo.pipeline.keys import train_key
 
     cfg = load_config(SMOKE, ["dnn.epochs=8", "dnn.chunk_rows=1024"])  # several chunks
     streamed = load_config(SMOKE, ["dnn.epochs=8", "dnn.chunk_rows=1024", "dnn.data=stream"])
@@ -172,7 +172,7 @@ def test_dataset_written_in_chunks_reads_back_whole(tmp_path, monkeypatch, chunk
     """The writer buffers each column into whole chunks (runs straddle chunk boundaries
     at 7 and 4096 rows, align with them at 2500, fit in one at 65536): every layout reads
     back as the runs' columns concatenated in plan order, under one content hash."""
-    import exo.dataset as dataset
+    import exo.data.dataset as dataset
 
     monkeypatch.setattr(dataset, "CHUNK_ROWS", chunk)
     path = tmp_path / f"d{chunk}.h5"
@@ -196,9 +196,9 @@ def test_a_model_is_named_by_its_content_not_its_store(pipeline, tmp_path):
 
     from conftest import fresh_root
 
-    from exo.config import load_config
-    from exo.pipeline import evaluate_key
-    from exo.policy import model_hash
+    from exo.net.policy import model_hash
+    from exo.pipeline.keys import evaluate_key
+    from exo.pipeline.load import load_config
 
     other = fresh_root(tmp_path / "elsewhere")
     data = pipeline["dataset"].parent
@@ -217,7 +217,7 @@ def test_the_model_hash_leaves_out_paths_an_older_model_json_holds(tmp_path):
     """A model.json from before content addressing names its dataset by path: the hash
     ignores that field (two copies that differ only there hash alike), and anything else
     in it still moves the hash."""
-    from exo.policy import model_hash
+    from exo.net.policy import model_hash
 
     def folder(name, meta):
         f = tmp_path / name

@@ -2,9 +2,9 @@
 
 import numpy as np
 
-from exo.config import Trajectories
-from exo.model import Chain, winter_human
-from exo.trajectories import reference, squat_family
+from exo.model.chain import Chain, winter_human
+from exo.motion.trajectories import reference, squat_family
+from exo.pipeline.load import Trajectories
 
 
 def test_family_is_seeded_and_sized():
@@ -60,7 +60,7 @@ def test_path_table_matches_the_exact_path(paper_cfg):
     interpolant's errors scale as h⁶, h⁵, h⁴ with h = 1/2048)."""
     import numpy as np
 
-    from exo.trajectories import path_table, reference
+    from exo.motion.trajectories import path_table, reference
 
     traj = reference(paper_cfg.trajectories, 7, 2.0)
     s = np.random.default_rng(0).uniform(0, 1, 2000)
@@ -76,7 +76,7 @@ def test_the_leaning_family_stands_and_squats_with_its_com_where_drawn():
     the bottom (s = 1) equals the drawn standing_com_offset and com_offset × H (closed-form
     hip solution: to rounding), and lies between the two in between; the over_ankle family
     stays the one drawn before the leaning one existed (the same shapes, standing upright)."""
-    from exo.trajectories import SquatTrajectory
+    from exo.motion.trajectories import SquatTrajectory
 
     cfg = Trajectories(family="leaning", standing_com_offset=(0.02, 0.04), com_offset=(0.02, 0.05))
     old = squat_family(Trajectories())

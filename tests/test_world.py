@@ -1,4 +1,4 @@
-"""The world as it is (exo.world): a plant that differs from the controllers' model.
+"""The world as it is (exo.model.world): a plant that differs from the controllers' model.
 
 Each model is checked against something independent: the sensors against their closed
 forms, the world kernel's lagged torque against CVODES with the lag as an ODE state, the
@@ -14,15 +14,11 @@ import numpy as np
 import pytest
 from conftest import REPO, run_exo
 
-from exo.cache_keys import stage_config
-from exo.config import load_config, validate
-from exo.controllers import make_controller
-from exo.dynamics import build_world_step, coupled_rhs_expr, friction_torque, ref_points
-from exo.metrics import rms
-from exo.model import chain_functions
-from exo.simulator import make_case, simulate
-from exo.stage_graph import EVAL_READS, GEN_DATA, PLANT_READS
-from exo.world import (
+from exo.config.cache_keys import stage_config
+from exo.hybrid.controllers import make_controller
+from exo.model.chain import chain_functions
+from exo.model.dynamics import build_world_step, coupled_rhs_expr, friction_torque, ref_points
+from exo.model.world import (
     EFFECTS,
     Actuator,
     ActuatorModel,
@@ -32,6 +28,10 @@ from exo.world import (
     effect_alone,
     lag_coefficients,
 )
+from exo.pipeline.load import load_config, validate
+from exo.pipeline.stage_graph import EVAL_READS, GEN_DATA, PLANT_READS
+from exo.sim.metrics import rms
+from exo.sim.simulator import make_case, simulate
 
 FIXTURE = REPO / "tests" / "data" / "ideal_runs.npz"
 
@@ -77,7 +77,7 @@ def test_an_empty_world_is_the_ideal_one_to_rounding(paper_cfg):
 
 PAPER_GEN_DATA_KEY = "fbdbcadbe4bc20ff"
 """configs/paper.yaml's gen-data key (its cached dataset's) since the numerics changed
-(exo.cache_keys.NUMERICS = 2; 73cce2136268b806 before, the same with or without the world
+(exo.config.cache_keys.NUMERICS = 2; 73cce2136268b806 before, the same with or without the world
 fields); a change to paper.yaml or to NUMERICS moves it, and then this value with it, on
 purpose."""
 
@@ -298,7 +298,7 @@ def test_actuator_model_matches_the_plants_actuator(paper_cfg):
 def test_a_fallback_nmpc_starts_from_the_torque_already_sent(paper_cfg):
     """An NMPC first called mid-run (the guard's fallback) takes the delay line and the
     joints at the last command sent, not at zero."""
-    from exo.control.base import Observation
+    from exo.sim.protocol import Observation
 
     cfg = _with_world(paper_cfg, {"actuation": {"lag": 0.005, "delay_steps": 1}})
     case = make_case(cfg, mass=75.0, height=1.75, cycle_time=2.0, trajectory=0,
@@ -391,7 +391,7 @@ def test_bad_world_gives_one_line_and_writes_nothing(root, override, needle):
 
 
 def test_compiled_sensors_equal_the_python_ones(paper_cfg, kernels):
-    """The loop's compiled sensors (world_sense) against exo.world.Sensors on a random
+    """The loop's compiled sensors (world_sense) against exo.model.world.Sensors on a random
     path, noise, bias, quantisation, both filters on: the same numbers to rounding."""
     world = {"sensing": {"encoder_bits": 12, "velocity": "difference", "velocity_cutoff_hz": 40.0,
                          "torque_noise": 0.5, "torque_bias": [0.1, -0.2, 0.3],
@@ -404,7 +404,7 @@ def test_compiled_sensors_equal_the_python_ones(paper_cfg, kernels):
     rng = np.random.default_rng(9)
     th = np.cumsum(rng.normal(0, 0.003, (case.n_steps, 3)), axis=0) + 1.0
     tint = rng.normal(0, 20, (case.n_steps, 3))
-    from exo.simulator import _WorldLoop
+    from exo.sim.simulator import _WorldLoop
 
     loop = _WorldLoop(case, kernels)
     loop.start(np.concatenate([th[0], np.zeros(3)]), np.concatenate([th[0], np.zeros(3)]))
@@ -423,7 +423,7 @@ def test_compiled_sensors_equal_the_python_ones(paper_cfg, kernels):
 def test_noise_of_one_run_does_not_leak_into_the_next(paper_cfg, kernels):
     """The kernels' buffers are shared by the runs of a process: a noiseless world after a
     noisy one reads T_int without noise (and without the last sample as a bias)."""
-    from exo.simulator import _WorldLoop
+    from exo.sim.simulator import _WorldLoop
 
     noisy = _with_world(paper_cfg, {"sensing": {"torque_noise": 2.0}})
     quiet = _with_world(paper_cfg, {"robot": {"mass_factor": 1.1}})

@@ -52,10 +52,10 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field
 
+from exo.config.registry import BuildInputs, ControllerSpec, register
+from exo.config.section import PosFloat, Strict
 from exo.control.coupled_observers import HumanObserver, JointObserver
 from exo.control.coupled_prediction import compiled_calls
-from exo.registry import BuildInputs, ControllerSpec, register
-from exo.section import PosFloat, Strict
 
 PosVec3 = tuple[PosFloat, PosFloat, PosFloat]
 
@@ -152,7 +152,7 @@ class CoupledController:
         self._key = None
 
     def reset(self, case) -> None:
-        from exo.world import ActuatorModel, lag_coefficients, nominal_value
+        from exo.model.world import ActuatorModel, lag_coefficients, nominal_value
 
         sec, h = self.section, case.control_step
         w = self.world
@@ -182,7 +182,7 @@ class CoupledController:
         self.dhat = np.zeros(3)
         ob = self.observer_cfg
         if ob is not None:
-            from exo.observer import masks, step_gain
+            from exo.nmpc.observer import masks, step_gain
 
             self._gain = step_gain(ob, h)
             self._wout, self._jmask = masks(ob)
@@ -229,10 +229,10 @@ class CoupledController:
 
     def _check_detectable(self, ob) -> None:
         """Refuse (one line) a disturbance estimate whose observed outputs do not determine
-        the estimated joints (:func:`exo.observer.detectability_problem`), judged on this
+        the estimated joints (:func:`exo.nmpc.observer.detectability_problem`), judged on this
         model's input map at standing (its rank does not depend on the posture)."""
-        from exo.errors import ExoError
-        from exo.observer import detectability_problem
+        from exo.core.errors import ExoError
+        from exo.nmpc.observer import detectability_problem
 
         standing = np.array([np.pi / 2, 0.0, 0.0])
         self._prev = (np.concatenate([standing, np.zeros(3)]),
@@ -242,9 +242,9 @@ class CoupledController:
             raise ExoError(why)
 
     def _fill_buffer(self, case, lag) -> None:
-        """The C step's buffer (:func:`exo.layout.coupled_layout`): every constant this
+        """The C step's buffer (:func:`exo.native.layout.coupled_layout`): every constant this
         reset set, the state as after it.  Its state lives there from now on."""
-        from exo.layout import CPL_OUT, OBS, coupled_layout
+        from exo.native.layout import CPL_OUT, OBS, coupled_layout
 
         sec = self.section
         lay = coupled_layout(self.M, self.d)
@@ -292,7 +292,7 @@ class CoupledController:
 
     def _estimate(self, x, xpred, G) -> None:
         """``d̂`` from the one-step prediction error ``x − x̂⁻`` (the offset-free NMPC's
-        update, :mod:`exo.observer`, on this model)."""
+        update, :mod:`exo.nmpc.observer`, on this model)."""
         if self.observer_cfg is None:
             return
         Gs = (self._wout[:, None] * G) * self._jmask[None, :]
@@ -307,7 +307,7 @@ class CoupledController:
 
     def _step_c(self, obs, applied) -> np.ndarray:
         """The step by ``csrc/coupled.c`` (the one the compiled loop calls)."""
-        from exo.control.base import SolveResult
+        from exo.nmpc.result import SolveResult
 
         vec = self._own_obs
         vec[:] = obs.vector
@@ -324,7 +324,7 @@ class CoupledController:
     def native_node(self, b):
         """Its node in the compiled loop: the C step's address and buffer (None: the step
         runs in Python)."""
-        from exo.compiled_loop import ptr
+        from exo.native.compiled_loop import ptr
 
         if self._cbuf is None:
             return None
@@ -337,8 +337,8 @@ class CoupledController:
         compiler is there."""
         import time
 
-        from exo.control.base import SolveResult
-        from exo.nmpc import gauss_newton
+        from exo.nmpc.result import SolveResult
+        from exo.nmpc.solver import gauss_newton
 
         self._use()  # another controller of this structure may have written the calls
         h = self.h
@@ -428,7 +428,7 @@ def build(inp: BuildInputs) -> CoupledController:
 
 
 def build_pi(inp: BuildInputs):
-    from exo.controllers import PiOnBase
+    from exo.hybrid.controllers import PiOnBase
 
     cfg = inp.cfg
     return PiOnBase(build(inp), cfg.hybrid, tuple(cfg.straps.lever_arm))

@@ -37,7 +37,7 @@ def imex_step(x, tau, hum, t0, pr, strap, hs):
     and second order on the straps' part."""
     import casadi as ca
 
-    from exo.model import chain_functions
+    from exo.model.chain import chain_functions
 
     cf = chain_functions()
     th, v = x[0:3], x[3:6]
@@ -78,7 +78,7 @@ def _row_function(n: int):
     T_intd(θ_R))`` at the robot state ``x`` and time ``t``, and its tangents along ``dx``."""
     import casadi as ca
 
-    from exo.dynamics import desired_interaction_torque
+    from exo.model.dynamics import desired_interaction_torque
 
     x, dx, hum, t = ca.SX.sym("x", 6), ca.SX.sym("dx", 6, n), ca.SX.sym("hum", 9), ca.SX.sym("t")
     ph, strap, wf = ca.SX.sym("ph", 12), ca.SX.sym("strap", 6), ca.SX.sym("wf", 3)
@@ -104,7 +104,7 @@ def build_coupled_functions(M: int, P: int, d: int, substeps: int):
     it as in the prediction).
 
     Steps ``j < d`` apply the known means ``pre`` (the delay line's,
-    :meth:`exo.world.ActuatorModel.through_delay`); after them the moves ``z`` act through
+    :meth:`exo.model.world.ActuatorModel.through_delay`); after them the moves ``z`` act through
     the lag from ``ta`` (``lag = (e, β)``; zeros: none).  The prediction is a graph of
     calls to one generated RK4 step with tangents (:func:`_step_function`) and one cost row
     (:func:`_row_function`), so its C stays small at any horizon."""
@@ -167,7 +167,7 @@ def build_coupled_functions(M: int, P: int, d: int, substeps: int):
 
 class CBoxQp:
     """``csrc/boxqp.h``'s box QP through one ctypes call (the signature of
-    :func:`exo.nmpc.box_qp`)."""
+    :func:`exo.nmpc.solver.box_qp`)."""
 
     def __init__(self, lib):
         import ctypes
@@ -207,9 +207,9 @@ class CStep:
 
 def _library_dims(funcs, M: int, P: int, d: int) -> str:
     """``exo_dims.h`` of the coupled library: its functions' names and sizes, the buffer's
-    layout (:func:`exo.layout.coupled_layout`), the result's, the observation's."""
-    from exo.kernels import work_defines
-    from exo.layout import CPL_OUT, LINE_SEARCH, OBS, c_header, coupled_layout
+    layout (:func:`exo.native.layout.coupled_layout`), the result's, the observation's."""
+    from exo.native.layout import CPL_OUT, LINE_SEARCH, OBS, c_header, coupled_layout
+    from exo.nmpc.kernels import work_defines
 
     rj, model = funcs
     lines = [f"#define CPL_RJ {rj.name()}", f"#define CPL_MODEL {model.name()}",
@@ -222,11 +222,11 @@ def _library_dims(funcs, M: int, P: int, d: int) -> str:
 @cache
 def compiled_calls(M: int, P: int, d: int, substeps: int):
     """The compiled calls of :func:`build_coupled_functions`, the C box QP and the C step
-    (:class:`CStep`), or without a compiler the interpreted ones, :func:`exo.nmpc.box_qp`
+    (:class:`CStep`), or without a compiler the interpreted ones, :func:`exo.nmpc.solver.box_qp`
     and None (the step in Python)."""
-    from exo.cbuild import CSRC, find_compiler, load_library
-    from exo.kernels import CompiledCall, InterpretedCall
-    from exo.nmpc import box_qp
+    from exo.native.cbuild import CSRC, find_compiler, load_library
+    from exo.nmpc.kernels import CompiledCall, InterpretedCall
+    from exo.nmpc.solver import box_qp
 
     funcs = build_coupled_functions(M, P, d, substeps)
     if find_compiler() is None:

@@ -26,8 +26,8 @@ from typing import Annotated
 import numpy as np
 from pydantic import Field
 
-from exo.registry import BuildInputs, ControllerSpec, register
-from exo.section import NonNegFloat, PosFloat, Strict
+from exo.config.registry import BuildInputs, ControllerSpec, register
+from exo.config.section import NonNegFloat, PosFloat, Strict
 
 
 class FfSection(Strict):
@@ -58,7 +58,7 @@ class FfController:
 
     def __init__(self, section: FfSection):
         self.section = section
-        self._robot = None  # the case's exo.model.Chain
+        self._robot = None  # the case's exo.model.chain.Chain
         self.h = float("nan")
         self.accel = np.zeros(3)
         self.dhat = np.zeros(3)
@@ -66,7 +66,7 @@ class FfController:
         self._la = self._ld = 0.0
 
     def reset(self, case) -> None:
-        from exo.model import Chain  # CasADi's: only when a run starts
+        from exo.model.chain import Chain  # CasADi's: only when a run starts
 
         self._robot = Chain(case.robot)
         self.h = case.control_step

@@ -28,8 +28,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from exo.registry import BuildInputs, ControllerSpec, register
-from exo.section import NonNegFloat, PosFloat, Strict
+from exo.config.registry import BuildInputs, ControllerSpec, register
+from exo.config.section import NonNegFloat, PosFloat, Strict
 
 STANDING = np.array([np.pi / 2, 0.0, 0.0])
 """Where the robot is linearised: upright, every gravity torque zero (SPEC §1)."""
@@ -101,7 +101,7 @@ class LqrController:
     def reset(self, case) -> None:
         """Linearise the case's robot and straps at standing and solve the Riccati equation
         at its control step."""
-        from exo.model import Chain  # CasADi's: only when a run starts
+        from exo.model.chain import Chain  # CasADi's: only when a run starts
 
         self._robot = Chain(case.robot)
         self.h = case.control_step

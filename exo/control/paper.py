@@ -1,14 +1,14 @@
 """The paper's controllers and the project's PI baselines, declared for the registry.
 
-Their classes and builds are :mod:`exo.controllers`' (imported when one is built, not when
+Their classes and builds are :mod:`exo.hybrid.controllers`' (imported when one is built, not when
 the schema is); the order here is the order of every table.
 """
 
 from __future__ import annotations
 
-from exo.registry import ControllerSpec, register
+from exo.config.registry import ControllerSpec, register
 
-_BUILDS = "exo.controllers"
+_BUILDS = "exo.hybrid.controllers"
 
 register(ControllerSpec(
     "nmpc", "NMPC", f"{_BUILDS}:build_nmpc", evaluated=True, order=10,
