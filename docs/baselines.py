@@ -15,7 +15,7 @@ import argparse
 
 import numpy as np
 
-from exo.hybrid.controllers import make_controller
+from exo.config.registry import make_controller
 from exo.pipeline.load import load_config
 from exo.sim.metrics import run_metrics
 from exo.sim.simulator import make_case, simulate

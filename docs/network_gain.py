@@ -17,7 +17,7 @@ import argparse
 
 import numpy as np
 
-from exo.hybrid.controllers import make_controller
+from exo.config.registry import make_controller
 from exo.net.policy import load_policy
 from exo.pipeline.load import load_config
 from exo.sim.simulator import make_case, observations, simulate

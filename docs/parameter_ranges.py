@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from exo.evaluate.stability import closed_loop_check
-from exo.hybrid.controllers import NmpcController
+from exo.hybrid.expert import NmpcController
 from exo.pipeline.load import load_config
 from exo.sim.metrics import rms
 from exo.sim.simulator import make_case, simulate

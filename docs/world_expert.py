@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from exo.hybrid.controllers import make_controller
+from exo.config.registry import make_controller
 from exo.pipeline.load import load_config, validate
 from exo.sim.metrics import reversal_share, rms
 from exo.sim.simulator import make_case, simulate

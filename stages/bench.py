@@ -19,17 +19,13 @@ from pathlib import Path
 import numpy as np
 
 from exo.config.names import CONTROLLERS, INPUT_SETS
+from exo.config.registry import make_controller
 from exo.config.schema import DisturbanceObserver, World
 from exo.core.artifacts import artifacts_root
 from exo.core.machine import cpu_model
 from exo.export.hil import serve_figures
-from exo.hybrid.controllers import (
-    GuardedController,
-    HybridController,
-    InputGuard,
-    NmpcController,
-    make_controller,
-)
+from exo.hybrid.expert import NmpcController
+from exo.hybrid.learned import GuardedController, HybridController, InputGuard
 from exo.learn.fused_train import FusedMlp, flops_per_row, fma_peak
 from exo.learn.rollouts import generate
 from exo.learn.training import TensorRows, mse_full

@@ -34,9 +34,9 @@ import h5py
 import numpy as np
 
 from exo.config.names import LEARNED
+from exo.config.registry import make_controller
 from exo.core.artifacts import file_checksum
 from exo.core.errors import ExoError, Hint
-from exo.hybrid.controllers import make_controller
 from exo.model.chain import JOINTS
 from exo.net.policy import load_policy, model_hash
 from exo.nmpc.kernels import kernels_for

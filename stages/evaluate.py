@@ -34,6 +34,7 @@ import numpy as np
 
 from exo import __version__
 from exo.config.names import EVALUATED, LEARNED
+from exo.config.registry import make_controller
 from exo.core.errors import ExoError
 from exo.core.machine import cpu_model
 from exo.core.parallel import Executor
@@ -41,7 +42,6 @@ from exo.core.progress import SILENT, Progress
 from exo.evaluate import population
 from exo.evaluate.margins import margins_study
 from exo.evaluate.stability import loop_warnings
-from exo.hybrid.controllers import make_controller
 from exo.model.chain import JOINTS
 from exo.motion.recorded import reference_spec, write_run_mot
 from exo.net.policy import load_policy, model_hash, plant_warning

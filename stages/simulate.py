@@ -27,9 +27,9 @@ import numpy as np
 
 from exo.config.names import CONTROLLER_LABELS as LABELS
 from exo.config.names import LEARNED
+from exo.config.registry import make_controller
 from exo.core.errors import ExoError
 from exo.evaluate.stability import loop_warnings
-from exo.hybrid.controllers import make_controller
 from exo.model.chain import JOINTS
 from exo.motion.recorded import write_run_mot
 from exo.net.policy import load_policy, model_hash, plant_warning

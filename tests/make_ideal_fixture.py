@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from exo.hybrid.controllers import make_controller
+from exo.config.registry import make_controller
 from exo.net.network import build_mlp
 from exo.net.policy import NumpyPolicy
 from exo.pipeline.load import load_config

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from exo.hybrid.controllers import NmpcController
+from exo.hybrid.expert import NmpcController
 from exo.native.layout import NMPC_STEP
 from exo.nmpc.solver import GaussNewtonSolver
 from exo.pipeline.load import load_config

@@ -5,7 +5,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from exo.hybrid.controllers import NmpcController, PiOnBase
+from exo.hybrid.expert import NmpcController
+from exo.hybrid.pi import PiOnBase
 from exo.sim.metrics import rms
 from exo.sim.simulator import make_case, simulate
 

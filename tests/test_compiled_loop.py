@@ -15,13 +15,10 @@ import pytest
 import torch
 from conftest import REPO
 
-from exo.hybrid.controllers import (
-    ExpertLabels,
-    GuardedController,
-    InputGuard,
-    NmpcController,
-    make_controller,
-)
+from exo.config.registry import make_controller
+from exo.hybrid.expert import NmpcController
+from exo.hybrid.labels import ExpertLabels
+from exo.hybrid.learned import GuardedController, InputGuard
 from exo.net.network import build_mlp
 from exo.net.policy import NumpyPolicy
 from exo.nmpc.kernels import load_kernels

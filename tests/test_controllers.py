@@ -5,17 +5,11 @@ import numpy as np
 import pytest
 import torch
 
-from exo.hybrid.controllers import (
-    DnnController,
-    ExpertLabels,
-    GuardedController,
-    HybridController,
-    InputGuard,
-    NmpcController,
-    make_controller,
-    pi_function,
-    pi_parameters,
-)
+from exo.config.registry import make_controller
+from exo.hybrid.expert import NmpcController
+from exo.hybrid.labels import ExpertLabels
+from exo.hybrid.learned import DnnController, GuardedController, HybridController, InputGuard
+from exo.hybrid.pi import pi_function, pi_parameters
 from exo.net.network import build_mlp
 from exo.net.policy import CPiLaw, CPolicy, NumpyPolicy
 from exo.nmpc.kernels import InterpretedCall

@@ -150,7 +150,7 @@ def _engines(cfg, name: str, kernels):
     loop, the C step in the compiled loop."""
     import dataclasses
 
-    from exo.hybrid.controllers import make_controller
+    from exo.config.registry import make_controller
     from exo.sim.simulator import make_case, simulate
 
     case = make_case(cfg, mass=80.0, height=1.90, cycle_time=1.25, trajectory=25,
@@ -302,8 +302,8 @@ def test_gen_data_with_the_coupled_expert_records_its_torques(root):
     expert's (the expert and its section are in the key)."""
     import h5py
 
+    from exo.config.registry import make_controller
     from exo.data.plan import plan
-    from exo.hybrid.controllers import make_controller
     from exo.learn.rollouts import run_case
     from exo.pipeline.keys import data_key
     from exo.pipeline.load import load_config
@@ -334,7 +334,8 @@ def test_labels_of_the_coupled_expert_in_the_compiled_loop(config, kernels):
     (within 1e-8 N·m, as the C step is to it)."""
     import dataclasses
 
-    from exo.hybrid.controllers import ExpertLabels, make_controller
+    from exo.config.registry import make_controller
+    from exo.hybrid.labels import ExpertLabels
     from exo.pipeline.load import load_config
     from exo.sim.protocol import Observation
     from exo.sim.simulator import make_case, simulate

@@ -82,8 +82,8 @@ def dagger_round(pipeline, tmp_path_factory):
 
 
 def test_a_dagger_round_adds_exactly_the_visited_states_labelled_by_the_expert(dagger_round):
+    from exo.config.registry import make_controller
     from exo.data.plan import sample_plan
-    from exo.hybrid.controllers import make_controller
     from exo.net.policy import load_policy
     from exo.nmpc.kernels import load_kernels
     from exo.nmpc.problem import NmpcProblem
@@ -225,7 +225,7 @@ def test_a_body_input_controller_sees_the_case_constants(pipeline, root, kernels
     by numpy) on the recorded robot state and torques plus exactly those constants, and not
     on another body's.  Tolerance 1e-9 N·m: the C and numpy networks agree to rounding
     (~1e-12 on torques of tens of N·m); another body moves O by far more."""
-    from exo.hybrid.controllers import make_controller
+    from exo.config.registry import make_controller
     from exo.net.policy import load_policy
     from exo.sim.simulator import make_case, simulate
     from stages import train
@@ -266,7 +266,7 @@ def trained(pipeline):
 
 @pytest.mark.parametrize("kind", ["range", "mahalanobis"])
 def test_the_guard_fires_far_outside_the_envelope_and_never_on_training_inputs(trained, kind):
-    from exo.hybrid.controllers import InputGuard
+    from exo.hybrid.learned import InputGuard
     from exo.pipeline.load import Guard
 
     policy, meta, X = trained
@@ -286,7 +286,7 @@ def test_the_guard_fires_far_outside_the_envelope_and_never_on_training_inputs(t
 @pytest.mark.parametrize("kind", ["range", "mahalanobis"])
 def test_the_c_guard_agrees_with_numpy(trained, kind):
     """policy.c's exo_guard against the numpy test, on inputs around the envelope's edge."""
-    from exo.hybrid.controllers import InputGuard
+    from exo.hybrid.learned import InputGuard
     from exo.net.policy import CPolicy
     from exo.pipeline.load import Guard
 
@@ -303,14 +303,14 @@ def test_the_c_guard_agrees_with_numpy(trained, kind):
 
 
 def _guarded(cfg_overrides, policy, kernels, name="hybrid"):
-    from exo.hybrid.controllers import make_controller
+    from exo.config.registry import make_controller
 
     cfg = validate(apply_overrides(resolved_dict(_cfg()), cfg_overrides))
     return make_controller(name, cfg, kernels, policy)
 
 
 def test_guard_off_is_bit_identical_and_a_silent_guard_changes_nothing(trained, kernels):
-    from exo.hybrid.controllers import GuardedController, HybridController
+    from exo.hybrid.learned import GuardedController, HybridController
     from exo.sim.simulator import make_case, simulate
 
     policy, _, _ = trained
@@ -330,7 +330,7 @@ def test_guard_off_is_bit_identical_and_a_silent_guard_changes_nothing(trained, 
 
 @pytest.mark.parametrize("fallback", ["nmpc", "hold"])
 def test_a_guard_that_always_fires_hands_over_to_its_fallback(trained, kernels, fallback):
-    from exo.hybrid.controllers import make_controller
+    from exo.config.registry import make_controller
     from exo.sim.simulator import make_case, simulate
 
     policy, _, _ = trained
@@ -379,7 +379,7 @@ def test_each_dataset_is_split_on_its_own(pipeline, dagger_round):
 
 
 def test_the_range_guard_uses_the_training_inputs_not_the_warm_start_scalers(dagger_round):
-    from exo.hybrid.controllers import InputGuard
+    from exo.hybrid.learned import InputGuard
     from exo.net.policy import load_policy
     from exo.pipeline.load import Guard
 
@@ -439,7 +439,7 @@ def test_the_envelope_report_counts_the_steps_the_network_did_not_know(pipeline,
     in the Python loop), the test puts outside; a squat four times faster than the family's
     fastest leaves the envelope on some steps, a training squat stays inside; the report
     says so in its own section."""
-    from exo.hybrid.controllers import make_controller
+    from exo.config.registry import make_controller
     from exo.net.policy import load_policy
     from exo.sim.simulator import make_case, simulate
 

@@ -12,7 +12,7 @@ from matplotlib.image import imread
 
 from exo.config.names import CONTROLLER_LABELS as LABELS
 from exo.config.names import EVALUATED
-from exo.hybrid.controllers import DnnController, HybridController
+from exo.hybrid.learned import DnnController, HybridController
 from exo.model.chain import JOINTS
 from exo.net.policy import load_policy
 from exo.pipeline.load import Hybrid, load_config

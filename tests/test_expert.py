@@ -10,7 +10,7 @@ import pytest
 
 from exo.core.errors import ExoError
 from exo.evaluate.stability import loop_warnings
-from exo.hybrid.controllers import NmpcController
+from exo.hybrid.expert import NmpcController
 from exo.pipeline.load import load_config
 from exo.sim.metrics import high_frequency_share, reversal_share
 from exo.sim.simulator import load_case_constants, make_case, simulate
@@ -175,7 +175,7 @@ def test_the_pi_integral_has_one_gain_per_second_at_every_step():
     the 2 ms one (the same integral per second); hybrid.reference_step = null is Eq. 10 as
     written, K_I per step at every step."""
     from exo.config.schema import Hybrid
-    from exo.hybrid.controllers import pi_parameters
+    from exo.hybrid.pi import pi_parameters
     from exo.native.layout import PI_PAR
 
     g = Hybrid(kp=0.2, ki=0.13)

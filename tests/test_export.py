@@ -15,7 +15,7 @@ from conftest import SMOKE, run_exo
 
 from exo.core.errors import ExoError
 from exo.export import c_export, export_check, onnx_export
-from exo.hybrid.controllers import HybridController
+from exo.hybrid.learned import HybridController
 from exo.native.cbuild import find_compiler
 from exo.net.policy import load_policy
 from exo.pipeline.load import load_config

@@ -53,7 +53,7 @@ def test_with_the_person_still_the_straps_settle_at_the_desired_torque(held_case
     """The closed loop on a person holding a half squat: T_int settles at T_intd = −G_e
     (the law's equilibrium); 2 s is many observer and filter time constants (32 ms, 8 ms),
     so what is left is the integrator's rounding, asserted within 1e-6 of |T_intd|."""
-    from exo.hybrid.controllers import make_controller
+    from exo.config.registry import make_controller
     from exo.sim.simulator import simulate
 
     cfg_ctl = make_controller("ff", _cfg(), None)

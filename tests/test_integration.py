@@ -13,7 +13,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from exo.hybrid.controllers import NmpcController
+from exo.hybrid.expert import NmpcController
 from exo.model.dynamics import build_coupled_rhs
 from exo.model.plant_modes import rk4_amplification, rk4_stable_step
 from exo.sim.simulator import make_case, simulate

@@ -94,7 +94,7 @@ def test_lqr_tracks_the_unseen_case_smoothly(smoke_cfg):
     """The closed loop on the unseen body (80 kg / 1.90 m, 1.75 s, the disturbance):
     stable, within the population bounds at every joint, no ringing (no moves reversing,
     as the expert's; measured 0.14 / 0.04 / 0.05 of RMS T_intd)."""
-    from exo.hybrid.controllers import make_controller
+    from exo.config.registry import make_controller
     from exo.sim.metrics import run_metrics
     from exo.sim.simulator import make_case, simulate
 

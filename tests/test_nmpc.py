@@ -7,7 +7,7 @@ import pytest
 
 import exo.native.cbuild as cbuild
 import exo.nmpc.kernels as kernels_mod
-from exo.hybrid.controllers import NmpcController
+from exo.hybrid.expert import NmpcController
 from exo.model.chain import slender_robot, winter_human
 from exo.native.layout import NMPC_STEP
 from exo.nmpc.kernels import load_kernels

@@ -10,7 +10,8 @@ from conftest import REPO, SMOKE, run_exo
 
 from exo.evaluate import population
 from exo.evaluate.stability import loop_warnings
-from exo.hybrid.controllers import NmpcController, PiOnBase
+from exo.hybrid.expert import NmpcController
+from exo.hybrid.pi import PiOnBase
 from exo.pipeline.load import Hybrid, load_config
 from exo.report.figures import fig_population, map_grid
 from exo.report.summaries import envelope_table

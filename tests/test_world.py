@@ -15,7 +15,7 @@ import pytest
 from conftest import REPO, run_exo
 
 from exo.config.cache_keys import stage_config
-from exo.hybrid.controllers import make_controller
+from exo.config.registry import make_controller
 from exo.model.chain import chain_functions
 from exo.model.dynamics import build_world_step, coupled_rhs_expr, friction_torque, ref_points
 from exo.model.world import (

@@ -13,7 +13,7 @@ reads.  From the registry come
   registered section is in the key of evaluate, simulate and certify, left out while it
   holds its defaults, so adding a controller keeps every artifact made before it;
 * the CLI's help and ``exo bench``'s list;
-* :func:`exo.hybrid.controllers.make_controller`, which builds any of them by name.
+* :func:`exo.config.registry.make_controller`, which builds any of them by name.
 
 Adding a controller is its module under ``exo/control/`` and its test: the package is
 scanned on first use, so no list elsewhere names it.  The module is imported while the
@@ -175,3 +175,12 @@ def sections_read() -> tuple[str, ...]:
 def help_line(*, none: bool = False) -> str:
     """The names for a CLI help text: ``nmpc | nmpc+pi | … (| none)``."""
     return " | ".join((*names(), *(("none",) if none else ())))
+
+
+def make_controller(name: str, cfg: Any, kernels: Any, policy: Any = None,
+                    input_set: str | None = None) -> Any:
+    """A fresh controller by name (any registered one) for the resolved config ``cfg``: an
+    :class:`exo.sim.protocol.Controller`.  ``kernels`` are the loop's compiled functions to
+    share (:class:`exo.nmpc.kernels.Kernels`, or None); the learned ones need ``policy`` (a
+    :class:`exo.net.policy.NumpyPolicy`) and its ``input_set``."""
+    return spec(name).builder()(BuildInputs(cfg, kernels, policy, input_set))

@@ -4,5 +4,5 @@
 this package (with its config section beside its class, and its test) is known to the
 schema, the stages' keys, the CLI and ``exo bench`` without a list elsewhere naming it.
 ``paper`` declares the paper's controllers and the project's PI baselines (their classes
-are :mod:`exo.hybrid.controllers`'); ``lqr`` is a baseline written wholly in its module.
+are :mod:`exo.hybrid`'); ``lqr`` is a baseline written wholly in its module.
 """

@@ -428,7 +428,7 @@ def build(inp: BuildInputs) -> CoupledController:
 
 
 def build_pi(inp: BuildInputs):
-    from exo.hybrid.controllers import PiOnBase
+    from exo.hybrid.pi import PiOnBase
 
     cfg = inp.cfg
     return PiOnBase(build(inp), cfg.hybrid, tuple(cfg.straps.lever_arm))

@@ -25,11 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
+from exo.config.registry import make_controller
 from exo.core.artifacts import load_json, save_json
 from exo.core.errors import ExoError
 from exo.core.parallel import Executor, as_executor
 from exo.core.progress import SILENT, Progress
-from exo.hybrid.controllers import make_controller
 from exo.model.calibration import calibrate, with_base_params
 from exo.model.world import active_effects, effect_alone
 from exo.nmpc.kernels import kernels_for

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from exo.config.schema import ExoConfig
-from exo.hybrid.controllers import NmpcController
+from exo.hybrid.expert import NmpcController
 from exo.motion.trajectories import squat_family
 from exo.nmpc.kernels import Kernels
 from exo.sim.metrics import REVERSAL_MOVE, reversal_share

@@ -14,7 +14,7 @@ import numpy as np
 from exo import __version__
 from exo.config.names import INPUT_SETS
 from exo.core.errors import ExoError
-from exo.hybrid.controllers import pi_parameters
+from exo.hybrid.pi import pi_parameters
 from exo.native.layout import HYBRID_OUT, PI_PAR, c_header
 from exo.net.network import Scaler, column_names
 from exo.net.policy import NumpyPolicy, shared_c_source

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from exo.config.registry import make_controller
 from exo.config.schema import World
 from exo.core.errors import ExoError
 from exo.core.machine import cpu_model
@@ -47,7 +48,6 @@ from exo.export.wire import (
     sensor_from_vector,
     unpack_torque,
 )
-from exo.hybrid.controllers import make_controller
 from exo.net.policy import NumpyPolicy
 from exo.nmpc.kernels import Kernels, kernels_for
 from exo.pipeline.load import ExoConfig, validate

@@ -12,7 +12,7 @@ import numpy as np
 from exo.config.names import INPUT_SETS
 from exo.core.errors import ExoError
 from exo.export.export_check import move_bounded, recorded_inputs
-from exo.hybrid.controllers import pi_parameters
+from exo.hybrid.pi import pi_parameters
 from exo.native.layout import PI_PAR
 from exo.net.policy import NumpyPolicy
 from exo.pipeline.load import ExoConfig

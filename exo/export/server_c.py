@@ -40,7 +40,8 @@ from exo.export.wire import (
     WATCHDOG,
     offsets,
 )
-from exo.hybrid.controllers import InputGuard, pi_parameters
+from exo.hybrid.learned import InputGuard
+from exo.hybrid.pi import pi_parameters
 from exo.native.layout import PI_PAR
 from exo.net.policy import NumpyPolicy
 from exo.pipeline.load import ExoConfig, Guard
@@ -141,7 +142,7 @@ def render_server(policy: NumpyPolicy, meta: dict, cfg: ExoConfig, model_hash: s
 #define ST_COLD {COLD}
 
 /* The guard's envelope: the training min/max widened by guard.margin = {cfg.guard.margin:g}
- * (exo.hybrid.controllers.InputGuard's bounds, in double). */
+ * (exo.hybrid.learned.InputGuard's bounds, in double). */
 static const double GUARD_LO[EXO_N_IN] = {{{lo}}};
 static const double GUARD_HI[EXO_N_IN] = {{{hi}}};
 static const double OUTPUT_LIMIT = {_double(ulim)};  /* hybrid.output_limit, N·m */

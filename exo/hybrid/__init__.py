@@ -1,7 +1,7 @@
-"""The paper's controllers as the loop runs them: the NMPC, the PI law of Eq. 10 and NMPC + PI,
-PI alone, the learned NMPC-DNN and the Hybrid NMPC-DNN-PI, the runtime guard, DAgger's
-expert labels, and :func:`~exo.hybrid.controllers.make_controller`, which builds any
-registered controller by name.
+"""The paper's controllers as the loop runs them: the NMPC (``expert``), the PI law of Eq. 10
+with NMPC + PI and PI alone (``pi``), the learned NMPC-DNN and Hybrid NMPC-DNN-PI behind
+the runtime guard (``learned``) and DAgger's expert labels (``labels``).  Any registered
+controller is built by name with :func:`exo.config.registry.make_controller`.
 """
 
-__all__ = ["controllers"]
+__all__ = ["expert", "labels", "learned", "pi"]

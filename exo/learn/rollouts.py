@@ -24,11 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
+from exo.config.registry import make_controller
 from exo.core.parallel import Executor, as_executor
 from exo.core.progress import SILENT, Progress
 from exo.data.dataset import SAMPLE_BYTES, ShardFile, rollout_samples, write_dataset
 from exo.data.plan import RunSpec, check_plan, plan, plan_hash
-from exo.hybrid.controllers import ExpertLabels, NmpcController, make_controller
+from exo.hybrid.expert import NmpcController
+from exo.hybrid.labels import ExpertLabels
 from exo.motion.recorded import preload, recorded_references
 from exo.nmpc.kernels import kernels_for
 from exo.pipeline.keys import data_key

@@ -2,7 +2,7 @@
 
 :func:`prepare` describes a run that :func:`exo.sim.simulator.setup_run` has set up — the
 plant's buffers, the world's sensors and actuator, the series to fill — and the
-controller's tree (each node a C twin of a class of :mod:`exo.hybrid.controllers`, pointing at
+controller's tree (each node a C twin of a class of :mod:`exo.hybrid`, pointing at
 that controller's own buffers: its solver's, its network's, its PI sum and move bound)
 to the loop's library, and :meth:`NativeRun.run` runs it.  A controller class builds its
 own node: ``native_node(builder)`` beside its class (:class:`Builder`; a subclass runs in

@@ -3,7 +3,7 @@ the :class:`Observation` it sees (a solver step's :class:`~exo.nmpc.result.Solve
 is :mod:`exo.nmpc.result`'s).
 
 Light on purpose (numpy and the buffer layouts only): the simulator, the compiled loop and
-every controller (:mod:`exo.hybrid.controllers`, the modules of :mod:`exo.control`) import
+every controller (:mod:`exo.hybrid`, the modules of :mod:`exo.control`) import
 it; it imports none of them.
 """
 
@@ -67,7 +67,7 @@ class Observation:
 
 class Controller(Protocol):
     """What :func:`exo.sim.simulator.simulate` and the controllers that wrap others (NMPC + PI, the guard,
-    DAgger's labeller: :mod:`exo.hybrid.controllers`) need of a controller, and the diagnostics a
+    DAgger's labeller: :mod:`exo.hybrid`) need of a controller, and the diagnostics a
     run records."""
 
     name: str
