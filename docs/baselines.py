@@ -17,8 +17,9 @@ import numpy as np
 
 from exo.config.registry import make_controller
 from exo.pipeline.load import load_config
+from exo.sim.case import make_case
 from exo.sim.metrics import run_metrics
-from exo.sim.simulator import make_case, simulate
+from exo.sim.simulator import simulate
 
 BODIES = ((1.45, 18.0), (1.45, 35.0), (2.00, 18.0), (2.00, 35.0), (1.75, 25.0), (1.90, 80 / 1.9**2))
 

@@ -22,7 +22,7 @@ import numpy as np
 from exo.model.chain import slender_robot, winter_human
 from exo.model.dynamics import _forward, brain_torque, interaction_torque
 from exo.pipeline.load import load_config
-from exo.sim.simulator import make_case
+from exo.sim.case import make_case
 
 
 def old_substep(delayed: bool) -> ca.Function:

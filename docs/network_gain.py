@@ -20,7 +20,8 @@ import numpy as np
 from exo.config.registry import make_controller
 from exo.net.policy import load_policy
 from exo.pipeline.load import load_config
-from exo.sim.simulator import make_case, observations, simulate
+from exo.sim.case import make_case
+from exo.sim.simulator import observations, simulate
 
 
 def main() -> None:

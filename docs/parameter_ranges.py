@@ -17,8 +17,9 @@ import numpy as np
 from exo.evaluate.stability import closed_loop_check
 from exo.hybrid.expert import NmpcController
 from exo.pipeline.load import load_config
+from exo.sim.case import make_case
 from exo.sim.metrics import rms
-from exo.sim.simulator import make_case, simulate
+from exo.sim.simulator import simulate
 
 BODIES = [(1.45, 18.0), (1.78, 23.7), (2.00, 35.0)]
 BOUNDS = np.array([0.2, 0.1, 0.1])

@@ -30,8 +30,9 @@ import numpy as np
 
 from exo.config.registry import make_controller
 from exo.pipeline.load import load_config, validate
+from exo.sim.case import make_case
 from exo.sim.metrics import reversal_share, rms
-from exo.sim.simulator import make_case, simulate
+from exo.sim.simulator import simulate
 
 REPO = Path(__file__).resolve().parents[1]
 BODIES = ((1.45, 18.0), (1.67, 23.7), (1.78, 29.3), (2.00, 35.0))

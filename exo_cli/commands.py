@@ -545,7 +545,7 @@ def crosscheck(
         raise ExoError(f"engine: must be mujoco (got {engine!r})", argument="engine")
     if every < 1:
         raise ExoError(f"every: must be at least 1 (got {every})", argument="every")
-    from exo.sim.crosscheck import require_mujoco
+    from exo.sim.mjcf import require_mujoco
 
     require_mujoco()  # one line naming the extra, before any work
     case_options = (("controller", controller), ("body.mass", mass), ("body.height", height),

@@ -39,8 +39,9 @@ from exo.nmpc.kernels import kernels_for
 from exo.nmpc.problem import NmpcProblem, build_nmpc_residual
 from exo.nmpc.solver import GaussNewtonSolver, ipopt_replay, loosest_ipopt_tol
 from exo.pipeline.load import ExoConfig, Guard, apply_overrides, load_config, validate
+from exo.sim.case import make_case
 from exo.sim.protocol import Observation
-from exo.sim.simulator import make_case, simulate
+from exo.sim.simulator import simulate
 
 
 def nmpc_bench(cfg: ExoConfig, min_steps: int = 1000, ipopt_samples: int = 200) -> dict:

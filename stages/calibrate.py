@@ -20,7 +20,7 @@ from pathlib import Path
 from exo.model.calibration import calibrate
 from exo.pipeline.load import ExoConfig
 from exo.pipeline.stage_graph import CALIBRATE
-from exo.sim.simulator import configured_case
+from exo.sim.case import configured_case
 
 CALIBRATE_FORMAT = 1
 """Bump when person.json's content changes for the same config."""

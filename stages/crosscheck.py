@@ -5,7 +5,7 @@ Layout under ``<artifacts>/crosscheck/<hash>/`` (``hash`` covers the run's confi
 simulate stage reads it, ``run.h5``'s checksum, ``every``, whether the closed loop ran, a
 learned controller's model hash, the MuJoCo version and the package version)::
 
-    model.xml         the coupled plant as MJCF (exo.sim.crosscheck.mjcf), for a person to read
+    model.xml         the coupled plant as MJCF (exo.sim.mjcf.mjcf), for a person to read
                       and for MuJoCo's own tools (python -m mujoco.viewer --mjcf model.xml)
     crosscheck.json   the figures, per joint (ankle, knee, hip) where a figure has joints:
                       model      the MJCF's parameters read back through MuJoCo's API
@@ -43,9 +43,11 @@ from exo.nmpc.kernels import kernels_for
 from exo.pipeline.load import ExoConfig, validate
 from exo.pipeline.stage_graph import CROSSCHECK
 from exo.sim import crosscheck as xc
+from exo.sim import mjcf as mj
+from exo.sim.case import configured_case
 from exo.sim.h5io import read_group
 from exo.sim.metrics import run_metrics
-from exo.sim.simulator import RunResult, configured_case, simulate
+from exo.sim.simulator import RunResult, simulate
 
 CROSSCHECK_FORMAT = 1
 """Bump when crosscheck.json's content changes for the same inputs."""
@@ -101,7 +103,7 @@ def _controller(cfg: ExoConfig, kernels, model: Path | None):
 
 def _model_figures(plant: xc.MujocoPlant, case) -> dict:
     """The MJCF's parameters read back beside the case's, per chain."""
-    rb = xc.read_back(plant.model)
+    rb = mj.read_back(plant.model)
     out: dict = {}
     worst = 0.0
     for c, p in (("human", case.human), ("robot", case.robot)):
@@ -124,9 +126,9 @@ def _model_figures(plant: xc.MujocoPlant, case) -> dict:
 def crosscheck(cfg: ExoConfig, robot: dict, alone: dict, every: int, closed_loop: bool,
                model: Path | None) -> tuple[dict, str]:
     """The figures (crosscheck.json's content) and the MJCF text of the run's case."""
-    mujoco = xc.require_mujoco()
+    mujoco = mj.require_mujoco()
     case = configured_case(cfg, cfg.simulate)
-    xc.check_case(case)
+    mj.check_case(case)
     kernels = kernels_for(cfg)
     plant = xc.MujocoPlant(case)
     out: dict = {"engine": "mujoco", "mujoco_version": mujoco.__version__,
@@ -173,7 +175,7 @@ def run(run_folder: Path, every: int = 1, closed_loop: bool = True, model: Path 
     return the artifact folder and its manifest (reused when it exists)."""
     if every < 1:
         raise ExoError(f"every: must be at least 1 (got {every})", argument="every")
-    mujoco = xc.require_mujoco()
+    mujoco = mj.require_mujoco()
     cfg, robot, alone, attrs = read_run(run_folder)
     if "T_R" not in robot:
         raise ExoError("run: the run is of the human alone (simulate.controller none): "

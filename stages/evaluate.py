@@ -50,9 +50,10 @@ from exo.nmpc.solver import ipopt_replay, loosest_ipopt_tol
 from exo.pipeline.keys import evaluate_key
 from exo.pipeline.load import ExoConfig, resolved_dict
 from exo.pipeline.stage_graph import EVALUATE
+from exo.sim.case import make_case
 from exo.sim.h5io import write_run
 from exo.sim.metrics import run_metrics
-from exo.sim.simulator import make_case, simulate
+from exo.sim.simulator import simulate
 
 ONLY = (None, "unseen", "population")
 """What ``exo evaluate --only`` may run alone (None: both)."""

@@ -37,9 +37,10 @@ from exo.nmpc.kernels import kernels_for
 from exo.pipeline.load import ExoConfig, resolved_dict
 from exo.pipeline.stage_graph import SIMULATE
 from exo.report.summaries import case_line
+from exo.sim.case import configured_case
 from exo.sim.h5io import write_run
 from exo.sim.metrics import run_metrics
-from exo.sim.simulator import RunResult, configured_case, simulate
+from exo.sim.simulator import RunResult, simulate
 
 SUMMARY_FORMAT = 7  # bump when summary.json's fields change (3: smoothness, 4: any controller, 5: bounds,
                    # 6: recorded references, run.mot, 7: warnings, the model's path)

@@ -15,7 +15,8 @@ from exo.config.registry import make_controller
 from exo.net.network import build_mlp
 from exo.net.policy import NumpyPolicy
 from exo.pipeline.load import load_config
-from exo.sim.simulator import make_case, simulate
+from exo.sim.case import make_case
+from exo.sim.simulator import simulate
 
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "tests" / "data" / "ideal_runs.npz"

@@ -18,7 +18,8 @@ from exo.hybrid.expert import NmpcController
 from exo.native.layout import NMPC_STEP
 from exo.nmpc.solver import GaussNewtonSolver
 from exo.pipeline.load import load_config
-from exo.sim.simulator import make_case, simulate
+from exo.sim.case import make_case
+from exo.sim.simulator import simulate
 
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "tests" / "data" / "nmpc_states.npz"

@@ -12,7 +12,7 @@ from exo.core.errors import ExoError
 from exo.model import calibration as cal
 from exo.model.chain import chain_functions, winter_human
 from exo.pipeline.load import load_config
-from exo.sim.simulator import configured_case, with_person
+from exo.sim.case import configured_case, with_person
 
 PAPER = "configs/paper.yaml"
 REALISTIC = "configs/realistic.yaml"

@@ -7,8 +7,9 @@ import pytest
 
 from exo.hybrid.expert import NmpcController
 from exo.hybrid.pi import PiOnBase
+from exo.sim.case import make_case
 from exo.sim.metrics import rms
-from exo.sim.simulator import make_case, simulate
+from exo.sim.simulator import simulate
 
 
 @pytest.fixture(scope="module")

@@ -23,7 +23,8 @@ from exo.net.network import build_mlp
 from exo.net.policy import NumpyPolicy
 from exo.nmpc.kernels import load_kernels
 from exo.pipeline.load import Guard, load_config
-from exo.sim.simulator import make_case, simulate
+from exo.sim.case import make_case
+from exo.sim.simulator import simulate
 
 TIMES = ("solver_time", "step_time")
 

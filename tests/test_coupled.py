@@ -56,7 +56,8 @@ def ideal_run(paper_cfg, kernels):
 
     from test_ff import Held
 
-    from exo.sim.simulator import make_case, simulate
+    from exo.sim.case import make_case
+    from exo.sim.simulator import simulate
 
     case = make_case(paper_cfg, mass=75.0, height=1.75, cycle_time=1.0, trajectory=0,
                      control_step=0.002)
@@ -151,7 +152,8 @@ def _engines(cfg, name: str, kernels):
     import dataclasses
 
     from exo.config.registry import make_controller
-    from exo.sim.simulator import make_case, simulate
+    from exo.sim.case import make_case
+    from exo.sim.simulator import simulate
 
     case = make_case(cfg, mass=80.0, height=1.90, cycle_time=1.25, trajectory=25,
                      control_step=0.002, disturbance=True)
@@ -234,7 +236,8 @@ def test_joint_observer_reads_robot_and_person_through_a_quantised_encoder(paper
     import dataclasses
 
     from exo.pipeline.load import load_config
-    from exo.sim.simulator import make_case, simulate
+    from exo.sim.case import make_case
+    from exo.sim.simulator import simulate
 
     cfg = load_config(REPO / "configs" / "paper.yaml",
                       ["world.sensing.encoder_bits=14", "world.sensing.velocity=difference",
@@ -337,8 +340,9 @@ def test_labels_of_the_coupled_expert_in_the_compiled_loop(config, kernels):
     from exo.config.registry import make_controller
     from exo.hybrid.labels import ExpertLabels
     from exo.pipeline.load import load_config
+    from exo.sim.case import make_case
     from exo.sim.protocol import Observation
-    from exo.sim.simulator import make_case, simulate
+    from exo.sim.simulator import simulate
 
     paper_cfg = load_config(REPO / "configs" / config)
     case = make_case(paper_cfg, mass=75.0, height=1.75, cycle_time=1.5, trajectory=0,

@@ -22,8 +22,9 @@ mujoco = pytest.importorskip("mujoco")
 from exo.model.chain import Chain, ChainParams  # noqa: E402
 from exo.pipeline.load import load_config  # noqa: E402
 from exo.sim import crosscheck as xc  # noqa: E402
+from exo.sim import mjcf as mj  # noqa: E402
+from exo.sim.case import configured_case  # noqa: E402
 from exo.sim.h5io import read_group  # noqa: E402
-from exo.sim.simulator import configured_case  # noqa: E402
 
 # two squat cycles with the disturbance: 1,500 control steps, so ≥ 1,000 recorded states
 # with every one of them checked (every = 1), the 1000 rad/s term included
@@ -55,7 +56,7 @@ def test_the_mjcf_read_back_through_mujoco_is_the_configs_plant(stored_run, plan
     # every number is written as its shortest round-trip repr, so MuJoCo parses the very
     # same double: equal to the last bit, no tolerance
     case = stored_run["case"]
-    rb = xc.read_back(plant.model)
+    rb = mj.read_back(plant.model)
     for c, p in (("human", case.human), ("robot", case.robot)):
         np.testing.assert_array_equal(rb.mass[c], p.mass)
         np.testing.assert_array_equal(rb.com[c], p.com)
@@ -190,4 +191,4 @@ def test_the_library_names_the_extra_when_mujoco_is_missing(monkeypatch):
 
     monkeypatch.setitem(sys.modules, "mujoco", None)  # import mujoco raises ImportError
     with pytest.raises(ExoError, match=r"pip install 'exo\[mujoco\]'"):
-        xc.require_mujoco()
+        mj.require_mujoco()

@@ -227,7 +227,8 @@ def test_a_body_input_controller_sees_the_case_constants(pipeline, root, kernels
     (~1e-12 on torques of tens of N·m); another body moves O by far more."""
     from exo.config.registry import make_controller
     from exo.net.policy import load_policy
-    from exo.sim.simulator import make_case, simulate
+    from exo.sim.case import make_case
+    from exo.sim.simulator import simulate
     from stages import train
 
     cfg = _cfg("dnn.inputs=paper+body+step", "dnn.epochs=2")
@@ -311,7 +312,8 @@ def _guarded(cfg_overrides, policy, kernels, name="hybrid"):
 
 def test_guard_off_is_bit_identical_and_a_silent_guard_changes_nothing(trained, kernels):
     from exo.hybrid.learned import GuardedController, HybridController
-    from exo.sim.simulator import make_case, simulate
+    from exo.sim.case import make_case
+    from exo.sim.simulator import simulate
 
     policy, _, _ = trained
     case = make_case(_cfg(), mass=80, height=1.9, cycle_time=1.0, trajectory=3, disturbance=True,
@@ -331,7 +333,8 @@ def test_guard_off_is_bit_identical_and_a_silent_guard_changes_nothing(trained, 
 @pytest.mark.parametrize("fallback", ["nmpc", "hold"])
 def test_a_guard_that_always_fires_hands_over_to_its_fallback(trained, kernels, fallback):
     from exo.config.registry import make_controller
-    from exo.sim.simulator import make_case, simulate
+    from exo.sim.case import make_case
+    from exo.sim.simulator import simulate
 
     policy, _, _ = trained
     case = make_case(_cfg(), mass=80, height=1.9, cycle_time=1.0, trajectory=3, disturbance=True,
@@ -441,7 +444,8 @@ def test_the_envelope_report_counts_the_steps_the_network_did_not_know(pipeline,
     says so in its own section."""
     from exo.config.registry import make_controller
     from exo.net.policy import load_policy
-    from exo.sim.simulator import make_case, simulate
+    from exo.sim.case import make_case
+    from exo.sim.simulator import simulate
 
     cfg = _cfg()
     policy, _ = load_policy(pipeline["model"], cfg)

@@ -16,9 +16,10 @@ from exo.hybrid.learned import DnnController, HybridController
 from exo.model.chain import JOINTS
 from exo.net.policy import load_policy
 from exo.pipeline.load import Hybrid, load_config
+from exo.sim.case import make_case
 from exo.sim.metrics import high_frequency_share, reversal_share, run_metrics
 from exo.sim.protocol import Observation
-from exo.sim.simulator import RunResult, make_case, simulate
+from exo.sim.simulator import RunResult, simulate
 
 FIGURES = ("fig4_training_mse.png", "fig5_tracking.png", "fig6_hybrid_split.png",
            "fig7_robot_states.png", "fig8_human_torque.png", "population_cycle_time.png",

@@ -12,8 +12,9 @@ from exo.core.errors import ExoError
 from exo.evaluate.stability import loop_warnings
 from exo.hybrid.expert import NmpcController
 from exo.pipeline.load import load_config
+from exo.sim.case import make_case
 from exo.sim.metrics import high_frequency_share, reversal_share
-from exo.sim.simulator import load_case_constants, make_case, simulate
+from exo.sim.simulator import load_case_constants, simulate
 
 # the paper's gains read literally: the same C1, C2 and r2 at every control step
 PAPER_PER_STEP = ["nmpc.reference_step=null", "nmpc.c1=[0.05, 0.05, 0.1]",

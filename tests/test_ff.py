@@ -29,7 +29,7 @@ class Held:
 
 @pytest.fixture(scope="module")
 def held_case(smoke_cfg):
-    from exo.sim.simulator import make_case
+    from exo.sim.case import make_case
 
     case = make_case(smoke_cfg, mass=75.0, height=1.75, cycle_time=1.0, trajectory=0,
                      control_step=0.002)
@@ -77,7 +77,7 @@ def _cfg():
 def test_the_observer_learns_a_constant_disturbance():
     """The joints' observer on its own: a constant torque the model lacks is learned at the
     first-order rate ℓ per step (ℓ = 1 − exp(−2π f h)), bounded by observer_limit."""
-    from exo.sim.simulator import make_case
+    from exo.sim.case import make_case
 
     case = make_case(_cfg(), mass=75.0, height=1.75, cycle_time=1.0, trajectory=0,
                      control_step=0.002)

@@ -16,7 +16,8 @@ import pytest
 from exo.hybrid.expert import NmpcController
 from exo.model.dynamics import build_coupled_rhs
 from exo.model.plant_modes import rk4_amplification, rk4_stable_step
-from exo.sim.simulator import make_case, simulate
+from exo.sim.case import make_case
+from exo.sim.simulator import simulate
 
 # height (m), BMI: the corners and the centre of the population (SPEC §9)
 BODIES = [(1.45, 18.0), (1.45, 35.0), (2.00, 18.0), (2.00, 35.0), (1.75, 24.0)]

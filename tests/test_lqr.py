@@ -13,7 +13,7 @@ from exo.model.chain import Chain
 
 @pytest.fixture(scope="module")
 def robot(smoke_cfg):
-    from exo.sim.simulator import make_case
+    from exo.sim.case import make_case
 
     case = make_case(smoke_cfg, mass=80.0, height=1.9, cycle_time=1.75, trajectory=0,
                      control_step=0.002)
@@ -95,8 +95,9 @@ def test_lqr_tracks_the_unseen_case_smoothly(smoke_cfg):
     stable, within the population bounds at every joint, no ringing (no moves reversing,
     as the expert's; measured 0.14 / 0.04 / 0.05 of RMS T_intd)."""
     from exo.config.registry import make_controller
+    from exo.sim.case import make_case
     from exo.sim.metrics import run_metrics
-    from exo.sim.simulator import make_case, simulate
+    from exo.sim.simulator import simulate
 
     case = make_case(smoke_cfg, mass=80.0, height=1.9, cycle_time=1.75, trajectory=0,
                      control_step=0.002, disturbance=True)

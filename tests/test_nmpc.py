@@ -14,7 +14,8 @@ from exo.nmpc.kernels import load_kernels
 from exo.nmpc.problem import NmpcProblem
 from exo.nmpc.solver import GaussNewtonSolver, IpoptSolver
 from exo.pipeline.load import load_config
-from exo.sim.simulator import make_case, simulate
+from exo.sim.case import make_case
+from exo.sim.simulator import simulate
 
 
 @pytest.fixture(scope="module")

@@ -15,8 +15,9 @@ from exo.hybrid.pi import PiOnBase
 from exo.pipeline.load import Hybrid, load_config
 from exo.report.figures import fig_population, map_grid
 from exo.report.summaries import envelope_table
+from exo.sim.case import make_case
 from exo.sim.metrics import rms
-from exo.sim.simulator import make_case, simulate
+from exo.sim.simulator import simulate
 
 CORNERS = [(1.45, 18.0), (1.45, 35.0), (2.00, 18.0), (2.00, 35.0)]
 

@@ -30,8 +30,9 @@ from exo.model.world import (
 )
 from exo.pipeline.load import load_config, validate
 from exo.pipeline.stage_graph import EVAL_READS, GEN_DATA, PLANT_READS
+from exo.sim.case import make_case
 from exo.sim.metrics import rms
-from exo.sim.simulator import make_case, simulate
+from exo.sim.simulator import simulate
 
 FIXTURE = REPO / "tests" / "data" / "ideal_runs.npz"
 

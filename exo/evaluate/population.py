@@ -34,8 +34,9 @@ from exo.model.calibration import calibrate, with_base_params
 from exo.model.world import active_effects, effect_alone
 from exo.nmpc.kernels import kernels_for
 from exo.pipeline.load import ExoConfig, validate
+from exo.sim.case import make_case
 from exo.sim.metrics import run_metrics
-from exo.sim.simulator import make_case, simulate
+from exo.sim.simulator import simulate
 
 
 @dataclass(frozen=True)

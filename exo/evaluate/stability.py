@@ -17,9 +17,10 @@ from exo.config.schema import ExoConfig
 from exo.hybrid.expert import NmpcController
 from exo.motion.trajectories import squat_family
 from exo.nmpc.kernels import Kernels
+from exo.sim.case import SimCase, make_case
 from exo.sim.metrics import REVERSAL_MOVE, reversal_share
 from exo.sim.protocol import Controller, Observation
-from exo.sim.simulator import SimCase, load_case_constants, make_case, simulate
+from exo.sim.simulator import load_case_constants, simulate
 
 PROBE_CYCLE_TIME = 2.0  # s
 

@@ -51,7 +51,8 @@ from exo.export.wire import (
 from exo.net.policy import NumpyPolicy
 from exo.nmpc.kernels import Kernels, kernels_for
 from exo.pipeline.load import ExoConfig, validate
-from exo.sim.simulator import RunResult, configured_case, simulate
+from exo.sim.case import configured_case
+from exo.sim.simulator import RunResult, simulate
 
 FAULT_KINDS = ("drop", "burst", "malformed", "stale", "version", "kill")
 """``drop@K`` (sensor packet K not sent), ``burst@K:N`` (N packets from K not sent),

@@ -17,8 +17,8 @@ from exo.nmpc.observer import check_detectable
 from exo.nmpc.problem import NmpcProblem
 from exo.nmpc.result import SolveResult
 from exo.nmpc.solver import GaussNewtonSolver
+from exo.sim.case import SimCase
 from exo.sim.protocol import Observation
-from exo.sim.simulator import SimCase
 
 
 class NmpcController:

@@ -8,8 +8,8 @@ import numpy as np
 
 from exo.native.compiled_loop import Builder, ptr
 from exo.nmpc.result import SolveResult
+from exo.sim.case import SimCase
 from exo.sim.protocol import Controller, Observation
-from exo.sim.simulator import SimCase
 
 
 class ExpertLabels:

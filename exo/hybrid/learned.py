@@ -32,8 +32,8 @@ from exo.net.network import input_width, observation_index
 from exo.net.policy import CPolicy, NumpyPolicy, policy_expression, policy_function
 from exo.nmpc.kernels import InterpretedCall, Kernels
 from exo.nmpc.result import SolveResult
+from exo.sim.case import SimCase
 from exo.sim.protocol import Controller, Observation
-from exo.sim.simulator import SimCase
 
 
 def hybrid_function(policy: NumpyPolicy) -> ca.Function:

@@ -26,8 +26,8 @@ from exo.native.layout import OBS, PI_PAR
 from exo.net.policy import CPiLaw
 from exo.nmpc.kernels import InterpretedCall
 from exo.nmpc.result import SolveResult
+from exo.sim.case import SimCase
 from exo.sim.protocol import Controller, Observation
-from exo.sim.simulator import SimCase
 
 _TR_PREV = OBS.slice("tr_prev")
 

@@ -37,7 +37,8 @@ from exo.pipeline.keys import data_key
 from exo.pipeline.load import ExoConfig, Guard, resolved_dict, validate
 from exo.pipeline.stage import CachedStage
 from exo.pipeline.stage_graph import GEN_DATA
-from exo.sim.simulator import make_case, simulate
+from exo.sim.case import make_case
+from exo.sim.simulator import simulate
 
 # -- the worker side --------------------------------------------------------------------
 

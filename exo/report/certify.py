@@ -36,7 +36,8 @@ from exo.core.errors import ExoError
 from exo.evaluate.population import compact_metrics, worker_setup
 from exo.pipeline.consistency import rounded
 from exo.pipeline.load import ExoConfig
-from exo.sim.simulator import configured_case, simulate
+from exo.sim.case import configured_case
+from exo.sim.simulator import simulate
 
 # -- the bound --------------------------------------------------------------------------
 

@@ -5,4 +5,4 @@ loop (the reference the compiled loop is held to), the figures of merit, run ser
 and the plant rebuilt in MuJoCo and compared.
 """
 
-__all__ = ["crosscheck", "h5io", "metrics", "protocol", "simulator"]
+__all__ = ["case", "crosscheck", "h5io", "metrics", "mjcf", "protocol", "simulator"]

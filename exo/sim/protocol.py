@@ -83,7 +83,7 @@ class Controller(Protocol):
 
     def reset(self, case: Any) -> None:
         """Forget the last run; the next step is the first of a run of ``case`` (an
-        :class:`exo.sim.simulator.SimCase`)."""
+        :class:`exo.sim.case.SimCase`)."""
         ...
 
     def step(self, obs: Observation) -> np.ndarray:
