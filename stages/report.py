@@ -38,7 +38,6 @@ from exo.net.policy import plant_warning
 from exo.pipeline.keys import report_key
 from exo.pipeline.load import ExoConfig
 from exo.pipeline.stage_graph import REPORT
-from exo.report.animation import cursor_overlay, player_html, report_scenes
 from exo.report.figures import (
     case_title,
     fig_dagger,
@@ -53,6 +52,7 @@ from exo.report.figures import (
 )
 from exo.report.goals import goals, population_goals, round_goals
 from exo.report.markup import render
+from exo.report.player import cursor_overlay, player_html, report_scenes
 from exo.report.summaries import (
     certificate_caption,
     certificate_failures,
@@ -168,7 +168,7 @@ def expert_blocks(by_step: dict[str, dict]) -> list[tuple]:
 
 
 def animation_blocks(scenes) -> dict[str, list[tuple]]:
-    """Per animation group (:func:`exo.report.animation.report_scenes`) its heading line and its
+    """Per animation group (:func:`exo.report.player.report_scenes`) its heading line and its
     player (the page's; report.md says where it is)."""
     return {group: [("p", f"The squat, animated ({caption}; docs/animation.md): the person "
                           "(tan) and the exoskeleton (blue) each drawn from its own angles, the "

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from conftest import SMOKE, run_exo
 
-from exo.report import animation
+from exo.report import animation, player
 from exo.report.markup import render
 
 H = 1.80
@@ -72,7 +72,7 @@ def test_the_drawn_joints_are_the_forward_kinematics(squat):
     angles), and the report's JSON holds the same points (rounded to 0.1 mm)."""
     run, _, s = squat
     d = animation.Drawing(s)
-    data = animation.scene_data(s)
+    data = player.scene_data(s)
     try:
         for k in (0, s.frames // 3, s.frames // 2, s.frames - 1):
             row = int(np.argmin(np.abs(run["t"] - s.t[k])))
@@ -152,8 +152,8 @@ def test_the_report_page_plays_offline(squat, tmp_path):
     from PIL import Image
 
     Image.new("RGB", (30, 10), "white").save(tmp_path / "fig.png")
-    cursor = ("unseen", animation.cursor_overlay([(0.1, 0.2, 0.3, 0.9, 0.0, 2.0)]))
-    _, page = render([("h2", "squat"), ("html", animation.player_html(s, "unseen"), "(html)"),
+    cursor = ("unseen", player.cursor_overlay([(0.1, 0.2, 0.3, 0.9, 0.0, 2.0)]))
+    _, page = render([("h2", "squat"), ("html", player.player_html(s, "unseen"), "(html)"),
                       ("img", "fig.png", "a time plot", cursor)], "t", tmp_path)
     p = _Links()
     p.feed(page)
@@ -232,7 +232,7 @@ def test_the_report_embeds_a_player_per_squat_and_nothing_external(pipeline):
     run = read_group(pipeline["evaluate"] / "results.h5", "unseen/hybrid")
     d = next(x for x in players if x["group"] == "unseen")
     height = metrics["case"]["height"]
-    assert d["fps"] == animation.REPORT_FPS and d["t"][-1] <= run["t"][-1] + 1e-9
+    assert d["fps"] == player.REPORT_FPS and d["t"][-1] <= run["t"][-1] + 1e-9
     for k in (0, len(d["t"]) // 2, len(d["t"]) - 1):
         row = int(np.argmin(np.abs(run["t"] - d["t"][k])))
         L = tuple(f * height for f in (0.246, 0.245, 0.288))
