@@ -30,7 +30,8 @@ from exo.learn.fused_train import FusedMlp, flops_per_row, fma_peak
 from exo.learn.rollouts import generate
 from exo.learn.training import TensorRows, mse_full
 from exo.model.world import active_effects
-from exo.motion.recorded import load_recording, read_table
+from exo.motion.files import read_table
+from exo.motion.recorded import load_recording
 from exo.native import compiled_loop
 from exo.native.layout import OBS
 from exo.net.network import build_mlp, column_names, input_width, observation_index

@@ -43,7 +43,8 @@ from exo.evaluate import population
 from exo.evaluate.margins import margins_study
 from exo.evaluate.stability import loop_warnings
 from exo.model.chain import JOINTS
-from exo.motion.recorded import reference_spec, write_run_mot
+from exo.motion.files import write_run_mot
+from exo.motion.recorded import reference_spec
 from exo.net.policy import load_policy, model_hash, plant_warning
 from exo.nmpc.kernels import kernels_for
 from exo.nmpc.solver import ipopt_replay, loosest_ipopt_tol

@@ -22,7 +22,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from exo.motion.recorded import Recording, load_recording, write_mot
+from exo.motion.files import write_mot
+from exo.motion.recorded import Recording, load_recording
 from exo.pipeline.load import ExoConfig
 from exo.pipeline.stage_graph import MOTION
 

@@ -10,7 +10,7 @@ resolved config, a learned controller's model hash and the package version)::
     figure.png    T_int vs T_intd per joint, joint angles, human torque with/without robot
     summary.json  the numbers printed by the CLI
     run.mot       the human's and the exoskeleton's angles as an OpenSim motion
-                  (``motion.export_model``'s coordinate names, :func:`exo.motion.recorded.write_mot`)
+                  (``motion.export_model``'s coordinate names, :func:`exo.motion.files.write_mot`)
 
 Series (arrays of shape (N,) or (N, 3), SI units, joints ankle/knee/hip): ``t``,
 ``theta_h``, ``dtheta_h``, ``theta_r``, ``dtheta_r``, ``theta_ref``, ``T_int``, ``T_intd``,
@@ -31,7 +31,7 @@ from exo.config.registry import make_controller
 from exo.core.errors import ExoError
 from exo.evaluate.stability import loop_warnings
 from exo.model.chain import JOINTS
-from exo.motion.recorded import write_run_mot
+from exo.motion.files import write_run_mot
 from exo.net.policy import load_policy, model_hash, plant_warning
 from exo.nmpc.kernels import kernels_for
 from exo.pipeline.load import ExoConfig, resolved_dict

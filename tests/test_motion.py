@@ -14,14 +14,8 @@ import numpy as np
 import pytest
 from conftest import REPO, run_exo
 
-from exo.motion.recorded import (
-    MotionError,
-    lowpass,
-    lowpass_gain,
-    read_table,
-    segment,
-    write_mot,
-)
+from exo.motion.files import read_table, write_mot
+from exo.motion.recorded import MotionError, lowpass, lowpass_gain, segment
 from exo.motion.recorded import (
     load_recording as _load_recording,
 )

@@ -3,4 +3,4 @@ leaning) and recorded squats (OpenSim ``.mot``/``.sto`` and CSV in, filtered, se
 checked; every run out as a ``.mot``).
 """
 
-__all__ = ["recorded", "trajectories"]
+__all__ = ["files", "recorded", "trajectories"]

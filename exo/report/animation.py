@@ -40,7 +40,7 @@ from PIL import Image  # Pillow comes with matplotlib
 
 from exo.core.errors import ExoError
 from exo.model.chain import JOINTS, WINTER_LENGTH
-from exo.motion.recorded import link_points
+from exo.motion.files import link_points
 
 FORMATS = (".gif", ".mp4")
 """The file types ``exo simulate --animate`` writes."""
@@ -110,7 +110,7 @@ def chain_lengths(height: float, robot_lengths=None) -> tuple[np.ndarray, np.nda
 
 def chain_xy(theta: np.ndarray, lengths) -> np.ndarray:
     """Ankle, knee, hip and shoulder of the chain at the angles ``theta`` (F, 3, rad):
-    (F, 4, 2), m; the forward kinematics of :func:`exo.motion.recorded.link_points`."""
+    (F, 4, 2), m; the forward kinematics of :func:`exo.motion.files.link_points`."""
     x, y = link_points(np.atleast_2d(theta), lengths)
     pts = np.zeros((len(x), 4, 2))
     pts[:, 1:, 0], pts[:, 1:, 1] = x, y
