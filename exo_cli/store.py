@@ -47,7 +47,8 @@ def _short(upstream: dict) -> str:
 
 
 def _reach_word(e) -> str:
-    from exo.pipeline.store import NO_RULE, PINNED
+    from exo.pipeline.reach import NO_RULE
+    from exo.pipeline.store import PINNED
 
     if PINNED in e.reached_by:
         return "pinned" + (", reached" if set(e.reached_by) - {PINNED, NO_RULE} else "")
@@ -72,7 +73,8 @@ def _configs(config: list[Path] | None) -> list[Path]:
 @user_errors
 def ls(config: ConfigsOpt = None, root: RootOpt = None) -> None:
     """List every artifact and work folder: stage, key, config, created, size, upstream, reached."""
-    from exo.pipeline.store import ARTIFACT, TEMPORARY, listing
+    from exo.pipeline.reach import listing
+    from exo.pipeline.store import ARTIFACT, TEMPORARY
 
     folder = _root(root)
     entries = listing(folder, _configs(config))
@@ -127,7 +129,7 @@ def gc(
     root: RootOpt = None,
 ) -> None:
     """Remove every folder no config reaches (a locked one is kept); --dry-run only lists."""
-    from exo.pipeline.store import collect
+    from exo.pipeline.reach import collect
 
     result = collect(_root(root), _configs(config), dry_run=dry_run)
     verb = "would remove" if dry_run else "removed"

@@ -15,6 +15,7 @@ from conftest import REPO, SMOKE
 from exo import __version__
 from exo.core.artifacts import MANIFEST, file_checksums, lock_path
 from exo.net.policy import model_hash
+from exo.pipeline import reach as store_reach
 from exo.pipeline import store
 from exo.pipeline.keys import (
     base_model_folder,
@@ -142,14 +143,14 @@ def folders(root: Path) -> set[Path]:
 
 def test_reach_agrees_with_the_pipeline_locators(fab):
     cfg, root = fab["cfg"], fab["root"]
-    reach = store.config_reach(cfg, root)
+    reach = store_reach.config_reach(cfg, root)
     located = {dataset_path(cfg, root).parent, base_model_folder(cfg, root),
                model_folder(cfg, root), evaluate_folder(cfg, model_folder(cfg, root), root),
                report_folder(cfg, root)}
     assert located <= reach.folders
     assert reach.model_hash == model_hash(fab["model"])
     entries = store.scan(root)
-    store.mark_reached(entries, [cfg], root)
+    store_reach.mark_reached(entries, [cfg], root)
     assert {e.path for e in entries if e.reached} == fab["reached"]
     assert {e.path for e in entries if not e.reached} == fab["junk"]
 
@@ -157,7 +158,7 @@ def test_reach_agrees_with_the_pipeline_locators(fab):
 def test_missing_upstream_artifacts_mean_fewer_reached(tmp_path, smoke):
     root = tmp_path / "store"
     root.mkdir()
-    reach = store.config_reach(smoke, root)  # nothing built: only gen-data's key is known
+    reach = store_reach.config_reach(smoke, root)  # nothing built: only gen-data's key is known
     assert reach.folders == {GEN_DATA.folder(data_key(smoke), root)}
     assert reach.model_hash is None
 
@@ -178,7 +179,7 @@ def test_reach_follows_dagger_rounds_as_far_as_they_exist(tmp_path):
     rounds = chain(cfg, data / "dataset.h5", base, root)
     summary = DAGGER.folder(summary_key(cfg, [model_hash(r.model) for r in rounds]), root)
     publish(summary, {"summary.json": b"{}"})
-    reach = store.config_reach(cfg, root)
+    reach = store_reach.config_reach(cfg, root)
     assert {r.model for r in rounds} | {r.dataset.parent for r in rounds} <= reach.folders
     assert dagger_folder(cfg, root) in reach.folders
     assert reach.model_hash == model_hash(model_folder(cfg, root))
@@ -191,7 +192,7 @@ def test_reach_follows_dagger_rounds_as_far_as_they_exist(tmp_path):
         in reach.folders
 
     shutil.rmtree(prev)  # round 2's model not trained yet: its dataset still reached
-    reach = store.config_reach(cfg, root)
+    reach = store_reach.config_reach(cfg, root)
     assert set(built[:-1]) <= reach.folders
     assert summary not in reach.folders and reach.model_hash is None
 
@@ -380,7 +381,7 @@ def test_the_stage_graph_is_whole_and_the_store_has_every_declared_rule():
     test above)."""
     from exo.pipeline.stage_graph import check_graph
 
-    assert check_graph() == [] and store.graph_problems() == []
+    assert check_graph() == [] and store_reach.graph_problems() == []
 
 
 def test_gc_keeps_the_artifacts_of_a_stage_without_a_reach_rule(fab, capsys, monkeypatch):
@@ -401,8 +402,8 @@ def test_gc_keeps_the_artifacts_of_a_stage_without_a_reach_rule(fab, capsys, mon
     assert rc == 0 and "kept (no rule)" in out
     # the same stage declared as found by manifest, with no rule for it: said, not guessed
     monkeypatch.setitem(STAGES, "planted", StageSpec("planted", reach="manifest"))
-    assert store.graph_problems() == [
-        "planted: reach 'manifest' but no rule in exo.pipeline.store.MANIFEST_RULES"]
+    assert store_reach.graph_problems() == [
+        "planted: reach 'manifest' but no rule in exo.pipeline.reach.MANIFEST_RULES"]
 
 
 def test_every_command_has_its_example_and_the_graph_is_in_the_docs():

@@ -249,3 +249,16 @@ def test_each_package_is_small_and_says_what_it_holds():
                 and any(isinstance(t, ast.Name) and t.id == "__all__" for t in n.targets)]
         assert alls and sorted(ast.literal_eval(alls[0])) == modules, pkg.name
 
+
+
+LONG = {
+    "exo.config.schema": "the config schema: one section class per config section",
+}
+"""Modules over 500 lines, each with the one concept it holds: a module that grows past 500
+lines is split or named here with its reason."""
+
+
+def test_no_module_over_500_lines_unless_it_holds_one_concept():
+    long = {m for m, f in _modules().items()
+            if m.startswith("exo.") and len(f.read_text().splitlines()) > 500}
+    assert long <= set(LONG), sorted(long - set(LONG))

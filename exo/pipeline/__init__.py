@@ -4,4 +4,4 @@ stages' keys and the locators of their artifacts, the store as a whole (``exo st
 finding a trained model for a config.
 """
 
-__all__ = ["consistency", "keys", "load", "model_search", "stage", "stage_graph", "store"]
+__all__ = ["consistency", "keys", "load", "model_search", "reach", "stage", "stage_graph", "store"]

@@ -69,8 +69,8 @@ class StageSpec:
     reach: str | None = None
     """How ``exo store gc`` tells which of its artifacts a config reaches: ``"key"`` (the
     pipeline's chain computes their keys from the config and the upstream artifacts on
-    disk, :func:`exo.pipeline.store.config_reach`), ``"manifest"`` (a rule on the artifact's
-    manifest, :data:`exo.pipeline.store.MANIFEST_RULES`), or None: no rule, so gc keeps them all."""
+    disk, :func:`exo.pipeline.reach.config_reach`), ``"manifest"`` (a rule on the artifact's
+    manifest, :data:`exo.pipeline.reach.MANIFEST_RULES`), or None: no rule, so gc keeps them all."""
     command: str | None = None
     """The ``exo`` command that builds it (None: built inside another stage's command)."""
     example: str | None = None

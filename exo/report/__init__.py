@@ -3,4 +3,4 @@ published numbers, the figures, the markup, the animation and the report's playe
 certificate's statistics.
 """
 
-__all__ = ["animation", "certify", "figures", "goals", "markup", "paper", "summaries"]
+__all__ = ["animation", "certify", "figures", "goals", "markup", "paper", "player", "summaries"]
