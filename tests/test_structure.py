@@ -262,3 +262,24 @@ def test_no_module_over_500_lines_unless_it_holds_one_concept():
     long = {m for m, f in _modules().items()
             if m.startswith("exo.") and len(f.read_text().splitlines()) > 500}
     assert long <= set(LONG), sorted(long - set(LONG))
+
+
+def test_the_architecture_page_lists_every_package_and_module_in_layer_order():
+    """docs/architecture.md's first block: the packages in ``exo.LAYERS`` order, under each
+    exactly its modules (a module added, moved or removed without the page fails here)."""
+    import re
+
+    from exo import LAYERS
+
+    text = (REPO / "docs" / "architecture.md").read_text()
+    block = text.split("```")[1]
+    listed: dict[str, set[str]] = {}
+    for line in block.splitlines():
+        if m := re.match(r"exo/(\w+)/", line):
+            listed[m.group(1)] = set()
+        elif (m := re.match(r"  (\w+)\.py\b", line)) and listed:
+            listed[list(listed)[-1]].add(m.group(1))
+    assert list(listed) == list(LAYERS)
+    for pkg, modules in listed.items():
+        assert modules == {f.stem for f in (REPO / "exo" / pkg).glob("*.py")
+                           if f.stem != "__init__"}, pkg
