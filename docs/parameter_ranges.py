@@ -41,7 +41,7 @@ def main() -> None:
     print("|---" * (4 + len(BODIES)) + "|")
     for label, sets in SETTINGS:
         cfg = load_config("configs/paper.yaml", sets)
-        ctl = NmpcController(cfg)
+        ctl = NmpcController.from_config(cfg)
         cells, fastest, substep, growth = [], [], [], []
         for h, b in BODIES:
             case = make_case(cfg, mass=b * h * h, height=h, cycle_time=1.75, trajectory=25,

@@ -52,7 +52,7 @@ def nmpc_bench(cfg: ExoConfig, min_steps: int = 1000, ipopt_samples: int = 200) 
     case = make_case(cfg, mass=c.body.mass, height=c.body.height, cycle_time=c.cycle_time,
                      trajectory=c.trajectory, control_step=c.control_step,
                      disturbance=c.disturbance, n_cycles=cycles)
-    ctl = NmpcController(cfg, kernels)
+    ctl = NmpcController.from_config(cfg, kernels)
     run = simulate(case, ctl, kernels)
     s = run.series
     gn_t = s["solver_time"]
@@ -166,7 +166,7 @@ def observer_replay(cfg: ExoConfig, case, series: dict, kernels) -> np.ndarray:
 def _bench_policy(cfg: ExoConfig, kernels, case) -> NumpyPolicy:
     """A random network of the config's shape whose input scaler spans an NMPC run's
     inputs and whose outputs span ±1 N·m (the hybrid then runs the whole case)."""
-    run = simulate(case, NmpcController(cfg, kernels), kernels)
+    run = simulate(case, NmpcController.from_config(cfg, kernels), kernels)
     s = run.series
     cols = {"theta": s["theta_r"], "dtheta": s["dtheta_r"], "tint": s["T_int"],
             "tintd": s["T_intd"], "tr_prev": s["T_R"],

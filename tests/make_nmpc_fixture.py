@@ -50,7 +50,7 @@ def record(cfg, case, every: int = 1) -> dict[str, np.ndarray]:
 
     GaussNewtonSolver.solve = spy
     try:
-        run = simulate(case, NmpcController(cfg), engine="python")
+        run = simulate(case, NmpcController.from_config(cfg), engine="python")
     finally:
         GaussNewtonSolver.solve = original
     assert run.outcome == "ok", run.outcome

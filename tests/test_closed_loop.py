@@ -16,7 +16,7 @@ from exo.sim.simulator import simulate
 def runs(paper_cfg, kernels):
     case = make_case(paper_cfg, mass=75, height=1.70, cycle_time=3.0, trajectory=0,
                      control_step=paper_cfg.simulate.control_step)
-    return (simulate(case, NmpcController(paper_cfg, kernels), kernels),
+    return (simulate(case, NmpcController.from_config(paper_cfg, kernels), kernels),
             simulate(case, None, kernels))
 
 
@@ -60,7 +60,7 @@ def test_disturbance_is_the_configured_signal(paper_cfg, kernels):
     case = make_case(paper_cfg, mass=80, height=1.90, cycle_time=1.75, trajectory=25,
                      disturbance=True, control_step=paper_cfg.simulate.control_step)
     case = dataclasses.replace(case, duration=0.2)
-    run = simulate(case, NmpcController(paper_cfg, kernels), kernels)
+    run = simulate(case, NmpcController.from_config(paper_cfg, kernels), kernels)
     t = run.series["t"]
     expect = 5 * np.sin(t) + 0.2 * np.sin(1000 * t + np.pi / 2)
     np.testing.assert_allclose(run.series["d"][:, 0], expect, atol=1e-12)
@@ -81,7 +81,7 @@ def test_compiled_pi_baselines_are_the_interpreted_ones_bit_for_bit(paper_cfg, k
     lever = paper_cfg.straps.lever_arm
 
     def run(compiled: bool):
-        base = NmpcController(paper_cfg, kernels) if with_nmpc else None
+        base = NmpcController.from_config(paper_cfg, kernels) if with_nmpc else None
         ctl = PiOnBase(base, gains, lever, compiled=compiled)
         assert ctl.compiled == compiled
         return simulate(case, ctl, kernels)

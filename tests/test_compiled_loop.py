@@ -40,7 +40,7 @@ def _case(cfg, **kw):
 def _policy(cfg, kernels, out_range: float) -> NumpyPolicy:
     """A random tanh network whose input scaler spans the middle of an NMPC run's inputs
     (so a range guard fires on part of the run) and whose outputs span ±out_range N·m."""
-    run = simulate(_case(cfg), NmpcController(cfg, kernels), kernels, engine="python")
+    run = simulate(_case(cfg), NmpcController.from_config(cfg, kernels), kernels, engine="python")
     s = run.series
     x = np.hstack([s["theta_r"], s["dtheta_r"], s["T_int"], s["T_intd"]])
     lo, hi = np.percentile(x, 5, axis=0), np.percentile(x, 95, axis=0)
@@ -73,7 +73,7 @@ def _both(case, make, kernels):
 def _guarded(cfg, kernels, policy, name, fallback: str):
     inner = make_controller(name, cfg.model_copy(update={"guard": Guard()}), kernels, policy)
     guard = InputGuard(Guard(enabled=True, kind="range", margin=0.0), policy, inner.cpolicy)
-    fb = NmpcController(cfg, kernels) if fallback == "nmpc" else None
+    fb = NmpcController.from_config(cfg, kernels) if fallback == "nmpc" else None
     return GuardedController(inner, guard, fb)
 
 
@@ -95,7 +95,7 @@ def test_every_controller_gives_the_python_loops_run(paper_cfg, kernels, which):
     elif which == "labels":
         def make():
             learner = make_controller("hybrid", paper_cfg, kernels, policy)
-            return ExpertLabels(learner, NmpcController(paper_cfg, kernels))
+            return ExpertLabels(learner, NmpcController.from_config(paper_cfg, kernels))
     else:
         def make():
             return make_controller(which, paper_cfg, kernels, policy)
@@ -195,9 +195,9 @@ def test_an_nmpc_of_other_horizons_than_the_loops_library_runs_in_python(paper_c
     other = load_kernels(n.substeps, 2, 2, "compiled")
     case = dataclasses.replace(_case(paper_cfg), duration=0.1)
     with pytest.raises(ValueError, match="no compiled loop"):
-        simulate(case, NmpcController(paper_cfg, kernels), other, engine="compiled")
-    _assert_same(simulate(case, NmpcController(paper_cfg, kernels), other),
-                 simulate(case, NmpcController(paper_cfg, kernels), kernels, engine="python"))
+        simulate(case, NmpcController.from_config(paper_cfg, kernels), other, engine="compiled")
+    _assert_same(simulate(case, NmpcController.from_config(paper_cfg, kernels), other),
+                 simulate(case, NmpcController.from_config(paper_cfg, kernels), kernels, engine="python"))
 
 
 def test_this_machines_vector_instructions_change_no_bit(paper_cfg, kernels, monkeypatch):

@@ -130,8 +130,53 @@ def test_every_controller_has_the_protocols_members(paper_cfg, kernels, policy):
     made = [make_controller(n, paper_cfg, kernels) for n in ("nmpc", "nmpc+pi", "pi")]
     made += [DnnController(policy, "paper"), HybridController(policy, "paper", Hybrid(), LEVER)]
     made += [GuardedController(made[-1], InputGuard(Guard(enabled=True), policy), None),
-             ExpertLabels(made[3], NmpcController(paper_cfg, kernels))]
+             ExpertLabels(made[3], NmpcController.from_config(paper_cfg, kernels))]
     for ctl in made:
         missing = [m for m in members if not hasattr(ctl, m)]
         assert not missing, (ctl.name, missing)
         assert ctl.run_meta() == ({"guard_fires": 0} if isinstance(ctl, GuardedController) else {})
+
+
+def _held_configs(obj, seen=None, depth=0) -> list[str]:
+    """Where ``obj``'s attributes (and theirs, through wrapped controllers, lists, dicts)
+    hold a whole config: the attribute paths."""
+    from exo.config.schema import ExoConfig
+
+    seen = set() if seen is None else seen
+    if id(obj) in seen or depth > 6:
+        return []
+    seen.add(id(obj))
+    if isinstance(obj, ExoConfig):
+        return [""]
+    if isinstance(obj, dict):
+        items = obj.items()
+    elif isinstance(obj, list | tuple):
+        items = enumerate(obj)
+    elif hasattr(obj, "__dict__") and type(obj).__module__.startswith("exo."):
+        items = vars(obj).items()
+    else:
+        return []
+    return [f".{k}{p}" for k, v in items for p in _held_configs(v, seen, depth + 1)]
+
+
+def test_no_controller_holds_the_whole_config(paper_cfg, kernels, policy):
+    """Every registered controller is built from resolved, typed inputs (its sections, the
+    NMPC's :class:`~exo.nmpc.problem.NmpcSpec`): the config stops at its build function.
+    Checked on each one built by name (the learned ones behind the guard, with the NMPC
+    fallback) and reset for a case."""
+    from exo.config import registry
+    from exo.sim.case import make_case
+
+    cfg = paper_cfg.model_copy(update={"guard": Guard(enabled=True, fallback="nmpc")})
+    case = make_case(cfg, mass=70, height=1.75, cycle_time=3.0, trajectory=0,
+                     control_step=0.002)
+    for name in registry.names():
+        ctl = make_controller(name, cfg, kernels, policy, "paper")
+        ctl.reset(case)
+        assert _held_configs(ctl) == [], (name, _held_configs(ctl))
+    # the check sees one
+    class Planted:
+        def __init__(self):
+            self.inner = [{"cfg": cfg}]
+    Planted.__module__ = "exo.planted"
+    assert _held_configs(Planted()) == [".inner.0.cfg"]

@@ -48,7 +48,7 @@ def _squat(cfg, h, **kw):
     case = make_case(cfg, mass=kw.get("mass", 75.0), height=kw.get("height", 1.70),
                      cycle_time=kw.get("cycle_time", 3.0), trajectory=kw.get("trajectory", 0),
                      control_step=h)
-    run = simulate(case, NmpcController(cfg))
+    run = simulate(case, NmpcController.from_config(cfg))
     s = run.series
     rel = np.sqrt(np.mean((s["T_int"] - s["T_intd"]) ** 2, 0)) / np.sqrt(np.mean(s["T_intd"] ** 2, 0))
     return run.outcome, rel, reversal_share(s["T_R"])
@@ -91,7 +91,7 @@ def test_observer_off_is_the_paper_nmpc():
     cfg = load_config("configs/paper.yaml", PAPER_PER_STEP)
     case = make_case(cfg, mass=75.0, height=1.7, cycle_time=1.5, trajectory=3,
                      control_step=0.004, disturbance=True)
-    ctl = NmpcController(cfg)
+    ctl = NmpcController.from_config(cfg)
     if ctl.kernels.mode != "compiled":
         pytest.skip("the fingerprint is the compiled solver's")
     u = np.ascontiguousarray(simulate(case, ctl).series["T_R"])
@@ -106,7 +106,7 @@ def _standing_under_constant_disturbance(cfg, seconds: float) -> np.ndarray:
     h = 0.002
     case = make_case(cfg, mass=75.0, height=1.70, cycle_time=1.0, trajectory=0,
                      control_step=h, disturbance=True)
-    ctl = NmpcController(cfg)
+    ctl = NmpcController.from_config(cfg)
     k = ctl.kernels
     th0, _, _ = case.trajectory.evaluate(np.array([0.0]))
     q0 = th0[0]
@@ -158,10 +158,10 @@ def test_an_undetectable_observer_is_refused_in_one_line(tmp_path):
     cfg = load_config("configs/paper.yaml", [bad])
     case = make_case(cfg, mass=75.0, height=1.7, cycle_time=1.0, trajectory=0, control_step=0.002)
     with pytest.raises(ExoError, match="not detectable") as err:
-        NmpcController(cfg).reset(case)  # before the run's first step
+        NmpcController.from_config(cfg).reset(case)  # before the run's first step
     assert "hip" in str(err.value) and "\n" not in str(err.value)
     # the hip seen through its angle alone is enough: detectable
-    NmpcController(load_config("configs/paper.yaml", [
+    NmpcController.from_config(load_config("configs/paper.yaml", [
         "nmpc.disturbance_observer={outputs: [ankle_velocity, knee_velocity, hip_angle]}"])).reset(case)
     p = subprocess.run([sys.executable, "-m", "exo_cli", "simulate", "--set", bad],
                        capture_output=True, text=True, env={"EXO_ARTIFACTS": str(tmp_path),

@@ -57,7 +57,7 @@ def test_rk4_plant_matches_cvodes_over_a_squat(smoke_cfg, kernels, height, bmi):
     the short corners."""
     case = make_case(smoke_cfg, mass=bmi * height**2, height=height, cycle_time=1.25,
                      trajectory=3, disturbance=True, control_step=smoke_cfg.simulate.control_step)
-    run = simulate(case, NmpcController(smoke_cfg, kernels), kernels)
+    run = simulate(case, NmpcController.from_config(smoke_cfg, kernels), kernels)
     assert run.outcome == "ok", run.reason
     s = run.series
     tint0 = case.strap[0:3] * (s["theta_h"][0] - s["theta_r"][0])

@@ -75,7 +75,7 @@ def test_rate_bound_holds_in_closed_loop_including_active_steps(paper_cfg, kerne
         "nmpc.disturbance_observer=null"])
     case = make_case(literal, mass=60, height=1.55, cycle_time=1.5, trajectory=4,
                      control_step=literal.simulate.control_step)
-    run = simulate(case, NmpcController(literal, kernels), kernels)
+    run = simulate(case, NmpcController.from_config(literal, kernels), kernels)
     assert run.outcome == "ok"
     T_R = np.vstack([np.zeros(3), run.series["T_R"]])
     du = np.abs(np.diff(T_R, axis=0))

@@ -29,8 +29,8 @@ def short_case(smoke_cfg):
 
 
 def test_nmpc_plus_pi_with_zero_gains_is_nmpc_exactly(smoke_cfg, kernels, short_case):
-    nmpc = simulate(short_case, NmpcController(smoke_cfg, kernels), kernels)
-    both = simulate(short_case, PiOnBase(NmpcController(smoke_cfg, kernels),
+    nmpc = simulate(short_case, NmpcController.from_config(smoke_cfg, kernels), kernels)
+    both = simulate(short_case, PiOnBase(NmpcController.from_config(smoke_cfg, kernels),
                                          Hybrid(kp=0.0, ki=0.0), smoke_cfg.straps.lever_arm),
                     kernels)
     np.testing.assert_array_equal(nmpc.series["T_R"], both.series["T_R"])
@@ -48,8 +48,9 @@ def test_pi_law_matches_eq_10_by_hand(smoke_cfg, kernels, short_case):
     """T_R(k) = O(k) + K_P e(k) + K_I Σ_{i≤k} e(i), e = F_int − F_intd, recomputed from
     the recorded forces with a plain cumulative sum (Eq. 10 exactly: no anti-windup, no
     saturation, no move bound)."""
-    run = simulate(short_case, PiOnBase(NmpcController(smoke_cfg, kernels), Hybrid(kp=0.2, ki=0.13),
-                                        smoke_cfg.straps.lever_arm), kernels)
+    base = NmpcController.from_config(smoke_cfg, kernels)
+    run = simulate(short_case, PiOnBase(base, Hybrid(kp=0.2, ki=0.13), smoke_cfg.straps.lever_arm),
+                   kernels)
     s = run.series
     e = s["F_int"] - s["F_intd"]
     expect = s["O"] + 0.2 * e + 0.13 * np.cumsum(e, axis=0)
@@ -66,7 +67,7 @@ def test_nmpc_holds_at_the_population_corners(smoke_cfg, kernels, height, bmi):
     worse expert still fails it."""
     case = make_case(smoke_cfg, mass=bmi * height**2, height=height, cycle_time=1.25,
                      trajectory=3, disturbance=True, control_step=smoke_cfg.simulate.control_step)
-    run = simulate(case, NmpcController(smoke_cfg, kernels), kernels)
+    run = simulate(case, NmpcController.from_config(smoke_cfg, kernels), kernels)
     assert run.outcome == "ok", run.reason
     s = run.series
     rel = rms(s["T_int"] - s["T_intd"]) / rms(s["T_intd"])

@@ -164,7 +164,7 @@ def loop_warnings(cfg: ExoConfig, conditions, kernels: Kernels | None = None,
     whose probe squats chatter (:func:`chatter_probe`, more than
     ``checks.max_reversing_moves_pct`` reversing moves at some joint); at most five lines,
     then a count.  About 0.6 s per condition."""
-    ctl = NmpcController(cfg, kernels)
+    ctl = NmpcController.from_config(cfg, kernels)
     limit_rate = cfg.checks.max_loop_growth_rate
     chatter_limit = cfg.checks.max_reversing_moves_pct
     checked = extreme_conditions(conditions, limit)

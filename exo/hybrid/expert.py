@@ -12,9 +12,9 @@ from exo.config.registry import BuildInputs
 from exo.config.schema import ExoConfig
 from exo.model.world import ActuatorModel
 from exo.native.compiled_loop import Builder, ptr
-from exo.nmpc.kernels import Kernels, kernels_for
+from exo.nmpc.kernels import Kernels, kernels_of
 from exo.nmpc.observer import check_detectable
-from exo.nmpc.problem import NmpcProblem
+from exo.nmpc.problem import NmpcSpec
 from exo.nmpc.result import SolveResult
 from exo.nmpc.solver import GaussNewtonSolver
 from exo.sim.case import SimCase
@@ -28,21 +28,26 @@ class NmpcController:
     last_parts = None  # no split of T_R
     learns_applied = True  # step(obs, applied=): what the robot got, when not its own output
 
-    def __init__(self, cfg: ExoConfig, kernels: Kernels | None = None):
-        self.cfg = cfg
-        self.kernels = kernels or kernels_for(cfg)
+    def __init__(self, spec: NmpcSpec, kernels: Kernels | None = None):
+        self.spec = spec
+        self.kernels = kernels or kernels_of(spec)
         self.solver: GaussNewtonSolver | None = None
         self.last_solve: SolveResult | None = None
         self._t_last: float | None = None  # when the last solve ran (the observer's step)
         self.actuator: ActuatorModel | None = None
 
+    @classmethod
+    def from_config(cls, cfg: ExoConfig, kernels: Kernels | None = None) -> NmpcController:
+        """The NMPC of a resolved config (its :class:`~exo.nmpc.problem.NmpcSpec`)."""
+        return cls(NmpcSpec.from_config(cfg), kernels)
+
     def reset(self, case: SimCase) -> None:
         """Ready for a run of ``case``; a new problem (another robot or step) gets its own
         solver, and an observer whose disturbance is not detectable for it is refused in one
         line before the run's first step."""
-        problem = NmpcProblem.from_config(self.cfg, case.robot, case.control_step)
+        problem = self.spec.problem(case.robot, case.control_step)
         if self.solver is None or self.solver.problem != problem:
-            obs = self.cfg.nmpc.disturbance_observer
+            obs = self.spec.nmpc.disturbance_observer
             if obs is not None:  # the rank does not depend on the posture: standing will do
                 check_detectable(obs, self.kernels, case.robot, np.array([np.pi / 2, 0.0, 0.0]),
                                  case.control_step)
@@ -125,4 +130,4 @@ class NmpcController:
 
 
 def build_nmpc(inp: BuildInputs) -> NmpcController:
-    return NmpcController(inp.cfg, inp.kernels)
+    return NmpcController.from_config(inp.cfg, inp.kernels)

@@ -360,7 +360,7 @@ def _guarded(inp: BuildInputs, ctl: DnnController | HybridController) -> Control
         ctl.envelope = None
     if not cfg.guard.enabled:
         return ctl
-    fallback = NmpcController(cfg, inp.kernels) if cfg.guard.fallback == "nmpc" else None
+    fallback = NmpcController.from_config(cfg, inp.kernels) if cfg.guard.fallback == "nmpc" else None
     return GuardedController(ctl, InputGuard(cfg.guard, inp.policy, ctl.cpolicy), fallback)
 
 

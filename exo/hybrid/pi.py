@@ -199,7 +199,7 @@ class PiOnBase:
 
 
 def build_nmpc_pi(inp: BuildInputs) -> PiOnBase:
-    return PiOnBase(NmpcController(inp.cfg, inp.kernels), inp.cfg.hybrid,
+    return PiOnBase(NmpcController.from_config(inp.cfg, inp.kernels), inp.cfg.hybrid,
                     tuple(inp.cfg.straps.lever_arm))
 
 

@@ -62,7 +62,7 @@ def _worker_controller(cfg_json: str, learner: Learner | None = None):
     if _WORKER.get("key") != (cfg_json, learner.key if learner else None):
         cfg = validate(json.loads(cfg_json))
         kernels = kernels_for(cfg)
-        ctl = (NmpcController(cfg, kernels) if cfg.dataset.expert == "nmpc"
+        ctl = (NmpcController.from_config(cfg, kernels) if cfg.dataset.expert == "nmpc"
                else make_controller(cfg.dataset.expert, cfg, kernels))
         if learner is not None:  # unguarded: DAgger wants the states the learner reaches
             bare = cfg.model_copy(update={"guard": Guard()})

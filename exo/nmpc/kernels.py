@@ -46,7 +46,7 @@ from exo.native.layout import (
     c_header,
     c_structs,
 )
-from exo.nmpc.problem import build_nmpc_observer, build_nmpc_residual, build_nmpc_target
+from exo.nmpc.problem import NmpcSpec, build_nmpc_observer, build_nmpc_residual, build_nmpc_target
 
 LOOP_SOURCES = (CSRC / "boxqp.h", CSRC / "gn.h", CSRC / "gnsqp.c", CSRC / "policy.c", CSRC / "loop.c")
 
@@ -210,6 +210,10 @@ def load_kernels(substeps: int, P: int, M: int, mode: str = "auto") -> Kernels:
 def kernels_for(cfg, mode: str | None = None) -> Kernels:
     """The loop's functions for a resolved config: its plant's substeps, its NMPC's horizons,
     ``mode`` (default ``nmpc.solver``)."""
-    n = cfg.nmpc
-    return load_kernels(cfg.simulation.substeps, n.prediction_horizon, n.control_horizon,
-                        mode or n.solver)
+    return kernels_of(NmpcSpec.from_config(cfg), mode)
+
+
+def kernels_of(spec: NmpcSpec, mode: str | None = None) -> Kernels:
+    """The loop's functions for an NMPC as resolved (:class:`exo.nmpc.problem.NmpcSpec`)."""
+    n = spec.nmpc
+    return load_kernels(spec.substeps, n.prediction_horizon, n.control_horizon, mode or n.solver)

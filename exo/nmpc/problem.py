@@ -22,7 +22,7 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
-from exo.config.schema import DisturbanceObserver, ExoConfig
+from exo.config.schema import DisturbanceObserver, ExoConfig, Nmpc
 from exo.model.chain import ChainParams, chain_functions, forward_tangents
 from exo.model.world import lag_coefficients, nominal_value
 
@@ -52,13 +52,8 @@ class NmpcProblem:
 
     @classmethod
     def from_config(cls, cfg: ExoConfig, robot: ChainParams, control_step: float) -> NmpcProblem:
-        n = cfg.nmpc
-        return cls(robot=robot, control_step=control_step,
-                   prediction_horizon=n.prediction_horizon, control_horizon=n.control_horizon,
-                   r1_diag=tuple(n.r1_diag), r2=step_r2(n.r2, n.reference_step, control_step),
-                   du_max=n.du_max, c1=tuple(n.c1), c2=tuple(n.c2), lever_arm=tuple(cfg.straps.lever_arm),
-                   cost_scale=n.cost_scale, tol=n.tol, max_iter=n.max_iter,
-                   observer=n.disturbance_observer, **actuator_knowledge(cfg, control_step))
+        """The problem of ``cfg``'s NMPC for this robot and step (:meth:`NmpcSpec.problem`)."""
+        return NmpcSpec.from_config(cfg).problem(robot, control_step)
 
     @property
     def n_z(self) -> int:
@@ -75,20 +70,48 @@ class NmpcProblem:
         return np.concatenate([theta + np.asarray(self.c1) * dF, dtheta + np.asarray(self.c2) * dF])
 
 
-def actuator_knowledge(cfg: ExoConfig, control_step: float) -> dict:
-    """What the NMPC knows of the actuation (``nmpc.actuator_model``): the world's delay
-    and torque limit, and with ``lag+delay`` its nominal lag as ``(e, β)`` at this step;
-    nothing in the ideal world or with ``none``."""
-    w, known = cfg.world, cfg.nmpc.actuator_model
-    if w is None or known == "none":
-        return {}
-    lim = w.actuation.torque_limit
-    out = {"delay_steps": w.actuation.delay_steps,
-           "torque_limit": None if lim is None else tuple(lim)}
-    if known == "lag+delay":
-        e, beta = lag_coefficients(nominal_value(w.actuation.lag), control_step)
-        out["lag"] = tuple(float(v) for v in (*e, *beta))
-    return out
+@dataclass(frozen=True)
+class NmpcSpec:
+    """The NMPC as a config sets it, resolved once at the stage boundary: its own section,
+    the straps' lever arms, what it knows of the actuation (``nmpc.actuator_model``: the
+    world's delay and torque limit, and with ``lag+delay`` its nominal lag) and the plant
+    substeps its generated functions are built for.  With a robot and a control step it is
+    one :class:`NmpcProblem` (:meth:`problem`); the controller holds this, never the
+    config."""
+
+    nmpc: Nmpc
+    lever_arm: tuple[float, float, float]
+    substeps: int
+    delay_steps: int = 0
+    torque_limit: tuple[float, float, float] | None = None
+    nominal_lag: tuple[float, float, float] | None = None  # s per joint; None: not modelled
+
+    @classmethod
+    def from_config(cls, cfg: ExoConfig) -> NmpcSpec:
+        w, known = cfg.world, cfg.nmpc.actuator_model
+        out = cls(cfg.nmpc, tuple(cfg.straps.lever_arm), cfg.simulation.substeps)
+        if w is None or known == "none":
+            return out
+        lim = w.actuation.torque_limit
+        lag = (tuple(float(v) for v in nominal_value(w.actuation.lag))
+               if known == "lag+delay" else None)
+        return cls(cfg.nmpc, out.lever_arm, out.substeps, w.actuation.delay_steps,
+                   None if lim is None else tuple(lim), lag)
+
+    def problem(self, robot: ChainParams, control_step: float) -> NmpcProblem:
+        """The problem for this robot at ``control_step`` (the move weight and the lag's
+        discrete coefficients depend on the step)."""
+        n = self.nmpc
+        known = {"delay_steps": self.delay_steps, "torque_limit": self.torque_limit}
+        if self.nominal_lag is not None:
+            e, beta = lag_coefficients(np.asarray(self.nominal_lag), control_step)
+            known["lag"] = tuple(float(v) for v in (*e, *beta))
+        return NmpcProblem(
+            robot=robot, control_step=control_step, prediction_horizon=n.prediction_horizon,
+            control_horizon=n.control_horizon, r1_diag=tuple(n.r1_diag),
+            r2=step_r2(n.r2, n.reference_step, control_step), du_max=n.du_max, c1=tuple(n.c1),
+            c2=tuple(n.c2), lever_arm=self.lever_arm, cost_scale=n.cost_scale, tol=n.tol,
+            max_iter=n.max_iter, observer=n.disturbance_observer, **known)
 
 
 def step_r2(r2: float, reference_step: float | None, control_step: float) -> float:
