@@ -202,3 +202,45 @@ def test_residual_and_jacobians_against_casadi_forward_mode(P, M):
         _, xp_ob, g_ob = (np.array(v) for v in ob(x, u, t, d, x, 0.004, pr, 0.1, np.ones(6), np.ones(3)))
         np.testing.assert_array_equal(xp_ob, xp_ad)
         assert np.max(np.abs(g_ob - g_ad)) <= 1e-13 * np.max(np.abs(g_ad))
+
+
+@pytest.mark.parametrize("config, overrides", [
+    ("configs/paper.yaml", []),
+    ("configs/realistic.yaml", ["nmpc.actuator_model=none"]),
+    ("configs/realistic.yaml", ["nmpc.actuator_model=delay"]),
+    ("configs/realistic.yaml", ["nmpc.actuator_model=lag+delay"]),
+    ("configs/realistic.yaml", ["nmpc.actuator_model=lag+delay",
+                                "world.actuation.torque_limit=[40.0, 60.0, 80.0]",
+                                "world.actuation.delay_steps=2"]),
+])
+def test_the_resolved_nmpc_is_the_configs_problem(config, overrides):
+    """NmpcSpec (the NMPC resolved once) gives, for a robot and a step, the problem the
+    config's fields say, each written out here from the schema: the nmpc section's numbers,
+    the move weight scaled to the step, the lever arms, and what it knows of the actuation
+    (none in the ideal world or with ``none``; the world's delay and limit with ``delay``;
+    and the nominal lag's exp(−h/τ), (τ/h)(1 − e) with ``lag+delay``)."""
+    from exo.config.schema import ExoConfig
+    from exo.nmpc.problem import NmpcSpec
+
+    cfg: ExoConfig = load_config(config, overrides)
+    robot, h = slender_robot((2.5, 3.5, 5.0), (0.43, 0.43, 0.5), (0.5,) * 3), 0.004
+    got = NmpcSpec.from_config(cfg).problem(robot, h)
+    n, w = cfg.nmpc, cfg.world
+    r2 = n.r2 if n.reference_step in (None, h) else n.r2 * h / n.reference_step
+    want = dict(robot=robot, control_step=h, prediction_horizon=n.prediction_horizon,
+                control_horizon=n.control_horizon, r1_diag=tuple(n.r1_diag), r2=r2,
+                du_max=n.du_max, c1=tuple(n.c1), c2=tuple(n.c2),
+                lever_arm=tuple(cfg.straps.lever_arm), cost_scale=n.cost_scale, tol=n.tol,
+                max_iter=n.max_iter, observer=n.disturbance_observer)
+    if w is not None and n.actuator_model != "none":
+        lim = w.actuation.torque_limit
+        want |= {"delay_steps": w.actuation.delay_steps,
+                 "torque_limit": None if lim is None else tuple(lim)}
+        if n.actuator_model == "lag+delay":
+            tau = [p[0] if kind in ("fixed", "normal") else 0.5 * (p[0] + p[1])
+                   for kind, *p in w.actuation.lag]
+            e = [np.exp(-h / t) if t > 0 else 0.0 for t in tau]
+            beta = [t / h * (1 - ei) if t > 0 else 0.0 for t, ei in zip(tau, e, strict=True)]
+            want["lag"] = tuple(float(v) for v in (*e, *beta))
+    assert got == NmpcProblem(**want)
+    assert got == NmpcProblem.from_config(cfg, robot, h)

@@ -28,13 +28,18 @@ def _imports(mods: dict[str, Path]):
     names resolved to the project's modules where they are one (``from exo import x``)."""
     top, local = defaultdict(set), []
     for name, path in mods.items():
-        def visit(node, in_function, name=name):
+        def visit(node, in_function, name=name, path=path):
             for child in ast.iter_child_nodes(node):
                 if isinstance(child, ast.Import | ast.ImportFrom):
                     if isinstance(child, ast.Import):
                         targets = [a.name for a in child.names]
                     else:
                         base = child.module or ""
+                        if child.level:  # relative: from the module's own package up
+                            pkg = name if path.name == "__init__.py" else name.rpartition(".")[0]
+                            for _ in range(child.level - 1):
+                                pkg = pkg.rpartition(".")[0]
+                            base = f"{pkg}.{base}" if base else pkg
                         targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in mods else base
                                    for a in child.names]
                     for t in targets:
@@ -199,6 +204,13 @@ def _layer_breaches(mods: dict[str, Path]) -> list[tuple[str, int, str]]:
 
     top, local = _imports(mods)
     edges = [(m, 0, t) for m, ts in top.items() for t in ts] + local
+    if "exo.config.registry" in mods:  # the registry's builds, named by string: control's own
+        from exo.config import registry
+
+        for spec in registry.controllers().values():
+            target = spec.build.partition(":")[0] if isinstance(spec.build, str) \
+                else spec.build.__module__
+            edges.append(("exo.control.registered", 0, target))
     out = []
     for m, line, t in edges:
         target = _project(t, mods)
@@ -231,8 +243,10 @@ def test_the_layer_check_sees_a_planted_upward_import(tmp_path, monkeypatch):
         (tmp_path / "exo" / pkg / "__init__.py").write_text("")
     (tmp_path / "exo" / "model" / "chain.py").write_text("X = 1\n")
     (tmp_path / "exo" / "core" / "errors.py").write_text("def f():\n    from exo.model.chain import X\n")
+    (tmp_path / "exo" / "core" / "machine.py").write_text("from ..model import chain\n")
     monkeypatch.setattr(me, "REPO", tmp_path)
-    assert me._layer_breaches(me._modules()) == [("exo.core.errors", 2, "exo.model.chain")]
+    assert me._layer_breaches(me._modules()) == [("exo.core.errors", 2, "exo.model.chain"),
+                                                 ("exo.core.machine", 0, "exo.model.chain")]
 
 
 def test_each_package_is_small_and_says_what_it_holds():

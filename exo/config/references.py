@@ -1,7 +1,8 @@
 """What names a recorded squat: ``FILE[:CYCLE]``, the file's content hash, a label by content.
 
 Light on purpose (no SciPy): the cache keys (:mod:`exo.config.cache_keys`, which every config load
-imports) name motion files through it; reading them is :mod:`exo.motion.recorded`'s.
+imports) name motion files through it; reading them is :mod:`exo.motion.files`',
+converting them :mod:`exo.motion.recorded`'s.
 """
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
 """Motion files: the coordinate maps of the OpenSim models people use, a ``.mot``/``.sto``
 or CSV file read as a table (its header, columns and units, every malformed line one
 error naming the file and the line), and a run written back as an OpenSim ``.mot`` (the
-human and the exoskeleton under the model's coordinate names).  The conversion to exo's
+human and the exoskeleton under the model's coordinate names, the pelvis from the chain's
+forward kinematics, :func:`chain_points`).  The conversion to exo's
 angles and its sign conventions are :mod:`exo.motion.recorded`'s (docs/motion.md)."""
 
 from __future__ import annotations

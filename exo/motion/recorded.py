@@ -1,5 +1,5 @@
-"""Recorded motion: OpenSim ``.mot``/``.sto`` and CSV files to exo's three-link reference,
-and every simulated run back to an OpenSim ``.mot``.
+"""Recorded motion: a table read from an OpenSim ``.mot``/``.sto`` or CSV file
+(:mod:`exo.motion.files`) to exo's three-link reference.
 
 The conversion (docs/motion.md states it with its sign conventions).  OpenSim's coordinates
 are rotations about the lateral axis, counter-clockwise seen from the right (x forward, y

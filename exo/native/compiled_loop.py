@@ -1,15 +1,15 @@
 """The closed loop in C (``csrc/loop.c``): one foreign call per run.
 
 :func:`prepare` describes a run that :func:`exo.sim.simulator.setup_run` has set up — the
-plant's buffers, the world's sensors and actuator, the series to fill — and the
-controller's tree (each node a C twin of a class of :mod:`exo.hybrid`, pointing at
-that controller's own buffers: its solver's, its network's, its PI sum and move bound)
-to the loop's library, and :meth:`NativeRun.run` runs it.  A controller class builds its
-own node: ``native_node(builder)`` beside its class (:class:`Builder`; a subclass runs in
-Python unless it defines one itself, since it may step otherwise), from its own buffers,
-so this module reads no controller's insides and imports none of them.  The
-controllers' Python ``step`` is never called; their state lives in the buffers both
-engines share, so a controller can go on in either.
+plant's buffers, the world's sensors and actuator, the series to fill — and the controller's
+tree (each node a C twin of a controller class of :mod:`exo.hybrid` or :mod:`exo.control`,
+pointing at that controller's own buffers: its solver's, its network's, its PI sum and move
+bound) to the loop's library, and :meth:`NativeRun.run` runs it. A controller class builds
+its own node: ``native_node(builder)`` beside its class (:class:`Builder`; a subclass runs
+in Python unless it defines one itself, since it may step otherwise), from its own buffers,
+so this module reads no controller's insides and imports none of them. The controllers'
+Python ``step`` is never called; their state lives in the buffers both engines share, so a
+controller can go on in either.
 
 What has no C twin returns None from :func:`prepare` and runs in Python: a controller
 class the loop does not know, or an interpreted piece (no compiler, ``compiled=False``).

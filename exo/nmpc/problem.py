@@ -1,4 +1,5 @@
-"""The NMPC problem (SPEC §5), apart from any solver.
+"""The NMPC problem (SPEC §5), apart from any solver: :class:`NmpcSpec`, the NMPC as a config
+sets it (resolved once), and :class:`NmpcProblem`, that NMPC for one robot and control step.
 
 Decision variables are the input moves ``z = (Δu_0, …, Δu_{M−1})`` (3 each), so the
 rate bound ``|Δu| ≤ du_max`` is a box and the first move is taken against the previously

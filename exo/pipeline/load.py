@@ -1,4 +1,4 @@
-"""Configuration: loading, dotted overrides, validation; the one import for config users.
+"""Configuration: loading, dotted overrides, validation; one import for a config's users.
 
 The pipeline is deliberately split in steps:
 
@@ -10,7 +10,8 @@ The pipeline is deliberately split in steps:
 
 :func:`load_config` runs all four.  The schema lives in :mod:`exo.config.schema`, the cache keys
 in :mod:`exo.config.cache_keys`; both are re-exported here, so ``from exo.pipeline.load import X`` is the
-one import a config user needs.
+one import a config user above the pipeline needs (the library's lower layers import the
+schema and the keys from :mod:`exo.config` itself).
 """
 
 from __future__ import annotations

@@ -17,7 +17,7 @@ PLANT_READS = ("human", "robot", "straps", "nmpc", "disturbance", "simulation", 
 """The plant, the expert and the squats: what every closed-loop stage reads."""
 
 DATA_READS = (*PLANT_READS, "dataset", *registry.sections_read())
-"""What gen-data's rollouts read (less :data:`~exo.pipeline.load.SOLVER_MODE`); a controller's own
+"""What gen-data's rollouts read (less :data:`~exo.config.cache_keys.SOLVER_MODE`); a controller's own
 section only when it is the expert (``dataset.expert``: exo.config.cache_keys prunes the rest)."""
 
 TRAIN_IGNORES = ("dnn.threads", "dnn.chunk_rows", "dnn.checkpoint_every", "dnn.data")

@@ -1,4 +1,4 @@
-"""The artifact store as a whole: what is in it, what is damaged, what no config reaches.
+"""The artifact store as a whole: what is in it, what is damaged, what is pinned.
 
 Silent (it never prints): every function returns data and raises :class:`ExoError` for bad
 input; ``exo store`` (:mod:`exo_cli.store`) prints.  The store's layout (only the folders

@@ -1,7 +1,7 @@
 """An independent check of exo's coupled plant in MuJoCo (docs/crosscheck.md).
 
 The plant of SPEC §1–4 — the human chain, the straps, the exoskeleton chain — is written
-once more, as an MJCF model built from the case's numbers alone (:func:`mjcf`), and
+once more, as an MJCF model built from the case's numbers alone (:func:`exo.sim.mjcf.mjcf`), and
 MuJoCo's own multibody code (its composite-rigid-body mass matrix, recursive Newton–Euler
 bias forces, tendon passive forces and RK4 integrator) advances it.  Nothing of exo's
 dynamics (:mod:`exo.model.chain`, :mod:`exo.model.dynamics`) goes into the MuJoCo side; exo's side is

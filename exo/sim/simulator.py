@@ -2,7 +2,7 @@
 
 A controller is anything with the members of :class:`Controller`: ``reset(case)``,
 ``step(obs) -> T_R`` (N·m, 3) and the diagnostics a run records (``last_solve``, a
-:class:`~exo.nmpc.solver.SolveResult`; ``last_parts``; ``run_meta()``).  The plant advances one
+:class:`~exo.nmpc.result.SolveResult`; ``last_parts``; ``run_meta()``).  The plant advances one
 control step per call of the compiled ``plant_step`` (RK4 substeps, zero-order hold on
 ``T_R``); the human's brain runs at every substep.
 
