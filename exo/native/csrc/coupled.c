@@ -1,7 +1,7 @@
 /*
  * The interaction-aware NMPC's control step in C (exo/control/coupled.py holds the
  * derivation and the Python reference, operation for operation): the actuator model
- * (exo.world.ActuatorModel), the observer (the joint extended Kalman filter of the robot,
+ * (exo.model.world.ActuatorModel), the observer (the joint extended Kalman filter of the robot,
  * its disturbance and the person, JointObserver; or the person's steady-state filters,
  * HumanObserver, with the offset-free disturbance estimate), then the Gauss-Newton SQP
  * (gn.h) on the generated residual and Jacobian, warm-started from the last moves shifted.
@@ -9,7 +9,7 @@
  * Compiled into the coupled NMPC's own library with its generated functions: CPL_RJ (the
  * residual r and Jacobian J) and CPL_MODEL (the one-step model x+, dx+/dd, dx+/d(x, d,
  * hum)); their sizes, CPL_NZ, CPL_NR and CPL_D (moves, rows, delay steps), and the
- * buffer's offsets EXO_CPL_* (exo.layout.coupled_layout), EXO_COUT_* and EXO_OBS_* come
+ * buffer's offsets EXO_CPL_* (exo.native.layout.coupled_layout), EXO_COUT_* and EXO_OBS_* come
  * from the generated exo_dims.h.  Both engines call exo_coupled_step: the Python loop
  * through ctypes, csrc/loop.c through the node's function pointer.  Not thread-safe
  * (static work arrays): one solver per process.
@@ -297,7 +297,7 @@ static void human_update(double *b, const double *x, const double *tint) {
     b[EXO_CPL_HSTARTED] = 1.0;
 }
 
-/* The offset-free estimate's update (exo/observer.py) on this model: d-hat moves by the
+/* The offset-free estimate's update (exo/nmpc/observer.py) on this model: d-hat moves by the
  * step gain times the least-squares explanation of x - x+ through G, bounded. */
 static void estimate(double *b, const double *x, const double *xpred, const double *G) {
     const double *wout = B(WOUT), *jm = B(JMASK);

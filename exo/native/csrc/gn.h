@@ -13,7 +13,7 @@
  * built from the exact gradient J'r, is the more accurate guide.
  *
  * The includer defines GN_NZ and GN_NR (the sizes) and the line-search constants LS_*
- * (exo/layout.py's LINE_SEARCH, through the generated exo_dims.h); eval(ctx, z, r, J)
+ * (exo/native/layout.py's LINE_SEARCH, through the generated exo_dims.h); eval(ctx, z, r, J)
  * writes r (GN_NR) and J (GN_NR x GN_NZ, column-major).  Not thread-safe (static work).
  */
 #ifndef EXO_GN_H

@@ -7,7 +7,7 @@
  * iterate); the iteration itself is gn.h's, shared with the coupled NMPC.  The desired
  * state y_d (Eqs. 8-9) is computed by the generated function nmpc_target.
  *
- * Buffers (doubles), laid out by the tables of exo/layout.py, whose offsets reach this
+ * Buffers (doubles), laid out by the tables of exo/native/layout.py, whose offsets reach this
  * file as EXO_STAT_*, EXO_STEP_*, EXO_OUT_* in the generated exo_dims.h:
  *   stat = the problem's constants (h, pr, w, r2s, c1, c2, lever, du_max, tol, max_iter,
  *          lag: the torque lag's coefficients, zeros for none)
@@ -69,7 +69,7 @@ int exo_nmpc_solve(const double *stat, const double *step, double *z, double *ou
     return status;
 }
 
-/* Offset-free NMPC (exo/observer.py).  exo_observer_update moves the disturbance estimate
+/* Offset-free NMPC (exo/nmpc/observer.py).  exo_observer_update moves the disturbance estimate
  * d-hat (ob + EXO_OBSERVER_DH) by the step gain times the least-squares explanation of the
  * one-step prediction error (the generated nmpc_observer), bounded by the limit, when this
  * step follows the last; then records the state and T_int for the next step and writes the

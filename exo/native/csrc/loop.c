@@ -1,5 +1,5 @@
 /*
- * The closed loop in C: one call runs a whole rollout (exo/simulator.py's Python loop,
+ * The closed loop in C: one call runs a whole rollout (exo/sim/simulator.py's Python loop,
  * which stays as the reference, step for step and operation for operation, so the two
  * give the same series bit for bit).
  *
@@ -9,7 +9,7 @@
  * actuator (delay line, torque limit, joints without a lag following at once); the
  * plant's calls (the generated plant_step or world_step), each with its reference row.
  *
- * The controllers are those of exo/controllers.py, as a tree of exo_ctl nodes: the NMPC
+ * The controllers are those of exo/hybrid/, as a tree of exo_ctl nodes: the NMPC
  * (gnsqp.c's solve, offset-free or not), Eq. 10's PI on an NMPC or on nothing, the
  * network alone and the hybrid (policy.c), the guard around a learned one with its NMPC
  * fallback or the held torque, DAgger's labeller (the learner drives, the NMPC
@@ -38,7 +38,7 @@ int exo_hybrid_step(const int *sizes, int n_layers, const double *params, const 
 int exo_guard(int kind, int n, const double *x, const double *p, double limit);
 
 /* The node kinds (EXO_CTL_*) and the structs exo_fn, exo_ctl, exo_rec and exo_loop are
- * generated into exo_dims.h from their one description, exo/layout.py's LOOP_STRUCTS, which
+ * generated into exo_dims.h from their one description, exo/native/layout.py's LOOP_STRUCTS, which
  * also builds their ctypes twins; exo_struct_layout below lets Python check the two agree. */
 
 /* offsetof of every field and sizeof of every struct, in EXO_STRUCT_LAYOUT's order; returns
@@ -458,8 +458,8 @@ int exo_loop_run(exo_loop *L, exo_ctl *c, exo_rec *r) {
 }
 
 /*
- * The reference at every RK4 stage time of every plant call (exo.simulator's
- * _reference_table with exo.trajectories' SquatTrajectory.phase and _PathTable.evaluate,
+ * The reference at every RK4 stage time of every plant call (exo.sim.simulator's
+ * _reference_table with exo.motion.trajectories' SquatTrajectory.phase and _PathTable.evaluate,
  * the reference, in its operations and their order, so the two agree to the last bit):
  * rows of (θ, θ̇, θ̈) at t = i·call + j·half for plant call i < n_calls and point j < npts.
  * bounds = (a, b, c, t_down, t_up), the cycle fractions of the phase; the table holds θ,

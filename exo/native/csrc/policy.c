@@ -3,7 +3,7 @@
  * torque, the Hybrid NMPC-DNN-PI step that joins them, and the runtime guard.
  *
  * The part between the "exo:shared" markers is also the body of the exported controller:
- * `exo export` (exo/c_export.py, through exo.policy.shared_c_source) copies it into exo_hybrid.c, so the network's layer and
+ * `exo export` (exo/export/c_export.py, through exo.net.policy.shared_c_source) copies it into exo_hybrid.c, so the network's layer and
  * Eq. 10 are written once (the export chains its layers in straight-line calls, which the
  * compiler specialises to each layer's sizes).  That part is written in exo_real (double
  * here, the export's precision there), with integer literals (exact in either type), the
@@ -11,7 +11,7 @@
  * (exported from this library, static in the export).
  */
 #include <math.h>
-#include "exo_dims.h" /* EXO_OBS_*, EXO_PAR_*, EXO_HYB_*: offsets from exo/layout.py */
+#include "exo_dims.h" /* EXO_OBS_*, EXO_PAR_*, EXO_HYB_*: offsets from exo/native/layout.py */
 
 typedef double exo_real;
 #define EXO_SHARED
@@ -95,7 +95,7 @@ static exo_real exo_move_bound(exo_real T, exo_real *prev, exo_real rate) {
  * pushes, and |K_I s| <= I_lim; then |T| <= U_lim.  With prev (the last output, updated)
  * the move bound |T - prev| <= rate follows; prev NULL: none (the caller bounds it).
  * s is updated in place; out = (T, O, P, I) as EXO_HYB_* (out must not alias the inputs).
- * The operations are those of the CasADi reference, exo.controllers.pi_law, in its order.
+ * The operations are those of the CasADi reference, exo.hybrid.pi.pi_law, in its order.
  */
 EXO_SHARED int exo_pi_step(const exo_real *O, const exo_real *tint, const exo_real *tintd,
                            const exo_real *par, exo_real *s, exo_real *prev, exo_real *out) {
