@@ -495,6 +495,7 @@ def export(
     """Export the hybrid controller as dependency-free C99 (header + source); --verify proves it."""
     from stages import export as stage
 
+    stage.check_options(precision, fmt, with_server)  # before the model is looked up
     cfg = load(config, list(set_ or []))
     own = model is None
     model = learned_model(cfg, config, list(set_ or []), model)

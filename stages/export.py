@@ -63,6 +63,18 @@ def unseen_results(cfg: ExoConfig, model: Path, root: Path | None = None) -> Pat
                    argument="verify", hint=Hint("evaluate", args=("--only", "unseen")))
 
 
+def check_options(precision: str, fmt: str, with_server: bool) -> None:
+    """The export's own options, before any model is looked up (one line each)."""
+    if precision not in CTYPE:
+        raise ExoError(f"precision: must be float32 or float64 (got {precision!r})",
+                       argument="precision")
+    if fmt not in FORMATS:
+        raise ExoError(f"format: must be c, onnx or all (got {fmt!r})", argument="format")
+    if with_server and fmt not in ("c", "all"):
+        raise ExoError("with-server: the server is C; use --format c or all",
+                       argument="with-server")
+
+
 def run(cfg: ExoConfig, *, model: Path, precision: str = "float32", verify: bool = False,
         results: Path | None = None, root: Path | None = None, out: Path | None = None,
         force: bool = False, fmt: str = "c", with_server: bool = False) -> tuple[Path, dict]:
@@ -70,15 +82,8 @@ def run(cfg: ExoConfig, *, model: Path, precision: str = "float32", verify: bool
     ``results`` (evaluate's results.h5) through the compiled export and time it; with
     ``with_server``, also ``exo_server.c`` (:mod:`exo.export.server_c`, the C ``main`` of
     ``exo serve``)."""
-    if precision not in CTYPE:
-        raise ExoError(f"precision: must be float32 or float64 (got {precision!r})",
-                       argument="precision")
-    if fmt not in FORMATS:
-        raise ExoError(f"format: must be c, onnx or all (got {fmt!r})", argument="format")
+    check_options(precision, fmt, with_server)
     want_c, want_onnx = fmt in ("c", "all"), fmt in ("onnx", "all")
-    if with_server and not want_c:
-        raise ExoError("with-server: the server is C; use --format c or all",
-                       argument="with-server")
     model = Path(model)
     policy, meta = load_policy(model, cfg)
     mh = model_hash(model)

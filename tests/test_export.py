@@ -197,3 +197,17 @@ def test_the_float32_exports_tanh_against_the_float64_one(tmp_path):
     rel = np.abs(y[:-4] - exact) / np.maximum(np.abs(exact), 1e-300)
     assert rel.max() <= 4e-7, rel.max()
     assert y[-4] == -1.0 and abs(y[-3] - np.tanh(9.0)) < 1e-7 and y[-2] == 1.0 and y[-1] == -1.0
+
+
+@pytest.mark.parametrize("args, first", [
+    (["--format", "xml"], "error: --format: must be c, onnx or all (got 'xml')"),
+    (["--precision", "float16"], "error: --precision: must be float32 or float64 (got 'float16')"),
+    (["--format", "onnx", "--with-server"], "error: --with-server: the server is C"),
+])
+def test_bad_export_options_are_named_before_the_model_is_looked_up(tmp_path, args, first):
+    """In an empty store (no model anywhere) a bad option of the export's own is still the
+    one line the user sees: it is checked before the model is looked for."""
+    p = run_exo("export", "--config", SMOKE, *args, root=tmp_path / "empty")
+    assert p.returncode == 2
+    assert p.stderr.strip().splitlines()[0].startswith(first), p.stderr
+    assert not (tmp_path / "empty").exists() or not any((tmp_path / "empty").rglob("*.h"))
