@@ -90,14 +90,13 @@ class NmpcSpec:
     @classmethod
     def from_config(cls, cfg: ExoConfig) -> NmpcSpec:
         w, known = cfg.world, cfg.nmpc.actuator_model
-        out = cls(cfg.nmpc, tuple(cfg.straps.lever_arm), cfg.simulation.substeps)
+        base = (cfg.nmpc, tuple(cfg.straps.lever_arm), cfg.simulation.substeps)
         if w is None or known == "none":
-            return out
+            return cls(*base)
         lim = w.actuation.torque_limit
         lag = (tuple(float(v) for v in nominal_value(w.actuation.lag))
                if known == "lag+delay" else None)
-        return cls(cfg.nmpc, out.lever_arm, out.substeps, w.actuation.delay_steps,
-                   None if lim is None else tuple(lim), lag)
+        return cls(*base, w.actuation.delay_steps, None if lim is None else tuple(lim), lag)
 
     def problem(self, robot: ChainParams, control_step: float) -> NmpcProblem:
         """The problem for this robot at ``control_step`` (the move weight and the lag's
