@@ -17,15 +17,17 @@ hybrid:
   ki: 0.06                  # ½ paper: its integral rings with the lag and the delay
 dataset:
   expert: coupled           # the learners imitate the interaction-aware NMPC: in this world
-                            # it holds 96 of 168 cells against the paper expert's 36, and
-                            # NMPC + PI on it 154 against 76 (docs/results.md)
+                            # it holds 157 of 168 cells against the paper expert's 36, and
+                            # NMPC + PI on it 161 against 76 (docs/results.md)
 evaluation:
   controllers: [nmpc, nmpc+pi, pi, nmpc-dnn, hybrid, coupled, coupled+pi, ff]
   population:
     controllers: [nmpc, nmpc+pi, pi, nmpc-dnn, hybrid, coupled, coupled+pi, ff]
 coupled:                    # the interaction-aware NMPC for this world (docs/controllers.md);
                             # its robot and person come from one Kalman filter here, never
-                            # from the encoder's difference (coupled.velocity: auto)
+                            # from the encoder's difference (coupled.velocity: auto), with
+                            # little white acceleration (coupled.robot_accel: 0.001, the
+                            # default), so the model's error goes to the disturbance estimate
   human_jerk: 100.0         # a slower person estimate than in the ideal world (2000)
   move_weight: 1.0          # 100 × the ideal world's: the ankle's moves ring otherwise
 

@@ -84,9 +84,14 @@ class CoupledSection(Strict):
     observer's (its own one-step model corrected by the encoder angle; module doc);
     ``auto``: the observer when the world's velocity is an encoder difference
     (``world.sensing.velocity``), the sensor's otherwise."""
-    robot_accel: PosFloat = 1.0
+    robot_accel: PosFloat = 0.001
     """Spectral density of the robot's unmodelled acceleration in the joint observer
-    (:class:`JointObserver`), rad²/s³ (larger: trusts the encoder more than the model)."""
+    (:class:`JointObserver`), rad²/s³ (larger: trusts the encoder more than the model).
+    Small, so that what the model does not explain goes to the disturbance estimate
+    (which holds the robot's model error, friction and d(t) alike) rather than to white
+    noise: at 1.0 the estimate lagged the paper's 15 N·m sinusoid by ~0.5 s at the ankle
+    and the expert held 96 of the realistic population's 168 cells, at 0.001 it holds 157
+    (docs/results.md, "What makes the interaction-aware expert miss")."""
     disturbance_drift: PosFloat = 100.0
     """Spectral density of the disturbance's drift in the joint observer, (N·m)²/s
     (larger: a faster disturbance estimate)."""
