@@ -269,6 +269,53 @@ def test_joint_observer_reads_robot_and_person_through_a_quantised_encoder(paper
     assert np.all(rms(est[:, 6:9] - s["theta_h"]) <= q)
 
 
+@pytest.mark.parametrize("robot_accel, bound", [(0.001, 0.15), (1.0, None)])
+def test_joint_observer_follows_the_disturbance(robot_accel, bound):
+    """The ideal world but for a 14-bit encoder and a filtered difference as the velocity
+    (no model error: the disturbance estimate has only d(t) to explain, as −d), a 37.8 kg /
+    1.45 m body under the paper's disturbance × 3 (15 sin t N·m on every robot joint):
+    with little white acceleration (the default) RMS(d̂ + d) over 0.4–1.75 s is within
+    0.15 of RMS d at every joint (measured 0.07 / 0.05 / 0.04: the bound leaves twice that
+    for another platform's rounding through a closed loop); with the old 1.0 the filter
+    explains the robot's acceleration as noise instead, and the ankle's estimate is off by
+    more than 0.35 of RMS d (measured 0.50 / 0.28 / 0.12): the cause of the expert's
+    misses in the realistic world (docs/results.md)."""
+    import dataclasses
+
+    from exo.pipeline.load import load_config
+    from exo.sim.case import make_case
+    from exo.sim.simulator import simulate
+
+    cfg = load_config(REPO / "configs" / "paper.yaml",
+                      ["world.sensing.encoder_bits=14", "world.sensing.velocity=difference",
+                       "world.sensing.velocity_cutoff_hz=50",
+                       f"coupled.robot_accel={robot_accel}"])
+    case = make_case(cfg, mass=37.8, height=1.45, cycle_time=1.75, trajectory=25,
+                     control_step=0.002, disturbance=True, disturbance_scale=3.0)
+    ctl = CoupledController(cfg.coupled, cfg.nmpc.du_max, cfg.nmpc.disturbance_observer,
+                            cfg.world)
+    seen = []
+    step = ctl.step
+
+    def logged(obs, applied=None):
+        u = step(obs, applied)
+        seen.append((obs.t, ctl.dhat.copy() if ctl._cbuf is None else ctl._cv["dhat"].copy()))
+        return u
+
+    ctl.step = logged
+    res = simulate(case, ctl, engine="python")
+    assert res.outcome == "ok" and ctl.joint is not None
+    t = np.array([a for a, _ in seen])
+    dhat = np.array([b for _, b in seen])
+    d = sum(a * np.sin(w * t + ph) for a, w, ph in case.dist.reshape(-1, 3))
+    k = t >= 0.4
+    rel = np.sqrt(((dhat[k] + d[k, None]) ** 2).mean(axis=0)) / np.sqrt((d[k] ** 2).mean())
+    if bound is not None:
+        assert np.all(rel <= bound), rel
+    else:
+        assert rel[0] > 0.35, rel
+
+
 def test_an_undetectable_disturbance_estimate_is_refused(root):
     """An offset-free estimate on three joints from the ankle's angle alone is not
     detectable (its least-squares update is singular: the C step would go on without it,
