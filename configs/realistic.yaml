@@ -28,6 +28,7 @@ coupled:                    # the interaction-aware NMPC for this world (docs/co
                             # from the encoder's difference (coupled.velocity: auto), with
                             # little white acceleration (coupled.robot_accel: 0.001, the
                             # default), so the model's error goes to the disturbance estimate
+  horizon: 0.04             # 40 ms (the ideal world's 30 ms was not measured here)
   human_jerk: 100.0         # a slower person estimate than in the ideal world (2000)
   move_weight: 1.0          # 100 × the ideal world's: the ankle's moves ring otherwise
 

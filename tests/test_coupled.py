@@ -73,13 +73,14 @@ def ideal_run(paper_cfg, kernels):
 
 def test_prediction_matches_the_plant_under_its_own_commands(ideal_run):
     """With the plant the model (ideal world, the nominal person), the T_int − T_intd the
-    NMPC predicts over its 40 ms horizon is what the plant then does under the commands it
-    planned, while T_int itself moves by ~20 N·m.  The model takes the person for a motion
+    NMPC predicts over its 30 ms horizon is what the plant then does under the commands it
+    planned, while T_int itself moves by ~23 N·m.  The model takes the person for a motion
     source; the plant's person answers the straps (its brain cancels the torque it feels
-    2 ms late, then its PD pulls it back): measured 0.26 N·m at most, 0.15 N·m with the
-    person's true state at step 30 (the rest of the integration is fine: 8 substeps
-    instead of 2 move it by < 0.02 N·m).  So: within 0.4 N·m and 3 % of the change, which
-    holding T_int at its measured value (the paper expert's assumption) misses entirely."""
+    2 ms late, then its PD pulls it back): measured 0.60 N·m at most (2.6 % of the change;
+    the 40 ms horizon's gentler plan, 20 N·m of change: 0.26 N·m, of which 0.11 N·m was
+    the person's state estimate at step 30; the integration is fine: 8 substeps instead of
+    2 move it by < 0.02 N·m).  So: within 0.8 N·m and 3 % of the change, which holding
+    T_int at its measured value (the paper expert's assumption) misses entirely."""
     rep, res, k, ctl = ideal_run
     s = res.series
     err = s["T_int"] - s["T_intd"]
@@ -89,7 +90,7 @@ def test_prediction_matches_the_plant_under_its_own_commands(ideal_run):
     change = np.abs(s["T_int"][k] - s["T_int"][k + 1:k + 1 + P]).max()
     assert res.outcome == "ok"
     assert change > 10.0, change
-    assert diff < 0.4 and diff < 0.03 * change, (diff, change)
+    assert diff < 0.8 and diff < 0.03 * change, (diff, change)
 
 
 def test_jacobian_matches_finite_differences(ideal_run):

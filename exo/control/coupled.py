@@ -64,9 +64,11 @@ class CoupledSection(Strict):
     """The interaction-aware NMPC (``coupled``); its move bound is ``nmpc.du_max`` and its
     disturbance estimate ``nmpc.disturbance_observer``'s settings."""
 
-    horizon: Annotated[float, Field(gt=0, le=0.5)] = 0.04
+    horizon: Annotated[float, Field(gt=0, le=0.5)] = 0.03
     """Prediction horizon, s (``round(horizon / h)`` steps at a control step ``h``; it must
-    reach past the loop delay)."""
+    reach past the loop delay).  In the ideal world 40 ms made the tall bodies' fast squats
+    ring at 6–9 Hz (3.6 % of the ankle's T_R power above 5 Hz, 60 ms: 8.9 % on one of them),
+    30 ms keeps every population cell under 2 % (docs/results.md)."""
     moves: Annotated[int, Field(ge=1, le=10)] = 3
     """Input moves over the horizon (the first ``moves`` steps after the delay; the command
     is held after them)."""
