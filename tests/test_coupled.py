@@ -79,8 +79,10 @@ def test_prediction_matches_the_plant_under_its_own_commands(ideal_run):
     2 ms late, then its PD pulls it back): measured 0.60 N·m at most (2.6 % of the change;
     the 40 ms horizon's gentler plan, 20 N·m of change: 0.26 N·m, of which 0.11 N·m was
     the person's state estimate at step 30; the integration is fine: 8 substeps instead of
-    2 move it by < 0.02 N·m).  So: within 0.8 N·m and 3 % of the change, which holding
-    T_int at its measured value (the paper expert's assumption) misses entirely."""
+    2 move it by < 0.02 N·m).  That omission grows with how hard the plan pulls on the
+    straps, so the bound is relative: within 4 % of the change (1.5 × the measured 2.6 %),
+    which holding T_int at its measured value (the paper expert's assumption) misses
+    entirely."""
     rep, res, k, ctl = ideal_run
     s = res.series
     err = s["T_int"] - s["T_intd"]
@@ -90,7 +92,7 @@ def test_prediction_matches_the_plant_under_its_own_commands(ideal_run):
     change = np.abs(s["T_int"][k] - s["T_int"][k + 1:k + 1 + P]).max()
     assert res.outcome == "ok"
     assert change > 10.0, change
-    assert diff < 0.8 and diff < 0.03 * change, (diff, change)
+    assert diff < 0.04 * change, (diff, change)
 
 
 def test_jacobian_matches_finite_differences(ideal_run):
@@ -233,7 +235,8 @@ def test_joint_observer_reads_robot_and_person_through_a_quantised_encoder(paper
     velocity sensor: the joint observer (encoder angle and cuff torque, never the sensor's
     velocity) holds the robot's angle within the encoder's rounding (resolution / √12 RMS)
     and reads the person's angle from the straps within the encoder's resolution, RMS over
-    0.2–0.8 s of a squat (measured 0.10–0.17 mrad against 0.38 mrad)."""
+    0.2–0.8 s of a squat (measured 0.05–0.08 mrad against 0.38 mrad; 0.10–0.17 with the old
+    white acceleration of 1.0)."""
     import dataclasses
 
     from exo.pipeline.load import load_config
@@ -270,27 +273,29 @@ def test_joint_observer_reads_robot_and_person_through_a_quantised_encoder(paper
     assert np.all(rms(est[:, 6:9] - s["theta_h"]) <= q)
 
 
-@pytest.mark.parametrize("robot_accel, bound", [(0.001, 0.15), (1.0, None)])
-def test_joint_observer_follows_the_disturbance(robot_accel, bound):
+@pytest.mark.parametrize("robot_accel", [None, 1.0])
+def test_joint_observer_follows_the_disturbance(robot_accel):
     """The ideal world but for a 14-bit encoder and a filtered difference as the velocity
-    (no model error: the disturbance estimate has only d(t) to explain, as −d), a 37.8 kg /
-    1.45 m body under the paper's disturbance × 3 (15 sin t N·m on every robot joint):
-    with little white acceleration (the default) RMS(d̂ + d) over 0.4–1.75 s is within
-    0.15 of RMS d at every joint (measured 0.07 / 0.05 / 0.04: the bound leaves twice that
-    for another platform's rounding through a closed loop); with the old 1.0 the filter
-    explains the robot's acceleration as noise instead, and the ankle's estimate is off by
-    more than 0.35 of RMS d (measured 0.50 / 0.28 / 0.12): the cause of the expert's
-    misses in the realistic world (docs/results.md)."""
-    import dataclasses
-
+    (no model error, friction, sensor noise or lag: the disturbance estimate has d(t) alone
+    to explain, as −d), a 37.8 kg / 1.45 m body under the paper's disturbance × 3 (15 sin t
+    + 0.6 sin 1000t N·m on every robot joint).  With the default white acceleration
+    (0.001) RMS(d̂ + d) over 0.4–1.75 s is within 0.15 of RMS d at every joint (measured
+    0.068 / 0.052 / 0.038, of which ≈ 0.034 is the 1000 rad/s term no estimate at 2 ms
+    follows; the bound leaves twice the ankle's for another platform's rounding through a
+    closed loop).  With the old 1.0 the filter explains the robot's acceleration as noise
+    instead and the ankle's estimate lags: between 0.35 and 0.8 of RMS d (measured 0.50,
+    knee 0.28, hip 0.12; the upper bound rules out an estimate that is simply lost).  That
+    lag was the cause of the expert's misses in the realistic world (docs/results.md)."""
     from exo.pipeline.load import load_config
     from exo.sim.case import make_case
     from exo.sim.simulator import simulate
 
-    cfg = load_config(REPO / "configs" / "paper.yaml",
-                      ["world.sensing.encoder_bits=14", "world.sensing.velocity=difference",
-                       "world.sensing.velocity_cutoff_hz=50",
-                       f"coupled.robot_accel={robot_accel}"])
+    sets = ["world.sensing.encoder_bits=14", "world.sensing.velocity=difference",
+            "world.sensing.velocity_cutoff_hz=50"]
+    if robot_accel is not None:
+        sets.append(f"coupled.robot_accel={robot_accel}")
+    cfg = load_config(REPO / "configs" / "paper.yaml", sets)
+    assert robot_accel is not None or cfg.coupled.robot_accel == 0.001
     case = make_case(cfg, mass=37.8, height=1.45, cycle_time=1.75, trajectory=25,
                      control_step=0.002, disturbance=True, disturbance_scale=3.0)
     ctl = CoupledController(cfg.coupled, cfg.nmpc.du_max, cfg.nmpc.disturbance_observer,
@@ -300,10 +305,10 @@ def test_joint_observer_follows_the_disturbance(robot_accel, bound):
 
     def logged(obs, applied=None):
         u = step(obs, applied)
-        seen.append((obs.t, ctl.dhat.copy() if ctl._cbuf is None else ctl._cv["dhat"].copy()))
+        seen.append((obs.t, ctl.last_disturbance()))
         return u
 
-    ctl.step = logged
+    ctl.step = logged  # the Python loop calls it (the compiled one calls the C step)
     res = simulate(case, ctl, engine="python")
     assert res.outcome == "ok" and ctl.joint is not None
     t = np.array([a for a, _ in seen])
@@ -311,10 +316,10 @@ def test_joint_observer_follows_the_disturbance(robot_accel, bound):
     d = sum(a * np.sin(w * t + ph) for a, w, ph in case.dist.reshape(-1, 3))
     k = t >= 0.4
     rel = np.sqrt(((dhat[k] + d[k, None]) ** 2).mean(axis=0)) / np.sqrt((d[k] ** 2).mean())
-    if bound is not None:
-        assert np.all(rel <= bound), rel
+    if robot_accel is None:
+        assert np.all(rel <= 0.15), rel
     else:
-        assert rel[0] > 0.35, rel
+        assert 0.35 < rel[0] < 0.8, rel
 
 
 def test_an_undetectable_disturbance_estimate_is_refused(root):

@@ -421,6 +421,13 @@ class CoupledController:
             return np.concatenate([self._cv["x0"], self._cv["hum"]])
         return np.concatenate(self._prev)
 
+    def last_disturbance(self) -> np.ndarray:
+        """The disturbance estimate ``d̂`` the last step's prediction held (3 values, N·m;
+        with the opposite sign to the plant's d(t))."""
+        if self._cbuf is not None:
+            return self._cv["dhat"].copy()
+        return self.dhat.copy()
+
     def set_applied(self, u: np.ndarray) -> None:
         """Nothing to do: the next observation carries the command sent."""
 
