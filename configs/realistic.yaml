@@ -17,8 +17,8 @@ hybrid:
   ki: 0.06                  # ½ paper: its integral rings with the lag and the delay
 dataset:
   expert: coupled           # the learners imitate the interaction-aware NMPC: in this world
-                            # it holds 157 of 168 cells against the paper expert's 36, and
-                            # NMPC + PI on it 161 against 76 (docs/results.md)
+                            # it holds 162 of 168 cells against the paper expert's 36, and
+                            # NMPC + PI on it 162 against 76 (docs/results.md)
 evaluation:
   controllers: [nmpc, nmpc+pi, pi, nmpc-dnn, hybrid, coupled, coupled+pi, ff]
   population:
@@ -27,8 +27,9 @@ coupled:                    # the interaction-aware NMPC for this world (docs/co
                             # its robot and person come from one Kalman filter here, never
                             # from the encoder's difference (coupled.velocity: auto), with
                             # little white acceleration (coupled.robot_accel: 0.001, the
-                            # default), so the model's error goes to the disturbance estimate
-  horizon: 0.04             # 40 ms (the ideal world's 30 ms was not measured here)
+                            # default), so the model's error goes to the disturbance estimate;
+                            # over 30 ms (coupled.horizon, the default: 162 cells of 168 alone
+                            # and with the PI, against 157 and 161 over 40 ms)
   human_jerk: 100.0         # a slower person estimate than in the ideal world (2000)
   move_weight: 1.0          # 100 × the ideal world's: the ankle's moves ring otherwise
 

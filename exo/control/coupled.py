@@ -68,7 +68,8 @@ class CoupledSection(Strict):
     """Prediction horizon, s (``round(horizon / h)`` steps at a control step ``h``; it must
     reach past the loop delay).  In the ideal world 40 ms made the tall bodies' fast squats
     ring at 6–9 Hz (3.6 % of the ankle's T_R power above 5 Hz, 60 ms: 8.9 % on one of them),
-    30 ms keeps every population cell under 2 % (docs/results.md)."""
+    30 ms keeps every population cell under 2 %; in the realistic world 30 ms holds 162 of
+    the population's 168 cells against 157 (docs/results.md)."""
     moves: Annotated[int, Field(ge=1, le=10)] = 3
     """Input moves over the horizon (the first ``moves`` steps after the delay; the command
     is held after them)."""
