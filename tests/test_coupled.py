@@ -175,9 +175,11 @@ def _engines(cfg, name: str, kernels):
     ("paper.yaml", "coupled", []),
     ("realistic.yaml", "coupled", []),
     ("realistic.yaml", "coupled+pi", []),
-    # two steps of delay and a torque limit the knee and hip reach (T_R up to 179 N·m)
+    # two steps of delay and a torque limit the knee and hip reach (T_R up to 179 N·m); a
+    # 40 ms horizon, since 30 ms is 4 steps at the config's 8 ms, short of 2 + 3 moves
     ("realistic.yaml", "coupled", ["world.actuation.delay_steps=2",
-                                   "world.actuation.torque_limit=[40, 60, 60]"])])
+                                   "world.actuation.torque_limit=[40, 60, 60]",
+                                   "coupled.horizon=0.04"])])
 def test_c_step_is_the_python_step(config, name, sets, kernels):
     """``csrc/coupled.c`` against the Python reference it ports, in the ideal world (the
     person's filters and the offset-free estimate) and the realistic one (the joint Kalman

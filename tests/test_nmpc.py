@@ -209,9 +209,10 @@ def test_residual_and_jacobians_against_casadi_forward_mode(P, M):
     ("configs/realistic.yaml", ["nmpc.actuator_model=none"]),
     ("configs/realistic.yaml", ["nmpc.actuator_model=delay"]),
     ("configs/realistic.yaml", ["nmpc.actuator_model=lag+delay"]),
+    # the coupled expert there needs 40 ms for 2 steps of delay at the data's 8 ms step
     ("configs/realistic.yaml", ["nmpc.actuator_model=lag+delay",
                                 "world.actuation.torque_limit=[40.0, 60.0, 80.0]",
-                                "world.actuation.delay_steps=2"]),
+                                "world.actuation.delay_steps=2", "coupled.horizon=0.04"]),
 ])
 def test_the_resolved_nmpc_is_the_configs_problem(config, overrides):
     """NmpcSpec (the NMPC resolved once) gives, for a robot and a step, the problem the
